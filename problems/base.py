@@ -1,0 +1,230 @@
+"""Problem contracts: a system x+ = Phi(x), y = h(x), and the observer design (A, b) for it.
+
+Conventions for the functions a problem declares (so that the power-series solver can expand them
+with :class:`suite.taylor.Jet`): states are arrays of shape (..., n) indexed as ``x[..., i]``;
+outputs y have shape (...); ``b`` maps shape (...) to (..., n) and is built with ``torch.stack(...,
+dim=-1)``. All torch arithmetic is float64.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from dataclasses import dataclass, field
+
+import numpy as np
+import torch
+
+from suite.errors import ConfigError, NonFiniteMapError
+
+TorchMap = Callable[[torch.Tensor], torch.Tensor]
+ArrayMap = Callable[[np.ndarray], np.ndarray]
+
+
+def _as_matrix(name: str, value, n: int) -> np.ndarray:
+    matrix = np.array(value, dtype=np.float64)
+    if matrix.shape != (n, n):
+        raise ConfigError(f"problem matrix {name} must be {n}x{n}, got shape {matrix.shape}")
+    matrix.setflags(write=False)
+    return matrix
+
+
+@dataclass(frozen=True, eq=False)
+class ProblemBase:
+    """What every problem has: a name, the state dimension, the design matrix A and the domain box."""
+
+    name: str
+    description: str
+    n: int
+    A: np.ndarray
+    domain_lower: float
+    greedy_schedule: tuple[float, ...] = ()
+    notes: str = ""
+
+    kind = "abstract"
+
+    def __post_init__(self) -> None:
+        if not isinstance(self.n, int) or self.n < 1:
+            raise ConfigError(f"problem {self.name!r}: n must be a positive integer, got {self.n!r}")
+        object.__setattr__(self, "A", _as_matrix("A", self.A, self.n))
+        if not self.domain_lower < 0:
+            raise ConfigError(
+                f"problem {self.name!r}: domain_lower must be negative (the domain is [a, 0]^n), "
+                f"got {self.domain_lower}"
+            )
+        if self.greedy_schedule and not np.isclose(self.greedy_schedule[-1], self.domain_lower):
+            raise ConfigError(
+                f"problem {self.name!r}: greedy_schedule must end at the domain's a = {self.domain_lower}, "
+                f"ends at {self.greedy_schedule[-1]}"
+            )
+
+    @property
+    def domain(self) -> tuple[float, float]:
+        return (self.domain_lower, 0.0)
+
+    # The numpy-level interface every solver, the observer and the metrics use.
+    def step(self, x: np.ndarray) -> np.ndarray:
+        raise NotImplementedError
+
+    def output(self, x: np.ndarray) -> np.ndarray:
+        raise NotImplementedError
+
+    def injection(self, y: np.ndarray) -> np.ndarray:
+        raise NotImplementedError
+
+    def reference_T(self, x: np.ndarray) -> np.ndarray | None:
+        """The closed-form T at points (P, n), or None where the problem has none."""
+        return None
+
+    @property
+    def has_reference(self) -> bool:
+        return False
+
+    def require_finite(self, points: np.ndarray, *, where: str = "the requested points") -> None:
+        """Refuse points at which Phi, h or b(h) is not finite, naming the first such point."""
+        points = np.atleast_2d(np.asarray(points, dtype=np.float64))
+        with np.errstate(all="ignore"):
+            checks = (("Phi", lambda p: self._raw_step(p)), ("h", self._raw_output),
+                      ("b(h)", lambda p: self._raw_injection(self._raw_output(p))))
+            for label, function in checks:
+                values = np.asarray(function(points), dtype=np.float64).reshape(len(points), -1)
+                bad = ~np.all(np.isfinite(values), axis=1)
+                if bad.any():
+                    point = points[np.argmax(bad)]
+                    raise NonFiniteMapError(
+                        f"problem {self.name!r}: {label} is not finite at x = {tuple(float(v) for v in point)} "
+                        f"({int(bad.sum())} of {len(points)} points of {where}); shrink the domain "
+                        f"(domain_lower = {self.domain_lower}) so that it stays where {label} is defined"
+                    )
+
+    def _raw_step(self, x: np.ndarray) -> np.ndarray:
+        raise NotImplementedError
+
+    def _raw_output(self, x: np.ndarray) -> np.ndarray:
+        raise NotImplementedError
+
+    def _raw_injection(self, y: np.ndarray) -> np.ndarray:
+        raise NotImplementedError
+
+
+@dataclass(frozen=True, eq=False)
+class ModelProblem(ProblemBase):
+    """A problem whose equations are known: Phi, h, b as differentiable torch functions (float64)."""
+
+    phi: TorchMap = field(default=None, repr=False)
+    h: TorchMap = field(default=None, repr=False)
+    b: TorchMap = field(default=None, repr=False)
+    T: TorchMap | None = field(default=None, repr=False)
+    T_inverse: TorchMap | None = field(default=None, repr=False)
+
+    kind = "model"
+
+    def __post_init__(self) -> None:
+        super().__post_init__()
+        for label in ("phi", "h", "b"):
+            if not callable(getattr(self, label)):
+                raise ConfigError(f"model problem {self.name!r} needs a callable {label}")
+
+    def _raw_step(self, x: np.ndarray) -> np.ndarray:
+        return self.phi(torch.as_tensor(x, dtype=torch.float64)).numpy()
+
+    def _raw_output(self, x: np.ndarray) -> np.ndarray:
+        return self.h(torch.as_tensor(x, dtype=torch.float64)).numpy()
+
+    def _raw_injection(self, y: np.ndarray) -> np.ndarray:
+        return self.b(torch.as_tensor(y, dtype=torch.float64)).numpy()
+
+    def step(self, x: np.ndarray) -> np.ndarray:
+        self.require_finite(x)
+        return self._raw_step(x)
+
+    def output(self, x: np.ndarray) -> np.ndarray:
+        return self._raw_output(x)
+
+    def injection(self, y: np.ndarray) -> np.ndarray:
+        return self._raw_injection(y)
+
+    @property
+    def has_reference(self) -> bool:
+        return self.T is not None
+
+    def reference_T(self, x: np.ndarray) -> np.ndarray | None:
+        if self.T is None:
+            return None
+        return self.T(torch.as_tensor(x, dtype=torch.float64)).numpy()
+
+
+@dataclass(frozen=True, eq=False)
+class BlackBoxProblem(ProblemBase):
+    """A problem known only through a simulator: numpy callables, no derivatives, no closed forms.
+
+    ``reference`` is used for scoring only (error tables); solvers never see it.
+    """
+
+    simulate: ArrayMap = field(default=None, repr=False)
+    measure: ArrayMap = field(default=None, repr=False)
+    b_numpy: ArrayMap = field(default=None, repr=False)
+    reference: ArrayMap | None = field(default=None, repr=False)
+
+    kind = "black-box"
+
+    def __post_init__(self) -> None:
+        super().__post_init__()
+        for label in ("simulate", "measure", "b_numpy"):
+            if not callable(getattr(self, label)):
+                raise ConfigError(f"black-box problem {self.name!r} needs a callable {label}")
+
+    def _raw_step(self, x: np.ndarray) -> np.ndarray:
+        return np.asarray(self.simulate(np.asarray(x, dtype=np.float64)), dtype=np.float64)
+
+    def _raw_output(self, x: np.ndarray) -> np.ndarray:
+        return np.asarray(self.measure(np.asarray(x, dtype=np.float64)), dtype=np.float64)
+
+    def _raw_injection(self, y: np.ndarray) -> np.ndarray:
+        return np.asarray(self.b_numpy(np.asarray(y, dtype=np.float64)), dtype=np.float64)
+
+    def step(self, x: np.ndarray) -> np.ndarray:
+        self.require_finite(x)
+        return self._raw_step(x)
+
+    def output(self, x: np.ndarray) -> np.ndarray:
+        return self._raw_output(x)
+
+    def injection(self, y: np.ndarray) -> np.ndarray:
+        return self._raw_injection(y)
+
+    @property
+    def has_reference(self) -> bool:
+        return self.reference is not None
+
+    def reference_T(self, x: np.ndarray) -> np.ndarray | None:
+        return None if self.reference is None else np.asarray(self.reference(np.asarray(x, float)), float)
+
+
+def as_black_box(problem: ModelProblem, *, name: str, description: str) -> BlackBoxProblem:
+    """The same maps behind a numpy simulator interface (no derivatives, no closed forms to solvers)."""
+
+    def simulate(x: np.ndarray) -> np.ndarray:
+        with torch.no_grad():
+            return problem.phi(torch.as_tensor(x, dtype=torch.float64)).numpy()
+
+    def measure(x: np.ndarray) -> np.ndarray:
+        with torch.no_grad():
+            return problem.h(torch.as_tensor(x, dtype=torch.float64)).numpy()
+
+    def b_numpy(y: np.ndarray) -> np.ndarray:
+        with torch.no_grad():
+            return problem.b(torch.as_tensor(y, dtype=torch.float64)).numpy()
+
+    return BlackBoxProblem(
+        name=name,
+        description=description,
+        n=problem.n,
+        A=problem.A,
+        domain_lower=problem.domain_lower,
+        greedy_schedule=problem.greedy_schedule,
+        notes=problem.notes,
+        simulate=simulate,
+        measure=measure,
+        b_numpy=b_numpy,
+        reference=problem.reference_T if problem.T is not None else None,
+    )

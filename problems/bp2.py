@@ -1,0 +1,60 @@
+"""Benchmark problem 2 of the paper (eq. ``Benchmark2``, from Xiao et al. 2003).
+
+x2 is an unknown constant; F has the eigenvalue 1 on the unit circle, so the problem is admitted by
+the Siegel-type condition, not the Poincare one. T1 = s + 0.9 x2, T2 = 2.5 (s + x2), s = x1/(1+x1).
+"""
+
+import numpy as np
+import torch
+
+from problems.base import ModelProblem, as_black_box
+
+
+def phi(x: torch.Tensor) -> torch.Tensor:
+    x1, x2 = x[..., 0], x[..., 1]
+    q = 0.5 * x1 / (1 + x1)
+    return torch.stack([(q - 0.9 * x2) / (1 - q + 0.9 * x2), x2 + 0 * x1], dim=-1)
+
+
+def h(x: torch.Tensor) -> torch.Tensor:
+    return x[..., 0]
+
+
+def b(y: torch.Tensor) -> torch.Tensor:
+    s = y / (1 + y)
+    return torch.stack([0.5 * s, s], dim=-1)
+
+
+def T(x: torch.Tensor) -> torch.Tensor:
+    s = x[..., 0] / (1 + x[..., 0])
+    return torch.stack([s + 0.9 * x[..., 1], 2.5 * (s + x[..., 1])], dim=-1)
+
+
+def T_inverse(z: torch.Tensor) -> torch.Tensor:
+    s = 10 * z[..., 0] - 3.6 * z[..., 1]
+    return torch.stack([s / (1 - s), 4 * z[..., 1] - 10 * z[..., 0]], dim=-1)
+
+
+SCHEDULE = tuple(
+    [round(-0.1 * k, 10) for k in range(1, 9)] + [round(-0.8 - 0.01 * k, 10) for k in range(1, 12)]
+)
+
+BP2 = ModelProblem(
+    name="bp2",
+    description="paper benchmark 2: rational map with a constant unknown x2, y = x1",
+    n=2,
+    A=np.array([[0.0, 0.0], [0.0, 0.1]]),
+    domain_lower=-0.91,
+    greedy_schedule=SCHEDULE,
+    notes="F's eigenvalue 1 lies on the unit circle: admitted by the Siegel-type condition",
+    phi=phi,
+    h=h,
+    b=b,
+    T=T,
+    T_inverse=T_inverse,
+)
+
+PROBLEMS = (
+    BP2,
+    as_black_box(BP2, name="bp2-bb", description="bp2 behind a numpy simulator (black-box form)"),
+)

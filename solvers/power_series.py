@@ -1,0 +1,180 @@
+"""Kazantzis-Kravaris power-series solution of T(Phi(x)) = A T(x) + b(h(x)), to any order and any n.
+
+Write T = sum_d C_d m_d(x), with m_d the degree-d monomials and C_d an (n, #m_d) matrix, and let
+Q[alpha, beta] be the coefficient of x^beta in Phi(x)^alpha (Taylor arithmetic on the problem's own
+Phi). Since Phi(0) = 0, Phi^alpha starts at degree |alpha|, so the degree-N part of the equation is
+
+    C_N P_N - A C_N = [b(h(x))]_N - sum_{d<N} C_d Q[d, N],        P_N = Q[N, N],
+
+a Sylvester equation whose operator has eigenvalues prod k^m - lambda_j (|m| = N): the small
+divisors of the non-resonance condition, which set each degree's conditioning.
+"""
+
+from __future__ import annotations
+
+import warnings
+from collections.abc import Sequence
+from dataclasses import dataclass
+from typing import ClassVar
+
+import mpmath
+import numpy as np
+import scipy.linalg
+
+from problems.base import ModelProblem, ProblemBase
+from solvers.base import Solution, Solver, Status
+from suite.errors import ConfigError
+from suite.linearization import RESONANCE_WARN
+from suite.taylor import Jet, MonomialBasis, basis, to_multiprecision
+
+
+class IllConditionedDegreeWarning(UserWarning):
+    """A degree of the power series is solved through a near-singular Sylvester operator."""
+
+
+@dataclass(frozen=True)
+class DegreeReport:
+    degree: int
+    smallest_divisor: float
+    condition_number: float
+
+
+@dataclass(frozen=True)
+class PowerSeries:
+    """T as a polynomial: ``coefficients`` (n, M) over ``monomials``."""
+
+    coefficients: np.ndarray
+    monomials: MonomialBasis
+    degrees: tuple[DegreeReport, ...]
+    digits: int | None = None
+
+    def __call__(self, x: np.ndarray) -> np.ndarray:
+        return self.monomials.evaluate(np.atleast_2d(x)) @ self.coefficients.T
+
+    def coefficient(self, component: int, alpha: tuple[int, ...]) -> float:
+        return float(self.coefficients[component, self.monomials.index[tuple(alpha)]])
+
+
+def _monomial_powers(phi: Jet, monomials: MonomialBasis) -> np.ndarray:
+    """Q: row alpha holds the Taylor coefficients of Phi(x)^alpha, for every |alpha| <= order."""
+    one = np.zeros(monomials.size)
+    one[0] = 1.0
+    jets = [Jet(one, monomials)]
+    for alpha in monomials.exponents[1:]:
+        i = int(np.flatnonzero(alpha)[0])
+        parent = alpha.copy()
+        parent[i] -= 1
+        jets.append(jets[monomials.index[tuple(int(e) for e in parent)]] * phi[i])
+    return np.stack([jet.coeffs for jet in jets])
+
+
+def _solve_refined(operator, operator_float: np.ndarray, rhs, digits: int | None):
+    """Solve operator @ v = rhs: LU in float64, refined with residuals in the working precision.
+
+    Each refinement step shrinks the error by about cond * eps (2.6e5 * 1.1e-16 for bp1's worst
+    degree), so a handful of steps reach ``digits`` digits.
+    """
+    lu = scipy.linalg.lu_factor(operator_float)
+    solution = scipy.linalg.lu_solve(lu, np.asarray(rhs, dtype=np.float64))
+    if digits is None:
+        return solution
+    solution = to_multiprecision(solution)
+    target = mpmath.mpf(10) ** (-digits)
+    for _ in range(4 * digits):
+        residual = rhs - operator @ solution
+        size = max(abs(v) for v in residual) if len(residual) else 0
+        if size <= target * max(1, max(abs(v) for v in rhs)):
+            break
+        solution = solution + to_multiprecision(scipy.linalg.lu_solve(lu, residual.astype(np.float64)))
+    return solution
+
+
+def solve_power_series(
+    problem: ModelProblem, order: int, *, digits: int | None = None, warn_below: float = RESONANCE_WARN
+) -> PowerSeries:
+    """Coefficients of T to total degree ``order``; ``digits`` runs the recursion in mpmath arithmetic.
+
+    In float64 the recursion amplifies rounding by roughly |Q| / divisor per degree (bp1: divisor
+    1.7e-4 at degree 4, ~1e-2 above), so coefficients carry errors ~1e-9 at order 6 and grow fast
+    with the order; ``digits=40`` keeps them at the 1e-25 level to order 10.
+    """
+    if digits is None:
+        return _solve(problem, order, None, warn_below)
+    with mpmath.workdps(digits):
+        return _solve(problem, order, digits, warn_below)
+
+
+def _solve(problem: ModelProblem, order: int, digits: int | None, warn_below: float) -> PowerSeries:
+    n = problem.n
+    monomials = basis(n, order)
+    x = Jet.variables(n, order, digits=digits)
+    phi = problem.phi(x)
+    forcing = problem.b(problem.h(x))
+    if not isinstance(phi, Jet) or phi.shape != (n,):
+        raise TypeError(f"problem {problem.name!r}: phi must return a state of shape (..., {n})")
+    if np.any(np.abs(phi.constant.astype(float)) > 1e-12):
+        raise ConfigError(f"problem {problem.name!r}: the origin must be an equilibrium (Phi(0) = {phi.constant})")
+    Q = _monomial_powers(phi, monomials)
+    A = problem.A if digits is None else to_multiprecision(problem.A)
+    coefficients = np.zeros((n, monomials.size)) if digits is None else to_multiprecision(np.zeros((n, monomials.size)))
+    reports = []
+    for degree in range(1, order + 1):
+        block = monomials.degree_slice(degree)
+        P = Q[block, block]
+        rhs = forcing.coeffs[:, block] - coefficients[:, : block.start] @ Q[: block.start, block]
+        size = P.shape[0]
+        # vec(C P - A C) = (P^T kron I - I kron A) vec(C), column-major vec
+        operator = np.kron(P.T, np.eye(n)) - np.kron(np.eye(size), A)
+        operator_float = operator.astype(float)
+        solution = _solve_refined(operator, operator_float, rhs.reshape(-1, order="F"), digits)
+        coefficients[:, block] = solution.reshape(n, size, order="F")
+        divisor = float(np.min(np.abs(np.linalg.eigvals(operator_float))))
+        reports.append(DegreeReport(degree, divisor, float(np.linalg.cond(operator_float))))
+        if divisor < warn_below:
+            warnings.warn(
+                f"{problem.name}: degree {degree} of the power series has smallest divisor {divisor:.2e} "
+                f"(condition number {reports[-1].condition_number:.2e}); its coefficients amplify errors",
+                IllConditionedDegreeWarning,
+                stacklevel=3,
+            )
+    return PowerSeries(coefficients.astype(np.float64), monomials, tuple(reports), digits)
+
+
+@dataclass(frozen=True)
+class PowerSeriesSolver(Solver):
+    """Taylor polynomial of T to total degree ``order``, by the KK recursion."""
+
+    order: int = 6
+    digits: int | None = None
+    warn_divisor: float = RESONANCE_WARN
+
+    name: ClassVar[str] = "power-series"
+
+    def __post_init__(self) -> None:
+        if isinstance(self.order, bool) or not isinstance(self.order, int) or self.order < 1:
+            raise ConfigError(f"order must be a positive integer (1, 2, ...), got {self.order!r}")
+        if self.order > 60:
+            raise ConfigError(f"order must be at most 60 (the Taylor tables grow as order^(2n)), got {self.order}")
+        if self.digits is not None and (isinstance(self.digits, bool) or not isinstance(self.digits, int)
+                                        or self.digits < 16):
+            raise ConfigError(f"digits must be an integer >= 16 (mpmath precision) or None for float64, got {self.digits!r}")
+
+    def solve(self, problem: ProblemBase, seeds: Sequence[int]) -> list[Solution]:
+        self.check_problem(problem)
+        with warnings.catch_warnings(record=True) as caught:
+            warnings.simplefilter("always", IllConditionedDegreeWarning)
+            series = solve_power_series(problem, self.order, digits=self.digits, warn_below=self.warn_divisor)
+        stats = {
+            "order": self.order,
+            "arithmetic": "float64" if self.digits is None else f"mpmath {self.digits} digits",
+            "smallest_divisor": min(r.smallest_divisor for r in series.degrees),
+            "worst_condition": max(r.condition_number for r in series.degrees),
+            "warnings": [str(w.message) for w in caught],
+        }
+        return [
+            Solution(seed=seed, status=Status.OK, T_hat=series, stats=stats, parameters=series.coefficients)
+            for seed in (seeds or [None])
+        ]
+
+
+SOLVERS = (PowerSeriesSolver,)

@@ -1,0 +1,1 @@
+"""obsbench engine: registries, linearization checks, grids, norms, Taylor arithmetic, CLI."""

@@ -1,0 +1,35 @@
+"""Scoring a solution against the problem's closed-form T on the paper's test grid."""
+
+from __future__ import annotations
+
+import numpy as np
+
+from problems.base import ProblemBase
+from solvers.base import Solution
+from suite.grids import TEST_POINTS_PER_AXIS, test_grid
+from suite.metrics import error_norms, metric_names
+
+
+def score(problem: ProblemBase, solution: Solution, *, grid_size: int = TEST_POINTS_PER_AXIS) -> dict[str, float]:
+    """The L1/L2/Linf norms per component of T_hat - T on the K^n Chebyshev grid (NaN where unusable)."""
+    names = metric_names(problem.n)
+    if not solution.status.usable or solution.T_hat is None or not problem.has_reference:
+        return dict.fromkeys(names, float("nan"))
+    points = test_grid(problem.domain_lower, problem.n, grid_size)
+    estimate = np.asarray(solution.T_hat(points), dtype=np.float64)
+    if not np.all(np.isfinite(estimate)):
+        return dict.fromkeys(names, float("nan"))
+    return error_norms(estimate, problem.reference_T(points))
+
+
+def summarize(records: list[dict[str, float]], names: list[str]) -> dict[str, dict[str, float]]:
+    """{metric: {"median", "p5", "p95", "count"}} over the finite values of each metric."""
+    out = {}
+    for name in names:
+        values = np.array([r[name] for r in records if np.isfinite(r.get(name, np.nan))], dtype=float)
+        if len(values) == 0:
+            out[name] = {"median": float("nan"), "p5": float("nan"), "p95": float("nan"), "count": 0}
+        else:
+            p5, median, p95 = np.percentile(values, [5, 50, 95])
+            out[name] = {"median": float(median), "p5": float(p5), "p95": float(p95), "count": int(len(values))}
+    return out
