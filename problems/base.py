@@ -24,7 +24,6 @@ def _as_matrix(name: str, value, n: int) -> np.ndarray:
     matrix = np.array(value, dtype=np.float64)
     if matrix.shape != (n, n):
         raise ConfigError(f"problem matrix {name} must be {n}x{n}, got shape {matrix.shape}")
-    matrix.setflags(write=False)
     return matrix
 
 
@@ -83,8 +82,11 @@ class ProblemBase:
         """Refuse points at which Phi, h or b(h) is not finite, naming the first such point."""
         points = np.atleast_2d(np.asarray(points, dtype=np.float64))
         with np.errstate(all="ignore"):
-            checks = (("Phi", lambda p: self._raw_step(p)), ("h", self._raw_output),
-                      ("b(h)", lambda p: self._raw_injection(self._raw_output(p))))
+            checks = (
+                ("Phi", lambda p: self._raw_step(p)),
+                ("h", self._raw_output),
+                ("b(h)", lambda p: self._raw_injection(self._raw_output(p))),
+            )
             for label, function in checks:
                 values = np.asarray(function(points), dtype=np.float64).reshape(len(points), -1)
                 bad = ~np.all(np.isfinite(values), axis=1)

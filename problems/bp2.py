@@ -35,9 +35,7 @@ def T_inverse(z: torch.Tensor) -> torch.Tensor:
     return torch.stack([s / (1 - s), 4 * z[..., 1] - 10 * z[..., 0]], dim=-1)
 
 
-SCHEDULE = tuple(
-    [round(-0.1 * k, 10) for k in range(1, 9)] + [round(-0.8 - 0.01 * k, 10) for k in range(1, 12)]
-)
+SCHEDULE = tuple([round(-0.1 * k, 10) for k in range(1, 9)] + [round(-0.8 - 0.01 * k, 10) for k in range(1, 12)])
 
 BP2 = ModelProblem(
     name="bp2",

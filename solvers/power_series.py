@@ -155,9 +155,12 @@ class PowerSeriesSolver(Solver):
             raise ConfigError(f"order must be a positive integer (1, 2, ...), got {self.order!r}")
         if self.order > 60:
             raise ConfigError(f"order must be at most 60 (the Taylor tables grow as order^(2n)), got {self.order}")
-        if self.digits is not None and (isinstance(self.digits, bool) or not isinstance(self.digits, int)
-                                        or self.digits < 16):
-            raise ConfigError(f"digits must be an integer >= 16 (mpmath precision) or None for float64, got {self.digits!r}")
+        if self.digits is not None and (
+            isinstance(self.digits, bool) or not isinstance(self.digits, int) or self.digits < 16
+        ):
+            raise ConfigError(
+                f"digits must be an integer >= 16 (mpmath precision) or None for float64, got {self.digits!r}"
+            )
 
     def solve(self, problem: ProblemBase, seeds: Sequence[int]) -> list[Solution]:
         self.check_problem(problem)

@@ -71,8 +71,10 @@ def _format_cell(summary: dict[str, float], deterministic: bool) -> str:
 
 def command_problems(args: argparse.Namespace) -> int:
     for name, problem in problem_registry().items():
-        print(f"{name} [{problem.kind}] n={problem.n} domain=[{problem.domain_lower}, 0]^{problem.n}: "
-              f"{problem.description}")
+        print(
+            f"{name} [{problem.kind}] n={problem.n} domain=[{problem.domain_lower}, 0]^{problem.n}: "
+            f"{problem.description}"
+        )
         print(check_assumptions(problem, order=args.order).text())
         print()
     return 0
@@ -121,8 +123,10 @@ def command_solve(args: argparse.Namespace) -> int:
         return 0
     failures = sum(1 for s in solutions if not s.status.usable)
     label = "value" if deterministic else f"median (p5, p95) over {len(solutions) - failures} repeats"
-    print(f"{problem.name} / {solver.name}: errors of T_hat - T on the {args.grid_size}^{problem.n} "
-          f"Chebyshev test grid ({label}; {elapsed:.2f} s)")
+    print(
+        f"{problem.name} / {solver.name}: errors of T_hat - T on the {args.grid_size}^{problem.n} "
+        f"Chebyshev test grid ({label}; {elapsed:.2f} s)"
+    )
     width = 40 if not deterministic else 12
     print(f"{'':4} {'norm':5} {'':>2}{label[:width]}")
     for j in range(problem.n):

@@ -6,7 +6,7 @@ import numpy as np
 
 from problems.base import ProblemBase
 from solvers.base import Solution
-from suite.grids import TEST_POINTS_PER_AXIS, test_grid
+from suite.grids import TEST_POINTS_PER_AXIS, evaluation_grid
 from suite.metrics import error_norms, metric_names
 
 
@@ -15,7 +15,7 @@ def score(problem: ProblemBase, solution: Solution, *, grid_size: int = TEST_POI
     names = metric_names(problem.n)
     if not solution.status.usable or solution.T_hat is None or not problem.has_reference:
         return dict.fromkeys(names, float("nan"))
-    points = test_grid(problem.domain_lower, problem.n, grid_size)
+    points = evaluation_grid(problem.domain_lower, problem.n, grid_size)
     estimate = np.asarray(solution.T_hat(points), dtype=np.float64)
     if not np.all(np.isfinite(estimate)):
         return dict.fromkeys(names, float("nan"))

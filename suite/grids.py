@@ -41,5 +41,5 @@ def training_grid(domain_lower: float, n: int, size: int = TRAIN_POINTS_PER_AXIS
     return equispaced_grid(domain_lower, 0.0, size, n)
 
 
-def test_grid(domain_lower: float, n: int, size: int = TEST_POINTS_PER_AXIS) -> np.ndarray:
+def evaluation_grid(domain_lower: float, n: int, size: int = TEST_POINTS_PER_AXIS) -> np.ndarray:
     return chebyshev_grid(domain_lower, 0.0, size, n)

@@ -1,0 +1,58 @@
+"""The command line as a user runs it: tables, JSON, and non-zero exits naming what is wrong."""
+
+import json
+import subprocess
+import sys
+
+import pytest
+
+from suite.cli import main
+
+
+def run(*args: str) -> subprocess.CompletedProcess:
+    return subprocess.run([sys.executable, "-m", "suite.cli", *args], capture_output=True, text=True, timeout=300)
+
+
+def test_problems_lists_every_problem_with_its_report():
+    result = run("problems")
+    assert result.returncode == 0
+    for name in ("bp1", "bp1-bb", "bp2", "bp2-bb", "tri3"):
+        assert f"problem {name}:" in result.stdout
+    assert "spectrum condition: Siegel-type" in result.stdout and "verdict: admitted" in result.stdout
+
+
+def test_solve_power_series_prints_the_table(capsys):
+    assert main(["solve", "--problem", "bp1", "--solver", "power-series", "--order", "6"]) == 0
+    out = capsys.readouterr().out
+    assert "20^2 Chebyshev test grid" in out
+    rows = [line.split() for line in out.splitlines() if line.startswith("T")]
+    assert [(r[0], r[1]) for r in rows] == [(f"T{j}", n) for j in (1, 2) for n in ("L1", "L2", "Linf")]
+    assert 1.0 < float(rows[2][2]) < 3.0  # T1 Linf
+
+
+def test_solve_json_has_the_same_numbers(capsys):
+    main(["solve", "--problem", "bp1", "--solver", "power-series", "--order", "6"])
+    table = capsys.readouterr().out
+    assert main(["solve", "--problem", "bp1", "--solver", "power-series", "--order", "6", "--json"]) == 0
+    payload = json.loads(capsys.readouterr().out)
+    assert payload["settings"]["order"] == 6
+    linf = payload["summary"]["T1_Linf"]["median"]
+    assert f"{linf:.3e}" in table
+    assert payload["records"][0]["status"] == "ok"
+
+
+@pytest.mark.parametrize(
+    "args, message",
+    [
+        (["--problem", "bp9", "--solver", "power-series"], "unknown problem 'bp9'; known problems: bp1"),
+        (["--problem", "bp1", "--solver", "magic"], "unknown solver 'magic'; known solvers:"),
+        (["--problem", "bp1", "--solver", "power-series", "--order", "0"], "--order: expected a positive integer"),
+        (["--problem", "bp1", "--solver", "power-series", "--set", "order=-2"], "order must be a positive integer"),
+        (["--problem", "bp1", "--solver", "power-series", "--set", "ordr=2"], "unknown option(s) ordr"),
+    ],
+)
+def test_bad_input_exits_non_zero_naming_it(args, message):
+    result = run("solve", *args)
+    assert result.returncode != 0
+    assert message in result.stderr
+    assert "Traceback" not in result.stderr

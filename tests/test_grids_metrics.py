@@ -1,0 +1,36 @@
+import numpy as np
+import pytest
+
+from suite.errors import ConfigError
+from suite.grids import chebyshev_nodes, evaluation_grid, training_grid
+from suite.metrics import error_norms, metric_names
+
+
+def test_training_grid_is_15_by_15_equispaced_on_the_box():
+    grid = training_grid(-0.495, 2)
+    assert grid.shape == (225, 2)
+    assert set(np.round(grid[:, 0], 12)) == set(np.round(np.linspace(-0.495, 0, 15), 12))
+    assert grid.min() == -0.495 and grid.max() == 0.0
+
+
+def test_chebyshev_nodes_follow_the_paper_formula():
+    a, b, K = -0.495, 0.0, 20
+    nodes = chebyshev_nodes(a, b, K)
+    k = np.arange(1, K + 1)
+    assert np.allclose(nodes, (a + b) / 2 - (a - b) / 2 * np.cos((2 * k - 1) / (2 * K) * np.pi), atol=0, rtol=0)
+    assert np.all((nodes > a) & (nodes < b)) and np.all(np.diff(nodes) < 0)  # k = 1 lies next to b
+    assert evaluation_grid(a, 2).shape == (400, 2) and evaluation_grid(a, 3, 5).shape == (125, 3)
+
+
+def test_grid_size_below_minimum_is_refused():
+    with pytest.raises(ConfigError, match="grid size must be an integer >= 2"):
+        training_grid(-0.4, 2, 1)
+
+
+def test_norms_are_unnormalised_sums_per_component():
+    reference = np.zeros((4, 2))
+    estimate = np.array([[1.0, 0.0], [-2.0, 0.0], [0.0, 3.0], [0.0, 0.0]])
+    norms = error_norms(estimate, reference)
+    assert norms["T1_L1"] == 3.0 and norms["T1_L2"] == pytest.approx(np.sqrt(5)) and norms["T1_Linf"] == 2.0
+    assert norms["T2_L1"] == 3.0 and norms["T2_L2"] == 3.0 and norms["T2_Linf"] == 3.0
+    assert list(norms) == metric_names(2)

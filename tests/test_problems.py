@@ -1,0 +1,95 @@
+"""Problems: registry behaviour, closed forms solve the functional equation, domain refusals."""
+
+import numpy as np
+import pytest
+import torch
+
+from problems import get_problem, problem_registry
+from problems.base import ModelProblem
+from suite.errors import ConfigError, NonFiniteMapError, RegistryCollisionError, UnknownNameError
+from suite.grids import evaluation_grid, training_grid
+from suite.registry import collect
+
+
+def test_registry_lists_paper_problems_and_black_box_forms(problems):
+    assert {"bp1", "bp2", "bp1-bb", "bp2-bb", "tri3"} <= set(problems)
+    assert problems["bp1-bb"].kind == "black-box" and problems["bp1"].kind == "model"
+    assert any(p.n == 3 and p.has_reference for p in problems.values())
+
+
+def test_unknown_problem_lists_known_names():
+    with pytest.raises(UnknownNameError, match=r"unknown problem 'nope'.*bp1, bp1-bb, bp2"):
+        get_problem("nope")
+
+
+def test_name_collision_is_an_error():
+    with pytest.raises(RegistryCollisionError, match="'x' is declared twice"):
+        collect("problem", [("x", 1, "problems.a"), ("x", 2, "problems.b")])
+
+
+@pytest.mark.parametrize("name", ["bp1", "bp2", "tri3"])
+def test_closed_form_T_solves_the_functional_equation(name):
+    # Exact identity in exact arithmetic; 1e-12 allows float64 rounding of O(1) values near the corner.
+    problem = problem_registry()[name]
+    x = torch.as_tensor(training_grid(problem.domain_lower, problem.n, 9))
+    lhs = problem.T(problem.phi(x))
+    rhs = problem.T(x) @ torch.as_tensor(problem.A).T + problem.b(problem.h(x))
+    assert torch.max(torch.abs(lhs - rhs)) < 1e-12
+    assert torch.allclose(problem.T(torch.zeros(1, problem.n)), torch.zeros(1, problem.n), atol=0)
+
+
+@pytest.mark.parametrize("name", ["bp1", "bp2", "tri3"])
+def test_closed_form_inverse_inverts_T(name):
+    problem = problem_registry()[name]
+    x = torch.as_tensor(evaluation_grid(problem.domain_lower, problem.n, 7))
+    assert torch.max(torch.abs(problem.T_inverse(problem.T(x)) - x)) < 1e-12
+
+
+@pytest.mark.parametrize("name", ["bp1", "bp2"])
+def test_black_box_simulator_wraps_the_same_map(name):
+    model, box = get_problem(name), get_problem(f"{name}-bb")
+    x = evaluation_grid(model.domain_lower, 2, 6)
+    assert np.array_equal(box.step(x), model.step(x))
+    assert np.array_equal(box.output(x), model.output(x))
+    assert np.array_equal(box.reference_T(x), model.reference_T(x))
+    assert box.A is not None and np.array_equal(box.A, model.A)
+
+
+def test_bp1_refuses_a_point_where_phi_is_not_finite():
+    bp1 = get_problem("bp1")
+    with pytest.raises(NonFiniteMapError, match=r"Phi is not finite at x = \(-0.6, -0.6\)"):
+        bp1.step(np.array([[-0.1, -0.1], [-0.6, -0.6]]))
+    bp1.require_finite(training_grid(bp1.domain_lower, 2))  # the paper's domain itself is fine
+
+
+def test_black_box_refuses_non_finite_points_too():
+    with pytest.raises(NonFiniteMapError, match="bp1-bb"):
+        get_problem("bp1-bb").step(np.array([[-0.7, -0.7]]))
+
+
+def test_problem_validation_names_the_parameter():
+    bp1 = get_problem("bp1")
+    with pytest.raises(ConfigError, match="domain_lower must be negative"):
+        ModelProblem(name="x", description="", n=2, A=bp1.A, domain_lower=0.5, phi=bp1.phi, h=bp1.h, b=bp1.b)
+    with pytest.raises(ConfigError, match="A must be 2x2"):
+        ModelProblem(name="x", description="", n=2, A=np.eye(3), domain_lower=-0.1, phi=bp1.phi, h=bp1.h, b=bp1.b)
+    with pytest.raises(ConfigError, match="greedy_schedule must end at the domain"):
+        ModelProblem(
+            name="x",
+            description="",
+            n=2,
+            A=bp1.A,
+            domain_lower=-0.4,
+            greedy_schedule=(-0.1, -0.3),
+            phi=bp1.phi,
+            h=bp1.h,
+            b=bp1.b,
+        )
+
+
+def test_paper_greedy_schedules():
+    bp1, bp2 = get_problem("bp1").greedy_schedule, get_problem("bp2").greedy_schedule
+    assert len(bp1) == 4 + 9 + 5 and bp1[:4] == (-0.1, -0.2, -0.3, -0.4) and bp1[-1] == -0.495
+    assert bp1[4] == -0.41 and bp1[13] == -0.491
+    assert len(bp2) == 8 + 11 and bp2[7] == -0.8 and bp2[8] == -0.81 and bp2[-1] == -0.91
+    assert all(a > b for a, b in zip(bp1, bp1[1:])) and all(a > b for a, b in zip(bp2, bp2[1:]))
