@@ -34,9 +34,13 @@ def measure(problem_name: str, order: int, repeats: int) -> dict:
             series = solve_power_series(problem, order)
             best = min(best, time.perf_counter() - started)
     points = evaluation_grid(problem.domain_lower, problem.n)
-    row = {"problem": problem_name, "order": order, "seconds": best,
-           "smallest_divisor": min(r.smallest_divisor for r in series.degrees),
-           "worst_condition": max(r.condition_number for r in series.degrees)}
+    row = {
+        "problem": problem_name,
+        "order": order,
+        "seconds": best,
+        "smallest_divisor": min(r.smallest_divisor for r in series.degrees),
+        "worst_condition": max(r.condition_number for r in series.degrees),
+    }
     row.update(error_norms(series(points), problem.reference_T(points)))
     return row
 

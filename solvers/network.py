@@ -1,0 +1,172 @@
+"""A batch of S fully connected networks R^n -> R^n held as one (S, P) parameter tensor (float64).
+
+Layout of one network's P parameters, layer by layer: W (out x in, row-major) then the bias. The
+paper's network is n -> 5 sigmoid -> 5 sigmoid -> n linear: P = 57 for n = 2.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable
+from dataclasses import dataclass
+
+import numpy as np
+import torch
+
+from suite.errors import ConfigError
+
+ACTIVATIONS: dict[str, tuple[Callable[[torch.Tensor], torch.Tensor], Callable[[torch.Tensor], torch.Tensor]]] = {
+    # name: (sigma, sigma') with sigma' written in terms of the pre-activation
+    "sigmoid": (torch.sigmoid, lambda a: torch.sigmoid(a) * (1 - torch.sigmoid(a))),
+    "tanh": (torch.tanh, lambda a: 1 - torch.tanh(a) ** 2),
+}
+SECOND_DERIVATIVES: dict[str, Callable[[torch.Tensor], torch.Tensor]] = {
+    "sigmoid": lambda a: torch.sigmoid(a) * (1 - torch.sigmoid(a)) * (1 - 2 * torch.sigmoid(a)),
+    "tanh": lambda a: -2 * torch.tanh(a) * (1 - torch.tanh(a) ** 2),
+}
+INITIALIZATIONS = ("glorot", "normal")
+
+
+@dataclass(frozen=True)
+class Architecture:
+    n: int
+    widths: tuple[int, ...] = (5, 5)
+    activation: str = "sigmoid"
+
+    def __post_init__(self) -> None:
+        if not self.widths or any(isinstance(w, bool) or not isinstance(w, int) or w < 1 for w in self.widths):
+            raise ConfigError(f"widths must be positive integers, e.g. widths=5,5; got {self.widths!r}")
+        if self.activation not in ACTIVATIONS:
+            raise ConfigError(f"activation must be one of {', '.join(ACTIVATIONS)}; got {self.activation!r}")
+
+    @property
+    def layer_sizes(self) -> list[tuple[int, int]]:
+        sizes = [self.n, *self.widths, self.n]
+        return [(sizes[i + 1], sizes[i]) for i in range(len(sizes) - 1)]  # (out, in)
+
+    @property
+    def parameter_count(self) -> int:
+        return sum(out * inp + out for out, inp in self.layer_sizes)
+
+    def unflatten(self, params: torch.Tensor) -> list[tuple[torch.Tensor, torch.Tensor]]:
+        """(..., P) -> [(W (..., out, in), c (..., out)), ...]."""
+        layers, offset = [], 0
+        for out, inp in self.layer_sizes:
+            W = params[..., offset : offset + out * inp].reshape(*params.shape[:-1], out, inp)
+            offset += out * inp
+            c = params[..., offset : offset + out]
+            offset += out
+            layers.append((W, c))
+        return layers
+
+    def initial_parameters(self, seed: int, method: str = "glorot") -> np.ndarray:
+        """One network's parameters from its own generator: Glorot-uniform weights, zero biases (MATLAB's
+        default for fully connected layers), or standard-normal weights and biases."""
+        if method not in INITIALIZATIONS:
+            raise ConfigError(f"init must be one of {', '.join(INITIALIZATIONS)}; got {method!r}")
+        rng = np.random.default_rng(seed)
+        chunks = []
+        for out, inp in self.layer_sizes:
+            if method == "glorot":
+                bound = math.sqrt(6.0 / (out + inp))
+                chunks += [rng.uniform(-bound, bound, out * inp), np.zeros(out)]
+            else:
+                chunks += [rng.standard_normal(out * inp), rng.standard_normal(out)]
+        return np.concatenate(chunks)
+
+    def forward(self, params: torch.Tensor, x: torch.Tensor) -> torch.Tensor:
+        """params (S, P), x (S, M, n) or (M, n) -> (S, M, n)."""
+        sigma = ACTIVATIONS[self.activation][0]
+        layers = self.unflatten(params)
+        h = x if x.dim() == 3 else x.expand(params.shape[0], *x.shape)
+        for index, (W, c) in enumerate(layers):
+            h = torch.matmul(h, W.transpose(-1, -2)) + c.unsqueeze(-2)
+            if index < len(layers) - 1:
+                h = sigma(h)
+        return h
+
+    def parameter_jacobian_points_last(self, params: torch.Tensor, x: torch.Tensor):
+        """Outputs (S, n, M) at points x (M, n), and per layer l the pair (G_l, h_{l-1}) laid out with the points
+        last, G_l (S, n, N_l, M), h_{l-1} (S or 1, N_{l-1}, M), so that element-wise products vectorise over M.
+
+        G_l[:, k, i] = d out_k / d a_l[i]: d out_k / d W_l[i, j] = G_l[k, i] h_{l-1}[j], d out_k / d c_l[i] = G_l[k, i];
+        back-propagated as G_L = I, G_l = (G_{l+1} W_{l+1}) * sigma'(a_l).
+        """
+        sigma, derivative = ACTIVATIONS[self.activation]
+        layers = self.unflatten(params)
+        S, M = params.shape[0], x.shape[0]
+        h = x.T.unsqueeze(0)  # (1, n, M): the points are shared by every network
+        inputs, slopes = [], []
+        for index, (W, c) in enumerate(layers):
+            inputs.append(h)
+            a = torch.matmul(W, h) + c.unsqueeze(-1)
+            if index < len(layers) - 1:
+                slopes.append(derivative(a))
+                h = sigma(a)
+            else:
+                h = a
+        G = torch.eye(self.n, dtype=params.dtype)[None, :, :, None].expand(S, self.n, self.n, M)
+        pairs = [None] * len(layers)
+        for index in range(len(layers) - 1, -1, -1):
+            if index < len(layers) - 1:
+                W_next = layers[index + 1][0]
+                G = torch.einsum("skjm,sji->skim", G, W_next) * slopes[index].unsqueeze(1)
+            pairs[index] = (G, inputs[index])
+        return h, pairs
+
+    def jacobian_at_zero_with_parameter_derivative(self, params: torch.Tensor):
+        """dT_hat/dx(0) (S, n, n) and its derivative with respect to every parameter (S, P, n, n).
+
+        Forward-mode propagation of all P tangent directions at once through the chain rule
+        D = W_L s_{L-1} W_{L-1} ... s_1 W_1, s_l = sigma'(a_l), a_l = W_l h_{l-1} + c_l at x = 0.
+        """
+        sigma, derivative = ACTIVATIONS[self.activation]
+        second = SECOND_DERIVATIVES[self.activation]
+        layers = self.unflatten(params)
+        tangents = self.unflatten(torch.eye(self.parameter_count, dtype=params.dtype))
+        S, P, n = params.shape[0], self.parameter_count, self.n
+        h = torch.zeros(S, n, dtype=params.dtype)
+        dh = torch.zeros(S, P, n, dtype=params.dtype)
+        jac = torch.eye(n, dtype=params.dtype).expand(S, n, n)
+        djac = torch.zeros(S, P, n, n, dtype=params.dtype)
+        for index, ((W, c), (dW, dc)) in enumerate(zip(layers, tangents)):
+            a = torch.matmul(W, h.unsqueeze(-1)).squeeze(-1) + c
+            da = torch.matmul(dW, h[:, None, :, None]).squeeze(-1) + torch.matmul(dh, W.transpose(-1, -2)) + dc
+            new_jac = torch.matmul(W, jac)
+            new_djac = torch.matmul(dW, jac.unsqueeze(1)) + torch.matmul(W.unsqueeze(1), djac)
+            if index < len(layers) - 1:
+                slope = derivative(a)
+                dslope = second(a).unsqueeze(1) * da
+                djac = dslope.unsqueeze(-1) * new_jac.unsqueeze(1) + slope[:, None, :, None] * new_djac
+                jac = slope.unsqueeze(-1) * new_jac
+                dh = slope.unsqueeze(1) * da
+                h = sigma(a)
+            else:
+                jac, djac = new_jac, new_djac
+        return jac, djac
+
+    def jacobian_at_zero(self, params: torch.Tensor) -> torch.Tensor:
+        """dT_hat/dx(0) for every network: (S, n, n), by the chain rule through the layers."""
+        sigma, derivative = ACTIVATIONS[self.activation]
+        layers = self.unflatten(params)
+        batch = params.shape[0]
+        h = torch.zeros(batch, self.n, dtype=params.dtype, device=params.device)
+        jac = torch.eye(self.n, dtype=params.dtype, device=params.device).expand(batch, self.n, self.n)
+        for index, (W, c) in enumerate(layers):
+            a = torch.matmul(W, h.unsqueeze(-1)).squeeze(-1) + c
+            jac = torch.matmul(W, jac)
+            if index < len(layers) - 1:
+                jac = derivative(a).unsqueeze(-1) * jac
+                h = sigma(a)
+        return jac
+
+
+def as_numpy_map(architecture: Architecture, params: np.ndarray) -> Callable[[np.ndarray], np.ndarray]:
+    """One trained network as a numpy function (P, n) -> (P, n)."""
+    theta = torch.as_tensor(np.array(params, dtype=np.float64))[None]
+
+    def T_hat(x: np.ndarray) -> np.ndarray:
+        with torch.no_grad():
+            return architecture.forward(theta, torch.as_tensor(np.asarray(x, dtype=np.float64)))[0].numpy()
+
+    return T_hat

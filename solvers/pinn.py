@@ -1,0 +1,288 @@
+"""Shared PINN machinery: the paper's loss (eq. ``loss1``) over a schedule of nested domains, trained by
+batched Levenberg-Marquardt. The registered solvers (pinn_single, pinn_greedy, pinn_blackbox) differ
+only in their schedule and in how Phi, dT/dx(0) and the residual Jacobian are obtained.
+
+Residuals for one network on grid points x_i (M of them):
+  r1_i = T_hat(Phi(x_i)) - A T_hat(x_i) - b(h(x_i))   (M n values, weight w_equation)
+  r2   = T_hat(0)                                      (n values,   weight w_origin)
+  r3   = dT_hat/dx(0) - dT/dx(0)                      (n^2 values, weight w_jacobian)
+The loss is the sum of the weighted squares; the paper uses equal weights.
+"""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Sequence
+from dataclasses import dataclass
+from typing import ClassVar
+
+import numpy as np
+import torch
+
+from problems.base import ProblemBase
+from solvers.base import Solution, Solver, Status
+from solvers.levenberg_marquardt import LMOptions, StopReason, levenberg_marquardt
+from solvers.network import INITIALIZATIONS, Architecture, as_numpy_map
+from suite.errors import ConfigError
+from suite.grids import training_grid
+from suite.linearization import linearize, sylvester_solution
+
+FD_PARAMETER_STEP = 1e-5
+
+
+@dataclass(frozen=True)
+class Stage:
+    """One domain of the schedule with everything the residual needs, precomputed."""
+
+    lower: float
+    inputs: torch.Tensor  # (2M + 1, n): grid points, their images Phi(x_i), the origin
+    forcing: torch.Tensor  # (M, n): b(h(x_i))
+    points: int
+
+
+@dataclass(frozen=True)
+class PinnSolver(Solver):
+    """Settings shared by every PINN solver (fields are the CLI's --set keys)."""
+
+    widths: tuple[int, ...] = (5, 5)
+    activation: str = "sigmoid"
+    init: str = "glorot"
+    train_points: int = 15
+    extra_image_points: bool = False
+    max_iterations: int = 50_000
+    max_evaluations: int = 500_000
+    xtol: float = 1e-12
+    ftol: float = 0.0
+    gtol: float = 0.0
+    damping: str = "identity"
+    damping_initial: float = 1e-2
+    w_equation: float = 1.0
+    w_origin: float = 1.0
+    w_jacobian: float = 1.0
+    batch_size: int = 64
+    schedule: tuple[float, ...] = ()
+
+    stochastic: ClassVar[bool] = True
+    finite_difference_jacobian: ClassVar[bool] = False
+
+    def __post_init__(self) -> None:
+        Architecture(2, self.widths, self.activation)  # validates widths and activation
+        if self.init not in INITIALIZATIONS:
+            raise ConfigError(f"init must be one of {', '.join(INITIALIZATIONS)}; got {self.init!r}")
+        if isinstance(self.train_points, bool) or not isinstance(self.train_points, int) or self.train_points < 2:
+            raise ConfigError(f"train_points must be an integer >= 2 (points per axis), got {self.train_points!r}")
+        if isinstance(self.batch_size, bool) or not isinstance(self.batch_size, int) or self.batch_size < 1:
+            raise ConfigError(f"batch_size must be a positive integer, got {self.batch_size!r}")
+        for name in ("w_equation", "w_origin", "w_jacobian"):
+            if not getattr(self, name) >= 0:
+                raise ConfigError(f"{name} must be >= 0, got {getattr(self, name)!r}")
+        self.lm_options()  # validates the optimizer settings
+
+    def lm_options(self) -> LMOptions:
+        return LMOptions(
+            max_iterations=self.max_iterations,
+            max_evaluations=self.max_evaluations,
+            xtol=self.xtol,
+            ftol=self.ftol,
+            gtol=self.gtol,
+            damping=self.damping,
+            damping_initial=self.damping_initial,
+        )
+
+    def architecture(self, problem: ProblemBase) -> Architecture:
+        return Architecture(problem.n, self.widths, self.activation)
+
+    # -- schedule -------------------------------------------------------------------------------
+    def default_schedule(self, problem: ProblemBase) -> tuple[float, ...]:
+        return (problem.domain_lower,)
+
+    def stages_for(self, problem: ProblemBase) -> tuple[float, ...]:
+        schedule = tuple(self.schedule) or self.default_schedule(problem)
+        if not schedule:
+            raise ConfigError(f"schedule is empty and problem {problem.name!r} declares no greedy schedule")
+        if any(a >= 0 for a in schedule):
+            raise ConfigError(f"schedule entries are the lower corners a of [a, 0]^n and must be < 0; got {schedule}")
+        if any(later >= earlier for earlier, later in zip(schedule, schedule[1:])):
+            raise ConfigError(f"schedule must be nested (strictly decreasing a), got {schedule}")
+        if not np.isclose(schedule[-1], problem.domain_lower):
+            raise ConfigError(
+                f"schedule must end at the problem's domain a = {problem.domain_lower}; it ends at {schedule[-1]}"
+            )
+        return schedule
+
+    def validate(self, problem: ProblemBase) -> None:
+        """Every refusal that needs the problem, before any training."""
+        self.check_problem(problem)
+        for lower in self.stages_for(problem):
+            problem.require_finite(training_grid(lower, problem.n, self.train_points), where=f"the grid on a={lower}")
+
+    # -- residuals ------------------------------------------------------------------------------
+    def target_jacobian(self, problem: ProblemBase) -> np.ndarray:
+        return sylvester_solution(linearize(problem), problem.A)
+
+    def build_stage(self, problem: ProblemBase, lower: float) -> Stage:
+        grid = training_grid(lower, problem.n, self.train_points)
+        images = problem.step(grid)
+        forcing = problem.injection(problem.output(grid))
+        points = grid
+        if self.extra_image_points:
+            # collocate also at the images that fall inside the stage's box (they constrain T_hat there too)
+            inside = np.all((images >= lower) & (images <= 0), axis=1)
+            extra = images[inside]
+            points = np.vstack([grid, extra])
+            images = np.vstack([images, problem.step(extra)])
+            forcing = np.vstack([forcing, problem.injection(problem.output(extra))])
+        inputs = np.vstack([points, images, np.zeros((1, problem.n))])
+        return Stage(lower, torch.as_tensor(inputs), torch.as_tensor(forcing), len(points))
+
+    def residual_function(self, problem: ProblemBase, stage: Stage, architecture: Architecture, dT0: torch.Tensor):
+        A_transpose = torch.as_tensor(problem.A).T.contiguous()
+        weights = [float(np.sqrt(w)) for w in (self.w_equation, self.w_origin, self.w_jacobian)]
+        M = stage.points
+
+        def residual(theta: torch.Tensor) -> torch.Tensor:
+            out = architecture.forward(theta, stage.inputs)
+            at_points, at_images, at_origin = out[:, :M], out[:, M : 2 * M], out[:, 2 * M]
+            equation = at_images - torch.matmul(at_points, A_transpose) - stage.forcing
+            pinning = architecture.jacobian_at_zero(theta) - dT0
+            return torch.cat(
+                [
+                    # rows ordered (component, point), as in the Jacobian below
+                    weights[0] * equation.transpose(1, 2).reshape(theta.shape[0], -1),
+                    weights[1] * at_origin,
+                    weights[2] * pinning.reshape(theta.shape[0], -1),
+                ],
+                dim=-1,
+            )
+
+        return residual
+
+    def jacobian_function(self, problem: ProblemBase, stage: Stage, architecture: Architecture, dT0: torch.Tensor):
+        """Residuals and their Jacobian: exact (back-propagated, plus forward-mode autodiff for the pinning
+        term) for model problems, forward differences for the black-box solver."""
+        residual = self.residual_function(problem, stage, architecture, dT0)
+        if self.finite_difference_jacobian:
+            return _forward_difference_jacobian(residual)
+        A = torch.as_tensor(problem.A)
+        weights = [float(np.sqrt(w)) for w in (self.w_equation, self.w_origin, self.w_jacobian)]
+        M, n = stage.points, problem.n
+
+        def residual_and_jacobian(theta: torch.Tensor):
+            S, P = theta.shape
+            out, pairs = architecture.parameter_jacobian_points_last(theta, stage.inputs)
+            equation = out[:, :, M : 2 * M] - torch.matmul(A, out[:, :, :M]) - stage.forcing.T
+            pinning, pinning_derivative = architecture.jacobian_at_zero_with_parameter_derivative(theta)
+            r = torch.cat(
+                [
+                    weights[0] * equation.reshape(S, -1),
+                    weights[1] * out[:, :, 2 * M],
+                    weights[2] * (pinning - dT0).reshape(S, -1),
+                ],
+                dim=-1,
+            )
+            # Transposed Jacobian (S, P, R), rows (component k, point m) innermost so products vectorise over m.
+            # d r1 / d theta = J(Phi(x_m)) - A J(x_m): per layer G_img h_img - (A G_pts) h_pts.
+            jac_t = torch.empty(S, P, n * M + n + n * n, dtype=theta.dtype)
+            equation_rows, origin_rows = jac_t[:, :, : n * M], jac_t[:, :, n * M : n * M + n]
+            offset = 0
+            for G, h in pairs:
+                out_width, in_width = G.shape[2], h.shape[1]
+                G_images = G[..., M : 2 * M].transpose(1, 2)  # (S, N_l, n, M)
+                G_points = torch.einsum("kj,sjim->sikm", A, G[..., :M])
+                h_images, h_points = h[..., M : 2 * M], h[..., :M]
+                view = equation_rows[:, offset : offset + out_width * in_width].view(S, out_width, in_width, n, M)
+                torch.mul(G_images.unsqueeze(2), h_images[:, None, :, None, :], out=view)
+                view.addcmul_(G_points.unsqueeze(2), h_points[:, None, :, None, :], value=-1.0)
+                origin_rows[:, offset : offset + out_width * in_width] = (
+                    (G[:, :, :, None, 2 * M] * h[:, None, None, :, 2 * M]).permute(0, 2, 3, 1).reshape(S, -1, n)
+                )
+                offset += out_width * in_width
+                torch.sub(
+                    G_images, G_points, out=equation_rows[:, offset : offset + out_width].view(S, out_width, n, M)
+                )
+                origin_rows[:, offset : offset + out_width] = G[:, :, :, 2 * M].transpose(1, 2)
+                offset += out_width
+            if weights[0] != 1.0:
+                equation_rows.mul_(weights[0])
+            if weights[1] != 1.0:
+                origin_rows.mul_(weights[1])
+            jac_t[:, :, n * M + n :] = weights[2] * pinning_derivative.reshape(S, P, n * n)
+            return r, jac_t.transpose(1, 2)
+
+        return residual_and_jacobian
+
+    # -- training -------------------------------------------------------------------------------
+    def train(self, problem: ProblemBase, seeds: Sequence[int]) -> tuple[np.ndarray, list[dict]]:
+        """Train one network per seed through the schedule; returns parameters (S, P) and per-seed stats."""
+        architecture = self.architecture(problem)
+        dT0 = torch.as_tensor(self.target_jacobian(problem))
+        theta = torch.as_tensor(np.stack([architecture.initial_parameters(seed, self.init) for seed in seeds]))
+        stats = [{"stages": [], "iterations": 0, "evaluations": 0} for _ in seeds]
+        options = self.lm_options()
+        for lower in self.stages_for(problem):
+            stage = self.build_stage(problem, lower)
+            residual = self.residual_function(problem, stage, architecture, dT0)
+            jacobian = self.jacobian_function(problem, stage, architecture, dT0)
+            result = levenberg_marquardt(theta, residual, jacobian, options)
+            theta = torch.as_tensor(result.theta)
+            for s, record in enumerate(stats):
+                record["stages"].append(
+                    {
+                        "a": lower,
+                        "loss": float(result.loss[s]),
+                        "iterations": int(result.iterations[s]),
+                        "reason": result.reasons[s].value,
+                    }
+                )
+                record["iterations"] += int(result.iterations[s])
+                record["evaluations"] += int(result.evaluations[s])
+                record["loss"] = float(result.loss[s])
+                record["reason"] = result.reasons[s]
+        return theta.numpy(), stats
+
+    def solve(self, problem: ProblemBase, seeds: Sequence[int]) -> list[Solution]:
+        self.validate(problem)
+        seeds = list(seeds)
+        architecture = self.architecture(problem)
+        solutions: list[Solution] = []
+        for start in range(0, len(seeds), self.batch_size):
+            chunk = seeds[start : start + self.batch_size]
+            started = time.perf_counter()
+            thetas, stats = self.train(problem, chunk)
+            elapsed = (time.perf_counter() - started) / len(chunk)
+            for seed, theta, record in zip(chunk, thetas, stats):
+                reason: StopReason = record.pop("reason")
+                finite = np.all(np.isfinite(theta)) and np.isfinite(record["loss"])
+                if not finite or reason is StopReason.NON_FINITE:
+                    status, message = Status.NON_FINITE, "training produced non-finite parameters or loss"
+                elif reason in (StopReason.MAX_ITERATIONS, StopReason.MAX_EVALUATIONS):
+                    status, message = Status.NOT_CONVERGED, f"last stage stopped on the {reason.value}"
+                else:
+                    status, message = Status.OK, f"last stage stopped on the {reason.value}"
+                record.update(
+                    {"stop_reason": reason.value, "seconds_per_seed": elapsed, "stage_count": len(record["stages"])}
+                )
+                solutions.append(
+                    Solution(
+                        seed=seed,
+                        status=status,
+                        T_hat=as_numpy_map(architecture, theta) if finite else None,
+                        message=message,
+                        stats=record,
+                        parameters=theta,
+                    )
+                )
+        return solutions
+
+
+def _forward_difference_jacobian(residual, step: float = FD_PARAMETER_STEP):
+    """J[:, :, p] = (r(theta + h e_p) - r(theta)) / h, all P perturbations of all S networks in one call."""
+
+    def residual_and_jacobian(theta: torch.Tensor):
+        S, P = theta.shape
+        base = residual(theta)
+        perturbed = theta[:, None, :] + step * torch.eye(P, dtype=theta.dtype)[None]
+        values = residual(perturbed.reshape(S * P, P)).reshape(S, P, -1)
+        return base, ((values - base[:, None, :]) / step).transpose(-1, -2)
+
+    return residual_and_jacobian
