@@ -100,8 +100,7 @@ def levenberg_marquardt(
     r, J = residual_and_jacobian(theta)
     evaluations += 1
     loss = (r * r).sum(-1)
-    gradient = torch.matmul(J.transpose(-1, -2), r.unsqueeze(-1)).squeeze(-1)
-    normal = torch.matmul(J.transpose(-1, -2), J)
+    gradient, normal = _normal_equations(r, J)
     for s in np.flatnonzero(~torch.isfinite(loss).numpy()):
         reasons[s] = StopReason.NON_FINITE
     need_jacobian = torch.zeros(S, dtype=torch.bool)
@@ -115,8 +114,7 @@ def levenberg_marquardt(
         if len(refresh):
             index = torch.as_tensor(refresh)
             r_new, J_new = residual_and_jacobian(theta[index])
-            gradient[index] = torch.matmul(J_new.transpose(-1, -2), r_new.unsqueeze(-1)).squeeze(-1)
-            normal[index] = torch.matmul(J_new.transpose(-1, -2), J_new)
+            gradient[index], normal[index] = _normal_equations(r_new, J_new)
             need_jacobian[index] = False
         idx = np.flatnonzero(active)
         index = torch.as_tensor(idx)
@@ -168,6 +166,14 @@ def levenberg_marquardt(
         if progress is not None:
             progress(int(sum(reason is not StopReason.RUNNING for reason in reasons)))
     return LMResult(theta.numpy(), loss.numpy(), iterations, evaluations, reasons)
+
+
+def _normal_equations(r: torch.Tensor, J: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+    """J^T r and J^T J, one matrix product per problem: a batched product's threading splits work by the
+    batch's shape, which would make a problem's rounding depend on the batch it is in."""
+    gradient = torch.stack([torch.mv(J[s].T, r[s]) for s in range(J.shape[0])])
+    normal = torch.stack([torch.mm(J[s].T, J[s]) for s in range(J.shape[0])])
+    return gradient, normal
 
 
 def _solve_spd(system: torch.Tensor, rhs: torch.Tensor) -> torch.Tensor:

@@ -15,16 +15,54 @@ import torch
 
 from suite.errors import ConfigError
 
+INVARIANT_BLOCK = 32
+
+
+def batch_invariant(function: Callable[[torch.Tensor], torch.Tensor]) -> Callable[[torch.Tensor], torch.Tensor]:
+    """Apply a transcendental element-wise function so that each network's values do not depend on its batch.
+
+    torch evaluates exp/sigmoid/tanh with SIMD code and the last partial vector of a tensor with scalar
+    code, which rounds differently; padding each network's block to a multiple of INVARIANT_BLOCK elements
+    puts every element on the same code path whatever the batch.
+    """
+
+    def invariant(a: torch.Tensor) -> torch.Tensor:
+        flat = a.reshape(a.shape[0], -1)
+        pad = (-flat.shape[1]) % INVARIANT_BLOCK
+        if pad == 0 and a.is_contiguous():
+            return function(a)
+        padded = torch.nn.functional.pad(flat, (0, pad))
+        return function(padded)[:, : flat.shape[1]].reshape(a.shape)
+
+    return invariant
+
+
+_sigmoid = batch_invariant(torch.sigmoid)
+_tanh = batch_invariant(torch.tanh)
+
 ACTIVATIONS: dict[str, tuple[Callable[[torch.Tensor], torch.Tensor], Callable[[torch.Tensor], torch.Tensor]]] = {
     # name: (sigma, sigma') with sigma' written in terms of the pre-activation
-    "sigmoid": (torch.sigmoid, lambda a: torch.sigmoid(a) * (1 - torch.sigmoid(a))),
-    "tanh": (torch.tanh, lambda a: 1 - torch.tanh(a) ** 2),
+    "sigmoid": (_sigmoid, lambda a: _sigmoid(a) * (1 - _sigmoid(a))),
+    "tanh": (_tanh, lambda a: 1 - _tanh(a) ** 2),
 }
 SECOND_DERIVATIVES: dict[str, Callable[[torch.Tensor], torch.Tensor]] = {
-    "sigmoid": lambda a: torch.sigmoid(a) * (1 - torch.sigmoid(a)) * (1 - 2 * torch.sigmoid(a)),
-    "tanh": lambda a: -2 * torch.tanh(a) * (1 - torch.tanh(a) ** 2),
+    "sigmoid": lambda a: _sigmoid(a) * (1 - _sigmoid(a)) * (1 - 2 * _sigmoid(a)),
+    "tanh": lambda a: -2 * _tanh(a) * (1 - _tanh(a) ** 2),
 }
 INITIALIZATIONS = ("glorot", "normal")
+
+
+def small_matmul(a: torch.Tensor, b: torch.Tensor) -> torch.Tensor:
+    """a (..., I, K) @ b (..., K, J) as an explicit sum over k in a fixed order.
+
+    The contractions here are tiny (K = n or a layer width); BLAS picks kernels by the folded batch
+    shape, so its rounding would depend on how many networks share a batch. Element-wise products
+    and sums do not, which makes every network's numbers independent of its batch.
+    """
+    total = a[..., :, 0:1] * b[..., 0:1, :]
+    for k in range(1, a.shape[-1]):
+        total = total + a[..., :, k : k + 1] * b[..., k : k + 1, :]
+    return total
 
 
 @dataclass(frozen=True)
@@ -80,7 +118,7 @@ class Architecture:
         layers = self.unflatten(params)
         h = x if x.dim() == 3 else x.expand(params.shape[0], *x.shape)
         for index, (W, c) in enumerate(layers):
-            h = torch.matmul(h, W.transpose(-1, -2)) + c.unsqueeze(-2)
+            h = small_matmul(h, W.transpose(-1, -2)) + c.unsqueeze(-2)
             if index < len(layers) - 1:
                 h = sigma(h)
         return h
@@ -99,7 +137,7 @@ class Architecture:
         inputs, slopes = [], []
         for index, (W, c) in enumerate(layers):
             inputs.append(h)
-            a = torch.matmul(W, h) + c.unsqueeze(-1)
+            a = small_matmul(W, h) + c.unsqueeze(-1)
             if index < len(layers) - 1:
                 slopes.append(derivative(a))
                 h = sigma(a)
@@ -110,7 +148,11 @@ class Architecture:
         for index in range(len(layers) - 1, -1, -1):
             if index < len(layers) - 1:
                 W_next = layers[index + 1][0]
-                G = torch.einsum("skjm,sji->skim", G, W_next) * slopes[index].unsqueeze(1)
+                # G_new[s, k, i, m] = sum_j G[s, k, j, m] W_next[s, j, i]
+                mixed = G[:, :, 0:1, :] * W_next[:, None, 0, :, None]
+                for j in range(1, W_next.shape[1]):
+                    mixed = mixed + G[:, :, j : j + 1, :] * W_next[:, None, j, :, None]
+                G = mixed * slopes[index].unsqueeze(1)
             pairs[index] = (G, inputs[index])
         return h, pairs
 
@@ -130,10 +172,10 @@ class Architecture:
         jac = torch.eye(n, dtype=params.dtype).expand(S, n, n)
         djac = torch.zeros(S, P, n, n, dtype=params.dtype)
         for index, ((W, c), (dW, dc)) in enumerate(zip(layers, tangents)):
-            a = torch.matmul(W, h.unsqueeze(-1)).squeeze(-1) + c
-            da = torch.matmul(dW, h[:, None, :, None]).squeeze(-1) + torch.matmul(dh, W.transpose(-1, -2)) + dc
-            new_jac = torch.matmul(W, jac)
-            new_djac = torch.matmul(dW, jac.unsqueeze(1)) + torch.matmul(W.unsqueeze(1), djac)
+            a = small_matmul(W, h.unsqueeze(-1)).squeeze(-1) + c
+            da = small_matmul(dW, h[:, None, :, None]).squeeze(-1) + small_matmul(dh, W.transpose(-1, -2)) + dc
+            new_jac = small_matmul(W, jac)
+            new_djac = small_matmul(dW, jac.unsqueeze(1)) + small_matmul(W.unsqueeze(1), djac)
             if index < len(layers) - 1:
                 slope = derivative(a)
                 dslope = second(a).unsqueeze(1) * da
@@ -153,8 +195,8 @@ class Architecture:
         h = torch.zeros(batch, self.n, dtype=params.dtype, device=params.device)
         jac = torch.eye(self.n, dtype=params.dtype, device=params.device).expand(batch, self.n, self.n)
         for index, (W, c) in enumerate(layers):
-            a = torch.matmul(W, h.unsqueeze(-1)).squeeze(-1) + c
-            jac = torch.matmul(W, jac)
+            a = small_matmul(W, h.unsqueeze(-1)).squeeze(-1) + c
+            jac = small_matmul(W, jac)
             if index < len(layers) - 1:
                 jac = derivative(a).unsqueeze(-1) * jac
                 h = sigma(a)
@@ -170,3 +212,34 @@ def as_numpy_map(architecture: Architecture, params: np.ndarray) -> Callable[[np
             return architecture.forward(theta, torch.as_tensor(np.asarray(x, dtype=np.float64)))[0].numpy()
 
     return T_hat
+
+
+def save_networks(path, architecture: Architecture, parameters: np.ndarray, seeds, **metadata) -> None:
+    """Write trained networks (one row of ``parameters`` per seed) and their architecture to an .npz file."""
+    import json
+
+    np.savez(
+        path,
+        parameters=np.asarray(parameters, dtype=np.float64),
+        seeds=np.asarray(list(seeds), dtype=np.int64),
+        architecture=json.dumps(
+            {"n": architecture.n, "widths": list(architecture.widths), "activation": architecture.activation}
+        ),
+        metadata=json.dumps(metadata, default=str),
+    )
+
+
+def load_networks(path) -> tuple[Architecture, np.ndarray, np.ndarray, dict]:
+    """The inverse of :func:`save_networks`: (architecture, parameters (S, P), seeds (S,), metadata)."""
+    import json
+
+    with np.load(path, allow_pickle=False) as data:
+        spec = json.loads(str(data["architecture"]))
+        architecture = Architecture(spec["n"], tuple(spec["widths"]), spec["activation"])
+        parameters, seeds = data["parameters"], data["seeds"]
+        metadata = json.loads(str(data["metadata"]))
+    if parameters.shape[1] != architecture.parameter_count:
+        raise ValueError(
+            f"{path}: {parameters.shape[1]} parameters per network, architecture needs {architecture.parameter_count}"
+        )
+    return architecture, parameters, seeds, metadata

@@ -11,6 +11,7 @@ The loss is the sum of the weighted squares; the paper uses equal weights.
 
 from __future__ import annotations
 
+import sys
 import time
 from collections.abc import Sequence
 from dataclasses import dataclass
@@ -18,11 +19,12 @@ from typing import ClassVar
 
 import numpy as np
 import torch
+from tqdm.auto import tqdm
 
 from problems.base import ProblemBase
 from solvers.base import Solution, Solver, Status
 from solvers.levenberg_marquardt import LMOptions, StopReason, levenberg_marquardt
-from solvers.network import INITIALIZATIONS, Architecture, as_numpy_map
+from solvers.network import INITIALIZATIONS, INVARIANT_BLOCK, Architecture, as_numpy_map, small_matmul
 from suite.errors import ConfigError
 from suite.grids import training_grid
 from suite.linearization import linearize, sylvester_solution
@@ -132,7 +134,10 @@ class PinnSolver(Solver):
             points = np.vstack([grid, extra])
             images = np.vstack([images, problem.step(extra)])
             forcing = np.vstack([forcing, problem.injection(problem.output(extra))])
-        inputs = np.vstack([points, images, np.zeros((1, problem.n))])
+        # points, their images, the origin; padded with further copies of the origin to a multiple of
+        # INVARIANT_BLOCK rows so that activations vectorise identically for every batch size
+        padding = (-(2 * len(points) + 1)) % INVARIANT_BLOCK
+        inputs = np.vstack([points, images, np.zeros((1 + padding, problem.n))])
         return Stage(lower, torch.as_tensor(inputs), torch.as_tensor(forcing), len(points))
 
     def residual_function(self, problem: ProblemBase, stage: Stage, architecture: Architecture, dT0: torch.Tensor):
@@ -143,7 +148,7 @@ class PinnSolver(Solver):
         def residual(theta: torch.Tensor) -> torch.Tensor:
             out = architecture.forward(theta, stage.inputs)
             at_points, at_images, at_origin = out[:, :M], out[:, M : 2 * M], out[:, 2 * M]
-            equation = at_images - torch.matmul(at_points, A_transpose) - stage.forcing
+            equation = at_images - small_matmul(at_points, A_transpose) - stage.forcing
             pinning = architecture.jacobian_at_zero(theta) - dT0
             return torch.cat(
                 [
@@ -170,7 +175,7 @@ class PinnSolver(Solver):
         def residual_and_jacobian(theta: torch.Tensor):
             S, P = theta.shape
             out, pairs = architecture.parameter_jacobian_points_last(theta, stage.inputs)
-            equation = out[:, :, M : 2 * M] - torch.matmul(A, out[:, :, :M]) - stage.forcing.T
+            equation = out[:, :, M : 2 * M] - small_matmul(A, out[:, :, :M]) - stage.forcing.T
             pinning, pinning_derivative = architecture.jacobian_at_zero_with_parameter_derivative(theta)
             r = torch.cat(
                 [
@@ -188,7 +193,8 @@ class PinnSolver(Solver):
             for G, h in pairs:
                 out_width, in_width = G.shape[2], h.shape[1]
                 G_images = G[..., M : 2 * M].transpose(1, 2)  # (S, N_l, n, M)
-                G_points = torch.einsum("kj,sjim->sikm", A, G[..., :M])
+                # (A G_pts)[s, i, k, m] = sum_j A[k, j] G[s, j, i, m], summed in a fixed order
+                G_points = small_matmul(A, G[..., :M].transpose(1, 2))
                 h_images, h_points = h[..., M : 2 * M], h[..., :M]
                 view = equation_rows[:, offset : offset + out_width * in_width].view(S, out_width, in_width, n, M)
                 torch.mul(G_images.unsqueeze(2), h_images[:, None, :, None, :], out=view)
@@ -219,7 +225,15 @@ class PinnSolver(Solver):
         theta = torch.as_tensor(np.stack([architecture.initial_parameters(seed, self.init) for seed in seeds]))
         stats = [{"stages": [], "iterations": 0, "evaluations": 0} for _ in seeds]
         options = self.lm_options()
-        for lower in self.stages_for(problem):
+        schedule = self.stages_for(problem)
+        bar = tqdm(
+            schedule,
+            desc=f"{self.name} {problem.name} ({len(seeds)} seeds)",
+            unit="stage",
+            disable=not sys.stderr.isatty(),
+            leave=False,
+        )
+        for lower in bar:
             stage = self.build_stage(problem, lower)
             residual = self.residual_function(problem, stage, architecture, dT0)
             jacobian = self.jacobian_function(problem, stage, architecture, dT0)

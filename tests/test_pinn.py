@@ -1,0 +1,175 @@
+"""PINN solvers: exact Jacobians, batched LM, seed independence, schedules, black-box FD, save/load."""
+
+import dataclasses
+
+import numpy as np
+import pytest
+import torch
+
+from problems import get_problem
+from solvers import build_solver
+from solvers.levenberg_marquardt import LMOptions, levenberg_marquardt
+from solvers.network import Architecture, as_numpy_map, load_networks, save_networks
+from suite.errors import ConfigError
+from suite.evaluation import score
+from suite.seeds import repeat_seeds
+
+
+def stage_functions(problem_name: str, solver_name: str = "pinn-single", **settings):
+    problem = get_problem(problem_name)
+    solver = build_solver(solver_name, {k: str(v) for k, v in settings.items()})
+    architecture = solver.architecture(problem)
+    stage = solver.build_stage(problem, problem.domain_lower)
+    dT0 = torch.as_tensor(solver.target_jacobian(problem))
+    residual = solver.residual_function(problem, stage, architecture, dT0)
+    jacobian = solver.jacobian_function(problem, stage, architecture, dT0)
+    return problem, solver, architecture, residual, jacobian
+
+
+def test_paper_network_has_57_parameters():
+    assert Architecture(2, (5, 5), "sigmoid").parameter_count == 57
+
+
+@pytest.mark.parametrize(
+    "problem_name, settings",
+    [("bp1", {}), ("bp2", {"w_equation": 2.0, "w_origin": 3.0, "w_jacobian": 0.5}), ("tri3", {"widths": "5,4,3"})],
+)
+def test_analytic_jacobian_equals_autodiff(problem_name, settings):
+    # both are exact derivatives evaluated in float64: they agree to rounding (1e-13 for O(1) entries)
+    _, solver, architecture, residual, jacobian = stage_functions(problem_name, **settings)
+    theta = torch.as_tensor(np.stack([architecture.initial_parameters(s, "normal") for s in range(3)]))
+    r, J = jacobian(theta)
+    reference = torch.func.vmap(torch.func.jacfwd(lambda t: residual(t[None])[0]))(theta)
+    assert torch.allclose(r, residual(theta), atol=1e-13, rtol=0)
+    assert torch.allclose(J, reference, atol=1e-13, rtol=0)
+
+
+def test_black_box_forward_difference_jacobian_is_close_to_exact():
+    # forward differences with step 1e-5: truncation error ~ h |r''| / 2 ~ 1e-5 for O(1) curvature
+    _, _, architecture, _, exact = stage_functions("bp1")
+    _, _, _, _, approximate = stage_functions("bp1-bb", "pinn-blackbox")
+    theta = torch.as_tensor(np.stack([architecture.initial_parameters(s) for s in range(2)]))
+    (r_exact, J_exact), (r_fd, J_fd) = exact(theta), approximate(theta)
+    assert torch.allclose(r_exact, r_fd, atol=1e-9)  # the same residuals, Phi and dT/dx(0) by simulator + FD
+    assert torch.max(torch.abs(J_exact - J_fd)) < 1e-4
+    assert torch.max(torch.abs(J_exact - J_fd)) > 1e-10  # it really is a finite-difference approximation
+
+
+def test_batched_lm_solves_rosenbrock_from_every_start():
+    def residual(theta):
+        x, y = theta[:, 0], theta[:, 1]
+        return torch.stack([10 * (y - x**2), 1 - x], dim=-1)
+
+    def residual_and_jacobian(theta):
+        x = theta[:, 0]
+        J = torch.zeros(theta.shape[0], 2, 2, dtype=theta.dtype)
+        J[:, 0, 0], J[:, 0, 1], J[:, 1, 0] = -20 * x, 10.0, -1.0
+        return residual(theta), J
+
+    starts = torch.tensor([[-1.2, 1.0], [2.0, -1.0], [0.0, 0.0], [1.0, 1.0]], dtype=torch.float64)
+    result = levenberg_marquardt(starts, residual, residual_and_jacobian, LMOptions(max_iterations=500))
+    assert np.allclose(result.theta, 1.0, atol=1e-8)
+    assert all(reason.converged for reason in result.reasons)
+    assert result.iterations[3] <= result.iterations[0]  # the start at the minimum stops at once
+
+
+def test_lm_options_are_validated():
+    with pytest.raises(ConfigError, match="max_iterations must be a positive integer"):
+        LMOptions(max_iterations=0)
+    with pytest.raises(ConfigError, match="damping must be 'identity' or 'marquardt'"):
+        LMOptions(damping="other")
+
+
+@pytest.mark.parametrize("threads", [1, 2])
+def test_seed_result_does_not_depend_on_its_batch(threads):
+    # the issue asks for 1e-12; the trainer is built to give bit-identical parameters, so test equality
+    previous = torch.get_num_threads()
+    torch.set_num_threads(threads)
+    try:
+        problem = get_problem("bp1")
+        settings = {"max_iterations": "25", "schedule": "-0.2,-0.35,-0.495"}
+        seeds = repeat_seeds(0, "bp1", "pinn-greedy", 16)
+        alone = build_solver("pinn-greedy", {**settings, "batch_size": "1"}).solve(problem, [seeds[5]])[0]
+        batch = build_solver("pinn-greedy", {**settings, "batch_size": "16"}).solve(problem, seeds)
+        split = build_solver("pinn-greedy", {**settings, "batch_size": "3"}).solve(problem, seeds[4:9])
+    finally:
+        torch.set_num_threads(previous)
+    assert batch[5].seed == alone.seed == split[1].seed
+    assert np.array_equal(batch[5].parameters, alone.parameters)
+    assert np.array_equal(split[1].parameters, alone.parameters)
+    assert len({round(float(s.parameters[0]), 12) for s in batch}) == 16  # seeds do differ
+
+
+def test_greedy_training_learns_T_on_a_small_domain():
+    # On [-0.2, 0]^2 150 iterations per stage must beat 1 iteration per stage by far: a broken trainer,
+    # Jacobian or loss fails this. Measured: median Linf(T1) 1.3e-2 against 9.8e-2.
+    problem = dataclasses.replace(get_problem("bp1"), domain_lower=-0.2, greedy_schedule=(-0.1, -0.15, -0.2))
+    solver = build_solver("pinn-greedy", {"max_iterations": "150"})
+    solutions = solver.solve(problem, repeat_seeds(0, "small", "pinn-greedy", 4))
+    errors = [score(problem, s) for s in solutions]
+    untrained = build_solver("pinn-greedy", {"max_iterations": "1"}).solve(problem, [solutions[0].seed])[0]
+    assert np.median([e["T1_Linf"] for e in errors]) < 2e-2
+    assert np.median([e["T2_Linf"] for e in errors]) < 2e-2
+    assert score(problem, untrained)["T1_Linf"] > 5 * np.median([e["T1_Linf"] for e in errors])
+    assert all(s.stats["loss"] < 1e-5 and len(s.stats["stages"]) == 3 for s in solutions)  # measured 2e-7..1e-6
+    assert untrained.stats["loss"] > 10 * max(s.stats["loss"] for s in solutions)
+
+
+def test_single_domain_uses_one_stage_and_greedy_the_paper_schedule():
+    problem = get_problem("bp1")
+    single = build_solver("pinn-single", {"max_iterations": "2"})
+    greedy = build_solver("pinn-greedy", {"max_iterations": "2"})
+    assert single.stages_for(problem) == (-0.495,)
+    assert greedy.stages_for(problem) == problem.greedy_schedule and len(problem.greedy_schedule) == 18
+    solution = greedy.solve(problem, [1])[0]
+    assert [stage["a"] for stage in solution.stats["stages"]] == list(problem.greedy_schedule)
+
+
+@pytest.mark.parametrize(
+    "schedule, message",
+    [
+        ("-0.1,-0.3", "must end at the problem's domain a = -0.495"),
+        ("-0.3,-0.1,-0.495", "must be nested"),
+        ("0.1,-0.495", "must be < 0"),
+    ],
+)
+def test_bad_schedules_are_refused_before_training(schedule, message):
+    solver = build_solver("pinn-greedy", {"schedule": schedule})
+    with pytest.raises(ConfigError, match=message):
+        solver.solve(get_problem("bp1"), [0])
+
+
+@pytest.mark.parametrize("widths", ["0,5", "5,-1", "a,b", ""])
+def test_bad_widths_are_refused(widths):
+    with pytest.raises(ConfigError, match="widths"):
+        build_solver("pinn-single", {"widths": widths})
+
+
+def test_black_box_solver_refuses_model_problems_and_model_solvers_refuse_black_box():
+    with pytest.raises(ConfigError, match="does not accept model problems"):
+        build_solver("pinn-blackbox", {}).solve(get_problem("bp1"), [0])
+    with pytest.raises(ConfigError, match="does not accept black-box problems"):
+        build_solver("pinn-greedy", {}).solve(get_problem("bp1-bb"), [0])
+
+
+def test_black_box_training_reduces_the_loss():
+    problem = get_problem("bp2-bb")
+    solver = build_solver("pinn-blackbox", {"greedy": "false", "max_iterations": "40"})
+    (solution,) = solver.solve(problem, [3])
+    first = build_solver("pinn-blackbox", {"greedy": "false", "max_iterations": "1"}).solve(problem, [3])[0]
+    assert solution.stats["loss"] < 1e-2 * first.stats["loss"]
+    assert np.isfinite(score(problem, solution)["T2_Linf"])
+
+
+def test_saved_networks_reload_to_the_same_map(tmp_path):
+    problem = get_problem("bp1")
+    solver = build_solver("pinn-single", {"max_iterations": "5"})
+    solutions = solver.solve(problem, [7, 8])
+    path = tmp_path / "nets.npz"
+    architecture = solver.architecture(problem)
+    save_networks(path, architecture, np.stack([s.parameters for s in solutions]), [7, 8], problem="bp1")
+    loaded_architecture, parameters, seeds, metadata = load_networks(path)
+    assert loaded_architecture == architecture and list(seeds) == [7, 8] and metadata["problem"] == "bp1"
+    points = np.random.default_rng(0).uniform(-0.495, 0, size=(30, 2))
+    for solution, theta in zip(solutions, parameters):
+        assert np.array_equal(as_numpy_map(loaded_architecture, theta)(points), solution.T_hat(points))
