@@ -2,8 +2,13 @@
 
 Each problem s keeps its own damping, step acceptance and stopping; the batched linear algebra only
 shares the calls. The step solves (J^T J + lambda D) d = -J^T r with D = I ("identity", MATLAB
-lsqnonlin's default) or D = diag(J^T J) ("marquardt"); an accepted step divides lambda by
-``damping_down``, a rejected one multiplies it by ``damping_up``.
+lsqnonlin's default), D = diag(J^T J) ("marquardt") or D = the running maximum of diag(J^T J)
+("minpack", MINPACK's column scaling). Damping updates:
+  * "multiplicative": accepted step lambda /= damping_down, rejected lambda *= damping_up (MATLAB-like,
+    lambda_0 = damping_initial);
+  * "nielsen": with gain ratio rho = actual / predicted decrease, accepted (rho > 0) lambda *=
+    max(1/3, 1 - (2 rho - 1)^3), rejected lambda *= nu, nu *= 2 (Nielsen 1999; Madsen, Nielsen &
+    Tingleff, "Methods for non-linear least squares problems"), lambda_0 = damping_initial * max diag(J^T J).
 
 Stopping, per problem: ||d|| < xtol (sqrt(eps) + ||theta||) (MATLAB's StepTolerance rule); an
 accepted step whose relative loss decrease is below ftol; ||J^T r||_inf < gtol; the iteration or
@@ -47,6 +52,7 @@ class LMOptions:
     ftol: float = 0.0
     gtol: float = 0.0
     damping: str = "identity"
+    damping_strategy: str = "multiplicative"
     damping_initial: float = 1e-2
     damping_up: float = 10.0
     damping_down: float = 10.0
@@ -60,8 +66,10 @@ class LMOptions:
         for name in ("xtol", "ftol", "gtol"):
             if not getattr(self, name) >= 0:
                 raise ConfigError(f"{name} must be >= 0, got {getattr(self, name)!r}")
-        if self.damping not in ("identity", "marquardt"):
-            raise ConfigError(f"damping must be 'identity' or 'marquardt', got {self.damping!r}")
+        if self.damping not in ("identity", "marquardt", "minpack"):
+            raise ConfigError(f"damping must be 'identity', 'marquardt' or 'minpack', got {self.damping!r}")
+        if self.damping_strategy not in ("multiplicative", "nielsen"):
+            raise ConfigError(f"damping_strategy must be 'multiplicative' or 'nielsen', got {self.damping_strategy!r}")
         if not (self.damping_initial > 0 and self.damping_up > 1 and self.damping_down > 1):
             raise ConfigError("damping_initial must be > 0 and damping_up, damping_down > 1")
 
@@ -91,7 +99,6 @@ def levenberg_marquardt(
     theta = theta0.clone()
     S, P = theta.shape
     dtype = theta.dtype
-    damping = torch.full((S,), options.damping_initial, dtype=dtype)
     iterations = np.zeros(S, dtype=np.int64)
     evaluations = np.zeros(S, dtype=np.int64)
     reasons = [StopReason.RUNNING] * S
@@ -101,6 +108,12 @@ def levenberg_marquardt(
     evaluations += 1
     loss = (r * r).sum(-1)
     gradient, normal = _normal_equations(r, J)
+    scale = torch.diagonal(normal, dim1=-2, dim2=-1).clamp_min(EPS).clone()
+    if options.damping_strategy == "nielsen":
+        damping = options.damping_initial * scale.max(dim=-1).values
+    else:
+        damping = torch.full((S,), options.damping_initial, dtype=dtype)
+    growth = torch.full((S,), 2.0, dtype=dtype)
     for s in np.flatnonzero(~torch.isfinite(loss).numpy()):
         reasons[s] = StopReason.NON_FINITE
     need_jacobian = torch.zeros(S, dtype=torch.bool)
@@ -115,6 +128,8 @@ def levenberg_marquardt(
             index = torch.as_tensor(refresh)
             r_new, J_new = residual_and_jacobian(theta[index])
             gradient[index], normal[index] = _normal_equations(r_new, J_new)
+            diagonal = torch.diagonal(normal[index], dim1=-2, dim2=-1).clamp_min(EPS)
+            scale[index] = torch.maximum(scale[index], diagonal) if options.damping == "minpack" else diagonal
             need_jacobian[index] = False
         idx = np.flatnonzero(active)
         index = torch.as_tensor(idx)
@@ -128,11 +143,11 @@ def levenberg_marquardt(
             break
         N = normal[index]
         lam = damping[index]
-        if options.damping == "marquardt":
-            diagonal = torch.diagonal(N, dim1=-2, dim2=-1).clamp_min(EPS)
-            system = N + lam[:, None, None] * torch.diag_embed(diagonal)
+        if options.damping == "identity":
+            D = eye.expand(len(idx), P, P)
         else:
-            system = N + lam[:, None, None] * eye
+            D = torch.diag_embed(scale[index])
+        system = N + lam[:, None, None] * D
         step = _solve_spd(system, -g)
         trial = theta[index] + step
         r_trial = residual(trial)
@@ -141,19 +156,32 @@ def levenberg_marquardt(
         loss_trial = (r_trial * r_trial).sum(-1)
         old = loss[index]
         accepted = torch.isfinite(loss_trial) & (loss_trial < old)
+        # predicted decrease of ||r + J d||^2 for the damped step: d^T N d + 2 lambda d^T D d
+        predicted = (step * (N @ step.unsqueeze(-1)).squeeze(-1)).sum(-1) + 2 * lam * (
+            step * (D @ step.unsqueeze(-1)).squeeze(-1)
+        ).sum(-1)
+        gain = (old - loss_trial) / predicted.clamp_min(EPS * EPS)
         step_norm = torch.linalg.vector_norm(step, dim=-1)
         theta_norm = torch.linalg.vector_norm(theta[index], dim=-1)
         for k, s in enumerate(idx):
             if bool(accepted[k]):
                 theta[s] = trial[k]
                 loss[s] = loss_trial[k]
-                damping[s] = damping[s] / options.damping_down
+                if options.damping_strategy == "nielsen":
+                    damping[s] = damping[s] * max(1 / 3, 1 - (2 * float(gain[k]) - 1) ** 3)
+                    growth[s] = 2.0
+                else:
+                    damping[s] = damping[s] / options.damping_down
                 need_jacobian[s] = True
                 decrease = float(old[k] - loss_trial[k])
                 if options.ftol > 0 and decrease <= options.ftol * float(old[k]):
                     reasons[s] = StopReason.FUNCTION_TOLERANCE
             else:
-                damping[s] = damping[s] * options.damping_up
+                if options.damping_strategy == "nielsen":
+                    damping[s] = damping[s] * growth[s]
+                    growth[s] = growth[s] * 2
+                else:
+                    damping[s] = damping[s] * options.damping_up
                 if float(damping[s]) > options.damping_max:
                     reasons[s] = StopReason.DAMPING_LIMIT
             if reasons[s] is StopReason.RUNNING:

@@ -76,8 +76,10 @@ def test_batched_lm_solves_rosenbrock_from_every_start():
 def test_lm_options_are_validated():
     with pytest.raises(ConfigError, match="max_iterations must be a positive integer"):
         LMOptions(max_iterations=0)
-    with pytest.raises(ConfigError, match="damping must be 'identity' or 'marquardt'"):
+    with pytest.raises(ConfigError, match="damping must be 'identity', 'marquardt' or 'minpack'"):
         LMOptions(damping="other")
+    with pytest.raises(ConfigError, match="damping_strategy must be"):
+        LMOptions(damping_strategy="other")
 
 
 @pytest.mark.parametrize("threads", [1, 2])

@@ -1,0 +1,221 @@
+"""Accuracy study: the paper's protocol (train 15x15, test Chebyshev 20x20) over many seeds, and variants.
+
+Run on purpose: ``python benchmarks/pinn_accuracy.py [--only NAME ...]``. Every finished batch of
+seeds is appended to reports/pinn_accuracy/records.csv, so an interrupted study resumes where it
+stopped; reports/pinn_accuracy.md is rewritten from the records after each batch: the protocol runs
+cell by cell beside paper_tables.json, then every variant's medians.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import platform
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+import torch
+
+from problems import get_problem
+from solvers import build_solver
+from suite.evaluation import score
+from suite.metrics import NORMS
+from suite.seeds import repeat_seeds
+
+ROOT = Path(__file__).resolve().parents[1]
+PAPER = ROOT.parent / "shared" / "reference" / "paper_tables.json"
+PAPER_COLUMNS = {"pinn-single": "pinn_single", "pinn-greedy": "pinn_greedy", "pinn-blackbox": "pinn_greedy"}
+
+
+@dataclass(frozen=True)
+class Study:
+    name: str
+    problem: str
+    solver: str
+    seeds: int
+    settings: dict = field(default_factory=dict)
+    protocol: bool = False  # one of the runs set beside the paper's table
+    note: str = ""
+
+
+STUDIES = [
+    # the paper's protocol, >= 100 seeds; iteration budgets per stage are ours (the paper's 50000 would take
+    # days on 2 cores; see the variants for what more iterations give)
+    Study("bp1-single", "bp1", "pinn-single", 100, {"max_iterations": "5000"}, True),
+    Study("bp1-greedy", "bp1", "pinn-greedy", 100, {"max_iterations": "500"}, True),
+    Study("bp2-single", "bp2", "pinn-single", 100, {"max_iterations": "5000"}, True),
+    Study("bp2-greedy", "bp2", "pinn-greedy", 100, {"max_iterations": "500"}, True),
+    Study("bp1-blackbox", "bp1-bb", "pinn-blackbox", 100, {"max_iterations": "200"}, True),
+    Study("bp2-blackbox", "bp2-bb", "pinn-blackbox", 100, {"max_iterations": "200"}, True),
+    # variants on bp1 greedy, 16 seeds each
+    Study("v-bp1-it100", "bp1", "pinn-greedy", 16, {"max_iterations": "100"}, note="100 iterations per stage"),
+    Study("v-bp1-it2000", "bp1", "pinn-greedy", 16, {"max_iterations": "2000"}, note="2000 iterations per stage"),
+    Study(
+        "v-bp1-ftol",
+        "bp1",
+        "pinn-greedy",
+        16,
+        {"max_iterations": "2000", "ftol": "1e-6"},
+        note="MATLAB-like FunctionTolerance 1e-6",
+    ),
+    Study(
+        "v-bp1-marquardt",
+        "bp1",
+        "pinn-greedy",
+        16,
+        {"max_iterations": "500", "damping": "marquardt"},
+        note="Marquardt diagonal scaling",
+    ),
+    Study(
+        "v-bp1-normal",
+        "bp1",
+        "pinn-greedy",
+        16,
+        {"max_iterations": "500", "init": "normal"},
+        note="standard-normal initialisation",
+    ),
+    Study("v-bp1-tanh", "bp1", "pinn-greedy", 16, {"max_iterations": "500", "activation": "tanh"}, note="tanh"),
+    Study("v-bp1-w10", "bp1", "pinn-greedy", 16, {"max_iterations": "500", "widths": "10,10"}, note="10-10 network"),
+    Study(
+        "v-bp1-grid30",
+        "bp1",
+        "pinn-greedy",
+        16,
+        {"max_iterations": "500", "train_points": "30"},
+        note="30x30 training grid",
+    ),
+    Study(
+        "v-bp1-pin100",
+        "bp1",
+        "pinn-greedy",
+        16,
+        {"max_iterations": "500", "w_origin": "100", "w_jacobian": "100"},
+        note="origin and Jacobian residuals weighted 100",
+    ),
+]
+
+
+def records_path(out: Path) -> Path:
+    return out / "pinn_accuracy" / "records.csv"
+
+
+def run_study(study: Study, out: Path, batch: int) -> None:
+    path = records_path(out)
+    done = set()
+    if path.exists():
+        existing = pd.read_csv(path)
+        done = set(existing.loc[existing["study"] == study.name, "seed"].astype(np.int64))
+    problem = get_problem(study.problem)
+    solver = build_solver(study.solver, {**study.settings, "batch_size": str(batch)})
+    seeds = [s for s in repeat_seeds(0, problem.name, solver.name, study.seeds) if s not in done]
+    for start in range(0, len(seeds), batch):
+        chunk = seeds[start : start + batch]
+        started = time.perf_counter()
+        solutions = solver.solve(problem, chunk)
+        seconds = time.perf_counter() - started
+        rows = []
+        for solution in solutions:
+            row = {
+                "study": study.name,
+                "problem": problem.name,
+                "solver": solver.name,
+                "seed": solution.seed,
+                "status": solution.status.value,
+                "loss": solution.stats.get("loss", np.nan),
+                "iterations": solution.stats.get("iterations", 0),
+                "seconds_per_seed": seconds / len(chunk),
+            }
+            row.update(score(problem, solution))
+            rows.append(row)
+        frame = pd.DataFrame(rows)
+        path.parent.mkdir(parents=True, exist_ok=True)
+        frame.to_csv(path, mode="a", header=not path.exists(), index=False)
+        print(
+            f"{study.name}: {len(done) + start + len(chunk)}/{study.seeds} seeds, {seconds:.1f} s for this batch",
+            flush=True,
+        )
+        write_summary(out)
+
+
+def cell(values: np.ndarray) -> tuple[float, float, float]:
+    p5, median, p95 = np.percentile(values, [5, 50, 95])
+    return float(median), float(p5), float(p95)
+
+
+def write_summary(out: Path) -> None:
+    records = pd.read_csv(records_path(out))
+    paper = json.loads(PAPER.read_text())["problems"] if PAPER.exists() else {}
+    lines = [
+        "# PINN accuracy: the paper's protocol over seeded repeats",
+        "",
+        f"Generated by `python benchmarks/pinn_accuracy.py` on {platform.machine()}, {os.cpu_count()} cores, "
+        f"torch {torch.__version__}. Train 15x15 equispaced, test 20x20 Chebyshev; norms are un-normalised "
+        "sums over the 400 test points (paper_tables.json `conventions`). Cells: median (5th, 95th percentile).",
+        "",
+    ]
+    studies = {s.name: s for s in STUDIES}
+    for name, group in records.groupby("study", sort=False):
+        study = studies.get(name)
+        if study is None or not study.protocol:
+            continue
+        usable = group[group["status"].isin(["ok", "not_converged"])]
+        base = study.problem.removesuffix("-bb")
+        reference = paper.get(base, {}).get(PAPER_COLUMNS[study.solver], {})
+        lines += [
+            f"## {name}: {study.solver} on {study.problem} ({len(usable)} of {len(group)} seeds usable; "
+            f"settings {study.settings or 'defaults'}; {group['seconds_per_seed'].mean():.2f} s per seed)",
+            "",
+            "| component | norm | ours | paper | ours / paper (median) |",
+            "|---|---|---|---|---|",
+        ]
+        for component in ("T1", "T2"):
+            for norm in NORMS:
+                values = usable[f"{component}_{norm}"].dropna().to_numpy()
+                if len(values) == 0:
+                    continue
+                median, p5, p95 = cell(values)
+                ref = reference.get(component, {}).get(norm)
+                ref_text = f"{ref[0]:.3g} ({ref[1]:.3g}, {ref[2]:.3g})" if ref else "n/a"
+                ratio = f"{median / ref[0]:.3g}" if ref else "n/a"
+                lines.append(f"| {component} | {norm} | {median:.3g} ({p5:.3g}, {p95:.3g}) | {ref_text} | {ratio} |")
+        if study.solver == "pinn-blackbox":
+            lines.append("")
+            lines.append("The paper reports no separate black-box table; its greedy column is shown for scale.")
+        lines.append("")
+    lines += [
+        "## Variants tried (bp1, pinn-greedy unless stated)",
+        "",
+        "| variant | what changed | seeds | median Linf(T1) | median Linf(T2) | median loss | s per seed |",
+        "|---|---|---|---|---|---|---|",
+    ]
+    for name, group in records.groupby("study", sort=False):
+        study = studies.get(name)
+        if study is None:
+            continue
+        usable = group[group["status"].isin(["ok", "not_converged"])]
+        lines.append(
+            f"| {name} | {study.note or study.settings} | {len(usable)} | {usable['T1_Linf'].median():.3g} | "
+            f"{usable['T2_Linf'].median():.3g} | {usable['loss'].median():.2e} | "
+            f"{group['seconds_per_seed'].mean():.2f} |"
+        )
+    (out / "pinn_accuracy.md").write_text("\n".join(lines) + "\n")
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__)
+    parser.add_argument("--only", nargs="*", help="study names to run (default: all)")
+    parser.add_argument("--batch", type=int, default=50, help="seeds trained together")
+    parser.add_argument("--out", type=Path, default=ROOT / "reports")
+    args = parser.parse_args()
+    for study in STUDIES:
+        if args.only and study.name not in args.only:
+            continue
+        run_study(study, args.out, args.batch)
+
+
+if __name__ == "__main__":
+    main()
