@@ -102,7 +102,6 @@ def levenberg_marquardt(
     iterations = np.zeros(S, dtype=np.int64)
     evaluations = np.zeros(S, dtype=np.int64)
     reasons = [StopReason.RUNNING] * S
-    eye = torch.eye(P, dtype=dtype)
 
     r, J = residual_and_jacobian(theta)
     evaluations += 1
@@ -143,11 +142,8 @@ def levenberg_marquardt(
             break
         N = normal[index]
         lam = damping[index]
-        if options.damping == "identity":
-            D = eye.expand(len(idx), P, P)
-        else:
-            D = torch.diag_embed(scale[index])
-        system = N + lam[:, None, None] * D
+        D = torch.ones(len(idx), P, dtype=dtype) if options.damping == "identity" else scale[index]
+        system = N + lam[:, None, None] * torch.diag_embed(D)
         step = _solve_spd(system, -g)
         trial = theta[index] + step
         r_trial = residual(trial)
@@ -157,9 +153,8 @@ def levenberg_marquardt(
         old = loss[index]
         accepted = torch.isfinite(loss_trial) & (loss_trial < old)
         # predicted decrease of ||r + J d||^2 for the damped step: d^T N d + 2 lambda d^T D d
-        predicted = (step * (N @ step.unsqueeze(-1)).squeeze(-1)).sum(-1) + 2 * lam * (
-            step * (D @ step.unsqueeze(-1)).squeeze(-1)
-        ).sum(-1)
+        curvature = torch.stack([torch.dot(step[k], torch.mv(N[k], step[k])) for k in range(len(idx))])
+        predicted = curvature + 2 * lam * (D * step * step).sum(-1)
         gain = (old - loss_trial) / predicted.clamp_min(EPS * EPS)
         step_norm = torch.linalg.vector_norm(step, dim=-1)
         theta_norm = torch.linalg.vector_norm(theta[index], dim=-1)
