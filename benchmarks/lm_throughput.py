@@ -25,6 +25,7 @@ from pathlib import Path
 
 import numpy as np
 import scipy.optimize
+from scipy.optimize._numdiff import approx_derivative
 import torch
 
 from problems import get_problem
@@ -79,7 +80,7 @@ def minpack_train(solver, problem, seed, iterations, flavour):
 
         def jac(t, fun=fun, counter=counter):
             counter[0] += 1
-            return scipy.optimize.approx_derivative(fun, t, method="2-point")
+            return approx_derivative(fun, t, method="2-point")  # what jac="2-point" runs
 
         result = scipy.optimize.least_squares(
             fun, theta, method="lm", jac=jac, xtol=1e-12, ftol=1e-15, gtol=1e-15, max_nfev=iterations
