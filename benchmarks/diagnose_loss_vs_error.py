@@ -36,7 +36,7 @@ def supervised_fit(architecture, points: np.ndarray, target: np.ndarray, theta0:
             torch.as_tensor(theta)
         ).numpy()
 
-    result = scipy.optimize.least_squares(residual, theta0, jac=jacobian, method="lm", max_nfev=20000, xtol=1e-15)
+    result = scipy.optimize.least_squares(residual, theta0, jac=jacobian, method="lm", max_nfev=300, xtol=1e-15)
     return result.x
 
 
@@ -58,7 +58,7 @@ def main() -> None:
     target = problem.reference_T(fit_points)
 
     def report(label: str, theta: np.ndarray) -> None:
-        loss = float((residual(torch.as_tensor(theta)[None]) ** 2).sum())
+        loss = float((residual(torch.as_tensor(theta)[None], torch.arange(1)) ** 2).sum())
         solution = Solution(seed=0, status=Status.OK, T_hat=as_numpy_map(architecture, theta))
         errors = score(problem, solution)
         print(f"  {label:28s} PINN loss {loss:.3e}   test Linf T1 {errors['T1_Linf']:.3e}  T2 {errors['T2_Linf']:.3e}")

@@ -25,8 +25,8 @@ from pathlib import Path
 
 import numpy as np
 import scipy.optimize
-from scipy.optimize._numdiff import approx_derivative
 import torch
+from scipy.optimize._numdiff import approx_derivative
 
 from problems import get_problem
 from solvers import build_solver
@@ -34,6 +34,7 @@ from solvers.levenberg_marquardt import _normal_equations, _solve_spd
 from suite.seeds import repeat_seeds
 
 ROOT = Path(__file__).resolve().parents[1]
+ROW0 = torch.arange(1)
 
 
 def numpy_residual(architecture, stage, A, dT0):
@@ -73,7 +74,7 @@ def minpack_train(solver, problem, seed, iterations, flavour):
             torch_residual = solver.residual_function(problem, stage, architecture, torch.as_tensor(dT0))
 
             def fun(t, torch_residual=torch_residual):
-                return torch_residual(torch.as_tensor(t)[None])[0].numpy()
+                return torch_residual(torch.as_tensor(t)[None], ROW0)[0].numpy()
         else:
             fun = numpy_residual(architecture, stage, problem.A, dT0)
         counter = [0]
@@ -100,13 +101,13 @@ def profile_iteration(solver, problem, seeds: int) -> dict:
     timings = {"jacobian": [], "normal_equations": [], "solve": [], "trial_residual": []}
     for _ in range(10):
         t0 = time.perf_counter()
-        r, J = jacobian(theta)
+        r, J = jacobian(theta, torch.arange(seeds))
         t1 = time.perf_counter()
         g, N = _normal_equations(r, J)
         t2 = time.perf_counter()
         step = _solve_spd(N + 1e-2 * torch.eye(N.shape[-1], dtype=N.dtype), -g)
         t3 = time.perf_counter()
-        residual(theta + step)
+        residual(theta + step, torch.arange(seeds))
         t4 = time.perf_counter()
         for key, value in zip(timings, (t1 - t0, t2 - t1, t3 - t2, t4 - t3)):
             timings[key].append(value)

@@ -83,8 +83,10 @@ class LMResult:
     reasons: list[StopReason]
 
 
-ResidualFn = Callable[[torch.Tensor], torch.Tensor]  # (S, P) -> (S, R)
-JacobianFn = Callable[[torch.Tensor], tuple[torch.Tensor, torch.Tensor]]  # (S, P) -> (r (S, R), J (S, R, P))
+# Both take the parameters of some problems (K, P) and which problems they are (K row indices into theta0),
+# so that per-problem data (e.g. targets) can be looked up: (K, P), (K,) -> (K, R) or ((K, R), (K, R, P)).
+ResidualFn = Callable[[torch.Tensor, torch.Tensor], torch.Tensor]
+JacobianFn = Callable[[torch.Tensor, torch.Tensor], tuple[torch.Tensor, torch.Tensor]]
 
 
 def levenberg_marquardt(
@@ -103,7 +105,7 @@ def levenberg_marquardt(
     evaluations = np.zeros(S, dtype=np.int64)
     reasons = [StopReason.RUNNING] * S
 
-    r, J = residual_and_jacobian(theta)
+    r, J = residual_and_jacobian(theta, torch.arange(S))
     evaluations += 1
     loss = (r * r).sum(-1)
     gradient, normal = _normal_equations(r, J)
@@ -125,7 +127,7 @@ def levenberg_marquardt(
         refresh = np.flatnonzero(active & need_jacobian.numpy())
         if len(refresh):
             index = torch.as_tensor(refresh)
-            r_new, J_new = residual_and_jacobian(theta[index])
+            r_new, J_new = residual_and_jacobian(theta[index], index)
             gradient[index], normal[index] = _normal_equations(r_new, J_new)
             diagonal = torch.diagonal(normal[index], dim1=-2, dim2=-1).clamp_min(EPS)
             scale[index] = torch.maximum(scale[index], diagonal) if options.damping == "minpack" else diagonal
@@ -146,7 +148,7 @@ def levenberg_marquardt(
         system = N + lam[:, None, None] * torch.diag_embed(D)
         step = _solve_spd(system, -g)
         trial = theta[index] + step
-        r_trial = residual(trial)
+        r_trial = residual(trial, index)
         evaluations[idx] += 1
         iterations[idx] += 1
         loss_trial = (r_trial * r_trial).sum(-1)

@@ -37,9 +37,18 @@ class Stage:
     """One domain of the schedule with everything the residual needs, precomputed."""
 
     lower: float
-    inputs: torch.Tensor  # (2M + 1, n): grid points, their images Phi(x_i), the origin
+    inputs: torch.Tensor  # grid points, their images Phi(x_i), the origin (+ padding), anchor points (+ padding)
     forcing: torch.Tensor  # (M, n): b(h(x_i))
     points: int
+    anchor_start: int = 0
+    anchor_count: int = 0
+
+
+@dataclass(frozen=True)
+class Anchor:
+    """Targets T_prev(x_j) (S, n, K) of every network at the stage's anchor points (the previous grid)."""
+
+    targets: torch.Tensor
 
 
 @dataclass(frozen=True)
@@ -64,6 +73,7 @@ class PinnSolver(Solver):
     w_equation: float = 1.0
     w_origin: float = 1.0
     w_jacobian: float = 1.0
+    anchor_weight: float = 0.0
     batch_size: int = 64
     schedule: tuple[float, ...] = ()
 
@@ -78,7 +88,7 @@ class PinnSolver(Solver):
             raise ConfigError(f"train_points must be an integer >= 2 (points per axis), got {self.train_points!r}")
         if isinstance(self.batch_size, bool) or not isinstance(self.batch_size, int) or self.batch_size < 1:
             raise ConfigError(f"batch_size must be a positive integer, got {self.batch_size!r}")
-        for name in ("w_equation", "w_origin", "w_jacobian"):
+        for name in ("w_equation", "w_origin", "w_jacobian", "anchor_weight"):
             if not getattr(self, name) >= 0:
                 raise ConfigError(f"{name} must be >= 0, got {getattr(self, name)!r}")
         self.lm_options()  # validates the optimizer settings
@@ -126,7 +136,8 @@ class PinnSolver(Solver):
     def target_jacobian(self, problem: ProblemBase) -> np.ndarray:
         return sylvester_solution(linearize(problem), problem.A)
 
-    def build_stage(self, problem: ProblemBase, lower: float) -> Stage:
+    def build_stage(self, problem: ProblemBase, lower: float, anchor_lower: float | None = None) -> Stage:
+        """The stage on [lower, 0]^n; with ``anchor_lower`` also the previous stage's grid as anchor points."""
         grid = training_grid(lower, problem.n, self.train_points)
         images = problem.step(grid)
         forcing = problem.injection(problem.output(grid))
@@ -141,58 +152,86 @@ class PinnSolver(Solver):
         # points, their images, the origin; padded with further copies of the origin to a multiple of
         # INVARIANT_BLOCK rows so that activations vectorise identically for every batch size
         padding = (-(2 * len(points) + 1)) % INVARIANT_BLOCK
-        inputs = np.vstack([points, images, np.zeros((1 + padding, problem.n))])
-        return Stage(lower, torch.as_tensor(inputs), torch.as_tensor(forcing), len(points))
+        blocks = [points, images, np.zeros((1 + padding, problem.n))]
+        anchor_start = sum(len(b) for b in blocks)
+        anchor_count = 0
+        if anchor_lower is not None:
+            anchors = training_grid(anchor_lower, problem.n, self.train_points)
+            anchor_count = len(anchors)
+            blocks += [anchors, np.zeros(((-anchor_count) % INVARIANT_BLOCK, problem.n))]
+        inputs = np.vstack(blocks)
+        return Stage(lower, torch.as_tensor(inputs), torch.as_tensor(forcing), len(points), anchor_start, anchor_count)
 
-    def residual_function(self, problem: ProblemBase, stage: Stage, architecture: Architecture, dT0: torch.Tensor):
+    def residual_function(
+        self,
+        problem: ProblemBase,
+        stage: Stage,
+        architecture: Architecture,
+        dT0: torch.Tensor,
+        anchor: Anchor | None = None,
+    ):
         A_transpose = torch.as_tensor(problem.A).T.contiguous()
         weights = [float(np.sqrt(w)) for w in (self.w_equation, self.w_origin, self.w_jacobian)]
         M = stage.points
+        K, start = stage.anchor_count, stage.anchor_start
 
-        def residual(theta: torch.Tensor) -> torch.Tensor:
+        def residual(theta: torch.Tensor, rows: torch.Tensor) -> torch.Tensor:
             out = architecture.forward(theta, stage.inputs)
             at_points, at_images, at_origin = out[:, :M], out[:, M : 2 * M], out[:, 2 * M]
             equation = at_images - small_matmul(at_points, A_transpose) - stage.forcing
             pinning = architecture.jacobian_at_zero(theta) - dT0
-            return torch.cat(
-                [
-                    # rows ordered (component, point), as in the Jacobian below
-                    weights[0] * equation.transpose(1, 2).reshape(theta.shape[0], -1),
-                    weights[1] * at_origin,
-                    weights[2] * pinning.reshape(theta.shape[0], -1),
-                ],
-                dim=-1,
-            )
+            parts = [
+                # rows ordered (component, point), as in the Jacobian below
+                weights[0] * equation.transpose(1, 2).reshape(theta.shape[0], -1),
+                weights[1] * at_origin,
+                weights[2] * pinning.reshape(theta.shape[0], -1),
+            ]
+            if anchor is not None and K:
+                drift = out[:, start : start + K].transpose(1, 2) - anchor.targets[rows]
+                parts.append(float(np.sqrt(self.anchor_weight)) * drift.reshape(theta.shape[0], -1))
+            return torch.cat(parts, dim=-1)
 
         return residual
 
-    def jacobian_function(self, problem: ProblemBase, stage: Stage, architecture: Architecture, dT0: torch.Tensor):
-        """Residuals and their Jacobian: exact (back-propagated, plus forward-mode autodiff for the pinning
+    def jacobian_function(
+        self,
+        problem: ProblemBase,
+        stage: Stage,
+        architecture: Architecture,
+        dT0: torch.Tensor,
+        anchor: Anchor | None = None,
+    ):
+        """Residuals and their Jacobian: exact (back-propagated, plus forward-mode propagation for the pinning
         term) for model problems, forward differences for the black-box solver."""
-        residual = self.residual_function(problem, stage, architecture, dT0)
+        residual = self.residual_function(problem, stage, architecture, dT0, anchor)
         if self.finite_difference_jacobian:
             return _forward_difference_jacobian(residual)
         A = torch.as_tensor(problem.A)
         weights = [float(np.sqrt(w)) for w in (self.w_equation, self.w_origin, self.w_jacobian)]
         M, n = stage.points, problem.n
+        K = stage.anchor_count if anchor is not None else 0
+        start = stage.anchor_start
 
-        def residual_and_jacobian(theta: torch.Tensor):
+        def residual_and_jacobian(theta: torch.Tensor, rows: torch.Tensor):
             S, P = theta.shape
             out, pairs = architecture.parameter_jacobian_points_last(theta, stage.inputs)
             equation = out[:, :, M : 2 * M] - small_matmul(A, out[:, :, :M]) - stage.forcing.T
             pinning, pinning_derivative = architecture.jacobian_at_zero_with_parameter_derivative(theta)
-            r = torch.cat(
-                [
-                    weights[0] * equation.reshape(S, -1),
-                    weights[1] * out[:, :, 2 * M],
-                    weights[2] * (pinning - dT0).reshape(S, -1),
-                ],
-                dim=-1,
-            )
+            parts = [
+                weights[0] * equation.reshape(S, -1),
+                weights[1] * out[:, :, 2 * M],
+                weights[2] * (pinning - dT0).reshape(S, -1),
+            ]
+            anchor_scale = float(np.sqrt(self.anchor_weight))
+            if K:
+                parts.append(anchor_scale * (out[:, :, start : start + K] - anchor.targets[rows]).reshape(S, -1))
+            r = torch.cat(parts, dim=-1)
             # Transposed Jacobian (S, P, R), rows (component k, point m) innermost so products vectorise over m.
             # d r1 / d theta = J(Phi(x_m)) - A J(x_m): per layer G_img h_img - (A G_pts) h_pts.
-            jac_t = torch.empty(S, P, n * M + n + n * n, dtype=theta.dtype)
+            base = n * M + n + n * n
+            jac_t = torch.empty(S, P, base + n * K, dtype=theta.dtype)
             equation_rows, origin_rows = jac_t[:, :, : n * M], jac_t[:, :, n * M : n * M + n]
+            anchor_rows = jac_t[:, :, base:]
             offset = 0
             for G, h in pairs:
                 out_width, in_width = G.shape[2], h.shape[1]
@@ -206,17 +245,26 @@ class PinnSolver(Solver):
                 origin_rows[:, offset : offset + out_width * in_width] = (
                     (G[:, :, :, None, 2 * M] * h[:, None, None, :, 2 * M]).permute(0, 2, 3, 1).reshape(S, -1, n)
                 )
+                if K:
+                    G_anchor = G[..., start : start + K].transpose(1, 2)
+                    anchor_rows[:, offset : offset + out_width * in_width] = (
+                        G_anchor.unsqueeze(2) * h[:, None, :, None, start : start + K]
+                    ).reshape(S, -1, n * K)
                 offset += out_width * in_width
                 torch.sub(
                     G_images, G_points, out=equation_rows[:, offset : offset + out_width].view(S, out_width, n, M)
                 )
                 origin_rows[:, offset : offset + out_width] = G[:, :, :, 2 * M].transpose(1, 2)
+                if K:
+                    anchor_rows[:, offset : offset + out_width] = G_anchor.reshape(S, out_width, n * K)
                 offset += out_width
             if weights[0] != 1.0:
                 equation_rows.mul_(weights[0])
             if weights[1] != 1.0:
                 origin_rows.mul_(weights[1])
-            jac_t[:, :, n * M + n :] = weights[2] * pinning_derivative.reshape(S, P, n * n)
+            jac_t[:, :, n * M + n : base] = weights[2] * pinning_derivative.reshape(S, P, n * n)
+            if K:
+                anchor_rows.mul_(anchor_scale)
             return r, jac_t.transpose(1, 2)
 
         return residual_and_jacobian
@@ -237,12 +285,21 @@ class PinnSolver(Solver):
             disable=not sys.stderr.isatty(),
             leave=False,
         )
+        previous = None
         for lower in bar:
-            stage = self.build_stage(problem, lower)
-            residual = self.residual_function(problem, stage, architecture, dT0)
-            jacobian = self.jacobian_function(problem, stage, architecture, dT0)
+            anchored = self.anchor_weight > 0 and previous is not None
+            stage = self.build_stage(problem, lower, anchor_lower=previous if anchored else None)
+            anchor = None
+            if anchored:
+                # continuation with memory: keep T_hat near the previous stage's T_hat on the previous grid
+                points = stage.inputs[stage.anchor_start : stage.anchor_start + stage.anchor_count]
+                with torch.no_grad():
+                    anchor = Anchor(architecture.forward(theta, points).transpose(1, 2).contiguous())
+            residual = self.residual_function(problem, stage, architecture, dT0, anchor)
+            jacobian = self.jacobian_function(problem, stage, architecture, dT0, anchor)
             result = levenberg_marquardt(theta, residual, jacobian, options)
             theta = torch.as_tensor(result.theta)
+            previous = lower
             for s, record in enumerate(stats):
                 record["stages"].append(
                     {
@@ -296,11 +353,11 @@ class PinnSolver(Solver):
 def _forward_difference_jacobian(residual, step: float = FD_PARAMETER_STEP):
     """J[:, :, p] = (r(theta + h e_p) - r(theta)) / h, all P perturbations of all S networks in one call."""
 
-    def residual_and_jacobian(theta: torch.Tensor):
+    def residual_and_jacobian(theta: torch.Tensor, rows: torch.Tensor):
         S, P = theta.shape
-        base = residual(theta)
+        base = residual(theta, rows)
         perturbed = theta[:, None, :] + step * torch.eye(P, dtype=theta.dtype)[None]
-        values = residual(perturbed.reshape(S * P, P)).reshape(S, P, -1)
+        values = residual(perturbed.reshape(S * P, P), rows.repeat_interleave(P)).reshape(S, P, -1)
         return base, ((values - base[:, None, :]) / step).transpose(-1, -2)
 
     return residual_and_jacobian

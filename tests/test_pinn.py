@@ -38,9 +38,10 @@ def test_analytic_jacobian_equals_autodiff(problem_name, settings):
     # both are exact derivatives evaluated in float64: they agree to rounding (1e-13 for O(1) entries)
     _, solver, architecture, residual, jacobian = stage_functions(problem_name, **settings)
     theta = torch.as_tensor(np.stack([architecture.initial_parameters(s, "normal") for s in range(3)]))
-    r, J = jacobian(theta)
-    reference = torch.func.vmap(torch.func.jacfwd(lambda t: residual(t[None])[0]))(theta)
-    assert torch.allclose(r, residual(theta), atol=1e-13, rtol=0)
+    rows = torch.arange(3)
+    r, J = jacobian(theta, rows)
+    reference = torch.func.vmap(torch.func.jacfwd(lambda t: residual(t[None], rows[:1])[0]))(theta)
+    assert torch.allclose(r, residual(theta, rows), atol=1e-13, rtol=0)
     assert torch.allclose(J, reference, atol=1e-13, rtol=0)
 
 
@@ -49,18 +50,19 @@ def test_black_box_forward_difference_jacobian_is_close_to_exact():
     _, _, architecture, _, exact = stage_functions("bp1")
     _, _, _, _, approximate = stage_functions("bp1-bb", "pinn-blackbox")
     theta = torch.as_tensor(np.stack([architecture.initial_parameters(s) for s in range(2)]))
-    (r_exact, J_exact), (r_fd, J_fd) = exact(theta), approximate(theta)
+    rows = torch.arange(2)
+    (r_exact, J_exact), (r_fd, J_fd) = exact(theta, rows), approximate(theta, rows)
     assert torch.allclose(r_exact, r_fd, atol=1e-9)  # the same residuals, Phi and dT/dx(0) by simulator + FD
     assert torch.max(torch.abs(J_exact - J_fd)) < 1e-4
     assert torch.max(torch.abs(J_exact - J_fd)) > 1e-10  # it really is a finite-difference approximation
 
 
 def test_batched_lm_solves_rosenbrock_from_every_start():
-    def residual(theta):
+    def residual(theta, rows=None):
         x, y = theta[:, 0], theta[:, 1]
         return torch.stack([10 * (y - x**2), 1 - x], dim=-1)
 
-    def residual_and_jacobian(theta):
+    def residual_and_jacobian(theta, rows=None):
         x = theta[:, 0]
         J = torch.zeros(theta.shape[0], 2, 2, dtype=theta.dtype)
         J[:, 0, 0], J[:, 0, 1], J[:, 1, 0] = -20 * x, 10.0, -1.0
@@ -175,3 +177,28 @@ def test_saved_networks_reload_to_the_same_map(tmp_path):
     points = np.random.default_rng(0).uniform(-0.495, 0, size=(30, 2))
     for solution, theta in zip(solutions, parameters):
         assert np.array_equal(as_numpy_map(loaded_architecture, theta)(points), solution.T_hat(points))
+
+
+def test_anchored_stage_jacobian_is_exact_and_anchor_rows_measure_drift():
+    from solvers.pinn import Anchor
+
+    problem = get_problem("bp1")
+    solver = build_solver("pinn-greedy", {"anchor_weight": "4"})
+    architecture = solver.architecture(problem)
+    stage = solver.build_stage(problem, -0.3, anchor_lower=-0.2)
+    assert stage.anchor_count == 225
+    dT0 = torch.as_tensor(solver.target_jacobian(problem))
+    theta = torch.as_tensor(np.stack([architecture.initial_parameters(s, "normal") for s in range(3)]))
+    points = stage.inputs[stage.anchor_start : stage.anchor_start + stage.anchor_count]
+    targets = architecture.forward(theta, points).transpose(1, 2).contiguous()
+    anchor = Anchor(targets)
+    residual = solver.residual_function(problem, stage, architecture, dT0, anchor)
+    jacobian = solver.jacobian_function(problem, stage, architecture, dT0, anchor)
+    rows = torch.arange(3)
+    r, J = jacobian(theta, rows)
+    assert r.shape[1] == 2 * 225 + 2 + 4 + 2 * 225
+    assert torch.all(r[:, -450:] == 0)  # the networks sit exactly on their own targets
+    reference = torch.func.vmap(torch.func.jacfwd(lambda t, k: residual(t[None], k[None])[0]))(theta, rows)
+    assert torch.allclose(J, reference, atol=1e-13, rtol=0)
+    shifted = residual(theta, torch.tensor([1, 2, 0]))  # someone else's targets: the drift is no longer zero
+    assert torch.abs(shifted[:, -450:]).max() > 1e-3
