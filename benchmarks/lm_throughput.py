@@ -127,13 +127,48 @@ def profile_iteration(solver, problem, seeds: int) -> dict:
     }
 
 
+def plot(report: dict, out: Path) -> None:
+    """Throughput bars (log scale) and the batched iteration's time breakdown by batch size."""
+    try:
+        import matplotlib
+
+        matplotlib.use("Agg")
+        import matplotlib.pyplot as plt
+    except ImportError:
+        return
+    figure, (left, right) = plt.subplots(1, 2, figsize=(11, 4))
+    names = ["batched LM"] + list(report["baselines"])
+    rates = [report["batched"]["seeds_per_second"]] + [b["seeds_per_second"] for b in report["baselines"].values()]
+    bars = left.bar(names, rates, color=["tab:blue", "tab:gray", "tab:olive"])
+    left.set_yscale("log")
+    left.set(ylabel="greedy bp1 seeds trained per second", title=report["protocol"].split(",")[1].strip())
+    for bar, rate in zip(bars, rates):
+        left.annotate(f"{rate:.3g}/s", (bar.get_x() + bar.get_width() / 2, rate), ha="center", va="bottom")
+    parts = ["jacobian", "normal_equations", "solve", "trial_residual"]
+    sizes = [str(row["seeds"]) for row in report["profile"]]
+    bottom = np.zeros(len(sizes))
+    for part in parts:
+        values = np.array([row["ms_per_seed"][part] for row in report["profile"]])
+        right.bar(sizes, values, bottom=bottom, label=part.replace("_", " "))
+        bottom += values
+    right.set(xlabel="seeds per batch", ylabel="ms per seed per LM iteration", title="One batched LM iteration")
+    right.legend()
+    figure.suptitle(report["machine"], fontsize=9)
+    figure.tight_layout()
+    figure.savefig(out / "lm_throughput.png", dpi=120)
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__)
+    parser.add_argument("--plot-only", action="store_true", help="redraw the figure from the saved JSON")
     parser.add_argument("--iterations", type=int, default=100, help="LM iterations per greedy stage")
     parser.add_argument("--seeds", type=int, default=64, help="seeds for the batched trainer")
     parser.add_argument("--baseline-seeds", type=int, default=3, help="seeds for each MINPACK baseline")
     parser.add_argument("--out", type=Path, default=ROOT / "reports" / "benchmarks")
     args = parser.parse_args()
+    if args.plot_only:
+        plot(json.loads((args.out / "lm_throughput.json").read_text()), args.out)
+        return
     problem = get_problem("bp1")
     solver = build_solver("pinn-greedy", {"max_iterations": str(args.iterations), "batch_size": str(args.seeds)})
     seeds = repeat_seeds(0, "bp1", "benchmark", args.seeds)
@@ -220,6 +255,7 @@ def main() -> None:
         )
     (args.out / "lm_throughput.md").write_text("\n".join(lines) + "\n")
     print("\n".join(lines))
+    plot(report, args.out)
 
 
 if __name__ == "__main__":
