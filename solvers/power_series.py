@@ -172,6 +172,10 @@ class PowerSeriesSolver(Solver):
             "arithmetic": "float64" if self.digits is None else f"mpmath {self.digits} digits",
             "smallest_divisor": min(r.smallest_divisor for r in series.degrees),
             "worst_condition": max(r.condition_number for r in series.degrees),
+            "degrees": [
+                {"degree": r.degree, "smallest_divisor": r.smallest_divisor, "condition_number": r.condition_number}
+                for r in series.degrees
+            ],
             "warnings": [str(w.message) for w in caught],
         }
         return [

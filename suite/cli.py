@@ -104,7 +104,7 @@ def command_solve(args: argparse.Namespace) -> int:
     for solution in solutions:
         record = {"seed": solution.seed, "status": solution.status.value, "message": solution.message}
         record.update(score(problem, solution, grid_size=args.grid_size))
-        record.update({k: v for k, v in solution.stats.items() if isinstance(v, int | float | str)})
+        record.update({k: v for k, v in solution.stats.items() if isinstance(v, int | float | str | list)})
         records.append(record)
     names = metric_names(problem.n)
     summary = summarize(records, names)
@@ -138,6 +138,12 @@ def command_solve(args: argparse.Namespace) -> int:
         for solution in solutions:
             if not solution.status.usable:
                 print(f"  seed {solution.seed}: {solution.status.value}: {solution.message}")
+    degrees = solutions[0].stats.get("degrees")
+    if degrees:
+        print("conditioning per degree (smallest |prod k^m - lambda_j|, condition number of the Sylvester operator):")
+        print(
+            "  " + "  ".join(f"{d['degree']}: {d['smallest_divisor']:.1e}/{d['condition_number']:.1e}" for d in degrees)
+        )
     for warning in solutions[0].stats.get("warnings", []):
         print(f"warning: {warning}")
     return 0
