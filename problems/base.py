@@ -62,13 +62,15 @@ class ProblemBase:
 
     # The numpy-level interface every solver, the observer and the metrics use.
     def step(self, x: np.ndarray) -> np.ndarray:
-        raise NotImplementedError
+        """Phi at points (P, n), refusing points where it is not finite."""
+        self.require_finite(x)
+        return self._raw_step(x)
 
     def output(self, x: np.ndarray) -> np.ndarray:
-        raise NotImplementedError
+        return self._raw_output(x)
 
     def injection(self, y: np.ndarray) -> np.ndarray:
-        raise NotImplementedError
+        return self._raw_injection(y)
 
     def reference_T(self, x: np.ndarray) -> np.ndarray | None:
         """The closed-form T at points (P, n), or None where the problem has none."""
@@ -135,16 +137,6 @@ class ModelProblem(ProblemBase):
     def _raw_injection(self, y: np.ndarray) -> np.ndarray:
         return self.b(torch.as_tensor(y, dtype=torch.float64)).numpy()
 
-    def step(self, x: np.ndarray) -> np.ndarray:
-        self.require_finite(x)
-        return self._raw_step(x)
-
-    def output(self, x: np.ndarray) -> np.ndarray:
-        return self._raw_output(x)
-
-    def injection(self, y: np.ndarray) -> np.ndarray:
-        return self._raw_injection(y)
-
     @property
     def has_reference(self) -> bool:
         return self.T is not None
@@ -183,16 +175,6 @@ class BlackBoxProblem(ProblemBase):
 
     def _raw_injection(self, y: np.ndarray) -> np.ndarray:
         return np.asarray(self.b_numpy(np.asarray(y, dtype=np.float64)), dtype=np.float64)
-
-    def step(self, x: np.ndarray) -> np.ndarray:
-        self.require_finite(x)
-        return self._raw_step(x)
-
-    def output(self, x: np.ndarray) -> np.ndarray:
-        return self._raw_output(x)
-
-    def injection(self, y: np.ndarray) -> np.ndarray:
-        return self._raw_injection(y)
 
     @property
     def has_reference(self) -> bool:
