@@ -60,10 +60,10 @@ def test_lower_orders_are_prefixes_of_higher_orders():
             assert np.array_equal(low.coefficients, high.coefficients[:, : low.monomials.size])
 
 
-def test_bp1_T2_is_exactly_x2(series_and_reference):
-    name, series, _ = series_and_reference
-    if name != "bp1":
-        pytest.skip("bp1 only")
+def test_bp1_T2_is_exactly_x2():
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", IllConditionedDegreeWarning)
+        series = solve_power_series(get_problem("bp1"), ORDER, digits=40)
     expected = np.zeros(series.monomials.size)
     expected[series.monomials.index[(0, 1)]] = 1.0
     assert np.max(np.abs(series.coefficients[1] - expected)) <= 1e-20
