@@ -50,6 +50,8 @@ STUDIES = [
     Study("bp2-single", "bp2", "pinn-single", 100, {"max_iterations": "5000"}, True),
     Study("bp2-greedy", "bp2", "pinn-greedy", 100, {"max_iterations": "500"}, True),
     Study("bp1-blackbox", "bp1-bb", "pinn-blackbox", 100, {"max_iterations": "100"}, True),
+    # 50 iterations per stage: at 100 the finite-difference run takes ~27 min on 2 cores (bp1-blackbox: 16 s/seed)
+    Study("bp2-blackbox", "bp2-bb", "pinn-blackbox", 100, {"max_iterations": "50"}, True),
     # variants on bp1 greedy, 16 seeds each
     Study(
         "v-bp1-anchor1",
@@ -75,7 +77,6 @@ STUDIES = [
         {"max_iterations": "500", "damping_strategy": "multiplicative", "damping_initial": "1e-2"},
         note="MATLAB-like damping (x10 / /10 from 1e-2), 500 iterations per stage",
     ),
-    Study("bp2-blackbox", "bp2-bb", "pinn-blackbox", 100, {"max_iterations": "100"}, True),
     Study("v-bp1-it100", "bp1", "pinn-greedy", 16, {"max_iterations": "100"}, note="100 iterations per stage"),
     Study("v-bp1-it2000", "bp1", "pinn-greedy", 16, {"max_iterations": "2000"}, note="2000 iterations per stage"),
     Study("v-bp1-w10", "bp1", "pinn-greedy", 16, {"max_iterations": "500", "widths": "10,10"}, note="10-10 network"),
