@@ -56,3 +56,19 @@ def test_bad_input_exits_non_zero_naming_it(args, message):
     assert result.returncode != 0
     assert message in result.stderr
     assert "Traceback" not in result.stderr
+
+
+@pytest.mark.parametrize(
+    "problem, solver", [("bp1", "pinn-greedy"), ("bp2", "pinn-single"), ("bp2-bb", "pinn-blackbox")]
+)
+def test_solve_pinn_prints_median_table_and_per_seed_json(capsys, problem, solver):
+    args = ["solve", "--problem", problem, "--solver", solver, "--repeats", "2", "--set", "max_iterations=3"]
+    assert main(args) == 0
+    out = capsys.readouterr().out
+    assert "median (p5, p95) over 2 repeats" in out
+    assert len([line for line in out.splitlines() if line.startswith("T1 ") or line.startswith("T2 ")]) == 6
+    assert main([*args, "--json"]) == 0
+    payload = json.loads(capsys.readouterr().out)
+    assert len(payload["records"]) == 2 and len({r["seed"] for r in payload["records"]}) == 2
+    assert all(r["stages"] and r["iterations"] > 0 for r in payload["records"])
+    assert payload["settings"]["max_iterations"] == 3
