@@ -49,6 +49,9 @@ STUDIES = [
     Study("bp1-greedy", "bp1", "pinn-greedy", 100, {"max_iterations": "500"}, True),
     Study("bp2-single", "bp2", "pinn-single", 100, {"max_iterations": "5000"}, True),
     Study("bp2-greedy", "bp2", "pinn-greedy", 100, {"max_iterations": "500"}, True),
+    # greedy converged hard at every stage: 2000 iterations per stage (its first 16 seeds ran as a variant first)
+    Study("bp1-greedy-it2000", "bp1", "pinn-greedy", 100, {"max_iterations": "2000"}, True),
+    Study("bp2-greedy-it2000", "bp2", "pinn-greedy", 100, {"max_iterations": "2000"}, True),
     Study("bp1-blackbox", "bp1-bb", "pinn-blackbox", 100, {"max_iterations": "100"}, True),
     # 50 iterations per stage: at 100 the finite-difference run takes ~27 min on 2 cores (bp1-blackbox: 16 s/seed)
     Study("bp2-blackbox", "bp2-bb", "pinn-blackbox", 100, {"max_iterations": "50"}, True),
@@ -78,7 +81,6 @@ STUDIES = [
         note="MATLAB-like damping (x10 / /10 from 1e-2), 500 iterations per stage",
     ),
     Study("v-bp1-it100", "bp1", "pinn-greedy", 16, {"max_iterations": "100"}, note="100 iterations per stage"),
-    Study("v-bp1-it2000", "bp1", "pinn-greedy", 16, {"max_iterations": "2000"}, note="2000 iterations per stage"),
     Study("v-bp1-w10", "bp1", "pinn-greedy", 16, {"max_iterations": "500", "widths": "10,10"}, note="10-10 network"),
     Study("v-bp1-tanh", "bp1", "pinn-greedy", 16, {"max_iterations": "500", "activation": "tanh"}, note="tanh"),
 ]

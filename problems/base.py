@@ -38,12 +38,19 @@ class ProblemBase:
     domain_lower: float
     greedy_schedule: tuple[float, ...] = ()
     notes: str = ""
+    # the paper's observer experiment: the true initial state, and where the analytic observer's estimate starts
+    observer_initial_state: tuple[float, ...] = ()
+    observer_analytic_start: tuple[float, ...] = ()
 
     kind = "abstract"
 
     def __post_init__(self) -> None:
         if not isinstance(self.n, int) or self.n < 1:
             raise ConfigError(f"problem {self.name!r}: n must be a positive integer, got {self.n!r}")
+        for label in ("observer_initial_state", "observer_analytic_start"):
+            value = getattr(self, label)
+            if value and len(value) != self.n:
+                raise ConfigError(f"problem {self.name!r}: {label} must have n = {self.n} coordinates, got {value}")
         object.__setattr__(self, "A", _as_matrix("A", self.A, self.n))
         if not self.domain_lower < 0:
             raise ConfigError(
@@ -207,6 +214,8 @@ def as_black_box(problem: ModelProblem, *, name: str, description: str) -> Black
         domain_lower=problem.domain_lower,
         greedy_schedule=problem.greedy_schedule,
         notes=problem.notes,
+        observer_initial_state=problem.observer_initial_state,
+        observer_analytic_start=problem.observer_analytic_start,
         simulate=simulate,
         measure=measure,
         b_numpy=b_numpy,

@@ -44,6 +44,11 @@ BP2 = ModelProblem(
     A=np.array([[0.0, 0.0], [0.0, 0.1]]),
     domain_lower=-0.91,
     greedy_schedule=SCHEDULE,
+    # the paper gives only the analytic observer's start (1, -0.4) for its Fig. 9; the true initial state is
+    # not printed, so this one is ours: x2 is constant and x1 settles at a fixed point that lies in the
+    # domain only for x2 >= 0 (x2 = -0.4 sends x1 to 2.57); at x2 = -0.1 it settles at 0.22, just outside
+    observer_initial_state=(-0.9, -0.1),
+    observer_analytic_start=(1.0, -0.4),
     notes="F's eigenvalue 1 lies on the unit circle: admitted by the Siegel-type condition",
     phi=phi,
     h=h,

@@ -203,15 +203,25 @@ class Architecture:
         return jac
 
 
-def as_numpy_map(architecture: Architecture, params: np.ndarray) -> Callable[[np.ndarray], np.ndarray]:
-    """One trained network as a numpy function (P, n) -> (P, n)."""
-    theta = torch.as_tensor(np.array(params, dtype=np.float64))[None]
+@dataclass(frozen=True, eq=False)
+class NetworkMap:
+    """One trained network as a map (P, n) -> (P, n): called on numpy arrays, or on tensors through ``torch``."""
 
-    def T_hat(x: np.ndarray) -> np.ndarray:
+    architecture: Architecture
+    params: np.ndarray
+
+    def torch(self, x: torch.Tensor) -> torch.Tensor:
+        theta = torch.as_tensor(np.asarray(self.params, dtype=np.float64))[None]
+        return self.architecture.forward(theta, x)[0]
+
+    def __call__(self, x: np.ndarray) -> np.ndarray:
         with torch.no_grad():
-            return architecture.forward(theta, torch.as_tensor(np.asarray(x, dtype=np.float64)))[0].numpy()
+            return self.torch(torch.as_tensor(np.asarray(x, dtype=np.float64))).numpy()
 
-    return T_hat
+
+def as_numpy_map(architecture: Architecture, params: np.ndarray) -> NetworkMap:
+    """One trained network as a numpy function (P, n) -> (P, n)."""
+    return NetworkMap(architecture, np.array(params, dtype=np.float64))
 
 
 def save_networks(path, architecture: Architecture, parameters: np.ndarray, seeds, **metadata) -> None:

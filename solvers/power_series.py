@@ -20,6 +20,7 @@ from typing import ClassVar
 import mpmath
 import numpy as np
 import scipy.linalg
+import torch
 
 from problems.base import ModelProblem, ProblemBase
 from solvers.base import Solution, Solver, Status
@@ -50,6 +51,12 @@ class PowerSeries:
 
     def __call__(self, x: np.ndarray) -> np.ndarray:
         return self.monomials.evaluate(np.atleast_2d(x)) @ self.coefficients.T
+
+    def torch(self, x: torch.Tensor) -> torch.Tensor:
+        """The same polynomial on torch tensors (P, n) -> (P, n), differentiable (used by the observer's Newton)."""
+        exponents = torch.as_tensor(self.monomials.exponents, dtype=torch.float64)
+        powers = torch.prod(x.unsqueeze(-2) ** exponents, dim=-1)  # (P, M)
+        return powers @ torch.as_tensor(self.coefficients, dtype=torch.float64).T
 
     def coefficient(self, component: int, alpha: tuple[int, ...]) -> float:
         return float(self.coefficients[component, self.monomials.index[tuple(alpha)]])

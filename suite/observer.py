@@ -1,0 +1,387 @@
+"""The designed observer: z(t+1) = A z(t) + b(y(t)), x_hat(t) = T_hat^{-1}(z(t)) by Newton's method.
+
+Everything is batched over P trajectories at once (arrays (P, n)), so the paper's single runs and the
+convergence study over a grid of initial states are the same code. Time is indexed from 0 here: the
+paper's z(1) = 0 is our z(0) = 0.
+
+Newton solves T_hat(x) = z for x; the Jacobian of T_hat comes from autograd when the map offers a torch
+form (``map.torch``: power series, networks, closed forms) and from central differences otherwise. A
+step that does not lower the residual is halved (backtracking); where no halving helps, a
+steepest-descent step on |T_hat(x) - z|^2 is tried; a point that still does not converge is recorded
+with its residual, never raised.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from dataclasses import dataclass, field
+
+import numpy as np
+import pandas as pd
+import torch
+
+from problems.base import ModelProblem, ProblemBase
+from suite.errors import ConfigError
+from suite.grids import equispaced_grid
+
+SETTLE_THRESHOLD = 1e-3
+
+
+@dataclass(frozen=True)
+class NewtonOptions:
+    """The paper's settings by default: tolerance 1e-6 relative and absolute, initial guess (0.1, ..., 0.1)."""
+
+    abs_tol: float = 1e-6
+    rel_tol: float = 1e-6
+    max_iterations: int = 50
+    max_halvings: int = 30
+    initial_guess: float = 0.1
+
+    def __post_init__(self) -> None:
+        for label in ("abs_tol", "rel_tol"):
+            if not getattr(self, label) >= 0:
+                raise ConfigError(f"Newton {label} must be >= 0, got {getattr(self, label)!r}")
+        if self.abs_tol == 0 and self.rel_tol == 0:
+            raise ConfigError("Newton abs_tol and rel_tol cannot both be 0: the iteration could never stop")
+        for label in ("max_iterations", "max_halvings"):
+            value = getattr(self, label)
+            if isinstance(value, bool) or not isinstance(value, int) or value < 1:
+                raise ConfigError(f"Newton {label} must be a positive integer, got {value!r}")
+
+
+@dataclass(frozen=True)
+class NewtonResult:
+    """Per point: the estimate, whether |T(x) - z|_inf <= abs_tol + rel_tol |z|_inf, iterations, residual."""
+
+    x: np.ndarray
+    converged: np.ndarray
+    iterations: np.ndarray
+    residual: np.ndarray
+    damped: np.ndarray  # iterations that needed a halved or steepest-descent step
+
+
+def _values(T: Callable, x: np.ndarray) -> np.ndarray:
+    with np.errstate(all="ignore"):
+        if hasattr(T, "torch"):
+            with torch.no_grad():
+                return T.torch(torch.as_tensor(x, dtype=torch.float64)).numpy()
+        return np.asarray(T(x), dtype=np.float64)
+
+
+def values_and_jacobian(T: Callable, x: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """T at points (P, n) and its Jacobian (P, n, n), J[p, i, j] = dT_i/dx_j (x_p)."""
+    P, n = x.shape
+    if hasattr(T, "torch"):
+        point = torch.as_tensor(x, dtype=torch.float64).clone().requires_grad_(True)
+        values = T.torch(point)
+        rows = []
+        for i in range(n):
+            (grad,) = torch.autograd.grad(values[:, i].sum(), point, retain_graph=i < n - 1)
+            rows.append(grad)  # T is pointwise, so the sum's gradient is each point's row i
+        return values.detach().numpy(), torch.stack(rows, dim=1).numpy()
+    values = _values(T, x)
+    step = np.finfo(np.float64).eps ** (1 / 3) * np.maximum(1.0, np.abs(x))
+    jacobian = np.empty((P, n, n))
+    for j in range(n):
+        offset = np.zeros_like(x)
+        offset[:, j] = step[:, j]
+        jacobian[:, :, j] = (_values(T, x + offset) - _values(T, x - offset)) / (2 * step[:, j : j + 1])
+    return values, jacobian
+
+
+def _residual_norms(T: Callable, x: np.ndarray, z: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """|T(x) - z| in the max norm (the stopping test) and the 2-norm (the merit a step must lower: the max norm
+    would reject a step that improves every coordinate but the worst one)."""
+    with np.errstate(all="ignore"):
+        r = _values(T, x) - z
+        worst, merit = np.max(np.abs(r), axis=1), np.linalg.norm(r, axis=1)
+    finite = np.isfinite(merit)
+    return np.where(finite, worst, np.inf), np.where(finite, merit, np.inf)
+
+
+def newton_inverse(
+    T: Callable, z: np.ndarray, x0: np.ndarray, options: NewtonOptions = NewtonOptions()
+) -> NewtonResult:
+    """Solve T(x) = z at every row of z (P, n), starting from x0 (P, n)."""
+    z = np.atleast_2d(np.asarray(z, dtype=np.float64))
+    x = np.array(np.broadcast_to(np.asarray(x0, dtype=np.float64), z.shape))
+    P = len(z)
+    tolerance = options.abs_tol + options.rel_tol * np.max(np.abs(z), axis=1)
+    iterations = np.zeros(P, dtype=np.int64)
+    damped = np.zeros(P, dtype=np.int64)
+    residual, merit = _residual_norms(T, x, z)
+    converged = residual <= tolerance
+    stalled = np.zeros(P, dtype=bool)
+    for _ in range(options.max_iterations):
+        active = ~converged & ~stalled
+        if not active.any():
+            break
+        index = np.flatnonzero(active)
+        xa, za = x[index], z[index]
+        values, jacobian = values_and_jacobian(T, xa)
+        r = values - za
+        with np.errstate(all="ignore"):
+            try:
+                step = np.linalg.solve(jacobian, -r[..., None])[..., 0]
+            except np.linalg.LinAlgError:
+                step = np.full_like(xa, np.nan)
+            singular = ~np.all(np.isfinite(step), axis=1)
+            if singular.any():
+                step[singular] = (-np.linalg.pinv(jacobian[singular]) @ r[singular][..., None])[..., 0]
+        current = merit[index]
+        accepted = np.zeros(len(index), dtype=bool)
+        trial_x, trial_worst, trial_merit = xa.copy(), residual[index].copy(), current.copy()
+        scale = 1.0
+        for halving in range(options.max_halvings + 1):
+            pending = ~accepted
+            if not pending.any():
+                break
+            candidate = xa[pending] + scale * step[pending]
+            worst, norm = _residual_norms(T, candidate, za[pending])
+            better = norm < current[pending]
+            rows = np.flatnonzero(pending)[better]
+            trial_x[rows], trial_worst[rows], trial_merit[rows] = candidate[better], worst[better], norm[better]
+            accepted[rows] = True
+            if halving > 0:
+                damped[index[rows]] += 1
+            scale /= 2
+        if not accepted.all():
+            # steepest descent on |T(x) - z|^2 / 2 with a backtracked length, for points Newton could not improve
+            rows = np.flatnonzero(~accepted)
+            gradient = np.einsum("pij,pi->pj", jacobian[rows], r[rows])
+            length = current[rows] / np.maximum(np.linalg.norm(gradient, axis=1), 1e-300)
+            for _ in range(options.max_halvings):
+                candidate = xa[rows] - length[:, None] * gradient
+                worst, norm = _residual_norms(T, candidate, za[rows])
+                better = norm < current[rows]
+                kept = rows[better]
+                trial_x[kept], trial_worst[kept], trial_merit[kept] = candidate[better], worst[better], norm[better]
+                accepted[rows[better]] = True
+                damped[index[rows[better]]] += 1
+                rows, gradient, length = rows[~better], gradient[~better], length[~better] / 2
+                if len(rows) == 0:
+                    break
+        iterations[index] += 1
+        x[index], residual[index], merit[index] = trial_x, trial_worst, trial_merit
+        stalled[index[~accepted]] = True
+        converged = residual <= tolerance
+    return NewtonResult(x, converged, iterations, residual, damped)
+
+
+def _step_system(problem: ProblemBase, x: np.ndarray) -> np.ndarray:
+    """Phi without the finiteness refusal: a trajectory that leaves the maps' domain turns non-finite and is
+    recorded as such."""
+    with np.errstate(all="ignore"):
+        return problem._raw_step(x)
+
+
+@dataclass(frozen=True)
+class ObserverRun:
+    """Trajectories (steps, P, n) of the system, the observer and its estimates; Newton's record (steps, P)."""
+
+    x: np.ndarray
+    y: np.ndarray
+    z: np.ndarray
+    x_hat: np.ndarray
+    newton_converged: np.ndarray
+    newton_iterations: np.ndarray
+    newton_residual: np.ndarray
+    newton_damped: np.ndarray
+    x_exact_newton: np.ndarray | None = None  # Newton on the exact T, same z: the inversion's own error
+    x_analytic: np.ndarray | None = None  # T^{-1} of the analytic observer's z, started at T(analytic_start)
+    extra: dict = field(default_factory=dict)
+
+    @property
+    def steps(self) -> int:
+        return self.x.shape[0]
+
+    @staticmethod
+    def _error(estimate: np.ndarray, truth: np.ndarray) -> np.ndarray:
+        with np.errstate(invalid="ignore"):
+            error = np.max(np.abs(estimate - truth), axis=-1)
+        return np.where(np.isfinite(error), error, np.inf)
+
+    @property
+    def error(self) -> np.ndarray:
+        """|x_hat(t) - x(t)|_inf, (steps, P); inf where either is not finite."""
+        return self._error(self.x_hat, self.x)
+
+    def settle_step(self, threshold: float = SETTLE_THRESHOLD, estimate: np.ndarray | None = None) -> np.ndarray:
+        """First step after which the error stays below ``threshold`` to the horizon; -1 for never."""
+        error = self._error(self.x_hat if estimate is None else estimate, self.x)
+        below = error < threshold
+        # stays below from t on <=> every later step is below: a reversed cumulative AND
+        stays = np.flip(np.logical_and.accumulate(np.flip(below, axis=0), axis=0), axis=0)
+        return np.where(stays.any(axis=0), np.argmax(stays, axis=0), -1)
+
+    def records(self) -> pd.DataFrame:
+        """One row per (trajectory, step)."""
+        steps, P, n = self.x.shape
+        frame = {"trajectory": np.repeat(np.arange(P), steps), "t": np.tile(np.arange(steps), P)}
+
+        def columns(label: str, values: np.ndarray) -> None:
+            for i in range(n):
+                frame[f"{label}{i + 1}"] = values[:, :, i].T.ravel()
+
+        columns("x", self.x)
+        columns("z", self.z)
+        columns("x_hat", self.x_hat)
+        frame["error"] = self.error.T.ravel()
+        frame["newton_iterations"] = self.newton_iterations.T.ravel()
+        frame["newton_residual"] = self.newton_residual.T.ravel()
+        frame["newton_converged"] = self.newton_converged.T.ravel()
+        frame["newton_damped"] = self.newton_damped.T.ravel()
+        for label, values in (("x_exact_newton", self.x_exact_newton), ("x_analytic", self.x_analytic)):
+            if values is not None:
+                columns(label, values)
+                frame[f"error_{label.removeprefix('x_')}"] = self._error(values, self.x).T.ravel()
+        return pd.DataFrame(frame)
+
+
+def _exact_T(problem: ProblemBase):
+    if isinstance(problem, ModelProblem) and problem.T is not None:
+        return ClosedForm(problem.T)
+    return None
+
+
+@dataclass(frozen=True)
+class ClosedForm:
+    """A torch function (the problem's own T) in the map interface Newton uses."""
+
+    function: Callable[[torch.Tensor], torch.Tensor]
+
+    def torch(self, x: torch.Tensor) -> torch.Tensor:
+        return self.function(x)
+
+    def __call__(self, x: np.ndarray) -> np.ndarray:
+        with torch.no_grad():
+            return self.function(torch.as_tensor(np.asarray(x, dtype=np.float64))).numpy()
+
+
+def run_observer(
+    problem: ProblemBase,
+    T_hat: Callable,
+    initial_states: np.ndarray,
+    steps: int,
+    *,
+    z0: np.ndarray | None = None,
+    analytic_start: np.ndarray | None = None,
+    options: NewtonOptions = NewtonOptions(),
+) -> ObserverRun:
+    """Simulate P trajectories from ``initial_states`` (P, n) for ``steps`` steps; z(0) = z0 (default 0)."""
+    if isinstance(steps, bool) or not isinstance(steps, int) or steps < 1:
+        raise ConfigError(f"steps must be a positive integer, got {steps!r}")
+    x = np.atleast_2d(np.asarray(initial_states, dtype=np.float64))
+    if x.shape[1] != problem.n:
+        raise ConfigError(f"initial states must have {problem.n} coordinates for {problem.name!r}, got {x.shape[1]}")
+    P, n = x.shape
+    z = np.zeros((P, n)) if z0 is None else np.array(np.broadcast_to(z0, (P, n)), dtype=np.float64)
+    exact = _exact_T(problem)
+    inverse = getattr(problem, "T_inverse", None)
+    z_analytic = None
+    if inverse is not None and exact is not None:
+        start = np.zeros((P, n)) if analytic_start is None else np.broadcast_to(analytic_start, (P, n))
+        z_analytic = exact(np.array(start, dtype=np.float64))
+    guess = np.full((P, n), options.initial_guess)
+    guess_exact = guess.copy()
+    record = {key: [] for key in ("x", "y", "z", "x_hat", "conv", "its", "res", "damped", "exact", "analytic")}
+    for _ in range(steps):
+        with np.errstate(all="ignore"):
+            y = problem._raw_output(x)
+        result = newton_inverse(T_hat, z, guess, options)
+        record["x"].append(x)
+        record["y"].append(y)
+        record["z"].append(z)
+        record["x_hat"].append(result.x)
+        record["conv"].append(result.converged)
+        record["its"].append(result.iterations)
+        record["res"].append(result.residual)
+        record["damped"].append(result.damped)
+        guess = np.where(np.isfinite(result.x), result.x, options.initial_guess)
+        if exact is not None:
+            inverted = newton_inverse(exact, z, guess_exact, options).x
+            record["exact"].append(inverted)
+            guess_exact = np.where(np.isfinite(inverted), inverted, options.initial_guess)
+        if z_analytic is not None:
+            with torch.no_grad(), np.errstate(all="ignore"):
+                record["analytic"].append(inverse(torch.as_tensor(z_analytic)).numpy())
+        with np.errstate(all="ignore"):
+            injection = problem._raw_injection(y)
+            z = z @ problem.A.T + injection
+            if z_analytic is not None:
+                z_analytic = z_analytic @ problem.A.T + injection
+            x = _step_system(problem, x)
+    stacked = {key: np.stack(values) if values else None for key, values in record.items()}
+    return ObserverRun(
+        x=stacked["x"],
+        y=stacked["y"],
+        z=stacked["z"],
+        x_hat=stacked["x_hat"],
+        newton_converged=stacked["conv"],
+        newton_iterations=stacked["its"],
+        newton_residual=stacked["res"],
+        newton_damped=stacked["damped"],
+        x_exact_newton=stacked["exact"],
+        x_analytic=stacked["analytic"],
+    )
+
+
+@dataclass(frozen=True)
+class ConvergenceSummary:
+    """From a grid of initial true states, observer at z = 0: which trajectories' estimates settle."""
+
+    initial_states: np.ndarray
+    settle_step: np.ndarray  # -1 for never within the horizon
+    system_finite: np.ndarray  # False where the true trajectory itself leaves where Phi is defined
+    horizon: int
+    threshold: float
+    newton_failures: int  # (step, trajectory) pairs where Newton did not converge
+    reference_settle_step: np.ndarray | None = None  # the same with the exact T (Newton), where it is known
+
+    @property
+    def fraction(self) -> float:
+        """Among trajectories along which the system stays finite (the observer cannot track the others)."""
+        kept = self.settle_step[self.system_finite]
+        return float(np.mean(kept >= 0)) if len(kept) else float("nan")
+
+    def as_dict(self) -> dict:
+        settled = self.settle_step[self.system_finite & (self.settle_step >= 0)]
+        reference = None
+        if self.reference_settle_step is not None and self.system_finite.any():
+            reference = float(np.mean(self.reference_settle_step[self.system_finite] >= 0))
+        return {
+            "trajectories": int(len(self.settle_step)),
+            "system_non_finite": int((~self.system_finite).sum()),
+            "converged_fraction": self.fraction,
+            "median_settle_step": float(np.median(settled)) if len(settled) else float("nan"),
+            "horizon": self.horizon,
+            "threshold": self.threshold,
+            "newton_failures": self.newton_failures,
+            "exact_T_converged_fraction": reference,
+        }
+
+
+def convergence_study(
+    problem: ProblemBase,
+    T_hat: Callable,
+    *,
+    points_per_axis: int = 7,
+    horizon: int = 60,
+    threshold: float = SETTLE_THRESHOLD,
+    options: NewtonOptions = NewtonOptions(),
+) -> ConvergenceSummary:
+    """Run the observer from every point of an equispaced grid over the domain and count what settles.
+
+    A true trajectory that reaches a point where Phi is not finite (bp1: 1 + x1 + x2 = 0) is counted apart,
+    in ``system_non_finite``, and left out of the fractions."""
+    states = equispaced_grid(problem.domain_lower, 0.0, points_per_axis, problem.n)
+    run = run_observer(problem, T_hat, states, horizon, options=options)
+    return ConvergenceSummary(
+        initial_states=states,
+        settle_step=run.settle_step(threshold),
+        system_finite=np.all(np.isfinite(run.x), axis=(0, 2)),
+        horizon=horizon,
+        threshold=threshold,
+        newton_failures=int((~run.newton_converged).sum()),
+        reference_settle_step=None if run.x_exact_newton is None else run.settle_step(threshold, run.x_exact_newton),
+    )

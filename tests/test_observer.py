@@ -1,0 +1,173 @@
+"""The observer: exact-T identities, Newton's accuracy, and failures recorded as data."""
+
+from __future__ import annotations
+
+import numpy as np
+import pandas as pd
+import pytest
+import torch
+
+from problems import get_problem
+from solvers import build_solver
+from solvers.network import Architecture, as_numpy_map, save_networks
+from suite.cli import main
+from suite.errors import ConfigError
+from suite.grids import evaluation_grid
+from suite.observer import (
+    ClosedForm,
+    NewtonOptions,
+    ObserverRun,
+    convergence_study,
+    newton_inverse,
+    run_observer,
+    values_and_jacobian,
+)
+
+MODEL_PROBLEMS = ("bp1", "bp2", "tri3")
+
+
+@pytest.mark.parametrize("name", MODEL_PROBLEMS)
+def test_exact_T_observer_error_in_z_decays_as_A_power_t(name):
+    # T(Phi(x)) = A T(x) + b(h(x)) holds exactly, so e(t) = z(t) - T(x(t)) obeys e(t+1) = A e(t): e(t) = A^t e(0).
+    # Only rounding separates the two sides; 1e-10 leaves room for 30 steps of it at |T| <= ~5. The states
+    # are taken in the inner half of the domain: from some outer states (bp1, (-0.476, -0.342)) the true
+    # trajectory passes within 2e-9 of T's singular set 1 + x1 + x2 = 0, where T(x(t)) itself loses ~1e-8.
+    problem = get_problem(name)
+    T = ClosedForm(problem.T)
+    states = evaluation_grid(problem.domain_lower / 2, problem.n, 4)
+    run = run_observer(problem, T, states, 30)
+    error = run.z - np.stack([T(run.x[t]) for t in range(run.steps)])
+    expected = np.stack([(-T(states)) @ np.linalg.matrix_power(problem.A, t).T for t in range(run.steps)])
+    assert np.max(np.abs(error - expected)) < 1e-10
+
+
+@pytest.mark.parametrize("name", MODEL_PROBLEMS)
+def test_newton_on_exact_T_recovers_x_inside_the_domain(name):
+    # With residual tolerance 1e-12 and |dT^-1/dz| <= ~1e2 on these domains, |x - x_true| <= ~1e-10 < 1e-8.
+    problem = get_problem(name)
+    T = ClosedForm(problem.T)
+    points = evaluation_grid(problem.domain_lower, problem.n, 10)
+    options = NewtonOptions(abs_tol=1e-12, rel_tol=1e-12)
+    result = newton_inverse(T, T(points), np.full_like(points, 0.1), options)
+    assert result.converged.all()
+    assert np.max(np.abs(result.x - points)) < 1e-8
+
+
+def test_newton_at_the_papers_tolerance_is_within_its_tolerance_times_the_inverse_slope():
+    problem = get_problem("bp1")
+    T = ClosedForm(problem.T)
+    points = evaluation_grid(problem.domain_lower, 2, 10)
+    result = newton_inverse(T, T(points), np.full_like(points, 0.1))
+    assert result.converged.all()
+    assert result.residual.max() <= 1e-6 + 1e-6 * np.abs(T(points)).max()
+    # dT1^-1/dz1 = exp(z1) <= 1 and x2 = z2: the state error is at most twice the residual tolerance
+    assert np.max(np.abs(result.x - points)) < 2 * (1e-6 + 1e-6 * np.abs(T(points)).max()) + 1e-12
+
+
+def test_a_newton_solve_without_solution_is_recorded_not_raised():
+    def square(x: torch.Tensor) -> torch.Tensor:
+        return x**2
+
+    result = newton_inverse(ClosedForm(square), np.array([[-1.0, 4.0]]), np.array([[0.5, 0.5]]))
+    assert not result.converged[0]
+    assert np.isfinite(result.residual[0]) and result.residual[0] >= 1.0  # x1^2 = -1 has no real root
+    assert abs(result.x[0, 1] - 2.0) < 1e-5  # the solvable coordinate is still found
+
+
+def test_an_observer_with_a_degenerate_T_hat_records_every_failed_step():
+    problem = get_problem("bp1")
+
+    def flat(x: torch.Tensor) -> torch.Tensor:
+        return 0.0 * x + torch.tensor([1.0, 1.0], dtype=torch.float64)  # T_hat(x) = (1, 1): never equals z
+
+    run = run_observer(problem, ClosedForm(flat), np.array([[-0.2, -0.1]]), 5)
+    assert not run.newton_converged.any()
+    assert np.all(run.newton_residual >= 0.5)
+    records = run.records()
+    assert len(records) == 5 and not records["newton_converged"].any()
+    assert (run.settle_step() == -1).all()
+
+
+def test_autograd_and_central_difference_jacobians_agree():
+    problem = get_problem("bp2")
+    T = ClosedForm(problem.T)
+    points = evaluation_grid(problem.domain_lower, 2, 5)
+    _, exact = values_and_jacobian(T, points)
+    _, approximate = values_and_jacobian(lambda x: T(x), points)  # a plain function: no torch form
+    # central differences with step eps^(1/3) have error ~ eps^(2/3) |T'''| ~ 1e-10 |T'''|; |T'''| <= ~1e3 here
+    assert np.max(np.abs(exact - approximate)) < 1e-6
+
+
+def test_solver_maps_offer_a_torch_form_equal_to_their_numpy_form():
+    problem = get_problem("bp1")
+    points = evaluation_grid(problem.domain_lower, 2, 6)
+    (series,) = build_solver("power-series").solve(problem, [0])
+    architecture = Architecture(2)
+    network = as_numpy_map(architecture, architecture.initial_parameters(3))
+    for mapping in (series.T_hat, network):
+        with torch.no_grad():
+            via_torch = mapping.torch(torch.as_tensor(points)).numpy()
+        assert np.max(np.abs(via_torch - mapping(points))) < 1e-13
+
+
+def test_settle_step_is_the_first_step_after_which_the_error_stays_below():
+    x = np.zeros((6, 3, 1))
+    estimate = np.zeros((6, 3, 1))
+    estimate[:, 0, 0] = [1, 1e-4, 1, 1e-4, 1e-4, 1e-4]  # dips, comes back, settles at 3
+    estimate[:, 1, 0] = 1.0  # never
+    estimate[:, 2, 0] = 0.0  # from the start
+    flags = np.ones((6, 3), dtype=bool)
+    run = ObserverRun(x, x[..., 0], x, estimate, flags, flags.astype(int), 0 * x[..., 0], 0 * flags.astype(int))
+    assert run.settle_step().tolist() == [3, -1, 0]
+
+
+def test_every_state_of_bp1s_domain_settles_with_the_exact_T():
+    problem = get_problem("bp1")
+    summary = convergence_study(problem, ClosedForm(problem.T), points_per_axis=5, horizon=60)
+    assert summary.fraction == 1.0
+    assert summary.as_dict()["exact_T_converged_fraction"] == 1.0
+    # from (-0.37125, -0.37125) the system itself reaches 1 + x1 + x2 = 0 at step 5 and blows up
+    assert summary.as_dict()["system_non_finite"] == 1
+    assert not summary.system_finite[6]
+
+
+def test_observer_options_are_validated():
+    with pytest.raises(ConfigError, match="max_iterations"):
+        NewtonOptions(max_iterations=0)
+    with pytest.raises(ConfigError, match="both be 0"):
+        NewtonOptions(abs_tol=0, rel_tol=0)
+    with pytest.raises(ConfigError, match="steps"):
+        run_observer(get_problem("bp1"), ClosedForm(get_problem("bp1").T), np.zeros((1, 2)), 0)
+    with pytest.raises(ConfigError, match="coordinates"):
+        run_observer(get_problem("bp1"), ClosedForm(get_problem("bp1").T), np.zeros((1, 3)), 5)
+
+
+def test_cli_observe_writes_the_per_step_record(tmp_path, capsys):
+    out = tmp_path / "run.csv"
+    code = main(["observe", "--problem", "bp1", "--solver", "power-series", "--steps", "30", "--grid", "3"])
+    code_out = main(["observe", "--problem", "bp1", "--solver", "power-series", "--steps", "30", "--out", str(out)])
+    assert code == 0 and code_out == 0
+    text = capsys.readouterr().out
+    assert "settles below 1e-3 after step" in text and "grid of initial states" in text
+    records = pd.read_csv(out)
+    assert len(records) == 30
+    assert {"x1", "x_hat1", "error", "newton_iterations", "newton_residual", "error_analytic"} <= set(records)
+    assert records["x1"].iloc[0] == -0.495 and records["x2"].iloc[0] == 0.35  # the paper's initial state
+
+
+def test_cli_observe_loads_a_saved_network(tmp_path, capsys):
+    architecture = Architecture(2)
+    path = tmp_path / "nets.npz"
+    save_networks(path, architecture, architecture.initial_parameters(1)[None], [1], problem="bp1")
+    out = tmp_path / "run.csv"
+    code = main(["observe", "--problem", "bp1", "--load", str(path), "--grid", "0", "--out", str(out), "--steps", "5"])
+    assert code == 0 and len(pd.read_csv(out)) == 5
+    assert main(["observe", "--problem", "bp2", "--load", str(path), "--grid", "0"]) == 2
+    assert "trained on 'bp1'" in capsys.readouterr().err
+
+
+def test_cli_observe_refuses_a_bad_initial_state(capsys):
+    assert main(["observe", "--problem", "bp1", "--solver", "power-series", "--initial-state", "0.1"]) == 2
+    assert "--initial-state must be 2 finite numbers" in capsys.readouterr().err
+    assert main(["observe", "--problem", "bp1"]) == 2
+    assert "--solver" in capsys.readouterr().err
