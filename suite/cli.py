@@ -15,12 +15,16 @@ from problems import get_problem, problem_registry
 from solvers import build_solver, solver_registry
 from solvers.network import NetworkMap, as_numpy_map, load_networks, save_networks
 from suite import config
-from suite.errors import ConfigError, ObsbenchError
+from suite.errors import ConfigError, ObsbenchError, StoreError
 from suite.evaluation import score, summarize
+from suite.experiment import Experiment
 from suite.linearization import check_assumptions
 from suite.metrics import NORMS, metric_names
 from suite.observer import NewtonOptions, convergence_study, run_observer
+from suite.runner import BACKENDS, RunOptions, RunReport, run_experiment
 from suite.seeds import repeat_seeds
+from suite.store import DEFAULT_STORE, ResultStore, experiment_of
+from suite.tracking import Tracker, TrackingUnavailable
 
 
 def _integer_at_least(minimum: int):
@@ -59,6 +63,48 @@ def build_parser() -> argparse.ArgumentParser:
     solve.add_argument("--grid-size", type=_positive_int, default=20, help="Chebyshev test points per axis")
     solve.add_argument("--set", action="append", metavar="KEY=VALUE", help="solver option (repeatable)")
     solve.add_argument("--json", action="store_true", help="print the numbers as JSON instead of a table")
+
+    run = commands.add_parser(
+        "run", help="run an experiment's seeded repeats into the results store and log them to MLflow"
+    )
+    run.add_argument("--problem", required=True, help="problem name (see `obsbench problems`)")
+    run.add_argument("--solver", required=True, help="solver name (see `obsbench solvers`)")
+    run.add_argument(
+        "--repeats",
+        type=_positive_int,
+        default=1,
+        help="seeded repeats 0..N-1 (default 1); "
+        "stored repeats are reused, so asking for more computes only the new ones",
+    )
+    run.add_argument("--seed", type=_nonnegative_int, default=0, help="root seed of the repeats (default 0)")
+    run.add_argument("--set", action="append", metavar="KEY=VALUE", help="solver option (repeatable)")
+    run.add_argument(
+        "--n-jobs",
+        type=_positive_int,
+        default=1,
+        help="parallel workers, one torch thread each (default 1; use the core count)",
+    )
+    run.add_argument("--backend", choices=BACKENDS, default="loky", help="joblib backend (default loky)")
+    run.add_argument("--scheduler", metavar="ADDRESS", help="Dask scheduler address for --backend dask")
+    run.add_argument("--chunk-size", type=_positive_int, help="repeats per task (default: min(16, an even split))")
+    run.add_argument("--store", default=str(DEFAULT_STORE), help="results folder (default results/)")
+    run.add_argument("--tracking-uri", help="MLflow tracking URI (default $MLFLOW_TRACKING_URI or sqlite:///mlflow.db)")
+    run.add_argument("--no-tracking", action="store_true", help="store the results without logging to MLflow")
+    run.add_argument(
+        "--progress",
+        action=argparse.BooleanOptionalAction,
+        default=None,
+        help="progress bar (default: only on a terminal)",
+    )
+
+    runs = commands.add_parser("runs", help="list the experiments the results store holds")
+    runs.add_argument("--store", default=str(DEFAULT_STORE), help="results folder (default results/)")
+
+    sync = commands.add_parser("sync", help="log every stored experiment to MLflow (what a failed tracking missed)")
+    sync.add_argument("--store", default=str(DEFAULT_STORE), help="results folder (default results/)")
+    sync.add_argument(
+        "--tracking-uri", help="MLflow tracking URI (default $MLFLOW_TRACKING_URI or sqlite:///mlflow.db)"
+    )
 
     observe = commands.add_parser(
         "observe", help="simulate the observer z+ = A z + b(y), x_hat = T_hat^-1(z) with a trained or loaded T_hat"
@@ -210,6 +256,103 @@ def _observer_map(args: argparse.Namespace, problem):
     return solution.T_hat, solver.name if not type(solver).stochastic else f"{solver.name}-seed{seed}"
 
 
+def _warn(message: str) -> None:
+    print(f"obsbench: warning: {message}", file=sys.stderr)
+
+
+def _print_summary(report: RunReport, problem_n: int) -> None:
+    frame = report.frame
+    usable = frame[frame["status"].isin(["ok", "not_converged"])]
+    print(
+        f"{report.experiment.label}: {len(frame)} repeats ({report.computed} computed, {report.reused} reused from "
+        f"the store), {report.failures} failed, {report.seconds:.1f} s"
+    )
+    for name in metric_names(problem_n):
+        values = usable[name].to_numpy(dtype=float)
+        values = values[np.isfinite(values)]
+        if len(values):
+            p5, median, p95 = np.percentile(values, [5, 50, 95])
+            print(f"  {name:8} {median:.3e} ({p5:.3e}, {p95:.3e})")
+    for row in frame[~frame["status"].isin(["ok", "not_converged"])].itertuples():
+        print(f"  repeat {row.repeat} (seed {row.seed}) {row.status}: {row.message}")
+
+
+def _connect(uri: str | None):
+    try:
+        return Tracker.connect(uri)
+    except TrackingUnavailable as error:
+        _warn(f"{error}; the results are stored anyway, and `obsbench sync` logs them later")
+        return None
+
+
+def command_run(args: argparse.Namespace) -> int:
+    experiment = Experiment.create(
+        args.problem, args.solver, args.repeats, args.seed, config.parse_assignments(args.set)
+    )
+    options = RunOptions(
+        n_jobs=args.n_jobs,
+        backend=args.backend,
+        scheduler=args.scheduler,
+        chunk_size=args.chunk_size,
+        progress=args.progress,
+    )
+    store = ResultStore(Path(args.store))
+    store.load(experiment)  # a corrupt or foreign results file is refused before any work
+    tracker, parent = (None, None) if args.no_tracking else (_connect(args.tracking_uri), None)
+    if tracker is not None:
+        try:
+            parent = tracker.begin(experiment)
+        except TrackingUnavailable as error:
+            _warn(f"{error}; the results are stored anyway, and `obsbench sync` logs them later")
+            tracker = None
+    report = run_experiment(experiment, store, options)
+    _print_summary(report, get_problem(experiment.problem).n)
+    print(f"  stored in {store.path(experiment)}")
+    if tracker is not None:
+        try:
+            timing = tracker.log(experiment, report.frame, parent)
+            print(
+                f"  logged to MLflow ({tracker.uri}): {timing['children_logged']} new repeat runs, "
+                f"{timing['seconds']:.1f} s"
+            )
+        except TrackingUnavailable as error:
+            _warn(f"{error}; the results are stored, and `obsbench sync` logs them later")
+    return 0
+
+
+def command_runs(args: argparse.Namespace) -> int:
+    store = ResultStore(Path(args.store))
+    broken = 0
+    rows = []
+    for path in store.files():
+        try:
+            frame = store.read_file(path)
+        except StoreError as error:
+            _warn(str(error))
+            broken += 1
+            continue
+        usable = frame[frame["status"].isin(["ok", "not_converged"])]
+        rows.append(
+            f"{frame['label'].iloc[0]:50} {len(frame):5d} repeats {len(frame) - len(usable):4d} failed   "
+            f"median Linf(T1) {usable['T1_Linf'].median():.3e}   {path}"
+        )
+    if not rows and not broken:
+        print(f"no results in {args.store}/")
+    print("\n".join(rows))
+    return 1 if broken else 0
+
+
+def command_sync(args: argparse.Namespace) -> int:
+    store = ResultStore(Path(args.store))
+    tracker = Tracker.connect(args.tracking_uri)  # unreachable: TrackingUnavailable -> exit 2 below
+    for path in store.files():
+        frame = store.read_file(path)
+        experiment = experiment_of(frame)
+        timing = tracker.log(experiment, frame, tracker.begin(experiment))
+        print(f"{experiment.label}: {len(frame)} repeats, {timing['children_logged']} newly logged")
+    return 0
+
+
 def _format_state(values) -> str:
     return "(" + ", ".join(f"{float(v):g}" for v in values) + ")"
 
@@ -281,6 +424,9 @@ COMMANDS = {
     "solvers": command_solvers,
     "solve": command_solve,
     "observe": command_observe,
+    "run": command_run,
+    "runs": command_runs,
+    "sync": command_sync,
 }
 
 
@@ -288,7 +434,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
     try:
         return COMMANDS[args.command](args)
-    except ObsbenchError as error:
+    except (ObsbenchError, TrackingUnavailable) as error:
         print(f"obsbench: error: {error}", file=sys.stderr)
         return 2
 

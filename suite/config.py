@@ -77,3 +77,20 @@ def parse_assignments(pairs: list[str] | None) -> dict[str, str]:
             raise ConfigError(f"--set expects key=value, got {pair!r}")
         out[key.strip()] = value.strip()
     return out
+
+
+def differing_fields(config: Any) -> dict[str, Any]:
+    """The fields whose values differ from the class defaults (for stable labels)."""
+    defaults = type(config)()
+    return {
+        f.name: getattr(config, f.name)
+        for f in dataclasses.fields(config)
+        if f.init and getattr(config, f.name) != getattr(defaults, f.name)
+    }
+
+
+def as_text(value: Any) -> str:
+    """A setting as it would be written in ``--set key=value`` (tuples comma-joined)."""
+    if isinstance(value, tuple | list):
+        return ",".join(as_text(v) for v in value)
+    return str(value)

@@ -26,3 +26,7 @@ class NonFiniteMapError(ObsbenchError, ValueError):
 
 class AssumptionError(ObsbenchError):
     """A problem fails a check required by the existence theorem."""
+
+
+class StoreError(ObsbenchError):
+    """A results file that cannot be read, or that holds another experiment's results."""

@@ -1,0 +1,111 @@
+"""An experiment: (problem, solver, solver settings, repeats, root seed), with a stable label and seeds."""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import re
+from collections.abc import Mapping
+from dataclasses import dataclass, field
+from typing import Any
+
+from problems import get_problem
+from problems.base import ProblemBase
+from solvers import Solver, build_solver
+from suite import config
+from suite.errors import ConfigError
+from suite.linearization import check_assumptions
+from suite.seeds import repeat_seed
+
+DEFAULT_ROOT_SEED = 0
+
+
+@dataclass(frozen=True)
+class Experiment:
+    """What is run; ``settings`` are the solver's ``--set`` overrides as strings."""
+
+    problem: str
+    solver: str
+    repeats: int = 1
+    root_seed: int = DEFAULT_ROOT_SEED
+    settings: tuple[tuple[str, str], ...] = field(default=())
+
+    @classmethod
+    def create(
+        cls,
+        problem: str,
+        solver: str,
+        repeats: int = 1,
+        root_seed: int = DEFAULT_ROOT_SEED,
+        settings: Mapping[str, Any] | None = None,
+    ) -> Experiment:
+        """Validate everything a run needs before any work: names, settings, repeats, the problem's checks."""
+        if isinstance(repeats, bool) or not isinstance(repeats, int) or repeats < 1:
+            raise ConfigError(f"repeats must be a positive integer, got {repeats!r}")
+        if isinstance(root_seed, bool) or not isinstance(root_seed, int) or root_seed < 0:
+            raise ConfigError(f"the root seed must be an integer >= 0, got {root_seed!r}")
+        experiment = cls(
+            problem,
+            solver,
+            repeats,
+            root_seed,
+            tuple(sorted((k, config.as_text(v)) for k, v in (settings or {}).items())),
+        )
+        built_problem, built_solver = experiment.build()
+        built_solver.check_problem(built_problem)
+        validate = getattr(built_solver, "validate", None)
+        if validate is not None:
+            validate(built_problem)
+        check_assumptions(built_problem).require()
+        return experiment
+
+    def build(self) -> tuple[ProblemBase, Solver]:
+        return get_problem(self.problem), build_solver(self.solver, dict(self.settings))
+
+    def with_repeats(self, repeats: int) -> Experiment:
+        return Experiment(self.problem, self.solver, repeats, self.root_seed, self.settings)
+
+    @property
+    def resolved_settings(self) -> dict[str, str]:
+        """Every solver setting, defaults included, as text."""
+        solver = build_solver(self.solver, dict(self.settings))
+        return {key: config.as_text(getattr(solver, key)) for key in config.field_names(type(solver))}
+
+    @property
+    def differing(self) -> dict[str, str]:
+        solver = build_solver(self.solver, dict(self.settings))
+        return {key: config.as_text(value) for key, value in sorted(config.differing_fields(solver).items())}
+
+    @property
+    def label(self) -> str:
+        """``bp1/pinn-greedy(widths=10,10)``: what differs from the defaults, root seed included if not 0."""
+        parts = [f"{k}={v}" for k, v in self.differing.items()]
+        if self.root_seed != DEFAULT_ROOT_SEED:
+            parts.append(f"root_seed={self.root_seed}")
+        return f"{self.problem}/{self.solver}" + (f"({', '.join(parts)})" if parts else "")
+
+    @property
+    def slug(self) -> str:
+        """The label as a file name: ``pinn-greedy`` or ``pinn-greedy__widths=10,10``."""
+        parts = [f"{k}={v}" for k, v in self.differing.items()]
+        if self.root_seed != DEFAULT_ROOT_SEED:
+            parts.append(f"root_seed={self.root_seed}")
+        text = "__".join([self.solver, *parts])
+        return re.sub(r"[^A-Za-z0-9._,=+-]", "_", text)
+
+    @property
+    def fingerprint(self) -> str:
+        """Hash of everything that determines a repeat's numbers except how many repeats are asked for."""
+        payload = json.dumps(
+            {
+                "problem": self.problem,
+                "solver": self.solver,
+                "root_seed": self.root_seed,
+                "settings": self.resolved_settings,
+            },
+            sort_keys=True,
+        )
+        return hashlib.sha256(payload.encode()).hexdigest()[:16]
+
+    def seed(self, index: int) -> int:
+        return repeat_seed(self.root_seed, self.problem, self.solver, index)

@@ -1,0 +1,195 @@
+"""Run an experiment's missing repeats under joblib (loky locally, Dask on a cluster) into the store.
+
+Workers get (experiment, repeat indices, torch threads = 1) and return plain records; only the parent writes
+the store, after every finished chunk, so an interrupted run keeps all finished chunks. A chunk that
+raises is retried one repeat at a time, so one bad repeat is recorded as failed and the others go on.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import json
+import math
+import time
+import traceback
+from collections.abc import Callable
+from dataclasses import dataclass
+
+import joblib
+import numpy as np
+import pandas as pd
+import torch
+from tqdm.auto import tqdm
+
+from solvers.base import Status
+from suite.errors import ConfigError
+from suite.evaluation import score
+from suite.experiment import Experiment
+from suite.metrics import metric_names
+from suite.store import PARAMETERS, ResultStore
+
+BACKENDS = ("loky", "dask")
+DEFAULT_CHUNK = 16
+
+
+@dataclass(frozen=True)
+class RunOptions:
+    n_jobs: int = 1
+    backend: str = "loky"
+    scheduler: str | None = None  # a Dask scheduler address, e.g. tcp://127.0.0.1:8786
+    chunk_size: int | None = None  # repeats per task; default min(16, the solver's batch size, an even split)
+    progress: bool | None = None  # None: a bar only on a terminal
+
+    def __post_init__(self) -> None:
+        if isinstance(self.n_jobs, bool) or not isinstance(self.n_jobs, int) or self.n_jobs < 1:
+            raise ConfigError(f"n_jobs must be a positive integer, got {self.n_jobs!r}")
+        if self.backend not in BACKENDS:
+            raise ConfigError(f"backend must be one of {', '.join(BACKENDS)}, got {self.backend!r}")
+        if self.backend == "dask" and not self.scheduler:
+            raise ConfigError("the dask backend needs --scheduler ADDRESS (e.g. tcp://127.0.0.1:8786)")
+        if self.chunk_size is not None and (not isinstance(self.chunk_size, int) or self.chunk_size < 1):
+            raise ConfigError(f"chunk_size must be a positive integer, got {self.chunk_size!r}")
+
+
+@dataclass(frozen=True)
+class RunReport:
+    experiment: Experiment
+    frame: pd.DataFrame  # the first experiment.repeats stored repeats
+    computed: int
+    reused: int
+    seconds: float
+
+    @property
+    def failures(self) -> int:
+        return int((~self.frame["status"].isin([Status.OK.value, Status.NOT_CONVERGED.value])).sum())
+
+
+def _record(experiment: Experiment, problem, index: int, solution, seconds: float) -> dict:
+    record = {
+        "problem": experiment.problem,
+        "solver": experiment.solver,
+        "label": experiment.label,
+        "config": json.dumps(dict(experiment.settings), sort_keys=True),
+        "fingerprint": experiment.fingerprint,
+        "root_seed": experiment.root_seed,
+        "repeat": index,
+        "seed": experiment.seed(index),
+        "status": solution.status.value,
+        "message": solution.message,
+        "loss": float(solution.stats.get("loss", np.nan)),
+        "iterations": int(solution.stats.get("iterations", 0)),
+        "wall_time_s": seconds,
+    }
+    record.update(score(problem, solution))
+    parameters = solution.parameters if solution.status.usable else None
+    record[PARAMETERS] = None if parameters is None else np.asarray(parameters, dtype=np.float64).ravel().tolist()
+    return record
+
+
+def _failure(experiment: Experiment, problem, index: int, error: BaseException, seconds: float) -> dict:
+    record = {
+        "problem": experiment.problem,
+        "solver": experiment.solver,
+        "label": experiment.label,
+        "config": json.dumps(dict(experiment.settings), sort_keys=True),
+        "fingerprint": experiment.fingerprint,
+        "root_seed": experiment.root_seed,
+        "repeat": index,
+        "seed": experiment.seed(index),
+        "status": Status.FAILED.value,
+        "message": f"{type(error).__name__}: {error} | {traceback.format_exc(limit=3).splitlines()[-1]}",
+        "loss": float("nan"),
+        "iterations": 0,
+        "wall_time_s": seconds,
+    }
+    record.update(dict.fromkeys(metric_names(problem.n), float("nan")))
+    record[PARAMETERS] = None
+    return record
+
+
+def run_chunk(experiment: Experiment, indices: list[int], threads: int) -> list[dict]:
+    """Worker: train the repeats ``indices`` as one batch and score them. Never raises for a repeat's failure."""
+    torch.set_num_threads(max(1, threads))
+    problem, solver = experiment.build()
+    seeds = [experiment.seed(i) for i in indices]
+    started = time.perf_counter()
+    try:
+        solutions = solver.solve(problem, seeds)
+    except Exception as error:
+        if len(indices) > 1:  # find the repeat that raises; the others are kept
+            return [record for i in indices for record in run_chunk(experiment, [i], threads)]
+        return [_failure(experiment, problem, indices[0], error, time.perf_counter() - started)]
+    seconds = (time.perf_counter() - started) / len(indices)
+    return [_record(experiment, problem, i, s, seconds) for i, s in zip(indices, solutions)]
+
+
+def _chunks(experiment: Experiment, missing: list[int], options: RunOptions) -> list[list[int]]:
+    _, solver = experiment.build()
+    if not type(solver).stochastic:
+        return [missing]  # a deterministic solver gives every repeat the same map: solve once
+    size = options.chunk_size or max(
+        1, min(DEFAULT_CHUNK, getattr(solver, "batch_size", DEFAULT_CHUNK), math.ceil(len(missing) / options.n_jobs))
+    )
+    return [missing[i : i + size] for i in range(0, len(missing), size)]
+
+
+@contextlib.contextmanager
+def _backend(options: RunOptions):
+    if options.backend == "dask":
+        from dask.distributed import Client
+
+        with Client(options.scheduler, timeout="30s") as client, joblib.parallel_config(backend="dask"):
+            yield client
+    else:
+        with joblib.parallel_config(backend="loky", inner_max_num_threads=1):
+            yield None
+
+
+def run_experiment(
+    experiment: Experiment,
+    store: ResultStore,
+    options: RunOptions = RunOptions(),
+    *,
+    on_chunk: Callable[[pd.DataFrame], None] | None = None,
+) -> RunReport:
+    """Compute the repeats ``store`` lacks (0 .. repeats-1), writing each finished chunk; return them all."""
+    started = time.perf_counter()
+    missing = store.missing(experiment)
+    reused = experiment.repeats - len(missing)
+    if missing:
+        chunks = _chunks(experiment, missing, options)
+        # one torch thread per worker, whatever n_jobs is: with 2 threads the LM solves reduce in another order
+        # and a repeat's parameters differ from the 1-thread ones by ~1e-7 after a few hundred iterations, so
+        # the parallelism is across workers only (use n_jobs = cores) and every repeat is bitwise reproducible
+        threads = 1
+        bar = tqdm(
+            total=len(missing),
+            desc=experiment.label,
+            unit="repeat",
+            disable=(not options.progress) if options.progress is not None else None,
+        )
+        task = joblib.delayed(run_chunk)
+        with bar, _backend(options):
+            if options.n_jobs == 1 and options.backend == "loky":
+                previous = torch.get_num_threads()
+                try:
+                    results = (run_chunk(experiment, chunk, threads) for chunk in chunks)
+                    for records in results:
+                        _merge(store, experiment, records, bar, on_chunk)
+                finally:
+                    torch.set_num_threads(previous)
+            else:
+                parallel = joblib.Parallel(n_jobs=options.n_jobs, return_as="generator_unordered")
+                for records in parallel(task(experiment, chunk, threads) for chunk in chunks):
+                    _merge(store, experiment, records, bar, on_chunk)
+    frame = store.load(experiment)
+    frame = frame[frame["repeat"] < experiment.repeats].reset_index(drop=True)
+    return RunReport(experiment, frame, len(missing), reused, time.perf_counter() - started)
+
+
+def _merge(store: ResultStore, experiment: Experiment, records: list[dict], bar, on_chunk) -> None:
+    rows = pd.DataFrame(records)
+    store.merge(experiment, rows)
+    bar.update(len(records))
+    if on_chunk is not None:
+        on_chunk(rows)

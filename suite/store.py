@@ -1,0 +1,166 @@
+"""The results store: one parquet file per experiment, every finished repeat, written atomically.
+
+``<root>/<problem>/<slug>.parquet`` holds one row per repeat: the flat record (see ``RECORD_KEYS``) plus
+the trained parameters, if any, as a list column. Writes go to a temporary file in the same folder and
+are renamed over the old one (atomic on POSIX), under a file lock, merging by repeat index: a killed
+writer leaves the old file whole, and two writers never duplicate or lose a repeat.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import tempfile
+from collections.abc import Iterator
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+from filelock import FileLock
+
+from suite.errors import StoreError
+from suite.experiment import Experiment
+
+DEFAULT_STORE = Path("results")
+RECORD_KEYS = (
+    "problem",
+    "solver",
+    "label",
+    "config",
+    "fingerprint",
+    "root_seed",
+    "repeat",
+    "seed",
+    "status",
+    "message",
+    "loss",
+    "iterations",
+    "wall_time_s",
+)
+PARAMETERS = "parameters"
+
+
+def record_keys(n: int) -> tuple[str, ...]:
+    from suite.metrics import metric_names
+
+    return (*RECORD_KEYS, *metric_names(n))
+
+
+@dataclass(frozen=True)
+class ResultStore:
+    root: Path = DEFAULT_STORE
+
+    def path(self, experiment: Experiment) -> Path:
+        return Path(self.root) / experiment.problem / f"{experiment.slug}.parquet"
+
+    def _lock(self, path: Path) -> FileLock:
+        path.parent.mkdir(parents=True, exist_ok=True)
+        return FileLock(str(path) + ".lock")
+
+    @staticmethod
+    def read_file(path: Path) -> pd.DataFrame:
+        """A store file, or StoreError naming it and the way out."""
+        try:
+            frame = pd.read_parquet(path)
+        except Exception as error:  # pyarrow raises several types for truncated or garbled files
+            raise StoreError(
+                f"results file {path} is unreadable ({type(error).__name__}: {error}). It was left untouched. "
+                f"To recompute its repeats, move it aside (mv '{path}' '{path}.bad') and run again; "
+                f"if it is tracked by DVC, `dvc checkout` restores the last committed version"
+            ) from None
+        missing = [key for key in RECORD_KEYS if key not in frame.columns]
+        if missing:
+            raise StoreError(f"results file {path} lacks the columns {', '.join(missing)}; move it aside and rerun")
+        return frame
+
+    def load(self, experiment: Experiment) -> pd.DataFrame:
+        """The experiment's stored repeats (all of them, also beyond experiment.repeats), sorted by repeat."""
+        path = self.path(experiment)
+        if not path.exists():
+            return pd.DataFrame(columns=[*record_keys(0), PARAMETERS])
+        frame = self.read_file(path)
+        self._check_fingerprint(frame, experiment, path)
+        return frame.sort_values("repeat").reset_index(drop=True)
+
+    @staticmethod
+    def _check_fingerprint(frame: pd.DataFrame, experiment: Experiment, path: Path) -> None:
+        stored = set(frame["fingerprint"].astype(str))
+        if stored and stored != {experiment.fingerprint}:
+            raise StoreError(
+                f"results file {path} holds {experiment.label} under other settings (fingerprint "
+                f"{', '.join(sorted(stored))}, now {experiment.fingerprint}; a default changed?). Move it aside, "
+                f"or pass another --store, to keep both"
+            )
+
+    def missing(self, experiment: Experiment) -> list[int]:
+        done = set(self.load(experiment)["repeat"].astype(int))
+        return [i for i in range(experiment.repeats) if i not in done]
+
+    def merge(self, experiment: Experiment, rows: pd.DataFrame) -> pd.DataFrame:
+        """Add ``rows`` (repeats not yet stored win nothing over stored ones: first writer wins)."""
+        path = self.path(experiment)
+        with self._lock(path):
+            current = self.load(experiment) if path.exists() else None
+            frame = rows if current is None or current.empty else pd.concat([current, rows], ignore_index=True)
+            frame = frame.drop_duplicates("repeat", keep="first").sort_values("repeat").reset_index(drop=True)
+            handle, temporary = tempfile.mkstemp(dir=path.parent, prefix=path.name, suffix=".tmp")
+            os.close(handle)
+            try:
+                frame.to_parquet(temporary, index=False)
+                os.replace(temporary, path)
+            finally:
+                if os.path.exists(temporary):
+                    os.unlink(temporary)
+        return frame
+
+    def files(self) -> Iterator[Path]:
+        root = Path(self.root)
+        if root.exists():
+            yield from sorted(root.glob("*/*.parquet"))
+
+
+def parameter_matrix(frame: pd.DataFrame) -> tuple[np.ndarray, np.ndarray]:
+    """(repeat indices, parameters (R, P)) of the rows that hold trained parameters."""
+    if PARAMETERS not in frame.columns:
+        return np.zeros(0, dtype=np.int64), np.zeros((0, 0))
+    rows = frame[frame[PARAMETERS].map(lambda v: v is not None and len(v) > 0)]
+    if rows.empty:
+        return np.zeros(0, dtype=np.int64), np.zeros((0, 0))
+    return rows["repeat"].to_numpy(np.int64), np.stack([np.asarray(v, dtype=np.float64) for v in rows[PARAMETERS]])
+
+
+def experiment_of(frame: pd.DataFrame) -> Experiment:
+    """The experiment a store file's rows belong to (repeats = how many rows it holds)."""
+    first = frame.iloc[0]
+    settings = json.loads(first["config"])
+    return Experiment(
+        str(first["problem"]),
+        str(first["solver"]),
+        len(frame),
+        int(first["root_seed"]),
+        tuple(sorted(settings.items())),
+    )
+
+
+def export_networks(experiment: Experiment, frame: pd.DataFrame, path: Path) -> Path | None:
+    """The stored networks of ``frame`` as a ``save_networks`` file (``obsbench observe --load`` reads it)."""
+    from solvers.network import save_networks
+
+    repeats, parameters = parameter_matrix(frame)
+    problem, solver = experiment.build()
+    architecture = getattr(solver, "architecture", None)
+    if not len(repeats) or architecture is None:
+        return None
+    seeds = frame.set_index("repeat").loc[repeats, "seed"].to_numpy(np.int64)
+    save_networks(
+        path,
+        architecture(problem),
+        parameters,
+        seeds,
+        problem=experiment.problem,
+        label=experiment.label,
+        repeats=repeats.tolist(),
+        fingerprint=experiment.fingerprint,
+    )
+    return path

@@ -1,0 +1,239 @@
+"""MLflow tracking: one MLflow experiment per problem, a parent run per obsbench experiment, a child per repeat.
+
+Only the parent process talks to MLflow, before the parallel work (to resolve the parent run) and after it.
+The embedded default is SQLite ``mlflow.db`` in the working directory; ``MLFLOW_TRACKING_URI`` or an
+explicit URI points at a server instead. Logging is idempotent: the parent run is found again by the
+experiment's fingerprint tag, and only repeats without a child run are logged, so a resumed or synced
+experiment updates its runs and never duplicates them. A tracking failure never loses results: the
+store has them, and ``obsbench sync`` logs them later.
+"""
+
+from __future__ import annotations
+
+import os
+import platform
+import subprocess
+import tempfile
+import time
+import urllib.error
+import urllib.request
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+
+from suite.experiment import Experiment
+from suite.metrics import metric_names
+from suite.store import PARAMETERS, export_networks
+
+DEFAULT_URI = "sqlite:///mlflow.db"
+FINGERPRINT_TAG = "obsbench.fingerprint"
+REPEAT_TAG = "obsbench.repeat"
+USABLE = ("ok", "not_converged")
+
+
+class TrackingUnavailable(Exception):
+    """The tracking backend could not be reached or refused a call; the results are still in the store."""
+
+
+def resolve_uri(uri: str | None = None) -> str:
+    return uri or os.environ.get("MLFLOW_TRACKING_URI") or DEFAULT_URI
+
+
+def _probe(uri: str, timeout: float) -> None:
+    """Fail fast on a server where nothing listens (MLflow's own client retries for minutes)."""
+    if not uri.startswith(("http://", "https://")):
+        return
+    try:
+        with urllib.request.urlopen(uri.rstrip("/") + "/health", timeout=timeout) as response:
+            if response.status != 200:
+                raise TrackingUnavailable(f"MLflow server {uri} answered {response.status} on /health")
+    except (urllib.error.URLError, OSError) as error:
+        raise TrackingUnavailable(f"MLflow server {uri} is unreachable: {error}") from None
+
+
+def _git_commit() -> str:
+    try:
+        return subprocess.run(
+            ["git", "rev-parse", "HEAD"], capture_output=True, text=True, check=True, timeout=10
+        ).stdout.strip()
+    except (OSError, subprocess.SubprocessError):
+        return "unknown"
+
+
+def _environment_tags() -> dict[str, str]:
+    import joblib
+    import mlflow
+    import torch
+
+    return {
+        "git_commit": _git_commit(),
+        "machine": f"{platform.node()} {platform.machine()} {os.cpu_count()} cores",
+        "python": platform.python_version(),
+        "torch": torch.__version__,
+        "numpy": np.__version__,
+        "joblib": joblib.__version__,
+        "mlflow": mlflow.__version__,
+    }
+
+
+def aggregate_metrics(frame: pd.DataFrame, n: int) -> dict[str, float]:
+    """median, p5, p95 of every norm and component over the usable repeats, and the repeat counts."""
+    usable = frame[frame["status"].isin(USABLE)]
+    out = {"repeats": float(len(frame)), "failures": float(len(frame) - len(usable))}
+    for name in metric_names(n):
+        values = usable[name].to_numpy(dtype=float)
+        values = values[np.isfinite(values)]
+        if len(values):
+            p5, median, p95 = np.percentile(values, [5, 50, 95])
+            out.update({f"{name}_median": median, f"{name}_p5": p5, f"{name}_p95": p95})
+    for name in ("loss", "wall_time_s"):
+        values = usable[name].to_numpy(dtype=float)
+        if len(values) and np.isfinite(values).any():
+            out[f"{name}_median"] = float(np.nanmedian(values))
+    return {k: float(v) for k, v in out.items()}
+
+
+@dataclass
+class Tracker:
+    """Logs experiments to one MLflow backend; ``begin`` before the parallel work, ``log`` after it."""
+
+    uri: str
+    probe_timeout: float = 5.0
+
+    def __post_init__(self) -> None:
+        self._client = None
+
+    @classmethod
+    def connect(cls, uri: str | None = None) -> Tracker:
+        tracker = cls(resolve_uri(uri))
+        _probe(tracker.uri, tracker.probe_timeout)
+        return tracker
+
+    @property
+    def client(self):
+        if self._client is None:
+            from mlflow import MlflowClient
+
+            self._client = MlflowClient(tracking_uri=self.uri)
+        return self._client
+
+    def _call(self, what: str, function, *args, **kwargs):
+        try:
+            return function(*args, **kwargs)
+        except Exception as error:  # MLflow raises MlflowException, requests' and SQLAlchemy's errors
+            raise TrackingUnavailable(
+                f"MLflow ({self.uri}) failed to {what}: {type(error).__name__}: {error}"
+            ) from None
+
+    def _experiment_id(self, problem: str) -> str:
+        name = f"obsbench/{problem}"
+        found = self._call("look up an experiment", self.client.get_experiment_by_name, name)
+        if found is not None:
+            return found.experiment_id
+        return self._call("create an experiment", self.client.create_experiment, name)
+
+    def begin(self, experiment: Experiment) -> str:
+        """The parent run of ``experiment`` (found by fingerprint, or created); returns its id."""
+        experiment_id = self._experiment_id(experiment.problem)
+        runs = self._call(
+            "search runs",
+            self.client.search_runs,
+            [experiment_id],
+            filter_string=f"tags.`{FINGERPRINT_TAG}` = '{experiment.fingerprint}'",
+            max_results=1,
+        )
+        if runs:
+            return runs[0].info.run_id
+        from mlflow.entities import Param, RunTag
+
+        run = self._call(
+            "create a run",
+            self.client.create_run,
+            experiment_id,
+            run_name=experiment.label,
+            tags={FINGERPRINT_TAG: experiment.fingerprint, "obsbench.label": experiment.label},
+        )
+        params = {"problem": experiment.problem, "solver": experiment.solver, "root_seed": experiment.root_seed}
+        params.update({f"solver.{k}": v for k, v in experiment.resolved_settings.items()})
+        tags = _environment_tags()
+        self._call(
+            "log the config",
+            self.client.log_batch,
+            run.info.run_id,
+            params=[Param(k, str(v)[:6000]) for k, v in params.items()],
+            tags=[RunTag(k, v) for k, v in tags.items()],
+        )
+        return run.info.run_id
+
+    def logged_repeats(self, parent: str, experiment_id: str) -> set[int]:
+        repeats, token = set(), None
+        while True:
+            page = self._call(
+                "list child runs",
+                self.client.search_runs,
+                [experiment_id],
+                filter_string=f"tags.mlflow.parentRunId = '{parent}'",
+                max_results=1000,
+                page_token=token,
+            )
+            repeats.update(int(r.data.tags[REPEAT_TAG]) for r in page if REPEAT_TAG in r.data.tags)
+            token = page.token
+            if not token:
+                return repeats
+
+    def log(self, experiment: Experiment, frame: pd.DataFrame, parent: str, figures: list[Path] = ()) -> dict:
+        """Aggregate metrics and artifacts on the parent; one child per repeat not logged yet. Returns timings."""
+        from mlflow.entities import Metric, Param, RunTag
+
+        started = time.perf_counter()
+        n = sum(1 for c in frame.columns if c.startswith("T") and c.endswith("_Linf"))
+        run = self._call("read the parent run", self.client.get_run, parent)
+        experiment_id = run.info.experiment_id
+        now = int(time.time() * 1000)
+        aggregates = aggregate_metrics(frame, n)
+        self._call(
+            "log aggregate metrics",
+            self.client.log_batch,
+            parent,
+            metrics=[Metric(k, v, now, 0) for k, v in aggregates.items() if np.isfinite(v)],
+        )
+        done = self.logged_repeats(parent, experiment_id)
+        pending = frame[~frame["repeat"].astype(int).isin(done)]
+        names = metric_names(n)
+        for row in pending.itertuples(index=False):
+            values = row._asdict()
+            child = self._call(
+                "create a child run",
+                self.client.create_run,
+                experiment_id,
+                run_name=f"{experiment.label} #{values['repeat']}",
+                tags={"mlflow.parentRunId": parent, REPEAT_TAG: str(values["repeat"])},
+            )
+            metrics = [
+                Metric(k, float(values[k]), now, 0)
+                for k in (*names, "loss", "iterations", "wall_time_s")
+                if np.isfinite(float(values[k]))
+            ]
+            self._call(
+                "log a repeat",
+                self.client.log_batch,
+                child.info.run_id,
+                metrics=metrics,
+                params=[Param("seed", str(values["seed"])), Param("repeat", str(values["repeat"]))],
+                tags=[RunTag("status", str(values["status"])), RunTag("message", str(values["message"])[:5000])],
+            )
+            self._call("close a child run", self.client.set_terminated, child.info.run_id)
+        children = time.perf_counter() - started
+        with tempfile.TemporaryDirectory() as folder:
+            records = Path(folder) / f"{experiment.slug}.records.csv"
+            frame.drop(columns=[PARAMETERS], errors="ignore").to_csv(records, index=False)
+            self._call("upload the records", self.client.log_artifact, parent, str(records))
+            networks = export_networks(experiment, frame, Path(folder) / f"{experiment.slug}.networks.npz")
+            if networks is not None:
+                self._call("upload the networks", self.client.log_artifact, parent, str(networks))
+            for figure in figures:
+                self._call("upload a figure", self.client.log_artifact, parent, str(figure), "figures")
+        self._call("close the parent run", self.client.set_terminated, parent)
+        return {"children_logged": len(pending), "seconds": time.perf_counter() - started, "children_s": children}

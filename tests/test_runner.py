@@ -1,0 +1,281 @@
+"""The runner, the results store and MLflow tracking."""
+
+from __future__ import annotations
+
+import dataclasses
+import os
+import socket
+import subprocess
+import sys
+import time
+import urllib.request
+from pathlib import Path
+
+import mlflow
+import numpy as np
+import pandas as pd
+import pytest
+
+from solvers.base import Solution, Status
+from suite.cli import main
+from suite.errors import ConfigError, UnknownNameError
+from suite.experiment import Experiment
+from suite.runner import RunOptions, run_chunk, run_experiment
+from suite.seeds import repeat_seed
+from suite.store import PARAMETERS, ResultStore, record_keys
+from suite.tracking import Tracker, TrackingUnavailable
+
+FAST = {"max_iterations": "5"}  # a few LM iterations per greedy stage: enough to exercise everything, ~0.1 s per seed
+
+
+def fast_experiment(repeats: int = 3, **settings) -> Experiment:
+    return Experiment.create("bp1", "pinn-greedy", repeats, settings={**FAST, **settings})
+
+
+def comparable(frame: pd.DataFrame) -> pd.DataFrame:
+    return frame.drop(columns=["wall_time_s"])
+
+
+def assert_same_results(a: pd.DataFrame, b: pd.DataFrame) -> None:
+    a, b = comparable(a), comparable(b)
+    assert a.drop(columns=[PARAMETERS]).equals(b.drop(columns=[PARAMETERS]))
+    assert all(np.array_equal(x, y) for x, y in zip(a[PARAMETERS], b[PARAMETERS]))
+
+
+def test_a_worker_record_has_exactly_the_pinned_keys():
+    (record,) = run_chunk(fast_experiment(1), [0], threads=1)
+    assert tuple(k for k in record if k != PARAMETERS) == record_keys(2)
+    assert record_keys(2) == (
+        "problem", "solver", "label", "config", "fingerprint", "root_seed", "repeat", "seed", "status", "message",
+        "loss", "iterations", "wall_time_s", "T1_L1", "T1_L2", "T1_Linf", "T2_L1", "T2_L2", "T2_Linf",
+    )  # fmt: skip
+    assert len(record[PARAMETERS]) == 57
+
+
+def test_labels_name_what_differs_from_the_defaults():
+    assert Experiment.create("bp1", "pinn-greedy").label == "bp1/pinn-greedy"
+    widened = Experiment.create("bp1", "pinn-greedy", settings={"widths": "10,10"})
+    assert widened.label == "bp1/pinn-greedy(widths=10,10)"
+    assert widened.slug == "pinn-greedy__widths=10,10"
+    assert Experiment.create("bp1", "pinn-greedy", settings={"widths": "5,5"}).label == "bp1/pinn-greedy"
+    assert Experiment.create("bp2", "power-series", root_seed=3).label == "bp2/power-series(root_seed=3)"
+
+
+def test_seeds_depend_on_names_and_index_only():
+    experiment = fast_experiment(5)
+    assert [experiment.seed(i) for i in range(5)] == [repeat_seed(0, "bp1", "pinn-greedy", i) for i in range(5)]
+    assert experiment.seed(3) == fast_experiment(400, widths="10,10").seed(3)  # other settings: paired seeds
+    assert experiment.seed(3) != Experiment.create("bp2", "pinn-greedy", 5).seed(3)
+
+
+def test_bad_experiments_are_refused_before_any_work():
+    with pytest.raises(UnknownNameError, match="pinn-greedy"):
+        Experiment.create("bp1", "pinn-greed")
+    with pytest.raises(ConfigError, match="repeats"):
+        Experiment.create("bp1", "pinn-greedy", 0)
+    with pytest.raises(ConfigError, match="unknown option"):
+        Experiment.create("bp1", "pinn-greedy", settings={"max_iteration": "3"})
+    with pytest.raises(ConfigError, match="n_jobs"):
+        RunOptions(n_jobs=0)
+    with pytest.raises(ConfigError, match="--scheduler"):
+        RunOptions(backend="dask")
+
+
+def test_resuming_computes_only_the_missing_repeats_and_keeps_the_stored_ones(tmp_path):
+    store = ResultStore(tmp_path)
+    first = run_experiment(fast_experiment(3), store)
+    assert (first.computed, first.reused) == (3, 0)
+    more = run_experiment(fast_experiment(5), store)
+    assert (more.computed, more.reused) == (2, 3)
+    assert_same_results(more.frame.iloc[:3].reset_index(drop=True), first.frame)
+    fresh = run_experiment(fast_experiment(5), ResultStore(tmp_path / "fresh"))
+    assert_same_results(more.frame, fresh.frame)  # resumed == uninterrupted
+    again = run_experiment(fast_experiment(5), store)
+    assert again.computed == 0 and len(again.frame) == 5
+
+
+def test_results_are_bitwise_identical_for_one_and_two_loky_workers(tmp_path):
+    one = run_experiment(fast_experiment(4), ResultStore(tmp_path / "one"), RunOptions(n_jobs=1))
+    two = run_experiment(fast_experiment(4), ResultStore(tmp_path / "two"), RunOptions(n_jobs=2, chunk_size=1))
+    assert_same_results(one.frame, two.frame)
+
+
+def test_a_repeat_that_raises_is_recorded_and_the_others_go_on(tmp_path, monkeypatch):
+    experiment = fast_experiment(4)
+    doomed = experiment.seed(2)
+
+    @dataclasses.dataclass(frozen=True)
+    class Fragile:
+        inner: object
+        stochastic = True
+        batch_size = 64
+
+        def solve(self, problem, seeds):
+            if doomed in seeds:
+                raise FloatingPointError(f"injected failure for seed {doomed}")
+            return self.inner.solve(problem, seeds)
+
+    original = Experiment.build
+    monkeypatch.setattr(Experiment, "build", lambda self: (original(self)[0], Fragile(original(self)[1])))
+    monkeypatch.setattr("suite.runner._chunks", lambda experiment, missing, options: [missing])
+    report = run_experiment(experiment, ResultStore(tmp_path))
+    statuses = report.frame.set_index("repeat")["status"]
+    assert statuses[2] == "failed" and report.failures == 1
+    assert "injected failure" in report.frame.set_index("repeat").loc[2, "message"]
+    assert set(statuses.drop(2)) <= {"ok", "not_converged"}
+
+
+def test_non_finite_training_is_a_failed_repeat_with_its_seed(tmp_path, monkeypatch):
+    experiment = fast_experiment(2)
+    original = Experiment.build
+
+    @dataclasses.dataclass(frozen=True)
+    class Exploding:
+        stochastic = True
+        batch_size = 64
+
+        def solve(self, problem, seeds):
+            return [
+                Solution(seed, Status.NON_FINITE, None, "training produced non-finite parameters") for seed in seeds
+            ]
+
+    monkeypatch.setattr(Experiment, "build", lambda self: (original(self)[0], Exploding()))
+    report = run_experiment(experiment, ResultStore(tmp_path))
+    assert report.failures == 2
+    assert report.frame["seed"].tolist() == [experiment.seed(0), experiment.seed(1)]
+    assert report.frame["T1_Linf"].isna().all()
+
+
+def test_the_power_series_is_solved_once_for_all_repeats(tmp_path):
+    report = run_experiment(Experiment.create("bp1", "power-series", 3), ResultStore(tmp_path))
+    assert report.frame["T1_Linf"].nunique() == 1 and len(report.frame) == 3
+
+
+def _sqlite_uri(folder: Path) -> str:
+    return f"sqlite:///{folder / 'mlflow.db'}"
+
+
+def test_tracking_logs_a_parent_and_one_child_per_repeat_and_resumes_without_duplicates(tmp_path, monkeypatch):
+    monkeypatch.chdir(tmp_path)  # artifacts of the embedded store land in ./mlruns
+    uri = _sqlite_uri(tmp_path)
+    tracker = Tracker.connect(uri)
+    store = ResultStore(tmp_path / "results")
+    for repeats in (2, 3):
+        experiment = fast_experiment(repeats)
+        parent = tracker.begin(experiment)
+        report = run_experiment(experiment, store)
+        tracker.log(experiment, report.frame, parent)
+    mlflow.set_tracking_uri(uri)
+    runs = mlflow.search_runs(experiment_names=["obsbench/bp1"])
+    parents = runs[runs["tags.mlflow.parentRunId"].isna()]
+    children = runs[runs["tags.mlflow.parentRunId"].notna()]
+    assert len(parents) == 1 and len(children) == 3
+    frame = store.load(fast_experiment(3))
+    assert parents["metrics.T1_Linf_median"].iloc[0] == pytest.approx(frame["T1_Linf"].median(), rel=1e-12)
+    by_repeat = children.set_index(children["tags.obsbench.repeat"].astype(int)).sort_index()
+    np.testing.assert_allclose(by_repeat["metrics.T2_L2"].to_numpy(), frame["T2_L2"].to_numpy(), rtol=1e-12)
+    artifacts = [a.path for a in mlflow.MlflowClient(uri).list_artifacts(parents["run_id"].iloc[0])]
+    assert any(p.endswith(".records.csv") for p in artifacts) and any(p.endswith(".networks.npz") for p in artifacts)
+
+
+def _free_port() -> int:
+    with socket.socket() as sock:
+        sock.bind(("127.0.0.1", 0))
+        return sock.getsockname()[1]
+
+
+@pytest.fixture(scope="module")
+def mlflow_server(tmp_path_factory):
+    folder = tmp_path_factory.mktemp("mlflow-server")
+    port = _free_port()
+    command = [
+        sys.executable, "-m", "mlflow", "server", "--host", "127.0.0.1", "--port", str(port),
+        "--backend-store-uri", _sqlite_uri(folder), "--artifacts-destination", str(folder / "artifacts"),
+        "--workers", "1",
+    ]  # fmt: skip
+    log = open(folder / "server.log", "w")
+    process = subprocess.Popen(command, stdout=log, stderr=subprocess.STDOUT, cwd=folder)
+    uri = f"http://127.0.0.1:{port}"
+    deadline = time.monotonic() + 180  # a cold start takes close to a minute on a 2-core machine
+    while True:
+        try:
+            with urllib.request.urlopen(uri + "/health", timeout=2) as response:
+                if response.status == 200:
+                    break
+        except OSError:
+            pass
+        if process.poll() is not None or time.monotonic() > deadline:
+            process.kill()
+            raise RuntimeError(f"mlflow server did not start: {(folder / 'server.log').read_text()[-2000:]}")
+        time.sleep(1)
+    yield uri
+    process.terminate()
+    process.wait(timeout=30)
+    log.close()
+
+
+def test_logging_to_a_real_tracking_server_reads_back_the_stored_numbers(tmp_path, mlflow_server):
+    tracker = Tracker.connect(mlflow_server)
+    experiment = fast_experiment(2)
+    store = ResultStore(tmp_path)
+    parent = tracker.begin(experiment)
+    report = run_experiment(experiment, store)
+    tracker.log(experiment, report.frame, parent)
+    mlflow.set_tracking_uri(mlflow_server)
+    runs = mlflow.search_runs(experiment_names=["obsbench/bp1"])
+    children = runs[runs["tags.mlflow.parentRunId"] == parent]
+    assert len(children) == 2
+    by_repeat = children.set_index(children["tags.obsbench.repeat"].astype(int)).sort_index()
+    stored = store.load(experiment)
+    np.testing.assert_allclose(by_repeat["metrics.T1_Linf"].to_numpy(), stored["T1_Linf"].to_numpy(), rtol=1e-12)
+    assert runs.set_index("run_id").loc[parent, "params.solver.max_iterations"] == "5"
+
+
+def test_an_unreachable_server_is_reported_fast():
+    started = time.monotonic()
+    with pytest.raises(TrackingUnavailable, match="unreachable"):
+        Tracker.connect(f"http://127.0.0.1:{_free_port()}")
+    assert time.monotonic() - started < 30
+
+
+def test_cli_run_with_tracking_down_stores_results_and_sync_logs_them_later(tmp_path, monkeypatch, capsys):
+    monkeypatch.chdir(tmp_path)
+    dead = f"http://127.0.0.1:{_free_port()}"
+    arguments = ["run", "--problem", "bp1", "--solver", "pinn-greedy", "--repeats", "2", "--set", "max_iterations=5"]
+    assert main([*arguments, "--tracking-uri", dead]) == 0
+    captured = capsys.readouterr()
+    assert captured.err.count("unreachable") == 1 and "obsbench sync" in captured.err
+    assert "2 computed" in captured.out
+    assert main(["runs"]) == 0
+    assert "bp1/pinn-greedy(max_iterations=5)" in capsys.readouterr().out
+    uri = _sqlite_uri(tmp_path)
+    assert main(["sync", "--tracking-uri", uri]) == 0
+    assert "2 newly logged" in capsys.readouterr().out
+    assert main(["sync", "--tracking-uri", uri]) == 0
+    assert "0 newly logged" in capsys.readouterr().out
+    mlflow.set_tracking_uri(uri)
+    assert len(mlflow.search_runs(experiment_names=["obsbench/bp1"])) == 3
+
+
+def test_cli_run_refuses_bad_input_with_a_named_parameter(tmp_path, monkeypatch, capsys):
+    monkeypatch.chdir(tmp_path)
+    assert main(["run", "--problem", "bp1", "--solver", "nope", "--no-tracking"]) == 2
+    assert "nope" in capsys.readouterr().err
+    assert main(["run", "--problem", "bp1", "--solver", "pinn-greedy", "--backend", "dask", "--no-tracking"]) == 2
+    assert "--scheduler" in capsys.readouterr().err
+    with pytest.raises(SystemExit):
+        main(["run", "--problem", "bp1", "--solver", "pinn-greedy", "--repeats", "0"])
+    assert "positive integer" in capsys.readouterr().err
+    assert not os.path.exists(tmp_path / "results")
+
+
+def test_the_dask_backend_gives_the_same_results_as_loky(tmp_path):
+    from dask.distributed import LocalCluster
+
+    with LocalCluster(
+        n_workers=2, threads_per_worker=1, host="127.0.0.1", dashboard_address=None, processes=True
+    ) as cluster:
+        options = RunOptions(n_jobs=2, backend="dask", scheduler=cluster.scheduler_address, chunk_size=1)
+        on_dask = run_experiment(fast_experiment(3), ResultStore(tmp_path / "dask"), options)
+    on_loky = run_experiment(fast_experiment(3), ResultStore(tmp_path / "loky"))
+    assert_same_results(on_dask.frame, on_loky.frame)
