@@ -27,7 +27,7 @@ from suite.metrics import NORMS
 from suite.seeds import repeat_seeds
 
 ROOT = Path(__file__).resolve().parents[1]
-PAPER = ROOT.parent / "shared" / "reference" / "paper_tables.json"
+PAPER = ROOT / "reference" / "paper_tables.json"  # a copy of ../shared/reference/paper_tables.json
 PAPER_COLUMNS = {"pinn-single": "pinn_single", "pinn-greedy": "pinn_greedy", "pinn-blackbox": "pinn_greedy"}
 
 

@@ -1,7 +1,7 @@
 """Benchmark: power-series time and test-grid error against the order N, on bp1 and bp2.
 
 Run on purpose (not a test): ``python benchmarks/power_series_orders.py``. Writes
-reports/power_series_orders.csv and, where matplotlib is installed, reports/figures/power_series_orders.png.
+reports/power_series_orders.csv and, where matplotlib is installed, reports/benchmarks/power_series_orders.png.
 Each timing is the best of ``--repeats`` runs of the float64 recursion (Taylor expansion included).
 """
 
@@ -75,8 +75,8 @@ def main() -> None:
         axis.grid(True, which="both", alpha=0.3)
         axis.legend()
     figure.tight_layout()
-    (args.out / "figures").mkdir(exist_ok=True)
-    figure.savefig(args.out / "figures" / "power_series_orders.png", dpi=120)
+    (args.out / "benchmarks").mkdir(exist_ok=True)
+    figure.savefig(args.out / "benchmarks" / "power_series_orders.png", dpi=120)
 
 
 if __name__ == "__main__":

@@ -29,6 +29,7 @@ class Experiment:
     repeats: int = 1
     root_seed: int = DEFAULT_ROOT_SEED
     settings: tuple[tuple[str, str], ...] = field(default=())
+    code_version: str = ""  # a digest of the numerical code, set by the pipeline so stale results are not reused
 
     @classmethod
     def create(
@@ -38,6 +39,7 @@ class Experiment:
         repeats: int = 1,
         root_seed: int = DEFAULT_ROOT_SEED,
         settings: Mapping[str, Any] | None = None,
+        code_version: str = "",
     ) -> Experiment:
         """Validate everything a run needs before any work: names, settings, repeats, the problem's checks."""
         if isinstance(repeats, bool) or not isinstance(repeats, int) or repeats < 1:
@@ -63,7 +65,7 @@ class Experiment:
         return get_problem(self.problem), build_solver(self.solver, dict(self.settings))
 
     def with_repeats(self, repeats: int) -> Experiment:
-        return Experiment(self.problem, self.solver, repeats, self.root_seed, self.settings)
+        return Experiment(self.problem, self.solver, repeats, self.root_seed, self.settings, self.code_version)
 
     @property
     def resolved_settings(self) -> dict[str, str]:

@@ -29,6 +29,7 @@ RECORD_KEYS = (
     "label",
     "config",
     "fingerprint",
+    "code_version",
     "root_seed",
     "repeat",
     "seed",
@@ -133,13 +134,14 @@ def parameter_matrix(frame: pd.DataFrame) -> tuple[np.ndarray, np.ndarray]:
 def experiment_of(frame: pd.DataFrame) -> Experiment:
     """The experiment a store file's rows belong to (repeats = how many rows it holds)."""
     first = frame.iloc[0]
-    settings = json.loads(first["config"])
+    settings = tuple(sorted(json.loads(first["config"]).items()))
     return Experiment(
         str(first["problem"]),
         str(first["solver"]),
         len(frame),
         int(first["root_seed"]),
-        tuple(sorted(settings.items())),
+        settings,
+        str(first["code_version"] or ""),
     )
 
 

@@ -46,8 +46,9 @@ def test_a_worker_record_has_exactly_the_pinned_keys():
     (record,) = run_chunk(fast_experiment(1), [0], threads=1)
     assert tuple(k for k in record if k != PARAMETERS) == record_keys(2)
     assert record_keys(2) == (
-        "problem", "solver", "label", "config", "fingerprint", "root_seed", "repeat", "seed", "status", "message",
-        "loss", "iterations", "wall_time_s", "T1_L1", "T1_L2", "T1_Linf", "T2_L1", "T2_L2", "T2_Linf",
+        "problem", "solver", "label", "config", "fingerprint", "code_version", "root_seed", "repeat", "seed",
+        "status", "message", "loss", "iterations", "wall_time_s",
+        "T1_L1", "T1_L2", "T1_Linf", "T2_L1", "T2_L2", "T2_Linf",
     )  # fmt: skip
     assert len(record[PARAMETERS]) == 57
 

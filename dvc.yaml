@@ -1,0 +1,97 @@
+# `dvc repro` runs everything; see params.yaml for the profiles and README.md for timings.
+stages:
+  experiment:
+    foreach:
+      - {problem: bp1, solver: power-series}
+      - {problem: bp1, solver: pinn-single}
+      - {problem: bp1, solver: pinn-greedy}
+      - {problem: bp1, solver: pinn-blackbox}
+      - {problem: bp2, solver: power-series}
+      - {problem: bp2, solver: pinn-single}
+      - {problem: bp2, solver: pinn-greedy}
+      - {problem: bp2, solver: pinn-blackbox}
+    do:
+      cmd: python -m suite.pipeline experiment --problem ${item.problem} --solver ${item.solver}
+      deps:
+        - solvers
+        - problems
+        - suite/taylor.py
+        - suite/linearization.py
+        - suite/grids.py
+        - suite/metrics.py
+        - suite/evaluation.py
+        - suite/seeds.py
+        - suite/config.py
+        - suite/experiment.py
+        - suite/runner.py
+        - suite/store.py
+      params:
+        - profile
+        - profiles.${profile}.solvers.${item.solver}
+      outs:
+        - results/${item.problem}__${item.solver}:
+            persist: true  # an interrupted run resumes from the repeats it stored
+  observer:
+    cmd: python -m suite.pipeline observer
+    deps:
+      - results
+      - suite/observer.py
+      - suite/pipeline.py
+    params:
+      - profile
+      - profiles.${profile}.observer
+    outs:
+      - reports/observer:
+          cache: false
+  tables:
+    cmd: python -m suite.pipeline tables
+    deps:
+      - results
+      - reports/observer
+      - reference/paper_tables.json
+      - suite/reporting.py
+      - suite/pipeline.py
+    params:
+      - profile
+    outs:
+      - reports/tables:
+          cache: false
+    metrics:
+      - reports/metrics.json:
+          cache: false
+  figures:
+    cmd: python -m suite.pipeline figures
+    deps:
+      - results
+      - reports/observer
+      - suite/figures.py
+      - suite/pipeline.py
+    params:
+      - profile
+    outs:
+      - reports/figures:
+          cache: false
+    plots:
+      - reports/plots:
+          cache: false
+          x: s
+  report:
+    cmd: python -m suite.pipeline report
+    deps:
+      - reports/report.tex
+      - reports/tables
+      - reports/figures
+    outs:
+      - reports/report.pdf:
+          cache: false
+plots:
+  - bp1 error along the diagonal (median across repeats):
+      x: s
+      y:
+        reports/plots/bp1_error_band.csv: [PINN greedy T1 median, PINN entire domain T1 median]
+      y_label: "|T1_hat - T1|"
+  - bp2 error along the diagonal (median across repeats):
+      x: s
+      y:
+        reports/plots/bp2_error_band.csv: [PINN greedy T1 median, PINN entire domain T1 median]
+      y_label: "|T1_hat - T1|"

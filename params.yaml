@@ -1,0 +1,27 @@
+# The pipeline's profiles (dvc.yaml reads `profile`); switch with `dvc repro -S profile=quick` or by editing.
+# paper: the paper's repeat counts (400 greedy, 100 for the PINN others; the power series is deterministic).
+#   Iteration budgets per LM run are ours, not the paper's 50000: at 50000 per greedy stage one repeat takes
+#   ~20 min on 2 cores. 2000 per stage already beats the paper's greedy medians on bp1 (reports/pinn_accuracy.md).
+# quick: the same pipeline on a handful of cheap repeats, a few minutes on 2 cores (CI's test uses it).
+profile: paper
+profiles:
+  paper:
+    problems: [bp1, bp2]
+    n_jobs: 2
+    uncertainty_counts: [100, 200, 300, 400]
+    solvers:
+      power-series: {repeats: 1, settings: {order: 6}}
+      pinn-single: {repeats: 100, settings: {max_iterations: 5000}}
+      pinn-greedy: {repeats: 400, settings: {max_iterations: 2000}}
+      pinn-blackbox: {repeats: 100, settings: {max_iterations: 100}}
+    observer: {networks: 10, grid: 7, horizon: 60, steps: 50}
+  quick:
+    problems: [bp1, bp2]
+    n_jobs: 2
+    uncertainty_counts: [2, 4, 6]
+    solvers:
+      power-series: {repeats: 1, settings: {order: 6}}
+      pinn-single: {repeats: 4, settings: {max_iterations: 40}}
+      pinn-greedy: {repeats: 6, settings: {max_iterations: 10}}
+      pinn-blackbox: {repeats: 2, settings: {max_iterations: 2}}
+    observer: {networks: 2, grid: 4, horizon: 40, steps: 40}

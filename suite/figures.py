@@ -1,0 +1,118 @@
+"""Figures (matplotlib, Agg): T surfaces, error maps, error bands across repeats, observer errors, orders.
+
+Each function takes plain arrays or frames and writes ``<stem>.png`` and ``<stem>.pdf``; nothing here
+trains or reads the store.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Mapping
+from pathlib import Path
+
+import matplotlib
+
+matplotlib.use("Agg")
+import matplotlib.pyplot as plt  # noqa: E402
+import numpy as np  # noqa: E402
+from matplotlib.colors import LogNorm  # noqa: E402
+
+FLOOR = 1e-12  # errors below this are drawn at it on log scales
+
+
+def save(figure, stem: Path) -> list[Path]:
+    stem.parent.mkdir(parents=True, exist_ok=True)
+    paths = [stem.with_suffix(".png"), stem.with_suffix(".pdf")]
+    figure.savefig(paths[0], dpi=140, bbox_inches="tight")
+    figure.savefig(paths[1], bbox_inches="tight")
+    plt.close(figure)
+    return paths
+
+
+def surfaces(axis: np.ndarray, values: np.ndarray, title: str, stem: Path) -> list[Path]:
+    """values (K*K, n) on the tensor grid axis x axis (first coordinate slowest)."""
+    n = values.shape[1]
+    K = len(axis)
+    figure, axes = plt.subplots(1, n, figsize=(4.6 * n, 3.8), squeeze=False)
+    for j in range(n):
+        ax = axes[0, j]
+        grid = values[:, j].reshape(K, K).T  # rows: x2, columns: x1
+        mesh = ax.pcolormesh(axis, axis, grid, shading="auto", cmap="viridis")
+        ax.contour(axis, axis, grid, colors="white", linewidths=0.5, levels=10)
+        figure.colorbar(mesh, ax=ax, label=f"$T_{j + 1}(x_1, x_2)$")
+        ax.set_xlabel("$x_1$")
+        ax.set_ylabel("$x_2$")
+        ax.set_title(f"$T_{j + 1}$")
+    figure.suptitle(title)
+    return save(figure, stem)
+
+
+def error_maps(points: np.ndarray, errors: Mapping[str, np.ndarray], title: str, stem: Path) -> list[Path]:
+    """|T_hat - T| at scattered grid points, one row per solver, one column per component, log colours."""
+    rows = list(errors)
+    n = next(iter(errors.values())).shape[1]
+    figure, axes = plt.subplots(len(rows), n, figsize=(4.4 * n, 3.4 * len(rows)), squeeze=False)
+    stacked = np.concatenate([np.abs(e).ravel() for e in errors.values()])
+    finite = stacked[np.isfinite(stacked)]
+    top = max(float(finite.max()) if len(finite) else 1.0, FLOOR * 10)
+    norm = LogNorm(vmin=max(FLOOR, top * 1e-8), vmax=top)
+    for r, name in enumerate(rows):
+        for j in range(n):
+            ax = axes[r, j]
+            shown = np.clip(np.abs(errors[name][:, j]), norm.vmin, None)
+            scatter = ax.scatter(points[:, 0], points[:, 1], c=shown, norm=norm, cmap="magma", s=22, marker="s")
+            ax.set_title(f"{name}: $|\\hat T_{j + 1} - T_{j + 1}|$", fontsize=9)
+            ax.set_xlabel("$x_1$")
+            ax.set_ylabel("$x_2$")
+            figure.colorbar(scatter, ax=ax)
+    figure.suptitle(title)
+    figure.tight_layout()
+    return save(figure, stem)
+
+
+def error_bands(s: np.ndarray, bands: Mapping[str, np.ndarray], title: str, stem: Path) -> list[Path]:
+    """bands[name]: (3, len(s), n) = p5, median, p95 of |T_hat - T| along the diagonal x1 = x2 = s."""
+    n = next(iter(bands.values())).shape[2]
+    figure, axes = plt.subplots(1, n, figsize=(5.2 * n, 3.8), squeeze=False)
+    for j in range(n):
+        ax = axes[0, j]
+        for name, band in bands.items():
+            low, median, high = (np.clip(band[k, :, j], FLOOR, None) for k in range(3))
+            (line,) = ax.plot(s, median, label=f"{name} (median)")
+            ax.fill_between(s, low, high, alpha=0.25, color=line.get_color(), label=f"{name} (5-95%)")
+        ax.set_yscale("log")
+        ax.set_xlabel("$s$ on the diagonal $x_1 = x_2 = s$")
+        ax.set_ylabel(f"$|\\hat T_{j + 1} - T_{j + 1}|$")
+        ax.grid(True, which="both", alpha=0.3)
+        ax.legend(fontsize=7)
+    figure.suptitle(title)
+    figure.tight_layout()
+    return save(figure, stem)
+
+
+def observer_errors(curves: Mapping[str, np.ndarray], title: str, stem: Path, threshold: float = 1e-3) -> list[Path]:
+    """curves[name]: |x_hat(t) - x(t)|_inf per step."""
+    figure, ax = plt.subplots(figsize=(6.4, 4.0))
+    for name, error in curves.items():
+        ax.plot(np.arange(len(error)), np.clip(error, FLOOR, None), marker=".", label=name)
+    ax.axhline(threshold, color="grey", linestyle="--", linewidth=0.8, label=f"{threshold:g}")
+    ax.set_yscale("log")
+    ax.set_xlabel("step $t$")
+    ax.set_ylabel(r"$\|\hat x(t) - x(t)\|_\infty$")
+    ax.grid(True, which="both", alpha=0.3)
+    ax.legend(fontsize=8)
+    ax.set_title(title)
+    return save(figure, stem)
+
+
+def orders(table: Mapping[str, tuple[np.ndarray, np.ndarray]], title: str, stem: Path) -> list[Path]:
+    """table[label] = (orders, Linf error of T1 on the test grid)."""
+    figure, ax = plt.subplots(figsize=(6.0, 4.0))
+    for label, (x, y) in table.items():
+        ax.plot(x, np.clip(y, FLOOR, None), marker="o", label=label)
+    ax.set_yscale("log")
+    ax.set_xlabel("power-series order")
+    ax.set_ylabel(r"$L_\infty$ error on the test grid")
+    ax.grid(True, which="both", alpha=0.3)
+    ax.legend(fontsize=8)
+    ax.set_title(title)
+    return save(figure, stem)

@@ -1,0 +1,149 @@
+"""Tables: the paper's error and uncertainty tables from stored results, and ours beside the paper's.
+
+Every table is a pandas DataFrame first (tested on its numbers) and LaTeX second, through pandas' Styler
+with escaping and booktabs rules. Cells are "median (p5, p95)" over the usable repeats; deterministic
+solvers (the power series) have one value.
+"""
+
+from __future__ import annotations
+
+import json
+from collections.abc import Mapping
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+
+from suite.metrics import NORMS
+
+PAPER_TABLES = Path(__file__).resolve().parents[1] / "reference" / "paper_tables.json"
+USABLE = ("ok", "not_converged")
+NORM_LABELS = {"L1": "L1", "L2": "L2", "Linf": "Linf"}
+# the paper's column for each of our solvers
+PAPER_COLUMN = {"power-series": "power_series_6", "pinn-single": "pinn_single", "pinn-greedy": "pinn_greedy"}
+SOLVER_TITLES = {
+    "power-series": "power series",
+    "pinn-single": "PINN entire domain",
+    "pinn-greedy": "PINN greedy",
+    "pinn-blackbox": "PINN black-box (greedy)",
+}
+
+
+def load_paper(path: Path = PAPER_TABLES) -> dict:
+    return json.loads(Path(path).read_text())
+
+
+def usable(frame: pd.DataFrame) -> pd.DataFrame:
+    return frame[frame["status"].isin(USABLE)]
+
+
+def statistics(frame: pd.DataFrame, metric: str) -> tuple[float, float, float] | None:
+    """(median, p5, p95) of a metric over the usable repeats, None if there is none."""
+    values = usable(frame)[metric].to_numpy(dtype=float)
+    values = values[np.isfinite(values)]
+    if not len(values):
+        return None
+    p5, median, p95 = np.percentile(values, [5, 50, 95])
+    return float(median), float(p5), float(p95)
+
+
+def format_number(value: float) -> str:
+    if value is None or not np.isfinite(value):
+        return "n/a"
+    if value == 0:
+        return "0"
+    return f"{value:.3g}" if 1e-3 <= abs(value) < 1e4 else f"{value:.2e}"
+
+
+def format_cell(stats: tuple[float, float, float] | None, deterministic: bool = False) -> str:
+    if stats is None:
+        return "n/a"
+    median, p5, p95 = stats
+    if deterministic:
+        return format_number(median)
+    return f"{format_number(median)} ({format_number(p5)}, {format_number(p95)})"
+
+
+def _rows(n: int) -> list[tuple[str, str]]:
+    return [(f"T{j + 1}", norm) for j in range(n) for norm in NORMS]
+
+
+def error_table(columns: Mapping[str, pd.DataFrame], n: int = 2, deterministic: tuple[str, ...] = ()) -> pd.DataFrame:
+    """Rows T_j x norm, one column per named result frame (the paper's tab:1 / tab:NormsS2_Ex2 layout)."""
+    data = {
+        title: [format_cell(statistics(frame, f"{c}_{norm}"), title in deterministic) for c, norm in _rows(n)]
+        for title, frame in columns.items()
+    }
+    index = pd.MultiIndex.from_tuples(_rows(n), names=["component", "norm"])
+    return pd.DataFrame(data, index=index)
+
+
+def uncertainty_table(frame: pd.DataFrame, counts: tuple[int, ...] = (100, 200, 300, 400), n: int = 2) -> pd.DataFrame:
+    """The paper's tab:2 / tab:4: the first N repeats of one experiment, for every N available."""
+    frame = frame.sort_values("repeat")
+    columns = {f"{count} repeats": frame.iloc[:count] for count in counts if len(frame) >= count}
+    return error_table(columns, n)
+
+
+def comparison_table(
+    frame: pd.DataFrame, paper_cells: Mapping, n: int = 2, deterministic: bool = False
+) -> pd.DataFrame:
+    """Each cell's paper value beside ours, and the ratio of the medians ours / paper."""
+    rows = []
+    for component, norm in _rows(n):
+        ours = statistics(frame, f"{component}_{norm}")
+        paper = paper_cells.get(component, {}).get(norm)
+        paper_median = None if paper is None else (paper if isinstance(paper, int | float) else paper[0])
+        if paper is None:
+            paper_text = "n/a"
+        elif isinstance(paper, int | float):
+            paper_text = format_number(paper)
+        else:
+            paper_text = f"{format_number(paper[0])} ({format_number(paper[1])}, {format_number(paper[2])})"
+        if ours is None or paper_median is None:
+            ratio = float("nan")
+        elif paper_median == 0:
+            ratio = 1.0 if ours[0] == 0 else float("inf")
+        else:
+            ratio = ours[0] / paper_median
+        rows.append(
+            {
+                "component": component,
+                "norm": norm,
+                "paper": paper_text,
+                "ours": format_cell(ours, deterministic),
+                "ours / paper": "n/a" if not np.isfinite(ratio) else f"{ratio:.3g}",
+                "_ratio": ratio,
+            }
+        )
+    return pd.DataFrame(rows).set_index(["component", "norm"])
+
+
+def failures_note(frames: Mapping[str, pd.DataFrame]) -> str:
+    parts = []
+    for title, frame in frames.items():
+        failed = len(frame) - len(usable(frame))
+        parts.append(f"{title}: {len(frame)} repeats, {failed} failed")
+    return "; ".join(parts)
+
+
+def to_latex(table: pd.DataFrame, caption: str, label: str) -> str:
+    """booktabs LaTeX with every cell and header escaped; ``caption`` is escaped too."""
+    shown = table.drop(columns=[c for c in table.columns if str(c).startswith("_")]).reset_index()
+    styler = shown.style.hide(axis="index").format(escape="latex").format_index(escape="latex", axis=1)
+    return styler.to_latex(
+        hrules=True,
+        caption=_escape(caption),
+        label=label,
+        position="htbp",
+        position_float="centering",
+        column_format="l" * len(shown.columns),
+    )
+
+
+def _escape(text: str) -> str:
+    replacements = {
+        "\\": r"\textbackslash{}", "&": r"\&", "%": r"\%", "$": r"\$", "#": r"\#", "_": r"\_",
+        "{": r"\{", "}": r"\}", "~": r"\textasciitilde{}", "^": r"\textasciicircum{}",
+    }  # fmt: skip
+    return "".join(replacements.get(ch, ch) for ch in text)
