@@ -47,9 +47,11 @@ def surfaces(axis: np.ndarray, values: np.ndarray, title: str, stem: Path) -> li
 
 
 def error_maps(points: np.ndarray, errors: Mapping[str, np.ndarray], title: str, stem: Path) -> list[Path]:
-    """|T_hat - T| at scattered grid points, one row per solver, one column per component, log colours."""
+    """|T_hat - T| on a tensor grid (first coordinate slowest), one row per solver, one column per component."""
     rows = list(errors)
     n = next(iter(errors.values())).shape[1]
+    axis = np.unique(points[:, 0])
+    K = len(axis)
     figure, axes = plt.subplots(len(rows), n, figsize=(4.4 * n, 3.4 * len(rows)), squeeze=False)
     stacked = np.concatenate([np.abs(e).ravel() for e in errors.values()])
     finite = stacked[np.isfinite(stacked)]
@@ -58,12 +60,12 @@ def error_maps(points: np.ndarray, errors: Mapping[str, np.ndarray], title: str,
     for r, name in enumerate(rows):
         for j in range(n):
             ax = axes[r, j]
-            shown = np.clip(np.abs(errors[name][:, j]), norm.vmin, None)
-            scatter = ax.scatter(points[:, 0], points[:, 1], c=shown, norm=norm, cmap="magma", s=22, marker="s")
+            shown = np.clip(np.abs(errors[name][:, j]), norm.vmin, None).reshape(K, K).T  # rows: x2
+            mesh = ax.pcolormesh(axis, axis, shown, norm=norm, cmap="magma", shading="nearest")
             ax.set_title(f"{name}: $|\\hat T_{j + 1} - T_{j + 1}|$", fontsize=9)
             ax.set_xlabel("$x_1$")
             ax.set_ylabel("$x_2$")
-            figure.colorbar(scatter, ax=ax)
+            figure.colorbar(mesh, ax=ax)
     figure.suptitle(title)
     figure.tight_layout()
     return save(figure, stem)

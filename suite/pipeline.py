@@ -14,6 +14,7 @@ repeats and settings. Stages:
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import json
 import shutil
 import subprocess
@@ -136,8 +137,11 @@ def stored(profile: Profile, problem: str, solver: str) -> pd.DataFrame | None:
 
 
 # -- stage: experiment ------------------------------------------------------------------------------
-def stage_experiment(profile: Profile, problem: str, solver: str) -> None:
+def stage_experiment(profile: Profile, problem: str, solver: str, repeats: int | None = None) -> None:
+    """``repeats`` computes only the first N of the profile's repeats (a later full run resumes from them)."""
     experiment = experiment_for(profile, problem, solver)
+    if repeats is not None:
+        experiment = experiment.with_repeats(min(repeats, experiment.repeats))
     store = store_for(problem, solver)
     path = store.path(experiment)
     if path.exists():
@@ -441,6 +445,8 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--solver")
     parser.add_argument("--params", type=Path, default=ROOT / "params.yaml")
     parser.add_argument("--profile", help="override params.yaml's profile")
+    parser.add_argument("--repeats", type=int, help="experiment stage: run only the first N of the profile's repeats")
+    parser.add_argument("--n-jobs", type=int, help="experiment stage: override the profile's n_jobs")
     args = parser.parse_args(argv)
     started = time.perf_counter()
     try:
@@ -451,7 +457,9 @@ def main(argv: list[str] | None = None) -> int:
                 raise ConfigError("the experiment stage needs --problem and --solver")
             if args.solver not in profile.solvers:
                 raise ConfigError(f"profile {profile.name!r} defines no {args.solver!r} experiment")
-            stage_experiment(profile, args.problem, args.solver)
+            if args.n_jobs is not None:
+                profile = dataclasses.replace(profile, n_jobs=args.n_jobs)
+            stage_experiment(profile, args.problem, args.solver, args.repeats)
         elif args.stage == "observer":
             stage_observer(profile, reports / "observer")
         elif args.stage == "tables":
