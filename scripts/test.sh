@@ -1,10 +1,12 @@
 #!/usr/bin/env bash
-# Set up a fresh virtual environment with the test extras, then lint and run the test suite.
+# Set up a fresh machine for the tests: pdflatex (Debian's texlive, for the report test), a virtual
+# environment with the test and pipeline extras; then lint and run the whole test suite.
 set -euo pipefail
 cd "$(dirname "$0")/.."
+bash scripts/install_latex.sh
 python3 -m venv .venv
 .venv/bin/python -m pip install --quiet --upgrade pip
-.venv/bin/python -m pip install --quiet -e '.[test]'
+.venv/bin/python -m pip install --quiet -e '.[test,pipeline]'
 .venv/bin/ruff check .
 .venv/bin/ruff format --check .
 .venv/bin/python -m pytest -q

@@ -129,6 +129,15 @@ class PinnSolver(Solver):
     def validate(self, problem: ProblemBase) -> None:
         """Every refusal that needs the problem, before any training."""
         self.check_problem(problem)
+        n, parameters = problem.n, self.architecture(problem).parameter_count
+        residuals = self.train_points**n * n + n + n * n
+        if residuals < parameters:
+            needed = next(k for k in range(2, 10_000) if k**n * n + n + n * n >= parameters)
+            raise ConfigError(
+                f"train_points={self.train_points} gives {self.train_points**n} collocation points and {residuals} "
+                f"residuals, fewer than the network's {parameters} parameters: Levenberg-Marquardt needs at least "
+                f"as many residuals as parameters; use train_points >= {needed} (or a smaller network)"
+            )
         for lower in self.stages_for(problem):
             problem.require_finite(training_grid(lower, problem.n, self.train_points), where=f"the grid on a={lower}")
 

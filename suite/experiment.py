@@ -52,6 +52,7 @@ class Experiment:
             repeats,
             root_seed,
             tuple(sorted((k, config.as_text(v)) for k, v in (settings or {}).items())),
+            code_version,
         )
         built_problem, built_solver = experiment.build()
         built_solver.check_problem(built_problem)
@@ -104,6 +105,7 @@ class Experiment:
                 "solver": self.solver,
                 "root_seed": self.root_seed,
                 "settings": self.resolved_settings,
+                **({"code": self.code_version} if self.code_version else {}),
             },
             sort_keys=True,
         )

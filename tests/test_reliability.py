@@ -1,0 +1,213 @@
+"""Faults injected for real: a killed run, a corrupted store, two writers, bad input, failing repeats."""
+
+from __future__ import annotations
+
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+import pytest
+import torch
+
+from problems import bp1
+from problems.base import ModelProblem
+from suite import pipeline, reporting
+from suite.errors import ConfigError, NonFiniteMapError, StoreError
+from suite.experiment import Experiment
+from suite.linearization import AssumptionError
+from suite.runner import run_experiment
+from suite.store import PARAMETERS, ResultStore
+
+RUN = [sys.executable, "-m", "suite.cli", "run", "--problem", "bp1", "--solver", "pinn-greedy", "--no-tracking"]
+SLOW_ENOUGH = ["--set", "max_iterations=30", "--chunk-size", "1"]  # ~0.5 s per repeat: time to kill in between
+ROOT = Path(__file__).resolve().parents[1]
+
+
+def environment() -> dict:
+    return {**os.environ, "PYTHONPATH": str(ROOT)}
+
+
+def experiment(repeats: int) -> Experiment:
+    return Experiment.create("bp1", "pinn-greedy", repeats, settings={"max_iterations": "30"})
+
+
+def same_numbers(a: pd.DataFrame, b: pd.DataFrame) -> bool:
+    a, b = a.drop(columns=["wall_time_s"]), b.drop(columns=["wall_time_s"])
+    return a.drop(columns=[PARAMETERS]).equals(b.drop(columns=[PARAMETERS])) and all(
+        np.array_equal(x, y) for x, y in zip(a[PARAMETERS], b[PARAMETERS])
+    )
+
+
+def test_a_sigkilled_run_keeps_what_it_finished_and_the_rerun_completes_it_exactly(tmp_path):
+    repeats = 8
+    store = ResultStore(tmp_path / "killed")
+    path = store.path(experiment(repeats))
+    command = [*RUN, "--repeats", str(repeats), *SLOW_ENOUGH, "--store", str(store.root)]
+    process = subprocess.Popen(
+        command, cwd=tmp_path, env=environment(), stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL
+    )
+    deadline = time.monotonic() + 300
+    while time.monotonic() < deadline:
+        if path.exists() and 2 <= len(pd.read_parquet(path)) < repeats:
+            break
+        time.sleep(0.02)
+    process.send_signal(signal.SIGKILL)
+    process.wait()
+    kept = pd.read_parquet(path)
+    assert 2 <= len(kept) < repeats, "the run finished before it could be killed; give it more work"
+    assert kept["repeat"].is_unique
+    rerun = subprocess.run(command, cwd=tmp_path, env=environment(), capture_output=True, text=True, timeout=600)
+    assert rerun.returncode == 0, rerun.stderr
+    assert f"{repeats - len(kept)} computed, {len(kept)} reused" in rerun.stdout
+    final = store.load(experiment(repeats))
+    assert final["repeat"].tolist() == list(range(repeats))
+    kept_again = final.set_index("repeat").loc[kept["repeat"]].reset_index()
+    assert same_numbers(kept_again, kept.sort_values("repeat").reset_index(drop=True)[kept_again.columns])
+    uninterrupted = run_experiment(experiment(repeats), ResultStore(tmp_path / "whole"))
+    assert same_numbers(final, uninterrupted.frame[final.columns])
+
+
+@pytest.mark.parametrize("damage", ["truncate", "garble"])
+def test_a_corrupted_results_file_is_named_with_the_way_out(tmp_path, damage):
+    store = ResultStore(tmp_path / "results")
+    run_experiment(experiment(2), store)
+    path = store.path(experiment(2))
+    content = path.read_bytes()
+    damaged = content[: len(content) // 2] if damage == "truncate" else b"not a parquet file" + content[50:]
+    path.write_bytes(damaged)
+    with pytest.raises(StoreError, match="is unreadable") as error:
+        store.load(experiment(2))
+    assert str(path) in str(error.value) and "move it aside" in str(error.value)
+    result = subprocess.run([*RUN, "--repeats", "2", "--set", "max_iterations=30", "--store", str(store.root)],
+                            cwd=tmp_path, env=environment(), capture_output=True, text=True, timeout=300)  # fmt: skip
+    assert result.returncode == 2 and "Traceback" not in result.stderr
+    assert str(path) in result.stderr and "mv " in result.stderr
+    assert path.read_bytes() == damaged  # left untouched for the user to inspect
+    listing = subprocess.run([sys.executable, "-m", "suite.cli", "runs", "--store", str(store.root)], cwd=tmp_path,
+                             env=environment(), capture_output=True, text=True, timeout=120)  # fmt: skip
+    assert listing.returncode == 1 and str(path) in listing.stderr
+
+
+def test_a_store_file_of_other_settings_is_refused_not_mixed(tmp_path):
+    store = ResultStore(tmp_path)
+    run_experiment(experiment(2), store)
+    other = Experiment("bp1", "pinn-greedy", 2, 0, (("max_iterations", "30"),), code_version="changed")
+    with pytest.raises(StoreError, match="other settings"):
+        store.load(other)
+
+
+def test_two_concurrent_runs_of_one_experiment_leave_one_clean_record_per_repeat(tmp_path):
+    repeats = 6
+    store = ResultStore(tmp_path / "shared")
+    command = [*RUN, "--repeats", str(repeats), *SLOW_ENOUGH, "--store", str(store.root)]
+    processes = [
+        subprocess.Popen(command, cwd=tmp_path, env=environment(), stdout=subprocess.PIPE, stderr=subprocess.PIPE)
+        for _ in range(2)
+    ]
+    for process in processes:
+        _, stderr = process.communicate(timeout=600)
+        assert process.returncode == 0, stderr.decode()[-2000:]
+    final = store.load(experiment(repeats))
+    assert final["repeat"].tolist() == list(range(repeats))
+    alone = run_experiment(experiment(repeats), ResultStore(tmp_path / "alone"))
+    assert same_numbers(final, alone.frame[final.columns])
+    assert not list(store.path(experiment(repeats)).parent.glob("*.tmp"))
+
+
+@pytest.mark.parametrize(
+    "arguments, message",
+    [
+        (["--problem", "bp7", "--solver", "pinn-greedy"], "unknown problem 'bp7'"),
+        (["--problem", "bp1", "--solver", "pinn-greedier"], "unknown solver 'pinn-greedier'"),
+        (["--problem", "bp1", "--solver", "pinn-greedy", "--repeats", "0"], "--repeats: expected a positive integer"),
+        (["--problem", "bp1", "--solver", "power-series", "--set", "order=0"], "order must be a positive integer"),
+        (["--problem", "bp1", "--solver", "pinn-greedy", "--set", "widths=5,-1"], "widths must be positive integers"),
+        (["--problem", "bp1", "--solver", "pinn-greedy", "--set", "widths=5,x"], "widths='x' is not a valid int"),
+        (["--problem", "bp1", "--solver", "pinn-greedy", "--set", "schedule=-0.2,-0.1,-0.495"], "must be nested"),
+        (["--problem", "bp1", "--solver", "pinn-greedy", "--set", "schedule=-0.1,-0.3"], "must end at the problem's"),
+        (["--problem", "bp1", "--solver", "pinn-greedy", "--set", "train_points=3"], "use train_points >= 6"),
+        (
+            ["--problem", "bp1", "--solver", "pinn-greedy", "--set", "max_iteration=3"],
+            "unknown option(s) max_iteration",
+        ),
+        (["--problem", "bp1", "--solver", "pinn-greedy", "--n-jobs", "0"], "--n-jobs: expected a positive integer"),
+        (["--problem", "bp1", "--solver", "pinn-greedy", "--backend", "spark"], "invalid choice: 'spark'"),
+        (["--problem", "bp1-bb", "--solver", "pinn-greedy"], "does not accept black-box problems"),
+    ],
+)
+def test_bad_input_is_refused_before_any_work_naming_the_parameter(tmp_path, arguments, message):
+    command = [sys.executable, "-m", "suite.cli", "run", *arguments, "--no-tracking", "--store", str(tmp_path / "r")]
+    result = subprocess.run(command, cwd=tmp_path, env=environment(), capture_output=True, text=True, timeout=120)
+    assert result.returncode == 2
+    assert message in result.stderr and "Traceback" not in result.stderr
+    assert not (tmp_path / "r").exists() and not (tmp_path / "mlflow.db").exists()
+
+
+def _variant(**changes) -> ModelProblem:
+    fields = {"name": "variant", "description": "bp1 with a change", "n": 2, "A": bp1.BP1.A, "domain_lower": -0.3,
+              "phi": bp1.phi, "h": bp1.h, "b": bp1.b}  # fmt: skip
+    return ModelProblem(**{**fields, **changes})
+
+
+@pytest.mark.parametrize(
+    "problem, error, message",
+    [
+        (_variant(domain_lower=-0.6), NonFiniteMapError, "Phi is not finite"),
+        (_variant(h=lambda x: 0 * x[..., 0]), AssumptionError, "observab"),
+        # A's eigenvalue 0.1 = k1 k2 = det F, the product of F's eigenvalues: resonant at m = (1, 1)
+        (_variant(A=np.array([[0.1, 0.0], [1.0, 0.5]])), AssumptionError, "non-resonance"),
+    ],
+)
+def test_problems_that_fail_a_check_are_refused_before_any_work(monkeypatch, problem, error, message):
+    monkeypatch.setattr("suite.experiment.get_problem", lambda name: problem)
+    with pytest.raises(error, match=message):
+        Experiment.create("variant", "pinn-single", 2)
+
+
+def test_a_failed_repeat_keeps_the_others_and_the_tables_count_it(tmp_path, monkeypatch):
+    real = experiment(3)
+    original = Experiment.build
+
+    class Poisoned:
+        stochastic = True
+        batch_size = 64
+
+        def __init__(self, inner):
+            self.inner = inner
+
+        def solve(self, problem, seeds):
+            solutions = self.inner.solve(problem, seeds)
+            if real.seed(1) in seeds:
+                torch.manual_seed(0)
+                raise FloatingPointError("loss became NaN")  # as a training that produced non-finite values
+            return solutions
+
+    monkeypatch.setattr(Experiment, "build", lambda self: (original(self)[0], Poisoned(original(self)[1])))
+    report = run_experiment(real, ResultStore(tmp_path))
+    failed = report.frame[report.frame["status"] == "failed"]
+    assert failed["seed"].tolist() == [real.seed(1)] and "loss became NaN" in failed["message"].iloc[0]
+    assert report.frame["status"].tolist().count("failed") == 1
+    table = reporting.error_table({"PINN greedy": report.frame})
+    assert table.loc[("T1", "Linf"), "PINN greedy"] != "n/a"  # the other two repeats make the cell
+    assert "3 repeats, 1 failed" in reporting.failures_note({"PINN greedy": report.frame})
+
+
+def test_the_pipeline_moves_results_of_other_code_aside_and_recomputes(tmp_path, monkeypatch):
+    params = tmp_path / "params.yaml"
+    params.write_text((ROOT / "params.yaml").read_text())
+    profile = pipeline.load_profile(params, "quick")
+    monkeypatch.setattr(pipeline, "store_for", lambda problem, solver: ResultStore(tmp_path / f"{problem}__{solver}"))
+    monkeypatch.setattr(pipeline.Tracker, "connect", classmethod(lambda cls, uri=None: (_ for _ in ()).throw(
+        pipeline.TrackingUnavailable("tracking off in this test"))))  # fmt: skip
+    pipeline.stage_experiment(profile, "bp1", "pinn-single", repeats=1)
+    monkeypatch.setattr(pipeline, "code_digest", lambda root=None: "other-code")
+    pipeline.stage_experiment(profile, "bp1", "pinn-single", repeats=1)
+    folder = tmp_path / "bp1__pinn-single" / "bp1"
+    assert len(list(folder.glob("*.parquet.stale"))) == 1 and len(list(folder.glob("*.parquet"))) == 1
+    with pytest.raises(ConfigError, match="not defined"):
+        pipeline.load_profile(params, "nope")

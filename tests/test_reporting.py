@@ -1,0 +1,170 @@
+"""Tables, figures, the LaTeX report and the DVC pipeline."""
+
+from __future__ import annotations
+
+import json
+import os
+import shutil
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+import pytest
+
+from suite import figures, reporting
+from suite.errors import ConfigError
+from suite.pipeline import load_profile
+
+ROOT = Path(__file__).resolve().parents[1]
+IN_CI = bool(os.environ.get("CI"))
+
+
+def frame_of(values_T1_Linf, statuses=None) -> pd.DataFrame:
+    count = len(values_T1_Linf)
+    data = {"repeat": np.arange(count), "status": statuses or ["ok"] * count}
+    for component in ("T1", "T2"):
+        for k, norm in enumerate(("L1", "L2", "Linf")):
+            data[f"{component}_{norm}"] = (
+                np.asarray(values_T1_Linf, dtype=float) * (k + 1) * (2 if component == "T2" else 1)
+            )
+    return pd.DataFrame(data)
+
+
+def test_statistics_are_numpys_percentiles_over_the_usable_repeats_only():
+    values = np.linspace(1.0, 2.0, 21)
+    frame = frame_of([*values, 1e9], statuses=["ok"] * 21 + ["failed"])
+    median, p5, p95 = reporting.statistics(frame, "T1_Linf")
+    expected = np.percentile(values * 3, [50, 5, 95])
+    assert (median, p5, p95) == pytest.approx(tuple(expected), rel=1e-15)
+
+
+def test_the_error_table_has_the_papers_layout():
+    table = reporting.error_table({"power series": frame_of([0.5]), "PINN greedy": frame_of([1.0, 2.0, 3.0])},
+                                  deterministic=("power series",))  # fmt: skip
+    assert list(table.index) == [(c, n) for c in ("T1", "T2") for n in ("L1", "L2", "Linf")]
+    assert table.loc[("T1", "L1"), "power series"] == "0.5"
+    assert table.loc[("T1", "L1"), "PINN greedy"] == "2 (1.1, 2.9)"
+
+
+def test_the_uncertainty_table_takes_the_first_n_repeats():
+    frame = frame_of(np.arange(1, 401, dtype=float))
+    table = reporting.uncertainty_table(frame, (100, 200, 400, 800))
+    assert list(table.columns) == ["100 repeats", "200 repeats", "400 repeats"]  # 800 are not there
+    assert table.loc[("T1", "L1"), "100 repeats"].startswith("50.5 ")
+    assert table.loc[("T1", "L1"), "200 repeats"].startswith("100 ")
+
+
+def test_the_comparison_puts_the_paper_beside_ours_with_the_ratio_of_medians():
+    paper = {"T1": {"L1": [4.0, 1.0, 9.0]}, "T2": {"L1": 0.0}}
+    table = reporting.comparison_table(frame_of([1.0, 2.0, 3.0]), paper)
+    assert table.loc[("T1", "L1"), "paper"] == "4 (1, 9)"
+    assert table.loc[("T1", "L1"), "_ratio"] == pytest.approx(2.0 / 4.0)
+    assert table.loc[("T2", "L1"), "ours / paper"] == "inf" or not np.isfinite(table.loc[("T2", "L1"), "_ratio"])
+    assert table.loc[("T1", "L2"), "paper"] == "n/a"
+
+
+def test_latex_is_escaped_and_uses_booktabs():
+    table = reporting.error_table({"PINN_greedy & co": frame_of([1.0, 2.0])})
+    latex = reporting.to_latex(table, "errors of T_1 at 50% & more", "tab:x")
+    assert r"\toprule" in latex and r"\bottomrule" in latex and r"\label{tab:x}" in latex
+    assert r"PINN\_greedy \& co" in latex and r"T\_1 at 50\% \& more" in latex
+    assert "_ratio" not in latex
+
+
+def test_unknown_profiles_are_refused_with_the_defined_ones(tmp_path):
+    params = tmp_path / "params.yaml"
+    params.write_text((ROOT / "params.yaml").read_text())
+    assert load_profile(params).name == "paper"
+    assert load_profile(params, "quick").solvers["pinn-greedy"].repeats >= 1
+    with pytest.raises(ConfigError, match="defined: paper, quick"):
+        load_profile(params, "fast")
+
+
+def test_every_figure_writes_a_png_and_a_pdf(tmp_path):
+    axis = np.linspace(-0.5, 0, 5)
+    grid = np.stack(np.meshgrid(axis, axis, indexing="ij"), -1).reshape(-1, 2)
+    written = [
+        *figures.surfaces(axis, grid**2, "surfaces", tmp_path / "a"),
+        *figures.error_maps(grid, {"x": grid * 1e-3, "zero": 0 * grid}, "maps", tmp_path / "b"),
+        *figures.error_bands(
+            axis, {"x": np.abs(np.stack([grid[:5], grid[:5] * 2, grid[:5] * 3]))}, "bands", tmp_path / "c"
+        ),  # fmt: skip
+        *figures.observer_errors({"x": np.geomspace(1, 1e-6, 10)}, "observer", tmp_path / "d"),
+        *figures.orders({"x": (np.arange(1, 4), np.array([1.0, 0.1, 0.01]))}, "orders", tmp_path / "e"),
+    ]
+    assert len(written) == 10
+    for path in written:
+        head = path.read_bytes()[:8]
+        assert head.startswith(b"%PDF-") if path.suffix == ".pdf" else head.startswith(b"\x89PNG")
+
+
+def _pdflatex_or_skip():
+    if shutil.which("pdflatex") is None:
+        if IN_CI:
+            pytest.fail("pdflatex is missing in CI: scripts/test.sh installs texlive-latex-base")
+        pytest.skip("pdflatex is not installed (apt-get install texlive-latex-base texlive-latex-recommended)")
+
+
+def test_a_generated_table_compiles_with_pdflatex(tmp_path):
+    _pdflatex_or_skip()
+    table = reporting.error_table({"PINN greedy": frame_of([1.0, 2.0, 3.0])})
+    body = reporting.to_latex(table, "bp1_errors: median (p5, p95)", "tab:1")
+    document = "\\documentclass{article}\\usepackage{booktabs}\\begin{document}\n" + body + "\n\\end{document}\n"
+    (tmp_path / "t.tex").write_text(document)
+    result = subprocess.run(["pdflatex", "-interaction=nonstopmode", "-halt-on-error", "t.tex"], cwd=tmp_path,
+                            capture_output=True, text=True, timeout=120)  # fmt: skip
+    assert result.returncode == 0, result.stdout[-2000:]
+    assert (tmp_path / "t.pdf").read_bytes().startswith(b"%PDF-")
+
+
+def _copy_of_the_repository(target: Path) -> None:
+    """The tracked and untracked-but-not-ignored files, as a fresh clone would have them (plus local edits)."""
+    listed = subprocess.run(
+        ["git", "ls-files", "--cached", "--others", "--exclude-standard", "-z"], cwd=ROOT, capture_output=True,
+        check=True,
+    ).stdout.decode().split("\0")  # fmt: skip
+    for name in filter(None, listed):
+        source = ROOT / name
+        if source.is_file():
+            (target / name).parent.mkdir(parents=True, exist_ok=True)
+            shutil.copy2(source, target / name)
+    for generated in ("results", "reports/tables", "reports/figures", "reports/observer", "reports/plots"):
+        shutil.rmtree(target / generated, ignore_errors=True)
+    for stale in ("dvc.lock", "reports/metrics.json", "reports/report.pdf"):
+        (target / stale).unlink(missing_ok=True)
+
+
+def test_dvc_repro_of_the_quick_profile_in_a_fresh_copy(tmp_path):
+    _pdflatex_or_skip()
+    repository = tmp_path / "repo"
+    repository.mkdir()
+    _copy_of_the_repository(repository)
+    params = repository / "params.yaml"
+    params.write_text(params.read_text().replace("profile: paper", "profile: quick", 1))
+    environment = {k: v for k, v in os.environ.items() if not k.startswith("MLFLOW_")}
+    environment["PATH"] = f"{Path(sys.executable).parent}{os.pathsep}{environment.get('PATH', '')}"
+    dvc = [sys.executable, "-m", "dvc"]
+
+    def run(*arguments: str) -> subprocess.CompletedProcess:
+        return subprocess.run([*arguments], cwd=repository, env=environment, capture_output=True, text=True,
+                              timeout=1800)  # fmt: skip
+
+    for command in (["git", "init", "-q"], ["git", "add", "-A"]):
+        assert run(*command).returncode == 0
+    first = run(*dvc, "repro")
+    assert first.returncode == 0, first.stdout[-4000:] + first.stderr[-4000:]
+    assert (repository / "reports" / "report.pdf").read_bytes().startswith(b"%PDF-")
+    metrics = json.loads((repository / "reports" / "metrics.json").read_text())
+    assert metrics["profile"] == "quick" and np.isfinite(metrics["bp1"]["pinn-greedy"]["T1_Linf_median"])
+    for table in ("bp1_errors", "bp1_uncertainty", "bp2_errors", "bp1_pinn-greedy_comparison", "observer_convergence"):
+        assert r"\toprule" in (repository / "reports" / "tables" / f"{table}.tex").read_text()
+    assert (repository / "reports" / "figures" / "bp1_error_band.png").stat().st_size > 10_000
+    second = run(*dvc, "repro")
+    assert second.returncode == 0 and "up to date" in second.stdout
+    shown = run(*dvc, "metrics", "show")
+    assert shown.returncode == 0 and "T1_Linf_median" in shown.stdout
+    plots = run(*dvc, "plots", "show", "--out", "plots-html")
+    assert plots.returncode == 0, plots.stderr[-2000:]
+    assert (repository / "plots-html" / "index.html").stat().st_size > 1000
