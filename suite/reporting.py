@@ -147,3 +147,12 @@ def _escape(text: str) -> str:
         "{": r"\{", "}": r"\}", "~": r"\textasciitilde{}", "^": r"\textasciicircum{}",
     }  # fmt: skip
     return "".join(replacements.get(ch, ch) for ch in text)
+
+
+def to_markdown(table: pd.DataFrame, title: str) -> str:
+    """A GitHub-flavoured markdown table under a heading (for reading the results without LaTeX)."""
+    shown = table.drop(columns=[c for c in table.columns if str(c).startswith("_")]).reset_index()
+    header = "| " + " | ".join(str(c) for c in shown.columns) + " |"
+    rule = "|" + "---|" * len(shown.columns)
+    rows = ["| " + " | ".join(str(v) for v in row) + " |" for row in shown.itertuples(index=False)]
+    return "\n".join([f"### {title}", "", header, rule, *rows, ""])
