@@ -433,6 +433,20 @@ def stage_figures(profile: Profile, out: Path, plots: Path, observer_dir: Path) 
             linf.append(error_norms(solution.T_hat(points), problem.reference_T(points))["T1_Linf"])
         order_curves[f"{problem_name} T1"] = (orders_range, np.array(linf))
     figures.orders(order_curves, "Power series: Linf error of T1 vs order (float64)", out / "power_series_orders")
+    _attach_figures(profile, out)
+
+
+def _attach_figures(profile: Profile, out: Path) -> None:
+    """Each problem's figures to the MLflow parent run of every experiment on it (a failure only warns)."""
+    try:
+        tracker = Tracker.connect()
+        for problem_name in profile.problems:
+            pictures = sorted(out.glob(f"{problem_name}_*.png"))
+            for solver in profile.solvers:
+                if stored(profile, problem_name, solver) is not None:
+                    tracker.log_figures(experiment_for(profile, problem_name, solver), pictures)
+    except TrackingUnavailable as error:
+        print(f"warning: figures not attached to MLflow: {error}")
 
 
 # -- stage: report ----------------------------------------------------------------------------------

@@ -64,8 +64,8 @@ class RunReport:
         return int((~self.frame["status"].isin([Status.OK.value, Status.NOT_CONVERGED.value])).sum())
 
 
-def _record(experiment: Experiment, problem, index: int, solution, seconds: float) -> dict:
-    record = {
+def _identity(experiment: Experiment, index: int) -> dict:
+    return {
         "problem": experiment.problem,
         "solver": experiment.solver,
         "label": experiment.label,
@@ -75,6 +75,11 @@ def _record(experiment: Experiment, problem, index: int, solution, seconds: floa
         "root_seed": experiment.root_seed,
         "repeat": index,
         "seed": experiment.seed(index),
+    }
+
+
+def _record(experiment: Experiment, problem, index: int, solution, seconds: float) -> dict:
+    record = _identity(experiment, index) | {
         "status": solution.status.value,
         "message": solution.message,
         "loss": float(solution.stats.get("loss", np.nan)),
@@ -88,18 +93,11 @@ def _record(experiment: Experiment, problem, index: int, solution, seconds: floa
 
 
 def _failure(experiment: Experiment, problem, index: int, error: BaseException, seconds: float) -> dict:
-    record = {
-        "problem": experiment.problem,
-        "solver": experiment.solver,
-        "label": experiment.label,
-        "config": json.dumps(dict(experiment.settings), sort_keys=True),
-        "fingerprint": experiment.fingerprint,
-        "code_version": experiment.code_version,
-        "root_seed": experiment.root_seed,
-        "repeat": index,
-        "seed": experiment.seed(index),
+    frames = traceback.extract_tb(error.__traceback__)
+    where = f" (at {frames[-1].filename}:{frames[-1].lineno})" if frames else ""
+    record = _identity(experiment, index) | {
         "status": Status.FAILED.value,
-        "message": f"{type(error).__name__}: {error} | {traceback.format_exc(limit=3).splitlines()[-1]}",
+        "message": f"{type(error).__name__}: {error}{where}",
         "loss": float("nan"),
         "iterations": 0,
         "wall_time_s": seconds,

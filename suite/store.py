@@ -108,6 +108,7 @@ class ResultStore:
             handle, temporary = tempfile.mkstemp(dir=path.parent, prefix=path.name, suffix=".tmp")
             os.close(handle)
             try:
+                os.chmod(temporary, 0o644)  # mkstemp makes it private; a results file is for everyone to read
                 frame.to_parquet(temporary, index=False)
                 os.replace(temporary, path)
             finally:

@@ -183,6 +183,12 @@ class Tracker:
             if not token:
                 return repeats
 
+    def log_figures(self, experiment: Experiment, figures: list[Path]) -> None:
+        """Attach figures (made after the runs, by the pipeline) to the experiment's parent run."""
+        parent = self.begin(experiment)
+        for figure in figures:
+            self._call("upload a figure", self.client.log_artifact, parent, str(figure), "figures")
+
     def log(self, experiment: Experiment, frame: pd.DataFrame, parent: str, figures: list[Path] = ()) -> dict:
         """Aggregate metrics and artifacts on the parent; one child per repeat not logged yet. Returns timings."""
         from mlflow.entities import Metric, Param, RunTag
