@@ -32,7 +32,7 @@ def surfaces(axis: np.ndarray, values: np.ndarray, title: str, stem: Path) -> li
     """values (K*K, n) on the tensor grid axis x axis (first coordinate slowest)."""
     n = values.shape[1]
     K = len(axis)
-    figure, axes = plt.subplots(1, n, figsize=(4.6 * n, 3.8), squeeze=False)
+    figure, axes = plt.subplots(1, n, figsize=(5.0 * n, 4.0), squeeze=False, layout="constrained")
     for j in range(n):
         ax = axes[0, j]
         grid = values[:, j].reshape(K, K).T  # rows: x2, columns: x1

@@ -119,7 +119,7 @@ class ResultStore:
     def files(self) -> Iterator[Path]:
         root = Path(self.root)
         if root.exists():
-            yield from sorted(root.glob("*/*.parquet"))
+            yield from sorted(root.rglob("*.parquet"))  # also the pipeline's per-experiment stores below results/
 
 
 def parameter_matrix(frame: pd.DataFrame) -> tuple[np.ndarray, np.ndarray]:
