@@ -244,6 +244,19 @@ def stage_observer(profile: Profile, out: Path) -> None:
 
 
 # -- stage: tables ----------------------------------------------------------------------------------
+def power_series_orders_table(profile: Profile, orders: tuple[int, ...] = (2, 4, 6, 8, 10, 12)) -> pd.DataFrame:
+    rows = []
+    for problem_name in profile.problems:
+        problem = get_problem(problem_name)
+        points = evaluation_grid(problem.domain_lower, problem.n)
+        for order in orders:
+            (solution,) = build_solver("power-series", {"order": str(order)}).solve(problem, [0])
+            norms = error_norms(solution.T_hat(points), problem.reference_T(points))
+            rows.append({"problem": problem_name, "order": order,
+                         **{key: reporting.format_number(value) for key, value in norms.items()}})  # fmt: skip
+    return pd.DataFrame(rows).set_index(["problem", "order"])
+
+
 def stage_tables(profile: Profile, out: Path, metrics_path: Path, observer_dir: Path) -> None:
     out.mkdir(parents=True, exist_ok=True)
     paper = reporting.load_paper()["problems"]
@@ -324,6 +337,13 @@ def stage_tables(profile: Profile, out: Path, metrics_path: Path, observer_dir: 
             stats = reporting.statistics(blackbox, "T1_Linf")
             if stats is not None:
                 metrics[problem_name]["pinn-blackbox"] = {"T1_Linf_median": stats[0]}
+    orders_table = power_series_orders_table(profile)
+    caption = (
+        "Beyond the paper: power-series errors on the test grid against the order (float64 recursion; the paper "
+        "reports order 6 only)."
+    )
+    (out / "power_series_orders.tex").write_text(reporting.to_latex(orders_table, caption, "ours:power-series-orders"))
+    markdown.append(reporting.to_markdown(orders_table, caption))
     convergence_path = observer_dir / "convergence.csv"
     if convergence_path.exists():
         convergence = pd.read_csv(convergence_path)
