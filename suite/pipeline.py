@@ -136,6 +136,24 @@ def stored(profile: Profile, problem: str, solver: str) -> pd.DataFrame | None:
     return frame[frame["repeat"] < experiment.repeats].reset_index(drop=True) if len(frame) else None
 
 
+def copy_working_tree(target: Path, root: Path = ROOT) -> None:
+    """The tracked and untracked-but-not-ignored files, as a fresh clone would have them (plus local edits),
+    without the pipeline's outputs: for running the pipeline from scratch elsewhere."""
+    listed = subprocess.run(
+        ["git", "ls-files", "--cached", "--others", "--exclude-standard", "-z"], cwd=root, capture_output=True,
+        check=True,
+    ).stdout.decode().split("\0")  # fmt: skip
+    for name in filter(None, listed):
+        source = root / name
+        if source.is_file():
+            (target / name).parent.mkdir(parents=True, exist_ok=True)
+            shutil.copy2(source, target / name)
+    for generated in ("results", "reports/tables", "reports/figures", "reports/observer", "reports/plots"):
+        shutil.rmtree(target / generated, ignore_errors=True)
+    for stale in ("dvc.lock", "reports/metrics.json", "reports/report.pdf"):
+        (target / stale).unlink(missing_ok=True)
+
+
 # -- stage: experiment ------------------------------------------------------------------------------
 def stage_experiment(profile: Profile, problem: str, solver: str, repeats: int | None = None) -> None:
     """``repeats`` computes only the first N of the profile's repeats (a later full run resumes from them)."""

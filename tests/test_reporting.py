@@ -15,7 +15,7 @@ import pytest
 
 from suite import figures, reporting
 from suite.errors import ConfigError
-from suite.pipeline import load_profile
+from suite.pipeline import copy_working_tree, load_profile
 
 ROOT = Path(__file__).resolve().parents[1]
 IN_CI = bool(os.environ.get("CI"))
@@ -119,28 +119,11 @@ def test_a_generated_table_compiles_with_pdflatex(tmp_path):
     assert (tmp_path / "t.pdf").read_bytes().startswith(b"%PDF-")
 
 
-def _copy_of_the_repository(target: Path) -> None:
-    """The tracked and untracked-but-not-ignored files, as a fresh clone would have them (plus local edits)."""
-    listed = subprocess.run(
-        ["git", "ls-files", "--cached", "--others", "--exclude-standard", "-z"], cwd=ROOT, capture_output=True,
-        check=True,
-    ).stdout.decode().split("\0")  # fmt: skip
-    for name in filter(None, listed):
-        source = ROOT / name
-        if source.is_file():
-            (target / name).parent.mkdir(parents=True, exist_ok=True)
-            shutil.copy2(source, target / name)
-    for generated in ("results", "reports/tables", "reports/figures", "reports/observer", "reports/plots"):
-        shutil.rmtree(target / generated, ignore_errors=True)
-    for stale in ("dvc.lock", "reports/metrics.json", "reports/report.pdf"):
-        (target / stale).unlink(missing_ok=True)
-
-
 def test_dvc_repro_of_the_quick_profile_in_a_fresh_copy(tmp_path):
     _pdflatex_or_skip()
     repository = tmp_path / "repo"
     repository.mkdir()
-    _copy_of_the_repository(repository)
+    copy_working_tree(repository)
     params = repository / "params.yaml"
     params.write_text(params.read_text().replace("profile: paper", "profile: quick", 1))
     environment = {k: v for k, v in os.environ.items() if not k.startswith("MLFLOW_")}

@@ -1,0 +1,72 @@
+"""Where the time of `dvc repro` goes: ``python benchmarks/pipeline_timing.py [--profile quick]``.
+
+Runs the whole pipeline from scratch in a temporary copy of the working tree (results, tables and
+figures removed) and reads each stage's own timing lines: training and MLflow logging per experiment,
+then observer, tables, figures and the LaTeX report. Writes reports/benchmarks/pipeline_<profile>.json.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import platform
+import re
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+from suite.pipeline import ROOT, copy_working_tree
+
+STAGE = re.compile(r"^Running stage '([^']+)'")
+TRAINING = re.compile(r"\((\d+) computed\), (\d+) failed, ([0-9.]+) s$")
+MLFLOW = re.compile(r"MLflow: (\d+) repeat runs logged in ([0-9.]+) s")
+TOOK = re.compile(r"^stage \S+ took ([0-9.]+) s")
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__)
+    parser.add_argument("--profile", default="quick")
+    args = parser.parse_args()
+    with tempfile.TemporaryDirectory() as folder:
+        repository = Path(folder)
+        copy_working_tree(repository)
+        params = repository / "params.yaml"
+        params.write_text(re.sub(r"^profile: .*$", f"profile: {args.profile}", params.read_text(), flags=re.M))
+        environment = {k: v for k, v in os.environ.items() if not k.startswith("MLFLOW_")}
+        environment["PATH"] = f"{Path(sys.executable).parent}{os.pathsep}{environment['PATH']}"
+        subprocess.run(["git", "init", "-q"], cwd=repository, check=True)
+        started = time.perf_counter()
+        result = subprocess.run([sys.executable, "-m", "dvc", "repro"], cwd=repository, env=environment,
+                                capture_output=True, text=True)  # fmt: skip
+        total = time.perf_counter() - started
+    if result.returncode != 0:
+        sys.exit(result.stdout[-3000:] + result.stderr[-3000:])
+    stages, current = {}, None
+    for line in result.stdout.splitlines():
+        if match := STAGE.match(line):
+            current = match.group(1)
+            stages[current] = {}
+        elif current and (match := TRAINING.search(line)):
+            stages[current].update(repeats=int(match.group(1)), training_s=float(match.group(3)))
+        elif current and (match := MLFLOW.search(line)):
+            stages[current]["mlflow_s"] = float(match.group(2))
+        elif current and (match := TOOK.match(line)):
+            stages[current]["stage_s"] = float(match.group(1))
+    summary = {
+        "profile": args.profile,
+        "machine": f"{platform.machine()}, {os.cpu_count()} cores",
+        "dvc_repro_s": round(total, 1),
+        "training_s": round(sum(s.get("training_s", 0) for s in stages.values()), 1),
+        "mlflow_s": round(sum(s.get("mlflow_s", 0) for s in stages.values()), 1),
+        "stages": stages,
+    }
+    out = ROOT / "reports" / "benchmarks" / f"pipeline_{args.profile}.json"
+    out.write_text(json.dumps(summary, indent=2) + "\n")
+    print(json.dumps(summary, indent=2))
+
+
+if __name__ == "__main__":
+    main()
