@@ -55,6 +55,8 @@ STUDIES = [
     Study("bp1-blackbox", "bp1-bb", "pinn-blackbox", 100, {"max_iterations": "100"}, True),
     # 50 iterations per stage: at 100 the finite-difference run takes ~27 min on 2 cores (bp1-blackbox: 16 s/seed)
     Study("bp2-blackbox", "bp2-bb", "pinn-blackbox", 100, {"max_iterations": "50"}, True),
+    # the pipeline's paper profile budget for the black-box solver on bp2 (its repeats come from `--import-store`)
+    Study("bp2-blackbox-it100", "bp2-bb", "pinn-blackbox", 100, {"max_iterations": "100"}, True),
     # variants on bp1 greedy, 16 seeds each
     Study(
         "v-bp1-anchor1",
@@ -81,6 +83,7 @@ STUDIES = [
         note="MATLAB-like damping (x10 / /10 from 1e-2), 500 iterations per stage",
     ),
     Study("v-bp1-it100", "bp1", "pinn-greedy", 16, {"max_iterations": "100"}, note="100 iterations per stage"),
+    Study("v-bp2-it5000", "bp2", "pinn-greedy", 16, {"max_iterations": "5000"}, note="bp2, 5000 iterations per stage"),
     Study("v-bp1-w10", "bp1", "pinn-greedy", 16, {"max_iterations": "500", "widths": "10,10"}, note="10-10 network"),
     Study("v-bp1-tanh", "bp1", "pinn-greedy", 16, {"max_iterations": "500", "activation": "tanh"}, note="tanh"),
 ]
