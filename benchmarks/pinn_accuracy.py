@@ -52,6 +52,9 @@ STUDIES = [
     # greedy converged hard at every stage: 2000 iterations per stage (its first 16 seeds ran as a variant first)
     Study("bp1-greedy-it2000", "bp1", "pinn-greedy", 100, {"max_iterations": "2000"}, True),
     Study("bp2-greedy-it2000", "bp2", "pinn-greedy", 100, {"max_iterations": "2000"}, True),
+    # bp2 needs more: 5000 iterations per stage (its first 16 seeds ran as a variant first; the rest come from
+    # `obsbench run ... --set max_iterations=5000 --store results/variants`, imported with --import-store)
+    Study("bp2-greedy-it5000", "bp2", "pinn-greedy", 100, {"max_iterations": "5000"}, True),
     Study("bp1-blackbox", "bp1-bb", "pinn-blackbox", 100, {"max_iterations": "100"}, True),
     # 50 iterations per stage: at 100 the finite-difference run takes ~27 min on 2 cores (bp1-blackbox: 16 s/seed)
     Study("bp2-blackbox", "bp2-bb", "pinn-blackbox", 100, {"max_iterations": "50"}, True),

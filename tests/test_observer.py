@@ -142,7 +142,8 @@ def test_observer_options_are_validated():
         run_observer(get_problem("bp1"), ClosedForm(get_problem("bp1").T), np.zeros((1, 3)), 5)
 
 
-def test_cli_observe_writes_the_per_step_record(tmp_path, capsys):
+def test_cli_observe_writes_the_per_step_record(tmp_path, capsys, monkeypatch):
+    monkeypatch.chdir(tmp_path)  # the default record path is reports/observer/ below the working directory
     out = tmp_path / "run.csv"
     code = main(["observe", "--problem", "bp1", "--solver", "power-series", "--steps", "30", "--grid", "3"])
     code_out = main(["observe", "--problem", "bp1", "--solver", "power-series", "--steps", "30", "--out", str(out)])
@@ -153,6 +154,7 @@ def test_cli_observe_writes_the_per_step_record(tmp_path, capsys):
     assert len(records) == 30
     assert {"x1", "x_hat1", "error", "newton_iterations", "newton_residual", "error_analytic"} <= set(records)
     assert records["x1"].iloc[0] == -0.495 and records["x2"].iloc[0] == 0.35  # the paper's initial state
+    assert (tmp_path / "reports" / "observer" / "bp1_power-series.csv").exists()
 
 
 def test_cli_observe_loads_a_saved_network(tmp_path, capsys):

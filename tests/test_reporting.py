@@ -119,6 +119,19 @@ def test_a_generated_table_compiles_with_pdflatex(tmp_path):
     assert (tmp_path / "t.pdf").read_bytes().startswith(b"%PDF-")
 
 
+def test_the_report_compiles_when_a_profile_made_only_some_tables(tmp_path):
+    _pdflatex_or_skip()
+    (tmp_path / "tables").mkdir()
+    (tmp_path / "figures").mkdir()
+    table = reporting.error_table({"PINN greedy": frame_of([1.0, 2.0, 3.0])})
+    (tmp_path / "tables" / "bp1_errors.tex").write_text(reporting.to_latex(table, "only this one", "tab:1"))
+    shutil.copy(ROOT / "reports" / "report.tex", tmp_path / "report.tex")
+    result = subprocess.run(["pdflatex", "-interaction=nonstopmode", "-halt-on-error", "report.tex"], cwd=tmp_path,
+                            capture_output=True, text=True, timeout=120)  # fmt: skip
+    assert result.returncode == 0, result.stdout[-2000:]
+    assert (tmp_path / "report.pdf").read_bytes().startswith(b"%PDF-")
+
+
 def test_dvc_repro_of_the_quick_profile_in_a_fresh_copy(tmp_path):
     _pdflatex_or_skip()
     repository = tmp_path / "repo"
