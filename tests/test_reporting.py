@@ -107,16 +107,20 @@ def _pdflatex_or_skip():
         pytest.skip("pdflatex is not installed (apt-get install texlive-latex-base texlive-latex-recommended)")
 
 
+def _compiles(folder: Path, tex: str) -> None:
+    result = subprocess.run(["pdflatex", "-interaction=nonstopmode", "-halt-on-error", tex], cwd=folder,
+                            capture_output=True, text=True, timeout=120)  # fmt: skip
+    assert result.returncode == 0, result.stdout[-2000:]
+    assert (folder / tex).with_suffix(".pdf").read_bytes().startswith(b"%PDF-")
+
+
 def test_a_generated_table_compiles_with_pdflatex(tmp_path):
     _pdflatex_or_skip()
     table = reporting.error_table({"PINN greedy": frame_of([1.0, 2.0, 3.0])})
     body = reporting.to_latex(table, "bp1_errors: median (p5, p95)", "tab:1")
     document = "\\documentclass{article}\\usepackage{booktabs}\\begin{document}\n" + body + "\n\\end{document}\n"
     (tmp_path / "t.tex").write_text(document)
-    result = subprocess.run(["pdflatex", "-interaction=nonstopmode", "-halt-on-error", "t.tex"], cwd=tmp_path,
-                            capture_output=True, text=True, timeout=120)  # fmt: skip
-    assert result.returncode == 0, result.stdout[-2000:]
-    assert (tmp_path / "t.pdf").read_bytes().startswith(b"%PDF-")
+    _compiles(tmp_path, "t.tex")
 
 
 def test_the_report_compiles_when_a_profile_made_only_some_tables(tmp_path):
@@ -126,10 +130,7 @@ def test_the_report_compiles_when_a_profile_made_only_some_tables(tmp_path):
     table = reporting.error_table({"PINN greedy": frame_of([1.0, 2.0, 3.0])})
     (tmp_path / "tables" / "bp1_errors.tex").write_text(reporting.to_latex(table, "only this one", "tab:1"))
     shutil.copy(ROOT / "reports" / "report.tex", tmp_path / "report.tex")
-    result = subprocess.run(["pdflatex", "-interaction=nonstopmode", "-halt-on-error", "report.tex"], cwd=tmp_path,
-                            capture_output=True, text=True, timeout=120)  # fmt: skip
-    assert result.returncode == 0, result.stdout[-2000:]
-    assert (tmp_path / "report.pdf").read_bytes().startswith(b"%PDF-")
+    _compiles(tmp_path, "report.tex")
 
 
 def test_dvc_repro_of_the_quick_profile_in_a_fresh_copy(tmp_path):
