@@ -86,7 +86,6 @@ STUDIES = [
         note="MATLAB-like damping (x10 / /10 from 1e-2), 500 iterations per stage",
     ),
     Study("v-bp1-it100", "bp1", "pinn-greedy", 16, {"max_iterations": "100"}, note="100 iterations per stage"),
-    Study("v-bp2-it5000", "bp2", "pinn-greedy", 16, {"max_iterations": "5000"}, note="bp2, 5000 iterations per stage"),
     Study("v-bp1-w10", "bp1", "pinn-greedy", 16, {"max_iterations": "500", "widths": "10,10"}, note="10-10 network"),
     Study("v-bp1-tanh", "bp1", "pinn-greedy", 16, {"max_iterations": "500", "activation": "tanh"}, note="tanh"),
 ]
