@@ -7,6 +7,7 @@ import json
 import re
 from collections.abc import Mapping
 from dataclasses import dataclass, field
+from functools import cached_property
 from typing import Any
 
 from problems import get_problem
@@ -68,32 +69,33 @@ class Experiment:
     def with_repeats(self, repeats: int) -> Experiment:
         return Experiment(self.problem, self.solver, repeats, self.root_seed, self.settings, self.code_version)
 
-    @property
+    @cached_property
     def resolved_settings(self) -> dict[str, str]:
         """Every solver setting, defaults included, as text."""
         solver = build_solver(self.solver, dict(self.settings))
         return {key: config.as_text(getattr(solver, key)) for key in config.field_names(type(solver))}
 
-    @property
+    @cached_property
     def differing(self) -> dict[str, str]:
         solver = build_solver(self.solver, dict(self.settings))
         return {key: config.as_text(value) for key, value in sorted(config.differing_fields(solver).items())}
 
-    @property
-    def label(self) -> str:
-        """``bp1/pinn-greedy(widths=10,10)``: what differs from the defaults, root seed included if not 0."""
+    def _label_parts(self) -> list[str]:
         parts = [f"{k}={v}" for k, v in self.differing.items()]
         if self.root_seed != DEFAULT_ROOT_SEED:
             parts.append(f"root_seed={self.root_seed}")
+        return parts
+
+    @property
+    def label(self) -> str:
+        """``bp1/pinn-greedy(widths=10,10)``: what differs from the defaults, root seed included if not 0."""
+        parts = self._label_parts()
         return f"{self.problem}/{self.solver}" + (f"({', '.join(parts)})" if parts else "")
 
     @property
     def slug(self) -> str:
         """The label as a file name: ``pinn-greedy`` or ``pinn-greedy__widths=10,10``."""
-        parts = [f"{k}={v}" for k, v in self.differing.items()]
-        if self.root_seed != DEFAULT_ROOT_SEED:
-            parts.append(f"root_seed={self.root_seed}")
-        text = "__".join([self.solver, *parts])
+        text = "__".join([self.solver, *self._label_parts()])
         return re.sub(r"[^A-Za-z0-9._,=+-]", "_", text)
 
     @property

@@ -19,6 +19,17 @@ from matplotlib.colors import LogNorm  # noqa: E402
 FLOOR = 1e-12  # errors below this are drawn at it on log scales
 
 
+def _log_axes(ax, xlabel: str, ylabel: str, title: str | None = None, legend_size: int = 8) -> None:
+    """Log y axis, axis labels, a light grid on major and minor ticks, the legend, and the title if given."""
+    ax.set_yscale("log")
+    ax.set_xlabel(xlabel)
+    ax.set_ylabel(ylabel)
+    ax.grid(True, which="both", alpha=0.3)
+    ax.legend(fontsize=legend_size)
+    if title:
+        ax.set_title(title)
+
+
 def save(figure, stem: Path) -> list[Path]:
     stem.parent.mkdir(parents=True, exist_ok=True)
     paths = [stem.with_suffix(".png"), stem.with_suffix(".pdf")]
@@ -81,11 +92,7 @@ def error_bands(s: np.ndarray, bands: Mapping[str, np.ndarray], title: str, stem
             low, median, high = (np.clip(band[k, :, j], FLOOR, None) for k in range(3))
             (line,) = ax.plot(s, median, label=f"{name} (median)")
             ax.fill_between(s, low, high, alpha=0.25, color=line.get_color(), label=f"{name} (5-95%)")
-        ax.set_yscale("log")
-        ax.set_xlabel("$s$ on the diagonal $x_1 = x_2 = s$")
-        ax.set_ylabel(f"$|\\hat T_{j + 1} - T_{j + 1}|$")
-        ax.grid(True, which="both", alpha=0.3)
-        ax.legend(fontsize=7)
+        _log_axes(ax, "$s$ on the diagonal $x_1 = x_2 = s$", f"$|\\hat T_{j + 1} - T_{j + 1}|$", legend_size=7)
     figure.suptitle(title)
     figure.tight_layout()
     return save(figure, stem)
@@ -97,12 +104,7 @@ def observer_errors(curves: Mapping[str, np.ndarray], title: str, stem: Path, th
     for name, error in curves.items():
         ax.plot(np.arange(len(error)), np.clip(error, FLOOR, None), marker=".", label=name)
     ax.axhline(threshold, color="grey", linestyle="--", linewidth=0.8, label=f"{threshold:g}")
-    ax.set_yscale("log")
-    ax.set_xlabel("step $t$")
-    ax.set_ylabel(r"$\|\hat x(t) - x(t)\|_\infty$")
-    ax.grid(True, which="both", alpha=0.3)
-    ax.legend(fontsize=8)
-    ax.set_title(title)
+    _log_axes(ax, "step $t$", r"$\|\hat x(t) - x(t)\|_\infty$", title)
     return save(figure, stem)
 
 
@@ -111,10 +113,5 @@ def orders(table: Mapping[str, tuple[np.ndarray, np.ndarray]], title: str, stem:
     figure, ax = plt.subplots(figsize=(6.0, 4.0))
     for label, (x, y) in table.items():
         ax.plot(x, np.clip(y, FLOOR, None), marker="o", label=label)
-    ax.set_yscale("log")
-    ax.set_xlabel("power-series order")
-    ax.set_ylabel(r"$L_\infty$ error on the test grid")
-    ax.grid(True, which="both", alpha=0.3)
-    ax.legend(fontsize=8)
-    ax.set_title(title)
+    _log_axes(ax, "power-series order", r"$L_\infty$ error on the test grid", title)
     return save(figure, stem)

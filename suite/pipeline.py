@@ -15,6 +15,7 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
+import functools
 import json
 import shutil
 import subprocess
@@ -105,8 +106,10 @@ def load_profile(path: Path = ROOT / "params.yaml", name: str | None = None) -> 
     )
 
 
+@functools.cache
 def code_digest(root: Path = ROOT) -> str:
-    """sha256 over the numerical code's Python files: a changed solver makes stored results stale."""
+    """sha256 over the numerical code's Python files: a changed solver makes stored results stale (read once per
+    process: every experiment_for call needs it)."""
     import hashlib
 
     digest = hashlib.sha256()
