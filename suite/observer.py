@@ -99,6 +99,22 @@ def _residual_norms(T: Callable, x: np.ndarray, z: np.ndarray) -> tuple[np.ndarr
     return np.where(finite, worst, np.inf), np.where(finite, merit, np.inf)
 
 
+def _first_improving(
+    T: Callable, base: np.ndarray, direction: np.ndarray, scales: np.ndarray, z: np.ndarray, current: np.ndarray
+):
+    """Per row p, the first scale s (in order) with |T(base_p + s direction_p) - z_p|_2 < current_p, every scale
+    evaluated in one call of T. Returns (found (P,), and for the found rows the point, max-norm and 2-norm)."""
+    H, (P, n) = len(scales), base.shape
+    candidates = base[None] + scales[:, None, None] * direction[None]  # (H, P, n)
+    worst, norm = _residual_norms(T, candidates.reshape(H * P, n), np.tile(z, (H, 1)))
+    worst, norm = worst.reshape(H, P), norm.reshape(H, P)
+    better = norm < current[None]
+    found = better.any(axis=0)
+    first = better.argmax(axis=0)[found]
+    columns = np.flatnonzero(found)
+    return found, candidates[first, columns], worst[first, columns], norm[first, columns]
+
+
 def newton_inverse(
     T: Callable, z: np.ndarray, x0: np.ndarray, options: NewtonOptions = NewtonOptions()
 ) -> NewtonResult:
@@ -129,38 +145,35 @@ def newton_inverse(
             if singular.any():
                 step[singular] = (-np.linalg.pinv(jacobian[singular]) @ r[singular][..., None])[..., 0]
         current = merit[index]
-        accepted = np.zeros(len(index), dtype=bool)
         trial_x, trial_worst, trial_merit = xa.copy(), residual[index].copy(), current.copy()
-        scale = 1.0
-        for halving in range(options.max_halvings + 1):
-            pending = ~accepted
-            if not pending.any():
-                break
-            candidate = xa[pending] + scale * step[pending]
-            worst, norm = _residual_norms(T, candidate, za[pending])
-            better = norm < current[pending]
-            rows = np.flatnonzero(pending)[better]
-            trial_x[rows], trial_worst[rows], trial_merit[rows] = candidate[better], worst[better], norm[better]
-            accepted[rows] = True
-            if halving > 0:
-                damped[index[rows]] += 1
-            scale /= 2
-        if not accepted.all():
+        worst, norm = _residual_norms(T, xa + step, za)
+        accepted = norm < current
+        trial_x[accepted], trial_worst[accepted], trial_merit[accepted] = (
+            (xa + step)[accepted],
+            worst[accepted],
+            norm[accepted],
+        )
+        rows = np.flatnonzero(~accepted)
+        if len(rows):  # halved Newton steps, 1/2 .. 1/2^max_halvings, all tried in one call
+            scales = 0.5 ** np.arange(1, options.max_halvings + 1)
+            found, candidate, worst, norm = _first_improving(T, xa[rows], step[rows], scales, za[rows], current[rows])
+            kept = rows[found]
+            trial_x[kept], trial_worst[kept], trial_merit[kept] = candidate, worst, norm
+            accepted[kept] = True
+            damped[index[kept]] += 1
+        rows = np.flatnonzero(~accepted)
+        if len(rows):
             # steepest descent on |T(x) - z|^2 / 2 with a backtracked length, for points Newton could not improve
-            rows = np.flatnonzero(~accepted)
             gradient = np.einsum("pij,pi->pj", jacobian[rows], r[rows])
             length = current[rows] / np.maximum(np.linalg.norm(gradient, axis=1), 1e-300)
-            for _ in range(options.max_halvings):
-                candidate = xa[rows] - length[:, None] * gradient
-                worst, norm = _residual_norms(T, candidate, za[rows])
-                better = norm < current[rows]
-                kept = rows[better]
-                trial_x[kept], trial_worst[kept], trial_merit[kept] = candidate[better], worst[better], norm[better]
-                accepted[rows[better]] = True
-                damped[index[rows[better]]] += 1
-                rows, gradient, length = rows[~better], gradient[~better], length[~better] / 2
-                if len(rows) == 0:
-                    break
+            scales = 0.5 ** np.arange(options.max_halvings)
+            found, candidate, worst, norm = _first_improving(
+                T, xa[rows], -length[:, None] * gradient, scales, za[rows], current[rows]
+            )
+            kept = rows[found]
+            trial_x[kept], trial_worst[kept], trial_merit[kept] = candidate, worst, norm
+            accepted[kept] = True
+            damped[index[kept]] += 1
         iterations[index] += 1
         x[index], residual[index], merit[index] = trial_x, trial_worst, trial_merit
         stalled[index[~accepted]] = True

@@ -131,12 +131,46 @@ def store_for(problem: str, solver: str) -> ResultStore:
     return ResultStore(ROOT / "results" / f"{problem}__{solver}")
 
 
-def stored(profile: Profile, problem: str, solver: str) -> pd.DataFrame | None:
-    if solver not in profile.solvers:
-        return None
-    experiment = experiment_for(profile, problem, solver)
-    frame = store_for(problem, solver).load(experiment)
-    return frame[frame["repeat"] < experiment.repeats].reset_index(drop=True) if len(frame) else None
+class ProfileResults:
+    """One stage's view of the stored results: each (problem, solver) experiment is built, validated and read
+    once, however many tables and figures use it."""
+
+    def __init__(self, profile: Profile) -> None:
+        self.profile = profile
+        self._experiments: dict[tuple[str, str], Experiment] = {}
+        self._frames: dict[tuple[str, str], pd.DataFrame | None] = {}
+
+    def experiment(self, problem: str, solver: str) -> Experiment:
+        key = (problem, solver)
+        if key not in self._experiments:
+            self._experiments[key] = experiment_for(self.profile, problem, solver)
+        return self._experiments[key]
+
+    def frame(self, problem: str, solver: str) -> pd.DataFrame | None:
+        """The profile's first ``repeats`` stored repeats, or None where the profile lacks the solver or none ran."""
+        key = (problem, solver)
+        if key not in self._frames:
+            frame = None
+            if solver in self.profile.solvers:
+                experiment = self.experiment(problem, solver)
+                loaded = store_for(problem, solver).load(experiment)
+                if len(loaded):
+                    frame = loaded[loaded["repeat"] < experiment.repeats].reset_index(drop=True)
+            self._frames[key] = frame
+        return self._frames[key]
+
+    def networks(self, problem: str, solver: str, limit: int | None = None):
+        """(repeats, theta (R, P), architecture) of the stored usable networks, or None."""
+        frame = self.frame(problem, solver)
+        if frame is None:
+            return None
+        repeats, theta = parameter_matrix(reporting.usable(frame))
+        if not len(repeats):
+            return None
+        if limit is not None:
+            repeats, theta = repeats[:limit], theta[:limit]
+        built_problem, built_solver = self.experiment(problem, solver).build()
+        return repeats, theta, built_solver.architecture(built_problem)
 
 
 def copy_working_tree(target: Path, root: Path = ROOT) -> None:
@@ -192,21 +226,6 @@ def stage_experiment(profile: Profile, problem: str, solver: str, repeats: int |
 
 
 # -- maps from the store ------------------------------------------------------------------------------
-def networks(profile: Profile, problem: str, solver: str, limit: int | None = None):
-    """(repeats, theta (R, P), architecture) of the stored usable networks."""
-    frame = stored(profile, problem, solver)
-    if frame is None:
-        return None
-    repeats, theta = parameter_matrix(reporting.usable(frame))
-    if not len(repeats):
-        return None
-    if limit is not None:
-        repeats, theta = repeats[:limit], theta[:limit]
-    experiment = experiment_for(profile, problem, solver)
-    built_problem, built_solver = experiment.build()
-    return repeats, theta, built_solver.architecture(built_problem)
-
-
 def evaluate_networks(architecture, theta: np.ndarray, points: np.ndarray) -> np.ndarray:
     with torch.no_grad():
         return architecture.forward(torch.as_tensor(theta), torch.as_tensor(points)).numpy()  # (R, M, n)
@@ -223,13 +242,14 @@ def stage_observer(profile: Profile, out: Path) -> None:
     out.mkdir(parents=True, exist_ok=True)
     options = NewtonOptions()
     rows, summaries = [], []
+    results = ProfileResults(profile)
     for problem_name in profile.problems:
         problem = get_problem(problem_name)
         start = np.array([problem.observer_initial_state])
         analytic = np.array(problem.observer_analytic_start) if problem.observer_analytic_start else None
         maps = {"power-series": [(0, power_series_map(profile, problem_name))]}
         for solver in ("pinn-single", "pinn-greedy"):
-            found = networks(profile, problem_name, solver, profile.observer.networks)
+            found = results.networks(problem_name, solver, profile.observer.networks)
             if found is not None:
                 repeats, theta, architecture = found
                 from solvers.network import NetworkMap
@@ -290,12 +310,13 @@ def stage_tables(profile: Profile, out: Path, metrics_path: Path, observer_dir: 
         "",
     ]
     labels = {"bp1": ("tab:1", "tab:2"), "bp2": ("tab:NormsS2_Ex2", "tab:4")}
+    results = ProfileResults(profile)
     for problem_name in profile.problems:
         problem = get_problem(problem_name)
         frames = {
             reporting.SOLVER_TITLES[s]: f
             for s in ("power-series", "pinn-single", "pinn-greedy")
-            if (f := stored(profile, problem_name, s)) is not None
+            if (f := results.frame(problem_name, s)) is not None
         }
         errors_label, uq_label = labels.get(problem_name, (f"tab:{problem_name}", f"tab:{problem_name}-uq"))
         table = reporting.error_table(frames, problem.n, deterministic=(reporting.SOLVER_TITLES["power-series"],))
@@ -306,7 +327,7 @@ def stage_tables(profile: Profile, out: Path, metrics_path: Path, observer_dir: 
         )
         (out / f"{problem_name}_errors.tex").write_text(reporting.to_latex(table, caption, f"ours:{errors_label}"))
         markdown.append(reporting.to_markdown(table, caption))
-        greedy = stored(profile, problem_name, "pinn-greedy")
+        greedy = results.frame(problem_name, "pinn-greedy")
         if greedy is not None:
             counts = tuple(c for c in profile.uncertainty_counts if c <= len(greedy)) or (len(greedy),)
             uq = reporting.uncertainty_table(greedy, counts, problem.n)
@@ -318,7 +339,7 @@ def stage_tables(profile: Profile, out: Path, metrics_path: Path, observer_dir: 
             markdown.append(reporting.to_markdown(uq, caption))
         metrics[problem_name] = {}
         for solver in ("power-series", "pinn-single", "pinn-greedy"):
-            frame = stored(profile, problem_name, solver)
+            frame = results.frame(problem_name, solver)
             if frame is None:
                 continue
             cells = paper.get(problem_name, {}).get(reporting.PAPER_COLUMN[solver], {})
@@ -340,7 +361,7 @@ def stage_tables(profile: Profile, out: Path, metrics_path: Path, observer_dir: 
                         entry[f"{component}_Linf_ratio_to_paper"] = float(ratio)
             entry["failures"] = int(len(frame) - len(reporting.usable(frame)))
             metrics[problem_name][solver] = entry
-        blackbox = stored(profile, problem_name, "pinn-blackbox")
+        blackbox = results.frame(problem_name, "pinn-blackbox")
         if blackbox is not None:
             table = reporting.error_table(
                 {"PINN black-box (greedy)": blackbox, **({"PINN greedy": greedy} if greedy is not None else {})},
@@ -404,6 +425,7 @@ def stage_figures(profile: Profile, out: Path, plots: Path, observer_dir: Path) 
     out.mkdir(parents=True, exist_ok=True)
     plots.mkdir(parents=True, exist_ok=True)
     order_curves = {}
+    results = ProfileResults(profile)
     for problem_name in profile.problems:
         problem = get_problem(problem_name)
         a = problem.domain_lower
@@ -418,7 +440,7 @@ def stage_figures(profile: Profile, out: Path, plots: Path, observer_dir: Path) 
         maps = {"power series": power_series_map(profile, problem_name)}
         band_sources = {}
         for solver in ("pinn-single", "pinn-greedy", "pinn-blackbox"):
-            found = networks(profile, problem_name, solver)
+            found = results.networks(problem_name, solver)
             if found is None:
                 continue
             repeats, theta, architecture = found
@@ -474,18 +496,18 @@ def stage_figures(profile: Profile, out: Path, plots: Path, observer_dir: Path) 
             linf.append(error_norms(solution.T_hat(points), problem.reference_T(points))["T1_Linf"])
         order_curves[f"{problem_name} T1"] = (orders_range, np.array(linf))
     figures.orders(order_curves, "Power series: Linf error of T1 vs order (float64)", out / "power_series_orders")
-    _attach_figures(profile, out)
+    _attach_figures(results, out)
 
 
-def _attach_figures(profile: Profile, out: Path) -> None:
+def _attach_figures(results: ProfileResults, out: Path) -> None:
     """Each problem's figures to the MLflow parent run of every experiment on it (a failure only warns)."""
     try:
         tracker = Tracker.connect()
-        for problem_name in profile.problems:
+        for problem_name in results.profile.problems:
             pictures = sorted(out.glob(f"{problem_name}_*.png"))
-            for solver in profile.solvers:
-                if stored(profile, problem_name, solver) is not None:
-                    tracker.log_figures(experiment_for(profile, problem_name, solver), pictures)
+            for solver in results.profile.solvers:
+                if results.frame(problem_name, solver) is not None:
+                    tracker.log_figures(results.experiment(problem_name, solver), pictures)
     except TrackingUnavailable as error:
         print(f"warning: figures not attached to MLflow: {error}")
 

@@ -1,0 +1,97 @@
+"""How long the paper profile's `dvc repro` takes on this machine, from the repeats already stored:
+``python benchmarks/paper_profile_estimate.py [--profile paper]``.
+
+Training is over 99% of the paper profile (benchmarks/pipeline_timing.py measures the rest on the quick
+profile), and every stored repeat records its wall time (its chunk's time over the chunk's repeats, one torch
+thread) and its LM iterations. So the projection is sum(repeats x mean seconds per repeat) / n_jobs per
+experiment; an experiment with no stored repeat borrows the seconds per repeat of the same solver on
+another problem. It also says how many LM iterations fit in 10 minutes at the measured seconds per
+seed-iteration: the budget a 10-minute paper profile would have to fit. Writes
+reports/benchmarks/pipeline_<profile>_estimate.{json,md}.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import platform
+
+from suite.pipeline import ROOT, ProfileResults, load_profile
+
+TEN_MINUTES_S = 600.0
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__)
+    parser.add_argument("--profile", default="paper")
+    args = parser.parse_args()
+    profile = load_profile(name=args.profile)
+    results = ProfileResults(profile)
+    rows = []
+    for problem in profile.problems:
+        for solver, spec in profile.solvers.items():
+            frame = results.frame(problem, solver)
+            row = {"problem": problem, "solver": solver, "repeats": spec.repeats, "stored": 0}
+            if frame is not None and len(frame):
+                row.update(
+                    stored=len(frame),
+                    seconds_per_repeat=float(frame["wall_time_s"].mean()),
+                    iterations_per_repeat=float(frame["iterations"].mean()),
+                )
+            rows.append(row)
+    for row in rows:  # an experiment that has not run yet borrows a sibling's cost per iteration
+        if row["stored"] == 0:
+            sibling = next((r for r in rows if r["solver"] == row["solver"] and r["stored"]), None)
+            if sibling is not None:
+                row.update(
+                    seconds_per_repeat=sibling["seconds_per_repeat"],
+                    iterations_per_repeat=sibling["iterations_per_repeat"],
+                    borrowed_from=sibling["problem"],
+                )
+    known = [r for r in rows if "seconds_per_repeat" in r]
+    for row in known:
+        row["projected_s"] = row["repeats"] * row["seconds_per_repeat"] / profile.n_jobs
+    iterations = sum(r["repeats"] * r["iterations_per_repeat"] for r in known)
+    core_seconds = sum(r["repeats"] * r["seconds_per_repeat"] for r in known)
+    seconds_per_iteration = core_seconds / iterations if iterations else float("nan")
+    summary = {
+        "profile": profile.name,
+        "machine": f"{platform.machine()}, {os.cpu_count()} cores",
+        "n_jobs": profile.n_jobs,
+        "experiments": rows,
+        "projected_training_s": round(sum(r["projected_s"] for r in known), 1),
+        "seed_iterations": iterations,
+        "core_ms_per_seed_iteration": round(1e3 * seconds_per_iteration, 3),
+        "seed_iterations_in_10_minutes": round(TEN_MINUTES_S * profile.n_jobs / seconds_per_iteration),
+    }
+    summary["speedup_needed_for_10_minutes"] = round(summary["projected_training_s"] / TEN_MINUTES_S, 1)
+    lines = [
+        f"# Paper-profile time, projected from the stored repeats ({summary['machine']}, n_jobs {profile.n_jobs})",
+        "",
+        "| problem | solver | repeats | stored | s per repeat | LM iterations per repeat | projected s |",
+        "|---|---|---|---|---|---|---|",
+    ]
+    for row in rows:
+        borrowed = f" (from {row['borrowed_from']})" if "borrowed_from" in row else ""
+        lines.append(
+            f"| {row['problem']} | {row['solver']} | {row['repeats']} | {row['stored']} | "
+            f"{row.get('seconds_per_repeat', float('nan')):.2f}{borrowed} | "
+            f"{row.get('iterations_per_repeat', float('nan')):.0f} | {row.get('projected_s', float('nan')):.0f} |"
+        )
+    lines += [
+        "",
+        f"Projected training: {summary['projected_training_s'] / 3600:.2f} h; "
+        f"{summary['core_ms_per_seed_iteration']} core-ms per seed-iteration on average; "
+        f"10 minutes hold {summary['seed_iterations_in_10_minutes']:.3g} seed-iterations against the profile's "
+        f"{iterations:.3g}, so a 10-minute paper profile needs {summary['speedup_needed_for_10_minutes']}x "
+        "less training time.",
+    ]
+    out = ROOT / "reports" / "benchmarks" / f"pipeline_{profile.name}_estimate"
+    out.with_suffix(".json").write_text(json.dumps(summary, indent=2) + "\n")
+    out.with_suffix(".md").write_text("\n".join(lines) + "\n")
+    print("\n".join(lines))
+
+
+if __name__ == "__main__":
+    main()
