@@ -21,6 +21,7 @@ from suite.experiment import Experiment
 from suite.linearization import check_assumptions
 from suite.metrics import NORMS, metric_names
 from suite.observer import NewtonOptions, convergence_study, run_observer
+from suite.provenance import code_digest
 from suite.runner import BACKENDS, RunOptions, RunReport, run_experiment
 from suite.seeds import repeat_seeds
 from suite.store import DEFAULT_STORE, ResultStore, experiment_of
@@ -287,7 +288,7 @@ def _connect(uri: str | None):
 
 def command_run(args: argparse.Namespace) -> int:
     experiment = Experiment.create(
-        args.problem, args.solver, args.repeats, args.seed, config.parse_assignments(args.set)
+        args.problem, args.solver, args.repeats, args.seed, config.parse_assignments(args.set), code_digest()
     )
     options = RunOptions(
         n_jobs=args.n_jobs,

@@ -15,7 +15,6 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
-import functools
 import json
 import shutil
 import subprocess
@@ -37,24 +36,13 @@ from suite.experiment import Experiment
 from suite.grids import evaluation_grid, training_grid
 from suite.metrics import error_norms
 from suite.observer import NewtonOptions, convergence_study, run_observer
+from suite.provenance import code_digest
 from suite.runner import RunOptions, run_experiment
 from suite.store import ResultStore, parameter_matrix
 from suite.tracking import Tracker, TrackingUnavailable
 
 ROOT = Path(__file__).resolve().parents[1]
 SOLVERS = ("power-series", "pinn-single", "pinn-greedy", "pinn-blackbox")
-# the code a repeat's numbers depend on (also the experiment stages' deps in dvc.yaml)
-NUMERICAL_CODE = (
-    "solvers",
-    "problems",
-    "suite/taylor.py",
-    "suite/linearization.py",
-    "suite/grids.py",
-    "suite/metrics.py",
-    "suite/evaluation.py",
-    "suite/seeds.py",
-    "suite/config.py",
-)
 BLACK_BOX = {"pinn-blackbox": "-bb"}
 
 
@@ -104,20 +92,6 @@ def load_profile(path: Path = ROOT / "params.yaml", name: str | None = None) -> 
         n_jobs=int(spec.get("n_jobs", 2)),
         uncertainty_counts=tuple(spec.get("uncertainty_counts", (100, 200, 300, 400))),
     )
-
-
-@functools.cache
-def code_digest(root: Path = ROOT) -> str:
-    """sha256 over the numerical code's Python files: a changed solver makes stored results stale (read once per
-    process: every experiment_for call needs it)."""
-    import hashlib
-
-    digest = hashlib.sha256()
-    for entry in NUMERICAL_CODE:
-        path = root / entry
-        for file in sorted(path.rglob("*.py")) if path.is_dir() else [path]:
-            digest.update(file.relative_to(root).as_posix().encode() + b"\0" + file.read_bytes())
-    return digest.hexdigest()[:12]
 
 
 def experiment_for(profile: Profile, problem: str, solver: str) -> Experiment:

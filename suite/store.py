@@ -90,8 +90,8 @@ class ResultStore:
         if stored and stored != {experiment.fingerprint}:
             raise StoreError(
                 f"results file {path} holds {experiment.label} under other settings (fingerprint "
-                f"{', '.join(sorted(stored))}, now {experiment.fingerprint}; a default changed?). Move it aside, "
-                f"or pass another --store, to keep both"
+                f"{', '.join(sorted(stored))}, now {experiment.fingerprint}; a default or the numerical code "
+                "changed?). Move it aside, or pass another --store, to keep both"
             )
 
     def missing(self, experiment: Experiment) -> list[int]:

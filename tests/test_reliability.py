@@ -20,6 +20,7 @@ from suite import pipeline, reporting
 from suite.errors import ConfigError, NonFiniteMapError, StoreError
 from suite.experiment import Experiment
 from suite.linearization import AssumptionError
+from suite.provenance import code_digest
 from suite.runner import run_experiment
 from suite.store import PARAMETERS, ResultStore
 
@@ -33,7 +34,10 @@ def environment() -> dict:
 
 
 def experiment(repeats: int) -> Experiment:
-    return Experiment.create("bp1", "pinn-greedy", repeats, settings={"max_iterations": "30"})
+    """What ``obsbench run`` (RUN) stores: stamped with the numerical code's digest."""
+    return Experiment.create(
+        "bp1", "pinn-greedy", repeats, settings={"max_iterations": "30"}, code_version=code_digest()
+    )
 
 
 def same_numbers(a: pd.DataFrame, b: pd.DataFrame) -> bool:
@@ -211,3 +215,23 @@ def test_the_pipeline_moves_results_of_other_code_aside_and_recomputes(tmp_path,
     assert len(list(folder.glob("*.parquet.stale"))) == 1 and len(list(folder.glob("*.parquet"))) == 1
     with pytest.raises(ConfigError, match="not defined"):
         pipeline.load_profile(params, "nope")
+
+
+def test_a_cli_run_into_the_pipeline_store_is_what_the_pipeline_reads_and_other_code_is_refused(
+    tmp_path, monkeypatch, capsys
+):
+    from suite import cli
+
+    profile = pipeline.load_profile(ROOT / "params.yaml", "quick")
+    monkeypatch.setattr(pipeline, "store_for", lambda problem, solver: ResultStore(tmp_path / f"{problem}__{solver}"))
+    settings = [f"{key}={value}" for key, value in profile.solvers["pinn-single"].settings.items()]
+    arguments = ["run", "--problem", "bp1", "--solver", "pinn-single", "--repeats", "2", "--no-tracking"]
+    arguments += ["--store", str(tmp_path / "bp1__pinn-single"), *sum((["--set", s] for s in settings), [])]
+    assert cli.main(arguments) == 0
+    frame = pipeline.ProfileResults(profile).frame("bp1", "pinn-single")
+    assert frame is not None and frame["repeat"].tolist() == [0, 1]
+    assert set(frame["code_version"]) == {code_digest()}
+    capsys.readouterr()
+    monkeypatch.setattr(cli, "code_digest", lambda: "other-code")
+    assert cli.main(arguments) == 2  # resuming under changed numerical code would mix two codes' numbers
+    assert "the numerical code" in capsys.readouterr().err
