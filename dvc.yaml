@@ -81,6 +81,7 @@ stages:
       - reports/report.tex
       - reports/tables
       - reports/figures
+      - reports/pinn_accuracy/studies.tex
     outs:
       - reports/report.pdf:
           cache: false

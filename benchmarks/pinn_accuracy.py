@@ -24,6 +24,7 @@ from problems import get_problem
 from solvers import build_solver
 from suite.evaluation import score
 from suite.metrics import NORMS
+from suite.reporting import to_latex
 from suite.seeds import repeat_seeds
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -55,6 +56,8 @@ STUDIES = [
     # bp2 needs more: 5000 iterations per stage (its first 16 seeds ran as a variant first; the rest come from
     # `obsbench run ... --set max_iterations=5000 --store results/variants`, imported with --import-store)
     Study("bp2-greedy-it5000", "bp2", "pinn-greedy", 100, {"max_iterations": "5000"}, True),
+    # and bp1 at 5000 per stage, from `obsbench run` likewise
+    Study("bp1-greedy-it5000", "bp1", "pinn-greedy", 100, {"max_iterations": "5000"}, True),
     Study("bp1-blackbox", "bp1-bb", "pinn-blackbox", 100, {"max_iterations": "100"}, True),
     # 50 iterations per stage: at 100 the finite-difference run takes ~27 min on 2 cores (bp1-blackbox: 16 s/seed)
     Study("bp2-blackbox", "bp2-bb", "pinn-blackbox", 100, {"max_iterations": "50"}, True),
@@ -195,6 +198,37 @@ def write_summary(out: Path) -> None:
             f"{group['seconds_per_seed'].mean():.2f} |"
         )
     (out / "pinn_accuracy.md").write_text("\n".join(lines) + "\n")
+    write_latex_summary(records, studies, out / "pinn_accuracy" / "studies.tex")
+
+
+def write_latex_summary(records: pd.DataFrame, studies: dict, path: Path) -> None:
+    """Every study in one table, for reports/report.tex (the pipeline does not rerun the study)."""
+    rows = []
+    for name, group in records.groupby("study", sort=False):
+        study = studies.get(name)
+        if study is None:
+            continue
+        usable = group[group["status"].isin(["ok", "not_converged"])]
+        row = {"study": name, "settings": f"{study.solver} on {study.problem}: "
+               + (study.note or ", ".join(f"{k}={v}" for k, v in study.settings.items())),
+               "seeds": f"{len(usable)}/{len(group)}"}  # fmt: skip
+        for component in ("T1", "T2"):
+            values = usable[f"{component}_Linf"].dropna().to_numpy()
+            median, p5, p95 = cell(values) if len(values) else (float("nan"),) * 3
+            row[f"Linf({component})"] = f"{median:.3g} ({p5:.3g}, {p95:.3g})"
+        row["s per seed"] = f"{group['seconds_per_seed'].mean():.1f}"
+        rows.append(row)
+    table = pd.DataFrame(rows).set_index("study")
+    caption = (
+        "Beyond the paper: the PINN accuracy study (benchmarks/pinn_accuracy.py, reports/pinn_accuracy.md), "
+        "median (5th, 95th percentile) of Linf over seeds; budgets are LM iterations per stage. Measured on "
+        f"{platform.machine()}, {os.cpu_count()} cores."
+    )
+    path.write_text(
+        to_latex(
+            table, caption, "ours:pinn-accuracy-study", column_format=r"l>{\raggedright\arraybackslash}p{3.3cm}lllr"
+        )
+    )
 
 
 def import_store(out: Path, store_root: Path) -> None:

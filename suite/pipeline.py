@@ -376,6 +376,8 @@ def stage_tables(profile: Profile, out: Path, metrics_path: Path, observer_dir: 
         shown = summary.copy()
         for column in ("median_fraction", "min_fraction", "max_fraction", "exact_T_fraction"):
             shown[column] = shown[column].map(lambda v: f"{100 * v:.1f}%")
+        shown = shown.rename(columns={"median_fraction": "median", "min_fraction": "min", "max_fraction": "max",
+                                      "exact_T_fraction": "exact T", "left_out": "left out"})  # fmt: skip
         caption = (
             f"Beyond the paper: the fraction of initial true states on a {profile.observer.grid}x"
             f"{profile.observer.grid} grid over the domain from which the observer (z(0) = 0) settles below 1e-3 "

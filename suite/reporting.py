@@ -127,8 +127,9 @@ def failures_note(frames: Mapping[str, pd.DataFrame]) -> str:
     return "; ".join(parts)
 
 
-def to_latex(table: pd.DataFrame, caption: str, label: str) -> str:
-    """booktabs LaTeX with every cell and header escaped; ``caption`` is escaped too."""
+def to_latex(table: pd.DataFrame, caption: str, label: str, column_format: str | None = None) -> str:
+    """booktabs LaTeX with every cell and header escaped; ``caption`` is escaped too. ``column_format``
+    defaults to one ``l`` per column (give ``p{4cm}`` for a column of long text)."""
     shown = table.drop(columns=[c for c in table.columns if str(c).startswith("_")]).reset_index()
     styler = shown.style.hide(axis="index").format(escape="latex").format_index(escape="latex", axis=1)
     return styler.to_latex(
@@ -137,7 +138,7 @@ def to_latex(table: pd.DataFrame, caption: str, label: str) -> str:
         label=label,
         position="htbp",
         position_float="centering",
-        column_format="l" * len(shown.columns),
+        column_format=column_format or "l" * len(shown.columns),
     )
 
 
