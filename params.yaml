@@ -9,6 +9,7 @@ profiles:
     problems: [bp1, bp2]
     n_jobs: 2
     uncertainty_counts: [100, 200, 300, 400]
+    best_of: 4  # also: each repeat the lowest training loss of 4 (400 greedy repeats -> 100 selected)
     solvers:
       power-series: {repeats: 1, settings: {order: 6}}
       pinn-single: {repeats: 100, settings: {max_iterations: 5000}}
@@ -19,6 +20,7 @@ profiles:
     problems: [bp1, bp2]
     n_jobs: 2
     uncertainty_counts: [2, 4, 6]
+    best_of: 2
     solvers:
       power-series: {repeats: 1, settings: {order: 6}}
       pinn-single: {repeats: 4, settings: {max_iterations: 40}}

@@ -24,11 +24,12 @@ from problems import get_problem
 from solvers import build_solver
 from suite.evaluation import score
 from suite.metrics import NORMS
-from suite.reporting import to_latex
+from suite.reporting import best_of, to_latex
 from suite.seeds import repeat_seeds
 
 ROOT = Path(__file__).resolve().parents[1]
 PAPER = ROOT / "reference" / "paper_tables.json"  # a copy of ../shared/reference/paper_tables.json
+RESTARTS = 4  # the restarts section's k, as the pipeline's paper profile `best_of`
 PAPER_COLUMNS = {"pinn-single": "pinn_single", "pinn-greedy": "pinn_greedy", "pinn-blackbox": "pinn_greedy"}
 
 
@@ -181,6 +182,7 @@ def write_summary(out: Path) -> None:
             lines.append("")
             lines.append("The paper reports no separate black-box table; its greedy column is shown for scale.")
         lines.append("")
+    lines += restarts_section(records, studies, paper)
     lines += [
         "## Variants tried (bp1, pinn-greedy unless stated)",
         "",
@@ -199,6 +201,40 @@ def write_summary(out: Path) -> None:
         )
     (out / "pinn_accuracy.md").write_text("\n".join(lines) + "\n")
     write_latex_summary(records, studies, out / "pinn_accuracy" / "studies.tex")
+
+
+def restarts_section(records: pd.DataFrame, studies: dict, paper: dict, k: int = RESTARTS) -> list[str]:
+    """Each protocol study with k restarts per repeat: consecutive seeds taken k at a time, the lowest final
+    training loss kept (suite.reporting.best_of); the ratio to the paper per cell."""
+    lines = [
+        f"## Restarts: best of {k} by training loss",
+        "",
+        f"Each repeat below is the seed of lowest final training loss among {k} consecutive seeds of the study "
+        "(`suite.reporting.best_of`, the pipeline's `best_of`); the test grid plays no part in the choice. "
+        "Cells are paper / ours (median): above 1 means ours is lower.",
+        "",
+        "| study | selected repeats | " + " | ".join(f"{c} {n}" for c in ("T1", "T2") for n in NORMS) + " |",
+        "|---|---|" + "---|" * (2 * len(NORMS)),
+    ]
+    for name, group in records.groupby("study", sort=False):
+        study = studies.get(name)
+        if study is None or not study.protocol or study.solver == "pinn-blackbox" or len(group) < k:
+            continue
+        selected = best_of(group.assign(repeat=range(len(group))), k)
+        reference = paper.get(study.problem, {}).get(PAPER_COLUMNS[study.solver], {})
+        cells = []
+        for component in ("T1", "T2"):
+            for norm in NORMS:
+                ref = reference.get(component, {}).get(norm)
+                median = usable_median(selected, f"{component}_{norm}")
+                cells.append(f"{ref[0] / median:.3g}" if ref and median > 0 else "n/a")
+        lines.append(f"| {name} | {len(selected)} | " + " | ".join(cells) + " |")
+    return [*lines, ""]
+
+
+def usable_median(frame: pd.DataFrame, column: str) -> float:
+    values = frame[frame["status"].isin(["ok", "not_converged"])][column].dropna()
+    return float(values.median()) if len(values) else float("nan")
 
 
 def write_latex_summary(records: pd.DataFrame, studies: dict, path: Path) -> None:

@@ -68,6 +68,7 @@ class Profile:
     observer: ObserverSpec
     n_jobs: int = 2
     uncertainty_counts: tuple[int, ...] = (100, 200, 300, 400)
+    best_of: int | None = None  # also report the PINNs with k restarts per repeat, selected by training loss
 
 
 def load_profile(path: Path = ROOT / "params.yaml", name: str | None = None) -> Profile:
@@ -80,6 +81,11 @@ def load_profile(path: Path = ROOT / "params.yaml", name: str | None = None) -> 
     unknown = set(spec.get("solvers", {})) - set(SOLVERS)
     if unknown:
         raise ConfigError(f"params.yaml profile {name!r}: unknown solver(s) {', '.join(sorted(unknown))}")
+    best_of = spec.get("best_of")
+    if best_of is not None and (isinstance(best_of, bool) or not isinstance(best_of, int) or best_of < 1):
+        raise ConfigError(
+            f"params.yaml profile {name!r}: best_of must be a positive integer or absent, got {best_of!r}"
+        )
     solvers = {
         solver: SolverSpec(int(entry["repeats"]), {k: str(v) for k, v in (entry.get("settings") or {}).items()})
         for solver, entry in spec["solvers"].items()
@@ -91,6 +97,7 @@ def load_profile(path: Path = ROOT / "params.yaml", name: str | None = None) -> 
         observer=ObserverSpec(**spec.get("observer", {})),
         n_jobs=int(spec.get("n_jobs", 2)),
         uncertainty_counts=tuple(spec.get("uncertainty_counts", (100, 200, 300, 400))),
+        best_of=best_of,
     )
 
 
@@ -335,6 +342,8 @@ def stage_tables(profile: Profile, out: Path, metrics_path: Path, observer_dir: 
                         entry[f"{component}_Linf_ratio_to_paper"] = float(ratio)
             entry["failures"] = int(len(frame) - len(reporting.usable(frame)))
             metrics[problem_name][solver] = entry
+        if profile.best_of:
+            _best_of_tables(profile, results, problem_name, paper, out, markdown, metrics)
         blackbox = results.frame(problem_name, "pinn-blackbox")
         if blackbox is not None:
             table = reporting.error_table(
@@ -394,6 +403,46 @@ def stage_tables(profile: Profile, out: Path, metrics_path: Path, observer_dir: 
     metrics_path.parent.mkdir(parents=True, exist_ok=True)
     metrics_path.write_text(json.dumps(metrics, indent=2, sort_keys=True) + "\n")
     print(json.dumps(metrics, indent=2, sort_keys=True))
+
+
+def _best_of_tables(profile, results, problem_name, paper, out, markdown, metrics) -> None:
+    """The PINNs with ``best_of`` restarts per repeat, each repeat the lowest training loss of k stored ones."""
+    k, n = profile.best_of, get_problem(problem_name).n
+    selected = {}
+    for solver in ("pinn-single", "pinn-greedy"):
+        frame = results.frame(problem_name, solver)
+        if frame is not None and len(frame) >= k:
+            selected[solver] = reporting.best_of(frame, k)
+    if not selected:
+        return
+    titles = {solver: f"{reporting.SOLVER_TITLES[solver]}, best of {k}" for solver in selected}
+    table = reporting.error_table({titles[s]: f for s, f in selected.items()}, n)
+    caption = (
+        f"Beyond the paper: {problem_name}, each repeat the lowest final training loss of {k} consecutive stored "
+        f"repeats (restarts chosen without the test grid); {reporting.failures_note(selected)}."
+    )
+    (out / f"{problem_name}_best_of.tex").write_text(reporting.to_latex(table, caption, f"ours:{problem_name}-best-of"))
+    markdown.append(reporting.to_markdown(table, caption))
+    if "pinn-greedy" in selected:
+        frame = selected["pinn-greedy"]
+        cells = paper.get(problem_name, {}).get(reporting.PAPER_COLUMN["pinn-greedy"], {})
+        comparison = reporting.comparison_table(frame, cells, n)
+        caption = (
+            f"{problem_name}, {titles['pinn-greedy']} (by training loss): the paper's greedy value beside ours and "
+            f"the ratio of the medians ({len(frame)} selected repeats)."
+        )
+        name = f"{problem_name}_pinn-greedy_best_of_comparison.tex"
+        (out / name).write_text(reporting.to_latex(comparison, caption, f"ours:{problem_name}-best-of-vs-paper"))
+        markdown.append(reporting.to_markdown(comparison, caption))
+        entry = {"repeats": len(frame)}
+        for component in [f"T{j + 1}" for j in range(n)]:
+            stats = reporting.statistics(frame, f"{component}_Linf")
+            if stats is not None:
+                entry[f"{component}_Linf_median"] = stats[0]
+                ratio = comparison.loc[(component, "Linf"), "_ratio"]
+                if np.isfinite(ratio):
+                    entry[f"{component}_Linf_ratio_to_paper"] = float(ratio)
+        metrics.setdefault(problem_name, {})[f"pinn-greedy-best-of-{k}"] = entry
 
 
 # -- stage: figures ---------------------------------------------------------------------------------

@@ -37,6 +37,27 @@ def usable(frame: pd.DataFrame) -> pd.DataFrame:
     return frame[frame["status"].isin(USABLE)]
 
 
+def best_of(frame: pd.DataFrame, k: int) -> pd.DataFrame:
+    """k restarts per repeat, selected by the training loss: the repeats taken k at a time in repeat order
+    (0..k-1, k..2k-1, ...), each group kept as its usable repeat of lowest final loss. Nothing but the training
+    loss chooses, so the test grid stays unseen. Rows are renumbered ``repeat`` = group, with ``selected_from``
+    (the repeat kept) and ``restarts`` (the group's usable repeats); a trailing group of fewer than k repeats is
+    left out, and a group with no usable repeat keeps its first record (a failure, counted as one)."""
+    if isinstance(k, bool) or not isinstance(k, int) or k < 1:
+        raise ValueError(f"best_of: k must be a positive integer, got {k!r}")
+    ordered = frame.sort_values("repeat").reset_index(drop=True)
+    groups = len(ordered) // k
+    rows = []
+    for group in range(groups):
+        members = ordered.iloc[group * k : (group + 1) * k]
+        candidates = usable(members)
+        candidates = candidates[np.isfinite(candidates["loss"].to_numpy(dtype=float))]
+        chosen = candidates.loc[candidates["loss"].idxmin()] if len(candidates) else members.iloc[0]
+        rows.append(chosen.to_dict() | {"repeat": group, "selected_from": int(chosen["repeat"]),
+                                        "restarts": len(candidates)})  # fmt: skip
+    return pd.DataFrame(rows, columns=[*ordered.columns, "selected_from", "restarts"])
+
+
 def statistics(frame: pd.DataFrame, metric: str) -> tuple[float, float, float] | None:
     """(median, p5, p95) of a metric over the usable repeats, None if there is none."""
     values = usable(frame)[metric].to_numpy(dtype=float)

@@ -56,6 +56,24 @@ def test_the_uncertainty_table_takes_the_first_n_repeats():
     assert table.loc[("T1", "L1"), "200 repeats"].startswith("100 ")
 
 
+def test_best_of_keeps_the_lowest_training_loss_of_each_group_of_k_repeats():
+    errors = [5.0, 1.0, 3.0, 9.0, 2.0, 8.0, 7.0, 4.0, 6.0, 0.5]
+    frame = frame_of(errors, statuses=["ok", "ok", "failed", "ok", "ok", "ok", "failed", "failed", "ok", "ok"])
+    frame["loss"] = [0.3, 0.1, 1e-9, 0.2, 0.5, 0.4, 0.1, 0.2, 0.9, 0.0]
+    frame = frame.sample(frac=1.0, random_state=3)  # the store's row order is not the repeat order
+    selected = reporting.best_of(frame, 3)
+    # groups {0,1,2}, {3,4,5}, {6,7,8}; repeat 9 is an incomplete group. Failed repeats 2 (lowest loss), 6, 7
+    # cannot be chosen; the loss chooses, never the error (group 2 keeps repeat 3 of error 9, not 4 of error 2)
+    assert selected["selected_from"].tolist() == [1, 3, 8]
+    assert selected["repeat"].tolist() == [0, 1, 2]
+    assert selected["restarts"].tolist() == [2, 3, 1]
+    assert selected["T1_Linf"].tolist() == pytest.approx([3 * 1.0, 3 * 9.0, 3 * 6.0])
+    all_failed = reporting.best_of(frame_of([1.0, 2.0], statuses=["failed", "failed"]).assign(loss=1.0), 2)
+    assert all_failed["status"].tolist() == ["failed"] and all_failed["restarts"].tolist() == [0]
+    with pytest.raises(ValueError, match="k must be a positive integer"):
+        reporting.best_of(frame, 0)
+
+
 def test_the_comparison_puts_the_paper_beside_ours_with_the_ratio_of_medians():
     paper = {"T1": {"L1": [4.0, 1.0, 9.0]}, "T2": {"L1": 0.0}}
     table = reporting.comparison_table(frame_of([1.0, 2.0, 3.0]), paper)
@@ -80,6 +98,9 @@ def test_unknown_profiles_are_refused_with_the_defined_ones(tmp_path):
     assert load_profile(params, "quick").solvers["pinn-greedy"].repeats >= 1
     with pytest.raises(ConfigError, match="defined: paper, quick"):
         load_profile(params, "fast")
+    params.write_text((ROOT / "params.yaml").read_text().replace("best_of: 4", "best_of: 0", 1))
+    with pytest.raises(ConfigError, match="best_of must be a positive integer"):
+        load_profile(params)
 
 
 def test_every_figure_writes_a_png_and_a_pdf(tmp_path):
@@ -155,7 +176,9 @@ def test_dvc_repro_of_the_quick_profile_in_a_fresh_copy(tmp_path):
     assert (repository / "reports" / "report.pdf").read_bytes().startswith(b"%PDF-")
     metrics = json.loads((repository / "reports" / "metrics.json").read_text())
     assert metrics["profile"] == "quick" and np.isfinite(metrics["bp1"]["pinn-greedy"]["T1_Linf_median"])
-    for table in ("bp1_errors", "bp1_uncertainty", "bp2_errors", "bp1_pinn-greedy_comparison", "observer_convergence"):
+    assert metrics["bp1"]["pinn-greedy-best-of-2"]["repeats"] == 3  # quick: 6 greedy repeats, best of 2
+    for table in ("bp1_errors", "bp1_uncertainty", "bp2_errors", "bp1_pinn-greedy_comparison", "observer_convergence",
+                  "bp1_best_of", "bp2_pinn-greedy_best_of_comparison"):  # fmt: skip
         assert r"\toprule" in (repository / "reports" / "tables" / f"{table}.tex").read_text()
     assert (repository / "reports" / "figures" / "bp1_error_band.png").stat().st_size > 10_000
     second = run(*dvc, "repro")
