@@ -3,10 +3,7 @@
 # environment with the test and pipeline extras; then lint and run the whole test suite.
 set -euo pipefail
 cd "$(dirname "$0")/.."
-bash scripts/install_latex.sh
-python3 -m venv .venv
-.venv/bin/python -m pip install --quiet --upgrade pip
-.venv/bin/python -m pip install --quiet -e '.[test,pipeline]'
+bash scripts/setup_env.sh test,pipeline
 .venv/bin/ruff check .
 .venv/bin/ruff format --check .
 .venv/bin/python -m pytest -q
