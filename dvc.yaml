@@ -22,6 +22,7 @@ stages:
         - suite/evaluation.py
         - suite/seeds.py
         - suite/config.py
+        - suite/provenance.py
         - suite/experiment.py
         - suite/runner.py
         - suite/store.py
@@ -53,6 +54,7 @@ stages:
       - suite/pipeline.py
     params:
       - profile
+      - profiles.${profile}
     outs:
       - reports/tables:
           cache: false
@@ -68,6 +70,7 @@ stages:
       - suite/pipeline.py
     params:
       - profile
+      - profiles.${profile}
     outs:
       - reports/figures:
           cache: false

@@ -50,6 +50,10 @@ BLACK_BOX = {"pinn-blackbox": "-bb"}
 class SolverSpec:
     repeats: int
     settings: dict = field(default_factory=dict)
+    per_problem: dict = field(default_factory=dict)  # problem -> settings that override ``settings`` there
+
+    def settings_for(self, problem: str) -> dict:
+        return {**self.settings, **self.per_problem.get(problem, {})}
 
 
 @dataclass(frozen=True)
@@ -86,10 +90,20 @@ def load_profile(path: Path = ROOT / "params.yaml", name: str | None = None) -> 
         raise ConfigError(
             f"params.yaml profile {name!r}: best_of must be a positive integer or absent, got {best_of!r}"
         )
-    solvers = {
-        solver: SolverSpec(int(entry["repeats"]), {k: str(v) for k, v in (entry.get("settings") or {}).items()})
-        for solver, entry in spec["solvers"].items()
-    }
+    solvers = {}
+    for solver, entry in spec["solvers"].items():
+        per_problem = entry.get("per_problem") or {}
+        stray = set(per_problem) - set(spec["problems"])
+        if stray:
+            raise ConfigError(
+                f"params.yaml profile {name!r}, {solver}.per_problem: {', '.join(sorted(stray))} is not among the "
+                f"profile's problems ({', '.join(spec['problems'])})"
+            )
+        solvers[solver] = SolverSpec(
+            int(entry["repeats"]),
+            _text_values(entry.get("settings")),
+            {problem: _text_values(values) for problem, values in per_problem.items()},
+        )
     return Profile(
         name=name,
         problems=tuple(spec["problems"]),
@@ -101,10 +115,18 @@ def load_profile(path: Path = ROOT / "params.yaml", name: str | None = None) -> 
     )
 
 
+def _text_values(settings: dict | None) -> dict[str, str]:
+    return {key: str(value) for key, value in (settings or {}).items()}
+
+
 def experiment_for(profile: Profile, problem: str, solver: str) -> Experiment:
     spec = profile.solvers[solver]
     return Experiment.create(
-        problem + BLACK_BOX.get(solver, ""), solver, spec.repeats, settings=spec.settings, code_version=code_digest()
+        problem + BLACK_BOX.get(solver, ""),
+        solver,
+        spec.repeats,
+        settings=spec.settings_for(problem),
+        code_version=code_digest(),
     )
 
 
