@@ -1,7 +1,10 @@
 # The pipeline's profiles (dvc.yaml reads `profile`); switch with `dvc repro -S profile=quick` or by editing.
 # paper: the paper's repeat counts (400 greedy, 100 for the PINN others; the power series is deterministic).
 #   Iteration budgets per LM run are ours, not the paper's 50000: at 50000 per greedy stage one repeat takes
-#   ~20 min on 2 cores. 2000 per stage already beats the paper's greedy medians on bp1 (reports/pinn_accuracy.md).
+#   ~20 min on 2 cores. Greedy gets 2000 per stage on bp1 and 5000 on bp2: of the budgets tried (500, 2000,
+#   5000) the smallest at which it beats single-domain training by the paper's >= 10x on the median Linf(T1)
+#   (reports/pinn_accuracy.md).
+#   best_of: each repeat also reported as the lowest training loss of 4 (400 greedy repeats -> 100).
 # quick: the same pipeline on a handful of cheap repeats, a few minutes on 2 cores (CI's test uses it).
 profile: paper
 profiles:
@@ -9,11 +12,11 @@ profiles:
     problems: [bp1, bp2]
     n_jobs: 2
     uncertainty_counts: [100, 200, 300, 400]
-    best_of: 4  # also: each repeat the lowest training loss of 4 (400 greedy repeats -> 100 selected)
+    best_of: 4
     solvers:
       power-series: {repeats: 1, settings: {order: 6}}
       pinn-single: {repeats: 100, settings: {max_iterations: 5000}}
-      pinn-greedy: {repeats: 400, settings: {max_iterations: 2000}}
+      pinn-greedy: {repeats: 400, settings: {max_iterations: 2000}, per_problem: {bp2: {max_iterations: 5000}}}
       pinn-blackbox: {repeats: 100, settings: {max_iterations: 100}}
     observer: {networks: 10, grid: 7, horizon: 60, steps: 50}
   quick:

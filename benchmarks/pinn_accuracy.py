@@ -57,8 +57,6 @@ STUDIES = [
     # bp2 needs more: 5000 iterations per stage (its first 16 seeds ran as a variant first; the rest come from
     # `obsbench run ... --set max_iterations=5000 --store results/variants`, imported with --import-store)
     Study("bp2-greedy-it5000", "bp2", "pinn-greedy", 100, {"max_iterations": "5000"}, True),
-    # and bp1 at 5000 per stage, from `obsbench run` likewise
-    Study("bp1-greedy-it5000", "bp1", "pinn-greedy", 100, {"max_iterations": "5000"}, True),
     Study("bp1-blackbox", "bp1-bb", "pinn-blackbox", 100, {"max_iterations": "100"}, True),
     # 50 iterations per stage: at 100 the finite-difference run takes ~27 min on 2 cores (bp1-blackbox: 16 s/seed)
     Study("bp2-blackbox", "bp2-bb", "pinn-blackbox", 100, {"max_iterations": "50"}, True),
@@ -90,6 +88,34 @@ STUDIES = [
         note="MATLAB-like damping (x10 / /10 from 1e-2), 500 iterations per stage",
     ),
     Study("v-bp1-it100", "bp1", "pinn-greedy", 16, {"max_iterations": "100"}, note="100 iterations per stage"),
+    # from `obsbench run ... --set max_iterations=5000 --store results/variants`, stopped after 8 seeds: on
+    # those seeds it is no better than 2000 per stage (median Linf(T1) 0.047 vs 0.057) at 2.6x the time
+    Study("v-bp1-it5000", "bp1", "pinn-greedy", 16, {"max_iterations": "5000"}, note="5000 iterations per stage"),
+    # at the paper profile's bp1 budget, 2000 per stage (from `obsbench run ... --store results/variants`)
+    Study(
+        "v-bp1-it2000-image",
+        "bp1",
+        "pinn-greedy",
+        16,
+        {"max_iterations": "2000", "extra_image_points": "true"},
+        note="2000 per stage, also collocating at the images Phi(x_i) inside the stage's box",
+    ),
+    Study(
+        "v-bp1-it2000-w10",
+        "bp1",
+        "pinn-greedy",
+        16,
+        {"max_iterations": "2000", "widths": "10,10"},
+        note="2000 per stage, 10-10 network",
+    ),
+    Study(
+        "v-bp1-it2000-tanh",
+        "bp1",
+        "pinn-greedy",
+        16,
+        {"max_iterations": "2000", "activation": "tanh"},
+        note="2000 per stage, tanh",
+    ),
     Study("v-bp1-w10", "bp1", "pinn-greedy", 16, {"max_iterations": "500", "widths": "10,10"}, note="10-10 network"),
     Study("v-bp1-tanh", "bp1", "pinn-greedy", 16, {"max_iterations": "500", "activation": "tanh"}, note="tanh"),
 ]

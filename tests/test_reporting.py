@@ -101,14 +101,13 @@ def test_unknown_profiles_are_refused_with_the_defined_ones(tmp_path):
     params.write_text((ROOT / "params.yaml").read_text().replace("best_of: 4", "best_of: 0", 1))
     with pytest.raises(ConfigError, match="best_of must be a positive integer"):
         load_profile(params)
-    greedy = "pinn-greedy: {repeats: 400, settings: {max_iterations: 2000}"
-    text = (ROOT / "params.yaml").read_text()
-    assert greedy in text
-    params.write_text(text.replace(greedy, greedy + ", per_problem: {bp2: {max_iterations: 5000}}", 1))
+    params.write_text((ROOT / "params.yaml").read_text())
     profile = load_profile(params)
     assert dict(experiment_for(profile, "bp1", "pinn-greedy").settings) == {"max_iterations": "2000"}
     assert dict(experiment_for(profile, "bp2", "pinn-greedy").settings) == {"max_iterations": "5000"}
-    params.write_text(text.replace(greedy, greedy + ", per_problem: {bp3: {max_iterations: 5000}}", 1))
+    text = (ROOT / "params.yaml").read_text()
+    assert "per_problem: {bp2:" in text
+    params.write_text(text.replace("per_problem: {bp2:", "per_problem: {bp3:", 1))
     with pytest.raises(ConfigError, match="bp3 is not among the profile's problems"):
         load_profile(params)
 
