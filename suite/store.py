@@ -8,6 +8,7 @@ writer leaves the old file whole, and two writers never duplicate or lose a repe
 
 from __future__ import annotations
 
+import io
 import json
 import os
 import tempfile
@@ -63,7 +64,9 @@ class ResultStore:
     def read_file(path: Path) -> pd.DataFrame:
         """A store file, or StoreError naming it and the way out."""
         try:
-            frame = pd.read_parquet(path)
+            # one open() of one inode: pyarrow opens a path more than once, and a writer's rename between
+            # those opens would pair the old file's footer with the new file's pages
+            frame = pd.read_parquet(io.BytesIO(Path(path).read_bytes()))
         except Exception as error:  # pyarrow raises several types for truncated or garbled files
             raise StoreError(
                 f"results file {path} is unreadable ({type(error).__name__}: {error}). It was left untouched. "

@@ -57,7 +57,7 @@ def test_a_sigkilled_run_keeps_what_it_finished_and_the_rerun_completes_it_exact
     )
     deadline = time.monotonic() + 300
     while time.monotonic() < deadline:
-        if path.exists() and 2 <= len(pd.read_parquet(path)) < repeats:
+        if path.exists() and 2 <= len(ResultStore.read_file(path)) < repeats:
             break
         time.sleep(0.02)
     process.send_signal(signal.SIGKILL)
