@@ -24,7 +24,8 @@ from problems import get_problem
 from solvers import build_solver
 from suite.evaluation import score
 from suite.metrics import NORMS
-from suite.reporting import best_of, to_latex
+from suite.reporting import best_of, statistics, to_latex
+from suite.reporting import usable as usable_repeats
 from suite.seeds import repeat_seeds
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -184,7 +185,7 @@ def write_summary(out: Path) -> None:
         study = studies.get(name)
         if study is None or not study.protocol:
             continue
-        usable = group[group["status"].isin(["ok", "not_converged"])]
+        usable = usable_repeats(group)
         base = study.problem.removesuffix("-bb")
         reference = paper.get(base, {}).get(PAPER_COLUMNS[study.solver], {})
         lines += [
@@ -219,7 +220,7 @@ def write_summary(out: Path) -> None:
         study = studies.get(name)
         if study is None:
             continue
-        usable = group[group["status"].isin(["ok", "not_converged"])]
+        usable = usable_repeats(group)
         lines.append(
             f"| {name} | {study.note or study.settings} | {len(usable)} | {usable['T1_Linf'].median():.3g} | "
             f"{usable['T2_Linf'].median():.3g} | {usable['loss'].median():.2e} | "
@@ -252,15 +253,10 @@ def restarts_section(records: pd.DataFrame, studies: dict, paper: dict, k: int =
         for component in ("T1", "T2"):
             for norm in NORMS:
                 ref = reference.get(component, {}).get(norm)
-                median = usable_median(selected, f"{component}_{norm}")
-                cells.append(f"{ref[0] / median:.3g}" if ref and median > 0 else "n/a")
+                stats = statistics(selected, f"{component}_{norm}")
+                cells.append(f"{ref[0] / stats[0]:.3g}" if ref and stats and stats[0] > 0 else "n/a")
         lines.append(f"| {name} | {len(selected)} | " + " | ".join(cells) + " |")
     return [*lines, ""]
-
-
-def usable_median(frame: pd.DataFrame, column: str) -> float:
-    values = frame[frame["status"].isin(["ok", "not_converged"])][column].dropna()
-    return float(values.median()) if len(values) else float("nan")
 
 
 def write_latex_summary(records: pd.DataFrame, studies: dict, path: Path) -> None:
@@ -270,7 +266,7 @@ def write_latex_summary(records: pd.DataFrame, studies: dict, path: Path) -> Non
         study = studies.get(name)
         if study is None:
             continue
-        usable = group[group["status"].isin(["ok", "not_converged"])]
+        usable = usable_repeats(group)
         row = {"study": name, "settings": f"{study.solver} on {study.problem}: "
                + (study.note or ", ".join(f"{k}={v}" for k, v in study.settings.items())),
                "seeds": f"{len(usable)}/{len(group)}"}  # fmt: skip

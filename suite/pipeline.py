@@ -354,14 +354,7 @@ def stage_tables(profile: Profile, out: Path, metrics_path: Path, observer_dir: 
             name = f"{problem_name}_{solver}_comparison.tex"
             (out / name).write_text(reporting.to_latex(comparison, caption, f"ours:{problem_name}-{solver}-vs-paper"))
             markdown.append(reporting.to_markdown(comparison, caption))
-            entry = {}
-            for component in [f"T{j + 1}" for j in range(problem.n)]:
-                stats = reporting.statistics(frame, f"{component}_Linf")
-                if stats is not None:
-                    entry[f"{component}_Linf_median"] = stats[0]
-                    ratio = comparison.loc[(component, "Linf"), "_ratio"]
-                    if np.isfinite(ratio):
-                        entry[f"{component}_Linf_ratio_to_paper"] = float(ratio)
+            entry = _linf_metrics(frame, comparison, problem.n)
             entry["failures"] = int(len(frame) - len(reporting.usable(frame)))
             metrics[problem_name][solver] = entry
         if profile.best_of:
@@ -427,6 +420,19 @@ def stage_tables(profile: Profile, out: Path, metrics_path: Path, observer_dir: 
     print(json.dumps(metrics, indent=2, sort_keys=True))
 
 
+def _linf_metrics(frame: pd.DataFrame, comparison: pd.DataFrame, n: int) -> dict:
+    """metrics.json's headline numbers: each component's median Linf and, where the paper has it, the ratio."""
+    entry = {}
+    for component in [f"T{j + 1}" for j in range(n)]:
+        stats = reporting.statistics(frame, f"{component}_Linf")
+        if stats is not None:
+            entry[f"{component}_Linf_median"] = stats[0]
+            ratio = comparison.loc[(component, "Linf"), "_ratio"]
+            if np.isfinite(ratio):
+                entry[f"{component}_Linf_ratio_to_paper"] = float(ratio)
+    return entry
+
+
 def _best_of_tables(profile, results, problem_name, paper, out, markdown, metrics) -> None:
     """The PINNs with ``best_of`` restarts per repeat, each repeat the lowest training loss of k stored ones."""
     k, n = profile.best_of, get_problem(problem_name).n
@@ -456,14 +462,7 @@ def _best_of_tables(profile, results, problem_name, paper, out, markdown, metric
         name = f"{problem_name}_pinn-greedy_best_of_comparison.tex"
         (out / name).write_text(reporting.to_latex(comparison, caption, f"ours:{problem_name}-best-of-vs-paper"))
         markdown.append(reporting.to_markdown(comparison, caption))
-        entry = {"repeats": len(frame)}
-        for component in [f"T{j + 1}" for j in range(n)]:
-            stats = reporting.statistics(frame, f"{component}_Linf")
-            if stats is not None:
-                entry[f"{component}_Linf_median"] = stats[0]
-                ratio = comparison.loc[(component, "Linf"), "_ratio"]
-                if np.isfinite(ratio):
-                    entry[f"{component}_Linf_ratio_to_paper"] = float(ratio)
+        entry = {"repeats": len(frame), **_linf_metrics(frame, comparison, n)}
         metrics.setdefault(problem_name, {})[f"pinn-greedy-best-of-{k}"] = entry
 
 
