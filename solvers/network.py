@@ -67,15 +67,27 @@ def small_matmul(a: torch.Tensor, b: torch.Tensor) -> torch.Tensor:
 
 @dataclass(frozen=True)
 class Architecture:
+    """The network; with ``linear`` (an n x n matrix, rows as tuples) its output is ``linear @ x + network(x)``:
+    a fixed, untrained linear part, so that the parameters carry only the nonlinear remainder."""
+
     n: int
     widths: tuple[int, ...] = (5, 5)
     activation: str = "sigmoid"
+    linear: tuple[tuple[float, ...], ...] | None = None
 
     def __post_init__(self) -> None:
         if not self.widths or any(isinstance(w, bool) or not isinstance(w, int) or w < 1 for w in self.widths):
             raise ConfigError(f"widths must be positive integers, e.g. widths=5,5; got {self.widths!r}")
         if self.activation not in ACTIVATIONS:
             raise ConfigError(f"activation must be one of {', '.join(ACTIVATIONS)}; got {self.activation!r}")
+        if self.linear is not None:
+            matrix = np.asarray(self.linear, dtype=np.float64)
+            if matrix.shape != (self.n, self.n) or not np.all(np.isfinite(matrix)):
+                raise ConfigError(f"linear must be a finite {self.n}x{self.n} matrix; got {self.linear!r}")
+            object.__setattr__(self, "linear", tuple(tuple(float(v) for v in row) for row in matrix))
+
+    def linear_matrix(self, dtype=torch.float64) -> torch.Tensor | None:
+        return None if self.linear is None else torch.tensor(self.linear, dtype=dtype)
 
     @property
     def layer_sizes(self) -> list[tuple[int, int]]:
@@ -117,10 +129,13 @@ class Architecture:
         sigma = ACTIVATIONS[self.activation][0]
         layers = self.unflatten(params)
         h = x if x.dim() == 3 else x.expand(params.shape[0], *x.shape)
+        inputs = h
         for index, (W, c) in enumerate(layers):
             h = small_matmul(h, W.transpose(-1, -2)) + c.unsqueeze(-2)
             if index < len(layers) - 1:
                 h = sigma(h)
+        if self.linear is not None:
+            h = h + small_matmul(inputs, self.linear_matrix(params.dtype).T)
         return h
 
     def parameter_jacobian_points_last(self, params: torch.Tensor, x: torch.Tensor):
@@ -143,6 +158,8 @@ class Architecture:
                 h = sigma(a)
             else:
                 h = a
+        if self.linear is not None:
+            h = h + small_matmul(self.linear_matrix(params.dtype), x.T.unsqueeze(0))
         G = torch.eye(self.n, dtype=params.dtype)[None, :, :, None].expand(S, self.n, self.n, M)
         pairs = [None] * len(layers)
         for index in range(len(layers) - 1, -1, -1):
@@ -185,6 +202,8 @@ class Architecture:
                 h = sigma(a)
             else:
                 jac, djac = new_jac, new_djac
+        if self.linear is not None:
+            jac = jac + self.linear_matrix(params.dtype)
         return jac, djac
 
     def jacobian_at_zero(self, params: torch.Tensor) -> torch.Tensor:
@@ -200,6 +219,8 @@ class Architecture:
             if index < len(layers) - 1:
                 jac = derivative(a).unsqueeze(-1) * jac
                 h = sigma(a)
+        if self.linear is not None:
+            jac = jac + self.linear_matrix(params.dtype).to(params.device)
         return jac
 
 
@@ -233,7 +254,12 @@ def save_networks(path, architecture: Architecture, parameters: np.ndarray, seed
         parameters=np.asarray(parameters, dtype=np.float64),
         seeds=np.asarray(list(seeds), dtype=np.int64),
         architecture=json.dumps(
-            {"n": architecture.n, "widths": list(architecture.widths), "activation": architecture.activation}
+            {
+                "n": architecture.n,
+                "widths": list(architecture.widths),
+                "activation": architecture.activation,
+                "linear": None if architecture.linear is None else [list(row) for row in architecture.linear],
+            }
         ),
         metadata=json.dumps(metadata, default=str),
     )
@@ -245,7 +271,10 @@ def load_networks(path) -> tuple[Architecture, np.ndarray, np.ndarray, dict]:
 
     with np.load(path, allow_pickle=False) as data:
         spec = json.loads(str(data["architecture"]))
-        architecture = Architecture(spec["n"], tuple(spec["widths"]), spec["activation"])
+        linear = spec.get("linear")
+        architecture = Architecture(
+            spec["n"], tuple(spec["widths"]), spec["activation"], None if linear is None else tuple(map(tuple, linear))
+        )
         parameters, seeds = data["parameters"], data["seeds"]
         metadata = json.loads(str(data["metadata"]))
     if parameters.shape[1] != architecture.parameter_count:

@@ -26,7 +26,7 @@ from solvers.base import Solution, Solver, Status
 from solvers.levenberg_marquardt import LMOptions, StopReason, levenberg_marquardt
 from solvers.network import INITIALIZATIONS, INVARIANT_BLOCK, Architecture, as_numpy_map, small_matmul
 from suite.errors import ConfigError
-from suite.grids import training_grid
+from suite.grids import TRAINING_GRIDS, training_grid
 from suite.linearization import linearize, sylvester_solution
 
 FD_PARAMETER_STEP = 1e-5
@@ -59,7 +59,10 @@ class PinnSolver(Solver):
     activation: str = "sigmoid"
     init: str = "glorot"
     train_points: int = 15
+    train_grid: str = "equispaced"
     extra_image_points: bool = False
+    # T_hat(x) = dT/dx(0) x + network(x): the Sylvester solution as a fixed linear part, the network learns the rest
+    fixed_linear: bool = False
     max_iterations: int = 50_000
     max_evaluations: int = 500_000
     xtol: float = 1e-12
@@ -82,6 +85,8 @@ class PinnSolver(Solver):
 
     def __post_init__(self) -> None:
         Architecture(2, self.widths, self.activation)  # validates widths and activation
+        if self.train_grid not in TRAINING_GRIDS:
+            raise ConfigError(f"train_grid must be one of {', '.join(TRAINING_GRIDS)}; got {self.train_grid!r}")
         if self.init not in INITIALIZATIONS:
             raise ConfigError(f"init must be one of {', '.join(INITIALIZATIONS)}; got {self.init!r}")
         if isinstance(self.train_points, bool) or not isinstance(self.train_points, int) or self.train_points < 2:
@@ -106,7 +111,8 @@ class PinnSolver(Solver):
         )
 
     def architecture(self, problem: ProblemBase) -> Architecture:
-        return Architecture(problem.n, self.widths, self.activation)
+        linear = tuple(map(tuple, self.target_jacobian(problem))) if self.fixed_linear else None
+        return Architecture(problem.n, self.widths, self.activation, linear)
 
     # -- schedule -------------------------------------------------------------------------------
     def default_schedule(self, problem: ProblemBase) -> tuple[float, ...]:
@@ -139,7 +145,9 @@ class PinnSolver(Solver):
                 f"as many residuals as parameters; use train_points >= {needed} (or a smaller network)"
             )
         for lower in self.stages_for(problem):
-            problem.require_finite(training_grid(lower, problem.n, self.train_points), where=f"the grid on a={lower}")
+            problem.require_finite(
+                training_grid(lower, problem.n, self.train_points, self.train_grid), where=f"the grid on a={lower}"
+            )
 
     # -- residuals ------------------------------------------------------------------------------
     def target_jacobian(self, problem: ProblemBase) -> np.ndarray:
@@ -147,7 +155,7 @@ class PinnSolver(Solver):
 
     def build_stage(self, problem: ProblemBase, lower: float, anchor_lower: float | None = None) -> Stage:
         """The stage on [lower, 0]^n; with ``anchor_lower`` also the previous stage's grid as anchor points."""
-        grid = training_grid(lower, problem.n, self.train_points)
+        grid = training_grid(lower, problem.n, self.train_points, self.train_grid)
         images = problem.step(grid)
         forcing = problem.injection(problem.output(grid))
         points = grid
@@ -165,7 +173,7 @@ class PinnSolver(Solver):
         anchor_start = sum(len(b) for b in blocks)
         anchor_count = 0
         if anchor_lower is not None:
-            anchors = training_grid(anchor_lower, problem.n, self.train_points)
+            anchors = training_grid(anchor_lower, problem.n, self.train_points, self.train_grid)
             anchor_count = len(anchors)
             blocks += [anchors, np.zeros(((-anchor_count) % INVARIANT_BLOCK, problem.n))]
         inputs = np.vstack(blocks)

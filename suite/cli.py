@@ -107,6 +107,15 @@ def build_parser() -> argparse.ArgumentParser:
         "--tracking-uri", help="MLflow tracking URI (default $MLFLOW_TRACKING_URI or sqlite:///mlflow.db)"
     )
 
+    restamp = commands.add_parser(
+        "restamp",
+        help="after a code change that should not change numbers: recompute a sample of each stored experiment "
+        "and, where all match bit for bit, stamp it as the current code's",
+    )
+    restamp.add_argument("--store", default=str(DEFAULT_STORE), help="results folder (default results/)")
+    restamp.add_argument("--check", type=int, default=1, help="repeats recomputed per file (default 1)")
+    restamp.add_argument("--dry-run", action="store_true", help="check only; write nothing")
+
     observe = commands.add_parser(
         "observe", help="simulate the observer z+ = A z + b(y), x_hat = T_hat^-1(z) with a trained or loaded T_hat"
     )
@@ -354,6 +363,24 @@ def command_sync(args: argparse.Namespace) -> int:
     return 0
 
 
+def command_restamp(args: argparse.Namespace) -> int:
+    from suite.restamp import restamp_file
+
+    store = ResultStore(Path(args.store))
+    mismatched = 0
+    files = list(store.files())
+    if not files:
+        print(f"no results in {args.store}/")
+    for path in files:
+        report = restamp_file(path, check=args.check, dry_run=args.dry_run)
+        checked = f", checked repeats {', '.join(map(str, report.checked))}" if report.checked else ""
+        print(f"{report.label}: {report.repeats} repeats, {report.outcome}{checked}  ({path})")
+        if report.outcome == "mismatch":
+            mismatched += 1
+            _warn(report.detail)
+    return 1 if mismatched else 0
+
+
 def _format_state(values) -> str:
     return "(" + ", ".join(f"{float(v):g}" for v in values) + ")"
 
@@ -428,6 +455,7 @@ COMMANDS = {
     "run": command_run,
     "runs": command_runs,
     "sync": command_sync,
+    "restamp": command_restamp,
 }
 
 

@@ -37,8 +37,30 @@ def chebyshev_grid(lower: float, upper: float, size: int, n: int) -> np.ndarray:
     return tensor_grid(chebyshev_nodes(lower, upper, size), n)
 
 
-def training_grid(domain_lower: float, n: int, size: int = TRAIN_POINTS_PER_AXIS) -> np.ndarray:
-    return equispaced_grid(domain_lower, 0.0, size, n)
+def lobatto_nodes(lower: float, upper: float, size: int) -> np.ndarray:
+    """Chebyshev extrema x_k = (a+b)/2 - (b-a)/2 cos(k pi / (K-1)), k = 0..K-1: both ends included, clustered there."""
+    _require_size("grid size", size, 2)
+    k = np.arange(size)
+    nodes = (lower + upper) / 2 - (upper - lower) / 2 * np.cos(k * np.pi / (size - 1))
+    nodes[0], nodes[-1] = lower, upper
+    return nodes
+
+
+TRAINING_GRIDS = {
+    # name: nodes on one axis; the paper trains on "equispaced"
+    "equispaced": lambda lower, upper, size: np.linspace(lower, upper, size),
+    "chebyshev": chebyshev_nodes,
+    "lobatto": lobatto_nodes,
+}
+
+
+def training_grid(
+    domain_lower: float, n: int, size: int = TRAIN_POINTS_PER_AXIS, kind: str = "equispaced"
+) -> np.ndarray:
+    if kind not in TRAINING_GRIDS:
+        raise ConfigError(f"train_grid must be one of {', '.join(TRAINING_GRIDS)}; got {kind!r}")
+    _require_size("grid size", size, 2)
+    return tensor_grid(TRAINING_GRIDS[kind](domain_lower, 0.0, size), n)
 
 
 def evaluation_grid(domain_lower: float, n: int, size: int = TEST_POINTS_PER_AXIS) -> np.ndarray:

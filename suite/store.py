@@ -108,21 +108,34 @@ class ResultStore:
             current = self.load(experiment) if path.exists() else None
             frame = rows if current is None or current.empty else pd.concat([current, rows], ignore_index=True)
             frame = frame.drop_duplicates("repeat", keep="first").sort_values("repeat").reset_index(drop=True)
-            handle, temporary = tempfile.mkstemp(dir=path.parent, prefix=path.name, suffix=".tmp")
-            os.close(handle)
-            try:
-                os.chmod(temporary, 0o644)  # mkstemp makes it private; a results file is for everyone to read
-                frame.to_parquet(temporary, index=False)
-                os.replace(temporary, path)
-            finally:
-                if os.path.exists(temporary):
-                    os.unlink(temporary)
+            _replace_atomically(path, frame)
+        return frame
+
+    def restamp(self, path: Path, experiment: Experiment) -> pd.DataFrame:
+        """Stamp every row of ``path`` as ``experiment``'s (fingerprint, code version, label); see suite.restamp."""
+        with self._lock(path):
+            frame = self.read_file(path).assign(
+                fingerprint=experiment.fingerprint, code_version=experiment.code_version, label=experiment.label
+            )
+            _replace_atomically(path, frame)
         return frame
 
     def files(self) -> Iterator[Path]:
         root = Path(self.root)
         if root.exists():
             yield from sorted(root.rglob("*.parquet"))  # also the pipeline's per-experiment stores below results/
+
+
+def _replace_atomically(path: Path, frame: pd.DataFrame) -> None:
+    handle, temporary = tempfile.mkstemp(dir=path.parent, prefix=path.name, suffix=".tmp")
+    os.close(handle)
+    try:
+        os.chmod(temporary, 0o644)  # mkstemp makes it private; a results file is for everyone to read
+        frame.to_parquet(temporary, index=False)
+        os.replace(temporary, path)
+    finally:
+        if os.path.exists(temporary):
+            os.unlink(temporary)
 
 
 def parameter_matrix(frame: pd.DataFrame) -> tuple[np.ndarray, np.ndarray]:

@@ -32,7 +32,13 @@ def test_paper_network_has_57_parameters():
 
 @pytest.mark.parametrize(
     "problem_name, settings",
-    [("bp1", {}), ("bp2", {"w_equation": 2.0, "w_origin": 3.0, "w_jacobian": 0.5}), ("tri3", {"widths": "5,4,3"})],
+    [
+        ("bp1", {}),
+        ("bp2", {"w_equation": 2.0, "w_origin": 3.0, "w_jacobian": 0.5}),
+        ("tri3", {"widths": "5,4,3"}),
+        ("bp1", {"fixed_linear": "true", "train_grid": "lobatto"}),
+        ("bp2", {"fixed_linear": "true", "train_grid": "chebyshev"}),
+    ],
 )
 def test_analytic_jacobian_equals_autodiff(problem_name, settings):
     # both are exact derivatives evaluated in float64: they agree to rounding (1e-13 for O(1) entries)
@@ -165,9 +171,38 @@ def test_black_box_training_reduces_the_loss():
     assert np.isfinite(score(problem, solution)["T2_Linf"])
 
 
+def test_a_fixed_linear_part_is_the_sylvester_solution_added_to_the_network():
+    problem = get_problem("bp1")
+    plain = build_solver("pinn-single", {}).architecture(problem)
+    solver = build_solver("pinn-single", {"fixed_linear": "true"})
+    with_linear = solver.architecture(problem)
+    M = solver.target_jacobian(problem)  # [[1, 1], [0, 1]] for bp1, to rounding
+    assert np.allclose(M, [[1, 1], [0, 1]], atol=1e-12) and with_linear.parameter_count == plain.parameter_count
+    theta = torch.as_tensor(np.stack([plain.initial_parameters(s) for s in range(3)]))
+    x = torch.as_tensor(np.random.default_rng(1).uniform(-0.5, 0, (7, 2)))
+    # the same parameters: outputs differ by M x exactly (to rounding), the Jacobian at 0 by M
+    difference = with_linear.forward(theta, x) - plain.forward(theta, x)
+    assert torch.allclose(difference, (x @ torch.as_tensor(M).T).expand(3, 7, 2), atol=1e-15, rtol=0)
+    assert torch.allclose(with_linear.jacobian_at_zero(theta) - plain.jacobian_at_zero(theta), torch.as_tensor(M))
+    with pytest.raises(ConfigError, match="linear must be a finite 2x2 matrix"):
+        Architecture(2, linear=((1.0, 0.0),))
+
+
+def test_training_grids_are_named_and_checked():
+    from suite.grids import chebyshev_nodes, lobatto_nodes, training_grid
+
+    nodes = lobatto_nodes(-0.5, 0.0, 5)
+    assert nodes[0] == -0.5 and nodes[-1] == 0.0 and np.allclose(nodes + nodes[::-1], -0.5)  # symmetric, ends in
+    assert np.allclose(nodes[1], -0.25 - 0.25 * np.cos(np.pi / 4))
+    assert np.array_equal(training_grid(-0.3, 2, 4, "chebyshev")[:, 1], np.tile(chebyshev_nodes(-0.3, 0, 4), 4))
+    assert np.array_equal(training_grid(-0.3, 2, 4), training_grid(-0.3, 2, 4, "equispaced"))
+    with pytest.raises(ConfigError, match="train_grid must be one of equispaced, chebyshev, lobatto"):
+        build_solver("pinn-greedy", {"train_grid": "random"})
+
+
 def test_saved_networks_reload_to_the_same_map(tmp_path):
     problem = get_problem("bp1")
-    solver = build_solver("pinn-single", {"max_iterations": "5"})
+    solver = build_solver("pinn-single", {"max_iterations": "5", "fixed_linear": "true"})
     solutions = solver.solve(problem, [7, 8])
     path = tmp_path / "nets.npz"
     architecture = solver.architecture(problem)

@@ -21,6 +21,7 @@ from suite.errors import ConfigError, NonFiniteMapError, StoreError
 from suite.experiment import Experiment
 from suite.linearization import AssumptionError
 from suite.provenance import code_digest
+from suite.restamp import restamp_file
 from suite.runner import run_experiment
 from suite.store import PARAMETERS, ResultStore
 
@@ -235,3 +236,52 @@ def test_a_cli_run_into_the_pipeline_store_is_what_the_pipeline_reads_and_other_
     monkeypatch.setattr(cli, "code_digest", lambda: "other-code")
     assert cli.main(arguments) == 2  # resuming under changed numerical code would mix two codes' numbers
     assert "the numerical code" in capsys.readouterr().err
+
+
+def stale_store(tmp_path: Path, repeats: int = 4) -> tuple[ResultStore, Path]:
+    """A store file as older numerical code would have left it: the same numbers, another code stamp."""
+    store = ResultStore(tmp_path)
+    old = experiment(repeats)
+    old = Experiment(old.problem, old.solver, repeats, old.root_seed, old.settings, code_version="older-code")
+    run_experiment(old, store)
+    return store, store.path(old)
+
+
+def test_restamp_recomputes_a_sample_and_stamps_matching_results_as_the_current_code(tmp_path):
+    store, path = stale_store(tmp_path)
+    with pytest.raises(StoreError, match="other settings"):
+        store.load(experiment(4))
+    before = store.read_file(path)
+    report = restamp_file(path, check=2)
+    assert report.outcome == "restamped" and report.checked == (0, 2)
+    after = store.load(experiment(4))  # no longer refused: stamped with the current digest
+    assert set(after["code_version"]) == {code_digest()}
+    assert same_numbers(before.drop(columns=["fingerprint", "code_version"]),
+                        after.drop(columns=["fingerprint", "code_version"]))  # fmt: skip
+    assert restamp_file(path).outcome == "current"
+
+
+def test_restamp_refuses_results_the_current_code_does_not_reproduce_and_leaves_them_alone(tmp_path):
+    store, path = stale_store(tmp_path)
+    frame = store.read_file(path)
+    frame.loc[frame["repeat"] == 0, "T1_Linf"] *= 1 + 1e-12  # as if the code had moved the last bits
+    frame.to_parquet(path, index=False)
+    untouched = path.read_bytes()
+    report = restamp_file(path, check=1)
+    assert report.outcome == "mismatch" and "repeat 0" in report.detail and "T1_Linf" in report.detail
+    assert path.read_bytes() == untouched
+    assert restamp_file(path, check=1, dry_run=True).outcome == "mismatch"
+
+
+def test_cli_restamp_dry_run_writes_nothing_and_a_real_run_makes_the_store_current(tmp_path, capsys):
+    from suite import cli
+
+    store, path = stale_store(tmp_path, repeats=2)
+    untouched = path.read_bytes()
+    assert cli.main(["restamp", "--store", str(tmp_path), "--dry-run"]) == 0
+    assert "would restamp" in capsys.readouterr().out and path.read_bytes() == untouched
+    assert cli.main(["restamp", "--store", str(tmp_path), "--check", "2"]) == 0
+    assert "restamped, checked repeats 0, 1" in capsys.readouterr().out
+    assert len(store.load(experiment(2))) == 2
+    assert cli.main(["restamp", "--store", str(tmp_path), "--check", "0"]) == 2
+    assert "check must be a positive integer" in capsys.readouterr().err
