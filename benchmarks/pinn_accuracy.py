@@ -22,14 +22,19 @@ import torch
 
 from problems import get_problem
 from solvers import build_solver
+from solvers.network import NetworkMap
 from suite.evaluation import score
+from suite.grids import equispaced_grid
 from suite.metrics import NORMS
+from suite.observer import convergence_study
 from suite.reporting import best_of, statistics, to_latex
 from suite.reporting import usable as usable_repeats
 from suite.seeds import repeat_seeds
 
 ROOT = Path(__file__).resolve().parents[1]
 PAPER = ROOT / "reference" / "paper_tables.json"  # a copy of ../shared/reference/paper_tables.json
+DENSE_POINTS = 300  # the dense check: an equispaced 300x300 grid, corners included; neither training nor test grid
+OBSERVER_NETWORKS = 10  # as the pipeline's paper profile: 10 networks, a 7x7 grid of initial states, 60 steps
 RESTARTS = 4  # the restarts section's k, as the pipeline's paper profile `best_of`
 PAPER_COLUMNS = {"pinn-single": "pinn_single", "pinn-greedy": "pinn_greedy", "pinn-blackbox": "pinn_greedy"}
 
@@ -43,8 +48,10 @@ class Study:
     settings: dict = field(default_factory=dict)
     protocol: bool = False  # one of the runs set beside the paper's table
     note: str = ""
+    observer_networks: int = 0  # the first k imported networks also run the observer convergence study
 
 
+BEYOND = {"fixed_linear": "true", "train_grid": "lobatto"}
 STUDIES = [
     # the paper's protocol, >= 100 seeds; iteration budgets per stage are ours (the paper's 50000 would take
     # days on 2 cores; see the variants for what more iterations give)
@@ -63,6 +70,71 @@ STUDIES = [
     Study("bp2-blackbox", "bp2-bb", "pinn-blackbox", 100, {"max_iterations": "50"}, True),
     # the pipeline's paper profile budget for the black-box solver on bp2 (its repeats come from `--import-store`)
     Study("bp2-blackbox-it100", "bp2-bb", "pinn-blackbox", 100, {"max_iterations": "100"}, True),
+    # beyond the paper: the Sylvester solution as a fixed linear part (the network learns only the nonlinear
+    # remainder) and Chebyshev-Lobatto training nodes (15x15, ends included, clustered at the singular corner);
+    # from `obsbench run ... --store results/beyond`, imported with --import-store
+    Study(
+        "bp1-greedy-beyond",
+        "bp1",
+        "pinn-greedy",
+        100,
+        BEYOND | {"max_iterations": "2000"},
+        True,
+        observer_networks=OBSERVER_NETWORKS,
+    ),
+    Study("bp1-single-beyond", "bp1", "pinn-single", 100, BEYOND | {"max_iterations": "5000"}, True),
+    Study(
+        "bp2-greedy-beyond",
+        "bp2",
+        "pinn-greedy",
+        100,
+        BEYOND | {"max_iterations": "2000"},
+        True,
+        observer_networks=OBSERVER_NETWORKS,
+    ),
+    Study("bp2-single-beyond", "bp2", "pinn-single", 100, BEYOND | {"max_iterations": "5000"}, True),
+    # what each of the two changes does alone, at 2000 per stage
+    Study(
+        "v-bp1-it2000-fixed-linear",
+        "bp1",
+        "pinn-greedy",
+        16,
+        {"fixed_linear": "true", "max_iterations": "2000"},
+        note="2000 per stage, fixed linear part, equispaced training grid",
+    ),
+    Study(
+        "v-bp1-it2000-lobatto",
+        "bp1",
+        "pinn-greedy",
+        8,
+        {"max_iterations": "2000", "train_grid": "lobatto"},
+        note="2000 per stage, Lobatto training grid, no fixed linear part",
+    ),
+    Study(
+        "v-bp1-it2000-fl-chebyshev",
+        "bp1",
+        "pinn-greedy",
+        8,
+        {"fixed_linear": "true", "max_iterations": "2000", "train_grid": "chebyshev"},
+        note="2000 per stage, fixed linear part, Chebyshev-Gauss training nodes (no corner point)",
+    ),
+    # how small a budget the two changes need
+    Study(
+        "v-bp1-beyond-it300",
+        "bp1",
+        "pinn-greedy",
+        16,
+        BEYOND | {"max_iterations": "300"},
+        note="fixed linear part, Lobatto grid, 300 per stage",
+    ),
+    Study(
+        "v-bp2-beyond-it300",
+        "bp2",
+        "pinn-greedy",
+        16,
+        BEYOND | {"max_iterations": "300"},
+        note="bp2: fixed linear part, Lobatto grid, 300 per stage",
+    ),
     # variants on bp1 greedy, 16 seeds each
     Study(
         "v-bp1-anchor1",
@@ -126,6 +198,35 @@ def records_path(out: Path) -> Path:
     return out / "pinn_accuracy" / "records.csv"
 
 
+def dense_linf(problem, T_hat) -> dict[str, float]:
+    """Linf per component of T_hat - T on the dense check grid: does the test grid's number hold between its
+    points (a network can fit a grid and err between its points)?"""
+    names = [f"T{k + 1}_Linf_dense" for k in range(problem.n)]
+    if T_hat is None or not problem.has_reference:
+        return dict.fromkeys(names, float("nan"))
+    points = equispaced_grid(problem.domain_lower, 0.0, DENSE_POINTS, problem.n)
+    error = np.abs(np.asarray(T_hat(points), dtype=np.float64) - problem.reference_T(points)).max(axis=0)
+    return dict(zip(names, map(float, error)))
+
+
+def observer_fraction(problem, T_hat) -> dict[str, float]:
+    """The observer convergence study of the pipeline's paper profile for one network."""
+    study = convergence_study(problem, T_hat, points_per_axis=7, horizon=60).as_dict()
+    return {"observer_converged": study["converged_fraction"], "observer_exact_T": study["exact_T_converged_fraction"]}
+
+
+def append_records(path: Path, frame: pd.DataFrame) -> None:
+    """Append rows to records.csv; a new column (e.g. the dense check) rewrites the file with the union."""
+    path.parent.mkdir(parents=True, exist_ok=True)
+    if path.exists():
+        header = pd.read_csv(path, nrows=0).columns.tolist()
+        if set(frame.columns) - set(header):
+            pd.concat([pd.read_csv(path), frame], ignore_index=True).to_csv(path, index=False)
+            return
+        frame = frame.reindex(columns=header)
+    frame.to_csv(path, mode="a", header=not path.exists(), index=False)
+
+
 def run_study(study: Study, out: Path, batch: int) -> None:
     path = records_path(out)
     done = set()
@@ -153,10 +254,9 @@ def run_study(study: Study, out: Path, batch: int) -> None:
                 "seconds_per_seed": seconds / len(chunk),
             }
             row.update(score(problem, solution))
+            row.update(dense_linf(problem, solution.T_hat if solution.status.usable else None))
             rows.append(row)
-        frame = pd.DataFrame(rows)
-        path.parent.mkdir(parents=True, exist_ok=True)
-        frame.to_csv(path, mode="a", header=not path.exists(), index=False)
+        append_records(path, pd.DataFrame(rows))
         print(
             f"{study.name}: {len(done) + start + len(chunk)}/{study.seeds} seeds, {seconds:.1f} s for this batch",
             flush=True,
@@ -176,8 +276,9 @@ def write_summary(out: Path) -> None:
         "# PINN accuracy: the paper's protocol over seeded repeats",
         "",
         f"Generated by `python benchmarks/pinn_accuracy.py` on {platform.machine()}, {os.cpu_count()} cores, "
-        f"torch {torch.__version__}. Train 15x15 equispaced, test 20x20 Chebyshev; norms are un-normalised "
-        "sums over the 400 test points (paper_tables.json `conventions`). Cells: median (5th, 95th percentile).",
+        f"torch {torch.__version__}. Train 15x15 (equispaced, the paper's, unless a study sets train_grid), "
+        "test 20x20 Chebyshev; norms are un-normalised sums over the 400 test points (paper_tables.json "
+        "`conventions`). Cells: median (5th, 95th percentile).",
         "",
     ]
     studies = {s.name: s for s in STUDIES}
@@ -205,6 +306,24 @@ def write_summary(out: Path) -> None:
                 ref_text = f"{ref[0]:.3g} ({ref[1]:.3g}, {ref[2]:.3g})" if ref else "n/a"
                 ratio = f"{median / ref[0]:.3g}" if ref else "n/a"
                 lines.append(f"| {component} | {norm} | {median:.3g} ({p5:.3g}, {p95:.3g}) | {ref_text} | {ratio} |")
+        dense = usable.get("T1_Linf_dense")
+        if dense is not None and dense.notna().any():
+            medians = [usable[f"{c}_Linf_dense"].median() for c in ("T1", "T2")]
+            lines += [
+                "",
+                f"Dense check ({usable['T1_Linf_dense'].notna().sum()} seeds): median Linf on an equispaced "
+                f"{DENSE_POINTS}x{DENSE_POINTS} grid with the corners, T1 {medians[0]:.3g}, T2 {medians[1]:.3g} "
+                f"(test grid: T1 {usable['T1_Linf'].median():.3g}, T2 {usable['T2_Linf'].median():.3g}).",
+            ]
+        observed = group["observer_converged"].dropna() if "observer_converged" in group else pd.Series(dtype=float)
+        if len(observed):
+            exact = group["observer_exact_T"].dropna()
+            lines += [
+                "",
+                f"Observer ({len(observed)} networks, the pipeline's convergence study: 7x7 initial states, z(0) = 0, "
+                f"60 steps, settled below 1e-3): median {observed.median():.1%} (min {observed.min():.1%}, "
+                f"max {observed.max():.1%}) of the trajectories settle; with the exact T {exact.median():.1%}.",
+            ]
         if study.solver == "pinn-blackbox":
             lines.append("")
             lines.append("The paper reports no separate black-box table; its greedy column is shown for scale.")
@@ -213,8 +332,9 @@ def write_summary(out: Path) -> None:
     lines += [
         "## Variants tried (bp1, pinn-greedy unless stated)",
         "",
-        "| variant | what changed | seeds | median Linf(T1) | median Linf(T2) | median loss | s per seed |",
-        "|---|---|---|---|---|---|---|",
+        "| variant | what changed | seeds | median Linf(T1) | median Linf(T2) | dense Linf(T1) | median loss "
+        "| s per seed |",
+        "|---|---|---|---|---|---|---|---|",
     ]
     for name, group in records.groupby("study", sort=False):
         study = studies.get(name)
@@ -223,11 +343,17 @@ def write_summary(out: Path) -> None:
         usable = usable_repeats(group)
         lines.append(
             f"| {name} | {study.note or study.settings} | {len(usable)} | {usable['T1_Linf'].median():.3g} | "
-            f"{usable['T2_Linf'].median():.3g} | {usable['loss'].median():.2e} | "
+            f"{usable['T2_Linf'].median():.3g} | {_dense_text(usable)} | {usable['loss'].median():.2e} | "
             f"{group['seconds_per_seed'].mean():.2f} |"
         )
     (out / "pinn_accuracy.md").write_text("\n".join(lines) + "\n")
     write_latex_summary(records, studies, out / "pinn_accuracy" / "studies.tex")
+    write_latex_beyond(records, studies, paper, out / "pinn_accuracy" / "beyond.tex")
+
+
+def _dense_text(usable: pd.DataFrame) -> str:
+    values = usable["T1_Linf_dense"].dropna() if "T1_Linf_dense" in usable else pd.Series(dtype=float)
+    return f"{values.median():.3g}" if len(values) else "-"
 
 
 def restarts_section(records: pd.DataFrame, studies: dict, paper: dict, k: int = RESTARTS) -> list[str]:
@@ -289,6 +415,42 @@ def write_latex_summary(records: pd.DataFrame, studies: dict, path: Path) -> Non
     )
 
 
+def write_latex_beyond(records: pd.DataFrame, studies: dict, paper: dict, path: Path) -> None:
+    """Per problem, the paper's greedy cells beside the ``<problem>-greedy-beyond`` study's, with paper / ours."""
+    rows = []
+    for name, group in records.groupby("study", sort=False):
+        study = studies.get(name)
+        if study is None or not name.endswith("-greedy-beyond"):
+            continue
+        usable = usable_repeats(group)
+        reference = paper.get(study.problem, {}).get("pinn_greedy", {})
+        for component in ("T1", "T2"):
+            for norm in NORMS:
+                values = usable[f"{component}_{norm}"].dropna().to_numpy()
+                ref = reference.get(component, {}).get(norm)
+                if not len(values) or not ref:
+                    continue
+                median, p5, p95 = cell(values)
+                rows.append(
+                    {
+                        "problem": f"{study.problem} ({len(usable)} seeds)",
+                        "T": component,
+                        "norm": norm,
+                        "paper greedy": f"{ref[0]:.3g} ({ref[1]:.3g}, {ref[2]:.3g})",
+                        "ours, beyond": f"{median:.3g} ({p5:.3g}, {p95:.3g})",
+                        "paper / ours": f"{ref[0] / median:.3g}" if median > 0 else "n/a",
+                    }
+                )
+    if not rows:
+        return
+    caption = (
+        "Beyond the paper: greedy PINN with the Sylvester solution as a fixed linear part and 15x15 "
+        "Chebyshev-Lobatto training nodes (fixed_linear=true, train_grid=lobatto, 2000 LM iterations per stage), "
+        "against the paper's greedy column; median (5th, 95th percentile) over seeds, test grid 20x20 Chebyshev."
+    )
+    path.write_text(to_latex(pd.DataFrame(rows).set_index("problem"), caption, "ours:pinn-beyond"))
+
+
 def import_store(out: Path, store_root: Path) -> None:
     """Add to the records the repeats a results store holds for a study's exact (problem, solver, settings).
 
@@ -314,10 +476,34 @@ def import_store(out: Path, store_root: Path) -> None:
             new = frame[~frame["seed"].isin(done.index)].sort_values("repeat").head(study.seeds - len(done))
             if new.empty:
                 continue
-            rows = new.assign(study=study.name, seconds_per_seed=new["wall_time_s"])[
-                [c for c in existing.columns if c in new.columns or c in ("study", "seconds_per_seed")]
+            problem, solver = experiment.build()
+            architecture = solver.architecture(problem) if hasattr(solver, "architecture") else None
+            dense = [
+                dense_linf(
+                    problem,
+                    None
+                    if architecture is None or theta is None
+                    else NetworkMap(architecture, np.array(theta, dtype=np.float64)),
+                )
+                for theta in new["parameters"]
             ]
-            rows.to_csv(path, mode="a", header=not path.exists(), index=False)
+            already = len(done)
+            observed = [
+                observer_fraction(problem, NetworkMap(architecture, np.array(theta, dtype=np.float64)))
+                if architecture is not None and theta is not None and already + i < study.observer_networks
+                else {}
+                for i, theta in enumerate(new["parameters"])
+            ]
+            columns = [c for c in existing.columns if c in new.columns or c in ("study", "seconds_per_seed")]
+            rows = pd.concat(
+                [
+                    new.assign(study=study.name, seconds_per_seed=new["wall_time_s"])[columns].reset_index(drop=True),
+                    pd.DataFrame(dense),
+                    pd.DataFrame(observed, index=range(len(observed))),
+                ],
+                axis=1,
+            )
+            append_records(path, rows)
             existing = pd.concat([existing, rows], ignore_index=True)
             print(f"{study.name}: imported {len(rows)} repeats from {file}")
     write_summary(out)
