@@ -70,8 +70,10 @@ class ProblemBase:
     # The numpy-level interface every solver, the observer and the metrics use.
     def step(self, x: np.ndarray) -> np.ndarray:
         """Phi at points (P, n), refusing points where it is not finite."""
-        self.require_finite(x)
-        return self._raw_step(x)
+        with np.errstate(all="ignore"):
+            images = self._raw_step(x)
+        self.require_finite(x, images=images)
+        return images
 
     def output(self, x: np.ndarray) -> np.ndarray:
         return self._raw_output(x)
@@ -87,12 +89,15 @@ class ProblemBase:
     def has_reference(self) -> bool:
         return False
 
-    def require_finite(self, points: np.ndarray, *, where: str = "the requested points") -> None:
-        """Refuse points at which Phi, h or b(h) is not finite, naming the first such point."""
+    def require_finite(
+        self, points: np.ndarray, *, where: str = "the requested points", images: np.ndarray | None = None
+    ) -> None:
+        """Refuse points at which Phi, h or b(h) is not finite, naming the first such point (``images``: Phi at
+        the points, where the caller has it already)."""
         points = np.atleast_2d(np.asarray(points, dtype=np.float64))
         with np.errstate(all="ignore"):
             checks = (
-                ("Phi", lambda p: self._raw_step(p)),
+                ("Phi", (lambda p: images) if images is not None else self._raw_step),
                 ("h", self._raw_output),
                 ("b(h)", lambda p: self._raw_injection(self._raw_output(p))),
             )

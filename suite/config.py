@@ -31,7 +31,13 @@ def _coerce(key: str, text: Any, annotation: Any) -> Any:
     if origin is tuple:
         element = args[0] if args else str
         parts = [p for p in text.replace(";", ",").split(",") if p.strip()]
-        return tuple(_coerce(key, p.strip(), element) for p in parts)
+        try:
+            return tuple(_coerce(key, p.strip(), element) for p in parts)
+        except ConfigError:
+            name = getattr(element, "__name__", str(element))
+            raise ConfigError(
+                f"{key}={text!r}: every comma-separated entry must be a valid {name} (e.g. {key}=5,5)"
+            ) from None
     try:
         if annotation is bool:
             if text.lower() in ("1", "true", "yes", "on"):

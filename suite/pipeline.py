@@ -207,7 +207,11 @@ def stage_experiment(profile: Profile, problem: str, solver: str, repeats: int |
         if set(previous["fingerprint"].astype(str)) != {experiment.fingerprint}:
             stale = path.with_name(path.name + ".stale")
             path.replace(stale)  # the code or a default changed: recompute, keep the old results beside
-            print(f"{path} was made by other code or settings; moved to {stale.name}, recomputing")
+            print(
+                f"{path} was made by other code or settings; moved to {stale.name}, recomputing. If the change "
+                f"alters no number, stop here, move it back and run `obsbench restamp --store {store.root}`, which "
+                "checks that on a sample of repeats and keeps the results"
+            )
     tracker = parent = None
     try:
         tracker = Tracker.connect()

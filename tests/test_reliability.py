@@ -132,7 +132,10 @@ def test_two_concurrent_runs_of_one_experiment_leave_one_clean_record_per_repeat
         (["--problem", "bp1", "--solver", "pinn-greedy", "--repeats", "0"], "--repeats: expected a positive integer"),
         (["--problem", "bp1", "--solver", "power-series", "--set", "order=0"], "order must be a positive integer"),
         (["--problem", "bp1", "--solver", "pinn-greedy", "--set", "widths=5,-1"], "widths must be positive integers"),
-        (["--problem", "bp1", "--solver", "pinn-greedy", "--set", "widths=5,x"], "widths='x' is not a valid int"),
+        (
+            ["--problem", "bp1", "--solver", "pinn-greedy", "--set", "widths=5,x"],
+            "widths='5,x': every comma-separated entry must be a valid int",
+        ),
         (["--problem", "bp1", "--solver", "pinn-greedy", "--set", "schedule=-0.2,-0.1,-0.495"], "must be nested"),
         (["--problem", "bp1", "--solver", "pinn-greedy", "--set", "schedule=-0.1,-0.3"], "must end at the problem's"),
         (["--problem", "bp1", "--solver", "pinn-greedy", "--set", "train_points=3"], "use train_points >= 6"),
