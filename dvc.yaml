@@ -85,6 +85,7 @@ stages:
       - reports/tables
       - reports/figures
       - reports/pinn_accuracy/studies.tex
+      - reports/pinn_accuracy/beyond.tex
     outs:
       - reports/report.pdf:
           cache: false

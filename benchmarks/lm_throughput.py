@@ -241,6 +241,19 @@ def main() -> None:
         )
     lines += [
         "",
+        "Final loss at the same budget, seed by seed (the baseline's seeds are the batched run's first ones):",
+        "",
+    ]
+    for name, value in baselines.items():
+        ratios = np.array(value["batched_losses_same_seeds"]) / np.array(value["final_losses"])
+        lower = int(np.sum(ratios <= 1))
+        lines.append(
+            f"* {name}: batched / MINPACK loss, geometric mean over {len(ratios)} seeds "
+            f"{float(np.exp(np.mean(np.log(ratios)))):.3g} (range {ratios.min():.3g} to {ratios.max():.3g}); "
+            f"the batched loss is the lower on {lower} of {len(ratios)}"
+        )
+    lines += [
+        "",
         "One LM iteration of the batched trainer (best of 10), per seed:",
         "",
         "| seeds | Jacobian ms | J^T J ms | solve ms | trial ms | total ms | normal-eq GFLOP/s |",

@@ -374,7 +374,7 @@ def command_restamp(args: argparse.Namespace) -> int:
     for path in files:
         report = restamp_file(path, check=args.check, dry_run=args.dry_run)
         checked = f", checked repeats {', '.join(map(str, report.checked))}" if report.checked else ""
-        print(f"{report.label}: {report.repeats} repeats, {report.outcome}{checked}  ({path})")
+        print(f"{report.label}: {report.repeats} repeats, {report.outcome}{checked}  ({path})", flush=True)
         if report.outcome == "mismatch":
             mismatched += 1
             _warn(report.detail)
