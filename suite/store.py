@@ -41,6 +41,7 @@ RECORD_KEYS = (
     "wall_time_s",
 )
 PARAMETERS = "parameters"
+PARQUET_MAGIC = b"PAR1"
 
 
 def record_keys(n: int) -> tuple[str, ...]:
@@ -63,16 +64,25 @@ class ResultStore:
     @staticmethod
     def read_file(path: Path) -> pd.DataFrame:
         """A store file, or StoreError naming it and the way out."""
-        try:
-            # one open() of one inode: pyarrow opens a path more than once, and a writer's rename between
-            # those opens would pair the old file's footer with the new file's pages
-            frame = pd.read_parquet(io.BytesIO(Path(path).read_bytes()))
-        except Exception as error:  # pyarrow raises several types for truncated or garbled files
-            raise StoreError(
-                f"results file {path} is unreadable ({type(error).__name__}: {error}). It was left untouched. "
+
+        def unreadable(reason: str) -> StoreError:
+            return StoreError(
+                f"results file {path} is unreadable ({reason}). It was left untouched. "
                 f"To recompute its repeats, move it aside (mv '{path}' '{path}.bad') and run again; "
                 f"if it is tracked by DVC, `dvc checkout` restores the last committed version"
-            ) from None
+            )
+
+        # one open() of one inode: pyarrow opens a path more than once, and a writer's rename between
+        # those opens would pair the old file's footer with the new file's pages
+        data = Path(path).read_bytes()
+        if len(data) < 12 or data[:4] != PARQUET_MAGIC or data[-4:] != PARQUET_MAGIC:
+            # refused before pyarrow sees it: on some garbled files pyarrow raises, and then its thread pool
+            # aborts the process at exit (SIGABRT, "terminate called without an active exception")
+            raise unreadable("not a whole parquet file: it does not begin and end with PAR1")
+        try:
+            frame = pd.read_parquet(io.BytesIO(data))
+        except Exception as error:  # pyarrow raises several types for damaged files
+            raise unreadable(f"{type(error).__name__}: {error}") from None
         missing = [key for key in RECORD_KEYS if key not in frame.columns]
         if missing:
             raise StoreError(f"results file {path} lacks the columns {', '.join(missing)}; move it aside and rerun")
