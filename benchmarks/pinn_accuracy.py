@@ -399,7 +399,7 @@ def write_latex_summary(records: pd.DataFrame, studies: dict, path: Path) -> Non
         for component in ("T1", "T2"):
             values = usable[f"{component}_Linf"].dropna().to_numpy()
             median, p5, p95 = cell(values) if len(values) else (float("nan"),) * 3
-            row[f"Linf({component})"] = f"{median:.3g} ({p5:.3g}, {p95:.3g})"
+            row[f"Linf({component})"] = f"{median:.2g} ({p5:.2g}, {p95:.2g})"
         row["s per seed"] = f"{group['seconds_per_seed'].mean():.1f}"
         rows.append(row)
     table = pd.DataFrame(rows).set_index("study")
@@ -410,7 +410,11 @@ def write_latex_summary(records: pd.DataFrame, studies: dict, path: Path) -> Non
     )
     path.write_text(
         to_latex(
-            table, caption, "ours:pinn-accuracy-study", column_format=r"l>{\raggedright\arraybackslash}p{3.3cm}lllr"
+            table,
+            caption,
+            "ours:pinn-accuracy-study",
+            column_format=r"l>{\raggedright\arraybackslash}p{3.6cm}lllr",
+            longtable=True,
         )
     )
 

@@ -148,18 +148,21 @@ def failures_note(frames: Mapping[str, pd.DataFrame]) -> str:
     return "; ".join(parts)
 
 
-def to_latex(table: pd.DataFrame, caption: str, label: str, column_format: str | None = None) -> str:
+def to_latex(
+    table: pd.DataFrame, caption: str, label: str, column_format: str | None = None, *, longtable: bool = False
+) -> str:
     """booktabs LaTeX with every cell and header escaped; ``caption`` is escaped too. ``column_format``
-    defaults to one ``l`` per column (give ``p{4cm}`` for a column of long text)."""
+    defaults to one ``l`` per column (give ``p{4cm}`` for a column of long text); ``longtable`` breaks a long
+    table across pages (the document needs the longtable package)."""
     shown = table.drop(columns=[c for c in table.columns if str(c).startswith("_")]).reset_index()
     styler = shown.style.hide(axis="index").format(escape="latex").format_index(escape="latex", axis=1)
+    placement = {"environment": "longtable"} if longtable else {"position": "htbp", "position_float": "centering"}
     return styler.to_latex(
         hrules=True,
         caption=_escape(caption),
         label=label,
-        position="htbp",
-        position_float="centering",
         column_format=column_format or "l" * len(shown.columns),
+        **placement,
     )
 
 
