@@ -482,21 +482,19 @@ def import_store(out: Path, store_root: Path) -> None:
                 continue
             problem, solver = experiment.build()
             architecture = solver.architecture(problem) if hasattr(solver, "architecture") else None
-            dense = [
-                dense_linf(
-                    problem,
-                    None
-                    if architecture is None or theta is None
-                    else NetworkMap(architecture, np.array(theta, dtype=np.float64)),
-                )
+            maps = [
+                None
+                if architecture is None or theta is None
+                else NetworkMap(architecture, np.array(theta, dtype=np.float64))
                 for theta in new["parameters"]
             ]
+            dense = [dense_linf(problem, mapping) for mapping in maps]
             already = len(done)
             observed = [
-                observer_fraction(problem, NetworkMap(architecture, np.array(theta, dtype=np.float64)))
-                if architecture is not None and theta is not None and already + i < study.observer_networks
+                observer_fraction(problem, mapping)
+                if mapping is not None and already + i < study.observer_networks
                 else {}
-                for i, theta in enumerate(new["parameters"])
+                for i, mapping in enumerate(maps)
             ]
             columns = [c for c in existing.columns if c in new.columns or c in ("study", "seconds_per_seed")]
             rows = pd.concat(
