@@ -1,134 +1,129 @@
-"""Benchmark: greedy PINN training throughput on bp1, batched LM against MINPACK's LM.
+"""Benchmark: the batched Levenberg-Marquardt against its FLOP floor and against scipy's LM and TRF.
 
-Run on purpose: ``python benchmarks/lm_throughput.py``. Both sides train the paper's 2-5-5-2 sigmoid
-network over bp1's 18-stage greedy schedule on the 15x15 grid, from the same initial parameters, with
-the same budget per stage (``--iterations`` LM iterations; scipy's 'lm' counts only the function calls,
-not the finite-difference Jacobian's, so MINPACK gets max_nfev = iterations, which allows at most that
-many iterations and Jacobians, and reports how many Jacobians it used) and xtol = 1e-12.
+Run on purpose: ``python benchmarks/lm_throughput.py`` (about a minute on 2 cores). Everything runs on one
+core (one torch thread, one BLAS thread) and is timed in CPU time (``time.process_time``), in interleaved
+rounds (every configuration once per round; the tables give the median over rounds).
 
-Baselines, measured in the same run:
-  * ``minpack-torch``: scipy.optimize.least_squares(method="lm", jac="2-point") on this suite's own
-    residual code for one network (the very function the batched trainer evaluates);
-  * ``minpack-numpy``: the same with a hand-written numpy residual (cheaper per call).
-Also profiles one LM iteration of the batched trainer against its normal-equation FLOP count.
-Writes reports/benchmarks/lm_throughput.json and .md, and a figure where matplotlib is installed.
+Protocol: bp1, the paper's 2-5-5-2 sigmoid network (P = 57 parameters), the greedy schedule's last stage
+([-0.495, 0]^2, 15x15 equispaced grid, R = 456 residuals), Glorot initial parameters of the same seeds for
+every trainer, ``--iterations`` LM iterations (trial points) per seed and no other stopping rule.
+
+  * suite: ``solvers.levenberg_marquardt`` on S seeds at once (S = 1, 16, 64, 256), with the compiled
+    residual/Jacobian kernel (``solvers.pinn_kernel``) and one batched product for [J r]^T [J r].
+  * scipy-lm-exact / scipy-trf-exact: ``scipy.optimize.least_squares(method='lm' | 'trf', x_scale=1)``, looped
+    over seeds, with the *same* exact Jacobian (the suite's compiled kernel for one network, the fastest exact
+    Jacobian we have): the strongest peer, differing only in the optimizer. max_nfev = iterations + 1, so it
+    evaluates as many trial points as the suite; tolerances 1e-15 (scipy's 'lm' refuses smaller).
+  * scipy-lm-fd (secondary, labelled for what it is): MINPACK's own forward-difference Jacobian of the same
+    compiled residual, the paper's MATLAB setting.
+  * floor: the FLOPs of one accepted iteration, 2 P^2 R (J^T J) + 2 P R (J^T r) + P^3 / 3 (Cholesky) + 2 P^2
+    (triangular solves), at this machine's best batched float64 matmul rate measured in the same round
+    (``torch.bmm`` on (64, 57, 456) x (64, 456, 57)).
+
+Writes reports/benchmarks/lm_throughput.json, .md and .png.
 """
 
 from __future__ import annotations
 
-import argparse
-import json
 import os
-import platform
-import time
-from pathlib import Path
 
-import numpy as np
-import scipy.optimize
-import torch
-from scipy.optimize._numdiff import approx_derivative
+for _variable in ("OMP_NUM_THREADS", "MKL_NUM_THREADS", "OPENBLAS_NUM_THREADS"):
+    os.environ[_variable] = "1"  # one core for every side, before numpy and torch load their BLAS
 
-from problems import get_problem
-from solvers import build_solver
-from solvers.levenberg_marquardt import _normal_equations, _solve_spd
-from suite.seeds import repeat_seeds
+import argparse  # noqa: E402
+import json  # noqa: E402
+import platform  # noqa: E402
+import time  # noqa: E402
+from pathlib import Path  # noqa: E402
+
+import numpy as np  # noqa: E402
+import scipy  # noqa: E402
+import scipy.optimize  # noqa: E402
+import torch  # noqa: E402
+
+from problems import get_problem  # noqa: E402
+from solvers import build_solver  # noqa: E402
+from solvers.levenberg_marquardt import LMOptions, levenberg_marquardt  # noqa: E402
+from suite.seeds import repeat_seeds  # noqa: E402
 
 ROOT = Path(__file__).resolve().parents[1]
-ROW0 = torch.arange(1)
+SUITE_BATCHES = (1, 16, 64, 256)
+PEERS = ("scipy-lm-exact", "scipy-trf-exact", "scipy-lm-fd")
 
 
-def numpy_residual(architecture, stage, A, dT0):
-    inputs = stage.inputs.numpy()
-    forcing = stage.forcing.numpy()
-    M = stage.points
-
-    def residual(theta: np.ndarray) -> np.ndarray:
-        layers = architecture.unflatten(torch.as_tensor(theta))
-        h = inputs
-        jac = np.eye(architecture.n)
-        z = np.zeros(architecture.n)
-        for index, (W, c) in enumerate(layers):
-            W, c = W.numpy(), c.numpy()
-            h = h @ W.T + c
-            a0 = W @ z + c
-            jac = W @ jac
-            if index < len(layers) - 1:
-                h = 1 / (1 + np.exp(-h))
-                s = 1 / (1 + np.exp(-a0))
-                jac = (s * (1 - s))[:, None] * jac
-                z = s
-        equation = h[M : 2 * M] - h[:M] @ A.T - forcing
-        return np.concatenate([equation.T.ravel(), h[2 * M], (jac - dT0).ravel()])
-
-    return residual
-
-
-def minpack_train(solver, problem, seed, iterations, flavour):
-    architecture = solver.architecture(problem)
-    dT0 = solver.target_jacobian(problem)
-    theta = architecture.initial_parameters(seed, solver.init)
-    jacobians = 0
-    for lower in solver.stages_for(problem):
-        stage = solver.build_stage(problem, lower)
-        if flavour == "torch":
-            torch_residual = solver.residual_function(problem, stage, architecture, torch.as_tensor(dT0))
-
-            def fun(t, torch_residual=torch_residual):
-                return torch_residual(torch.as_tensor(t)[None], ROW0)[0].numpy()
-        else:
-            fun = numpy_residual(architecture, stage, problem.A, dT0)
-        counter = [0]
-
-        def jac(t, fun=fun, counter=counter):
-            counter[0] += 1
-            return approx_derivative(fun, t, method="2-point")  # what jac="2-point" runs
-
-        result = scipy.optimize.least_squares(
-            fun, theta, method="lm", jac=jac, xtol=1e-12, ftol=1e-15, gtol=1e-15, max_nfev=iterations
-        )
-        theta = result.x
-        jacobians += counter[0]
-    return float(np.sum(fun(theta) ** 2)), jacobians
-
-
-def profile_iteration(solver, problem, seeds: int) -> dict:
+def stage_kernel():
+    problem = get_problem("bp1")
+    solver = build_solver("pinn-greedy", {})
     architecture = solver.architecture(problem)
     stage = solver.build_stage(problem, problem.domain_lower)
     dT0 = torch.as_tensor(solver.target_jacobian(problem))
-    residual = solver.residual_function(problem, stage, architecture, dT0)
-    jacobian = solver.jacobian_function(problem, stage, architecture, dT0)
-    theta = torch.as_tensor(np.stack([architecture.initial_parameters(s) for s in range(seeds)]))
-    timings = {"jacobian": [], "normal_equations": [], "solve": [], "trial_residual": []}
-    for _ in range(10):
-        t0 = time.perf_counter()
-        r, J = jacobian(theta, torch.arange(seeds))
-        t1 = time.perf_counter()
-        g, N = _normal_equations(r, J)
-        t2 = time.perf_counter()
-        step = _solve_spd(N + 1e-2 * torch.eye(N.shape[-1], dtype=N.dtype), -g)
-        t3 = time.perf_counter()
-        residual(theta + step, torch.arange(seeds))
-        t4 = time.perf_counter()
-        for key, value in zip(timings, (t1 - t0, t2 - t1, t3 - t2, t4 - t3)):
-            timings[key].append(value)
-    R, P = J.shape[1], J.shape[2]
-    best = {key: min(values) for key, values in timings.items()}
-    total = sum(best.values())
-    flops = 2 * seeds * R * P * P
-    return {
-        "seeds": seeds,
-        "residuals": R,
-        "parameters": P,
-        "ms_per_seed": {key: 1e3 * value / seeds for key, value in best.items()},
-        "ms_per_seed_iteration": 1e3 * total / seeds,
-        "normal_equation_flops": flops,
-        "normal_equation_gflops_achieved": flops / best["normal_equations"] / 1e9,
-        "whole_iteration_gflops_equivalent": flops / total / 1e9,
-    }
+    kernel = solver.loss_kernel(problem, stage, architecture, dT0)
+    options = LMOptions(
+        max_iterations=1, damping_strategy=solver.damping_strategy, damping_initial=solver.damping_initial
+    )
+    return architecture, kernel, options
+
+
+def matmul_rate(reps: int = 30) -> float:
+    """Best float64 GFLOP/s of torch.bmm on the normal-equation shape (64 seeds)."""
+    Jt = torch.randn(64, 57, 456, dtype=torch.float64, generator=torch.Generator().manual_seed(0))
+    out = torch.empty(64, 57, 57, dtype=torch.float64)
+    best = np.inf
+    for _ in range(reps):
+        started = time.process_time()
+        torch.bmm(Jt, Jt.transpose(1, 2), out=out)
+        best = min(best, time.process_time() - started)
+    return 2 * 64 * 57 * 57 * 456 / best / 1e9
+
+
+def run_suite(kernel, options, theta0: np.ndarray, iterations: int) -> tuple[float, np.ndarray]:
+    opts = LMOptions(**{**options.__dict__, "max_iterations": iterations, "xtol": 1e-300})
+    theta = torch.as_tensor(theta0)
+    started = time.process_time()
+    result = levenberg_marquardt(
+        theta,
+        kernel.residual,
+        kernel.residual_and_jacobian,
+        opts,
+        normal_equations=kernel.residual_and_normal_equations,
+        speculative_jacobian=True,
+    )
+    seconds = time.process_time() - started
+    return seconds / (len(theta0) * iterations), result.loss
+
+
+def run_peer(kernel, peer: str, theta0: np.ndarray, iterations: int) -> tuple[float, np.ndarray, float]:
+    row = torch.zeros(1, dtype=torch.int64)
+
+    def fun(t):
+        return kernel.residual(torch.as_tensor(t)[None], row)[0].numpy()
+
+    def jac(t):
+        return kernel.residual_and_jacobian(torch.as_tensor(t)[None], row)[1][0].numpy()
+
+    method = "trf" if "trf" in peer else "lm"
+    losses, trials = [], 0
+    started = time.process_time()
+    for theta in theta0:
+        result = scipy.optimize.least_squares(
+            fun,
+            theta,
+            jac="2-point" if peer.endswith("fd") else jac,
+            method=method,
+            x_scale=1.0,
+            xtol=1e-15,
+            ftol=1e-15,
+            gtol=1e-15,
+            max_nfev=iterations + 1,
+            **({"tr_solver": "exact"} if method == "trf" else {}),
+        )
+        losses.append(2 * result.cost)
+        trials += max(result.nfev - 1, 1)
+    seconds = time.process_time() - started
+    return seconds / trials, np.array(losses), trials / len(theta0)
 
 
 def plot(report: dict, out: Path) -> None:
-    """Throughput bars (log scale) and the batched iteration's time breakdown by batch size."""
     try:
         import matplotlib
 
@@ -136,135 +131,136 @@ def plot(report: dict, out: Path) -> None:
         import matplotlib.pyplot as plt
     except ImportError:
         return
-    figure, (left, right) = plt.subplots(1, 2, figsize=(11, 4))
-    names = ["batched LM"] + list(report["baselines"])
-    rates = [report["batched"]["seeds_per_second"]] + [b["seeds_per_second"] for b in report["baselines"].values()]
-    bars = left.bar(names, rates, color=["tab:blue", "tab:gray", "tab:olive"])
-    left.set_yscale("log")
-    left.set(ylabel="greedy bp1 seeds trained per second", title=report["protocol"].split(",")[1].strip())
-    for bar, rate in zip(bars, rates):
-        left.annotate(f"{rate:.3g}/s", (bar.get_x() + bar.get_width() / 2, rate), ha="center", va="bottom")
-    parts = ["jacobian", "normal_equations", "solve", "trial_residual"]
-    sizes = [str(row["seeds"]) for row in report["profile"]]
-    bottom = np.zeros(len(sizes))
-    for part in parts:
-        values = np.array([row["ms_per_seed"][part] for row in report["profile"]])
-        right.bar(sizes, values, bottom=bottom, label=part.replace("_", " "))
-        bottom += values
-    right.set(xlabel="seeds per batch", ylabel="ms per seed per LM iteration", title="One batched LM iteration")
-    right.legend()
-    figure.suptitle(report["machine"], fontsize=9)
+    figure, axis = plt.subplots(figsize=(7, 4.2))
+    sizes = [row["seeds"] for row in report["suite"]]
+    axis.plot(sizes, [row["ms_per_seed_iteration"] for row in report["suite"]], "o-", label="suite (batched LM)")
+    styles = {"scipy-lm-exact": "--", "scipy-trf-exact": "-.", "scipy-lm-fd": ":"}
+    for name, row in report["peers"].items():
+        axis.axhline(row["ms_per_seed_iteration"], ls=styles[name], color="gray", label=f"{name} (per seed)")
+    floor = report["floor"]["ms_per_seed_iteration"]
+    axis.axhline(floor, color="k", lw=1, label="FLOP floor")
+    axis.axhline(2 * floor, color="k", lw=1, ls="--", label="2 x floor")
+    axis.set(
+        xscale="log",
+        yscale="log",
+        xlabel="seeds per batch S",
+        ylabel="CPU ms per seed-iteration (one core)",
+        title="bp1, 2-5-5-2 network, R = 456, P = 57",
+    )
+    axis.set_xticks(sizes, [str(s) for s in sizes])
+    axis.legend(fontsize=8, loc="upper right")
     figure.tight_layout()
     figure.savefig(out / "lm_throughput.png", dpi=120)
 
 
 def main() -> None:
-    parser = argparse.ArgumentParser(description=__doc__)
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--plot-only", action="store_true", help="redraw the figure from the saved JSON")
-    parser.add_argument("--iterations", type=int, default=100, help="LM iterations per greedy stage")
-    parser.add_argument("--seeds", type=int, default=64, help="seeds for the batched trainer")
-    parser.add_argument("--baseline-seeds", type=int, default=3, help="seeds for each MINPACK baseline")
+    parser.add_argument("--iterations", type=int, default=150, help="LM iterations (trial points) per seed")
+    parser.add_argument("--peer-seeds", type=int, default=6, help="seeds for each scipy peer")
+    parser.add_argument("--rounds", type=int, default=3, help="interleaved rounds (medians are reported)")
     parser.add_argument("--out", type=Path, default=ROOT / "reports" / "benchmarks")
     args = parser.parse_args()
     if args.plot_only:
         plot(json.loads((args.out / "lm_throughput.json").read_text()), args.out)
         return
-    problem = get_problem("bp1")
-    solver = build_solver("pinn-greedy", {"max_iterations": str(args.iterations), "batch_size": str(args.seeds)})
-    seeds = repeat_seeds(0, "bp1", "benchmark", args.seeds)
-
-    started = time.perf_counter()
-    solutions = solver.solve(problem, seeds)
-    batched_seconds = time.perf_counter() - started
-    batched_losses = [s.stats["loss"] for s in solutions]
-    batched_iterations = sum(s.stats["iterations"] for s in solutions)
-
-    baselines = {}
-    for flavour in ("torch", "numpy"):
-        losses, jacobians, started = [], 0, time.perf_counter()
-        for seed in seeds[: args.baseline_seeds]:
-            loss, used = minpack_train(solver, problem, seed, args.iterations, flavour)
-            losses.append(loss)
-            jacobians += used
-        seconds = time.perf_counter() - started
-        baselines[f"minpack-{flavour}"] = {
-            "seeds": args.baseline_seeds,
-            "seconds": seconds,
-            "seeds_per_second": args.baseline_seeds / seconds,
-            "ms_per_seed_jacobian_iteration": 1e3 * seconds / max(jacobians, 1),
-            "jacobians_per_seed": jacobians / args.baseline_seeds,
-            "final_losses": losses,
-            "batched_losses_same_seeds": batched_losses[: args.baseline_seeds],
+    torch.set_num_threads(1)
+    architecture, kernel, options = stage_kernel()
+    seeds = repeat_seeds(0, "bp1", "lm-benchmark", max(SUITE_BATCHES))
+    theta_all = np.stack([architecture.initial_parameters(seed) for seed in seeds])
+    run_suite(kernel, options, theta_all[:2], 2)  # compile and warm up
+    run_peer(kernel, "scipy-lm-exact", theta_all[:1], 2)
+    times = {f"suite-{S}": [] for S in SUITE_BATCHES} | {peer: [] for peer in PEERS} | {"rate": []}
+    losses: dict[str, np.ndarray] = {}
+    peer_trials: dict[str, float] = {}
+    for round_index in range(args.rounds):
+        times["rate"].append(matmul_rate())
+        for S in SUITE_BATCHES:
+            cost, loss = run_suite(kernel, options, theta_all[:S], args.iterations)
+            times[f"suite-{S}"].append(cost)
+            losses[f"suite-{S}"] = loss
+        for peer in PEERS:
+            cost, loss, trials = run_peer(kernel, peer, theta_all[: args.peer_seeds], args.iterations)
+            times[peer].append(cost)
+            losses[peer], peer_trials[peer] = loss, trials
+        print(f"round {round_index + 1}/{args.rounds} done", flush=True)
+    P, R = kernel.P, kernel.R
+    flops = 2 * P * P * R + 2 * P * R + P**3 / 3 + 2 * P * P
+    rate = float(np.median(times["rate"]))
+    floor_ms = flops / (rate * 1e9) * 1e3
+    suite = []
+    for S in SUITE_BATCHES:
+        ms = 1e3 * float(np.median(times[f"suite-{S}"]))
+        suite.append(
+            {
+                "seeds": S,
+                "ms_per_seed_iteration": ms,
+                "rounds_ms": [1e3 * t for t in times[f"suite-{S}"]],
+                "times_floor": ms / floor_ms,
+                "median_final_loss": float(np.median(losses[f"suite-{S}"])),
+            }
+        )
+    reference = losses[f"suite-{max(SUITE_BATCHES)}"][: args.peer_seeds]
+    peers = {}
+    for peer in PEERS:
+        ms = 1e3 * float(np.median(times[peer]))
+        ratio = reference / losses[peer]
+        peers[peer] = {
+            "seeds": args.peer_seeds,
+            "ms_per_seed_iteration": ms,
+            "rounds_ms": [1e3 * t for t in times[peer]],
+            "trial_points_per_seed": peer_trials[peer],
+            "final_losses": losses[peer].tolist(),
+            "suite_losses_same_seeds": reference.tolist(),
+            "suite_over_peer_loss_geomean": float(np.exp(np.mean(np.log(ratio)))),
+            "suite_loss_lower_or_equal": int(np.sum(ratio <= 1 + 1e-9)),
+            "speedup_by_batch": {str(row["seeds"]): ms / row["ms_per_seed_iteration"] for row in suite},
         }
-    batched = {
-        "iterations_per_seed": batched_iterations / args.seeds,
-        "seeds": args.seeds,
-        "seconds": batched_seconds,
-        "seeds_per_second": args.seeds / batched_seconds,
-        "ms_per_seed_iteration": 1e3 * batched_seconds / batched_iterations,
-        "median_final_loss": float(np.median(batched_losses)),
-    }
     report = {
-        "machine": f"{platform.machine()} {os.cpu_count()} cores, torch {torch.__version__}, "
-        f"{torch.get_num_threads()} torch threads",
-        "protocol": f"bp1 pinn-greedy, 18 stages x {args.iterations} LM iterations, 15x15 grid, xtol 1e-12",
-        "batched": batched,
-        "baselines": baselines,
-        "throughput_ratio": {
-            name: batched["seeds_per_second"] / value["seeds_per_second"] for name, value in baselines.items()
+        "machine": f"{platform.machine()} {os.cpu_count()} cores ({platform.processor() or 'cpu'}), torch "
+        f"{torch.__version__}, scipy {scipy.__version__}, numpy {np.__version__}; one core, CPU time",
+        "protocol": f"bp1 last greedy stage [-0.495, 0]^2, 15x15 grid, P = {P}, R = {R}, {args.iterations} LM "
+        f"iterations per seed, {args.rounds} interleaved rounds (medians)",
+        "floor": {
+            "flops_per_iteration": flops,
+            "bmm_gflops": rate,
+            "bmm_gflops_rounds": times["rate"],
+            "ms_per_seed_iteration": floor_ms,
         },
-        "profile": [profile_iteration(solver, problem, s) for s in (1, 16, 64, 256)],
+        "suite": suite,
+        "peers": peers,
     }
     args.out.mkdir(parents=True, exist_ok=True)
     (args.out / "lm_throughput.json").write_text(json.dumps(report, indent=2))
     lines = [
-        "# LM throughput: batched trainer vs MINPACK (bp1, greedy)",
+        "# Levenberg-Marquardt throughput: the suite against its FLOP floor and scipy",
         "",
         f"Machine: {report['machine']}. Protocol: {report['protocol']}.",
         "",
-        "| trainer | seeds | seconds | seeds/s | iterations per seed | ms per seed-iteration | ratio (batched / this) "
-        "| final losses |",
-        "|---|---|---|---|---|---|---|---|",
-        f"| batched LM (this suite) | {args.seeds} | {batched_seconds:.1f} | {batched['seeds_per_second']:.3f} "
-        f"| {batched['iterations_per_seed']:.0f} | {batched['ms_per_seed_iteration']:.3f} | 1 "
-        f"| median {batched['median_final_loss']:.2e} |",
+        f"FLOP floor: {flops / 1e6:.2f} MFLOP per iteration at {rate:.1f} GFLOP/s (torch.bmm, measured in each "
+        f"round) = **{floor_ms:.4f} ms per seed-iteration**.",
+        "",
+        "| trainer | seeds | ms per seed-iteration | x floor | median final loss |",
+        "|---|---|---|---|---|",
     ]
-    for name, value in baselines.items():
+    for row in suite:
         lines.append(
-            f"| {name} | {value['seeds']} | {value['seconds']:.1f} | {value['seeds_per_second']:.4f} | "
-            f"{value['jacobians_per_seed']:.0f} | {value['ms_per_seed_jacobian_iteration']:.2f} | "
-            f"{report['throughput_ratio'][name]:.1f} | "
-            + ", ".join(f"{x:.2e}" for x in value["final_losses"])
-            + " (batched, same seeds: "
-            + ", ".join(f"{x:.2e}" for x in value["batched_losses_same_seeds"])
-            + ") |"
+            f"| suite, batch S = {row['seeds']} | {row['seeds']} | {row['ms_per_seed_iteration']:.4f} | "
+            f"{row['times_floor']:.2f} | {row['median_final_loss']:.3e} |"
         )
-    lines += [
-        "",
-        "Final loss at the same budget, seed by seed (the baseline's seeds are the batched run's first ones):",
-        "",
-    ]
-    for name, value in baselines.items():
-        ratios = np.array(value["batched_losses_same_seeds"]) / np.array(value["final_losses"])
-        lower = int(np.sum(ratios <= 1))
+    for peer, row in peers.items():
         lines.append(
-            f"* {name}: batched / MINPACK loss, geometric mean over {len(ratios)} seeds "
-            f"{float(np.exp(np.mean(np.log(ratios)))):.3g} (range {ratios.min():.3g} to {ratios.max():.3g}); "
-            f"the batched loss is the lower on {lower} of {len(ratios)}"
+            f"| {peer} | {row['seeds']} | {row['ms_per_seed_iteration']:.4f} | "
+            f"{row['ms_per_seed_iteration'] / floor_ms:.1f} | {np.median(row['final_losses']):.3e} |"
         )
-    lines += [
-        "",
-        "One LM iteration of the batched trainer (best of 10), per seed:",
-        "",
-        "| seeds | Jacobian ms | J^T J ms | solve ms | trial ms | total ms | normal-eq GFLOP/s |",
-        "|---|---|---|---|---|---|---|",
-    ]
-    for row in report["profile"]:
-        ms = row["ms_per_seed"]
+    lines += ["", "Speed-up of the suite over each peer (peer ms / suite ms, per seed-iteration):", ""]
+    lines.append("| peer | " + " | ".join(f"S = {S}" for S in SUITE_BATCHES) + " | final loss suite / peer |")
+    lines.append("|---|" + "---|" * (len(SUITE_BATCHES) + 1))
+    for peer, row in peers.items():
+        cells = " | ".join(f"{row['speedup_by_batch'][str(S)]:.1f}x" for S in SUITE_BATCHES)
         lines.append(
-            f"| {row['seeds']} | {ms['jacobian']:.3f} | {ms['normal_equations']:.3f} | {ms['solve']:.3f} | "
-            f"{ms['trial_residual']:.3f} | {row['ms_per_seed_iteration']:.3f} | "
-            f"{row['normal_equation_gflops_achieved']:.2f} |"
+            f"| {peer} | {cells} | geometric mean {row['suite_over_peer_loss_geomean']:.3g}, suite lower or equal on "
+            f"{row['suite_loss_lower_or_equal']} of {row['seeds']} seeds |"
         )
     (args.out / "lm_throughput.md").write_text("\n".join(lines) + "\n")
     print("\n".join(lines))

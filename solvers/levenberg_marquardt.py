@@ -87,6 +87,8 @@ class LMResult:
 # so that per-problem data (e.g. targets) can be looked up: (K, P), (K,) -> (K, R) or ((K, R), (K, R, P)).
 ResidualFn = Callable[[torch.Tensor, torch.Tensor], torch.Tensor]
 JacobianFn = Callable[[torch.Tensor, torch.Tensor], tuple[torch.Tensor, torch.Tensor]]
+# (K, P), (K,) -> (r (K, R), J^T r (K, P), J^T J (K, P, P))
+NormalEquationsFn = Callable[[torch.Tensor, torch.Tensor], tuple[torch.Tensor, torch.Tensor, torch.Tensor]]
 
 
 def levenberg_marquardt(
@@ -96,113 +98,148 @@ def levenberg_marquardt(
     options: LMOptions,
     *,
     progress: Callable[[int], None] | None = None,
+    speculative_jacobian: bool = False,
+    normal_equations: NormalEquationsFn | None = None,
 ) -> LMResult:
-    """Minimise ||r_s(theta_s)||^2 for every row s of theta0; rows never influence one another."""
+    """Minimise ||r_s(theta_s)||^2 for every row s of theta0; rows never influence one another.
+
+    Every per-problem decision (acceptance, damping, stopping) is a vectorised ``torch.where`` over the
+    running problems. With ``speculative_jacobian`` the Jacobian is evaluated at every trial point together
+    with its residual (one pass per iteration, the work wasted on rejected steps); otherwise the residual
+    first and the Jacobian only where the step was accepted. Both give the same iterates. ``normal_equations``,
+    where given, returns (r, J^T r, J^T J) in place of ``residual_and_jacobian`` (e.g. from one product)."""
+
+    def linearise(point: torch.Tensor, rows: torch.Tensor):
+        if normal_equations is not None:
+            return normal_equations(point, rows)
+        r_point, J_point = residual_and_jacobian(point, rows)
+        return (r_point, *_normal_equations(r_point, J_point))
+
     theta = theta0.clone()
     S, P = theta.shape
     dtype = theta.dtype
-    iterations = np.zeros(S, dtype=np.int64)
-    evaluations = np.zeros(S, dtype=np.int64)
-    reasons = [StopReason.RUNNING] * S
+    iterations = torch.zeros(S, dtype=torch.int64)
+    evaluations = torch.zeros(S, dtype=torch.int64)
+    reason = torch.full((S,), _RUNNING, dtype=torch.int64)
 
-    r, J = residual_and_jacobian(theta, torch.arange(S))
+    r, gradient, normal = linearise(theta, torch.arange(S))
     evaluations += 1
     loss = (r * r).sum(-1)
-    gradient, normal = _normal_equations(r, J)
     scale = torch.diagonal(normal, dim1=-2, dim2=-1).clamp_min(EPS).clone()
     if options.damping_strategy == "nielsen":
         damping = options.damping_initial * scale.max(dim=-1).values
     else:
         damping = torch.full((S,), options.damping_initial, dtype=dtype)
     growth = torch.full((S,), 2.0, dtype=dtype)
-    for s in np.flatnonzero(~torch.isfinite(loss).numpy()):
-        reasons[s] = StopReason.NON_FINITE
-    need_jacobian = torch.zeros(S, dtype=torch.bool)
+    reason[~torch.isfinite(loss)] = _code(StopReason.NON_FINITE)
+    identity_scaling = options.damping == "identity"
 
     while True:
-        active = np.array([reason is StopReason.RUNNING for reason in reasons])
-        if not active.any():
+        index = torch.nonzero(reason == _RUNNING).squeeze(1)
+        if options.gtol > 0 and len(index):
+            small = gradient[index].abs().amax(-1) < options.gtol
+            reason[index[small]] = _code(StopReason.GRADIENT_TOLERANCE)
+            index = index[~small]
+        if len(index) == 0:
             break
-        # refresh J where the last step was accepted
-        refresh = np.flatnonzero(active & need_jacobian.numpy())
-        if len(refresh):
-            index = torch.as_tensor(refresh)
-            r_new, J_new = residual_and_jacobian(theta[index], index)
-            gradient[index], normal[index] = _normal_equations(r_new, J_new)
-            diagonal = torch.diagonal(normal[index], dim1=-2, dim2=-1).clamp_min(EPS)
-            scale[index] = torch.maximum(scale[index], diagonal) if options.damping == "minpack" else diagonal
-            need_jacobian[index] = False
-        idx = np.flatnonzero(active)
-        index = torch.as_tensor(idx)
-        g = gradient[index]
-        for k, s in enumerate(idx):
-            if options.gtol > 0 and float(g[k].abs().max()) < options.gtol:
-                reasons[s] = StopReason.GRADIENT_TOLERANCE
-        keep = np.array([reasons[s] is StopReason.RUNNING for s in idx])
-        idx, index, g = idx[keep], index[torch.as_tensor(keep)], g[torch.as_tensor(keep)]
-        if len(idx) == 0:
-            break
-        N = normal[index]
+        everything = len(index) == S
+        N = normal if everything else normal[index]
+        g = gradient if everything else gradient[index]
         lam = damping[index]
-        D = torch.ones(len(idx), P, dtype=dtype) if options.damping == "identity" else scale[index]
-        system = N + lam[:, None, None] * torch.diag_embed(D)
-        step = _solve_spd(system, -g)
+        D = None if identity_scaling else scale[index]
+        step = _damped_step(N, g, lam, D)
         trial = theta[index] + step
-        r_trial = residual(trial, index)
-        evaluations[idx] += 1
-        iterations[idx] += 1
+        if speculative_jacobian:
+            r_trial, g_trial, N_trial = linearise(trial, index)
+        else:
+            r_trial = residual(trial, index)
+        evaluations[index] += 1
+        iterations[index] += 1
         loss_trial = (r_trial * r_trial).sum(-1)
         old = loss[index]
         accepted = torch.isfinite(loss_trial) & (loss_trial < old)
-        # predicted decrease of ||r + J d||^2 for the damped step: d^T N d + 2 lambda d^T D d
-        curvature = torch.stack([torch.dot(step[k], torch.mv(N[k], step[k])) for k in range(len(idx))])
-        predicted = curvature + 2 * lam * (D * step * step).sum(-1)
+        # predicted decrease of ||r + J d||^2: d^T N d + 2 lambda d^T D d = lambda d^T D d - g^T d,
+        # since (N + lambda D) d = -g
+        step_squares = step * step
+        scaled = step_squares.sum(-1) if D is None else (D * step_squares).sum(-1)
+        predicted = lam * scaled - (g * step).sum(-1)
         gain = (old - loss_trial) / predicted.clamp_min(EPS * EPS)
+        if options.damping_strategy == "nielsen":
+            shrink = torch.clamp_min(1 - (2 * gain - 1) ** 3, 1 / 3)
+            damping[index] = torch.where(accepted, lam * shrink, lam * growth[index])
+            growth[index] = torch.where(accepted, torch.full_like(lam, 2.0), growth[index] * 2)
+        else:
+            damping[index] = torch.where(accepted, lam / options.damping_down, lam * options.damping_up)
+        new_reason = torch.full_like(index, _RUNNING)
+        if options.ftol > 0:
+            flat = accepted & ((old - loss_trial) <= options.ftol * old)
+            new_reason = torch.where(flat, _code(StopReason.FUNCTION_TOLERANCE), new_reason)
+        new_reason = torch.where(
+            ~accepted & (damping[index] > options.damping_max), _code(StopReason.DAMPING_LIMIT), new_reason
+        )
         step_norm = torch.linalg.vector_norm(step, dim=-1)
         theta_norm = torch.linalg.vector_norm(theta[index], dim=-1)
-        for k, s in enumerate(idx):
-            if bool(accepted[k]):
-                theta[s] = trial[k]
-                loss[s] = loss_trial[k]
-                if options.damping_strategy == "nielsen":
-                    damping[s] = damping[s] * max(1 / 3, 1 - (2 * float(gain[k]) - 1) ** 3)
-                    growth[s] = 2.0
+        running = new_reason == _RUNNING
+        for condition, stop in (
+            (step_norm < options.xtol * (EPS**0.5 + theta_norm), StopReason.STEP_TOLERANCE),
+            (iterations[index] >= options.max_iterations, StopReason.MAX_ITERATIONS),
+            (evaluations[index] >= options.max_evaluations, StopReason.MAX_EVALUATIONS),
+        ):
+            new_reason = torch.where(running & condition, _code(stop), new_reason)
+            running = new_reason == _RUNNING
+        reason[index] = new_reason
+        if bool(accepted.any()):
+            moved = index[accepted]
+            theta[moved] = trial[accepted]
+            loss[moved] = loss_trial[accepted]
+            # the Jacobian at the new point, where the problem goes on
+            refresh = accepted & running
+            if bool(refresh.all()) and everything and speculative_jacobian:
+                gradient, normal = g_trial, N_trial
+                fresh = torch.diagonal(normal, dim1=-2, dim2=-1).clamp_min(EPS)
+                scale = torch.maximum(scale, fresh) if options.damping == "minpack" else fresh
+            elif bool(refresh.any()):
+                rows = index[refresh]
+                if speculative_jacobian:
+                    gradient[rows], normal[rows] = g_trial[refresh], N_trial[refresh]
                 else:
-                    damping[s] = damping[s] / options.damping_down
-                need_jacobian[s] = True
-                decrease = float(old[k] - loss_trial[k])
-                if options.ftol > 0 and decrease <= options.ftol * float(old[k]):
-                    reasons[s] = StopReason.FUNCTION_TOLERANCE
-            else:
-                if options.damping_strategy == "nielsen":
-                    damping[s] = damping[s] * growth[s]
-                    growth[s] = growth[s] * 2
-                else:
-                    damping[s] = damping[s] * options.damping_up
-                if float(damping[s]) > options.damping_max:
-                    reasons[s] = StopReason.DAMPING_LIMIT
-            if reasons[s] is StopReason.RUNNING:
-                if float(step_norm[k]) < options.xtol * (EPS**0.5 + float(theta_norm[k])):
-                    reasons[s] = StopReason.STEP_TOLERANCE
-                elif iterations[s] >= options.max_iterations:
-                    reasons[s] = StopReason.MAX_ITERATIONS
-                elif evaluations[s] >= options.max_evaluations:
-                    reasons[s] = StopReason.MAX_EVALUATIONS
+                    _, gradient[rows], normal[rows] = linearise(trial[refresh], rows)
+                fresh = torch.diagonal(normal[rows], dim1=-2, dim2=-1).clamp_min(EPS)
+                scale[rows] = torch.maximum(scale[rows], fresh) if options.damping == "minpack" else fresh
         if progress is not None:
-            progress(int(sum(reason is not StopReason.RUNNING for reason in reasons)))
-    return LMResult(theta.numpy(), loss.numpy(), iterations, evaluations, reasons)
+            progress(int((reason != _RUNNING).sum()))
+    reasons = [_REASONS[int(code)] for code in reason]
+    return LMResult(theta.numpy(), loss.numpy(), iterations.numpy(), evaluations.numpy(), reasons)
+
+
+_REASONS = list(StopReason)
+_RUNNING = _REASONS.index(StopReason.RUNNING)
+
+
+def _code(reason: StopReason) -> int:
+    return _REASONS.index(reason)
 
 
 def _normal_equations(r: torch.Tensor, J: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
-    """J^T r and J^T J, one matrix product per problem: a batched product's threading splits work by the
-    batch's shape, which would make a problem's rounding depend on the batch it is in."""
-    gradient = torch.stack([torch.mv(J[s].T, r[s]) for s in range(J.shape[0])])
-    normal = torch.stack([torch.mm(J[s].T, J[s]) for s in range(J.shape[0])])
+    """J^T r (element-wise products summed per row) and J^T J (``torch.bmm``). At one thread bmm computes
+    each problem's matrix product with the same kernel call whatever the batch, so a problem's rounding does
+    not depend on its batch; a batched matrix-vector product does not have this property (tested)."""
+    J_t = J.transpose(1, 2)
+    gradient = (J_t * r.unsqueeze(1)).sum(-1)
+    normal = torch.bmm(J_t, J)
     return gradient, normal
 
 
+def _damped_step(normal, gradient, damping, scale) -> torch.Tensor:
+    """-(N + lambda D)^-1 g for every problem (D = I where ``scale`` is None)."""
+    system = normal.clone()
+    diagonal = torch.diagonal(system, dim1=-2, dim2=-1)
+    diagonal += damping[:, None] if scale is None else damping[:, None] * scale
+    return _solve_spd(system, -gradient)
+
+
 def _solve_spd(system: torch.Tensor, rhs: torch.Tensor) -> torch.Tensor:
-    """Cholesky solve of the damped normal equations, falling back to LU where Cholesky fails."""
+    """Cholesky solve of the damped normal equations, falling back to least squares where Cholesky fails."""
     factor, info = torch.linalg.cholesky_ex(system)
     solution = torch.cholesky_solve(rhs.unsqueeze(-1), factor).squeeze(-1)
     bad = info != 0

@@ -11,6 +11,7 @@ The loss is the sum of the weighted squares; the paper uses equal weights.
 
 from __future__ import annotations
 
+import contextlib
 import sys
 import time
 from collections.abc import Sequence
@@ -25,6 +26,7 @@ from problems.base import ProblemBase
 from solvers.base import Solution, Solver, Status
 from solvers.levenberg_marquardt import LMOptions, StopReason, levenberg_marquardt
 from solvers.network import INITIALIZATIONS, INVARIANT_BLOCK, Architecture, as_numpy_map, small_matmul
+from solvers.pinn_kernel import PinnLossKernel
 from suite.errors import ConfigError
 from suite.grids import TRAINING_GRIDS, training_grid
 from suite.linearization import linearize, sylvester_solution
@@ -81,7 +83,6 @@ class PinnSolver(Solver):
     schedule: tuple[float, ...] = ()
 
     stochastic: ClassVar[bool] = True
-    finite_difference_jacobian: ClassVar[bool] = False
 
     def __post_init__(self) -> None:
         Architecture(2, self.widths, self.activation)  # validates widths and activation
@@ -109,6 +110,10 @@ class PinnSolver(Solver):
             damping_strategy=self.damping_strategy,
             damping_initial=self.damping_initial,
         )
+
+    def finite_difference_jacobian(self) -> bool:
+        """Whether the residual Jacobian is taken by forward differences (the paper's MATLAB setting)."""
+        return False
 
     def architecture(self, problem: ProblemBase) -> Architecture:
         linear = tuple(map(tuple, self.target_jacobian(problem))) if self.fixed_linear else None
@@ -218,73 +223,36 @@ class PinnSolver(Solver):
         dT0: torch.Tensor,
         anchor: Anchor | None = None,
     ):
-        """Residuals and their Jacobian: exact (back-propagated, plus forward-mode propagation for the pinning
-        term) for model problems, forward differences for the black-box solver."""
-        residual = self.residual_function(problem, stage, architecture, dT0, anchor)
-        if self.finite_difference_jacobian:
-            return _forward_difference_jacobian(residual)
-        A = torch.as_tensor(problem.A)
-        weights = [float(np.sqrt(w)) for w in (self.w_equation, self.w_origin, self.w_jacobian)]
-        M, n = stage.points, problem.n
-        K = stage.anchor_count if anchor is not None else 0
-        start = stage.anchor_start
+        """Residuals and their Jacobian: exact (the compiled kernel, ``solvers.pinn_kernel``) for model problems,
+        forward differences of the residual for the black-box solver."""
+        kernel = self.loss_kernel(problem, stage, architecture, dT0, anchor)
+        if self.finite_difference_jacobian():
+            return _forward_difference_jacobian(kernel.residual)
+        return kernel.residual_and_jacobian
 
-        def residual_and_jacobian(theta: torch.Tensor, rows: torch.Tensor):
-            S, P = theta.shape
-            out, pairs = architecture.parameter_jacobian_points_last(theta, stage.inputs)
-            equation = out[:, :, M : 2 * M] - small_matmul(A, out[:, :, :M]) - stage.forcing.T
-            pinning, pinning_derivative = architecture.jacobian_at_zero_with_parameter_derivative(theta)
-            parts = [
-                weights[0] * equation.reshape(S, -1),
-                weights[1] * out[:, :, 2 * M],
-                weights[2] * (pinning - dT0).reshape(S, -1),
-            ]
-            anchor_scale = float(np.sqrt(self.anchor_weight))
-            if K:
-                parts.append(anchor_scale * (out[:, :, start : start + K] - anchor.targets[rows]).reshape(S, -1))
-            r = torch.cat(parts, dim=-1)
-            # Transposed Jacobian (S, P, R), rows (component k, point m) innermost so products vectorise over m.
-            # d r1 / d theta = J(Phi(x_m)) - A J(x_m): per layer G_img h_img - (A G_pts) h_pts.
-            base = n * M + n + n * n
-            jac_t = torch.empty(S, P, base + n * K, dtype=theta.dtype)
-            equation_rows, origin_rows = jac_t[:, :, : n * M], jac_t[:, :, n * M : n * M + n]
-            anchor_rows = jac_t[:, :, base:]
-            offset = 0
-            for G, h in pairs:
-                out_width, in_width = G.shape[2], h.shape[1]
-                G_images = G[..., M : 2 * M].transpose(1, 2)  # (S, N_l, n, M)
-                # (A G_pts)[s, i, k, m] = sum_j A[k, j] G[s, j, i, m], summed in a fixed order
-                G_points = small_matmul(A, G[..., :M].transpose(1, 2))
-                h_images, h_points = h[..., M : 2 * M], h[..., :M]
-                view = equation_rows[:, offset : offset + out_width * in_width].view(S, out_width, in_width, n, M)
-                torch.mul(G_images.unsqueeze(2), h_images[:, None, :, None, :], out=view)
-                view.addcmul_(G_points.unsqueeze(2), h_points[:, None, :, None, :], value=-1.0)
-                origin_rows[:, offset : offset + out_width * in_width] = (
-                    (G[:, :, :, None, 2 * M] * h[:, None, None, :, 2 * M]).permute(0, 2, 3, 1).reshape(S, -1, n)
-                )
-                if K:
-                    G_anchor = G[..., start : start + K].transpose(1, 2)
-                    anchor_rows[:, offset : offset + out_width * in_width] = (
-                        G_anchor.unsqueeze(2) * h[:, None, :, None, start : start + K]
-                    ).reshape(S, -1, n * K)
-                offset += out_width * in_width
-                torch.sub(
-                    G_images, G_points, out=equation_rows[:, offset : offset + out_width].view(S, out_width, n, M)
-                )
-                origin_rows[:, offset : offset + out_width] = G[:, :, :, 2 * M].transpose(1, 2)
-                if K:
-                    anchor_rows[:, offset : offset + out_width] = G_anchor.reshape(S, out_width, n * K)
-                offset += out_width
-            if weights[0] != 1.0:
-                equation_rows.mul_(weights[0])
-            if weights[1] != 1.0:
-                origin_rows.mul_(weights[1])
-            jac_t[:, :, n * M + n : base] = weights[2] * pinning_derivative.reshape(S, P, n * n)
-            if K:
-                anchor_rows.mul_(anchor_scale)
-            return r, jac_t.transpose(1, 2)
-
-        return residual_and_jacobian
+    def loss_kernel(
+        self,
+        problem: ProblemBase,
+        stage: Stage,
+        architecture: Architecture,
+        dT0: torch.Tensor,
+        anchor: Anchor | None = None,
+    ) -> PinnLossKernel:
+        M = stage.points
+        anchored = anchor is not None and stage.anchor_count > 0
+        start, count = stage.anchor_start, stage.anchor_count
+        return PinnLossKernel(
+            architecture,
+            stage.inputs[:M].numpy(),
+            stage.inputs[M : 2 * M].numpy(),
+            stage.forcing.numpy(),
+            np.asarray(problem.A, dtype=np.float64),
+            dT0.numpy(),
+            tuple(float(np.sqrt(w)) for w in (self.w_equation, self.w_origin, self.w_jacobian)),
+            anchor_points=stage.inputs[start : start + count].numpy() if anchored else None,
+            anchor_targets=anchor.targets if anchored else None,
+            anchor_weight=float(np.sqrt(self.anchor_weight)),
+        )
 
     # -- training -------------------------------------------------------------------------------
     def train(self, problem: ProblemBase, seeds: Sequence[int]) -> tuple[np.ndarray, list[dict]]:
@@ -310,11 +278,19 @@ class PinnSolver(Solver):
             if anchored:
                 # continuation with memory: keep T_hat near the previous stage's T_hat on the previous grid
                 points = stage.inputs[stage.anchor_start : stage.anchor_start + stage.anchor_count]
-                with torch.no_grad():
-                    anchor = Anchor(architecture.forward(theta, points).transpose(1, 2).contiguous())
-            residual = self.residual_function(problem, stage, architecture, dT0, anchor)
+                anchor = Anchor(self.loss_kernel(problem, stage, architecture, dT0).outputs(theta, points))
+            kernel = self.loss_kernel(problem, stage, architecture, dT0, anchor)
             jacobian = self.jacobian_function(problem, stage, architecture, dT0, anchor)
-            result = levenberg_marquardt(theta, residual, jacobian, options)
+            result = levenberg_marquardt(
+                theta,
+                kernel.residual,
+                jacobian,
+                options,
+                normal_equations=None if self.finite_difference_jacobian() else kernel.residual_and_normal_equations,
+                # most LM steps are accepted: one pass per iteration (residual, J^T r, J^T J at the trial point)
+                # costs less than a residual pass plus a Jacobian pass where accepted
+                speculative_jacobian=not self.finite_difference_jacobian(),
+            )
             theta = torch.as_tensor(result.theta)
             previous = lower
             for s, record in enumerate(stats):
@@ -334,6 +310,10 @@ class PinnSolver(Solver):
 
     def solve(self, problem: ProblemBase, seeds: Sequence[int]) -> list[Solution]:
         self.validate(problem)
+        with one_torch_thread():
+            return self._solve(problem, seeds)
+
+    def _solve(self, problem: ProblemBase, seeds: Sequence[int]) -> list[Solution]:
         seeds = list(seeds)
         architecture = self.architecture(problem)
         solutions: list[Solution] = []
@@ -365,6 +345,19 @@ class PinnSolver(Solver):
                     )
                 )
         return solutions
+
+
+@contextlib.contextmanager
+def one_torch_thread():
+    """Training runs on one torch thread whatever the caller set (parallelism is across processes): at one
+    thread each network's batched products are computed by one kernel call, so its numbers do not depend on
+    its batch, and small batched linear algebra is faster than split across threads."""
+    previous = torch.get_num_threads()
+    torch.set_num_threads(1)
+    try:
+        yield
+    finally:
+        torch.set_num_threads(previous)
 
 
 def _forward_difference_jacobian(residual, step: float = FD_PARAMETER_STEP):

@@ -225,7 +225,9 @@ def test_anchored_stage_jacobian_is_exact_and_anchor_rows_measure_drift():
     dT0 = torch.as_tensor(solver.target_jacobian(problem))
     theta = torch.as_tensor(np.stack([architecture.initial_parameters(s, "normal") for s in range(3)]))
     points = stage.inputs[stage.anchor_start : stage.anchor_start + stage.anchor_count]
-    targets = architecture.forward(theta, points).transpose(1, 2).contiguous()
+    targets = solver.loss_kernel(problem, stage, architecture, dT0).outputs(theta, points)
+    # the compiled network's values equal the torch network's to rounding
+    assert torch.allclose(targets, architecture.forward(theta, points).transpose(1, 2), atol=1e-14, rtol=0)
     anchor = Anchor(targets)
     residual = solver.residual_function(problem, stage, architecture, dT0, anchor)
     jacobian = solver.jacobian_function(problem, stage, architecture, dT0, anchor)

@@ -1,0 +1,504 @@
+"""The PINN loss's residuals and their exact parameter Jacobian, compiled (numba), one network at a time.
+
+Rows of the residual (see ``solvers.pinn``): w_e (T_hat(Phi(x_m)) - A T_hat(x_m) - b(h(x_m))) ordered
+(component k, point m); w_o T_hat(0); w_j (dT_hat/dx(0) - dT/dx(0)) row-major; w_a (T_hat(x_t) - T_prev(x_t))
+at anchor points, ordered (k, t). The Jacobian is written transposed, (S, P, R), so that J^T J is one batched
+matrix product (``torch.bmm``): the cost a Levenberg-Marquardt iteration cannot avoid.
+
+With a_l = W_l h_{l-1} + c_l, h_l = sigma(a_l) (the last layer linear), the output's sensitivity to a_l is
+back-propagated as G_L = I, G_l[k, i, m] = sum_j G_{l+1}[k, j, m] W_{l+1}[j, i] sigma'(a_l[i, m]), and
+d out_k / d W_l[i, j] = G_l[k, i] h_{l-1}[j], d out_k / d c_l[i] = G_l[k, i].
+
+The pinning term D = dT_hat/dx(0) = W_L S_{L-1} W_{L-1} ... S_1 W_1 (S_l = diag sigma'(a_l(0))) has the closed-form
+parameter derivative
+  dD/dW_l[i, j] = (B_l S_l)[:, i] R_{l-1}[j, :]                        (S_L = I)
+  + sum_{hidden k} sum_i B_k[:, i] V_k[i, :] sigma''(a_k[i]) Z_k[i, p]  (through S_k's dependence on a_k(0))
+with B_l = W_L S_{L-1} ... W_{l+1} (n x N_l), R_l = S_l W_l ... S_1 W_1 (N_l x n), V_k = W_k R_{k-1} and
+Z_k = d a_k(0) / d theta (N_k x P), propagated forward: Z_k = W_k S_{k-1} Z_{k-1} + [d a_k / d (W_k, c_k)].
+
+Each network is computed by the same compiled loop whatever batch it is in, so its numbers never depend on
+the batch; ``torch.bmm`` at one thread computes each slice with one call of the same kernel (tested).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import torch
+from numba import njit
+
+from solvers.network import Architecture
+
+ACTIVATION_CODES = {"sigmoid": 0, "tanh": 1}
+_NO_JACOBIAN = np.zeros((1, 1, 1))
+CHUNK = 8  # networks per pass: 8 Jacobians of the paper's network (1.7 MB) stay in a 2-4 MB L2 cache
+
+
+LOG2E = 1.4426950408889634
+LN2_HI = 6.93147180369123816490e-01  # ln 2 split in two (Cody-Waite) so that k ln 2 is exact in the high part
+LN2_LO = 1.90821492927058770002e-10
+
+
+@njit(cache=True, fastmath=False, inline="always")
+def _exp_parts(x):
+    """exp(x) = p * 2^k: x = k ln 2 + r, |r| <= ln 2 / 2, p = exp(r) by its Taylor polynomial to degree 13
+    (truncation < 1e-17 relative), written without calls so that the loops using it vectorise (libm's exp
+    is a scalar call, 4x slower here). Within 1 ulp of libm on [-708, 709] (tested)."""
+    v = min(max(x, -708.0), 709.0)
+    k = np.floor(v * LOG2E + 0.5)
+    r = (v - k * LN2_HI) - k * LN2_LO
+    p = 1.0 / 6227020800.0
+    p = p * r + 1.0 / 479001600.0
+    p = p * r + 1.0 / 39916800.0
+    p = p * r + 1.0 / 3628800.0
+    p = p * r + 1.0 / 362880.0
+    p = p * r + 1.0 / 40320.0
+    p = p * r + 1.0 / 5040.0
+    p = p * r + 1.0 / 720.0
+    p = p * r + 1.0 / 120.0
+    p = p * r + 1.0 / 24.0
+    p = p * r + 1.0 / 6.0
+    p = p * r + 0.5
+    p = p * r + 1.0
+    p = p * r + 1.0
+    return p, (np.int64(k) + 1023) << 52
+
+
+@njit(cache=True, fastmath=False)
+def exp_vectorised(x, out):
+    """out <- exp(x) for 1-d arrays, through the same code the activation uses (for tests)."""
+    bits = np.empty(x.shape[0], dtype=np.int64)
+    for m in range(x.shape[0]):
+        out[m], bits[m] = _exp_parts(x[m])
+    scale = bits.view(np.float64)
+    for m in range(x.shape[0]):
+        out[m] *= scale[m]
+
+
+@njit(cache=True, fastmath=False)
+def _activate(a, slope, code, bits, poly):
+    """a <- sigma(a) and slope <- sigma'(a), in place over one unit's points (arrays of one length)."""
+    Q = a.shape[0]
+    if code == 0:
+        for m in range(Q):
+            poly[m], bits[m] = _exp_parts(-a[m])
+        scale = bits.view(np.float64)
+        for m in range(Q):
+            value = 1.0 / (1.0 + poly[m] * scale[m])
+            a[m] = value
+            slope[m] = value * (1.0 - value)
+    else:
+        # tanh from exp would cancel near 0: libm's tanh, scalar
+        for m in range(Q):
+            value = np.tanh(a[m])
+            a[m] = value
+            slope[m] = 1.0 - value * value
+
+
+@njit(cache=True, fastmath=False)
+def _sigma(a: float, code: int) -> float:
+    if code == 0:
+        return 1.0 / (1.0 + np.exp(-a))
+    return np.tanh(a)
+
+
+@njit(cache=True, fastmath=False)
+def _slope(value: float, code: int) -> float:
+    if code == 0:
+        return value * (1.0 - value)
+    return 1.0 - value * value
+
+
+@njit(cache=True, fastmath=False)
+def _curvature(value: float, code: int) -> float:
+    if code == 0:
+        return value * (1.0 - value) * (1.0 - 2.0 * value)
+    return -2.0 * value * (1.0 - value * value)
+
+
+@njit(cache=True, fastmath=False)
+def _pinning(theta, sizes, offsets, code, D, dD, want_derivative):
+    """D = dT_hat/dx(0) (n, n) and, if asked, dD/dtheta (P, n, n), for one network."""
+    L = len(sizes) - 1
+    n = sizes[0]
+    width = 0
+    for l in range(L + 1):
+        width = max(width, sizes[l])
+    P = theta.shape[0]
+    h = np.zeros((L + 1, width))  # h[l]: the input of layer l at x = 0
+    prefix = np.zeros((L + 1, width, n))  # R_l, R_0 = I
+    pre = np.zeros((L, width, n))  # V_l = W_l R_{l-1}
+    s0 = np.ones((L, width))
+    t0 = np.zeros((L, width))
+    for q in range(n):
+        prefix[0, q, q] = 1.0
+    for l in range(L):
+        out_width, in_width, base = sizes[l + 1], sizes[l], offsets[l]
+        for i in range(out_width):
+            a = theta[base + out_width * in_width + i]
+            for j in range(in_width):
+                a += theta[base + i * in_width + j] * h[l, j]
+            for q in range(n):
+                v = 0.0
+                for j in range(in_width):
+                    v += theta[base + i * in_width + j] * prefix[l, j, q]
+                pre[l, i, q] = v
+            if l < L - 1:
+                value = _sigma(a, code)
+                s0[l, i] = _slope(value, code)
+                t0[l, i] = _curvature(value, code)
+                h[l + 1, i] = value
+                for q in range(n):
+                    prefix[l + 1, i, q] = s0[l, i] * pre[l, i, q]
+    for k in range(n):
+        for q in range(n):
+            D[k, q] = pre[L - 1, k, q]
+    if not want_derivative:
+        return
+    # suffix B_l (n x N_l): B_{L-1} = I, B_{l-1} = (B_l S_l) W_l
+    suffix = np.zeros((L, n, width))
+    for k in range(n):
+        suffix[L - 1, k, k] = 1.0
+    for l in range(L - 1, 0, -1):
+        out_width, in_width, base = sizes[l + 1], sizes[l], offsets[l]
+        for k in range(n):
+            for j in range(in_width):
+                v = 0.0
+                for i in range(out_width):
+                    v += suffix[l, k, i] * s0[l, i] * theta[base + i * in_width + j]
+                suffix[l - 1, k, j] = v
+    for p in range(P):
+        for k in range(n):
+            for q in range(n):
+                dD[p, k, q] = 0.0
+    Z = np.zeros((width, P))
+    Z_new = np.zeros((width, P))
+    for l in range(L):
+        out_width, in_width, base = sizes[l + 1], sizes[l], offsets[l]
+        for i in range(out_width):
+            for j in range(in_width):
+                p = base + i * in_width + j
+                for k in range(n):
+                    bs = suffix[l, k, i] * s0[l, i]
+                    for q in range(n):
+                        dD[p, k, q] += bs * prefix[l, j, q]
+        if l == L - 1:
+            break
+        # Z_l = W_l S_{l-1} Z_{l-1} + direct terms (Z_{-1} = 0)
+        for i in range(out_width):
+            for p in range(P):
+                v = 0.0
+                if l > 0:
+                    for j in range(in_width):
+                        v += theta[base + i * in_width + j] * s0[l - 1, j] * Z[j, p]
+                Z_new[i, p] = v
+            for j in range(in_width):
+                Z_new[i, base + i * in_width + j] += h[l, j]
+            Z_new[i, base + out_width * in_width + i] += 1.0
+        for i in range(out_width):
+            for p in range(P):
+                Z[i, p] = Z_new[i, p]
+        for i in range(out_width):
+            for k in range(n):
+                for q in range(n):
+                    outer = suffix[l, k, i] * pre[l, i, q] * t0[l, i]
+                    if outer != 0.0:
+                        for p in range(P):
+                            dD[p, k, q] += outer * Z[i, p]
+
+
+@njit(cache=True, fastmath=False)
+def _forward(theta, sizes, offsets, code, linear, X, hs, slopes, out, bits, poly):
+    """One network at the points X (Q, n): hs[l] the input of layer l (hs[0] = X^T, set by the caller),
+    slopes[l] = sigma'(a_l), out (n, Q) the output."""
+    L = len(sizes) - 1
+    n = sizes[0]
+    Q = X.shape[0]
+    for l in range(L):
+        out_width, in_width, base = sizes[l + 1], sizes[l], offsets[l]
+        target_rows = hs[l + 1] if l < L - 1 else out
+        for i in range(out_width):
+            a = target_rows[i]
+            c = theta[base + out_width * in_width + i]
+            for m in range(Q):
+                a[m] = c
+            for j in range(in_width):
+                w = theta[base + i * in_width + j]
+                h = hs[l, j]
+                for m in range(Q):
+                    a[m] += w * h[m]
+            if l < L - 1:
+                _activate(a, slopes[l, i], code, bits, poly)
+            else:
+                for q in range(n):
+                    w = linear[i, q]
+                    for m in range(Q):
+                        a[m] += w * X[m, q]
+
+
+@njit(cache=True, fastmath=False)
+def _outputs(theta_all, X, sizes, offsets, code, linear, result):
+    """result (S, n, Q): every network's output at the points X (Q, n)."""
+    L = len(sizes) - 1
+    n = sizes[0]
+    Q = X.shape[0]
+    width = 0
+    for l in range(L + 1):
+        width = max(width, sizes[l])
+    hs = np.zeros((L, width, Q))
+    slopes = np.zeros((L, width, Q))
+    bits = np.zeros(Q, dtype=np.int64)
+    poly = np.zeros(Q)
+    for j in range(n):
+        for m in range(Q):
+            hs[0, j, m] = X[m, j]
+    for s in range(theta_all.shape[0]):
+        _forward(theta_all[s], sizes, offsets, code, linear, X, hs, slopes, result[s], bits, poly)
+
+
+@njit(cache=True, fastmath=False)
+def _evaluate(
+    theta_all,
+    rows,
+    X,
+    M,
+    K,
+    sizes,
+    offsets,
+    code,
+    A,
+    forcing_t,
+    target,
+    linear,
+    weights,
+    anchor_targets,
+    r_out,
+    jt_out,
+    want_jacobian,
+):
+    """Residuals r_out (S, R) and, if asked, transposed Jacobians jt_out (S, P, R), one network after another.
+
+    X (Q, n) are the points, their images, the origin and the anchor points, in this order (Q = 2M + 1 + K);
+    target = dT/dx(0) - linear; linear (n, n) the fixed linear part (zero if none)."""
+    S = theta_all.shape[0]
+    L = len(sizes) - 1
+    n = sizes[0]
+    Q = X.shape[0]
+    width = 0
+    for l in range(L + 1):
+        width = max(width, sizes[l])
+    P = theta_all.shape[1]
+    w_e, w_o, w_j, w_a = weights[0], weights[1], weights[2], weights[3]
+    origin = 2 * M
+    first_anchor = 2 * M + 1
+    base_rows = n * M + n + n * n
+    hs = np.zeros((L, width, Q))  # inputs of each layer, points last
+    slopes = np.zeros((L, width, Q))
+    out = np.zeros((n, Q))
+    G = np.zeros((L, n, width, Q))
+    GA = np.zeros((n, width, M))
+    D = np.zeros((n, n))
+    dD = np.zeros((P, n, n))
+    scratch_bits = np.zeros(Q, dtype=np.int64)
+    scratch_poly = np.zeros(Q)
+    for j in range(n):
+        for m in range(Q):
+            hs[0, j, m] = X[m, j]
+    for s in range(S):
+        theta = theta_all[s]
+        _forward(theta, sizes, offsets, code, linear, X, hs, slopes, out, scratch_bits, scratch_poly)
+        _pinning(theta, sizes, offsets, code, D, dD, want_jacobian)
+        r = r_out[s]
+        for k in range(n):
+            for m in range(M):
+                mixed = 0.0
+                for q in range(n):
+                    mixed += A[k, q] * out[q, m]
+                r[k * M + m] = w_e * (out[k, M + m] - mixed - forcing_t[k, m])
+            r[n * M + k] = w_o * out[k, origin]
+            for q in range(n):
+                r[n * M + n + k * n + q] = w_j * (D[k, q] - target[k, q])
+            for t in range(K):
+                r[base_rows + k * K + t] = w_a * (out[k, first_anchor + t] - anchor_targets[rows[s], k, t])
+        if not want_jacobian:
+            continue
+        jt = jt_out[s]
+        # back-propagation: G[L-1] = I, G[l][k, i, m] = sum_j G[l+1][k, j, m] W_{l+1}[j, i] sigma'(a_l[i, m])
+        for k in range(n):
+            for i in range(n):
+                value = 1.0 if i == k else 0.0
+                for m in range(Q):
+                    G[L - 1, k, i, m] = value
+        for l in range(L - 2, -1, -1):
+            out_next, in_next, base_next = sizes[l + 2], sizes[l + 1], offsets[l + 1]
+            for k in range(n):
+                for i in range(in_next):
+                    g = G[l, k, i]
+                    for m in range(Q):
+                        g[m] = 0.0
+                    for j in range(out_next):
+                        w = theta[base_next + j * in_next + i]
+                        upper = G[l + 1, k, j]
+                        for m in range(Q):
+                            g[m] += upper[m] * w
+                    slope = slopes[l, i]
+                    for m in range(Q):
+                        g[m] *= slope[m]
+        for l in range(L):
+            out_width, in_width, base = sizes[l + 1], sizes[l], offsets[l]
+            for k in range(n):
+                for i in range(out_width):
+                    mixed = GA[k, i]
+                    for m in range(M):
+                        mixed[m] = 0.0
+                    for q in range(n):
+                        w = A[k, q]
+                        g = G[l, q, i]
+                        for m in range(M):
+                            mixed[m] += w * g[m]
+            for i in range(out_width):
+                c_row = base + out_width * in_width + i
+                for j in range(in_width + 1):
+                    p = base + i * in_width + j if j < in_width else c_row
+                    row = jt[p]
+                    for k in range(n):
+                        g_images = G[l, k, i]
+                        g_mixed = GA[k, i]
+                        start = k * M
+                        if j < in_width:
+                            h = hs[l, j]
+                            for m in range(M):
+                                row[start + m] = w_e * (g_images[M + m] * h[M + m] - g_mixed[m] * h[m])
+                            row[n * M + k] = w_o * (g_images[origin] * h[origin])
+                            for t in range(K):
+                                row[base_rows + k * K + t] = w_a * (g_images[first_anchor + t] * h[first_anchor + t])
+                        else:
+                            for m in range(M):
+                                row[start + m] = w_e * (g_images[M + m] - g_mixed[m])
+                            row[n * M + k] = w_o * g_images[origin]
+                            for t in range(K):
+                                row[base_rows + k * K + t] = w_a * g_images[first_anchor + t]
+                    for k in range(n):
+                        for q in range(n):
+                            row[n * M + n + k * n + q] = w_j * dD[p, k, q]
+
+
+class PinnLossKernel:
+    """Residuals (S, R) and Jacobians (S, R, P) of the PINN loss on one stage, through the compiled loop."""
+
+    def __init__(
+        self,
+        architecture: Architecture,
+        points: np.ndarray,
+        images: np.ndarray,
+        forcing: np.ndarray,
+        A: np.ndarray,
+        dT0: np.ndarray,
+        weights: tuple[float, float, float],
+        anchor_points: np.ndarray | None = None,
+        anchor_targets: torch.Tensor | None = None,
+        anchor_weight: float = 0.0,
+    ) -> None:
+        if architecture.activation not in ACTIVATION_CODES:
+            raise ValueError(f"no compiled kernel for activation {architecture.activation!r}")
+        n = architecture.n
+        self.n, self.M = n, len(points)
+        anchors = np.zeros((0, n)) if anchor_points is None else np.asarray(anchor_points, dtype=np.float64)
+        self.K = len(anchors)
+        self.X = np.ascontiguousarray(np.vstack([points, images, np.zeros((1, n)), anchors]), dtype=np.float64)
+        self.forcing_t = np.ascontiguousarray(np.asarray(forcing, dtype=np.float64).T)
+        self.A = np.ascontiguousarray(A, dtype=np.float64)
+        linear = architecture.linear_matrix()
+        self.linear = np.zeros((n, n)) if linear is None else linear.numpy().copy()
+        self.target = np.ascontiguousarray(np.asarray(dT0, dtype=np.float64) - self.linear)
+        self.weights = np.array([*weights, anchor_weight], dtype=np.float64)
+        self.anchor_targets = (
+            np.zeros((1, n, 0)) if anchor_targets is None else np.ascontiguousarray(anchor_targets.numpy())
+        )
+        sizes = [n, *architecture.widths, n]
+        self.sizes = np.array(sizes, dtype=np.int64)
+        offsets, offset = [], 0
+        for index in range(len(sizes) - 1):
+            offsets.append(offset)
+            offset += sizes[index + 1] * sizes[index] + sizes[index + 1]
+        self.offsets = np.array(offsets, dtype=np.int64)
+        self.P = offset
+        self.R = n * self.M + n + n * n + n * self.K
+        self.code = ACTIVATION_CODES[architecture.activation]
+        self._buffer: torch.Tensor | None = None  # (CHUNK, P + 1, R), reused by every call
+
+    def _run(self, theta: torch.Tensor, rows: torch.Tensor, want_jacobian: bool):
+        """r (S, R) and, if asked, the buffer (S, P + 1, R) holding J^T with r as its last row."""
+        S = theta.shape[0]
+        if want_jacobian:
+            jt = torch.empty(S, self.P + 1, self.R, dtype=torch.float64)
+            r = jt[:, self.P]
+        else:
+            jt = None
+            r = torch.empty(S, self.R, dtype=torch.float64)
+        self._call(
+            np.ascontiguousarray(theta.numpy()),
+            np.ascontiguousarray(rows.numpy(), dtype=np.int64),
+            r.numpy(),
+            jt.numpy() if want_jacobian else _NO_JACOBIAN,
+            want_jacobian,
+        )
+        return r, jt
+
+    def _call(self, theta, rows, r, jt, want_jacobian):
+        _evaluate(
+            theta,
+            rows,
+            self.X,
+            self.M,
+            self.K,
+            self.sizes,
+            self.offsets,
+            self.code,
+            self.A,
+            self.forcing_t,
+            self.target,
+            self.linear,
+            self.weights,
+            self.anchor_targets,
+            r,
+            jt,
+            want_jacobian,
+        )
+
+    def residual(self, theta: torch.Tensor, rows: torch.Tensor) -> torch.Tensor:
+        return self._run(theta, rows, False)[0]
+
+    def outputs(self, theta: torch.Tensor, points: torch.Tensor) -> torch.Tensor:
+        """Every network's T_hat at the points (Q, n), (S, n, Q): the values the residuals are made of."""
+        X = np.ascontiguousarray(points.numpy(), dtype=np.float64)
+        result = torch.empty(theta.shape[0], self.n, len(X), dtype=torch.float64)
+        _outputs(
+            np.ascontiguousarray(theta.numpy()), X, self.sizes, self.offsets, self.code, self.linear, result.numpy()
+        )
+        return result
+
+    def residual_and_jacobian(self, theta: torch.Tensor, rows: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """(r (S, R), J (S, R, P))."""
+        r, jt = self._run(theta, rows, True)
+        return r.clone(), jt[:, : self.P].transpose(1, 2)
+
+    def residual_and_normal_equations(self, theta: torch.Tensor, rows: torch.Tensor):
+        """(r (S, R), J^T r (S, P), J^T J (S, P, P)), from the product of [J r]^T with itself.
+
+        Computed CHUNK networks at a time through one reused buffer, so that the Jacobian is still in the
+        cache when the product reads it; J^T r and J^T J are views into the (S, P + 1, P + 1) product."""
+        S, P = theta.shape[0], self.P
+        r = torch.empty(S, self.R, dtype=torch.float64)
+        gram = torch.empty(S, P + 1, P + 1, dtype=torch.float64)
+        if self._buffer is None:
+            self._buffer = torch.empty(CHUNK, P + 1, self.R, dtype=torch.float64)
+        theta_np = np.ascontiguousarray(theta.numpy())
+        rows_np = np.ascontiguousarray(rows.numpy(), dtype=np.int64)
+        for start in range(0, S, CHUNK):
+            stop = min(start + CHUNK, S)
+            jt = self._buffer[: stop - start]
+            jt_np = jt.numpy()
+            self._call(theta_np[start:stop], rows_np[start:stop], jt_np[:, P], jt_np, True)
+            torch.bmm(jt, jt.transpose(1, 2), out=gram[start:stop])
+            r[start:stop] = jt[:, P]
+        return r, gram[:, :P, P], gram[:, :P, :P]
