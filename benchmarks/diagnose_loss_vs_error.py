@@ -19,7 +19,7 @@ import torch
 from problems import get_problem
 from solvers import build_solver
 from solvers.base import Solution, Status
-from solvers.levenberg_marquardt import levenberg_marquardt
+from solvers.levenberg_marquardt import from_jacobian, levenberg_marquardt
 from solvers.network import as_numpy_map
 from suite.evaluation import score
 
@@ -69,7 +69,7 @@ def main() -> None:
         report("supervised fit to T", theta)
         for iterations in (10, 100, args.iterations):
             options = build_solver("pinn-single", {"max_iterations": str(iterations)}).lm_options()
-            result = levenberg_marquardt(torch.as_tensor(theta)[None], residual, jacobian, options)
+            result = levenberg_marquardt(torch.as_tensor(theta)[None], from_jacobian(jacobian), options)
             report(f"then {iterations} PINN LM iterations", result.theta[0])
 
 

@@ -80,14 +80,7 @@ def run_suite(kernel, options, theta0: np.ndarray, iterations: int) -> tuple[flo
     opts = LMOptions(**{**options.__dict__, "max_iterations": iterations, "xtol": 1e-300})
     theta = torch.as_tensor(theta0)
     started = time.process_time()
-    result = levenberg_marquardt(
-        theta,
-        kernel.residual,
-        kernel.residual_and_jacobian,
-        opts,
-        normal_equations=kernel.residual_and_normal_equations,
-        speculative_jacobian=True,
-    )
+    result = levenberg_marquardt(theta, kernel.residual_and_normal_equations, opts)
     seconds = time.process_time() - started
     return seconds / (len(theta0) * iterations), result.loss
 

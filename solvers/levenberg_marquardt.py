@@ -1,7 +1,14 @@
 """Levenberg-Marquardt for S independent least-squares problems at once.
 
-Each problem s keeps its own damping, step acceptance and stopping; the batched linear algebra only
-shares the calls. The step solves (J^T J + lambda D) d = -J^T r with D = I ("identity", MATLAB
+Each problem s keeps its own damping, step acceptance and stopping. An iteration is three calls: a compiled
+(numba) loop that solves every running problem's damped normal equations and proposes its trial point; the
+caller's ``linearise`` at all trial points at once (residuals, J^T r, J^T J: for the PINN solvers one
+compiled kernel and one batched matrix product, ``solvers.pinn_kernel``); a compiled loop that accepts or
+rejects each step and updates damping and stopping. The Jacobian is taken at every trial point (most steps
+are accepted; a rejected step's Jacobian is the work wasted). Each problem runs through the same compiled
+code whatever its batch, so its numbers do not depend on the batch.
+
+The step solves (J^T J + lambda D) d = -J^T r with D = I ("identity", MATLAB
 lsqnonlin's default), D = diag(J^T J) ("marquardt") or D = the running maximum of diag(J^T J)
 ("minpack", MINPACK's column scaling). Damping updates:
   * "multiplicative": accepted step lambda /= damping_down, rejected lambda *= damping_up (MATLAB-like,
@@ -23,6 +30,7 @@ from dataclasses import dataclass
 
 import numpy as np
 import torch
+from numba import njit
 
 from suite.errors import ConfigError
 
@@ -90,134 +98,291 @@ JacobianFn = Callable[[torch.Tensor, torch.Tensor], tuple[torch.Tensor, torch.Te
 # (K, P), (K,) -> (r (K, R), J^T r (K, P), J^T J (K, P, P))
 NormalEquationsFn = Callable[[torch.Tensor, torch.Tensor], tuple[torch.Tensor, torch.Tensor, torch.Tensor]]
 
+_REASONS = list(StopReason)
+_CODE = {reason: index for index, reason in enumerate(_REASONS)}
+RUNNING = _CODE[StopReason.RUNNING]
+_GTOL, _FTOL, _XTOL = (
+    _CODE[StopReason.GRADIENT_TOLERANCE],
+    _CODE[StopReason.FUNCTION_TOLERANCE],
+    _CODE[StopReason.STEP_TOLERANCE],
+)
+_MAXIT, _MAXEV = _CODE[StopReason.MAX_ITERATIONS], _CODE[StopReason.MAX_EVALUATIONS]
+_DAMPING, _NONFINITE = _CODE[StopReason.DAMPING_LIMIT], _CODE[StopReason.NON_FINITE]
+
+
+def from_jacobian(residual_and_jacobian: JacobianFn) -> NormalEquationsFn:
+    """A ``linearise`` for :func:`levenberg_marquardt` from a function returning residuals and Jacobians."""
+
+    def linearise(theta: torch.Tensor, rows: torch.Tensor):
+        r, J = residual_and_jacobian(theta, rows)
+        return (r, *_normal_equations(r, J))
+
+    return linearise
+
 
 def levenberg_marquardt(
     theta0: torch.Tensor,
-    residual: ResidualFn,
-    residual_and_jacobian: JacobianFn,
+    linearise: NormalEquationsFn,
     options: LMOptions,
     *,
     progress: Callable[[int], None] | None = None,
-    speculative_jacobian: bool = False,
-    normal_equations: NormalEquationsFn | None = None,
 ) -> LMResult:
     """Minimise ||r_s(theta_s)||^2 for every row s of theta0; rows never influence one another.
 
-    Every per-problem decision (acceptance, damping, stopping) is a vectorised ``torch.where`` over the
-    running problems. With ``speculative_jacobian`` the Jacobian is evaluated at every trial point together
-    with its residual (one pass per iteration, the work wasted on rejected steps); otherwise the residual
-    first and the Jacobian only where the step was accepted. Both give the same iterates. ``normal_equations``,
-    where given, returns (r, J^T r, J^T J) in place of ``residual_and_jacobian`` (e.g. from one product)."""
-
-    def linearise(point: torch.Tensor, rows: torch.Tensor):
-        if normal_equations is not None:
-            return normal_equations(point, rows)
-        r_point, J_point = residual_and_jacobian(point, rows)
-        return (r_point, *_normal_equations(r_point, J_point))
-
-    theta = theta0.clone()
-    S, P = theta.shape
-    dtype = theta.dtype
-    iterations = torch.zeros(S, dtype=torch.int64)
-    evaluations = torch.zeros(S, dtype=torch.int64)
-    reason = torch.full((S,), _RUNNING, dtype=torch.int64)
-
-    r, gradient, normal = linearise(theta, torch.arange(S))
-    evaluations += 1
-    loss = (r * r).sum(-1)
-    scale = torch.diagonal(normal, dim1=-2, dim2=-1).clamp_min(EPS).clone()
-    if options.damping_strategy == "nielsen":
-        damping = options.damping_initial * scale.max(dim=-1).values
-    else:
-        damping = torch.full((S,), options.damping_initial, dtype=dtype)
-    growth = torch.full((S,), 2.0, dtype=dtype)
-    reason[~torch.isfinite(loss)] = _code(StopReason.NON_FINITE)
-    identity_scaling = options.damping == "identity"
-
+    ``linearise(theta (K, P), rows (K,))`` returns (r (K, R), J^T r (K, P), J^T J (K, P, P)) at the points
+    (see :func:`from_jacobian` for a function that returns r and J)."""
+    S, P = theta0.shape
+    theta = np.array(theta0.numpy(), dtype=np.float64)
+    iterations = np.zeros(S, dtype=np.int64)
+    evaluations = np.ones(S, dtype=np.int64)
+    reason = np.full(S, RUNNING, dtype=np.int64)
+    r, g, N = linearise(torch.as_tensor(theta), torch.arange(S))
+    r, gradient, normal = r.numpy(), np.array(g.numpy()), np.array(N.numpy())
+    loss = np.einsum("sr,sr->s", r, r)
+    scale = np.maximum(np.diagonal(normal, axis1=1, axis2=2), EPS).copy()
+    nielsen = options.damping_strategy == "nielsen"
+    damping = options.damping_initial * (scale.max(axis=1) if nielsen else np.ones(S))
+    growth = np.full(S, 2.0)
+    reason[~np.isfinite(loss)] = _NONFINITE
+    scaling = {"identity": 0, "marquardt": 1, "minpack": 2}[options.damping]
+    trial = np.empty_like(theta)
+    step = np.empty_like(theta)
+    proposed = np.empty(S, dtype=np.int64)
     while True:
-        index = torch.nonzero(reason == _RUNNING).squeeze(1)
-        if options.gtol > 0 and len(index):
-            small = gradient[index].abs().amax(-1) < options.gtol
-            reason[index[small]] = _code(StopReason.GRADIENT_TOLERANCE)
-            index = index[~small]
-        if len(index) == 0:
+        count = _propose(
+            theta,
+            gradient,
+            normal,
+            damping,
+            growth,
+            scale,
+            scaling,
+            nielsen,
+            options.damping_up,
+            options.damping_max,
+            options.gtol,
+            reason,
+            proposed,
+            trial,
+            step,
+        )
+        if count == 0:
             break
-        everything = len(index) == S
-        N = normal if everything else normal[index]
-        g = gradient if everything else gradient[index]
-        lam = damping[index]
-        D = None if identity_scaling else scale[index]
-        step = _damped_step(N, g, lam, D)
-        trial = theta[index] + step
-        if speculative_jacobian:
-            r_trial, g_trial, N_trial = linearise(trial, index)
-        else:
-            r_trial = residual(trial, index)
-        evaluations[index] += 1
-        iterations[index] += 1
-        loss_trial = (r_trial * r_trial).sum(-1)
-        old = loss[index]
-        accepted = torch.isfinite(loss_trial) & (loss_trial < old)
+        rows = proposed[:count]
+        r, g, N = linearise(torch.as_tensor(trial[:count]), torch.as_tensor(rows))
+        _update(
+            rows,
+            trial,
+            step,
+            r.numpy(),
+            g.numpy(),
+            N.numpy(),
+            theta,
+            loss,
+            gradient,
+            normal,
+            damping,
+            growth,
+            scale,
+            scaling,
+            nielsen,
+            options.damping_up,
+            options.damping_down,
+            options.damping_max,
+            options.xtol,
+            options.ftol,
+            options.max_iterations,
+            options.max_evaluations,
+            iterations,
+            evaluations,
+            reason,
+        )
+        if progress is not None:
+            progress(int(np.sum(reason != RUNNING)))
+    return LMResult(theta, loss, iterations, evaluations, [_REASONS[code] for code in reason])
+
+
+@njit(cache=True, fastmath={"reassoc", "contract", "nsz"})
+def _dot(a, b, n):
+    """sum_q a[q] b[q], q < n, vectorised: reassociation lets the compiler keep several partial sums (the same
+    order for every problem and batch, so still reproducible)."""
+    total = 0.0
+    for q in range(n):
+        total += a[q] * b[q]
+    return total
+
+
+@njit(cache=True, fastmath=False)
+def _cholesky_solve(normal, gradient, shift, L, y, step) -> bool:
+    """step = -(normal + diag(shift))^-1 gradient by Cholesky L L^T (left-looking: row dot products);
+    False where the matrix is not numerically positive definite."""
+    P = gradient.shape[0]
+    for i in range(P):
+        for j in range(i + 1):
+            value = normal[i, j] - _dot(L[i], L[j], j)
+            if i == j:
+                value += shift[i]
+                if not value > 0.0:
+                    return False
+                L[i, i] = np.sqrt(value)
+            else:
+                L[i, j] = value / L[j, j]
+    for i in range(P):
+        y[i] = (-gradient[i] - _dot(L[i], y, i)) / L[i, i]
+    for i in range(P):
+        step[i] = y[i]
+    for i in range(P - 1, -1, -1):
+        step[i] /= L[i, i]
+        value = step[i]
+        for q in range(i):
+            step[q] -= L[i, q] * value
+    return True
+
+
+@njit(cache=True, fastmath=False)
+def _propose(
+    theta,
+    gradient,
+    normal,
+    damping,
+    growth,
+    scale,
+    scaling,
+    nielsen,
+    damping_up,
+    damping_max,
+    gtol,
+    reason,
+    proposed,
+    trial,
+    step,
+):
+    """For every running problem: the gradient test, then the damped step (the damping raised until the damped
+    matrix is positive definite) and its trial point, compacted into proposed/trial/step. Returns how many."""
+    S, P = theta.shape
+    U = np.empty((P, P))
+    y = np.empty(P)
+    shift = np.empty(P)
+    count = 0
+    for s in range(S):
+        if reason[s] != RUNNING:
+            continue
+        if gtol > 0:
+            largest = 0.0
+            for p in range(P):
+                largest = max(largest, abs(gradient[s, p]))
+            if largest < gtol:
+                reason[s] = _GTOL
+                continue
+        while True:
+            for p in range(P):
+                shift[p] = damping[s] * (1.0 if scaling == 0 else scale[s, p])
+            if _cholesky_solve(normal[s], gradient[s], shift, U, y, step[count]):
+                break
+            if nielsen:
+                damping[s] *= growth[s]
+                growth[s] *= 2.0
+            else:
+                damping[s] *= damping_up
+            if damping[s] > damping_max:
+                reason[s] = _DAMPING
+                break
+        if reason[s] != RUNNING:
+            continue
+        for p in range(P):
+            trial[count, p] = theta[s, p] + step[count, p]
+        proposed[count] = s
+        count += 1
+    return count
+
+
+@njit(cache=True, fastmath=False)
+def _update(
+    rows,
+    trial,
+    step,
+    r,
+    g,
+    N,
+    theta,
+    loss,
+    gradient,
+    normal,
+    damping,
+    growth,
+    scale,
+    scaling,
+    nielsen,
+    damping_up,
+    damping_down,
+    damping_max,
+    xtol,
+    ftol,
+    max_iterations,
+    max_evaluations,
+    iterations,
+    evaluations,
+    reason,
+):
+    """Accept or reject each proposed step, update its damping (multiplicative, or Nielsen's gain-ratio rule)
+    and its stopping, in the order: function tolerance (accepted), damping limit (rejected), step tolerance,
+    iteration budget, evaluation budget."""
+    P = theta.shape[1]
+    R = r.shape[1]
+    root_eps = np.sqrt(EPS)
+    for k in range(rows.shape[0]):
+        s = rows[k]
+        trial_loss = 0.0
+        for i in range(R):
+            trial_loss += r[k, i] * r[k, i]
+        iterations[s] += 1
+        evaluations[s] += 1
+        old = loss[s]
+        accepted = np.isfinite(trial_loss) and trial_loss < old
+        lam = damping[s]
         # predicted decrease of ||r + J d||^2: d^T N d + 2 lambda d^T D d = lambda d^T D d - g^T d,
         # since (N + lambda D) d = -g
-        step_squares = step * step
-        scaled = step_squares.sum(-1) if D is None else (D * step_squares).sum(-1)
-        predicted = lam * scaled - (g * step).sum(-1)
-        gain = (old - loss_trial) / predicted.clamp_min(EPS * EPS)
-        if options.damping_strategy == "nielsen":
-            shrink = torch.clamp_min(1 - (2 * gain - 1) ** 3, 1 / 3)
-            damping[index] = torch.where(accepted, lam * shrink, lam * growth[index])
-            growth[index] = torch.where(accepted, torch.full_like(lam, 2.0), growth[index] * 2)
+        scaled, slope, step_norm, theta_norm = 0.0, 0.0, 0.0, 0.0
+        for p in range(P):
+            d = step[k, p]
+            scaled += d * d * (1.0 if scaling == 0 else scale[s, p])
+            slope += gradient[s, p] * d
+            step_norm += d * d
+            theta_norm += theta[s, p] * theta[s, p]
+        step_norm, theta_norm = np.sqrt(step_norm), np.sqrt(theta_norm)
+        predicted = lam * scaled - slope
+        if accepted:
+            if nielsen:
+                gain = (old - trial_loss) / max(predicted, EPS * EPS)
+                damping[s] = lam * max(1.0 / 3.0, 1.0 - (2.0 * gain - 1.0) ** 3)
+                growth[s] = 2.0
+            else:
+                damping[s] = lam / damping_down
+            if ftol > 0 and old - trial_loss <= ftol * old:
+                reason[s] = _FTOL
+            loss[s] = trial_loss
+            for p in range(P):
+                theta[s, p] = trial[k, p]
+                gradient[s, p] = g[k, p]
+                for q in range(P):
+                    normal[s, p, q] = N[k, p, q]
+                fresh = max(N[k, p, p], EPS)
+                scale[s, p] = max(scale[s, p], fresh) if scaling == 2 else fresh
         else:
-            damping[index] = torch.where(accepted, lam / options.damping_down, lam * options.damping_up)
-        new_reason = torch.full_like(index, _RUNNING)
-        if options.ftol > 0:
-            flat = accepted & ((old - loss_trial) <= options.ftol * old)
-            new_reason = torch.where(flat, _code(StopReason.FUNCTION_TOLERANCE), new_reason)
-        new_reason = torch.where(
-            ~accepted & (damping[index] > options.damping_max), _code(StopReason.DAMPING_LIMIT), new_reason
-        )
-        step_norm = torch.linalg.vector_norm(step, dim=-1)
-        theta_norm = torch.linalg.vector_norm(theta[index], dim=-1)
-        running = new_reason == _RUNNING
-        for condition, stop in (
-            (step_norm < options.xtol * (EPS**0.5 + theta_norm), StopReason.STEP_TOLERANCE),
-            (iterations[index] >= options.max_iterations, StopReason.MAX_ITERATIONS),
-            (evaluations[index] >= options.max_evaluations, StopReason.MAX_EVALUATIONS),
-        ):
-            new_reason = torch.where(running & condition, _code(stop), new_reason)
-            running = new_reason == _RUNNING
-        reason[index] = new_reason
-        if bool(accepted.any()):
-            moved = index[accepted]
-            theta[moved] = trial[accepted]
-            loss[moved] = loss_trial[accepted]
-            # the Jacobian at the new point, where the problem goes on
-            refresh = accepted & running
-            if bool(refresh.all()) and everything and speculative_jacobian:
-                gradient, normal = g_trial, N_trial
-                fresh = torch.diagonal(normal, dim1=-2, dim2=-1).clamp_min(EPS)
-                scale = torch.maximum(scale, fresh) if options.damping == "minpack" else fresh
-            elif bool(refresh.any()):
-                rows = index[refresh]
-                if speculative_jacobian:
-                    gradient[rows], normal[rows] = g_trial[refresh], N_trial[refresh]
-                else:
-                    _, gradient[rows], normal[rows] = linearise(trial[refresh], rows)
-                fresh = torch.diagonal(normal[rows], dim1=-2, dim2=-1).clamp_min(EPS)
-                scale[rows] = torch.maximum(scale[rows], fresh) if options.damping == "minpack" else fresh
-        if progress is not None:
-            progress(int((reason != _RUNNING).sum()))
-    reasons = [_REASONS[int(code)] for code in reason]
-    return LMResult(theta.numpy(), loss.numpy(), iterations.numpy(), evaluations.numpy(), reasons)
-
-
-_REASONS = list(StopReason)
-_RUNNING = _REASONS.index(StopReason.RUNNING)
-
-
-def _code(reason: StopReason) -> int:
-    return _REASONS.index(reason)
+            if nielsen:
+                damping[s] = lam * growth[s]
+                growth[s] *= 2.0
+            else:
+                damping[s] = lam * damping_up
+            if damping[s] > damping_max:
+                reason[s] = _DAMPING
+        if reason[s] == RUNNING:
+            if step_norm < xtol * (root_eps + theta_norm):
+                reason[s] = _XTOL
+            elif iterations[s] >= max_iterations:
+                reason[s] = _MAXIT
+            elif evaluations[s] >= max_evaluations:
+                reason[s] = _MAXEV
 
 
 def _normal_equations(r: torch.Tensor, J: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
@@ -228,21 +393,3 @@ def _normal_equations(r: torch.Tensor, J: torch.Tensor) -> tuple[torch.Tensor, t
     gradient = (J_t * r.unsqueeze(1)).sum(-1)
     normal = torch.bmm(J_t, J)
     return gradient, normal
-
-
-def _damped_step(normal, gradient, damping, scale) -> torch.Tensor:
-    """-(N + lambda D)^-1 g for every problem (D = I where ``scale`` is None)."""
-    system = normal.clone()
-    diagonal = torch.diagonal(system, dim1=-2, dim2=-1)
-    diagonal += damping[:, None] if scale is None else damping[:, None] * scale
-    return _solve_spd(system, -gradient)
-
-
-def _solve_spd(system: torch.Tensor, rhs: torch.Tensor) -> torch.Tensor:
-    """Cholesky solve of the damped normal equations, falling back to least squares where Cholesky fails."""
-    factor, info = torch.linalg.cholesky_ex(system)
-    solution = torch.cholesky_solve(rhs.unsqueeze(-1), factor).squeeze(-1)
-    bad = info != 0
-    if bool(bad.any()):
-        solution[bad] = torch.linalg.lstsq(system[bad], rhs[bad].unsqueeze(-1)).solution.squeeze(-1)
-    return solution

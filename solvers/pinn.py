@@ -24,7 +24,7 @@ from tqdm.auto import tqdm
 
 from problems.base import ProblemBase
 from solvers.base import Solution, Solver, Status
-from solvers.levenberg_marquardt import LMOptions, StopReason, levenberg_marquardt
+from solvers.levenberg_marquardt import LMOptions, StopReason, from_jacobian, levenberg_marquardt
 from solvers.network import INITIALIZATIONS, INVARIANT_BLOCK, Architecture, as_numpy_map, small_matmul
 from solvers.pinn_kernel import PinnLossKernel
 from suite.errors import ConfigError
@@ -230,6 +230,20 @@ class PinnSolver(Solver):
             return _forward_difference_jacobian(kernel.residual)
         return kernel.residual_and_jacobian
 
+    def linearise_function(
+        self,
+        problem: ProblemBase,
+        stage: Stage,
+        architecture: Architecture,
+        dT0: torch.Tensor,
+        anchor: Anchor | None = None,
+    ):
+        """(theta, rows) -> (r, J^T r, J^T J) for the LM: the compiled kernel and one batched product, or
+        forward differences of the compiled residual (black-box)."""
+        if self.finite_difference_jacobian():
+            return from_jacobian(self.jacobian_function(problem, stage, architecture, dT0, anchor))
+        return self.loss_kernel(problem, stage, architecture, dT0, anchor).residual_and_normal_equations
+
     def loss_kernel(
         self,
         problem: ProblemBase,
@@ -279,17 +293,8 @@ class PinnSolver(Solver):
                 # continuation with memory: keep T_hat near the previous stage's T_hat on the previous grid
                 points = stage.inputs[stage.anchor_start : stage.anchor_start + stage.anchor_count]
                 anchor = Anchor(self.loss_kernel(problem, stage, architecture, dT0).outputs(theta, points))
-            kernel = self.loss_kernel(problem, stage, architecture, dT0, anchor)
-            jacobian = self.jacobian_function(problem, stage, architecture, dT0, anchor)
             result = levenberg_marquardt(
-                theta,
-                kernel.residual,
-                jacobian,
-                options,
-                normal_equations=None if self.finite_difference_jacobian() else kernel.residual_and_normal_equations,
-                # most LM steps are accepted: one pass per iteration (residual, J^T r, J^T J at the trial point)
-                # costs less than a residual pass plus a Jacobian pass where accepted
-                speculative_jacobian=not self.finite_difference_jacobian(),
+                theta, self.linearise_function(problem, stage, architecture, dT0, anchor), options
             )
             theta = torch.as_tensor(result.theta)
             previous = lower

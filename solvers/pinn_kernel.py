@@ -30,7 +30,7 @@ from solvers.network import Architecture
 
 ACTIVATION_CODES = {"sigmoid": 0, "tanh": 1}
 _NO_JACOBIAN = np.zeros((1, 1, 1))
-CHUNK = 8  # networks per pass: 8 Jacobians of the paper's network (1.7 MB) stay in a 2-4 MB L2 cache
+CHUNK = 16  # networks per pass: 16 Jacobians of the paper's network (3.4 MB) stay in a 4 MB L2 cache
 
 
 LOG2E = 1.4426950408889634
@@ -38,40 +38,44 @@ LN2_HI = 6.93147180369123816490e-01  # ln 2 split in two (Cody-Waite) so that k 
 LN2_LO = 1.90821492927058770002e-10
 
 
-@njit(cache=True, fastmath=False, inline="always")
-def _exp_parts(x):
-    """exp(x) = p * 2^k: x = k ln 2 + r, |r| <= ln 2 / 2, p = exp(r) by its Taylor polynomial to degree 13
-    (truncation < 1e-17 relative), written without calls so that the loops using it vectorise (libm's exp
-    is a scalar call, 4x slower here). Within 1 ulp of libm on [-708, 709] (tested)."""
-    v = min(max(x, -708.0), 709.0)
-    k = np.floor(v * LOG2E + 0.5)
-    r = (v - k * LN2_HI) - k * LN2_LO
-    p = 1.0 / 6227020800.0
-    p = p * r + 1.0 / 479001600.0
-    p = p * r + 1.0 / 39916800.0
-    p = p * r + 1.0 / 3628800.0
-    p = p * r + 1.0 / 362880.0
-    p = p * r + 1.0 / 40320.0
-    p = p * r + 1.0 / 5040.0
-    p = p * r + 1.0 / 720.0
-    p = p * r + 1.0 / 120.0
-    p = p * r + 1.0 / 24.0
-    p = p * r + 1.0 / 6.0
-    p = p * r + 0.5
-    p = p * r + 1.0
-    p = p * r + 1.0
-    return p, (np.int64(k) + 1023) << 52
-
-
 @njit(cache=True, fastmath=False)
 def exp_vectorised(x, out):
-    """out <- exp(x) for 1-d arrays, through the same code the activation uses (for tests)."""
+    """out <- exp(x) for 1-d arrays, through the code the activation uses (for tests): x = k ln 2 + r,
+    |r| <= ln 2 / 2, exp(r) by its Taylor polynomial to degree 13 (truncation < 1e-17 relative), times 2^k
+    built in the exponent bits; no calls, so that the loop vectorises (libm's exp is a scalar call, 4x slower
+    here). Within 1 ulp of libm on [-708, 709] (tested)."""
     bits = np.empty(x.shape[0], dtype=np.int64)
-    for m in range(x.shape[0]):
-        out[m], bits[m] = _exp_parts(x[m])
+    _exp_polynomial(x, 1.0, out, bits)
     scale = bits.view(np.float64)
     for m in range(x.shape[0]):
         out[m] *= scale[m]
+
+
+@njit(cache=True, fastmath={"contract"})
+def _exp_polynomial(x, sign, poly, bits):
+    """exp(sign x) = poly * 2^k, with the exponent bits of 2^k in bits (see ``exp_vectorised``)."""
+    for m in range(x.shape[0]):
+        v = sign * x[m]
+        v = v if v > -708.0 else -708.0
+        v = v if v < 709.0 else 709.0
+        k = np.floor(v * LOG2E + 0.5)
+        r = (v - k * LN2_HI) - k * LN2_LO
+        p = 1.0 / 6227020800.0
+        p = p * r + 1.0 / 479001600.0
+        p = p * r + 1.0 / 39916800.0
+        p = p * r + 1.0 / 3628800.0
+        p = p * r + 1.0 / 362880.0
+        p = p * r + 1.0 / 40320.0
+        p = p * r + 1.0 / 5040.0
+        p = p * r + 1.0 / 720.0
+        p = p * r + 1.0 / 120.0
+        p = p * r + 1.0 / 24.0
+        p = p * r + 1.0 / 6.0
+        p = p * r + 0.5
+        p = p * r + 1.0
+        p = p * r + 1.0
+        poly[m] = p
+        bits[m] = (np.int64(k) + 1023) << 52
 
 
 @njit(cache=True, fastmath=False)
@@ -79,11 +83,12 @@ def _activate(a, slope, code, bits, poly):
     """a <- sigma(a) and slope <- sigma'(a), in place over one unit's points (arrays of one length)."""
     Q = a.shape[0]
     if code == 0:
-        for m in range(Q):
-            poly[m], bits[m] = _exp_parts(-a[m])
+        _exp_polynomial(a, -1.0, poly, bits)
         scale = bits.view(np.float64)
         for m in range(Q):
-            value = 1.0 / (1.0 + poly[m] * scale[m])
+            poly[m] = 1.0 / (1.0 + poly[m] * scale[m])
+        for m in range(Q):
+            value = poly[m]
             a[m] = value
             slope[m] = value * (1.0 - value)
     else:
@@ -206,7 +211,7 @@ def _pinning(theta, sizes, offsets, code, D, dD, want_derivative):
                             dD[p, k, q] += outer * Z[i, p]
 
 
-@njit(cache=True, fastmath=False)
+@njit(cache=True, fastmath={"contract"})
 def _forward(theta, sizes, offsets, code, linear, X, hs, slopes, out, bits, poly):
     """One network at the points X (Q, n): hs[l] the input of layer l (hs[0] = X^T, set by the caller),
     slopes[l] = sigma'(a_l), out (n, Q) the output."""
@@ -255,7 +260,7 @@ def _outputs(theta_all, X, sizes, offsets, code, linear, result):
         _forward(theta_all[s], sizes, offsets, code, linear, X, hs, slopes, result[s], bits, poly)
 
 
-@njit(cache=True, fastmath=False)
+@njit(cache=True, fastmath={"contract"})
 def _evaluate(
     theta_all,
     rows,

@@ -461,6 +461,11 @@ COMMANDS = {
 
 def main(argv: Sequence[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
+    # one torch thread per process for every command (parallelism is --n-jobs worker processes): on 2 cores
+    # 8 seeds x 300 iterations took 84 s with torch's default threads on a loaded machine, 3.6 s with one
+    import torch
+
+    torch.set_num_threads(1)
     try:
         return COMMANDS[args.command](args)
     except (ObsbenchError, TrackingUnavailable) as error:

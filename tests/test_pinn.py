@@ -8,7 +8,7 @@ import torch
 
 from problems import get_problem
 from solvers import build_solver
-from solvers.levenberg_marquardt import LMOptions, levenberg_marquardt
+from solvers.levenberg_marquardt import LMOptions, from_jacobian, levenberg_marquardt
 from solvers.network import Architecture, as_numpy_map, load_networks, save_networks
 from suite.errors import ConfigError
 from suite.evaluation import score
@@ -75,7 +75,7 @@ def test_batched_lm_solves_rosenbrock_from_every_start():
         return residual(theta), J
 
     starts = torch.tensor([[-1.2, 1.0], [2.0, -1.0], [0.0, 0.0], [1.0, 1.0]], dtype=torch.float64)
-    result = levenberg_marquardt(starts, residual, residual_and_jacobian, LMOptions(max_iterations=500))
+    result = levenberg_marquardt(starts, from_jacobian(residual_and_jacobian), LMOptions(max_iterations=500))
     assert np.allclose(result.theta, 1.0, atol=1e-8)
     assert all(reason.converged for reason in result.reasons)
     assert result.iterations[3] <= result.iterations[0]  # the start at the minimum stops at once
