@@ -1,4 +1,11 @@
-# The pipeline's profiles (dvc.yaml reads `profile`); switch with `dvc repro -S profile=quick` or by editing.
+# The pipeline's profiles (dvc.yaml reads `profile`); switch by editing `profile:` below (DVC's `-S profile=...`
+# is taken by `dvc exp run`, not by `dvc repro`).
+# fast (the default, the README's main job): every table with the paper's repeat counts in about 10 minutes on
+#   2 cores. Greedy and black-box PINNs with a fixed linear part (the Sylvester solution) and Chebyshev-Lobatto
+#   training nodes, the paper's schedules, budgets read off benchmarks/time_to_accuracy.py
+#   (reports/benchmarks/time_to_accuracy.md): 400 LM iterations per stage on bp1, 200 on bp2. Single-domain:
+#   the paper's method at 5000 iterations on bp1 (the fixed linear part does not help there), the fixed linear
+#   part and Lobatto nodes at 1000 on bp2. The black-box PINN with exact network Jacobians (jacobian=exact).
 # paper: the paper's repeat counts (400 greedy, 100 for the PINN others; the power series is deterministic).
 #   Iteration budgets per LM run are ours, not the paper's 50000: at 50000 per greedy stage one repeat takes
 #   ~20 min on 2 cores. (The paper's MATLAB runs could not reach 50000 either: with forward-difference
@@ -9,8 +16,27 @@
 #   (reports/pinn_accuracy.md).
 #   best_of: each repeat also reported as the lowest training loss of 4 (400 greedy repeats -> 100).
 # quick: the same pipeline on a handful of cheap repeats, a few minutes on 2 cores (CI's test uses it).
-profile: paper
+profile: fast
 profiles:
+  fast:
+    problems: [bp1, bp2]
+    n_jobs: 2
+    uncertainty_counts: [100, 200, 300, 400]
+    best_of: 4
+    solvers:
+      power-series: {repeats: 1, settings: {order: 6}}
+      pinn-single:
+        repeats: 100
+        settings: {max_iterations: 5000}
+        per_problem: {bp2: {fixed_linear: true, train_grid: lobatto, max_iterations: 1000}}
+      pinn-greedy:
+        repeats: 400
+        settings: {fixed_linear: true, train_grid: lobatto, max_iterations: 400}
+        per_problem: {bp2: {max_iterations: 200}}
+      pinn-blackbox:
+        repeats: 100
+        settings: {jacobian: exact, fixed_linear: true, train_grid: lobatto, max_iterations: 200}
+    observer: {networks: 10, grid: 7, horizon: 60, steps: 50}
   paper:
     problems: [bp1, bp2]
     n_jobs: 2

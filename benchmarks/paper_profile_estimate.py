@@ -8,16 +8,25 @@ experiment; an experiment with no stored repeat borrows the seconds per repeat o
 another problem. It also says how many LM iterations fit in 10 minutes at the measured seconds per
 seed-iteration: the budget a 10-minute paper profile would have to fit. Writes
 reports/benchmarks/pipeline_<profile>_estimate.{json,md}.
+
+``--sample N`` measures instead of reading the store: it runs the first N repeats of every experiment of the
+profile (the runner's own chunks, ``n_jobs`` workers, a temporary store) and projects from those, so the
+projection is of the code as it is now.
 """
 
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import json
 import os
 import platform
+import tempfile
+from pathlib import Path
 
-from suite.pipeline import ROOT, ProfileResults, load_profile
+from suite.pipeline import ROOT, ProfileResults, experiment_for, load_profile
+from suite.runner import RunOptions, run_experiment
+from suite.store import ResultStore
 
 TEN_MINUTES_S = 600.0
 
@@ -25,13 +34,21 @@ TEN_MINUTES_S = 600.0
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__)
     parser.add_argument("--profile", default="paper")
+    parser.add_argument("--sample", type=int, default=0, help="measure N repeats of every experiment now")
     args = parser.parse_args()
     profile = load_profile(name=args.profile)
     results = ProfileResults(profile)
+    sample_store = Path(tempfile.mkdtemp(prefix="obsbench-estimate-")) if args.sample else None
     rows = []
     for problem in profile.problems:
         for solver, spec in profile.solvers.items():
-            frame = results.frame(problem, solver)
+            if sample_store is not None:
+                experiment = experiment_for(profile, problem, solver)
+                sampled = dataclasses.replace(experiment, repeats=min(args.sample, experiment.repeats))
+                frame = run_experiment(sampled, ResultStore(sample_store), RunOptions(n_jobs=profile.n_jobs)).frame
+                print(f"{problem} {solver}: {len(frame)} repeats, {frame['wall_time_s'].mean():.2f} s each", flush=True)
+            else:
+                frame = results.frame(problem, solver)
             row = {"problem": problem, "solver": solver, "repeats": spec.repeats, "stored": 0}
             if frame is not None and len(frame):
                 row.update(
@@ -57,6 +74,7 @@ def main() -> None:
     seconds_per_iteration = core_seconds / iterations if iterations else float("nan")
     summary = {
         "profile": profile.name,
+        "source": f"{args.sample} repeats per experiment measured" if args.sample else "stored repeats",
         "machine": f"{platform.machine()}, {os.cpu_count()} cores",
         "n_jobs": profile.n_jobs,
         "experiments": rows,
@@ -67,7 +85,9 @@ def main() -> None:
     }
     summary["speedup_needed_for_10_minutes"] = round(summary["projected_training_s"] / TEN_MINUTES_S, 1)
     lines = [
-        f"# Paper-profile time, projected from the stored repeats ({summary['machine']}, n_jobs {profile.n_jobs})",
+        f"# Profile {profile.name}: time projected from "
+        + (f"{args.sample} repeats of each experiment measured now" if args.sample else "the stored repeats")
+        + f" ({summary['machine']}, n_jobs {profile.n_jobs})",
         "",
         "| problem | solver | repeats | stored | s per repeat | LM iterations per repeat | projected s |",
         "|---|---|---|---|---|---|---|",

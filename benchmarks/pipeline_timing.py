@@ -1,8 +1,11 @@
-"""Where the time of `dvc repro` goes: ``python benchmarks/pipeline_timing.py [--profile quick]``.
+"""Where the time of `dvc repro` goes: ``python benchmarks/pipeline_timing.py [--profile quick] [--in-place]``.
 
 Runs the whole pipeline from scratch in a temporary copy of the working tree (results, tables and
-figures removed) and reads each stage's own timing lines: training and MLflow logging per experiment,
-then observer, tables, figures and the LaTeX report. Writes reports/benchmarks/pipeline_<profile>.json.
+figures removed; no compiled-kernel cache) and reads each stage's own timing lines: training and MLflow
+logging per experiment, then observer, tables, figures and the LaTeX report. ``--in-place`` runs
+`dvc repro` in this working tree instead, on the profile params.yaml names (so that its outputs are kept:
+remove results/, mlflow.db and the __pycache__ folders first for a from-scratch time). Writes
+reports/benchmarks/pipeline_<profile>.json.
 """
 
 from __future__ import annotations
@@ -29,19 +32,38 @@ TOOK = re.compile(r"^stage \S+ took ([0-9.]+) s")
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__)
     parser.add_argument("--profile", default="quick")
+    parser.add_argument("--in-place", action="store_true", help="run dvc repro here, keeping its outputs")
     args = parser.parse_args()
+    environment = {k: v for k, v in os.environ.items() if not k.startswith("MLFLOW_")}
+    environment["PATH"] = f"{Path(sys.executable).parent}{os.pathsep}{environment['PATH']}"
+    if args.in_place:
+        import yaml
+
+        args.profile = yaml.safe_load((ROOT / "params.yaml").read_text())["profile"]
+        started = time.perf_counter()
+        result = subprocess.run([sys.executable, "-m", "dvc", "repro"], cwd=ROOT, env=environment,
+                                capture_output=True, text=True)  # fmt: skip
+        total = time.perf_counter() - started
+    else:
+        result, total = _in_a_copy(args.profile, environment)
+    _report(args.profile, result, total)
+
+
+def _in_a_copy(profile: str, environment: dict):
     with tempfile.TemporaryDirectory() as folder:
         repository = Path(folder)
         copy_working_tree(repository)
         params = repository / "params.yaml"
-        params.write_text(re.sub(r"^profile: .*$", f"profile: {args.profile}", params.read_text(), flags=re.M))
-        environment = {k: v for k, v in os.environ.items() if not k.startswith("MLFLOW_")}
-        environment["PATH"] = f"{Path(sys.executable).parent}{os.pathsep}{environment['PATH']}"
+        params.write_text(re.sub(r"^profile: .*$", f"profile: {profile}", params.read_text(), flags=re.M))
         subprocess.run(["git", "init", "-q"], cwd=repository, check=True)
         started = time.perf_counter()
         result = subprocess.run([sys.executable, "-m", "dvc", "repro"], cwd=repository, env=environment,
                                 capture_output=True, text=True)  # fmt: skip
         total = time.perf_counter() - started
+    return result, total
+
+
+def _report(profile: str, result, total: float) -> None:
     if result.returncode != 0:
         sys.exit(result.stdout[-3000:] + result.stderr[-3000:])
     stages, current = {}, None
@@ -56,14 +78,14 @@ def main() -> None:
         elif current and (match := TOOK.match(line)):
             stages[current]["stage_s"] = float(match.group(1))
     summary = {
-        "profile": args.profile,
+        "profile": profile,
         "machine": f"{platform.machine()}, {os.cpu_count()} cores",
         "dvc_repro_s": round(total, 1),
         "training_s": round(sum(s.get("training_s", 0) for s in stages.values()), 1),
         "mlflow_s": round(sum(s.get("mlflow_s", 0) for s in stages.values()), 1),
         "stages": stages,
     }
-    out = ROOT / "reports" / "benchmarks" / f"pipeline_{args.profile}.json"
+    out = ROOT / "reports" / "benchmarks" / f"pipeline_{profile}.json"
     out.write_text(json.dumps(summary, indent=2) + "\n")
     print(json.dumps(summary, indent=2))
 

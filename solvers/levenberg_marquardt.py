@@ -25,6 +25,7 @@ function-evaluation budget; lambda above ``damping_max`` (no descent left at wor
 from __future__ import annotations
 
 import enum
+import math
 from collections.abc import Callable
 from dataclasses import dataclass
 
@@ -72,14 +73,22 @@ class LMOptions:
             if isinstance(value, bool) or not isinstance(value, int) or value < 1:
                 raise ConfigError(f"{name} must be a positive integer, got {value!r}")
         for name in ("xtol", "ftol", "gtol"):
-            if not getattr(self, name) >= 0:
-                raise ConfigError(f"{name} must be >= 0, got {getattr(self, name)!r}")
+            value = getattr(self, name)
+            if not (math.isfinite(value) and value >= 0):
+                raise ConfigError(f"{name} must be a finite number >= 0 (0 switches the test off), got {value!r}")
         if self.damping not in ("identity", "marquardt", "minpack"):
             raise ConfigError(f"damping must be 'identity', 'marquardt' or 'minpack', got {self.damping!r}")
         if self.damping_strategy not in ("multiplicative", "nielsen"):
             raise ConfigError(f"damping_strategy must be 'multiplicative' or 'nielsen', got {self.damping_strategy!r}")
-        if not (self.damping_initial > 0 and self.damping_up > 1 and self.damping_down > 1):
-            raise ConfigError("damping_initial must be > 0 and damping_up, damping_down > 1")
+        for name, low in (("damping_initial", 0.0), ("damping_up", 1.0), ("damping_down", 1.0)):
+            value = getattr(self, name)
+            if not (math.isfinite(value) and value > low):
+                raise ConfigError(f"{name} must be a finite number > {low:g}, got {value!r}")
+        if not (math.isfinite(self.damping_max) and self.damping_max > self.damping_initial):
+            raise ConfigError(
+                f"damping_max must be a finite number above damping_initial={self.damping_initial!r}, "
+                f"got {self.damping_max!r}"
+            )
 
 
 @dataclass

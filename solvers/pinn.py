@@ -12,6 +12,7 @@ The loss is the sum of the weighted squares; the paper uses equal weights.
 from __future__ import annotations
 
 import contextlib
+import math
 import sys
 import time
 from collections.abc import Sequence
@@ -95,8 +96,14 @@ class PinnSolver(Solver):
         if isinstance(self.batch_size, bool) or not isinstance(self.batch_size, int) or self.batch_size < 1:
             raise ConfigError(f"batch_size must be a positive integer, got {self.batch_size!r}")
         for name in ("w_equation", "w_origin", "w_jacobian", "anchor_weight"):
-            if not getattr(self, name) >= 0:
-                raise ConfigError(f"{name} must be >= 0, got {getattr(self, name)!r}")
+            value = getattr(self, name)
+            if not (math.isfinite(value) and value >= 0):
+                raise ConfigError(f"{name} must be a finite number >= 0, got {value!r}")
+        if self.w_equation + self.w_origin + self.w_jacobian == 0:
+            raise ConfigError(
+                "w_equation, w_origin and w_jacobian are all 0: the loss would be identically zero; give at least "
+                "one a positive weight (the paper's: all 1)"
+            )
         self.lm_options()  # validates the optimizer settings
 
     def lm_options(self) -> LMOptions:

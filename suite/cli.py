@@ -459,8 +459,27 @@ COMMANDS = {
 }
 
 
+VALUE_OPTIONS_THAT_MAY_START_WITH_MINUS = ("--initial-state",)
+
+
+def _join_negative_values(argv: Sequence[str]) -> list[str]:
+    """``--initial-state -0.8,-0.4`` as ``--initial-state=-0.8,-0.4``: argparse would take a value starting with
+    '-' that is not one plain number for an option, and every point of an [a, 0]^n domain is negative."""
+    out, items = [], list(argv)
+    index = 0
+    while index < len(items):
+        item = items[index]
+        if item in VALUE_OPTIONS_THAT_MAY_START_WITH_MINUS and index + 1 < len(items):
+            out.append(f"{item}={items[index + 1]}")
+            index += 2
+        else:
+            out.append(item)
+            index += 1
+    return out
+
+
 def main(argv: Sequence[str] | None = None) -> int:
-    args = build_parser().parse_args(argv)
+    args = build_parser().parse_args(_join_negative_values(sys.argv[1:] if argv is None else argv))
     # one torch thread per process for every command (parallelism is --n-jobs worker processes): on 2 cores
     # 8 seeds x 300 iterations took 84 s with torch's default threads on a loaded machine, 3.6 s with one
     import torch

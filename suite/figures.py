@@ -57,12 +57,21 @@ def surfaces(axis: np.ndarray, values: np.ndarray, title: str, stem: Path) -> li
     return save(figure, stem)
 
 
+def grid_image(points: np.ndarray, values: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Values at the points of a 2-d tensor grid, in any order (the paper's Chebyshev test grid runs from 0 down
+    to the lower corner), as (x1 ascending, x2 ascending, image[i2, i1]) for ``pcolormesh(x1, x2, image)``."""
+    x1, x2 = np.unique(points[:, 0]), np.unique(points[:, 1])
+    if len(x1) * len(x2) != len(points):
+        raise ValueError(f"{len(points)} points are not a {len(x1)} x {len(x2)} tensor grid")
+    image = np.full((len(x2), len(x1)), np.nan)
+    image[np.searchsorted(x2, points[:, 1]), np.searchsorted(x1, points[:, 0])] = values
+    return x1, x2, image
+
+
 def error_maps(points: np.ndarray, errors: Mapping[str, np.ndarray], title: str, stem: Path) -> list[Path]:
-    """|T_hat - T| on a tensor grid (first coordinate slowest), one row per solver, one column per component."""
+    """|T_hat - T| on a 2-d tensor grid (points in any order), one row per solver, one column per component."""
     rows = list(errors)
     n = next(iter(errors.values())).shape[1]
-    axis = np.unique(points[:, 0])
-    K = len(axis)
     figure, axes = plt.subplots(len(rows), n, figsize=(4.4 * n, 3.4 * len(rows)), squeeze=False)
     stacked = np.concatenate([np.abs(e).ravel() for e in errors.values()])
     finite = stacked[np.isfinite(stacked)]
@@ -71,8 +80,8 @@ def error_maps(points: np.ndarray, errors: Mapping[str, np.ndarray], title: str,
     for r, name in enumerate(rows):
         for j in range(n):
             ax = axes[r, j]
-            shown = np.clip(np.abs(errors[name][:, j]), norm.vmin, None).reshape(K, K).T  # rows: x2
-            mesh = ax.pcolormesh(axis, axis, shown, norm=norm, cmap="magma", shading="nearest")
+            x1, x2, shown = grid_image(points, np.clip(np.abs(errors[name][:, j]), norm.vmin, None))
+            mesh = ax.pcolormesh(x1, x2, shown, norm=norm, cmap="magma", shading="nearest")
             ax.set_title(f"{name}: $|\\hat T_{j + 1} - T_{j + 1}|$", fontsize=9)
             ax.set_xlabel("$x_1$")
             ax.set_ylabel("$x_2$")

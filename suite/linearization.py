@@ -105,12 +105,23 @@ class AssumptionReport:
     def non_resonant(self) -> bool:
         return self.smallest_divisor.value > RESONANCE_REFUSE
 
+    @property
+    def schur_stable(self) -> bool:
+        """Every eigenvalue of the design matrix A inside the unit circle: the observer error z - T(x) decays
+        as A^t only then."""
+        return bool(np.all(np.abs(self.eigenvalues_A) < 1))
+
     def failures(self) -> list[str]:
         out = []
         if not self.observable:
             out.append(
                 f"observability: rank of [H; HF; ...] is below n = {len(self.eigenvalues_F)} "
                 f"(smallest singular value {self.observability_singular_values.min():.3g})"
+            )
+        if not self.schur_stable:
+            out.append(
+                f"design matrix A: eigenvalues {_fmt(self.eigenvalues_A)} include |lambda| >= 1; the observer "
+                "z(t+1) = A z + b(y) needs every |lambda(A)| < 1 (a Schur-stable A), or its error grows as A^t"
             )
         if not self.controllable:
             out.append(

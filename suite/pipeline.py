@@ -307,6 +307,23 @@ def power_series_orders_table(profile: Profile, orders: tuple[int, ...] = (2, 4,
     return pd.DataFrame(rows).set_index(["problem", "order"])
 
 
+def profile_statement(profile: Profile) -> str:
+    """One LaTeX paragraph for the report's first page: which profile made it, with every solver's settings."""
+    parts = []
+    for solver, spec in profile.solvers.items():
+        settings = ", ".join(f"{k}={v}" for k, v in spec.settings.items()) or "defaults"
+        overrides = "; ".join(
+            f"on {problem}: " + ", ".join(f"{k}={v}" for k, v in values.items())
+            for problem, values in spec.per_problem.items()
+        )
+        parts.append(f"{solver}: {spec.repeats} repeats ({settings}{'; ' + overrides if overrides else ''})")
+    text = (
+        f"Made by the profile {profile.name} of params.yaml (problems {', '.join(profile.problems)}; "
+        f"{'; '.join(parts)}" + (f"; best of {profile.best_of} by training loss" if profile.best_of else "") + ")."
+    )
+    return "\\noindent " + reporting.latex_text(text) + "\n"
+
+
 def stage_tables(profile: Profile, out: Path, metrics_path: Path, observer_dir: Path) -> None:
     out.mkdir(parents=True, exist_ok=True)
     paper = reporting.load_paper()["problems"]
@@ -318,6 +335,7 @@ def stage_tables(profile: Profile, out: Path, metrics_path: Path, observer_dir: 
         " are median (5th, 95th percentile) over the usable repeats. The LaTeX versions are beside this file.",
         "",
     ]
+    (out / "profile.tex").write_text(profile_statement(profile))
     labels = {"bp1": ("tab:1", "tab:2"), "bp2": ("tab:NormsS2_Ex2", "tab:4")}
     results = ProfileResults(profile)
     for problem_name in profile.problems:
@@ -371,8 +389,11 @@ def stage_tables(profile: Profile, out: Path, metrics_path: Path, observer_dir: 
                 {"PINN black-box (greedy)": blackbox, **({"PINN greedy": greedy} if greedy is not None else {})},
                 problem.n,
             )
+            blackbox_settings = profile.solvers["pinn-blackbox"].settings_for(problem_name)
+            exact = str(blackbox_settings.get("jacobian", "finite-difference")) == "exact"
+            jacobians = "exact network Jacobians" if exact else "finite-difference Jacobians"
             caption = (
-                f"{problem_name}: black-box PINN (simulator calls, finite-difference Jacobians) beside the model-"
+                f"{problem_name}: black-box PINN (simulator calls, {jacobians}) beside the model-"
                 "based greedy PINN; the paper has no black-box table "
                 f"({reporting.failures_note({'black-box': blackbox})})."
             )

@@ -159,14 +159,15 @@ def to_latex(
     placement = {"environment": "longtable"} if longtable else {"position": "htbp", "position_float": "centering"}
     return styler.to_latex(
         hrules=True,
-        caption=_escape(caption),
+        caption=latex_text(caption),
         label=label,
         column_format=column_format or "l" * len(shown.columns),
         **placement,
     )
 
 
-def _escape(text: str) -> str:
+def latex_text(text: str) -> str:
+    """Plain text made safe for LaTeX (underscores, braces, percent signs, ...)."""
     replacements = {
         "\\": r"\textbackslash{}", "&": r"\&", "%": r"\%", "$": r"\$", "#": r"\#", "_": r"\_",
         "{": r"\{", "}": r"\}", "~": r"\textasciitilde{}", "^": r"\textasciicircum{}",

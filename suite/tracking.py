@@ -31,6 +31,7 @@ DEFAULT_URI = "sqlite:///mlflow.db"
 FINGERPRINT_TAG = "obsbench.fingerprint"
 REPEAT_TAG = "obsbench.repeat"
 USABLE = ("ok", "not_converged")
+HTTP_LIMITS = {"MLFLOW_HTTP_REQUEST_MAX_RETRIES": "1", "MLFLOW_HTTP_REQUEST_TIMEOUT": "10"}
 
 
 class TrackingUnavailable(Exception):
@@ -107,16 +108,27 @@ class Tracker:
 
     @classmethod
     def connect(cls, uri: str | None = None) -> Tracker:
+        # a server that dies mid-run must cost seconds, not MLflow's default ~4 minutes of retries; a user's
+        # own settings of these variables win
+        for variable, value in HTTP_LIMITS.items():
+            os.environ.setdefault(variable, value)
         tracker = cls(resolve_uri(uri))
         _probe(tracker.uri, tracker.probe_timeout)
         return tracker
 
     @property
     def client(self):
+        """The MLflow client, built inside the error wrapper: a tracking URI MLflow cannot use (``garbage``,
+        ``foo://bar``) or an ``mlflow.db`` that is not a database is a TrackingUnavailable, never a crash."""
         if self._client is None:
             from mlflow import MlflowClient
 
-            self._client = MlflowClient(tracking_uri=self.uri)
+            def build():
+                client = MlflowClient(tracking_uri=self.uri)
+                client.search_experiments(max_results=1)  # opens (and on first use migrates) the store now
+                return client
+
+            self._client = self._call("open the tracking store", build)
         return self._client
 
     def _call(self, what: str, function, *args, **kwargs):

@@ -72,3 +72,13 @@ def test_solve_pinn_prints_median_table_and_per_seed_json(capsys, problem, solve
     assert len(payload["records"]) == 2 and len({r["seed"] for r in payload["records"]}) == 2
     assert all(r["stages"] and r["iterations"] > 0 for r in payload["records"])
     assert payload["settings"]["max_iterations"] == 3
+
+
+def test_a_negative_initial_state_is_accepted_as_the_value_it_is():
+    # every point of an [a, 0]^n domain is negative: argparse once read "-0.3,-0.2" as an unknown option
+    result = run("observe", "--problem", "bp1", "--solver", "power-series", "--initial-state", "-0.3,-0.2",
+                 "--steps", "5")  # fmt: skip
+    assert result.returncode == 0, result.stderr
+    assert "expected one argument" not in result.stderr
+    bad = run("observe", "--problem", "bp1", "--solver", "power-series", "--initial-state", "-0.3")
+    assert bad.returncode == 2 and "--initial-state must be 2 finite numbers" in bad.stderr

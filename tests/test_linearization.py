@@ -64,3 +64,13 @@ def test_resonant_choice_of_A_is_refused_with_the_numbers():
     resonant = dataclasses.replace(bp1, name="resonant", A=np.diag([k[0] * k[1], 0.5]))
     with pytest.raises(AssumptionError, match=r"non-resonance: \|prod k\^m - lambda_1\| = .* at m = \(1, 1\)"):
         check_assumptions(resonant).require()
+
+
+def test_a_design_matrix_that_is_not_schur_stable_is_refused_before_any_work():
+    # with an eigenvalue 1.5 the solvers ran and the observer diverged (z grows as A^t); the check, which
+    # `obsbench solve`, `observe`, `run` and the pipeline make before any work, now names A
+    bp1 = get_problem("bp1")
+    unstable = dataclasses.replace(bp1, name="unstable", A=np.diag([1.5, 0.5]))
+    assert check_assumptions(bp1).schur_stable and not check_assumptions(unstable).schur_stable
+    with pytest.raises(AssumptionError, match=r"design matrix A: eigenvalues .* include \|lambda\| >= 1"):
+        check_assumptions(unstable).require()

@@ -38,6 +38,8 @@ def test_paper_network_has_57_parameters():
         ("tri3", {"widths": "5,4,3"}),
         ("bp1", {"fixed_linear": "true", "train_grid": "lobatto"}),
         ("bp2", {"fixed_linear": "true", "train_grid": "chebyshev"}),
+        ("bp1", {"widths": "4,3,5", "activation": "tanh"}),
+        ("bp2", {"widths": "7"}),
     ],
 )
 def test_analytic_jacobian_equals_autodiff(problem_name, settings):
@@ -81,9 +83,34 @@ def test_batched_lm_solves_rosenbrock_from_every_start():
     assert result.iterations[3] <= result.iterations[0]  # the start at the minimum stops at once
 
 
+@pytest.mark.parametrize(
+    "key, value, message",
+    [
+        ("xtol", "inf", "xtol must be a finite number >= 0"),
+        ("xtol", "1e309", "xtol must be a finite number >= 0"),
+        ("ftol", "nan", "ftol must be a finite number >= 0"),
+        ("damping_initial", "inf", "damping_initial must be a finite number > 0"),
+        ("w_equation", "inf", "w_equation must be a finite number >= 0"),
+        ("anchor_weight", "-1", "anchor_weight must be a finite number >= 0"),
+    ],
+)
+def test_non_finite_or_out_of_range_options_are_refused_by_name(key, value, message):
+    # each of these once trained and was stored as a good result (or crashed inside PyTorch): refused on build
+    with pytest.raises(ConfigError, match=message):
+        build_solver("pinn-greedy", {key: value})
+
+
+def test_a_loss_with_every_weight_zero_is_refused():
+    with pytest.raises(ConfigError, match="all 0: the loss would be identically zero"):
+        build_solver("pinn-single", {"w_equation": "0", "w_origin": "0", "w_jacobian": "0"})
+    build_solver("pinn-single", {"w_origin": "0", "w_jacobian": "0"})  # one positive weight is enough
+
+
 def test_lm_options_are_validated():
     with pytest.raises(ConfigError, match="max_iterations must be a positive integer"):
         LMOptions(max_iterations=0)
+    with pytest.raises(ConfigError, match="damping_max must be a finite number above damping_initial"):
+        LMOptions(damping_max=float("inf"))
     with pytest.raises(ConfigError, match="damping must be 'identity', 'marquardt' or 'minpack'"):
         LMOptions(damping="other")
     with pytest.raises(ConfigError, match="damping_strategy must be"):
@@ -104,9 +131,16 @@ def test_seed_result_does_not_depend_on_its_batch(threads):
         split = build_solver("pinn-greedy", {**settings, "batch_size": "3"}).solve(problem, seeds[4:9])
     finally:
         torch.set_num_threads(previous)
+    # 20 seeds are evaluated in two chunks of the compiled kernel (16 + 4): seed 17 sits in the second
+    crossing = build_solver("pinn-greedy", {**settings, "batch_size": "20"}).solve(
+        problem, repeat_seeds(0, "bp1", "pinn-greedy", 20)
+    )
+    late = build_solver("pinn-greedy", {**settings, "batch_size": "1"}).solve(problem, [crossing[17].seed])[0]
     assert batch[5].seed == alone.seed == split[1].seed
     assert np.array_equal(batch[5].parameters, alone.parameters)
     assert np.array_equal(split[1].parameters, alone.parameters)
+    assert np.array_equal(crossing[5].parameters, alone.parameters)
+    assert np.array_equal(crossing[17].parameters, late.parameters)
     assert len({round(float(s.parameters[0]), 12) for s in batch}) == 16  # seeds do differ
 
 
@@ -239,3 +273,32 @@ def test_anchored_stage_jacobian_is_exact_and_anchor_rows_measure_drift():
     assert torch.allclose(J, reference, atol=1e-13, rtol=0)
     shifted = residual(theta, torch.tensor([1, 2, 0]))  # someone else's targets: the drift is no longer zero
     assert torch.abs(shifted[:, -450:]).max() > 1e-3
+
+
+def test_vectorised_exp_is_within_one_ulp_of_libm():
+    # Cody-Waite reduction and a degree-13 Taylor polynomial: truncation < 1e-17, so the error is rounding,
+    # measured below 1 ulp; the test allows 2 ulp of libm's value over the whole finite range
+    from solvers.pinn_kernel import exp_vectorised
+
+    rng = np.random.default_rng(0)
+    x = np.concatenate([np.linspace(-708, 709, 100_001), rng.uniform(-40, 40, 100_000), [0.0, -0.0, 1e-300]])
+    out = np.empty_like(x)
+    exp_vectorised(x, out)
+    reference = np.exp(x)
+    assert np.all(np.abs(out - reference) <= 2 * np.spacing(reference))
+
+
+def test_black_box_exact_jacobian_equals_the_model_jacobian():
+    # the residual depends on the parameters only through the network at the simulator's images, so the exact
+    # Jacobian of the black-box twin is the model problem's (to rounding: the images are the same function
+    # evaluated in numpy); only dT/dx(0), by central differences, differs (~1e-10), in the residual alone
+    _, _, architecture, _, model = stage_functions("bp1")
+    _, solver, _, _, exact = stage_functions("bp1-bb", "pinn-blackbox", jacobian="exact")
+    assert not solver.finite_difference_jacobian()
+    theta = torch.as_tensor(np.stack([architecture.initial_parameters(s) for s in range(3)]))
+    rows = torch.arange(3)
+    (r_model, J_model), (r_exact, J_exact) = model(theta, rows), exact(theta, rows)
+    assert torch.allclose(J_exact, J_model, atol=1e-12, rtol=0)
+    assert torch.allclose(r_exact, r_model, atol=1e-8, rtol=0)
+    with pytest.raises(ConfigError, match="jacobian must be one of finite-difference, exact"):
+        build_solver("pinn-blackbox", {"jacobian": "adjoint"})

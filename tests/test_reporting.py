@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import json
 import os
+import re
 import shutil
 import subprocess
 import sys
@@ -91,25 +92,59 @@ def test_latex_is_escaped_and_uses_booktabs():
     assert "_ratio" not in latex
 
 
+def test_the_report_says_which_profile_made_it():
+    from suite.pipeline import profile_statement
+
+    text = profile_statement(load_profile(name="quick"))
+    assert text.startswith("\\noindent Made by the profile quick of params.yaml")
+    assert "pinn-greedy: 6 repeats (max\\_iterations=10)" in text and "best of 2 by training loss" in text
+    assert "_" not in text.replace("\\_", "")  # every underscore escaped for LaTeX
+
+
 def test_unknown_profiles_are_refused_with_the_defined_ones(tmp_path):
     params = tmp_path / "params.yaml"
     params.write_text((ROOT / "params.yaml").read_text())
-    assert load_profile(params).name == "paper"
+    assert load_profile(params).name == "fast"
     assert load_profile(params, "quick").solvers["pinn-greedy"].repeats >= 1
-    with pytest.raises(ConfigError, match="defined: paper, quick"):
-        load_profile(params, "fast")
+    with pytest.raises(ConfigError, match="defined: fast, paper, quick"):
+        load_profile(params, "fastest")
     params.write_text((ROOT / "params.yaml").read_text().replace("best_of: 4", "best_of: 0", 1))
     with pytest.raises(ConfigError, match="best_of must be a positive integer"):
         load_profile(params)
     params.write_text((ROOT / "params.yaml").read_text())
-    profile = load_profile(params)
+    profile = load_profile(params, "paper")
     assert dict(experiment_for(profile, "bp1", "pinn-greedy").settings) == {"max_iterations": "2000"}
     assert dict(experiment_for(profile, "bp2", "pinn-greedy").settings) == {"max_iterations": "5000"}
+    fast = load_profile(params)
+    assert dict(experiment_for(fast, "bp2", "pinn-greedy").settings)["max_iterations"] == "200"
     text = (ROOT / "params.yaml").read_text()
     assert "per_problem: {bp2:" in text
     params.write_text(text.replace("per_problem: {bp2:", "per_problem: {bp3:", 1))
     with pytest.raises(ConfigError, match="bp3 is not among the profile's problems"):
         load_profile(params)
+
+
+def test_the_error_map_draws_each_value_at_its_own_point():
+    # the paper's Chebyshev test grid runs from 0 down to the corner; the maps were once drawn mirrored through
+    # the centre (the power series' error, exact at the origin, showed its maximum there). With an error that
+    # grows away from the origin, the smallest drawn cell must be the one nearest the origin, the largest the
+    # corner, and every drawn value the value at that cell's coordinates
+    from problems import get_problem
+    from suite.grids import evaluation_grid
+
+    points = evaluation_grid(get_problem("bp1").domain_lower, 2)
+    assert points[0, 0] > points[-1, 0]  # descending: the case that was mirrored
+    error = np.abs(points).sum(axis=1) + 0.1 * points[:, 0] ** 2
+    x1, x2, image = figures.grid_image(points, error)
+    assert np.all(np.diff(x1) > 0) and np.all(np.diff(x2) > 0)
+    i2, i1 = np.unravel_index(np.argmin(image), image.shape)
+    assert (x1[i1], x2[i2]) == (x1.max(), x2.max())  # nearest the origin: the largest coordinates, both < 0
+    i2, i1 = np.unravel_index(np.argmax(image), image.shape)
+    assert (x1[i1], x2[i2]) == (x1.min(), x2.min())
+    X1, X2 = np.meshgrid(x1, x2)
+    assert np.allclose(image, np.abs(X1) + np.abs(X2) + 0.1 * X1**2, rtol=0, atol=1e-15)
+    with pytest.raises(ValueError, match="not a 20 x 20 tensor grid"):
+        figures.grid_image(points[:-1], error[:-1])
 
 
 def test_every_figure_writes_a_png_and_a_pdf(tmp_path):
@@ -171,7 +206,9 @@ def test_dvc_repro_of_the_quick_profile_in_a_fresh_copy(tmp_path):
     repository.mkdir()
     copy_working_tree(repository)
     params = repository / "params.yaml"
-    params.write_text(params.read_text().replace("profile: paper", "profile: quick", 1))
+    text = params.read_text()
+    assert re.search(r"^profile: \w+$", text, flags=re.M)
+    params.write_text(re.sub(r"^profile: \w+$", "profile: quick", text, count=1, flags=re.M))
     environment = {k: v for k, v in os.environ.items() if not k.startswith("MLFLOW_")}
     environment["PATH"] = f"{Path(sys.executable).parent}{os.pathsep}{environment.get('PATH', '')}"
     dvc = [sys.executable, "-m", "dvc"]

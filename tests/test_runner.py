@@ -258,6 +258,24 @@ def test_cli_run_with_tracking_down_stores_results_and_sync_logs_them_later(tmp_
     assert len(mlflow.search_runs(experiment_names=["obsbench/bp1"])) == 3
 
 
+@pytest.mark.parametrize("store", ["garbage-db", "garbage", "foo://bar"])
+def test_a_tracking_store_mlflow_cannot_open_costs_no_result(tmp_path, monkeypatch, capsys, store):
+    # a mlflow.db that is not a database, or a URI MLflow cannot use, once ended the run with a SQLAlchemy
+    # traceback before any repeat; now the run completes, stores everything and warns once
+    monkeypatch.chdir(tmp_path)
+    if store == "garbage-db":
+        (tmp_path / "mlflow.db").write_bytes(b"this is not an SQLite database" * 100)
+        uri = "sqlite:///mlflow.db"
+    else:
+        uri = store
+    arguments = ["run", "--problem", "bp1", "--solver", "pinn-greedy", "--repeats", "2", "--set", "max_iterations=3"]
+    assert main([*arguments, "--tracking-uri", uri]) == 0
+    captured = capsys.readouterr()
+    assert "2 computed" in captured.out
+    assert captured.err.count("obsbench sync") == 1 and "Traceback" not in captured.err
+    assert main(["runs"]) == 0 and "bp1/pinn-greedy(max_iterations=3)" in capsys.readouterr().out
+
+
 def test_cli_run_refuses_bad_input_with_a_named_parameter(tmp_path, monkeypatch, capsys):
     monkeypatch.chdir(tmp_path)
     assert main(["run", "--problem", "bp1", "--solver", "nope", "--no-tracking"]) == 2
