@@ -241,21 +241,26 @@ def _forward(theta, sizes, offsets, code, linear, X, hs, slopes, out, bits, poly
 
 
 @njit(cache=True, fastmath=False)
-def _outputs(theta_all, X, sizes, offsets, code, linear, result):
-    """result (S, n, Q): every network's output at the points X (Q, n)."""
+def _layer_buffers(sizes, X):
+    """Per-layer buffers for the points X (Q, n), points last: hs[l] the input of layer l (hs[0] = X^T, filled
+    here), slopes[l] = sigma'(a_l), and the activation's scratch (exponent bits, polynomial)."""
     L = len(sizes) - 1
-    n = sizes[0]
     Q = X.shape[0]
     width = 0
     for l in range(L + 1):
         width = max(width, sizes[l])
     hs = np.zeros((L, width, Q))
     slopes = np.zeros((L, width, Q))
-    bits = np.zeros(Q, dtype=np.int64)
-    poly = np.zeros(Q)
-    for j in range(n):
+    for j in range(sizes[0]):
         for m in range(Q):
             hs[0, j, m] = X[m, j]
+    return hs, slopes, np.zeros(Q, dtype=np.int64), np.zeros(Q)
+
+
+@njit(cache=True, fastmath=False)
+def _outputs(theta_all, X, sizes, offsets, code, linear, result):
+    """result (S, n, Q): every network's output at the points X (Q, n)."""
+    hs, slopes, bits, poly = _layer_buffers(sizes, X)
     for s in range(theta_all.shape[0]):
         _forward(theta_all[s], sizes, offsets, code, linear, X, hs, slopes, result[s], bits, poly)
 
@@ -288,26 +293,18 @@ def _evaluate(
     L = len(sizes) - 1
     n = sizes[0]
     Q = X.shape[0]
-    width = 0
-    for l in range(L + 1):
-        width = max(width, sizes[l])
+    hs, slopes, scratch_bits, scratch_poly = _layer_buffers(sizes, X)
+    width = hs.shape[1]
     P = theta_all.shape[1]
     w_e, w_o, w_j, w_a = weights[0], weights[1], weights[2], weights[3]
     origin = 2 * M
     first_anchor = 2 * M + 1
     base_rows = n * M + n + n * n
-    hs = np.zeros((L, width, Q))  # inputs of each layer, points last
-    slopes = np.zeros((L, width, Q))
     out = np.zeros((n, Q))
     G = np.zeros((L, n, width, Q))
     GA = np.zeros((n, width, M))
     D = np.zeros((n, n))
     dD = np.zeros((P, n, n))
-    scratch_bits = np.zeros(Q, dtype=np.int64)
-    scratch_poly = np.zeros(Q)
-    for j in range(n):
-        for m in range(Q):
-            hs[0, j, m] = X[m, j]
     for s in range(S):
         theta = theta_all[s]
         _forward(theta, sizes, offsets, code, linear, X, hs, slopes, out, scratch_bits, scratch_poly)

@@ -34,7 +34,7 @@ def save(figure, stem: Path) -> list[Path]:
     stem.parent.mkdir(parents=True, exist_ok=True)
     paths = [stem.with_suffix(".png"), stem.with_suffix(".pdf")]
     figure.savefig(paths[0], dpi=140, bbox_inches="tight")
-    figure.savefig(paths[1], bbox_inches="tight")
+    figure.savefig(paths[1], bbox_inches="tight", metadata={"CreationDate": None})  # the same bytes every run
     plt.close(figure)
     return paths
 

@@ -147,6 +147,16 @@ def test_the_error_map_draws_each_value_at_its_own_point():
         figures.grid_image(points[:-1], error[:-1])
 
 
+def test_a_figure_drawn_twice_gives_the_same_bytes(tmp_path):
+    # the PDF once carried its creation time, so every dvc repro rewrote every committed figure
+    s = np.linspace(-0.5, 0, 11)
+    bands = {"x": np.abs(np.stack([s, s, s]))[:, :, None] * np.ones((1, 1, 2))}
+    first = figures.error_bands(s, bands, "t", tmp_path / "a" / "band")
+    second = figures.error_bands(s, bands, "t", tmp_path / "b" / "band")
+    for one, other in zip(first, second):
+        assert one.read_bytes() == other.read_bytes()
+
+
 def test_every_figure_writes_a_png_and_a_pdf(tmp_path):
     axis = np.linspace(-0.5, 0, 5)
     grid = np.stack(np.meshgrid(axis, axis, indexing="ij"), -1).reshape(-1, 2)
