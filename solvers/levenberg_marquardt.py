@@ -211,7 +211,7 @@ def levenberg_marquardt(
     return LMResult(theta, loss, iterations, evaluations, [_REASONS[code] for code in reason])
 
 
-@njit(cache=True, fastmath={"reassoc", "contract", "nsz"})
+@njit(cache=True, fastmath={"reassoc", "contract", "nsz"}, error_model="numpy")
 def _dot(a, b, n):
     """sum_q a[q] b[q], q < n, vectorised: reassociation lets the compiler keep several partial sums (the same
     order for every problem and batch, so still reproducible)."""
@@ -221,7 +221,7 @@ def _dot(a, b, n):
     return total
 
 
-@njit(cache=True, fastmath=False)
+@njit(cache=True, fastmath=False, error_model="numpy")
 def _cholesky_solve(normal, gradient, shift, L, y, step) -> bool:
     """step = -(normal + diag(shift))^-1 gradient by Cholesky L L^T (left-looking: row dot products);
     False where the matrix is not numerically positive definite."""
@@ -248,7 +248,7 @@ def _cholesky_solve(normal, gradient, shift, L, y, step) -> bool:
     return True
 
 
-@njit(cache=True, fastmath=False)
+@njit(cache=True, fastmath=False, error_model="numpy")
 def _propose(
     theta,
     gradient,
@@ -305,7 +305,7 @@ def _propose(
     return count
 
 
-@njit(cache=True, fastmath=False)
+@njit(cache=True, fastmath=False, error_model="numpy")
 def _update(
     rows,
     trial,

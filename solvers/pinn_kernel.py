@@ -38,7 +38,7 @@ LN2_HI = 6.93147180369123816490e-01  # ln 2 split in two (Cody-Waite) so that k 
 LN2_LO = 1.90821492927058770002e-10
 
 
-@njit(cache=True, fastmath=False)
+@njit(cache=True, fastmath=False, error_model="numpy")
 def exp_vectorised(x, out):
     """out <- exp(x) for 1-d arrays, through the code the activation uses (for tests): x = k ln 2 + r,
     |r| <= ln 2 / 2, exp(r) by its Taylor polynomial to degree 13 (truncation < 1e-17 relative), times 2^k
@@ -51,7 +51,7 @@ def exp_vectorised(x, out):
         out[m] *= scale[m]
 
 
-@njit(cache=True, fastmath={"contract"})
+@njit(cache=True, fastmath={"contract"}, error_model="numpy")
 def _exp_polynomial(x, sign, poly, bits):
     """exp(sign x) = poly * 2^k, with the exponent bits of 2^k in bits (see ``exp_vectorised``)."""
     for m in range(x.shape[0]):
@@ -78,7 +78,7 @@ def _exp_polynomial(x, sign, poly, bits):
         bits[m] = (np.int64(k) + 1023) << 52
 
 
-@njit(cache=True, fastmath=False)
+@njit(cache=True, fastmath=False, error_model="numpy")
 def _activate(a, slope, code, bits, poly):
     """a <- sigma(a) and slope <- sigma'(a), in place over one unit's points (arrays of one length)."""
     Q = a.shape[0]
@@ -99,28 +99,28 @@ def _activate(a, slope, code, bits, poly):
             slope[m] = 1.0 - value * value
 
 
-@njit(cache=True, fastmath=False)
+@njit(cache=True, fastmath=False, error_model="numpy")
 def _sigma(a: float, code: int) -> float:
     if code == 0:
         return 1.0 / (1.0 + np.exp(-a))
     return np.tanh(a)
 
 
-@njit(cache=True, fastmath=False)
+@njit(cache=True, fastmath=False, error_model="numpy")
 def _slope(value: float, code: int) -> float:
     if code == 0:
         return value * (1.0 - value)
     return 1.0 - value * value
 
 
-@njit(cache=True, fastmath=False)
+@njit(cache=True, fastmath=False, error_model="numpy")
 def _curvature(value: float, code: int) -> float:
     if code == 0:
         return value * (1.0 - value) * (1.0 - 2.0 * value)
     return -2.0 * value * (1.0 - value * value)
 
 
-@njit(cache=True, fastmath=False)
+@njit(cache=True, fastmath=False, error_model="numpy")
 def _pinning(theta, sizes, offsets, code, D, dD, want_derivative):
     """D = dT_hat/dx(0) (n, n) and, if asked, dD/dtheta (P, n, n), for one network."""
     L = len(sizes) - 1
@@ -211,7 +211,7 @@ def _pinning(theta, sizes, offsets, code, D, dD, want_derivative):
                             dD[p, k, q] += outer * Z[i, p]
 
 
-@njit(cache=True, fastmath={"contract"})
+@njit(cache=True, fastmath={"contract"}, error_model="numpy")
 def _forward(theta, sizes, offsets, code, linear, X, hs, slopes, out, bits, poly):
     """One network at the points X (Q, n): hs[l] the input of layer l (hs[0] = X^T, set by the caller),
     slopes[l] = sigma'(a_l), out (n, Q) the output."""
@@ -240,7 +240,7 @@ def _forward(theta, sizes, offsets, code, linear, X, hs, slopes, out, bits, poly
                         a[m] += w * X[m, q]
 
 
-@njit(cache=True, fastmath=False)
+@njit(cache=True, fastmath=False, error_model="numpy")
 def _layer_buffers(sizes, X):
     """Per-layer buffers for the points X (Q, n), points last: hs[l] the input of layer l (hs[0] = X^T, filled
     here), slopes[l] = sigma'(a_l), and the activation's scratch (exponent bits, polynomial)."""
@@ -257,7 +257,7 @@ def _layer_buffers(sizes, X):
     return hs, slopes, np.zeros(Q, dtype=np.int64), np.zeros(Q)
 
 
-@njit(cache=True, fastmath=False)
+@njit(cache=True, fastmath=False, error_model="numpy")
 def _outputs(theta_all, X, sizes, offsets, code, linear, result):
     """result (S, n, Q): every network's output at the points X (Q, n)."""
     hs, slopes, bits, poly = _layer_buffers(sizes, X)
@@ -265,7 +265,7 @@ def _outputs(theta_all, X, sizes, offsets, code, linear, result):
         _forward(theta_all[s], sizes, offsets, code, linear, X, hs, slopes, result[s], bits, poly)
 
 
-@njit(cache=True, fastmath={"contract"})
+@njit(cache=True, fastmath={"contract"}, error_model="numpy")
 def _evaluate(
     theta_all,
     rows,
