@@ -338,6 +338,12 @@ def stage_tables(profile: Profile, out: Path, metrics_path: Path, observer_dir: 
     ]
     (out / "profile.tex").write_text(profile_statement(profile))
     labels = {"bp1": ("tab:1", "tab:2"), "bp2": ("tab:NormsS2_Ex2", "tab:4")}
+    # the paper's tables by their number in the paper (its LaTeX labels in the order they appear)
+    numbers = {"tab:1": 1, "tab:2": 2, "tab:NormsS2_Ex2": 3, "tab:4": 4}
+
+    def in_the_paper(label: str) -> str:
+        return f"in the paper's Table {numbers[label]}" if label in numbers else "(no paper table)"
+
     results = ProfileResults(profile)
     for problem_name in profile.problems:
         problem = get_problem(problem_name)
@@ -351,7 +357,7 @@ def stage_tables(profile: Profile, out: Path, metrics_path: Path, observer_dir: 
         caption = (
             f"{problem_name}: errors of the computed T against the closed form on the 20x20 Chebyshev test grid, "
             f"median (5th, 95th percentile) over repeats (profile {profile.name}; "
-            f"{reporting.failures_note(frames)}). Paper: {errors_label}."
+            f"{reporting.failures_note(frames)}). As {in_the_paper(errors_label)}."
         )
         (out / f"{problem_name}_errors.tex").write_text(reporting.to_latex(table, caption, f"ours:{errors_label}"))
         markdown.append(reporting.to_markdown(table, caption))
@@ -361,7 +367,7 @@ def stage_tables(profile: Profile, out: Path, metrics_path: Path, observer_dir: 
             uq = reporting.uncertainty_table(greedy, counts, problem.n)
             caption = (
                 f"{problem_name}: PINN greedy over the first N repeats of one {len(greedy)}-repeat experiment "
-                f"({len(greedy) - len(reporting.usable(greedy))} failed). Paper: {uq_label}."
+                f"({len(greedy) - len(reporting.usable(greedy))} failed). As {in_the_paper(uq_label)}."
             )
             (out / f"{problem_name}_uncertainty.tex").write_text(reporting.to_latex(uq, caption, f"ours:{uq_label}"))
             markdown.append(reporting.to_markdown(uq, caption))
