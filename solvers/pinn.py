@@ -133,7 +133,11 @@ class PinnSolver(Solver):
     def stages_for(self, problem: ProblemBase) -> tuple[float, ...]:
         schedule = tuple(self.schedule) or self.default_schedule(problem)
         if not schedule:
-            raise ConfigError(f"schedule is empty and problem {problem.name!r} declares no greedy schedule")
+            raise ConfigError(
+                f"schedule is empty and problem {problem.name!r} declares no greedy schedule: give one with "
+                f"--set schedule=a1,a2,...,{problem.domain_lower} (nested, ending at the domain), or train on the "
+                "whole domain with pinn-single"
+            )
         if any(a >= 0 for a in schedule):
             raise ConfigError(f"schedule entries are the lower corners a of [a, 0]^n and must be < 0; got {schedule}")
         if any(later >= earlier for earlier, later in zip(schedule, schedule[1:])):

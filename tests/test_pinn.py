@@ -183,6 +183,12 @@ def test_bad_schedules_are_refused_before_training(schedule, message):
         solver.solve(get_problem("bp1"), [0])
 
 
+def test_an_empty_schedule_is_refused_with_the_fix():
+    problem = dataclasses.replace(get_problem("bp1"), greedy_schedule=())
+    with pytest.raises(ConfigError, match=r"declares no greedy schedule: give one with --set schedule=.*pinn-single"):
+        build_solver("pinn-greedy", {}).solve(problem, [0])
+
+
 @pytest.mark.parametrize("widths", ["0,5", "5,-1", "a,b", ""])
 def test_bad_widths_are_refused(widths):
     with pytest.raises(ConfigError, match="widths"):
