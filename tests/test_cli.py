@@ -74,11 +74,15 @@ def test_solve_pinn_prints_median_table_and_per_seed_json(capsys, problem, solve
     assert payload["settings"]["max_iterations"] == 3
 
 
-def test_a_negative_initial_state_is_accepted_as_the_value_it_is():
+def test_a_negative_initial_state_is_accepted_as_the_value_it_is(tmp_path):
     # every point of an [a, 0]^n domain is negative: argparse once read "-0.3,-0.2" as an unknown option
+    record = tmp_path / "record.csv"
     result = run("observe", "--problem", "bp1", "--solver", "power-series", "--initial-state", "-0.3,-0.2",
-                 "--steps", "5")  # fmt: skip
+                 "--steps", "5", "--out", str(record))  # fmt: skip
     assert result.returncode == 0, result.stderr
     assert "expected one argument" not in result.stderr
-    bad = run("observe", "--problem", "bp1", "--solver", "power-series", "--initial-state", "-0.3")
+    first = record.read_text().splitlines()[1].split(",")
+    assert (float(first[2]), float(first[3])) == (-0.3, -0.2)  # the state given is the state simulated
+    bad = run("observe", "--problem", "bp1", "--solver", "power-series", "--initial-state", "-0.3",
+              "--out", str(tmp_path / "bad.csv"))  # fmt: skip
     assert bad.returncode == 2 and "--initial-state must be 2 finite numbers" in bad.stderr
