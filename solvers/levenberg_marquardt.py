@@ -100,9 +100,8 @@ class LMResult:
     reasons: list[StopReason]
 
 
-# Both take the parameters of some problems (K, P) and which problems they are (K row indices into theta0),
-# so that per-problem data (e.g. targets) can be looked up: (K, P), (K,) -> (K, R) or ((K, R), (K, R, P)).
-ResidualFn = Callable[[torch.Tensor, torch.Tensor], torch.Tensor]
+# These take the parameters of some problems (K, P) and which problems they are (K row indices into theta0),
+# so that per-problem data (e.g. targets) can be looked up: (K, P), (K,) -> ((K, R), (K, R, P)).
 JacobianFn = Callable[[torch.Tensor, torch.Tensor], tuple[torch.Tensor, torch.Tensor]]
 # (K, P), (K,) -> (r (K, R), J^T r (K, P), J^T J (K, P, P))
 NormalEquationsFn = Callable[[torch.Tensor, torch.Tensor], tuple[torch.Tensor, torch.Tensor, torch.Tensor]]

@@ -45,10 +45,6 @@ ACTIVATIONS: dict[str, tuple[Callable[[torch.Tensor], torch.Tensor], Callable[[t
     "sigmoid": (_sigmoid, lambda a: _sigmoid(a) * (1 - _sigmoid(a))),
     "tanh": (_tanh, lambda a: 1 - _tanh(a) ** 2),
 }
-SECOND_DERIVATIVES: dict[str, Callable[[torch.Tensor], torch.Tensor]] = {
-    "sigmoid": lambda a: _sigmoid(a) * (1 - _sigmoid(a)) * (1 - 2 * _sigmoid(a)),
-    "tanh": lambda a: -2 * _tanh(a) * (1 - _tanh(a) ** 2),
-}
 INITIALIZATIONS = ("glorot", "normal")
 
 
@@ -137,74 +133,6 @@ class Architecture:
         if self.linear is not None:
             h = h + small_matmul(inputs, self.linear_matrix(params.dtype).T)
         return h
-
-    def parameter_jacobian_points_last(self, params: torch.Tensor, x: torch.Tensor):
-        """Outputs (S, n, M) at points x (M, n), and per layer l the pair (G_l, h_{l-1}) laid out with the points
-        last, G_l (S, n, N_l, M), h_{l-1} (S or 1, N_{l-1}, M), so that element-wise products vectorise over M.
-
-        G_l[:, k, i] = d out_k / d a_l[i]: d out_k / d W_l[i, j] = G_l[k, i] h_{l-1}[j], d out_k / d c_l[i] = G_l[k, i];
-        back-propagated as G_L = I, G_l = (G_{l+1} W_{l+1}) * sigma'(a_l).
-        """
-        sigma, derivative = ACTIVATIONS[self.activation]
-        layers = self.unflatten(params)
-        S, M = params.shape[0], x.shape[0]
-        h = x.T.unsqueeze(0)  # (1, n, M): the points are shared by every network
-        inputs, slopes = [], []
-        for index, (W, c) in enumerate(layers):
-            inputs.append(h)
-            a = small_matmul(W, h) + c.unsqueeze(-1)
-            if index < len(layers) - 1:
-                slopes.append(derivative(a))
-                h = sigma(a)
-            else:
-                h = a
-        if self.linear is not None:
-            h = h + small_matmul(self.linear_matrix(params.dtype), x.T.unsqueeze(0))
-        G = torch.eye(self.n, dtype=params.dtype)[None, :, :, None].expand(S, self.n, self.n, M)
-        pairs = [None] * len(layers)
-        for index in range(len(layers) - 1, -1, -1):
-            if index < len(layers) - 1:
-                W_next = layers[index + 1][0]
-                # G_new[s, k, i, m] = sum_j G[s, k, j, m] W_next[s, j, i]
-                mixed = G[:, :, 0:1, :] * W_next[:, None, 0, :, None]
-                for j in range(1, W_next.shape[1]):
-                    mixed = mixed + G[:, :, j : j + 1, :] * W_next[:, None, j, :, None]
-                G = mixed * slopes[index].unsqueeze(1)
-            pairs[index] = (G, inputs[index])
-        return h, pairs
-
-    def jacobian_at_zero_with_parameter_derivative(self, params: torch.Tensor):
-        """dT_hat/dx(0) (S, n, n) and its derivative with respect to every parameter (S, P, n, n).
-
-        Forward-mode propagation of all P tangent directions at once through the chain rule
-        D = W_L s_{L-1} W_{L-1} ... s_1 W_1, s_l = sigma'(a_l), a_l = W_l h_{l-1} + c_l at x = 0.
-        """
-        sigma, derivative = ACTIVATIONS[self.activation]
-        second = SECOND_DERIVATIVES[self.activation]
-        layers = self.unflatten(params)
-        tangents = self.unflatten(torch.eye(self.parameter_count, dtype=params.dtype))
-        S, P, n = params.shape[0], self.parameter_count, self.n
-        h = torch.zeros(S, n, dtype=params.dtype)
-        dh = torch.zeros(S, P, n, dtype=params.dtype)
-        jac = torch.eye(n, dtype=params.dtype).expand(S, n, n)
-        djac = torch.zeros(S, P, n, n, dtype=params.dtype)
-        for index, ((W, c), (dW, dc)) in enumerate(zip(layers, tangents)):
-            a = small_matmul(W, h.unsqueeze(-1)).squeeze(-1) + c
-            da = small_matmul(dW, h[:, None, :, None]).squeeze(-1) + small_matmul(dh, W.transpose(-1, -2)) + dc
-            new_jac = small_matmul(W, jac)
-            new_djac = small_matmul(dW, jac.unsqueeze(1)) + small_matmul(W.unsqueeze(1), djac)
-            if index < len(layers) - 1:
-                slope = derivative(a)
-                dslope = second(a).unsqueeze(1) * da
-                djac = dslope.unsqueeze(-1) * new_jac.unsqueeze(1) + slope[:, None, :, None] * new_djac
-                jac = slope.unsqueeze(-1) * new_jac
-                dh = slope.unsqueeze(1) * da
-                h = sigma(a)
-            else:
-                jac, djac = new_jac, new_djac
-        if self.linear is not None:
-            jac = jac + self.linear_matrix(params.dtype)
-        return jac, djac
 
     def jacobian_at_zero(self, params: torch.Tensor) -> torch.Tensor:
         """dT_hat/dx(0) for every network: (S, n, n), by the chain rule through the layers."""

@@ -27,7 +27,7 @@ from problems.base import ProblemBase
 from solvers.base import Solution, Solver, Status
 from solvers.levenberg_marquardt import LMOptions, StopReason, from_jacobian, levenberg_marquardt
 from solvers.network import INITIALIZATIONS, INVARIANT_BLOCK, Architecture, as_numpy_map, small_matmul
-from solvers.pinn_kernel import PinnLossKernel
+from solvers.pinn_kernel import PinnLossKernel, network_outputs
 from suite.errors import ConfigError
 from suite.grids import TRAINING_GRIDS, training_grid
 from suite.linearization import linearize, sylvester_solution
@@ -303,7 +303,7 @@ class PinnSolver(Solver):
             if anchored:
                 # continuation with memory: keep T_hat near the previous stage's T_hat on the previous grid
                 points = stage.inputs[stage.anchor_start : stage.anchor_start + stage.anchor_count]
-                anchor = Anchor(self.loss_kernel(problem, stage, architecture, dT0).outputs(theta, points))
+                anchor = Anchor(network_outputs(architecture, theta, points))
             result = levenberg_marquardt(
                 theta, self.linearise_function(problem, stage, architecture, dT0, anchor), options
             )

@@ -384,6 +384,34 @@ def _evaluate(
                             row[n * M + n + k * n + q] = w_j * dD[p, k, q]
 
 
+def _layout(architecture: Architecture):
+    """What the compiled loops need to know of the network: the layer sizes (n, N_1, ..., n), each layer's
+    offset in the parameter vector (``Architecture.unflatten``'s layout: W row-major, then the bias), the
+    activation's code and the fixed linear part (zero if none)."""
+    if architecture.activation not in ACTIVATION_CODES:
+        raise ValueError(f"no compiled kernel for activation {architecture.activation!r}")
+    n = architecture.n
+    sizes = np.array([n, *architecture.widths, n], dtype=np.int64)
+    lengths = [out * inp + out for out, inp in architecture.layer_sizes]
+    offsets = np.concatenate([[0], np.cumsum(lengths)[:-1]]).astype(np.int64)
+    linear = architecture.linear_matrix()
+    return (
+        sizes,
+        offsets,
+        ACTIVATION_CODES[architecture.activation],
+        (np.zeros((n, n)) if linear is None else linear.numpy().copy()),
+    )
+
+
+def network_outputs(architecture: Architecture, theta: torch.Tensor, points: torch.Tensor) -> torch.Tensor:
+    """Every network's T_hat at the points (Q, n), (S, n, Q), by the compiled forward pass the residuals use."""
+    sizes, offsets, code, linear = _layout(architecture)
+    X = np.ascontiguousarray(points.numpy(), dtype=np.float64)
+    result = torch.empty(theta.shape[0], architecture.n, len(X), dtype=torch.float64)
+    _outputs(np.ascontiguousarray(theta.numpy()), X, sizes, offsets, code, linear, result.numpy())
+    return result
+
+
 class PinnLossKernel:
     """Residuals (S, R) and Jacobians (S, R, P) of the PINN loss on one stage, through the compiled loop."""
 
@@ -400,32 +428,21 @@ class PinnLossKernel:
         anchor_targets: torch.Tensor | None = None,
         anchor_weight: float = 0.0,
     ) -> None:
-        if architecture.activation not in ACTIVATION_CODES:
-            raise ValueError(f"no compiled kernel for activation {architecture.activation!r}")
         n = architecture.n
+        self.sizes, self.offsets, self.code, self.linear = _layout(architecture)
+        self.P = architecture.parameter_count
         self.n, self.M = n, len(points)
         anchors = np.zeros((0, n)) if anchor_points is None else np.asarray(anchor_points, dtype=np.float64)
         self.K = len(anchors)
         self.X = np.ascontiguousarray(np.vstack([points, images, np.zeros((1, n)), anchors]), dtype=np.float64)
         self.forcing_t = np.ascontiguousarray(np.asarray(forcing, dtype=np.float64).T)
         self.A = np.ascontiguousarray(A, dtype=np.float64)
-        linear = architecture.linear_matrix()
-        self.linear = np.zeros((n, n)) if linear is None else linear.numpy().copy()
         self.target = np.ascontiguousarray(np.asarray(dT0, dtype=np.float64) - self.linear)
         self.weights = np.array([*weights, anchor_weight], dtype=np.float64)
         self.anchor_targets = (
             np.zeros((1, n, 0)) if anchor_targets is None else np.ascontiguousarray(anchor_targets.numpy())
         )
-        sizes = [n, *architecture.widths, n]
-        self.sizes = np.array(sizes, dtype=np.int64)
-        offsets, offset = [], 0
-        for index in range(len(sizes) - 1):
-            offsets.append(offset)
-            offset += sizes[index + 1] * sizes[index] + sizes[index + 1]
-        self.offsets = np.array(offsets, dtype=np.int64)
-        self.P = offset
         self.R = n * self.M + n + n * n + n * self.K
-        self.code = ACTIVATION_CODES[architecture.activation]
         self._buffer: torch.Tensor | None = None  # (CHUNK, P + 1, R), reused by every call
 
     def _run(self, theta: torch.Tensor, rows: torch.Tensor, want_jacobian: bool):
@@ -469,15 +486,6 @@ class PinnLossKernel:
 
     def residual(self, theta: torch.Tensor, rows: torch.Tensor) -> torch.Tensor:
         return self._run(theta, rows, False)[0]
-
-    def outputs(self, theta: torch.Tensor, points: torch.Tensor) -> torch.Tensor:
-        """Every network's T_hat at the points (Q, n), (S, n, Q): the values the residuals are made of."""
-        X = np.ascontiguousarray(points.numpy(), dtype=np.float64)
-        result = torch.empty(theta.shape[0], self.n, len(X), dtype=torch.float64)
-        _outputs(
-            np.ascontiguousarray(theta.numpy()), X, self.sizes, self.offsets, self.code, self.linear, result.numpy()
-        )
-        return result
 
     def residual_and_jacobian(self, theta: torch.Tensor, rows: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         """(r (S, R), J (S, R, P))."""

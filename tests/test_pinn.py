@@ -256,6 +256,7 @@ def test_saved_networks_reload_to_the_same_map(tmp_path):
 
 def test_anchored_stage_jacobian_is_exact_and_anchor_rows_measure_drift():
     from solvers.pinn import Anchor
+    from solvers.pinn_kernel import network_outputs
 
     problem = get_problem("bp1")
     solver = build_solver("pinn-greedy", {"anchor_weight": "4"})
@@ -265,7 +266,7 @@ def test_anchored_stage_jacobian_is_exact_and_anchor_rows_measure_drift():
     dT0 = torch.as_tensor(solver.target_jacobian(problem))
     theta = torch.as_tensor(np.stack([architecture.initial_parameters(s, "normal") for s in range(3)]))
     points = stage.inputs[stage.anchor_start : stage.anchor_start + stage.anchor_count]
-    targets = solver.loss_kernel(problem, stage, architecture, dT0).outputs(theta, points)
+    targets = network_outputs(architecture, theta, points)
     # the compiled network's values equal the torch network's to rounding
     assert torch.allclose(targets, architecture.forward(theta, points).transpose(1, 2), atol=1e-14, rtol=0)
     anchor = Anchor(targets)
