@@ -68,7 +68,7 @@ def main() -> None:
         theta = supervised_fit(architecture, fit_points, target, architecture.initial_parameters(seed))
         report("supervised fit to T", theta)
         for iterations in (10, 100, args.iterations):
-            options = build_solver("pinn-single", {"max_iterations": str(iterations)}).lm_options()
+            options = build_solver("pinn-single", {"max_iterations": str(iterations)}).lm
             result = levenberg_marquardt(torch.as_tensor(theta)[None], from_jacobian(jacobian), options)
             report(f"then {iterations} PINN LM iterations", result.theta[0])
 

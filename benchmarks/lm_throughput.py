@@ -31,6 +31,7 @@ for _variable in ("OMP_NUM_THREADS", "MKL_NUM_THREADS", "OPENBLAS_NUM_THREADS"):
     os.environ[_variable] = "1"  # one core for every side, before numpy and torch load their BLAS
 
 import argparse  # noqa: E402
+import dataclasses  # noqa: E402
 import json  # noqa: E402
 import platform  # noqa: E402
 import time  # noqa: E402
@@ -43,7 +44,7 @@ import torch  # noqa: E402
 
 from problems import get_problem  # noqa: E402
 from solvers import build_solver  # noqa: E402
-from solvers.levenberg_marquardt import LMOptions, levenberg_marquardt  # noqa: E402
+from solvers.levenberg_marquardt import levenberg_marquardt  # noqa: E402
 from suite.seeds import repeat_seeds  # noqa: E402
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -58,9 +59,7 @@ def stage_kernel():
     stage = solver.build_stage(problem, problem.domain_lower)
     dT0 = torch.as_tensor(solver.target_jacobian(problem))
     kernel = solver.loss_kernel(problem, stage, architecture, dT0)
-    options = LMOptions(
-        max_iterations=1, damping_strategy=solver.damping_strategy, damping_initial=solver.damping_initial
-    )
+    options = dataclasses.replace(solver.lm, max_iterations=1)
     return architecture, kernel, options
 
 
@@ -77,7 +76,7 @@ def matmul_rate(reps: int = 30) -> float:
 
 
 def run_suite(kernel, options, theta0: np.ndarray, iterations: int) -> tuple[float, np.ndarray]:
-    opts = LMOptions(**{**options.__dict__, "max_iterations": iterations, "xtol": 1e-300})
+    opts = dataclasses.replace(options, max_iterations=iterations, xtol=1e-300)
     theta = torch.as_tensor(theta0)
     started = time.process_time()
     result = levenberg_marquardt(theta, kernel.residual_and_normal_equations, opts)

@@ -13,7 +13,7 @@ from dataclasses import dataclass
 import numpy as np
 import torch
 
-from suite.errors import ConfigError
+from suite.errors import ConfigError, require_integer
 
 INVARIANT_BLOCK = 32
 
@@ -72,8 +72,10 @@ class Architecture:
     linear: tuple[tuple[float, ...], ...] | None = None
 
     def __post_init__(self) -> None:
-        if not self.widths or any(isinstance(w, bool) or not isinstance(w, int) or w < 1 for w in self.widths):
-            raise ConfigError(f"widths must be positive integers, e.g. widths=5,5; got {self.widths!r}")
+        if not self.widths:
+            raise ConfigError("widths must list at least one hidden layer, e.g. widths=5,5")
+        for width in self.widths:
+            require_integer("every width", width, hint=f" (e.g. widths=5,5; got widths={self.widths!r})")
         if self.activation not in ACTIVATIONS:
             raise ConfigError(f"activation must be one of {', '.join(ACTIVATIONS)}; got {self.activation!r}")
         if self.linear is not None:

@@ -28,7 +28,7 @@ from solvers.base import Solution, Solver, Status
 from solvers.levenberg_marquardt import LMOptions, StopReason, from_jacobian, levenberg_marquardt
 from solvers.network import INITIALIZATIONS, INVARIANT_BLOCK, Architecture, as_numpy_map, small_matmul
 from solvers.pinn_kernel import PinnLossKernel, network_outputs
-from suite.errors import ConfigError
+from suite.errors import ConfigError, require_integer
 from suite.grids import TRAINING_GRIDS, training_grid
 from suite.linearization import linearize, sylvester_solution
 
@@ -66,16 +66,8 @@ class PinnSolver(Solver):
     extra_image_points: bool = False
     # T_hat(x) = dT/dx(0) x + network(x): the Sylvester solution as a fixed linear part, the network learns the rest
     fixed_linear: bool = False
-    max_iterations: int = 50_000
-    max_evaluations: int = 500_000
-    xtol: float = 1e-12
-    ftol: float = 0.0
-    gtol: float = 0.0
-    damping: str = "identity"
-    # Nielsen's gain-ratio damping: at equal iterations it reaches ~100x lower loss than the
-    # MATLAB-like multiplicative rule (damping_strategy=multiplicative, damping_initial=1e-2)
-    damping_strategy: str = "nielsen"
-    damping_initial: float = 1e-3
+    # the optimizer's settings (max_iterations, xtol, damping_strategy, ...), set by their own keys: --set xtol=1e-10
+    lm: LMOptions = LMOptions()
     w_equation: float = 1.0
     w_origin: float = 1.0
     w_jacobian: float = 1.0
@@ -91,10 +83,8 @@ class PinnSolver(Solver):
             raise ConfigError(f"train_grid must be one of {', '.join(TRAINING_GRIDS)}; got {self.train_grid!r}")
         if self.init not in INITIALIZATIONS:
             raise ConfigError(f"init must be one of {', '.join(INITIALIZATIONS)}; got {self.init!r}")
-        if isinstance(self.train_points, bool) or not isinstance(self.train_points, int) or self.train_points < 2:
-            raise ConfigError(f"train_points must be an integer >= 2 (points per axis), got {self.train_points!r}")
-        if isinstance(self.batch_size, bool) or not isinstance(self.batch_size, int) or self.batch_size < 1:
-            raise ConfigError(f"batch_size must be a positive integer, got {self.batch_size!r}")
+        require_integer("train_points", self.train_points, minimum=2, hint=" (points per axis)")
+        require_integer("batch_size", self.batch_size)
         for name in ("w_equation", "w_origin", "w_jacobian", "anchor_weight"):
             value = getattr(self, name)
             if not (math.isfinite(value) and value >= 0):
@@ -104,19 +94,6 @@ class PinnSolver(Solver):
                 "w_equation, w_origin and w_jacobian are all 0: the loss would be identically zero; give at least "
                 "one a positive weight (the paper's: all 1)"
             )
-        self.lm_options()  # validates the optimizer settings
-
-    def lm_options(self) -> LMOptions:
-        return LMOptions(
-            max_iterations=self.max_iterations,
-            max_evaluations=self.max_evaluations,
-            xtol=self.xtol,
-            ftol=self.ftol,
-            gtol=self.gtol,
-            damping=self.damping,
-            damping_strategy=self.damping_strategy,
-            damping_initial=self.damping_initial,
-        )
 
     def finite_difference_jacobian(self) -> bool:
         """Whether the residual Jacobian is taken by forward differences (the paper's MATLAB setting)."""
@@ -286,7 +263,7 @@ class PinnSolver(Solver):
         dT0 = torch.as_tensor(self.target_jacobian(problem))
         theta = torch.as_tensor(np.stack([architecture.initial_parameters(seed, self.init) for seed in seeds]))
         stats = [{"stages": [], "iterations": 0, "evaluations": 0} for _ in seeds]
-        options = self.lm_options()
+        options = self.lm
         schedule = self.stages_for(problem)
         bar = tqdm(
             schedule,

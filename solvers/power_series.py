@@ -24,7 +24,7 @@ import torch
 
 from problems.base import ModelProblem, ProblemBase
 from solvers.base import Solution, Solver, Status
-from suite.errors import ConfigError
+from suite.errors import ConfigError, require_integer
 from suite.linearization import RESONANCE_WARN
 from suite.taylor import Jet, MonomialBasis, basis, to_multiprecision
 
@@ -158,16 +158,9 @@ class PowerSeriesSolver(Solver):
     name: ClassVar[str] = "power-series"
 
     def __post_init__(self) -> None:
-        if isinstance(self.order, bool) or not isinstance(self.order, int) or self.order < 1:
-            raise ConfigError(f"order must be a positive integer (1, 2, ...), got {self.order!r}")
-        if self.order > 60:
-            raise ConfigError(f"order must be at most 60 (the Taylor tables grow as order^(2n)), got {self.order}")
-        if self.digits is not None and (
-            isinstance(self.digits, bool) or not isinstance(self.digits, int) or self.digits < 16
-        ):
-            raise ConfigError(
-                f"digits must be an integer >= 16 (mpmath precision) or None for float64, got {self.digits!r}"
-            )
+        require_integer("order", self.order, maximum=60, hint=" (the Taylor tables grow as order^(2n))")
+        if self.digits is not None:
+            require_integer("digits", self.digits, minimum=16, hint=" (mpmath precision) or None for float64")
 
     def solve(self, problem: ProblemBase, seeds: Sequence[int]) -> list[Solution]:
         self.check_problem(problem)

@@ -163,8 +163,7 @@ def command_problems(args: argparse.Namespace) -> int:
 
 def command_solvers(_: argparse.Namespace) -> int:
     for name, cls in solver_registry().items():
-        defaults = cls()
-        options = ", ".join(f"{key}={getattr(defaults, key)!r}" for key in config.field_names(cls))
+        options = ", ".join(f"{key}={value!r}" for key, value in config.settings(cls()).items())
         print(f"{name} (accepts {', '.join(cls.accepts)} problems): {options}")
     return 0
 
@@ -194,7 +193,7 @@ def command_solve(args: argparse.Namespace) -> int:
         payload = {
             "problem": problem.name,
             "solver": solver.name,
-            "settings": {key: getattr(solver, key) for key in config.field_names(type(solver))},
+            "settings": config.settings(solver),
             "grid": f"chebyshev {args.grid_size}^{problem.n}",
             "wall_time_s": elapsed,
             "summary": summary,

@@ -56,13 +56,71 @@ def _coerce(key: str, text: Any, annotation: Any) -> Any:
     raise ConfigError(f"{key}: cannot parse values of type {annotation}")
 
 
+def option_groups(cls: type) -> dict[str, type]:
+    """The fields of ``cls`` that are themselves option dataclasses (e.g. ``PinnSolver.lm: LMOptions``).
+
+    Their fields are the settings' keys, flattened: ``--set max_iterations=400`` sets ``solver.lm.max_iterations``.
+    """
+    hints = typing.get_type_hints(cls)
+    return {
+        f.name: hints[f.name]
+        for f in dataclasses.fields(cls)
+        if f.init and isinstance(hints[f.name], type) and dataclasses.is_dataclass(hints[f.name])
+    }
+
+
 def field_names(cls: type) -> list[str]:
-    return [f.name for f in dataclasses.fields(cls) if f.init]
+    """Every setting key of ``cls``, option groups flattened; a key declared twice is a programming error."""
+    groups = option_groups(cls)
+    names: list[str] = []
+    for f in dataclasses.fields(cls):
+        if f.init:
+            names.extend(field_names(groups[f.name]) if f.name in groups else [f.name])
+    repeated = sorted({name for name in names if names.count(name) > 1})
+    if repeated:
+        raise TypeError(f"{cls.__name__}: setting(s) {', '.join(repeated)} declared in more than one option group")
+    return names
+
+
+def settings(config: Any) -> dict[str, Any]:
+    """Every setting of a built config by its flat key (option groups flattened), in declaration order."""
+    groups = option_groups(type(config))
+    values: dict[str, Any] = {}
+    for f in dataclasses.fields(config):
+        if f.init:
+            value = getattr(config, f.name)
+            values.update(settings(value) if f.name in groups else {f.name: value})
+    return values
+
+
+def _hints(cls: type) -> dict[str, Any]:
+    groups = option_groups(cls)
+    hints = {key: value for key, value in typing.get_type_hints(cls).items() if key not in groups}
+    for group in groups.values():
+        hints.update(_hints(group))
+    return hints
+
+
+def _assemble(cls: type, values: Mapping[str, Any]) -> Any:
+    groups = option_groups(cls)
+    own = {f.name for f in dataclasses.fields(cls) if f.init and f.name not in groups}
+    arguments = {key: value for key, value in values.items() if key in own}
+    defaults = None
+    for name, group in groups.items():
+        keys = set(field_names(group))
+        chosen = {key: value for key, value in values.items() if key in keys}
+        if chosen:
+            defaults = defaults or cls()
+            arguments[name] = _assemble(group, {**settings(getattr(defaults, name)), **chosen})
+    return cls(**arguments)
 
 
 def build(cls: type[Config], overrides: Mapping[str, Any]) -> Config:
-    """cls(**overrides) with strings parsed by the field's annotation; unknown keys are an error."""
-    hints = typing.get_type_hints(cls)
+    """cls(**overrides) with strings parsed by the field's annotation; unknown keys are an error.
+
+    Keys of an option group (see :func:`option_groups`) replace that field of the group's default.
+    """
+    hints = _hints(cls)
     names = field_names(cls)
     unknown = sorted(set(overrides) - set(names))
     if unknown:
@@ -71,7 +129,7 @@ def build(cls: type[Config], overrides: Mapping[str, Any]) -> Config:
             f"valid options: {', '.join(names)}"
         )
     values = {key: _coerce(key, value, hints[key]) for key, value in overrides.items()}
-    return cls(**values)
+    return _assemble(cls, values)
 
 
 def parse_assignments(pairs: list[str] | None) -> dict[str, str]:
@@ -86,13 +144,9 @@ def parse_assignments(pairs: list[str] | None) -> dict[str, str]:
 
 
 def differing_fields(config: Any) -> dict[str, Any]:
-    """The fields whose values differ from the class defaults (for stable labels)."""
-    defaults = type(config)()
-    return {
-        f.name: getattr(config, f.name)
-        for f in dataclasses.fields(config)
-        if f.init and getattr(config, f.name) != getattr(defaults, f.name)
-    }
+    """The settings whose values differ from the class defaults (for stable labels), by flat key."""
+    defaults = settings(type(config)())
+    return {key: value for key, value in settings(config).items() if value != defaults[key]}
 
 
 def as_text(value: Any) -> str:

@@ -30,3 +30,14 @@ class AssumptionError(ObsbenchError):
 
 class StoreError(ObsbenchError):
     """A results file that cannot be read, or that holds another experiment's results."""
+
+
+def require_integer(name: str, value: object, minimum: int = 1, maximum: int | None = None, hint: str = "") -> int:
+    """``value`` if it is an int (not a bool) within [minimum, maximum]; else a ConfigError naming ``name``."""
+    integer = isinstance(value, int) and not isinstance(value, bool)
+    if not integer or value < minimum or (maximum is not None and value > maximum):
+        wanted = "a positive integer" if minimum == 1 else f"an integer >= {minimum}"
+        if maximum is not None:
+            wanted += f" and at most {maximum}"
+        raise ConfigError(f"{name} must be {wanted}{hint}, got {value!r}")
+    return value

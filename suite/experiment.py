@@ -14,11 +14,12 @@ from problems import get_problem
 from problems.base import ProblemBase
 from solvers import Solver, build_solver
 from suite import config
-from suite.errors import ConfigError
+from suite.errors import require_integer
 from suite.linearization import check_assumptions
 from suite.seeds import repeat_seed
 
 DEFAULT_ROOT_SEED = 0
+MAX_ROOT_SEED = 2**63 - 1  # the store keeps it in an int64 column
 
 
 @dataclass(frozen=True)
@@ -43,10 +44,8 @@ class Experiment:
         code_version: str = "",
     ) -> Experiment:
         """Validate everything a run needs before any work: names, settings, repeats, the problem's checks."""
-        if isinstance(repeats, bool) or not isinstance(repeats, int) or repeats < 1:
-            raise ConfigError(f"repeats must be a positive integer, got {repeats!r}")
-        if isinstance(root_seed, bool) or not isinstance(root_seed, int) or root_seed < 0:
-            raise ConfigError(f"the root seed must be an integer >= 0, got {root_seed!r}")
+        require_integer("repeats", repeats)
+        require_integer("the root seed", root_seed, minimum=0, maximum=MAX_ROOT_SEED, hint=" (stored as int64)")
         experiment = cls(
             problem,
             solver,
@@ -73,7 +72,7 @@ class Experiment:
     def resolved_settings(self) -> dict[str, str]:
         """Every solver setting, defaults included, as text."""
         solver = build_solver(self.solver, dict(self.settings))
-        return {key: config.as_text(getattr(solver, key)) for key in config.field_names(type(solver))}
+        return {key: config.as_text(value) for key, value in config.settings(solver).items()}
 
     @cached_property
     def differing(self) -> dict[str, str]:

@@ -21,7 +21,7 @@ import pandas as pd
 import torch
 
 from problems.base import ModelProblem, ProblemBase
-from suite.errors import ConfigError
+from suite.errors import ConfigError, require_integer
 from suite.grids import equispaced_grid
 
 SETTLE_THRESHOLD = 1e-3
@@ -45,8 +45,7 @@ class NewtonOptions:
             raise ConfigError("Newton abs_tol and rel_tol cannot both be 0: the iteration could never stop")
         for label in ("max_iterations", "max_halvings"):
             value = getattr(self, label)
-            if isinstance(value, bool) or not isinstance(value, int) or value < 1:
-                raise ConfigError(f"Newton {label} must be a positive integer, got {value!r}")
+            require_integer(f"Newton {label}", value)
 
 
 @dataclass(frozen=True)
@@ -282,8 +281,7 @@ def run_observer(
     options: NewtonOptions = NewtonOptions(),
 ) -> ObserverRun:
     """Simulate P trajectories from ``initial_states`` (P, n) for ``steps`` steps; z(0) = z0 (default 0)."""
-    if isinstance(steps, bool) or not isinstance(steps, int) or steps < 1:
-        raise ConfigError(f"steps must be a positive integer, got {steps!r}")
+    require_integer("steps", steps)
     x = np.atleast_2d(np.asarray(initial_states, dtype=np.float64))
     if x.shape[1] != problem.n:
         raise ConfigError(f"initial states must have {problem.n} coordinates for {problem.name!r}, got {x.shape[1]}")

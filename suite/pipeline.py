@@ -32,7 +32,7 @@ import yaml
 from problems import get_problem
 from solvers import build_solver
 from suite import figures, reporting
-from suite.errors import ConfigError, ObsbenchError
+from suite.errors import ConfigError, ObsbenchError, require_integer
 from suite.experiment import Experiment
 from suite.grids import evaluation_grid, training_grid
 from suite.metrics import error_norms
@@ -89,10 +89,8 @@ def load_profile(path: Path = ROOT / "params.yaml", name: str | None = None) -> 
     if unknown:
         raise ConfigError(f"params.yaml profile {name!r}: unknown solver(s) {', '.join(sorted(unknown))}")
     best_of = spec.get("best_of")
-    if best_of is not None and (isinstance(best_of, bool) or not isinstance(best_of, int) or best_of < 1):
-        raise ConfigError(
-            f"params.yaml profile {name!r}: best_of must be a positive integer or absent, got {best_of!r}"
-        )
+    if best_of is not None:
+        require_integer(f"params.yaml profile {name!r}: best_of", best_of, hint=" or absent")
     solvers = {}
     for solver, entry in spec["solvers"].items():
         per_problem = entry.get("per_problem") or {}

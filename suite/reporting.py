@@ -14,6 +14,7 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 
+from suite.errors import require_integer
 from suite.metrics import NORMS
 
 PAPER_TABLES = Path(__file__).resolve().parents[1] / "reference" / "paper_tables.json"
@@ -43,8 +44,7 @@ def best_of(frame: pd.DataFrame, k: int) -> pd.DataFrame:
     loss chooses, so the test grid stays unseen. Rows are renumbered ``repeat`` = group, with ``selected_from``
     (the repeat kept) and ``restarts`` (the group's usable repeats); a trailing group of fewer than k repeats is
     left out, and a group with no usable repeat keeps its first record (a failure, counted as one)."""
-    if isinstance(k, bool) or not isinstance(k, int) or k < 1:
-        raise ValueError(f"best_of: k must be a positive integer, got {k!r}")
+    require_integer("best_of: k", k)
     ordered = frame.sort_values("repeat").reset_index(drop=True)
     groups = len(ordered) // k
     rows = []

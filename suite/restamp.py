@@ -18,7 +18,7 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 
-from suite.errors import ConfigError
+from suite.errors import require_integer
 from suite.experiment import Experiment
 from suite.metrics import metric_names
 from suite.provenance import code_digest
@@ -69,8 +69,7 @@ def _differences(stored: pd.Series, fresh: dict, n: int) -> list[str]:
 
 def restamp_file(path: Path, check: int = 1, dry_run: bool = False) -> RestampReport:
     """Verify ``check`` repeats of one store file under the current code; restamp the file if all match."""
-    if isinstance(check, bool) or not isinstance(check, int) or check < 1:
-        raise ConfigError(f"check must be a positive integer (repeats recomputed per file), got {check!r}")
+    require_integer("check", check, hint=" (repeats recomputed per file)")
     frame = ResultStore.read_file(path)
     stored = experiment_of(frame)
     current = Experiment.create(

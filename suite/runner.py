@@ -22,7 +22,7 @@ import torch
 from tqdm.auto import tqdm
 
 from solvers.base import Status
-from suite.errors import ConfigError
+from suite.errors import ConfigError, require_integer
 from suite.evaluation import score
 from suite.experiment import Experiment
 from suite.metrics import metric_names
@@ -41,14 +41,13 @@ class RunOptions:
     progress: bool | None = None  # None: a bar only on a terminal
 
     def __post_init__(self) -> None:
-        if isinstance(self.n_jobs, bool) or not isinstance(self.n_jobs, int) or self.n_jobs < 1:
-            raise ConfigError(f"n_jobs must be a positive integer, got {self.n_jobs!r}")
+        require_integer("n_jobs", self.n_jobs)
         if self.backend not in BACKENDS:
             raise ConfigError(f"backend must be one of {', '.join(BACKENDS)}, got {self.backend!r}")
         if self.backend == "dask" and not self.scheduler:
             raise ConfigError("the dask backend needs --scheduler ADDRESS (e.g. tcp://127.0.0.1:8786)")
-        if self.chunk_size is not None and (not isinstance(self.chunk_size, int) or self.chunk_size < 1):
-            raise ConfigError(f"chunk_size must be a positive integer, got {self.chunk_size!r}")
+        if self.chunk_size is not None:
+            require_integer("chunk_size", self.chunk_size)
 
 
 @dataclass(frozen=True)

@@ -117,6 +117,39 @@ def test_lm_options_are_validated():
         LMOptions(damping_strategy="other")
 
 
+def test_lm_options_are_declared_once_and_set_by_their_flat_keys():
+    from dataclasses import fields
+
+    from suite import config
+
+    solver = build_solver("pinn-greedy", {"max_iterations": "7", "damping_up": "4", "widths": "3,3"})
+    assert solver.lm == LMOptions(max_iterations=7, damping_up=4.0)
+    assert solver.widths == (3, 3)
+    lm_keys = [f.name for f in fields(LMOptions)]
+    assert not set(lm_keys) & {f.name for f in fields(type(solver))}  # no copy of an LM option on the solver
+    assert set(lm_keys) <= set(config.field_names(type(solver)))
+    assert config.differing_fields(solver) == {"max_iterations": 7, "damping_up": 4.0, "widths": (3, 3)}
+    assert config.settings(solver)["damping_strategy"] == LMOptions().damping_strategy
+    with pytest.raises(ConfigError, match="damping_up must be a finite number > 1"):
+        build_solver("pinn-single", {"damping_up": "0.5"})
+    with pytest.raises(ConfigError, match="valid options: .*max_iterations"):
+        build_solver("pinn-single", {"lm": "x"})
+
+
+def test_an_option_key_declared_in_two_groups_is_refused():
+    from dataclasses import dataclass
+
+    from suite import config
+
+    @dataclass(frozen=True)
+    class Clash:
+        max_iterations: int = 1
+        lm: LMOptions = LMOptions()
+
+    with pytest.raises(TypeError, match="max_iterations declared in more than one option group"):
+        config.field_names(Clash)
+
+
 @pytest.mark.parametrize("threads", [1, 2])
 def test_seed_result_does_not_depend_on_its_batch(threads):
     # the issue asks for 1e-12; the trainer is built to give bit-identical parameters, so test equality

@@ -154,7 +154,10 @@ def test_two_concurrent_runs_of_one_experiment_leave_one_clean_record_per_repeat
         (["--problem", "bp1", "--solver", "pinn-greedier"], "unknown solver 'pinn-greedier'"),
         (["--problem", "bp1", "--solver", "pinn-greedy", "--repeats", "0"], "--repeats: expected a positive integer"),
         (["--problem", "bp1", "--solver", "power-series", "--set", "order=0"], "order must be a positive integer"),
-        (["--problem", "bp1", "--solver", "pinn-greedy", "--set", "widths=5,-1"], "widths must be positive integers"),
+        (
+            ["--problem", "bp1", "--solver", "pinn-greedy", "--set", "widths=5,-1"],
+            "every width must be a positive integer",
+        ),
         (
             ["--problem", "bp1", "--solver", "pinn-greedy", "--set", "widths=5,x"],
             "widths='5,x': every comma-separated entry must be a valid int",
@@ -169,6 +172,14 @@ def test_two_concurrent_runs_of_one_experiment_leave_one_clean_record_per_repeat
         (["--problem", "bp1", "--solver", "pinn-greedy", "--n-jobs", "0"], "--n-jobs: expected a positive integer"),
         (["--problem", "bp1", "--solver", "pinn-greedy", "--backend", "spark"], "invalid choice: 'spark'"),
         (["--problem", "bp1-bb", "--solver", "pinn-greedy"], "does not accept black-box problems"),
+        (
+            ["--problem", "bp1", "--solver", "pinn-greedy", "--seed", str(2**64)],
+            "the root seed must be an integer >= 0 and at most 9223372036854775807 (stored as int64)",
+        ),
+        (
+            ["--problem", "bp1", "--solver", "pinn-single", "--set", "damping_up=1"],
+            "damping_up must be a finite number > 1",
+        ),
     ],
 )
 def test_bad_input_is_refused_before_any_work_naming_the_parameter(tmp_path, arguments, message):
