@@ -8,8 +8,9 @@ over the same seeds
    Linf(T1) > 0.05, a cut between the two modes of the error);
 2. stopped after the stages ending at a = -0.2, -0.4, -0.45 and the full schedule, each scored on its own
    domain [a, 0]^2: whether a missed seed goes wrong early or late;
-3. with three selection rules that need no closed form, each picking one of 4 consecutive seeds: the final
-   training loss, the RMS and the max of the PINN residual on a 61 x 61 grid of the domain.
+3. with selection rules that need no closed form, each picking one of 4 consecutive seeds: the final
+   training loss, the RMS and the max of the PINN residual on a 61 x 61 grid of the domain, the geometric
+   mean of the first 4 stage losses (the rule of the `candidates` option, which applies it inside a repeat).
 
 Writes reports/benchmarks/bp1_reliability.json and .md.
 """
@@ -19,6 +20,7 @@ from __future__ import annotations
 import argparse
 import dataclasses
 import json
+import time
 from pathlib import Path
 
 import numpy as np
@@ -36,6 +38,8 @@ VARIANTS = {
     "w_origin = w_jacobian = 10": {"w_origin": "10", "w_jacobian": "10"},
     "normal initialisation": {"init": "normal"},
     "tanh activation": {"activation": "tanh"},
+    "2 candidates per repeat, chosen after stage 4": {"candidates": "2", "choose_after": "4"},
+    "4 candidates per repeat, chosen after stage 4": {"candidates": "4", "choose_after": "4"},
     "8 stages instead of 18, 800 it/stage": {
         "schedule": "-0.1,-0.2,-0.3,-0.4,-0.45,-0.48,-0.49,-0.495",
         "max_iterations": "800",
@@ -57,7 +61,9 @@ def train(options: dict, seeds: list[int], end: float | None = None) -> list[dic
         schedule = tuple(a for a in problem.greedy_schedule if a >= end)
         problem = dataclasses.replace(problem, domain_lower=end, greedy_schedule=schedule)
         options = {**options, "schedule": ",".join(map(str, schedule))}
+    started = time.process_time()
     solutions = build_solver("pinn-greedy", options).solve(problem, seeds)
+    cpu_per_seed = (time.process_time() - started) / len(seeds)
     axis = np.linspace(problem.domain_lower, 0.0, 61)
     dense = np.stack(np.meshgrid(axis, axis), axis=-1).reshape(-1, 2)
     rows = []
@@ -71,6 +77,8 @@ def train(options: dict, seeds: list[int], end: float | None = None) -> list[dic
                 "loss": float(solution.stats["loss"]),
                 "dense_residual_rms": float(np.sqrt(np.mean(residual**2))),
                 "dense_residual_max": float(np.abs(residual).max()),
+                "first_4_stages_log_loss": float(np.mean(np.log([s["loss"] for s in solution.stats["stages"][:4]]))),
+                "cpu_seconds": cpu_per_seed,
             }
         )
     return rows
@@ -104,7 +112,10 @@ def main() -> None:
     for name, change in VARIANTS.items():
         rows = run_split({**FAST, **change}, seeds, args.n_jobs)
         fast_rows = fast_rows or rows
-        report["variants"][name] = summary(np.array([row["T1_Linf"] for row in rows]))
+        report["variants"][name] = {
+            **summary(np.array([row["T1_Linf"] for row in rows])),
+            "cpu_seconds_per_seed": float(np.mean([row["cpu_seconds"] for row in rows])),
+        }
         print(name, report["variants"][name], flush=True)
     for end in STAGE_ENDS[:-1]:
         rows = run_split(FAST, seeds, args.n_jobs, end)
@@ -113,8 +124,9 @@ def main() -> None:
     report["stages"][str(STAGE_ENDS[-1])] = [row["T1_Linf"] for row in fast_rows]
     report["stages"][f"{STAGE_ENDS[-1]} loss"] = [row["loss"] for row in fast_rows]
     errors = np.array([row["T1_Linf"] for row in fast_rows])
-    for key in ("loss", "dense_residual_rms", "dense_residual_max"):
+    for key in ("loss", "dense_residual_rms", "dense_residual_max", "first_4_stages_log_loss"):
         criterion = np.array([row[key] for row in fast_rows])
+        criterion = np.exp(criterion) if key.endswith("log_loss") else criterion
         groups = len(errors) // 4
         chosen = criterion[: 4 * groups].reshape(groups, 4).argmin(axis=1)
         picked = errors[: 4 * groups].reshape(groups, 4)[np.arange(groups), chosen]
@@ -136,11 +148,14 @@ def main() -> None:
         "",
         "## One setting changed from the fast profile",
         "",
-        "| setting | Linf(T1) median | 95th percentile | seeds missed |",
-        "|---|---|---|---|",
+        "| setting | Linf(T1) median | 95th percentile | repeats missed | CPU s per repeat |",
+        "|---|---|---|---|---|",
     ]
     for name, row in report["variants"].items():
-        lines.append(f"| {name} | {row['median']:.3g} | {row['p95']:.3g} | {row['missed_share']:.0%} |")
+        lines.append(
+            f"| {name} | {row['median']:.3g} | {row['p95']:.3g} | {row['missed_share']:.0%} | "
+            f"{row['cpu_seconds_per_seed']:.2f} |"
+        )
     lines += [
         "",
         "## When a missed seed goes wrong: Linf(T1) on [a, 0]^2 after the stage ending at a",

@@ -5,14 +5,14 @@ from __future__ import annotations
 from functools import cache
 
 from problems.base import BlackBoxProblem, ModelProblem, ProblemBase
-from suite.registry import Registry, collect, scan_package
+from suite.registry import Registry, load_registry
 
 __all__ = ["BlackBoxProblem", "ModelProblem", "ProblemBase", "get_problem", "problem_registry"]
 
 
 @cache
 def problem_registry() -> Registry[ProblemBase]:
-    return collect("problem", scan_package("problems", "PROBLEMS", lambda p: p.name))
+    return load_registry("problem", "problems", "PROBLEMS", lambda p: p.name)
 
 
 def get_problem(name: str) -> ProblemBase:

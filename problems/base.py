@@ -20,10 +20,13 @@ TorchMap = Callable[[torch.Tensor], torch.Tensor]
 ArrayMap = Callable[[np.ndarray], np.ndarray]
 
 
-def _as_matrix(name: str, value, n: int) -> np.ndarray:
-    matrix = np.array(value, dtype=np.float64)
+def _as_matrix(problem: str, name: str, value, n: int) -> np.ndarray:
+    try:
+        matrix = np.array(value, dtype=np.float64)
+    except (TypeError, ValueError):
+        raise ConfigError(f"problem {problem!r}: matrix {name} must be an {n}x{n} array of numbers") from None
     if matrix.shape != (n, n):
-        raise ConfigError(f"problem matrix {name} must be {n}x{n}, got shape {matrix.shape}")
+        raise ConfigError(f"problem {problem!r}: matrix {name} must be {n}x{n} (n = {n}), got shape {matrix.shape}")
     return matrix
 
 
@@ -51,7 +54,7 @@ class ProblemBase:
             value = getattr(self, label)
             if value and len(value) != self.n:
                 raise ConfigError(f"problem {self.name!r}: {label} must have n = {self.n} coordinates, got {value}")
-        object.__setattr__(self, "A", _as_matrix("A", self.A, self.n))
+        object.__setattr__(self, "A", _as_matrix(self.name, "A", self.A, self.n))
         if not self.domain_lower < 0:
             raise ConfigError(
                 f"problem {self.name!r}: domain_lower must be negative (the domain is [a, 0]^n), "
@@ -170,6 +173,7 @@ class BlackBoxProblem(ProblemBase):
     measure: ArrayMap = field(default=None, repr=False)
     b_numpy: ArrayMap = field(default=None, repr=False)
     reference: ArrayMap | None = field(default=None, repr=False)
+    model_form: str = ""  # the registered model problem this simulator wraps, if any (contract tests compare them)
 
     kind = "black-box"
 
@@ -225,4 +229,5 @@ def as_black_box(problem: ModelProblem, *, name: str, description: str) -> Black
         measure=measure,
         b_numpy=b_numpy,
         reference=problem.reference_T if problem.T is not None else None,
+        model_form=problem.name,
     )

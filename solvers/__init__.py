@@ -8,14 +8,14 @@ from typing import Any
 
 from solvers.base import Solution, Solver, Status
 from suite import config
-from suite.registry import Registry, collect, scan_package
+from suite.registry import Registry, load_registry
 
 __all__ = ["Solution", "Solver", "Status", "build_solver", "solver_registry"]
 
 
 @cache
 def solver_registry() -> Registry[type[Solver]]:
-    return collect("solver", scan_package("solvers", "SOLVERS", lambda cls: cls.name))
+    return load_registry("solver", "solvers", "SOLVERS", lambda cls: cls.name)
 
 
 def build_solver(name: str, overrides: Mapping[str, Any] | None = None) -> Solver:

@@ -31,6 +31,7 @@ from solvers.pinn_kernel import PinnLossKernel, network_outputs
 from suite.errors import ConfigError, require_integer
 from suite.grids import TRAINING_GRIDS, training_grid
 from suite.linearization import linearize, sylvester_solution
+from suite.seeds import candidate_seed
 
 FD_PARAMETER_STEP = 1e-5
 
@@ -72,6 +73,12 @@ class PinnSolver(Solver):
     w_origin: float = 1.0
     w_jacobian: float = 1.0
     anchor_weight: float = 0.0
+    # restarts chosen by training loss inside a repeat: `candidates` networks from different initialisations
+    # train through the first `choose_after` stages; the one whose stage losses so far have the lowest
+    # geometric mean trains on alone (benchmarks/bp1_reliability.py: it separates bp1's missed seeds better
+    # than the last stage's loss)
+    candidates: int = 1
+    choose_after: int = 1
     batch_size: int = 64
     schedule: tuple[float, ...] = ()
 
@@ -85,6 +92,8 @@ class PinnSolver(Solver):
             raise ConfigError(f"init must be one of {', '.join(INITIALIZATIONS)}; got {self.init!r}")
         require_integer("train_points", self.train_points, minimum=2, hint=" (points per axis)")
         require_integer("batch_size", self.batch_size)
+        require_integer("candidates", self.candidates, hint=" (networks trained per repeat; 1: no restarts)")
+        require_integer("choose_after", self.choose_after, hint=" (the stage after which one candidate goes on)")
         for name in ("w_equation", "w_origin", "w_jacobian", "anchor_weight"):
             value = getattr(self, name)
             if not (math.isfinite(value) and value >= 0):
@@ -137,7 +146,13 @@ class PinnSolver(Solver):
                 f"residuals, fewer than the network's {parameters} parameters: Levenberg-Marquardt needs at least "
                 f"as many residuals as parameters; use train_points >= {needed} (or a smaller network)"
             )
-        for lower in self.stages_for(problem):
+        stages = self.stages_for(problem)
+        if self.candidates > 1 and self.choose_after > len(stages):
+            raise ConfigError(
+                f"choose_after={self.choose_after} but the schedule has {len(stages)} stage(s): choose the "
+                f"candidate after one of stages 1..{len(stages)}"
+            )
+        for lower in stages:
             problem.require_finite(
                 training_grid(lower, problem.n, self.train_points, self.train_grid), where=f"the grid on a={lower}"
             )
@@ -258,12 +273,17 @@ class PinnSolver(Solver):
 
     # -- training -------------------------------------------------------------------------------
     def train(self, problem: ProblemBase, seeds: Sequence[int]) -> tuple[np.ndarray, list[dict]]:
-        """Train one network per seed through the schedule; returns parameters (S, P) and per-seed stats."""
+        """Train one network per seed through the schedule; returns parameters (S, P) and per-seed stats.
+
+        With ``candidates`` k > 1, k networks per seed train through the first ``choose_after`` stages and
+        the one with the lowest geometric-mean stage loss goes on (its stats say which, and every candidate's).
+        """
         architecture = self.architecture(problem)
         dT0 = torch.as_tensor(self.target_jacobian(problem))
-        theta = torch.as_tensor(np.stack([architecture.initial_parameters(seed, self.init) for seed in seeds]))
-        stats = [{"stages": [], "iterations": 0, "evaluations": 0} for _ in seeds]
-        options = self.lm
+        k = self.candidates
+        starts = [candidate_seed(seed, j) for seed in seeds for j in range(k)]
+        theta = torch.as_tensor(np.stack([architecture.initial_parameters(start, self.init) for start in starts]))
+        stats = [{"stages": [], "iterations": 0, "evaluations": 0} for _ in starts]
         schedule = self.stages_for(problem)
         bar = tqdm(
             schedule,
@@ -273,7 +293,7 @@ class PinnSolver(Solver):
             leave=False,
         )
         previous = None
-        for lower in bar:
+        for index, lower in enumerate(bar, start=1):
             anchored = self.anchor_weight > 0 and previous is not None
             stage = self.build_stage(problem, lower, anchor_lower=previous if anchored else None)
             anchor = None
@@ -282,7 +302,7 @@ class PinnSolver(Solver):
                 points = stage.inputs[stage.anchor_start : stage.anchor_start + stage.anchor_count]
                 anchor = Anchor(network_outputs(architecture, theta, points))
             result = levenberg_marquardt(
-                theta, self.linearise_function(problem, stage, architecture, dT0, anchor), options
+                theta, self.linearise_function(problem, stage, architecture, dT0, anchor), self.lm
             )
             theta = torch.as_tensor(result.theta)
             previous = lower
@@ -299,6 +319,8 @@ class PinnSolver(Solver):
                 record["evaluations"] += int(result.evaluations[s])
                 record["loss"] = float(result.loss[s])
                 record["reason"] = result.reasons[s]
+            if k > 1 and index == self.choose_after:
+                theta, stats = _choose_candidates(theta, stats, k)
         return theta.numpy(), stats
 
     def solve(self, problem: ProblemBase, seeds: Sequence[int]) -> list[Solution]:
@@ -338,6 +360,27 @@ class PinnSolver(Solver):
                     )
                 )
         return solutions
+
+
+def _choose_candidates(theta: torch.Tensor, stats: list[dict], k: int) -> tuple[torch.Tensor, list[dict]]:
+    """Of each seed's k consecutive candidates keep the one whose stage losses so far have the lowest
+    geometric mean (a non-finite loss counts as worst, a zero one as the smallest positive float)."""
+    tiny = np.finfo(np.float64).tiny
+    with np.errstate(invalid="ignore"):
+        scores = np.array(
+            [np.mean(np.log(np.maximum([stage["loss"] for stage in record["stages"]], tiny))) for record in stats]
+        )
+    chosen = np.argmin(np.where(np.isfinite(scores), scores, np.inf).reshape(-1, k), axis=1)
+    rows = np.arange(len(chosen)) * k + chosen
+    kept = []
+    for seed_index, row in enumerate(rows):
+        record = stats[row]
+        candidates = stats[seed_index * k : (seed_index + 1) * k]
+        record["candidate"] = int(chosen[seed_index])
+        record["candidate_losses"] = [c["loss"] for c in candidates]
+        record["candidate_iterations"] = sum(c["iterations"] for c in candidates)  # all candidates', to the choice
+        kept.append(record)
+    return theta[torch.as_tensor(rows)], kept
 
 
 @contextlib.contextmanager

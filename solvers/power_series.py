@@ -12,6 +12,7 @@ divisors of the non-resonance condition, which set each degree's conditioning.
 
 from __future__ import annotations
 
+import math
 import warnings
 from collections.abc import Sequence
 from dataclasses import dataclass
@@ -161,6 +162,11 @@ class PowerSeriesSolver(Solver):
         require_integer("order", self.order, maximum=60, hint=" (the Taylor tables grow as order^(2n))")
         if self.digits is not None:
             require_integer("digits", self.digits, minimum=16, hint=" (mpmath precision) or None for float64")
+        if not (math.isfinite(self.warn_divisor) and self.warn_divisor >= 0):
+            raise ConfigError(
+                f"warn_divisor must be a finite number >= 0 (warn when a divisor |lambda_A - lambda_F^alpha| is "
+                f"smaller; 0: never), got {self.warn_divisor!r}"
+            )
 
     def solve(self, problem: ProblemBase, seeds: Sequence[int]) -> list[Solution]:
         self.check_problem(problem)

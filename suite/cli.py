@@ -151,13 +151,16 @@ def _format_cell(summary: dict[str, float], deterministic: bool) -> str:
 
 
 def command_problems(args: argparse.Namespace) -> int:
-    for name, problem in problem_registry().items():
+    registry = problem_registry()
+    for name, problem in registry.items():
         print(
             f"{name} [{problem.kind}] n={problem.n} domain=[{problem.domain_lower}, 0]^{problem.n}: "
             f"{problem.description}"
         )
         print(check_assumptions(problem, order=args.order).text())
         print()
+    for file, why in registry.broken.items():
+        print(f"{file}: REFUSED, the file does not load: {why}\n")
     return 0
 
 
@@ -165,6 +168,8 @@ def command_solvers(_: argparse.Namespace) -> int:
     for name, cls in solver_registry().items():
         options = ", ".join(f"{key}={value!r}" for key, value in config.settings(cls()).items())
         print(f"{name} (accepts {', '.join(cls.accepts)} problems): {options}")
+    for file, why in solver_registry().broken.items():
+        print(f"{file}: REFUSED, the file does not load: {why}")
     return 0
 
 
@@ -296,7 +301,12 @@ def _connect(uri: str | None):
 
 def command_run(args: argparse.Namespace) -> int:
     experiment = Experiment.create(
-        args.problem, args.solver, args.repeats, args.seed, config.parse_assignments(args.set), code_digest()
+        args.problem,
+        args.solver,
+        args.repeats,
+        args.seed,
+        config.parse_assignments(args.set),
+        code_digest(args.problem),
     )
     options = RunOptions(
         n_jobs=args.n_jobs,

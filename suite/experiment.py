@@ -56,10 +56,10 @@ class Experiment:
         )
         built_problem, built_solver = experiment.build()
         built_solver.check_problem(built_problem)
+        check_assumptions(built_problem).require()  # the problem's own faults first, then the solver's
         validate = getattr(built_solver, "validate", None)
         if validate is not None:
             validate(built_problem)
-        check_assumptions(built_problem).require()
         return experiment
 
     def build(self) -> tuple[ProblemBase, Solver]:

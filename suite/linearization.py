@@ -22,7 +22,8 @@ import scipy.linalg
 import torch
 
 from problems.base import BlackBoxProblem, ModelProblem, ProblemBase
-from suite.errors import AssumptionError
+from suite.errors import AssumptionError, NonFiniteMapError
+from suite.grids import TRAIN_POINTS_PER_AXIS, evaluation_grid, training_grid
 
 FD_STEP = float(np.finfo(np.float64).eps ** (1 / 3))
 RANK_TOLERANCE = 1e-9
@@ -92,6 +93,8 @@ class AssumptionReport:
     dT0: np.ndarray
     check_order: int
     warnings: tuple[str, ...] = field(default=())
+    # why Phi, h or b(h) is not finite somewhere on the domain's test and training grids ("" where it is)
+    domain_failure: str = ""
 
     @property
     def observable(self) -> bool:
@@ -112,7 +115,7 @@ class AssumptionReport:
         return bool(np.all(np.abs(self.eigenvalues_A) < 1))
 
     def failures(self) -> list[str]:
-        out = []
+        out = [f"domain: {self.domain_failure}"] if self.domain_failure else []
         if not self.observable:
             out.append(
                 f"observability: rank of [H; HF; ...] is below n = {len(self.eigenvalues_F)} "
@@ -234,6 +237,16 @@ def check_assumptions(problem: ProblemBase, *, order: int = DEFAULT_CHECK_ORDER)
         dT0 = sylvester_solution(linear, A)
     except (np.linalg.LinAlgError, scipy.linalg.LinAlgError):
         dT0 = np.full((n, n), np.nan)
+    # every solver is scored on the Chebyshev test grid and the PINNs train on grids that include the
+    # domain's corners: the maps must be finite on both (the power series would otherwise be scored on NaN)
+    grid = np.vstack(
+        [evaluation_grid(problem.domain_lower, n), training_grid(problem.domain_lower, n, TRAIN_POINTS_PER_AXIS)]
+    )
+    try:
+        problem.require_finite(grid, where="the domain's test and training grids")
+        domain_failure = ""
+    except NonFiniteMapError as error:
+        domain_failure = str(error)
     return AssumptionReport(
         problem=problem.name,
         linearization=linear,
@@ -250,4 +263,5 @@ def check_assumptions(problem: ProblemBase, *, order: int = DEFAULT_CHECK_ORDER)
         dT0=dT0,
         check_order=order,
         warnings=tuple(warnings),
+        domain_failure=domain_failure,
     )

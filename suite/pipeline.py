@@ -122,12 +122,9 @@ def _text_values(settings: dict | None) -> dict[str, str]:
 
 def experiment_for(profile: Profile, problem: str, solver: str) -> Experiment:
     spec = profile.solvers[solver]
+    name = problem + BLACK_BOX.get(solver, "")
     return Experiment.create(
-        problem + BLACK_BOX.get(solver, ""),
-        solver,
-        spec.repeats,
-        settings=spec.settings_for(problem),
-        code_version=code_digest(),
+        name, solver, spec.repeats, settings=spec.settings_for(problem), code_version=code_digest(name)
     )
 
 

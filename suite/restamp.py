@@ -73,7 +73,12 @@ def restamp_file(path: Path, check: int = 1, dry_run: bool = False) -> RestampRe
     frame = ResultStore.read_file(path)
     stored = experiment_of(frame)
     current = Experiment.create(
-        stored.problem, stored.solver, stored.repeats, stored.root_seed, dict(stored.settings), code_digest()
+        stored.problem,
+        stored.solver,
+        stored.repeats,
+        stored.root_seed,
+        dict(stored.settings),
+        code_digest(stored.problem),
     )
     if set(frame["fingerprint"].astype(str)) == {current.fingerprint}:
         return RestampReport(path, current.label, len(frame), (), "current")

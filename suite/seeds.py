@@ -23,3 +23,12 @@ def repeat_seed(root_seed: int, problem: str, solver: str, index: int) -> int:
 
 def repeat_seeds(root_seed: int, problem: str, solver: str, count: int, start: int = 0) -> list[int]:
     return [repeat_seed(root_seed, problem, solver, i) for i in range(start, start + count)]
+
+
+def candidate_seed(seed: int, candidate: int) -> int:
+    """The initialisation seed of candidate ``candidate`` of a repeat seeded ``seed``: candidate 0 is the seed
+    itself (so one candidate trains exactly what the seed alone would), the others a 63-bit hash of both."""
+    if candidate == 0:
+        return seed
+    state = np.random.SeedSequence([seed, candidate]).generate_state(2, dtype=np.uint32)
+    return int(state[0]) << 31 | int(state[1]) >> 1

@@ -74,3 +74,24 @@ def test_a_design_matrix_that_is_not_schur_stable_is_refused_before_any_work():
     assert check_assumptions(bp1).schur_stable and not check_assumptions(unstable).schur_stable
     with pytest.raises(AssumptionError, match=r"design matrix A: eigenvalues .* include \|lambda\| >= 1"):
         check_assumptions(unstable).require()
+
+
+def test_a_domain_where_phi_is_not_finite_is_refused_for_every_solver(monkeypatch):
+    # the power series used to run (and be scored on NaN) where the PINNs refused, and `obsbench problems`
+    # said "admitted": the assumption report now checks the domain's test and training grids for every solver
+    from solvers import solver_registry
+    from suite.errors import ObsbenchError
+    from suite.experiment import Experiment
+
+    bp1 = get_problem("bp1")
+    beyond = dataclasses.replace(bp1, name="beyond", domain_lower=-0.6, greedy_schedule=())
+    report = check_assumptions(beyond)
+    assert report.domain_failure.startswith("problem 'beyond': Phi is not finite at x = (")
+    assert "verdict: REFUSED: domain: problem 'beyond': Phi is not finite" in report.text()
+    assert check_assumptions(bp1).domain_failure == ""
+    monkeypatch.setattr("suite.experiment.get_problem", lambda name: beyond)
+    solvers = [name for name, cls in solver_registry().items() if "model" in cls.accepts]
+    assert "power-series" in solvers
+    for solver in solvers:
+        with pytest.raises(ObsbenchError, match=r"Phi is not finite at x = \("):
+            Experiment.create("beyond", solver, 1)

@@ -177,6 +177,35 @@ def test_seed_result_does_not_depend_on_its_batch(threads):
     assert len({round(float(s.parameters[0]), 12) for s in batch}) == 16  # seeds do differ
 
 
+def test_candidates_continue_the_one_with_the_lowest_geometric_mean_stage_loss():
+    # k candidates train side by side through `choose_after` stages; the chosen one must then equal, bit for
+    # bit, that candidate's initialisation trained alone (choosing perturbs nothing), and it must be the one
+    # whose first stages' losses have the lowest geometric mean
+    from suite.seeds import candidate_seed
+
+    problem = get_problem("bp1")
+    settings = {"max_iterations": "15", "schedule": "-0.2,-0.35,-0.495"}
+    seeds = repeat_seeds(0, "bp1", "pinn-greedy", 2)
+    chosen = build_solver("pinn-greedy", {**settings, "candidates": "3", "choose_after": "2"}).solve(problem, seeds)
+    for seed, solution in zip(seeds, chosen):
+        alone = [build_solver("pinn-greedy", settings).solve(problem, [candidate_seed(seed, j)])[0] for j in range(3)]
+        criterion = [np.mean(np.log([stage["loss"] for stage in a.stats["stages"][:2]])) for a in alone]
+        best = int(np.argmin(criterion))
+        assert solution.stats["candidate"] == best and solution.seed == seed
+        assert np.array_equal(solution.parameters, alone[best].parameters)
+        assert solution.stats["candidate_losses"] == [a.stats["stages"][1]["loss"] for a in alone]
+    assert candidate_seed(seeds[0], 0) == seeds[0]  # one candidate trains exactly what the seed alone would
+    assert len({candidate_seed(seeds[0], j) for j in range(3)}) == 3
+
+
+def test_choosing_after_a_stage_the_schedule_lacks_is_refused():
+    solver = build_solver("pinn-greedy", {"candidates": "2", "choose_after": "19"})
+    with pytest.raises(ConfigError, match="choose_after=19 but the schedule has 18 stage"):
+        solver.solve(get_problem("bp1"), [0])
+    with pytest.raises(ConfigError, match="candidates must be a positive integer"):
+        build_solver("pinn-single", {"candidates": "0"})
+
+
 def test_greedy_training_learns_T_on_a_small_domain():
     # On [-0.2, 0]^2 150 iterations per stage must beat 1 iteration per stage by far: a broken trainer,
     # Jacobian or loss fails this. Measured: median Linf(T1) 1.3e-2 against 9.8e-2.

@@ -93,3 +93,31 @@ def test_paper_greedy_schedules():
     assert bp1[4] == -0.41 and bp1[13] == -0.491
     assert len(bp2) == 8 + 11 and bp2[7] == -0.8 and bp2[8] == -0.81 and bp2[-1] == -0.91
     assert all(a > b for a, b in zip(bp1, bp1[1:])) and all(a > b for a, b in zip(bp2, bp2[1:]))
+
+
+def test_a_broken_problem_file_is_named_and_the_others_keep_working(tmp_path, monkeypatch, capsys):
+    # one problem file whose A has the wrong shape used to break every command, for every problem, with
+    # "problem matrix A must be 2x2": now the registry sets it aside with its file, problem and reason
+    import problems as package
+    from suite import cli
+    from suite.registry import load_registry
+
+    (tmp_path / "zz_broken.py").write_text(
+        "import numpy as np\nfrom problems.base import ModelProblem\nfrom problems.bp1 import b, h, phi\n"
+        "PROBLEMS = (ModelProblem(name='broken', description='A of the wrong shape', n=2, A=np.eye(3), "
+        "domain_lower=-0.1, phi=phi, h=h, b=b),)\n"
+    )
+    monkeypatch.setattr(package, "__path__", [*package.__path__, str(tmp_path)])
+    registry = load_registry("problem", "problems", "PROBLEMS", lambda p: p.name)
+    assert {"bp1", "bp2", "tri3"} <= set(registry) and "broken" not in registry
+    ((file, why),) = registry.broken.items()
+    assert file.endswith("zz_broken.py")
+    assert why == "ConfigError: problem 'broken': matrix A must be 2x2 (n = 2), got shape (3, 3)"
+    with pytest.raises(UnknownNameError, match=r"unknown problem 'broken'.*not loaded: .*zz_broken.py"):
+        registry["broken"]
+    monkeypatch.setattr(cli, "problem_registry", lambda: registry)
+    assert cli.command_problems(cli.build_parser().parse_args(["problems"])) == 0
+    out = capsys.readouterr().out
+    assert (
+        "bp1 [model]" in out and "zz_broken.py: REFUSED, the file does not load: ConfigError: problem 'broken'" in out
+    )

@@ -18,7 +18,7 @@ import torch
 from problems import bp1
 from problems.base import ModelProblem
 from suite import pipeline, reporting
-from suite.errors import ConfigError, NonFiniteMapError, StoreError
+from suite.errors import ConfigError, StoreError
 from suite.experiment import Experiment
 from suite.linearization import AssumptionError
 from suite.provenance import code_digest
@@ -38,7 +38,7 @@ def environment() -> dict:
 def experiment(repeats: int) -> Experiment:
     """What ``obsbench run`` (RUN) stores: stamped with the numerical code's digest."""
     return Experiment.create(
-        "bp1", "pinn-greedy", repeats, settings={"max_iterations": "30"}, code_version=code_digest()
+        "bp1", "pinn-greedy", repeats, settings={"max_iterations": "30"}, code_version=code_digest("bp1")
     )
 
 
@@ -199,7 +199,7 @@ def _variant(**changes) -> ModelProblem:
 @pytest.mark.parametrize(
     "problem, error, message",
     [
-        (_variant(domain_lower=-0.6), NonFiniteMapError, "Phi is not finite"),
+        (_variant(domain_lower=-0.6), AssumptionError, "domain: problem 'variant': Phi is not finite"),
         (_variant(h=lambda x: 0 * x[..., 0]), AssumptionError, "observab"),
         # A's eigenvalue 0.1 = k1 k2 = det F, the product of F's eigenvalues: resonant at m = (1, 1)
         (_variant(A=np.array([[0.1, 0.0], [1.0, 0.5]])), AssumptionError, "non-resonance"),
@@ -247,7 +247,7 @@ def test_the_pipeline_moves_results_of_other_code_aside_and_recomputes(tmp_path,
     monkeypatch.setattr(pipeline.Tracker, "connect", classmethod(lambda cls, uri=None: (_ for _ in ()).throw(
         pipeline.TrackingUnavailable("tracking off in this test"))))  # fmt: skip
     pipeline.stage_experiment(profile, "bp1", "pinn-single", repeats=1)
-    monkeypatch.setattr(pipeline, "code_digest", lambda root=None: "other-code")
+    monkeypatch.setattr(pipeline, "code_digest", lambda *args, **kwargs: "other-code")
     pipeline.stage_experiment(profile, "bp1", "pinn-single", repeats=1)
     folder = tmp_path / "bp1__pinn-single" / "bp1"
     assert len(list(folder.glob("*.parquet.stale"))) == 1 and len(list(folder.glob("*.parquet"))) == 1
@@ -268,9 +268,9 @@ def test_a_cli_run_into_the_pipeline_store_is_what_the_pipeline_reads_and_other_
     assert cli.main(arguments) == 0
     frame = pipeline.ProfileResults(profile).frame("bp1", "pinn-single")
     assert frame is not None and frame["repeat"].tolist() == [0, 1]
-    assert set(frame["code_version"]) == {code_digest()}
+    assert set(frame["code_version"]) == {code_digest("bp1")}
     capsys.readouterr()
-    monkeypatch.setattr(cli, "code_digest", lambda: "other-code")
+    monkeypatch.setattr(cli, "code_digest", lambda *args, **kwargs: "other-code")
     assert cli.main(arguments) == 2  # resuming under changed numerical code would mix two codes' numbers
     assert "the numerical code" in capsys.readouterr().err
 
@@ -292,7 +292,7 @@ def test_restamp_recomputes_a_sample_and_stamps_matching_results_as_the_current_
     report = restamp_file(path, check=2)
     assert report.outcome == "restamped" and report.checked == (0, 2)
     after = store.load(experiment(4))  # no longer refused: stamped with the current digest
-    assert set(after["code_version"]) == {code_digest()}
+    assert set(after["code_version"]) == {code_digest("bp1")}
     assert same_numbers(before.drop(columns=["fingerprint", "code_version"]),
                         after.drop(columns=["fingerprint", "code_version"]))  # fmt: skip
     assert restamp_file(path).outcome == "current"

@@ -298,3 +298,46 @@ def test_the_dask_backend_gives_the_same_results_as_loky(tmp_path):
         on_dask = run_experiment(fast_experiment(3), ResultStore(tmp_path / "dask"), options)
     on_loky = run_experiment(fast_experiment(3), ResultStore(tmp_path / "loky"))
     assert_same_results(on_dask.frame, on_loky.frame)
+
+
+def test_the_experiment_stages_depend_on_exactly_the_code_the_digest_covers():
+    # the code digest (suite.provenance.NUMERICAL_CODE) decides when stored repeats are stale; dvc.yaml's
+    # experiment stages must rerun on the same files, plus the code that runs and stores them
+    import yaml
+
+    from suite.provenance import NUMERICAL_CODE, ROOT
+
+    stage = yaml.safe_load((ROOT / "dvc.yaml").read_text())["stages"]["experiment"]["do"]
+    runner_code = {"suite/provenance.py", "suite/experiment.py", "suite/runner.py", "suite/store.py"}
+    assert set(stage["deps"]) == set(NUMERICAL_CODE) | runner_code
+    assert all((ROOT / entry).exists() for entry in NUMERICAL_CODE)
+
+
+def test_a_problems_digest_ignores_its_neighbours_files(tmp_path):
+    # adding a problem file used to make every stored result stale (the digest hashed all of problems/)
+    import shutil
+
+    from suite.provenance import NUMERICAL_CODE, ROOT, code_digest
+
+    for entry in NUMERICAL_CODE:
+        source = ROOT / entry
+        if source.is_dir():
+            shutil.copytree(source, tmp_path / entry, ignore=shutil.ignore_patterns("__pycache__"))
+        else:
+            (tmp_path / entry).parent.mkdir(parents=True, exist_ok=True)
+            shutil.copy(source, tmp_path / entry)
+    before = {name: code_digest(name, tmp_path) for name in ("bp1", "bp1-bb", "bp2")}
+    whole = code_digest(None, tmp_path)
+    assert before["bp1"] == before["bp1-bb"] != before["bp2"]  # bp1-bb is declared in bp1's module
+    (tmp_path / "problems" / "zz_new.py").write_text("PROBLEMS = ()\n")
+    code_digest.cache_clear()
+    assert {name: code_digest(name, tmp_path) for name in before} == before
+    assert code_digest(None, tmp_path) != whole
+    with (tmp_path / "problems" / "bp2.py").open("a") as file:
+        file.write("\n# an edit\n")
+    code_digest.cache_clear()
+    assert code_digest("bp1", tmp_path) == before["bp1"] and code_digest("bp2", tmp_path) != before["bp2"]
+    with (tmp_path / "solvers" / "base.py").open("a") as file:
+        file.write("\n# an edit\n")
+    code_digest.cache_clear()
+    assert code_digest("bp1", tmp_path) != before["bp1"]  # the solvers' code counts for every problem
