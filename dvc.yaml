@@ -15,13 +15,8 @@ stages:
       deps:
         - solvers
         - problems
-        - suite/taylor.py
-        - suite/linearization.py
-        - suite/grids.py
-        - suite/metrics.py
+        - suite/core
         - suite/evaluation.py
-        - suite/seeds.py
-        - suite/config.py
         - suite/provenance.py
         - suite/experiment.py
         - suite/runner.py
@@ -37,7 +32,8 @@ stages:
     deps:
       - results
       - suite/observer.py
-      - suite/pipeline.py
+      - suite/pipeline/profiles.py
+      - suite/pipeline/observer_stage.py
     params:
       - profile
       - profiles.${profile}.observer
@@ -51,7 +47,8 @@ stages:
       - reports/observer
       - reference/paper_tables.json
       - suite/reporting.py
-      - suite/pipeline.py
+      - suite/pipeline/profiles.py
+      - suite/pipeline/tables_stage.py
     params:
       - profile
       - profiles.${profile}
@@ -67,7 +64,8 @@ stages:
       - results
       - reports/observer
       - suite/figures.py
-      - suite/pipeline.py
+      - suite/pipeline/profiles.py
+      - suite/pipeline/figures_stage.py
     params:
       - profile
       - profiles.${profile}

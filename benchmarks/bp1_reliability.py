@@ -104,7 +104,7 @@ def main() -> None:
     parser.add_argument("--n-jobs", type=int, default=2)
     parser.add_argument("--out", type=Path, default=ROOT / "reports" / "benchmarks")
     args = parser.parse_args()
-    from suite.seeds import repeat_seeds
+    from suite.core.seeds import repeat_seeds
 
     seeds = [int(s) for s in repeat_seeds(0, "bp1", "reliability", args.seeds)]
     report: dict = {"seeds": args.seeds, "miss_threshold_T1_Linf": MISS, "variants": {}, "stages": {}, "selection": {}}

@@ -45,7 +45,7 @@ import torch  # noqa: E402
 from problems import get_problem  # noqa: E402
 from solvers import build_solver  # noqa: E402
 from solvers.levenberg_marquardt import levenberg_marquardt  # noqa: E402
-from suite.seeds import repeat_seeds  # noqa: E402
+from suite.core.seeds import repeat_seeds  # noqa: E402
 
 ROOT = Path(__file__).resolve().parents[1]
 SUITE_BATCHES = (1, 16, 64, 256)

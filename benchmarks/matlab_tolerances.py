@@ -22,8 +22,8 @@ import torch
 
 from problems import get_problem
 from solvers.pinn_greedy import PinnGreedy
+from suite.core.seeds import repeat_seeds
 from suite.evaluation import score
-from suite.seeds import repeat_seeds
 
 ROOT = Path(__file__).resolve().parents[1]
 MATLAB_FUNCTION_TOLERANCE = 1e-6

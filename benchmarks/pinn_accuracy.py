@@ -23,13 +23,13 @@ import torch
 from problems import get_problem
 from solvers import build_solver
 from solvers.network import NetworkMap
+from suite.core.grids import equispaced_grid
+from suite.core.metrics import NORMS
+from suite.core.seeds import repeat_seeds
 from suite.evaluation import score
-from suite.grids import equispaced_grid
-from suite.metrics import NORMS
 from suite.observer import convergence_study
 from suite.reporting import best_of, statistics, to_latex
 from suite.reporting import usable as usable_repeats
-from suite.seeds import repeat_seeds
 
 ROOT = Path(__file__).resolve().parents[1]
 PAPER = ROOT / "reference" / "paper_tables.json"  # a copy of ../shared/reference/paper_tables.json

@@ -18,8 +18,8 @@ import pandas as pd
 
 from problems import get_problem
 from solvers.power_series import IllConditionedDegreeWarning, solve_power_series
-from suite.grids import evaluation_grid
-from suite.metrics import error_norms
+from suite.core.grids import evaluation_grid
+from suite.core.metrics import error_norms
 
 ROOT = Path(__file__).resolve().parents[1]
 

@@ -101,7 +101,7 @@ def main() -> None:
     if args.plot_only:
         plot(json.loads((args.out / "time_to_accuracy.json").read_text()), args.out)
         return
-    from suite.seeds import repeat_seeds
+    from suite.core.seeds import repeat_seeds
 
     budgets = [int(b) for b in args.budgets.split(",")]
     paper = json.loads((ROOT / "reference" / "paper_tables.json").read_text())["problems"]

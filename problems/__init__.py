@@ -5,7 +5,7 @@ from __future__ import annotations
 from functools import cache
 
 from problems.base import BlackBoxProblem, ModelProblem, ProblemBase
-from suite.registry import Registry, load_registry
+from suite.core.registry import Registry, load_registry
 
 __all__ = ["BlackBoxProblem", "ModelProblem", "ProblemBase", "get_problem", "problem_registry"]
 

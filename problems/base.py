@@ -1,7 +1,7 @@
 """Problem contracts: a system x+ = Phi(x), y = h(x), and the observer design (A, b) for it.
 
 Conventions for the functions a problem declares (so that the power-series solver can expand them
-with :class:`suite.taylor.Jet`): states are arrays of shape (..., n) indexed as ``x[..., i]``;
+with :class:`suite.core.taylor.Jet`): states are arrays of shape (..., n) indexed as ``x[..., i]``;
 outputs y have shape (...); ``b`` maps shape (...) to (..., n) and is built with ``torch.stack(...,
 dim=-1)``. All torch arithmetic is float64.
 """
@@ -14,7 +14,7 @@ from dataclasses import dataclass, field
 import numpy as np
 import torch
 
-from suite.errors import ConfigError, NonFiniteMapError
+from suite.core.errors import ConfigError, NonFiniteMapError
 
 TorchMap = Callable[[torch.Tensor], torch.Tensor]
 ArrayMap = Callable[[np.ndarray], np.ndarray]

@@ -7,8 +7,8 @@ from functools import cache
 from typing import Any
 
 from solvers.base import Solution, Solver, Status
-from suite import config
-from suite.registry import Registry, load_registry
+from suite.core import config
+from suite.core.registry import Registry, load_registry
 
 __all__ = ["Solution", "Solver", "Status", "build_solver", "solver_registry"]
 

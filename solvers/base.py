@@ -11,7 +11,7 @@ from typing import Any, ClassVar
 import numpy as np
 
 from problems.base import ProblemBase
-from suite.errors import ConfigError
+from suite.core.errors import ConfigError
 
 ArrayMap = Callable[[np.ndarray], np.ndarray]
 

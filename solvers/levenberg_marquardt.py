@@ -33,7 +33,7 @@ import numpy as np
 import torch
 from numba import njit
 
-from suite.errors import ConfigError, require_integer
+from suite.core.errors import ConfigError, require_integer
 
 EPS = float(np.finfo(np.float64).eps)
 

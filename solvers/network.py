@@ -13,7 +13,7 @@ from dataclasses import dataclass
 import numpy as np
 import torch
 
-from suite.errors import ConfigError, require_integer
+from suite.core.errors import ConfigError, require_integer
 
 INVARIANT_BLOCK = 32
 

@@ -28,10 +28,10 @@ from solvers.base import Solution, Solver, Status
 from solvers.levenberg_marquardt import LMOptions, StopReason, from_jacobian, levenberg_marquardt
 from solvers.network import INITIALIZATIONS, INVARIANT_BLOCK, Architecture, as_numpy_map, small_matmul
 from solvers.pinn_kernel import PinnLossKernel, network_outputs
-from suite.errors import ConfigError, require_integer
-from suite.grids import TRAINING_GRIDS, training_grid
-from suite.linearization import linearize, sylvester_solution
-from suite.seeds import candidate_seed
+from suite.core.errors import ConfigError, require_integer
+from suite.core.grids import TRAINING_GRIDS, training_grid
+from suite.core.linearization import linearize, sylvester_solution
+from suite.core.seeds import candidate_seed
 
 FD_PARAMETER_STEP = 1e-5
 

@@ -13,7 +13,7 @@ from typing import ClassVar
 
 from problems.base import ProblemBase
 from solvers.pinn import PinnSolver
-from suite.errors import ConfigError
+from suite.core.errors import ConfigError
 
 JACOBIANS = ("finite-difference", "exact")
 

@@ -25,9 +25,9 @@ import torch
 
 from problems.base import ModelProblem, ProblemBase
 from solvers.base import Solution, Solver, Status
-from suite.errors import ConfigError, require_integer
-from suite.linearization import RESONANCE_WARN
-from suite.taylor import Jet, MonomialBasis, basis, to_multiprecision
+from suite.core.errors import ConfigError, require_integer
+from suite.core.linearization import RESONANCE_WARN
+from suite.core.taylor import Jet, MonomialBasis, basis, to_multiprecision
 
 
 class IllConditionedDegreeWarning(UserWarning):

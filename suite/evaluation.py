@@ -6,8 +6,8 @@ import numpy as np
 
 from problems.base import ProblemBase
 from solvers.base import Solution
-from suite.grids import TEST_POINTS_PER_AXIS, evaluation_grid
-from suite.metrics import error_norms, metric_names
+from suite.core.grids import TEST_POINTS_PER_AXIS, evaluation_grid
+from suite.core.metrics import error_norms, metric_names
 
 
 def score(problem: ProblemBase, solution: Solution, *, grid_size: int = TEST_POINTS_PER_AXIS) -> dict[str, float]:

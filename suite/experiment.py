@@ -13,10 +13,10 @@ from typing import Any
 from problems import get_problem
 from problems.base import ProblemBase
 from solvers import Solver, build_solver
-from suite import config
-from suite.errors import require_integer
-from suite.linearization import check_assumptions
-from suite.seeds import repeat_seed
+from suite.core import config
+from suite.core.errors import require_integer
+from suite.core.linearization import check_assumptions
+from suite.core.seeds import repeat_seed
 
 DEFAULT_ROOT_SEED = 0
 MAX_ROOT_SEED = 2**63 - 1  # the store keeps it in an int64 column

@@ -21,8 +21,8 @@ import pandas as pd
 import torch
 
 from problems.base import ModelProblem, ProblemBase
-from suite.errors import ConfigError, require_integer
-from suite.grids import equispaced_grid
+from suite.core.errors import ConfigError, require_integer
+from suite.core.grids import equispaced_grid
 
 SETTLE_THRESHOLD = 1e-3
 

@@ -12,13 +12,8 @@ ROOT = Path(__file__).resolve().parents[1]
 NUMERICAL_CODE = (
     "solvers",
     "problems",
-    "suite/taylor.py",
-    "suite/linearization.py",
-    "suite/grids.py",
-    "suite/metrics.py",
+    "suite/core",
     "suite/evaluation.py",
-    "suite/seeds.py",
-    "suite/config.py",
 )
 
 

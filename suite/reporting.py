@@ -14,8 +14,8 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 
-from suite.errors import require_integer
-from suite.metrics import NORMS
+from suite.core.errors import require_integer
+from suite.core.metrics import NORMS
 
 PAPER_TABLES = Path(__file__).resolve().parents[1] / "reference" / "paper_tables.json"
 USABLE = ("ok", "not_converged")

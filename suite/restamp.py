@@ -18,9 +18,9 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 
-from suite.errors import require_integer
+from suite.core.errors import require_integer
+from suite.core.metrics import metric_names
 from suite.experiment import Experiment
-from suite.metrics import metric_names
 from suite.provenance import code_digest
 from suite.runner import run_chunk
 from suite.store import PARAMETERS, ResultStore, experiment_of

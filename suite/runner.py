@@ -22,32 +22,13 @@ import torch
 from tqdm.auto import tqdm
 
 from solvers.base import Status
-from suite.errors import ConfigError, require_integer
+from suite.core.metrics import metric_names
 from suite.evaluation import score
 from suite.experiment import Experiment
-from suite.metrics import metric_names
+from suite.run_options import BACKENDS, DEFAULT_CHUNK, RunOptions
 from suite.store import PARAMETERS, ResultStore
 
-BACKENDS = ("loky", "dask")
-DEFAULT_CHUNK = 16
-
-
-@dataclass(frozen=True)
-class RunOptions:
-    n_jobs: int = 1
-    backend: str = "loky"
-    scheduler: str | None = None  # a Dask scheduler address, e.g. tcp://127.0.0.1:8786
-    chunk_size: int | None = None  # repeats per task; default min(16, the solver's batch size, an even split)
-    progress: bool | None = None  # None: a bar only on a terminal
-
-    def __post_init__(self) -> None:
-        require_integer("n_jobs", self.n_jobs)
-        if self.backend not in BACKENDS:
-            raise ConfigError(f"backend must be one of {', '.join(BACKENDS)}, got {self.backend!r}")
-        if self.backend == "dask" and not self.scheduler:
-            raise ConfigError("the dask backend needs --scheduler ADDRESS (e.g. tcp://127.0.0.1:8786)")
-        if self.chunk_size is not None:
-            require_integer("chunk_size", self.chunk_size)
+__all__ = ["BACKENDS", "RunOptions", "RunReport", "run_chunk", "run_experiment"]
 
 
 @dataclass(frozen=True)
@@ -147,11 +128,12 @@ def _backend(options: RunOptions):
 def run_experiment(
     experiment: Experiment,
     store: ResultStore,
-    options: RunOptions = RunOptions(),
+    options: RunOptions | None = None,
     *,
     on_chunk: Callable[[pd.DataFrame], None] | None = None,
 ) -> RunReport:
     """Compute the repeats ``store`` lacks (0 .. repeats-1), writing each finished chunk; return them all."""
+    options = options or RunOptions()
     started = time.perf_counter()
     missing = store.missing(experiment)
     reused = experiment.repeats - len(missing)

@@ -23,10 +23,10 @@ import numpy as np
 import pandas as pd
 from filelock import FileLock
 
-from suite.errors import StoreError
+from suite.core.errors import StoreError
 from suite.experiment import Experiment
+from suite.run_options import DEFAULT_STORE
 
-DEFAULT_STORE = Path("results")
 RECORD_KEYS = (
     "problem",
     "solver",
@@ -48,7 +48,7 @@ PARQUET_MAGIC = b"PAR1"
 
 
 def record_keys(n: int) -> tuple[str, ...]:
-    from suite.metrics import metric_names
+    from suite.core.metrics import metric_names
 
     return (*RECORD_KEYS, *metric_names(n))
 

@@ -23,8 +23,9 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 
+from suite.core.errors import ObsbenchError
+from suite.core.metrics import metric_names
 from suite.experiment import Experiment
-from suite.metrics import metric_names
 from suite.store import PARAMETERS, export_networks
 
 DEFAULT_URI = "sqlite:///mlflow.db"
@@ -34,7 +35,7 @@ USABLE = ("ok", "not_converged")
 HTTP_LIMITS = {"MLFLOW_HTTP_REQUEST_MAX_RETRIES": "1", "MLFLOW_HTTP_REQUEST_TIMEOUT": "10"}
 
 
-class TrackingUnavailable(Exception):
+class TrackingUnavailable(ObsbenchError):
     """The tracking backend could not be reached or refused a call; the results are still in the store."""
 
 

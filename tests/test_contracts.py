@@ -17,12 +17,12 @@ from problems import problem_registry
 from problems.base import BlackBoxProblem, ModelProblem
 from solvers import build_solver, solver_registry
 from solvers.base import Solution, Status
-from suite import config
-from suite.errors import ConfigError
+from suite.core import config
+from suite.core.errors import ConfigError
+from suite.core.grids import evaluation_grid
+from suite.core.linearization import check_assumptions
+from suite.core.metrics import metric_names
 from suite.experiment import Experiment
-from suite.grids import evaluation_grid
-from suite.linearization import check_assumptions
-from suite.metrics import metric_names
 from suite.runner import RunOptions, run_chunk, run_experiment
 from suite.store import PARAMETERS, ResultStore
 

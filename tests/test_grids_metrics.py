@@ -1,9 +1,9 @@
 import numpy as np
 import pytest
 
-from suite.errors import ConfigError
-from suite.grids import chebyshev_nodes, evaluation_grid, training_grid
-from suite.metrics import error_norms, metric_names
+from suite.core.errors import ConfigError
+from suite.core.grids import chebyshev_nodes, evaluation_grid, training_grid
+from suite.core.metrics import error_norms, metric_names
 
 
 def test_training_grid_is_15_by_15_equispaced_on_the_box():

@@ -6,8 +6,8 @@ import numpy as np
 import pytest
 
 from problems import get_problem
-from suite.errors import AssumptionError
-from suite.linearization import check_assumptions, linearize, sylvester_solution
+from suite.core.errors import AssumptionError
+from suite.core.linearization import check_assumptions, linearize, sylvester_solution
 
 
 def test_bp1_linearization_matches_the_paper():
@@ -80,7 +80,7 @@ def test_a_domain_where_phi_is_not_finite_is_refused_for_every_solver(monkeypatc
     # the power series used to run (and be scored on NaN) where the PINNs refused, and `obsbench problems`
     # said "admitted": the assumption report now checks the domain's test and training grids for every solver
     from solvers import solver_registry
-    from suite.errors import ObsbenchError
+    from suite.core.errors import ObsbenchError
     from suite.experiment import Experiment
 
     bp1 = get_problem("bp1")

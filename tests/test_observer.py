@@ -11,8 +11,8 @@ from problems import get_problem
 from solvers import build_solver
 from solvers.network import Architecture, as_numpy_map, save_networks
 from suite.cli import main
-from suite.errors import ConfigError
-from suite.grids import evaluation_grid
+from suite.core.errors import ConfigError
+from suite.core.grids import evaluation_grid
 from suite.observer import (
     ClosedForm,
     NewtonOptions,

@@ -10,9 +10,9 @@ from problems import get_problem
 from solvers import build_solver
 from solvers.levenberg_marquardt import LMOptions, from_jacobian, levenberg_marquardt
 from solvers.network import Architecture, as_numpy_map, load_networks, save_networks
-from suite.errors import ConfigError
+from suite.core.errors import ConfigError
+from suite.core.seeds import repeat_seeds
 from suite.evaluation import score
-from suite.seeds import repeat_seeds
 
 
 def stage_functions(problem_name: str, solver_name: str = "pinn-single", **settings):
@@ -120,7 +120,7 @@ def test_lm_options_are_validated():
 def test_lm_options_are_declared_once_and_set_by_their_flat_keys():
     from dataclasses import fields
 
-    from suite import config
+    from suite.core import config
 
     solver = build_solver("pinn-greedy", {"max_iterations": "7", "damping_up": "4", "widths": "3,3"})
     assert solver.lm == LMOptions(max_iterations=7, damping_up=4.0)
@@ -139,7 +139,7 @@ def test_lm_options_are_declared_once_and_set_by_their_flat_keys():
 def test_an_option_key_declared_in_two_groups_is_refused():
     from dataclasses import dataclass
 
-    from suite import config
+    from suite.core import config
 
     @dataclass(frozen=True)
     class Clash:
@@ -181,7 +181,7 @@ def test_candidates_continue_the_one_with_the_lowest_geometric_mean_stage_loss()
     # k candidates train side by side through `choose_after` stages; the chosen one must then equal, bit for
     # bit, that candidate's initialisation trained alone (choosing perturbs nothing), and it must be the one
     # whose first stages' losses have the lowest geometric mean
-    from suite.seeds import candidate_seed
+    from suite.core.seeds import candidate_seed
 
     problem = get_problem("bp1")
     settings = {"max_iterations": "15", "schedule": "-0.2,-0.35,-0.495"}
@@ -291,7 +291,7 @@ def test_a_fixed_linear_part_is_the_sylvester_solution_added_to_the_network():
 
 
 def test_training_grids_are_named_and_checked():
-    from suite.grids import chebyshev_nodes, lobatto_nodes, training_grid
+    from suite.core.grids import chebyshev_nodes, lobatto_nodes, training_grid
 
     nodes = lobatto_nodes(-0.5, 0.0, 5)
     assert nodes[0] == -0.5 and nodes[-1] == 0.0 and np.allclose(nodes + nodes[::-1], -0.5)  # symmetric, ends in

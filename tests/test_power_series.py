@@ -10,7 +10,7 @@ import sympy
 from problems import get_problem
 from solvers import build_solver
 from solvers.power_series import IllConditionedDegreeWarning, solve_power_series
-from suite.errors import ConfigError
+from suite.core.errors import ConfigError
 from suite.evaluation import score
 
 X1, X2, X3, t = sympy.symbols("x1 x2 x3 t")

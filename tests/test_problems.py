@@ -6,9 +6,9 @@ import torch
 
 from problems import get_problem, problem_registry
 from problems.base import ModelProblem
-from suite.errors import ConfigError, NonFiniteMapError, RegistryCollisionError, UnknownNameError
-from suite.grids import evaluation_grid, training_grid
-from suite.registry import collect
+from suite.core.errors import ConfigError, NonFiniteMapError, RegistryCollisionError, UnknownNameError
+from suite.core.grids import evaluation_grid, training_grid
+from suite.core.registry import collect
 
 
 def test_registry_lists_paper_problems_and_black_box_forms(problems):
@@ -100,7 +100,7 @@ def test_a_broken_problem_file_is_named_and_the_others_keep_working(tmp_path, mo
     # "problem matrix A must be 2x2": now the registry sets it aside with its file, problem and reason
     import problems as package
     from suite import cli
-    from suite.registry import load_registry
+    from suite.core.registry import load_registry
 
     (tmp_path / "zz_broken.py").write_text(
         "import numpy as np\nfrom problems.base import ModelProblem\nfrom problems.bp1 import b, h, phi\n"
@@ -115,8 +115,10 @@ def test_a_broken_problem_file_is_named_and_the_others_keep_working(tmp_path, mo
     assert why == "ConfigError: problem 'broken': matrix A must be 2x2 (n = 2), got shape (3, 3)"
     with pytest.raises(UnknownNameError, match=r"unknown problem 'broken'.*not loaded: .*zz_broken.py"):
         registry["broken"]
-    monkeypatch.setattr(cli, "problem_registry", lambda: registry)
-    assert cli.command_problems(cli.build_parser().parse_args(["problems"])) == 0
+    from suite.cli import catalog
+
+    monkeypatch.setattr(catalog, "problem_registry", lambda: registry)
+    assert catalog.command_problems(cli.build_parser().parse_args(["problems"])) == 0
     out = capsys.readouterr().out
     assert (
         "bp1 [model]" in out and "zz_broken.py: REFUSED, the file does not load: ConfigError: problem 'broken'" in out

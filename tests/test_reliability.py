@@ -18,9 +18,9 @@ import torch
 from problems import bp1
 from problems.base import ModelProblem
 from suite import pipeline, reporting
-from suite.errors import ConfigError, StoreError
+from suite.core.errors import ConfigError, StoreError
+from suite.core.linearization import AssumptionError
 from suite.experiment import Experiment
-from suite.linearization import AssumptionError
 from suite.provenance import code_digest
 from suite.restamp import restamp_file
 from suite.runner import run_experiment
@@ -243,11 +243,11 @@ def test_the_pipeline_moves_results_of_other_code_aside_and_recomputes(tmp_path,
     params = tmp_path / "params.yaml"
     params.write_text((ROOT / "params.yaml").read_text())
     profile = pipeline.load_profile(params, "quick")
-    monkeypatch.setattr(pipeline, "store_for", lambda problem, solver: ResultStore(tmp_path / f"{problem}__{solver}"))
+    monkeypatch.setattr(pipeline.profiles, "store_for", lambda problem, solver: ResultStore(tmp_path / f"{problem}__{solver}"))  # fmt: skip  # noqa: E501
     monkeypatch.setattr(pipeline.Tracker, "connect", classmethod(lambda cls, uri=None: (_ for _ in ()).throw(
         pipeline.TrackingUnavailable("tracking off in this test"))))  # fmt: skip
     pipeline.stage_experiment(profile, "bp1", "pinn-single", repeats=1)
-    monkeypatch.setattr(pipeline, "code_digest", lambda *args, **kwargs: "other-code")
+    monkeypatch.setattr(pipeline.profiles, "code_digest", lambda *args, **kwargs: "other-code")
     pipeline.stage_experiment(profile, "bp1", "pinn-single", repeats=1)
     folder = tmp_path / "bp1__pinn-single" / "bp1"
     assert len(list(folder.glob("*.parquet.stale"))) == 1 and len(list(folder.glob("*.parquet"))) == 1
@@ -259,9 +259,10 @@ def test_a_cli_run_into_the_pipeline_store_is_what_the_pipeline_reads_and_other_
     tmp_path, monkeypatch, capsys
 ):
     from suite import cli
+    from suite.cli import run as cli_run
 
     profile = pipeline.load_profile(ROOT / "params.yaml", "quick")
-    monkeypatch.setattr(pipeline, "store_for", lambda problem, solver: ResultStore(tmp_path / f"{problem}__{solver}"))
+    monkeypatch.setattr(pipeline.profiles, "store_for", lambda problem, solver: ResultStore(tmp_path / f"{problem}__{solver}"))  # fmt: skip  # noqa: E501
     settings = [f"{key}={value}" for key, value in profile.solvers["pinn-single"].settings.items()]
     arguments = ["run", "--problem", "bp1", "--solver", "pinn-single", "--repeats", "2", "--no-tracking"]
     arguments += ["--store", str(tmp_path / "bp1__pinn-single"), *sum((["--set", s] for s in settings), [])]
@@ -270,7 +271,7 @@ def test_a_cli_run_into_the_pipeline_store_is_what_the_pipeline_reads_and_other_
     assert frame is not None and frame["repeat"].tolist() == [0, 1]
     assert set(frame["code_version"]) == {code_digest("bp1")}
     capsys.readouterr()
-    monkeypatch.setattr(cli, "code_digest", lambda *args, **kwargs: "other-code")
+    monkeypatch.setattr(cli_run, "code_digest", lambda *args, **kwargs: "other-code")
     assert cli.main(arguments) == 2  # resuming under changed numerical code would mix two codes' numbers
     assert "the numerical code" in capsys.readouterr().err
 

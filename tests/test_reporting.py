@@ -15,7 +15,7 @@ import pandas as pd
 import pytest
 
 from suite import figures, reporting
-from suite.errors import ConfigError
+from suite.core.errors import ConfigError
 from suite.pipeline import copy_working_tree, experiment_for, load_profile
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -130,7 +130,7 @@ def test_the_error_map_draws_each_value_at_its_own_point():
     # grows away from the origin, the smallest drawn cell must be the one nearest the origin, the largest the
     # corner, and every drawn value the value at that cell's coordinates
     from problems import get_problem
-    from suite.grids import evaluation_grid
+    from suite.core.grids import evaluation_grid
 
     points = evaluation_grid(get_problem("bp1").domain_lower, 2)
     assert points[0, 0] > points[-1, 0]  # descending: the case that was mirrored

@@ -18,10 +18,10 @@ import pytest
 
 from solvers.base import Solution, Status
 from suite.cli import main
-from suite.errors import ConfigError, UnknownNameError
+from suite.core.errors import ConfigError, UnknownNameError
+from suite.core.seeds import repeat_seed
 from suite.experiment import Experiment
 from suite.runner import RunOptions, run_chunk, run_experiment
-from suite.seeds import repeat_seed
 from suite.store import PARAMETERS, ResultStore, record_keys
 from suite.tracking import Tracker, TrackingUnavailable
 

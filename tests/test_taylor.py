@@ -7,7 +7,7 @@ import pytest
 import torch
 
 from problems import get_problem
-from suite.taylor import Jet, basis
+from suite.core.taylor import Jet, basis
 
 
 def autodiff_taylor(function, n: int, order: int) -> dict[tuple[int, ...], np.ndarray]:

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from suite.errors import ConfigError
+from suite.core.errors import ConfigError
 
 TRAIN_POINTS_PER_AXIS = 15
 TEST_POINTS_PER_AXIS = 20

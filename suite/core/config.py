@@ -8,7 +8,7 @@ import typing
 from collections.abc import Mapping
 from typing import Any, TypeVar
 
-from suite.errors import ConfigError
+from suite.core.errors import ConfigError
 
 Config = TypeVar("Config")
 

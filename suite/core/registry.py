@@ -15,7 +15,7 @@ from pathlib import Path
 from types import MappingProxyType
 from typing import Generic, TypeVar
 
-from suite.errors import RegistryCollisionError, UnknownNameError
+from suite.core.errors import RegistryCollisionError, UnknownNameError
 
 Item = TypeVar("Item")
 

@@ -16,14 +16,17 @@ from __future__ import annotations
 
 import itertools
 from dataclasses import dataclass, field
+from typing import TYPE_CHECKING
 
 import numpy as np
 import scipy.linalg
 import torch
 
-from problems.base import BlackBoxProblem, ModelProblem, ProblemBase
-from suite.errors import AssumptionError, NonFiniteMapError
-from suite.grids import TRAIN_POINTS_PER_AXIS, evaluation_grid, training_grid
+from suite.core.errors import AssumptionError, NonFiniteMapError
+from suite.core.grids import TRAIN_POINTS_PER_AXIS, evaluation_grid, training_grid
+
+if TYPE_CHECKING:  # for the annotations only: the bottom layer imports nothing above it at run time
+    from problems.base import ProblemBase
 
 FD_STEP = float(np.finfo(np.float64).eps ** (1 / 3))
 RANK_TOLERANCE = 1e-9
@@ -51,13 +54,16 @@ def _central_difference(function, x0: np.ndarray, step: float = FD_STEP) -> np.n
 
 def linearize(problem: ProblemBase) -> Linearization:
     n = problem.n
-    if isinstance(problem, ModelProblem):
+    # by the problem's declared kind (problems/base.py): the Jacobians of its torch maps, or of its simulator
+    if problem.kind == "model":
         zero = torch.zeros(n, dtype=torch.float64)
-        F = torch.func.jacrev(lambda v: problem.phi(v[None])[0])(zero).numpy()
-        H = torch.func.jacrev(lambda v: problem.h(v[None])[0])(zero).numpy().reshape(1, n)
-        B = torch.func.jacrev(lambda y: problem.b(y[None])[0])(torch.zeros(1, dtype=torch.float64))
+        # torch.autograd.functional, not torch.func: the first torch.func call loads torch._dynamo (0.9 s)
+        jacobian = torch.autograd.functional.jacobian
+        F = jacobian(lambda v: problem.phi(v[None])[0], zero).numpy()
+        H = jacobian(lambda v: problem.h(v[None])[0], zero).numpy().reshape(1, n)
+        B = jacobian(lambda y: problem.b(y[None])[0], torch.zeros(1, dtype=torch.float64))
         return Linearization(F=F, H=H, B=B.numpy().reshape(n, 1), method="autodiff")
-    if isinstance(problem, BlackBoxProblem):
+    if problem.kind == "black-box":
         F = _central_difference(lambda v: problem.simulate(v[None])[0], np.zeros(n))
         H = _central_difference(lambda v: problem.measure(v[None]).reshape(-1), np.zeros(n)).reshape(1, n)
         B = _central_difference(lambda y: problem.b_numpy(y).reshape(-1), np.zeros(1)).reshape(n, 1)

@@ -1,0 +1,7 @@
+"""``python -m suite.cli`` is ``obsbench``."""
+
+import sys
+
+from suite.cli import main
+
+sys.exit(main())

@@ -1,0 +1,33 @@
+"""``obsbench problems`` and ``obsbench solvers``: what is registered, with the assumption reports and options."""
+
+from __future__ import annotations
+
+import argparse
+
+from problems import problem_registry
+from solvers import solver_registry
+from suite.core import config
+from suite.core.linearization import check_assumptions
+
+
+def command_problems(args: argparse.Namespace) -> int:
+    registry = problem_registry()
+    for name, problem in registry.items():
+        print(
+            f"{name} [{problem.kind}] n={problem.n} domain=[{problem.domain_lower}, 0]^{problem.n}: "
+            f"{problem.description}"
+        )
+        print(check_assumptions(problem, order=args.order).text())
+        print()
+    for file, why in registry.broken.items():
+        print(f"{file}: REFUSED, the file does not load: {why}\n")
+    return 0
+
+
+def command_solvers(_: argparse.Namespace) -> int:
+    for name, cls in solver_registry().items():
+        options = ", ".join(f"{key}={value!r}" for key, value in config.settings(cls()).items())
+        print(f"{name} (accepts {', '.join(cls.accepts)} problems): {options}")
+    for file, why in solver_registry().broken.items():
+        print(f"{file}: REFUSED, the file does not load: {why}")
+    return 0

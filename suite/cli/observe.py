@@ -1,0 +1,111 @@
+"""``obsbench observe``: simulate the observer z+ = A z + b(y), x_hat = T_hat^-1(z) with a trained or loaded T_hat."""
+
+from __future__ import annotations
+
+import argparse
+from pathlib import Path
+
+import numpy as np
+
+from problems import get_problem
+from solvers import build_solver
+from solvers.network import NetworkMap, as_numpy_map, load_networks, save_networks
+from suite.core import config
+from suite.core.errors import ConfigError, ObsbenchError
+from suite.core.linearization import check_assumptions
+from suite.core.seeds import repeat_seeds
+from suite.observer import NewtonOptions, convergence_study, run_observer
+
+
+def _parse_state(text: str, n: int) -> np.ndarray:
+    try:
+        values = [float(v) for v in text.split(",")]
+    except ValueError:
+        values = []
+    if len(values) != n or not all(np.isfinite(values)):
+        raise ConfigError(f"--initial-state must be {n} finite numbers separated by commas, got {text!r}")
+    return np.array(values)
+
+
+def _observer_map(args: argparse.Namespace, problem):
+    """T_hat from --load (a saved network) or by training --solver on the first repeat's seed."""
+    if args.load:
+        architecture, parameters, seeds, metadata = load_networks(args.load)
+        if args.index >= len(parameters):
+            raise ConfigError(f"--index {args.index} is out of range: {args.load} holds {len(parameters)} networks")
+        if metadata.get("problem") not in (None, problem.name, problem.name.removesuffix("-bb")):
+            raise ConfigError(f"{args.load} was trained on {metadata['problem']!r}, not on {problem.name!r}")
+        return as_numpy_map(architecture, parameters[args.index]), f"loaded-{int(seeds[args.index])}"
+    if not args.solver:
+        raise ConfigError("observe needs --solver NAME (to train T_hat) or --load NPZ (a saved network)")
+    solver = build_solver(args.solver, config.parse_assignments(args.set))
+    solver.check_problem(problem)
+    check_assumptions(problem).require()
+    (seed,) = repeat_seeds(args.seed, problem.name, solver.name, 1)
+    (solution,) = solver.solve(problem, [seed])
+    if not solution.status.usable:
+        raise ObsbenchError(f"training failed for seed {seed}: {solution.status.value}: {solution.message}")
+    if args.save_networks:
+        if not isinstance(solution.T_hat, NetworkMap):
+            raise ConfigError(f"--save-networks needs a network solver; {solver.name!r} does not train one")
+        mapping = solution.T_hat
+        save_networks(args.save_networks, mapping.architecture, mapping.params[None], [seed], problem=problem.name)
+    return solution.T_hat, solver.name if not type(solver).stochastic else f"{solver.name}-seed{seed}"
+
+
+def _format_state(values) -> str:
+    return "(" + ", ".join(f"{float(v):g}" for v in values) + ")"
+
+
+def command_observe(args: argparse.Namespace) -> int:
+    problem = get_problem(args.problem)
+    if args.initial_state:
+        start = _parse_state(args.initial_state, problem.n)
+    elif problem.observer_initial_state:
+        start = np.array(problem.observer_initial_state, dtype=np.float64)
+    else:
+        raise ConfigError(f"problem {problem.name!r} has no default observer experiment; give --initial-state")
+    options = NewtonOptions(max_iterations=args.newton_max_iterations)
+    T_hat, label = _observer_map(args, problem)
+    analytic_start = np.array(problem.observer_analytic_start) if problem.observer_analytic_start else None
+    run = run_observer(problem, T_hat, start[None], args.steps, analytic_start=analytic_start, options=options)
+    records = run.records()
+    out = Path(args.out) if args.out else Path("reports") / "observer" / f"{problem.name}_{label}.csv"
+    out.parent.mkdir(parents=True, exist_ok=True)
+    records.to_csv(out, index=False)
+
+    def settle(estimate=None) -> str:
+        step = int(run.settle_step(estimate=estimate)[0])
+        return "never" if step < 0 else str(step)
+
+    print(f"{problem.name} observer with {label}: x(0) = {_format_state(start)}, z(0) = 0, {args.steps} steps -> {out}")
+    print(
+        f"  Newton-T_hat: final error {run.error[-1, 0]:.3e}, settles below 1e-3 after step {settle()}; "
+        f"Newton iterations max {int(run.newton_iterations.max())}, "
+        f"{int((~run.newton_converged).sum())} steps not converged "
+        f"(largest residual {float(run.newton_residual.max()):.2e})"
+    )
+    if run.x_exact_newton is not None:
+        print(f"  Newton-exact-T (same z): settles after step {settle(run.x_exact_newton)}")
+    if run.x_analytic is not None:
+        print(
+            f"  analytic T^-1 observer (x_hat(0) = {_format_state(problem.observer_analytic_start)}): "
+            f"settles after step {settle(run.x_analytic)}"
+        )
+    if args.grid:
+        study = convergence_study(
+            problem, T_hat, points_per_axis=args.grid, horizon=args.horizon, options=options
+        ).as_dict()
+        exact = study["exact_T_converged_fraction"]
+        print(
+            f"  from a {args.grid}^{problem.n} grid of initial states over the domain "
+            f"(z(0) = 0, {args.horizon} steps): "
+            f"{study['converged_fraction']:.1%} settle below 1e-3"
+            + ("" if exact is None else f" (exact T: {exact:.1%})")
+            + (
+                f"; {study['system_non_finite']} trajectories where the system itself leaves Phi's domain are left out"
+                if study["system_non_finite"]
+                else ""
+            )
+        )
+    return 0

@@ -1,0 +1,143 @@
+"""The ``obsbench`` argument parser (built without importing what the commands need)."""
+
+from __future__ import annotations
+
+import argparse
+from collections.abc import Sequence
+
+from suite.run_options import BACKENDS, DEFAULT_STORE
+
+
+def _integer_at_least(minimum: int):
+    def parse(text: str) -> int:
+        try:
+            value = int(text)
+        except ValueError:
+            value = None
+        if value is None or value < minimum:
+            label = "a positive integer" if minimum == 1 else f"an integer >= {minimum}"
+            raise argparse.ArgumentTypeError(f"expected {label}, got {text!r}")
+        return value
+
+    return parse
+
+
+_positive_int = _integer_at_least(1)
+
+
+_nonnegative_int = _integer_at_least(0)
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(prog="obsbench", description=__doc__)
+    commands = parser.add_subparsers(dest="command", required=True)
+
+    listing = commands.add_parser("problems", help="list registered problems with their assumption reports")
+    listing.add_argument("--order", type=_positive_int, default=10, help="non-resonance check order (default 10)")
+
+    commands.add_parser("solvers", help="list registered solvers and their options")
+
+    solve = commands.add_parser("solve", help="solve one problem with one solver and print the error table")
+    solve.add_argument("--problem", required=True, help="problem name (see `obsbench problems`)")
+    solve.add_argument("--solver", required=True, help="solver name (see `obsbench solvers`)")
+    solve.add_argument("--order", type=_positive_int, help="power-series order (same as --set order=N)")
+    solve.add_argument("--repeats", type=_positive_int, default=1, help="seeded repeats (default 1)")
+    solve.add_argument("--seed", type=_nonnegative_int, default=0, help="root seed (default 0)")
+    solve.add_argument("--grid-size", type=_positive_int, default=20, help="Chebyshev test points per axis")
+    solve.add_argument("--set", action="append", metavar="KEY=VALUE", help="solver option (repeatable)")
+    solve.add_argument("--json", action="store_true", help="print the numbers as JSON instead of a table")
+
+    run = commands.add_parser(
+        "run", help="run an experiment's seeded repeats into the results store and log them to MLflow"
+    )
+    run.add_argument("--problem", required=True, help="problem name (see `obsbench problems`)")
+    run.add_argument("--solver", required=True, help="solver name (see `obsbench solvers`)")
+    run.add_argument(
+        "--repeats",
+        type=_positive_int,
+        default=1,
+        help="seeded repeats 0..N-1 (default 1); "
+        "stored repeats are reused, so asking for more computes only the new ones",
+    )
+    run.add_argument("--seed", type=_nonnegative_int, default=0, help="root seed of the repeats (default 0)")
+    run.add_argument("--set", action="append", metavar="KEY=VALUE", help="solver option (repeatable)")
+    run.add_argument(
+        "--n-jobs",
+        type=_positive_int,
+        default=1,
+        help="parallel workers, one torch thread each (default 1; use the core count)",
+    )
+    run.add_argument("--backend", choices=BACKENDS, default="loky", help="joblib backend (default loky)")
+    run.add_argument("--scheduler", metavar="ADDRESS", help="Dask scheduler address for --backend dask")
+    run.add_argument("--chunk-size", type=_positive_int, help="repeats per task (default: min(16, an even split))")
+    run.add_argument("--store", default=str(DEFAULT_STORE), help="results folder (default results/)")
+    run.add_argument("--tracking-uri", help="MLflow tracking URI (default $MLFLOW_TRACKING_URI or sqlite:///mlflow.db)")
+    run.add_argument("--no-tracking", action="store_true", help="store the results without logging to MLflow")
+    run.add_argument(
+        "--progress",
+        action=argparse.BooleanOptionalAction,
+        default=None,
+        help="progress bar (default: only on a terminal)",
+    )
+
+    runs = commands.add_parser("runs", help="list the experiments the results store holds")
+    runs.add_argument("--store", default=str(DEFAULT_STORE), help="results folder (default results/)")
+
+    sync = commands.add_parser("sync", help="log every stored experiment to MLflow (what a failed tracking missed)")
+    sync.add_argument("--store", default=str(DEFAULT_STORE), help="results folder (default results/)")
+    sync.add_argument(
+        "--tracking-uri", help="MLflow tracking URI (default $MLFLOW_TRACKING_URI or sqlite:///mlflow.db)"
+    )
+
+    restamp = commands.add_parser(
+        "restamp",
+        help="after a code change that should not change numbers: recompute a sample of each stored experiment "
+        "and, where all match bit for bit, stamp it as the current code's",
+    )
+    restamp.add_argument("--store", default=str(DEFAULT_STORE), help="results folder (default results/)")
+    restamp.add_argument("--check", type=int, default=1, help="repeats recomputed per file (default 1)")
+    restamp.add_argument("--dry-run", action="store_true", help="check only; write nothing")
+
+    observe = commands.add_parser(
+        "observe", help="simulate the observer z+ = A z + b(y), x_hat = T_hat^-1(z) with a trained or loaded T_hat"
+    )
+    observe.add_argument("--problem", required=True, help="problem name (see `obsbench problems`)")
+    observe.add_argument("--solver", help="solver that trains T_hat (see `obsbench solvers`); or give --load")
+    observe.add_argument("--seed", type=_nonnegative_int, default=0, help="root seed; the first repeat's is used")
+    observe.add_argument("--set", action="append", metavar="KEY=VALUE", help="solver option (repeatable)")
+    observe.add_argument("--load", metavar="NPZ", help="networks saved by --save-networks (or the runner)")
+    observe.add_argument("--index", type=_nonnegative_int, default=0, help="which network of --load (default 0)")
+    observe.add_argument("--save-networks", metavar="NPZ", help="write the trained network here")
+    observe.add_argument("--steps", type=_positive_int, default=50, help="simulated steps (default 50)")
+    observe.add_argument(
+        "--initial-state", metavar="X1,X2,...", help="true initial state (default: the problem's paper experiment)"
+    )
+    observe.add_argument(
+        "--grid",
+        type=_nonnegative_int,
+        default=7,
+        help="initial states per axis for the convergence fraction (default 7; 0 skips it)",
+    )
+    observe.add_argument("--horizon", type=_positive_int, default=60, help="steps of the convergence study")
+    observe.add_argument("--newton-max-iterations", type=_positive_int, default=50, help="Newton cap per step")
+    observe.add_argument("--out", metavar="CSV", help="per-step record (default reports/observer/<label>.csv)")
+    return parser
+
+
+VALUE_OPTIONS_THAT_MAY_START_WITH_MINUS = ("--initial-state",)
+
+
+def _join_negative_values(argv: Sequence[str]) -> list[str]:
+    """``--initial-state -0.8,-0.4`` as ``--initial-state=-0.8,-0.4``: argparse would take a value starting with
+    '-' that is not one plain number for an option, and every point of an [a, 0]^n domain is negative."""
+    out, items = [], list(argv)
+    index = 0
+    while index < len(items):
+        item = items[index]
+        if item in VALUE_OPTIONS_THAT_MAY_START_WITH_MINUS and index + 1 < len(items):
+            out.append(f"{item}={items[index + 1]}")
+            index += 2
+        else:
+            out.append(item)
+            index += 1
+    return out

@@ -1,0 +1,135 @@
+"""``obsbench run``, ``runs``, ``sync``, ``restamp``: seeded repeats into the results store, tracked in MLflow."""
+
+from __future__ import annotations
+
+import argparse
+from pathlib import Path
+
+import numpy as np
+
+from problems import get_problem
+from suite.cli.common import warn
+from suite.core import config
+from suite.core.errors import StoreError
+from suite.core.metrics import metric_names
+from suite.experiment import Experiment
+from suite.provenance import code_digest
+from suite.runner import RunOptions, RunReport, run_experiment
+from suite.store import ResultStore, experiment_of
+from suite.tracking import Tracker, TrackingUnavailable
+
+
+def _print_summary(report: RunReport, problem_n: int) -> None:
+    frame = report.frame
+    usable = frame[frame["status"].isin(["ok", "not_converged"])]
+    print(
+        f"{report.experiment.label}: {len(frame)} repeats ({report.computed} computed, {report.reused} reused from "
+        f"the store), {report.failures} failed, {report.seconds:.1f} s"
+    )
+    for name in metric_names(problem_n):
+        values = usable[name].to_numpy(dtype=float)
+        values = values[np.isfinite(values)]
+        if len(values):
+            p5, median, p95 = np.percentile(values, [5, 50, 95])
+            print(f"  {name:8} {median:.3e} ({p5:.3e}, {p95:.3e})")
+    for row in frame[~frame["status"].isin(["ok", "not_converged"])].itertuples():
+        print(f"  repeat {row.repeat} (seed {row.seed}) {row.status}: {row.message}")
+
+
+def _connect(uri: str | None):
+    try:
+        return Tracker.connect(uri)
+    except TrackingUnavailable as error:
+        warn(f"{error}; the results are stored anyway, and `obsbench sync` logs them later")
+        return None
+
+
+def command_run(args: argparse.Namespace) -> int:
+    experiment = Experiment.create(
+        args.problem,
+        args.solver,
+        args.repeats,
+        args.seed,
+        config.parse_assignments(args.set),
+        code_digest(args.problem),
+    )
+    options = RunOptions(
+        n_jobs=args.n_jobs,
+        backend=args.backend,
+        scheduler=args.scheduler,
+        chunk_size=args.chunk_size,
+        progress=args.progress,
+    )
+    store = ResultStore(Path(args.store))
+    store.load(experiment)  # a corrupt or foreign results file is refused before any work
+    tracker, parent = (None, None) if args.no_tracking else (_connect(args.tracking_uri), None)
+    if tracker is not None:
+        try:
+            parent = tracker.begin(experiment)
+        except TrackingUnavailable as error:
+            warn(f"{error}; the results are stored anyway, and `obsbench sync` logs them later")
+            tracker = None
+    report = run_experiment(experiment, store, options)
+    _print_summary(report, get_problem(experiment.problem).n)
+    print(f"  stored in {store.path(experiment)}")
+    if tracker is not None:
+        try:
+            timing = tracker.log(experiment, report.frame, parent)
+            print(
+                f"  logged to MLflow ({tracker.uri}): {timing['children_logged']} new repeat runs, "
+                f"{timing['seconds']:.1f} s"
+            )
+        except TrackingUnavailable as error:
+            warn(f"{error}; the results are stored, and `obsbench sync` logs them later")
+    return 0
+
+
+def command_runs(args: argparse.Namespace) -> int:
+    store = ResultStore(Path(args.store))
+    broken = 0
+    rows = []
+    for path in store.files():
+        try:
+            frame = store.read_file(path)
+        except StoreError as error:
+            warn(str(error))
+            broken += 1
+            continue
+        usable = frame[frame["status"].isin(["ok", "not_converged"])]
+        rows.append(
+            f"{frame['label'].iloc[0]:50} {len(frame):5d} repeats {len(frame) - len(usable):4d} failed   "
+            f"median Linf(T1) {usable['T1_Linf'].median():.3e}   {path}"
+        )
+    if not rows and not broken:
+        print(f"no results in {args.store}/")
+    print("\n".join(rows))
+    return 1 if broken else 0
+
+
+def command_sync(args: argparse.Namespace) -> int:
+    store = ResultStore(Path(args.store))
+    tracker = Tracker.connect(args.tracking_uri)  # unreachable: TrackingUnavailable -> exit 2 below
+    for path in store.files():
+        frame = store.read_file(path)
+        experiment = experiment_of(frame)
+        timing = tracker.log(experiment, frame, tracker.begin(experiment))
+        print(f"{experiment.label}: {len(frame)} repeats, {timing['children_logged']} newly logged")
+    return 0
+
+
+def command_restamp(args: argparse.Namespace) -> int:
+    from suite.restamp import restamp_file
+
+    store = ResultStore(Path(args.store))
+    mismatched = 0
+    files = list(store.files())
+    if not files:
+        print(f"no results in {args.store}/")
+    for path in files:
+        report = restamp_file(path, check=args.check, dry_run=args.dry_run)
+        checked = f", checked repeats {', '.join(map(str, report.checked))}" if report.checked else ""
+        print(f"{report.label}: {report.repeats} repeats, {report.outcome}{checked}  ({path})", flush=True)
+        if report.outcome == "mismatch":
+            mismatched += 1
+            warn(report.detail)
+    return 1 if mismatched else 0

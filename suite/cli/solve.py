@@ -1,0 +1,85 @@
+"""``obsbench solve``: solve one problem with one solver and print the error table."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import time
+
+from problems import get_problem
+from solvers import build_solver
+from suite.cli.common import json_default
+from suite.core import config
+from suite.core.linearization import check_assumptions
+from suite.core.metrics import NORMS, metric_names
+from suite.core.seeds import repeat_seeds
+from suite.evaluation import score, summarize
+
+
+def _format_cell(summary: dict[str, float], deterministic: bool) -> str:
+    if summary["count"] == 0:
+        return "n/a"
+    if deterministic:
+        return f"{summary['median']:.3e}"
+    return f"{summary['median']:.3e} ({summary['p5']:.3e}, {summary['p95']:.3e})"
+
+
+def command_solve(args: argparse.Namespace) -> int:
+    problem = get_problem(args.problem)
+    overrides = config.parse_assignments(args.set)
+    if args.order is not None:
+        overrides["order"] = str(args.order)
+    solver = build_solver(args.solver, overrides)
+    solver.check_problem(problem)
+    check_assumptions(problem).require()
+    seeds = repeat_seeds(args.seed, problem.name, solver.name, args.repeats)
+    started = time.perf_counter()
+    solutions = solver.solve(problem, seeds)
+    elapsed = time.perf_counter() - started
+    records = []
+    for solution in solutions:
+        record = {"seed": solution.seed, "status": solution.status.value, "message": solution.message}
+        record.update(score(problem, solution, grid_size=args.grid_size))
+        record.update({k: v for k, v in solution.stats.items() if isinstance(v, int | float | str | list)})
+        records.append(record)
+    names = metric_names(problem.n)
+    summary = summarize(records, names)
+    deterministic = not type(solver).stochastic
+    if args.json:
+        payload = {
+            "problem": problem.name,
+            "solver": solver.name,
+            "settings": config.settings(solver),
+            "grid": f"chebyshev {args.grid_size}^{problem.n}",
+            "wall_time_s": elapsed,
+            "summary": summary,
+            "records": records,
+        }
+        print(json.dumps(payload, indent=2, default=json_default))
+        return 0
+    failures = sum(1 for s in solutions if not s.status.usable)
+    label = "value" if deterministic else f"median (p5, p95) over {len(solutions) - failures} repeats"
+    print(
+        f"{problem.name} / {solver.name}: errors of T_hat - T on the {args.grid_size}^{problem.n} "
+        f"Chebyshev test grid ({label}; {elapsed:.2f} s)"
+    )
+    width = 40 if not deterministic else 12
+    print(f"{'':4} {'norm':5} {'':>2}{label[:width]}")
+    for j in range(problem.n):
+        for norm in NORMS:
+            key = f"T{j + 1}_{norm}"
+            print(f"T{j + 1:<3} {norm:5} {_format_cell(summary[key], deterministic)}")
+    if failures:
+        print(f"{failures} of {len(solutions)} repeats failed:")
+        for solution in solutions:
+            if not solution.status.usable:
+                print(f"  seed {solution.seed}: {solution.status.value}: {solution.message}")
+    degrees = solutions[0].stats.get("degrees")
+    if degrees:
+        print("conditioning per degree (smallest |prod k^m - lambda_j|, condition number of the Sylvester operator):")
+        print(
+            "  " + "  ".join(f"{d['degree']}: {d['smallest_divisor']:.1e}/{d['condition_number']:.1e}" for d in degrees)
+        )
+    for warning in solutions[0].stats.get("warnings", []):
+        print(f"warning: {warning}")
+    return 0

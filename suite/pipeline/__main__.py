@@ -1,0 +1,61 @@
+"""``python -m suite.pipeline STAGE``: run one stage of the DVC pipeline (see dvc.yaml and suite.pipeline)."""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import sys
+import time
+from pathlib import Path
+
+from suite.core.errors import ConfigError, ObsbenchError
+from suite.pipeline import __doc__ as pipeline_doc
+from suite.pipeline.experiment_stage import stage_experiment
+from suite.pipeline.figures_stage import stage_figures
+from suite.pipeline.observer_stage import stage_observer
+from suite.pipeline.profiles import ROOT, load_profile
+from suite.pipeline.report_stage import stage_report
+from suite.pipeline.tables_stage import stage_tables
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(
+        prog="python -m suite.pipeline", description=pipeline_doc, formatter_class=argparse.RawDescriptionHelpFormatter
+    )
+    parser.add_argument("stage", choices=("experiment", "observer", "tables", "figures", "report"))
+    parser.add_argument("--problem")
+    parser.add_argument("--solver")
+    parser.add_argument("--params", type=Path, default=ROOT / "params.yaml")
+    parser.add_argument("--profile", help="override params.yaml's profile")
+    parser.add_argument("--repeats", type=int, help="experiment stage: run only the first N of the profile's repeats")
+    parser.add_argument("--n-jobs", type=int, help="experiment stage: override the profile's n_jobs")
+    args = parser.parse_args(argv)
+    started = time.perf_counter()
+    try:
+        profile = load_profile(args.params, args.profile)
+        reports = ROOT / "reports"
+        if args.stage == "experiment":
+            if not args.problem or not args.solver:
+                raise ConfigError("the experiment stage needs --problem and --solver")
+            if args.solver not in profile.solvers:
+                raise ConfigError(f"profile {profile.name!r} defines no {args.solver!r} experiment")
+            if args.n_jobs is not None:
+                profile = dataclasses.replace(profile, n_jobs=args.n_jobs)
+            stage_experiment(profile, args.problem, args.solver, args.repeats)
+        elif args.stage == "observer":
+            stage_observer(profile, reports / "observer")
+        elif args.stage == "tables":
+            stage_tables(profile, reports / "tables", reports / "metrics.json", reports / "observer")
+        elif args.stage == "figures":
+            stage_figures(profile, reports / "figures", reports / "plots", reports / "observer")
+        else:
+            stage_report(reports / "report.tex")
+    except ObsbenchError as error:
+        print(f"obsbench pipeline: error: {error}", file=sys.stderr)
+        return 2
+    print(f"stage {args.stage} took {time.perf_counter() - started:.1f} s")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

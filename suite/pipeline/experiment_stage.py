@@ -1,0 +1,46 @@
+"""Stage ``experiment --problem P --solver S``: the profile's experiment into ``results/P__S/`` (resumable),
+logged to MLflow (a tracking failure is a warning: the store keeps the results, ``obsbench sync`` logs later)."""
+
+from __future__ import annotations
+
+from suite.pipeline import profiles
+from suite.pipeline.profiles import Profile, experiment_for
+from suite.runner import RunOptions, run_experiment
+from suite.tracking import Tracker, TrackingUnavailable
+
+
+def stage_experiment(profile: Profile, problem: str, solver: str, repeats: int | None = None) -> None:
+    """``repeats`` computes only the first N of the profile's repeats (a later full run resumes from them)."""
+    experiment = experiment_for(profile, problem, solver)
+    if repeats is not None:
+        experiment = experiment.with_repeats(min(repeats, experiment.repeats))
+    store = profiles.store_for(problem, solver)  # looked up here so that a test can point it elsewhere
+    path = store.path(experiment)
+    if path.exists():
+        previous = store.read_file(path)
+        if set(previous["fingerprint"].astype(str)) != {experiment.fingerprint}:
+            stale = path.with_name(path.name + ".stale")
+            path.replace(stale)  # the code or a default changed: recompute, keep the old results beside
+            print(
+                f"{path} was made by other code or settings; moved to {stale.name}, recomputing. If the change "
+                f"alters no number, stop here, move it back and run `obsbench restamp --store {store.root}`, which "
+                "checks that on a sample of repeats and keeps the results"
+            )
+    tracker = parent = None
+    try:
+        tracker = Tracker.connect()
+        parent = tracker.begin(experiment)
+    except TrackingUnavailable as error:
+        print(f"warning: {error}; results are stored, `obsbench sync --store {store.root}` logs them later")
+        tracker = None
+    report = run_experiment(experiment, store, RunOptions(n_jobs=profile.n_jobs))
+    print(
+        f"{experiment.label}: {len(report.frame)} repeats ({report.computed} computed), {report.failures} failed, "
+        f"{report.seconds:.1f} s"
+    )
+    if tracker is not None:
+        try:
+            timing = tracker.log(experiment, report.frame, parent)
+            print(f"  MLflow: {timing['children_logged']} repeat runs logged in {timing['seconds']:.1f} s")
+        except TrackingUnavailable as error:
+            print(f"warning: {error}; `obsbench sync --store {store.root}` logs them later")

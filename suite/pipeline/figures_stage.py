@@ -1,0 +1,108 @@
+"""Stage ``figures``: PNG and PDF under reports/figures/, plot data under reports/plots/."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+
+from problems import get_problem
+from solvers import build_solver
+from suite import figures, reporting
+from suite.core.grids import evaluation_grid, training_grid
+from suite.core.metrics import error_norms
+from suite.pipeline.observer_stage import ANALYTIC_CURVE, EXACT_NEWTON_CURVE, evaluate_networks, power_series_map
+from suite.pipeline.profiles import Profile, ProfileResults
+from suite.tracking import Tracker, TrackingUnavailable
+
+
+def stage_figures(profile: Profile, out: Path, plots: Path, observer_dir: Path) -> None:
+    out.mkdir(parents=True, exist_ok=True)
+    plots.mkdir(parents=True, exist_ok=True)
+    order_curves = {}
+    results = ProfileResults(profile)
+    for problem_name in profile.problems:
+        problem = get_problem(problem_name)
+        a = problem.domain_lower
+        axis = np.linspace(a, 0.0, 81)
+        fine = np.stack(np.meshgrid(axis, axis, indexing="ij"), axis=-1).reshape(-1, 2)
+        figures.surfaces(
+            axis,
+            problem.reference_T(fine),
+            f"{problem_name}: closed-form T on [{a}, 0]^2",
+            out / f"{problem_name}_T_surfaces",
+        )
+        maps = {"power series": power_series_map(profile, problem_name)}
+        band_sources = {}
+        for solver in ("pinn-single", "pinn-greedy", "pinn-blackbox"):
+            found = results.networks(problem_name, solver)
+            if found is None:
+                continue
+            repeats, theta, architecture = found
+            from solvers.network import NetworkMap
+
+            maps[f"{reporting.SOLVER_TITLES[solver]} (repeat {repeats[0]})"] = NetworkMap(architecture, theta[0])
+            band_sources[reporting.SOLVER_TITLES[solver]] = (theta, architecture)
+        for grid_name, points in (("test", evaluation_grid(a, 2)), ("train", training_grid(a, 2))):
+            reference = problem.reference_T(points)
+            errors = {name: mapping(points) - reference for name, mapping in maps.items()}
+            figures.error_maps(
+                points,
+                errors,
+                rf"{problem_name}: $|\hat T - T|$ on the {grid_name} grid",
+                out / f"{problem_name}_error_maps_{grid_name}",
+            )
+        s = np.linspace(a, 0.0, 60)
+        diagonal = np.stack([s, s], axis=-1)
+        reference = problem.reference_T(diagonal)
+        bands, table = {}, {"s": s}
+        for name, (theta, architecture) in band_sources.items():
+            error = np.abs(evaluate_networks(architecture, theta, diagonal) - reference)  # (R, 60, n)
+            bands[f"{name}, {len(theta)} repeats"] = np.percentile(error, [5, 50, 95], axis=0)
+            for j in range(problem.n):
+                for label, q in (("p5", 5), ("median", 50), ("p95", 95)):
+                    table[f"{name} T{j + 1} {label}"] = np.percentile(error[:, :, j], q, axis=0)
+        if bands:
+            figures.error_bands(
+                s, bands, f"{problem_name}: error along the diagonal across repeats", out / f"{problem_name}_error_band"
+            )
+            pd.DataFrame(table).to_csv(plots / f"{problem_name}_error_band.csv", index=False)
+        curves = {}
+        for solver in ("power-series", "pinn-greedy", "pinn-single"):
+            path = observer_dir / f"{problem_name}_{solver}.csv"
+            if path.exists():
+                record = pd.read_csv(path)
+                curves[f"Newton on {reporting.SOLVER_TITLES[solver]}"] = record["error"].to_numpy()
+                if "error_analytic" in record and ANALYTIC_CURVE not in curves:
+                    curves[ANALYTIC_CURVE] = record["error_analytic"].to_numpy()
+                if "error_exact_newton" in record and EXACT_NEWTON_CURVE not in curves:
+                    curves[EXACT_NEWTON_CURVE] = record["error_exact_newton"].to_numpy()
+        if curves:
+            figures.observer_errors(
+                curves,
+                f"{problem_name}: observer error from x(0) = {tuple(problem.observer_initial_state)}",
+                out / f"{problem_name}_observer",
+            )
+        points = evaluation_grid(a, 2)
+        orders_range = np.arange(1, 13)
+        linf = []
+        for order in orders_range:
+            (solution,) = build_solver("power-series", {"order": str(order)}).solve(problem, [0])
+            linf.append(error_norms(solution.T_hat(points), problem.reference_T(points))["T1_Linf"])
+        order_curves[f"{problem_name} T1"] = (orders_range, np.array(linf))
+    figures.orders(order_curves, "Power series: Linf error of T1 vs order (float64)", out / "power_series_orders")
+    _attach_figures(results, out)
+
+
+def _attach_figures(results: ProfileResults, out: Path) -> None:
+    """Each problem's figures to the MLflow parent run of every experiment on it (a failure only warns)."""
+    try:
+        tracker = Tracker.connect()
+        for problem_name in results.profile.problems:
+            pictures = sorted(out.glob(f"{problem_name}_*.png"))
+            for solver in results.profile.solvers:
+                if results.frame(problem_name, solver) is not None:
+                    tracker.log_figures(results.experiment(problem_name, solver), pictures)
+    except TrackingUnavailable as error:
+        print(f"warning: figures not attached to MLflow: {error}")

@@ -1,0 +1,185 @@
+"""params.yaml's profiles, the experiments and stores they name, and what the report says about them."""
+
+from __future__ import annotations
+
+import shutil
+import subprocess
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import pandas as pd
+import yaml
+
+from suite import reporting
+from suite.core.errors import ConfigError, require_integer
+from suite.experiment import Experiment
+from suite.provenance import code_digest
+from suite.store import ResultStore, parameter_matrix
+
+ROOT = Path(__file__).resolve().parents[2]
+
+
+SOLVERS = ("power-series", "pinn-single", "pinn-greedy", "pinn-blackbox")
+
+
+BLACK_BOX = {"pinn-blackbox": "-bb"}
+
+
+@dataclass(frozen=True)
+class SolverSpec:
+    repeats: int
+    settings: dict = field(default_factory=dict)
+    per_problem: dict = field(default_factory=dict)  # problem -> settings that override ``settings`` there
+
+    def settings_for(self, problem: str) -> dict:
+        return {**self.settings, **self.per_problem.get(problem, {})}
+
+
+@dataclass(frozen=True)
+class ObserverSpec:
+    networks: int = 10  # repeats whose networks run the convergence study
+    grid: int = 7
+    horizon: int = 60
+    steps: int = 50
+
+
+@dataclass(frozen=True)
+class Profile:
+    name: str
+    problems: tuple[str, ...]
+    solvers: dict[str, SolverSpec]
+    observer: ObserverSpec
+    n_jobs: int = 2
+    uncertainty_counts: tuple[int, ...] = (100, 200, 300, 400)
+    best_of: int | None = None  # also report the PINNs with k restarts per repeat, selected by training loss
+
+
+def load_profile(path: Path = ROOT / "params.yaml", name: str | None = None) -> Profile:
+    params = yaml.safe_load(Path(path).read_text())
+    name = name or params.get("profile")
+    profiles = params.get("profiles", {})
+    if name not in profiles:
+        raise ConfigError(f"params.yaml: profile {name!r} is not defined; defined: {', '.join(profiles)}")
+    spec = profiles[name]
+    unknown = set(spec.get("solvers", {})) - set(SOLVERS)
+    if unknown:
+        raise ConfigError(f"params.yaml profile {name!r}: unknown solver(s) {', '.join(sorted(unknown))}")
+    best_of = spec.get("best_of")
+    if best_of is not None:
+        require_integer(f"params.yaml profile {name!r}: best_of", best_of, hint=" or absent")
+    solvers = {}
+    for solver, entry in spec["solvers"].items():
+        per_problem = entry.get("per_problem") or {}
+        stray = set(per_problem) - set(spec["problems"])
+        if stray:
+            raise ConfigError(
+                f"params.yaml profile {name!r}, {solver}.per_problem: {', '.join(sorted(stray))} is not among the "
+                f"profile's problems ({', '.join(spec['problems'])})"
+            )
+        solvers[solver] = SolverSpec(
+            int(entry["repeats"]),
+            _text_values(entry.get("settings")),
+            {problem: _text_values(values) for problem, values in per_problem.items()},
+        )
+    return Profile(
+        name=name,
+        problems=tuple(spec["problems"]),
+        solvers=solvers,
+        observer=ObserverSpec(**spec.get("observer", {})),
+        n_jobs=int(spec.get("n_jobs", 2)),
+        uncertainty_counts=tuple(spec.get("uncertainty_counts", (100, 200, 300, 400))),
+        best_of=best_of,
+    )
+
+
+def _text_values(settings: dict | None) -> dict[str, str]:
+    return {key: str(value) for key, value in (settings or {}).items()}
+
+
+def experiment_for(profile: Profile, problem: str, solver: str) -> Experiment:
+    spec = profile.solvers[solver]
+    name = problem + BLACK_BOX.get(solver, "")
+    return Experiment.create(
+        name, solver, spec.repeats, settings=spec.settings_for(problem), code_version=code_digest(name)
+    )
+
+
+def store_for(problem: str, solver: str) -> ResultStore:
+    return ResultStore(ROOT / "results" / f"{problem}__{solver}")
+
+
+class ProfileResults:
+    """One stage's view of the stored results: each (problem, solver) experiment is built, validated and read
+    once, however many tables and figures use it."""
+
+    def __init__(self, profile: Profile) -> None:
+        self.profile = profile
+        self._experiments: dict[tuple[str, str], Experiment] = {}
+        self._frames: dict[tuple[str, str], pd.DataFrame | None] = {}
+
+    def experiment(self, problem: str, solver: str) -> Experiment:
+        key = (problem, solver)
+        if key not in self._experiments:
+            self._experiments[key] = experiment_for(self.profile, problem, solver)
+        return self._experiments[key]
+
+    def frame(self, problem: str, solver: str) -> pd.DataFrame | None:
+        """The profile's first ``repeats`` stored repeats, or None where the profile lacks the solver or none ran."""
+        key = (problem, solver)
+        if key not in self._frames:
+            frame = None
+            if solver in self.profile.solvers:
+                experiment = self.experiment(problem, solver)
+                loaded = store_for(problem, solver).load(experiment)
+                if len(loaded):
+                    frame = loaded[loaded["repeat"] < experiment.repeats].reset_index(drop=True)
+            self._frames[key] = frame
+        return self._frames[key]
+
+    def networks(self, problem: str, solver: str, limit: int | None = None):
+        """(repeats, theta (R, P), architecture) of the stored usable networks, or None."""
+        frame = self.frame(problem, solver)
+        if frame is None:
+            return None
+        repeats, theta = parameter_matrix(reporting.usable(frame))
+        if not len(repeats):
+            return None
+        if limit is not None:
+            repeats, theta = repeats[:limit], theta[:limit]
+        built_problem, built_solver = self.experiment(problem, solver).build()
+        return repeats, theta, built_solver.architecture(built_problem)
+
+
+def copy_working_tree(target: Path, root: Path = ROOT) -> None:
+    """The tracked and untracked-but-not-ignored files, as a fresh clone would have them (plus local edits),
+    without the pipeline's outputs: for running the pipeline from scratch elsewhere."""
+    listed = subprocess.run(
+        ["git", "ls-files", "--cached", "--others", "--exclude-standard", "-z"], cwd=root, capture_output=True,
+        check=True,
+    ).stdout.decode().split("\0")  # fmt: skip
+    for name in filter(None, listed):
+        source = root / name
+        if source.is_file():
+            (target / name).parent.mkdir(parents=True, exist_ok=True)
+            shutil.copy2(source, target / name)
+    for generated in ("results", "reports/tables", "reports/figures", "reports/observer", "reports/plots"):
+        shutil.rmtree(target / generated, ignore_errors=True)
+    for stale in ("dvc.lock", "reports/metrics.json", "reports/report.pdf"):
+        (target / stale).unlink(missing_ok=True)
+
+
+def profile_statement(profile: Profile) -> str:
+    """One LaTeX paragraph for the report's first page: which profile made it, with every solver's settings."""
+    parts = []
+    for solver, spec in profile.solvers.items():
+        settings = ", ".join(f"{k}={v}" for k, v in spec.settings.items()) or "defaults"
+        overrides = "; ".join(
+            f"on {problem}: " + ", ".join(f"{k}={v}" for k, v in values.items())
+            for problem, values in spec.per_problem.items()
+        )
+        parts.append(f"{solver}: {spec.repeats} repeats ({settings}{'; ' + overrides if overrides else ''})")
+    text = (
+        f"Made by the profile {profile.name} of params.yaml (problems {', '.join(profile.problems)}; "
+        f"{'; '.join(parts)}" + (f"; best of {profile.best_of} by training loss" if profile.best_of else "") + ")."
+    )
+    return "\\noindent " + reporting.latex_text(text) + "\n"

@@ -1,0 +1,34 @@
+"""How and where a run goes: the parallel backends, the default results store, and ``RunOptions``.
+
+Kept apart from the runner and the store so that the command line can offer these choices without
+importing joblib, pandas or pyarrow.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from pathlib import Path
+
+from suite.core.errors import ConfigError, require_integer
+
+DEFAULT_STORE = Path("results")
+BACKENDS = ("loky", "dask")
+DEFAULT_CHUNK = 16
+
+
+@dataclass(frozen=True)
+class RunOptions:
+    n_jobs: int = 1
+    backend: str = "loky"
+    scheduler: str | None = None  # a Dask scheduler address, e.g. tcp://127.0.0.1:8786
+    chunk_size: int | None = None  # repeats per task; default min(16, the solver's batch size, an even split)
+    progress: bool | None = None  # None: a bar only on a terminal
+
+    def __post_init__(self) -> None:
+        require_integer("n_jobs", self.n_jobs)
+        if self.backend not in BACKENDS:
+            raise ConfigError(f"backend must be one of {', '.join(BACKENDS)}, got {self.backend!r}")
+        if self.backend == "dask" and not self.scheduler:
+            raise ConfigError("the dask backend needs --scheduler ADDRESS (e.g. tcp://127.0.0.1:8786)")
+        if self.chunk_size is not None:
+            require_integer("chunk_size", self.chunk_size)
