@@ -17,14 +17,23 @@ ArrayMap = Callable[[np.ndarray], np.ndarray]
 
 
 class Status(enum.Enum):
+    """What became of one repeat. ``budget`` is not a failure: the optimizer used the iteration or evaluation
+    budget it was given (every repeat of a fixed-budget protocol such as the paper's ends so) and the result
+    is scored like any other; ``non_finite`` and ``failed`` carry no usable map."""
+
     OK = "ok"
-    NOT_CONVERGED = "not_converged"
+    BUDGET = "budget"
     NON_FINITE = "non_finite"
     FAILED = "failed"
 
     @property
     def usable(self) -> bool:
-        return self in (Status.OK, Status.NOT_CONVERGED)
+        return self in (Status.OK, Status.BUDGET)
+
+
+USABLE_STATUSES = tuple(status.value for status in Status if status.usable)
+# stored by earlier versions, read as today's value (suite.store translates on every read)
+LEGACY_STATUSES = {"not_converged": Status.BUDGET.value}
 
 
 @dataclass(frozen=True)

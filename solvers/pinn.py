@@ -343,7 +343,7 @@ class PinnSolver(Solver):
                 if not finite or reason is StopReason.NON_FINITE:
                     status, message = Status.NON_FINITE, "training produced non-finite parameters or loss"
                 elif reason in (StopReason.MAX_ITERATIONS, StopReason.MAX_EVALUATIONS):
-                    status, message = Status.NOT_CONVERGED, f"last stage stopped on the {reason.value}"
+                    status, message = Status.BUDGET, f"last stage stopped on the {reason.value}"
                 else:
                     status, message = Status.OK, f"last stage stopped on the {reason.value}"
                 record.update(

@@ -14,11 +14,11 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 
+from solvers.base import USABLE_STATUSES
 from suite.core.errors import require_integer
 from suite.core.metrics import NORMS
 
 PAPER_TABLES = Path(__file__).resolve().parents[1] / "reference" / "paper_tables.json"
-USABLE = ("ok", "not_converged")
 NORM_LABELS = {"L1": "L1", "L2": "L2", "Linf": "Linf"}
 # the paper's column for each of our solvers
 PAPER_COLUMN = {"power-series": "power_series_6", "pinn-single": "pinn_single", "pinn-greedy": "pinn_greedy"}
@@ -35,7 +35,7 @@ def load_paper(path: Path = PAPER_TABLES) -> dict:
 
 
 def usable(frame: pd.DataFrame) -> pd.DataFrame:
-    return frame[frame["status"].isin(USABLE)]
+    return frame[frame["status"].isin(USABLE_STATUSES)]
 
 
 def best_of(frame: pd.DataFrame, k: int) -> pd.DataFrame:

@@ -21,7 +21,7 @@ import pandas as pd
 import torch
 from tqdm.auto import tqdm
 
-from solvers.base import Status
+from solvers.base import USABLE_STATUSES, Status
 from suite.core.metrics import metric_names
 from suite.evaluation import score
 from suite.experiment import Experiment
@@ -41,7 +41,7 @@ class RunReport:
 
     @property
     def failures(self) -> int:
-        return int((~self.frame["status"].isin([Status.OK.value, Status.NOT_CONVERGED.value])).sum())
+        return int((~self.frame["status"].isin(USABLE_STATUSES)).sum())
 
 
 def _identity(experiment: Experiment, index: int) -> dict:

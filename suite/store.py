@@ -23,6 +23,7 @@ import numpy as np
 import pandas as pd
 from filelock import FileLock
 
+from solvers.base import LEGACY_STATUSES
 from suite.core.errors import StoreError
 from suite.experiment import Experiment
 from suite.run_options import DEFAULT_STORE
@@ -94,6 +95,7 @@ class ResultStore:
         missing = [key for key in RECORD_KEYS if key not in frame.columns]
         if missing:
             raise StoreError(f"results file {path} lacks the columns {', '.join(missing)}; move it aside and rerun")
+        frame["status"] = frame["status"].replace(LEGACY_STATUSES)  # e.g. not_converged, now budget
         return frame
 
     def load(self, experiment: Experiment) -> pd.DataFrame:

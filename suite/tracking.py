@@ -23,6 +23,7 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 
+from solvers.base import USABLE_STATUSES
 from suite.core.errors import ObsbenchError
 from suite.core.metrics import metric_names
 from suite.experiment import Experiment
@@ -31,7 +32,6 @@ from suite.store import PARAMETERS, export_networks
 DEFAULT_URI = "sqlite:///mlflow.db"
 FINGERPRINT_TAG = "obsbench.fingerprint"
 REPEAT_TAG = "obsbench.repeat"
-USABLE = ("ok", "not_converged")
 HTTP_LIMITS = {"MLFLOW_HTTP_REQUEST_MAX_RETRIES": "1", "MLFLOW_HTTP_REQUEST_TIMEOUT": "10"}
 
 
@@ -82,7 +82,7 @@ def _environment_tags() -> dict[str, str]:
 
 def aggregate_metrics(frame: pd.DataFrame, n: int) -> dict[str, float]:
     """median, p5, p95 of every norm and component over the usable repeats, and the repeat counts."""
-    usable = frame[frame["status"].isin(USABLE)]
+    usable = frame[frame["status"].isin(USABLE_STATUSES)]
     out = {"repeats": float(len(frame)), "failures": float(len(frame) - len(usable))}
     for name in metric_names(n):
         values = usable[name].to_numpy(dtype=float)

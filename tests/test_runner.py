@@ -123,7 +123,7 @@ def test_a_repeat_that_raises_is_recorded_and_the_others_go_on(tmp_path, monkeyp
     statuses = report.frame.set_index("repeat")["status"]
     assert statuses[2] == "failed" and report.failures == 1
     assert "injected failure" in report.frame.set_index("repeat").loc[2, "message"]
-    assert set(statuses.drop(2)) <= {"ok", "not_converged"}
+    assert set(statuses.drop(2)) <= {"ok", "budget"}
 
 
 def test_non_finite_training_is_a_failed_repeat_with_its_seed(tmp_path, monkeypatch):
@@ -341,3 +341,21 @@ def test_a_problems_digest_ignores_its_neighbours_files(tmp_path):
         file.write("\n# an edit\n")
     code_digest.cache_clear()
     assert code_digest("bp1", tmp_path) != before["bp1"]  # the solvers' code counts for every problem
+
+
+def test_a_repeat_that_used_its_budget_is_labelled_budget_and_old_stores_read_the_same(tmp_path):
+    # every repeat of a fixed-budget protocol ends on its budget: that is "budget" (usable, scored), not
+    # "not_converged" as earlier versions stored it; a store written then reads back as today's label
+    import pyarrow as pa
+    import pyarrow.parquet as pq
+
+    experiment = Experiment.create("bp1", "pinn-single", 2, settings={"max_iterations": "2"})
+    store = ResultStore(tmp_path)
+    report = run_experiment(experiment, store)
+    assert report.frame["status"].tolist() == ["budget", "budget"] and report.failures == 0
+    assert Status("budget").usable and np.isfinite(report.frame["T1_Linf"]).all()
+    path = store.path(experiment)
+    table = pq.read_table(path)
+    old = table.set_column(table.schema.get_field_index("status"), "status", pa.array(["not_converged"] * 2))
+    pq.write_table(old, path)
+    assert store.load(experiment)["status"].tolist() == ["budget", "budget"]

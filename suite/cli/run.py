@@ -8,6 +8,7 @@ from pathlib import Path
 import numpy as np
 
 from problems import get_problem
+from solvers.base import USABLE_STATUSES
 from suite.cli.common import warn
 from suite.core import config
 from suite.core.errors import StoreError
@@ -21,7 +22,7 @@ from suite.tracking import Tracker, TrackingUnavailable
 
 def _print_summary(report: RunReport, problem_n: int) -> None:
     frame = report.frame
-    usable = frame[frame["status"].isin(["ok", "not_converged"])]
+    usable = frame[frame["status"].isin(USABLE_STATUSES)]
     print(
         f"{report.experiment.label}: {len(frame)} repeats ({report.computed} computed, {report.reused} reused from "
         f"the store), {report.failures} failed, {report.seconds:.1f} s"
@@ -32,7 +33,7 @@ def _print_summary(report: RunReport, problem_n: int) -> None:
         if len(values):
             p5, median, p95 = np.percentile(values, [5, 50, 95])
             print(f"  {name:8} {median:.3e} ({p5:.3e}, {p95:.3e})")
-    for row in frame[~frame["status"].isin(["ok", "not_converged"])].itertuples():
+    for row in frame[~frame["status"].isin(USABLE_STATUSES)].itertuples():
         print(f"  repeat {row.repeat} (seed {row.seed}) {row.status}: {row.message}")
 
 
@@ -95,7 +96,7 @@ def command_runs(args: argparse.Namespace) -> int:
             warn(str(error))
             broken += 1
             continue
-        usable = frame[frame["status"].isin(["ok", "not_converged"])]
+        usable = frame[frame["status"].isin(USABLE_STATUSES)]
         rows.append(
             f"{frame['label'].iloc[0]:50} {len(frame):5d} repeats {len(frame) - len(usable):4d} failed   "
             f"median Linf(T1) {usable['T1_Linf'].median():.3e}   {path}"
