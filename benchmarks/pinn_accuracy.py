@@ -22,6 +22,7 @@ import torch
 
 from problems import get_problem
 from solvers import build_solver
+from solvers.base import LEGACY_STATUSES
 from solvers.network import NetworkMap
 from suite.core.grids import equispaced_grid
 from suite.core.metrics import NORMS
@@ -271,6 +272,7 @@ def cell(values: np.ndarray) -> tuple[float, float, float]:
 
 def write_summary(out: Path) -> None:
     records = pd.read_csv(records_path(out))
+    records["status"] = records["status"].replace(LEGACY_STATUSES)  # records written before `budget` existed
     paper = json.loads(PAPER.read_text())["problems"] if PAPER.exists() else {}
     lines = [
         "# PINN accuracy: the paper's protocol over seeded repeats",
@@ -364,7 +366,7 @@ def restarts_section(records: pd.DataFrame, studies: dict, paper: dict, k: int =
         "",
         f"Each repeat below is the seed of lowest final training loss among {k} consecutive seeds of the study "
         "(`suite.reporting.best_of`, the pipeline's `best_of`); the test grid plays no part in the choice. "
-        "Cells are paper / ours (median): above 1 means ours is lower.",
+        "Cells are ours / paper (median), as in every table of the report: below 1 means ours is lower.",
         "",
         "| study | selected repeats | " + " | ".join(f"{c} {n}" for c in ("T1", "T2") for n in NORMS) + " |",
         "|---|---|" + "---|" * (2 * len(NORMS)),
@@ -380,7 +382,7 @@ def restarts_section(records: pd.DataFrame, studies: dict, paper: dict, k: int =
             for norm in NORMS:
                 ref = reference.get(component, {}).get(norm)
                 stats = statistics(selected, f"{component}_{norm}")
-                cells.append(f"{ref[0] / stats[0]:.3g}" if ref and stats and stats[0] > 0 else "n/a")
+                cells.append(f"{stats[0] / ref[0]:.3g}" if ref and stats and ref[0] > 0 else "n/a")
         lines.append(f"| {name} | {len(selected)} | " + " | ".join(cells) + " |")
     return [*lines, ""]
 
@@ -420,7 +422,7 @@ def write_latex_summary(records: pd.DataFrame, studies: dict, path: Path) -> Non
 
 
 def write_latex_beyond(records: pd.DataFrame, studies: dict, paper: dict, path: Path) -> None:
-    """Per problem, the paper's greedy cells beside the ``<problem>-greedy-beyond`` study's, with paper / ours."""
+    """Per problem, the paper's greedy cells beside the ``<problem>-greedy-beyond`` study's, with ours / paper."""
     rows = []
     for name, group in records.groupby("study", sort=False):
         study = studies.get(name)
@@ -442,7 +444,7 @@ def write_latex_beyond(records: pd.DataFrame, studies: dict, paper: dict, path: 
                         "norm": norm,
                         "paper greedy": f"{ref[0]:.3g} ({ref[1]:.3g}, {ref[2]:.3g})",
                         "ours, beyond": f"{median:.3g} ({p5:.3g}, {p95:.3g})",
-                        "paper / ours": f"{ref[0] / median:.3g}" if median > 0 else "n/a",
+                        "ours / paper": f"{median / ref[0]:.3g}" if ref[0] > 0 else "n/a",
                     }
                 )
     if not rows:
@@ -523,7 +525,11 @@ def main() -> None:
         help="take the repeats a results store holds "
         "for a study's settings (e.g. results/, written by `dvc repro` or `obsbench run`), then stop",
     )
+    parser.add_argument("--tables-only", action="store_true", help="rewrite the reports from the stored records")
     args = parser.parse_args()
+    if args.tables_only:
+        write_summary(args.out)
+        return
     if args.import_store:
         import_store(args.out, args.import_store)
         return

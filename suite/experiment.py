@@ -20,6 +20,7 @@ from suite.core.seeds import repeat_seed
 
 DEFAULT_ROOT_SEED = 0
 MAX_ROOT_SEED = 2**63 - 1  # the store keeps it in an int64 column
+MAX_SLUG = 200  # characters of a results file's name before .parquet (255 bytes is the usual limit)
 
 
 @dataclass(frozen=True)
@@ -62,8 +63,13 @@ class Experiment:
             validate(built_problem)
         return experiment
 
+    @cached_property
+    def solver_object(self) -> Solver:
+        """The solver, built once from the settings' text (parsed here, at the edge, and nowhere else)."""
+        return build_solver(self.solver, dict(self.settings))
+
     def build(self) -> tuple[ProblemBase, Solver]:
-        return get_problem(self.problem), build_solver(self.solver, dict(self.settings))
+        return get_problem(self.problem), self.solver_object
 
     def with_repeats(self, repeats: int) -> Experiment:
         return Experiment(self.problem, self.solver, repeats, self.root_seed, self.settings, self.code_version)
@@ -71,13 +77,13 @@ class Experiment:
     @cached_property
     def resolved_settings(self) -> dict[str, str]:
         """Every solver setting, defaults included, as text."""
-        solver = build_solver(self.solver, dict(self.settings))
-        return {key: config.as_text(value) for key, value in config.settings(solver).items()}
+        return {key: config.as_text(value) for key, value in config.settings(self.solver_object).items()}
 
     @cached_property
     def differing(self) -> dict[str, str]:
-        solver = build_solver(self.solver, dict(self.settings))
-        return {key: config.as_text(value) for key, value in sorted(config.differing_fields(solver).items())}
+        return {
+            key: config.as_text(value) for key, value in sorted(config.differing_fields(self.solver_object).items())
+        }
 
     def _label_parts(self) -> list[str]:
         parts = [f"{k}={v}" for k, v in self.differing.items()]
@@ -94,8 +100,12 @@ class Experiment:
     @property
     def slug(self) -> str:
         """The label as a file name: ``pinn-greedy`` or ``pinn-greedy__widths=10,10``."""
-        text = "__".join([self.solver, *self._label_parts()])
-        return re.sub(r"[^A-Za-z0-9._,=+-]", "_", text)
+        text = re.sub(r"[^A-Za-z0-9._,=+-]", "_", "__".join([self.solver, *self._label_parts()]))
+        if len(text) > MAX_SLUG:
+            # file systems refuse names over 255 bytes (a long --set schedule=...): keep a readable start and
+            # a hash of the whole (the full settings are in every stored row)
+            text = f"{text[: MAX_SLUG - 18]}__{hashlib.sha256(text.encode()).hexdigest()[:16]}"
+        return text
 
     @property
     def fingerprint(self) -> str:

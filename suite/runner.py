@@ -136,6 +136,8 @@ def run_experiment(
     options = options or RunOptions()
     started = time.perf_counter()
     missing = store.missing(experiment)
+    if missing:
+        store.probe(experiment)  # a store that cannot be written is refused before any training
     reused = experiment.repeats - len(missing)
     if missing:
         chunks = _chunks(experiment, missing, options)

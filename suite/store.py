@@ -117,18 +117,45 @@ class ResultStore:
                 "changed?). Move it aside, or pass another --store, to keep both"
             )
 
+    def probe(self, experiment: Experiment) -> None:
+        """Refuse, before any training, a store the results could not be written to: a --store that is a file,
+        a folder without write permission, or a file system that refuses the file's name."""
+        path = self.path(experiment)
+        existing = next(folder for folder in (path.parent, *path.parent.parents) if folder.exists())
+        if not existing.is_dir():
+            raise StoreError(f"--store {self.root}: {existing} is a file, not a folder; give a folder for the results")
+        try:
+            path.parent.mkdir(parents=True, exist_ok=True)
+            probe = path.with_name(f".{path.name}.{os.getpid()}.probe")  # as long a name as the results' own
+            probe.write_bytes(PARQUET_MAGIC)
+            os.replace(probe, probe.with_suffix(".renamed"))
+            probe.with_suffix(".renamed").unlink()
+        except OSError as error:
+            raise StoreError(
+                f"cannot write results into {path.parent} ({error.strerror or error}); choose a writable --store"
+            ) from None
+
     def missing(self, experiment: Experiment) -> list[int]:
         done = set(self.load(experiment)["repeat"].astype(int))
         return [i for i in range(experiment.repeats) if i not in done]
 
     def merge(self, experiment: Experiment, rows: pd.DataFrame) -> pd.DataFrame:
-        """Add ``rows`` (repeats not yet stored win nothing over stored ones: first writer wins)."""
+        """Add ``rows`` (repeats not yet stored win nothing over stored ones: first writer wins). If the write
+        fails (disk full, a file-size limit), the rows are saved to a rescue file first and the error says where."""
         path = self.path(experiment)
-        with self._lock(path):
-            current = self.load(experiment) if path.exists() else None
-            frame = rows if current is None or current.empty else pd.concat([current, rows], ignore_index=True)
-            frame = frame.drop_duplicates("repeat", keep="first").sort_values("repeat").reset_index(drop=True)
-            _replace_atomically(path, frame)
+        try:
+            with self._lock(path):
+                current = self.load(experiment) if path.exists() else None
+                frame = rows if current is None or current.empty else pd.concat([current, rows], ignore_index=True)
+                frame = frame.drop_duplicates("repeat", keep="first").sort_values("repeat").reset_index(drop=True)
+                _replace_atomically(path, frame)
+        except OSError as error:
+            rescue = _rescue(experiment, rows)
+            raise StoreError(
+                f"writing {path} failed ({error.strerror or error}); its {len(rows)} newly computed repeat(s) were "
+                f"saved to {rescue}: free space or raise the limit, then copy that file over {path} if {path} is "
+                "missing, or rerun (the stored repeats are kept)"
+            ) from None
         return frame
 
     def restamp(self, path: Path, experiment: Experiment) -> pd.DataFrame:
@@ -144,6 +171,14 @@ class ResultStore:
         root = Path(self.root)
         if root.exists():
             yield from sorted(root.rglob("*.parquet"))  # also the pipeline's per-experiment stores below results/
+
+
+def _rescue(experiment: Experiment, rows: pd.DataFrame) -> Path:
+    """The rows in a parquet file in the system's temporary folder (where a full results disk is least likely)."""
+    handle, name = tempfile.mkstemp(prefix=f"obsbench-rescue-{experiment.problem}-", suffix=".parquet")
+    os.close(handle)
+    rows.to_parquet(name, index=False, write_page_checksum=True)
+    return Path(name)
 
 
 def _replace_atomically(path: Path, frame: pd.DataFrame) -> None:

@@ -5,6 +5,7 @@ from __future__ import annotations
 import io
 import os
 import signal
+import struct
 import subprocess
 import sys
 import time
@@ -83,9 +84,13 @@ def damaged_copy(content: bytes, damage: str) -> bytes:
         return content[: len(content) // 2]
     if damage == "garble":
         return b"not a parquet file" + content[50:]
-    # inside the data pages: both PAR1 magics and the footer intact, so only the page checksums can tell
-    start = len(content) // 4
-    return content[:start] + bytes(255 - byte for byte in content[start : start + 40]) + content[start + 40 :]
+    # inside the data pages: both PAR1 magics and the footer intact, so only the page checksums can tell.
+    # The bytes of one stored parameter (a float64 that snappy keeps as a literal) are inverted, so the file
+    # still decodes, to other numbers
+    theta = pd.read_parquet(io.BytesIO(content))["parameters"][0]
+    start = content.find(struct.pack("<d", float(theta[len(theta) // 2])))
+    assert start > 0
+    return content[:start] + bytes(255 - byte for byte in content[start : start + 8]) + content[start + 8 :]
 
 
 def test_damage_inside_the_data_pages_is_caught_only_by_the_page_checksums(tmp_path):
@@ -323,3 +328,40 @@ def test_cli_restamp_dry_run_writes_nothing_and_a_real_run_makes_the_store_curre
     assert len(store.load(experiment(2))) == 2
     assert cli.main(["restamp", "--store", str(tmp_path), "--check", "0"]) == 2
     assert "check must be a positive integer" in capsys.readouterr().err
+
+
+def test_a_store_that_cannot_take_the_results_is_refused_before_training(tmp_path, monkeypatch):
+    # these used to train first and fail with a traceback afterwards, losing every computed repeat
+    from suite.core.errors import StoreError
+
+    trained = []
+    monkeypatch.setattr("suite.runner.run_chunk", lambda *args, **kwargs: trained.append(1) or [])
+    plain_file = tmp_path / "a-file"
+    plain_file.write_text("not a folder")
+    with pytest.raises(StoreError, match="is a file, not a folder"):
+        run_experiment(experiment(2), ResultStore(plain_file))
+    assert not trained
+    long = Experiment.create(
+        "bp1", "pinn-greedy", 1, settings={"schedule": ",".join(f"{-0.001 * k:.3f}" for k in range(1, 100)) + ",-0.495"}
+    )
+    assert len(ResultStore(tmp_path).path(long).name.encode()) <= 255  # a long --set schedule= is shortened
+    ResultStore(tmp_path / "long").probe(long)  # and the file system takes the name
+
+
+def test_a_failed_write_keeps_the_computed_repeats_in_a_rescue_file(tmp_path, monkeypatch):
+    import errno
+
+    from suite import store as store_module
+    from suite.core.errors import StoreError
+
+    def refuse(path, frame):
+        raise OSError(errno.EFBIG, "File too large")
+
+    monkeypatch.setattr(store_module, "_replace_atomically", refuse)
+    saved = r"File too large\); its 2 newly computed repeat\(s\) were saved to (\S+):"
+    with pytest.raises(StoreError, match=saved) as info:
+        run_experiment(experiment(2), ResultStore(tmp_path))
+    rescue = Path(str(info.value).split("were saved to ")[1].split(":")[0])
+    rows = pd.read_parquet(rescue)
+    assert sorted(rows["repeat"]) == [0, 1] and rows["status"].isin(["ok", "budget"]).all()
+    rescue.unlink()

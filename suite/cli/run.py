@@ -15,9 +15,10 @@ from suite.core.errors import StoreError
 from suite.core.metrics import metric_names
 from suite.experiment import Experiment
 from suite.provenance import code_digest
-from suite.runner import RunOptions, RunReport, run_experiment
+from suite.runner import RunOptions, RunReport
 from suite.store import ResultStore, experiment_of
-from suite.tracking import Tracker, TrackingUnavailable
+from suite.tracked import run_tracked
+from suite.tracking import Tracker
 
 
 def _print_summary(report: RunReport, problem_n: int) -> None:
@@ -35,14 +36,6 @@ def _print_summary(report: RunReport, problem_n: int) -> None:
             print(f"  {name:8} {median:.3e} ({p5:.3e}, {p95:.3e})")
     for row in frame[~frame["status"].isin(USABLE_STATUSES)].itertuples():
         print(f"  repeat {row.repeat} (seed {row.seed}) {row.status}: {row.message}")
-
-
-def _connect(uri: str | None):
-    try:
-        return Tracker.connect(uri)
-    except TrackingUnavailable as error:
-        warn(f"{error}; the results are stored anyway, and `obsbench sync` logs them later")
-        return None
 
 
 def command_run(args: argparse.Namespace) -> int:
@@ -63,25 +56,11 @@ def command_run(args: argparse.Namespace) -> int:
     )
     store = ResultStore(Path(args.store))
     store.load(experiment)  # a corrupt or foreign results file is refused before any work
-    tracker, parent = (None, None) if args.no_tracking else (_connect(args.tracking_uri), None)
-    if tracker is not None:
-        try:
-            parent = tracker.begin(experiment)
-        except TrackingUnavailable as error:
-            warn(f"{error}; the results are stored anyway, and `obsbench sync` logs them later")
-            tracker = None
-    report = run_experiment(experiment, store, options)
-    _print_summary(report, get_problem(experiment.problem).n)
+    run = run_tracked(experiment, store, options, track=not args.no_tracking, uri=args.tracking_uri, warn=warn)
+    _print_summary(run.report, get_problem(experiment.problem).n)
     print(f"  stored in {store.path(experiment)}")
-    if tracker is not None:
-        try:
-            timing = tracker.log(experiment, report.frame, parent)
-            print(
-                f"  logged to MLflow ({tracker.uri}): {timing['children_logged']} new repeat runs, "
-                f"{timing['seconds']:.1f} s"
-            )
-        except TrackingUnavailable as error:
-            warn(f"{error}; the results are stored, and `obsbench sync` logs them later")
+    if run.uri is not None:
+        print(f"  logged to MLflow ({run.uri}): {run.children_logged} new repeat runs, {run.logging_seconds:.1f} s")
     return 0
 
 

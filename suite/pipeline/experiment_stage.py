@@ -5,8 +5,8 @@ from __future__ import annotations
 
 from suite.pipeline import profiles
 from suite.pipeline.profiles import Profile, experiment_for
-from suite.runner import RunOptions, run_experiment
-from suite.tracking import Tracker, TrackingUnavailable
+from suite.run_options import RunOptions
+from suite.tracked import run_tracked
 
 
 def stage_experiment(profile: Profile, problem: str, solver: str, repeats: int | None = None) -> None:
@@ -26,21 +26,11 @@ def stage_experiment(profile: Profile, problem: str, solver: str, repeats: int |
                 f"alters no number, stop here, move it back and run `obsbench restamp --store {store.root}`, which "
                 "checks that on a sample of repeats and keeps the results"
             )
-    tracker = parent = None
-    try:
-        tracker = Tracker.connect()
-        parent = tracker.begin(experiment)
-    except TrackingUnavailable as error:
-        print(f"warning: {error}; results are stored, `obsbench sync --store {store.root}` logs them later")
-        tracker = None
-    report = run_experiment(experiment, store, RunOptions(n_jobs=profile.n_jobs))
+    run = run_tracked(experiment, store, RunOptions(n_jobs=profile.n_jobs), warn=lambda text: print(f"warning: {text}"))
+    report = run.report
     print(
         f"{experiment.label}: {len(report.frame)} repeats ({report.computed} computed), {report.failures} failed, "
         f"{report.seconds:.1f} s"
     )
-    if tracker is not None:
-        try:
-            timing = tracker.log(experiment, report.frame, parent)
-            print(f"  MLflow: {timing['children_logged']} repeat runs logged in {timing['seconds']:.1f} s")
-        except TrackingUnavailable as error:
-            print(f"warning: {error}; `obsbench sync --store {store.root}` logs them later")
+    if run.uri is not None:
+        print(f"  MLflow: {run.children_logged} repeat runs logged in {run.logging_seconds:.1f} s")
