@@ -10,6 +10,7 @@ store has them, and ``obsbench sync`` logs them later.
 
 from __future__ import annotations
 
+import contextlib
 import os
 import platform
 import subprocess
@@ -22,6 +23,7 @@ from pathlib import Path
 
 import numpy as np
 import pandas as pd
+from filelock import FileLock, Timeout
 
 from solvers.base import USABLE_STATUSES
 from suite.core.errors import ObsbenchError
@@ -32,11 +34,21 @@ from suite.store import PARAMETERS, export_networks
 DEFAULT_URI = "sqlite:///mlflow.db"
 FINGERPRINT_TAG = "obsbench.fingerprint"
 REPEAT_TAG = "obsbench.repeat"
+LOCK_TIMEOUT_S = 600
 HTTP_LIMITS = {"MLFLOW_HTTP_REQUEST_MAX_RETRIES": "1", "MLFLOW_HTTP_REQUEST_TIMEOUT": "10"}
 
 
 class TrackingUnavailable(ObsbenchError):
     """The tracking backend could not be reached or refused a call; the results are still in the store."""
+
+
+def _local_store_path(uri: str) -> Path | None:
+    """The file or folder of a local tracking store (``sqlite:///mlflow.db``, ``file:///x``), else None."""
+    if uri.startswith("sqlite:///"):
+        return Path(uri[len("sqlite:///") :])
+    if uri.startswith("file://"):
+        return Path(uri[len("file://") :])
+    return None
 
 
 def resolve_uri(uri: str | None = None) -> str:
@@ -106,6 +118,7 @@ class Tracker:
 
     def __post_init__(self) -> None:
         self._client = None
+        self._lock = None
 
     @classmethod
     def connect(cls, uri: str | None = None) -> Tracker:
@@ -129,8 +142,34 @@ class Tracker:
                 client.search_experiments(max_results=1)  # opens (and on first use migrates) the store now
                 return client
 
-            self._client = self._call("open the tracking store", build)
+            with self.serialised():  # two processes migrating one fresh database at once: one fails
+                self._client = self._call("open the tracking store", build)
         return self._client
+
+    @contextlib.contextmanager
+    def serialised(self):
+        """Hold a lock beside a local store (``sqlite:///file`` or a folder) for a search-then-create, so that
+        concurrent runs of one experiment on this machine make one parent run and one child per repeat. A
+        tracking server is shared with other machines, where no local lock reaches: there it is a no-op."""
+        local = _local_store_path(self.uri)
+        if local is None:
+            yield
+            return
+        if self._lock is None:  # one re-entrant lock object per tracker: nested sections do not deadlock
+            self._lock = FileLock(str(local) + ".obsbench-lock", timeout=LOCK_TIMEOUT_S)
+        lock = self._lock
+        try:
+            lock.acquire()
+        except Timeout:
+            raise TrackingUnavailable(
+                f"another obsbench process held the lock on {local} for {LOCK_TIMEOUT_S} s"
+            ) from None
+        except OSError as error:  # no lock file possible beside the store (a read-only folder): MLflow decides
+            raise TrackingUnavailable(f"cannot lock the tracking store {local}: {error}") from None
+        try:
+            yield
+        finally:
+            lock.release()
 
     def _call(self, what: str, function, *args, **kwargs):
         try:
@@ -149,6 +188,10 @@ class Tracker:
 
     def begin(self, experiment: Experiment) -> str:
         """The parent run of ``experiment`` (found by fingerprint, or created); returns its id."""
+        with self.serialised():
+            return self._begin(experiment)
+
+    def _begin(self, experiment: Experiment) -> str:
         experiment_id = self._experiment_id(experiment.problem)
         runs = self._call(
             "search runs",
@@ -204,7 +247,7 @@ class Tracker:
 
     def log(self, experiment: Experiment, frame: pd.DataFrame, parent: str, figures: list[Path] = ()) -> dict:
         """Aggregate metrics and artifacts on the parent; one child per repeat not logged yet. Returns timings."""
-        from mlflow.entities import Metric, Param, RunTag
+        from mlflow.entities import Metric
 
         started = time.perf_counter()
         n = sum(1 for c in frame.columns if c.startswith("T") and c.endswith("_Linf"))
@@ -218,6 +261,27 @@ class Tracker:
             parent,
             metrics=[Metric(k, v, now, 0) for k, v in aggregates.items() if np.isfinite(v)],
         )
+        with self.serialised():  # another process logging the same repeats waits, then finds them logged
+            pending = self._log_children(experiment, frame, parent, experiment_id, n, now)
+        children = time.perf_counter() - started
+        with tempfile.TemporaryDirectory() as folder:
+            records = Path(folder) / f"{experiment.slug}.records.csv"
+            frame.drop(columns=[PARAMETERS], errors="ignore").to_csv(records, index=False)
+            self._call("upload the records", self.client.log_artifact, parent, str(records))
+            networks = export_networks(experiment, frame, Path(folder) / f"{experiment.slug}.networks.npz")
+            if networks is not None:
+                self._call("upload the networks", self.client.log_artifact, parent, str(networks))
+            for figure in figures:
+                self._call("upload a figure", self.client.log_artifact, parent, str(figure), "figures")
+        self._call("close the parent run", self.client.set_terminated, parent)
+        return {"children_logged": len(pending), "seconds": time.perf_counter() - started, "children_s": children}
+
+    def _log_children(
+        self, experiment: Experiment, frame: pd.DataFrame, parent: str, experiment_id: str, n: int, now: int
+    ):
+        """One child run per repeat that has none yet; returns the repeats logged."""
+        from mlflow.entities import Metric, Param, RunTag
+
         done = self.logged_repeats(parent, experiment_id)
         pending = frame[~frame["repeat"].astype(int).isin(done)]
         names = metric_names(n)
@@ -244,15 +308,4 @@ class Tracker:
                 tags=[RunTag("status", str(values["status"])), RunTag("message", str(values["message"])[:5000])],
             )
             self._call("close a child run", self.client.set_terminated, child.info.run_id)
-        children = time.perf_counter() - started
-        with tempfile.TemporaryDirectory() as folder:
-            records = Path(folder) / f"{experiment.slug}.records.csv"
-            frame.drop(columns=[PARAMETERS], errors="ignore").to_csv(records, index=False)
-            self._call("upload the records", self.client.log_artifact, parent, str(records))
-            networks = export_networks(experiment, frame, Path(folder) / f"{experiment.slug}.networks.npz")
-            if networks is not None:
-                self._call("upload the networks", self.client.log_artifact, parent, str(networks))
-            for figure in figures:
-                self._call("upload a figure", self.client.log_artifact, parent, str(figure), "figures")
-        self._call("close the parent run", self.client.set_terminated, parent)
-        return {"children_logged": len(pending), "seconds": time.perf_counter() - started, "children_s": children}
+        return pending

@@ -365,3 +365,26 @@ def test_a_failed_write_keeps_the_computed_repeats_in_a_rescue_file(tmp_path, mo
     rows = pd.read_parquet(rescue)
     assert sorted(rows["repeat"]) == [0, 1] and rows["status"].isin(["ok", "budget"]).all()
     rescue.unlink()
+
+
+def test_two_concurrent_runs_on_a_fresh_tracking_store_log_one_parent_and_one_child_per_repeat(tmp_path):
+    # measured before the lock: 2 parent runs and 24 children for 12 repeats, and on a fresh mlflow.db the
+    # second process died in MLflow's schema migration ("duplicate column")
+    import mlflow
+
+    uri = f"sqlite:///{tmp_path / 'mlflow.db'}"
+    command = [sys.executable, "-m", "suite.cli", "run", "--problem", "bp1", "--solver", "pinn-single", "--repeats",
+               "6", "--set", "max_iterations=3", "--store", str(tmp_path / "r"), "--tracking-uri", uri]  # fmt: skip
+    processes = [
+        subprocess.Popen(command, cwd=tmp_path, env=environment(), stdout=subprocess.PIPE, stderr=subprocess.PIPE)
+        for _ in range(2)
+    ]
+    for process in processes:
+        _, stderr = process.communicate(timeout=300)
+        assert process.returncode == 0 and b"warning" not in stderr, stderr.decode()[-3000:]
+    mlflow.set_tracking_uri(uri)
+    runs = mlflow.search_runs(experiment_names=["obsbench/bp1"])
+    parents = runs[runs["tags.mlflow.parentRunId"].isna()]
+    children = runs[runs["tags.mlflow.parentRunId"].notna()]
+    assert len(parents) == 1
+    assert sorted(children["tags.obsbench.repeat"].astype(int)) == list(range(6))
