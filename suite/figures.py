@@ -107,15 +107,61 @@ def error_bands(s: np.ndarray, bands: Mapping[str, np.ndarray], title: str, stem
     return save(figure, stem)
 
 
-def observer_errors(curves: Mapping[str, np.ndarray], title: str, stem: Path, threshold: float = 1e-3) -> list[Path]:
-    """curves[name]: |x_hat(t) - x(t)|_inf per step."""
-    figure, ax = plt.subplots(figsize=(6.4, 4.0))
-    for name, error in curves.items():
-        ax.plot(np.arange(len(error)), np.clip(error, FLOOR, None), marker=".", label=name)
+STYLES = (("-", "o"), ("--", "s"), (":", "^"), ("-.", "D"), ((0, (5, 1, 1, 1)), "v"), ((0, (1, 2)), "x"))
+
+
+def observer_errors(
+    curves: Mapping[str, np.ndarray],
+    title: str,
+    stem: Path,
+    threshold: float = 1e-3,
+    deviations: Mapping[str, np.ndarray] | None = None,
+    reference: str = "",
+    tolerance: float | None = None,
+) -> list[Path]:
+    """Left: curves[name] = |x_hat(t) - x(t)|_inf per step. Every curve has its own line style and marker
+    (placed at staggered steps), so curves that coincide, as they do while the observer's transient A^t
+    dominates, stay visible. Right, if ``deviations`` is given: |x_hat(t) - x_hat_reference(t)|_inf, what
+    each map adds to the estimate beyond the ``reference`` estimate (the closed-form inverse)."""
+    panels = 2 if deviations else 1
+    figure, axes = plt.subplots(1, panels, figsize=(6.4 * panels, 4.2), squeeze=False)
+    names = list(dict.fromkeys([*curves, *(deviations or {})]))
+    colours = plt.rcParams["axes.prop_cycle"].by_key()["color"]
+
+    def draw(ax, series: Mapping[str, np.ndarray]) -> None:
+        for name, values in series.items():
+            index = names.index(name)  # one style per map in both panels
+            line, marker = STYLES[index % len(STYLES)]
+            ax.plot(
+                np.arange(len(values)),
+                np.clip(values, FLOOR, None),
+                color=colours[index % len(colours)],
+                linestyle=line,
+                marker=marker,
+                markersize=4,
+                markevery=(index, len(names) + 1),
+                fillstyle="none",
+                label=name,
+            )
+
+    floored = any(np.nanmin(v) < FLOOR for v in [*curves.values(), *(deviations or {}).values()] if len(v))
+    below = f" (below {FLOOR:g}: drawn at it)" if floored else ""
+    ax = axes[0, 0]
+    draw(ax, curves)
     ax.axhline(threshold, color="grey", linestyle="--", linewidth=0.8, label=f"settled: below {threshold:g}")
-    if any(np.nanmin(error) < FLOOR for error in curves.values() if len(error)):
-        ax.annotate(f"errors below {FLOOR:g} drawn at {FLOOR:g}", (0.01, 0.01), xycoords="axes fraction", fontsize=7)
-    _log_axes(ax, "step $t$", r"$\|\hat x(t) - x(t)\|_\infty$", title)
+    _log_axes(ax, "step $t$", r"$\|\hat x(t) - x(t)\|_\infty$" + below, title)
+    if deviations:
+        ax = axes[0, 1]
+        draw(ax, deviations)
+        if tolerance is not None:
+            ax.axhline(tolerance, color="grey", linestyle=":", linewidth=0.8, label=f"Newton's tolerance {tolerance:g}")
+        _log_axes(
+            ax,
+            "step $t$",
+            r"$\|\hat x(t) - \hat x_{\mathrm{ref}}(t)\|_\infty$" + below,
+            f"what each map adds, against the {reference}",
+        )
+    figure.tight_layout()
     return save(figure, stem)
 
 

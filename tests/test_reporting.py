@@ -246,3 +246,23 @@ def test_dvc_repro_of_the_quick_profile_in_a_fresh_copy(tmp_path):
     plots = run(*dvc, "plots", "show", "--out", "plots-html")
     assert plots.returncode == 0, plots.stderr[-2000:]
     assert (repository / "plots-html" / "index.html").stat().st_size > 1000
+
+
+def test_observer_curves_that_coincide_stay_distinguishable_and_the_map_error_has_its_own_panel(monkeypatch, tmp_path):
+    # bp1's five observer curves coincided and only the last drawn was visible; each now has its own line
+    # style and marker, the same in both panels, and the right panel shows what each map adds
+    from suite import figures
+
+    captured = {}
+    monkeypatch.setattr(figures, "save", lambda figure, stem: captured.setdefault("figure", figure) and [])
+    same = np.geomspace(1.0, 1e-5, 50)
+    curves = {name: same for name in ("a", "b", "c", "d", "e")}
+    deviations = {"a": same * 1e-3, "c": same * 1e-6}
+    figures.observer_errors(curves, "t", tmp_path / "x", deviations=deviations, reference="e", tolerance=1e-6)
+    left, right = captured["figure"].axes
+    styles = {line.get_label(): (line.get_linestyle(), line.get_marker(), line.get_color()) for line in left.lines}
+    assert len({styles[name] for name in curves}) == 5  # five distinct looks for five coinciding curves
+    for line in right.lines:
+        if line.get_label() in deviations:
+            assert (line.get_linestyle(), line.get_marker(), line.get_color()) == styles[line.get_label()]
+    assert any("tolerance" in line.get_label() for line in right.lines)

@@ -12,9 +12,15 @@ from solvers import build_solver
 from suite import figures, reporting
 from suite.core.grids import evaluation_grid, training_grid
 from suite.core.metrics import error_norms
+from suite.observer import NewtonOptions
 from suite.pipeline.observer_stage import ANALYTIC_CURVE, EXACT_NEWTON_CURVE, evaluate_networks, power_series_map
 from suite.pipeline.profiles import Profile, ProfileResults
 from suite.tracking import Tracker, TrackingUnavailable
+
+
+def write_caption(out: Path, stem: str, text: str) -> None:
+    """The figure's LaTeX caption beside it (reports/report.tex inputs figures/<stem>.tex after the image)."""
+    (out / f"{stem}.tex").write_text(f"\\caption{{{text}}}\n")
 
 
 def stage_figures(profile: Profile, out: Path, plots: Path, observer_dir: Path) -> None:
@@ -33,6 +39,12 @@ def stage_figures(profile: Profile, out: Path, plots: Path, observer_dir: Path) 
             f"{problem_name}: closed-form T on [{a}, 0]^2",
             out / f"{problem_name}_T_surfaces",
         )
+        write_caption(
+            out,
+            f"{problem_name}_T_surfaces",
+            f"{problem_name}: the closed-form $T_1$ and $T_2$ on the domain $[{a}, 0]^2$ (81 $\\times$ 81 points).",
+        )
+        first_repeats = []
         maps = {"power series": power_series_map(profile, problem_name)}
         band_sources = {}
         for solver in ("pinn-single", "pinn-greedy", "pinn-blackbox"):
@@ -43,6 +55,7 @@ def stage_figures(profile: Profile, out: Path, plots: Path, observer_dir: Path) 
             from solvers.network import NetworkMap
 
             maps[f"{reporting.SOLVER_TITLES[solver]} (repeat {repeats[0]})"] = NetworkMap(architecture, theta[0])
+            first_repeats.append(f"{reporting.SOLVER_TITLES[solver]} repeat {repeats[0]}")
             band_sources[reporting.SOLVER_TITLES[solver]] = (theta, architecture)
         for grid_name, points in (("test", evaluation_grid(a, 2)), ("train", training_grid(a, 2))):
             reference = problem.reference_T(points)
@@ -52,6 +65,13 @@ def stage_figures(profile: Profile, out: Path, plots: Path, observer_dir: Path) 
                 errors,
                 rf"{problem_name}: $|\hat T - T|$ on the {grid_name} grid",
                 out / f"{problem_name}_error_maps_{grid_name}",
+            )
+            grid_text = "20 $\\times$ 20 Chebyshev test grid" if grid_name == "test" else "training grid"
+            write_caption(
+                out,
+                f"{problem_name}_error_maps_{grid_name}",
+                f"{problem_name}: $|\\hat T - T|$ on the {grid_text}, for the power series of order 6 and one "
+                f"network of each PINN ({', '.join(first_repeats) or 'none stored'}; the first usable stored repeat).",
             )
         s = np.linspace(a, 0.0, 60)
         diagonal = np.stack([s, s], axis=-1)
@@ -68,21 +88,51 @@ def stage_figures(profile: Profile, out: Path, plots: Path, observer_dir: Path) 
                 s, bands, f"{problem_name}: error along the diagonal across repeats", out / f"{problem_name}_error_band"
             )
             pd.DataFrame(table).to_csv(plots / f"{problem_name}_error_band.csv", index=False)
-        curves = {}
+            write_caption(
+                out,
+                f"{problem_name}_error_band",
+                f"{problem_name}: $|\\hat T - T|$ along the diagonal $x_1 = x_2 = s$: median (line) and 5th--95th "
+                f"percentile band over the stored repeats of each PINN ({'; '.join(bands)}).",
+            )
+        curves, estimates = {}, {}
         for solver in ("power-series", "pinn-greedy", "pinn-single"):
             path = observer_dir / f"{problem_name}_{solver}.csv"
             if path.exists():
                 record = pd.read_csv(path)
-                curves[f"Newton on {reporting.SOLVER_TITLES[solver]}"] = record["error"].to_numpy()
-                if "error_analytic" in record and ANALYTIC_CURVE not in curves:
-                    curves[ANALYTIC_CURVE] = record["error_analytic"].to_numpy()
-                if "error_exact_newton" in record and EXACT_NEWTON_CURVE not in curves:
-                    curves[EXACT_NEWTON_CURVE] = record["error_exact_newton"].to_numpy()
+                name = f"Newton on {reporting.SOLVER_TITLES[solver]}"
+                curves[name] = record["error"].to_numpy()
+                estimates[name] = record[[f"x_hat{j + 1}" for j in range(problem.n)]].to_numpy()
+                for label, prefix, error in (
+                    (ANALYTIC_CURVE, "x_analytic", "error_analytic"),
+                    (EXACT_NEWTON_CURVE, "x_exact_newton", "error_exact_newton"),
+                ):
+                    if error in record and label not in curves:
+                        curves[label] = record[error].to_numpy()
+                        estimates[label] = record[[f"{prefix}{j + 1}" for j in range(problem.n)]].to_numpy()
         if curves:
+            reference = ANALYTIC_CURVE if ANALYTIC_CURVE in estimates else None
+            deviations = {
+                name: np.max(np.abs(x_hat - estimates[reference]), axis=1)
+                for name, x_hat in estimates.items()
+                if reference is not None and name != reference
+            }
             figures.observer_errors(
                 curves,
                 f"{problem_name}: observer error from x(0) = {tuple(problem.observer_initial_state)}",
                 out / f"{problem_name}_observer",
+                deviations=deviations or None,
+                reference="closed-form inverse's estimate",
+                tolerance=NewtonOptions().abs_tol,
+            )
+            write_caption(
+                out,
+                f"{problem_name}_observer",
+                f"{problem_name}: the paper's observer run from $x(0) = {tuple(problem.observer_initial_state)}$ "
+                "(the networks: the first usable stored repeat). Left: the estimation error with each inverse; "
+                "the curves coincide while the observer's own transient, which decays as $A^t$ whatever the map, "
+                "dominates. Right: the distance of each estimate from the closed-form inverse's, the error the map "
+                "itself adds. Newton stops at its tolerance $10^{-6}$: below that line a curve shows where "
+                "Newton happened to stop, not the map's accuracy.",
             )
         points = evaluation_grid(a, 2)
         orders_range = np.arange(1, 13)
@@ -92,6 +142,12 @@ def stage_figures(profile: Profile, out: Path, plots: Path, observer_dir: Path) 
             linf.append(error_norms(solution.T_hat(points), problem.reference_T(points))["T1_Linf"])
         order_curves[f"{problem_name} T1"] = (orders_range, np.array(linf))
     figures.orders(order_curves, "Power series: Linf error of T1 vs order (float64)", out / "power_series_orders")
+    write_caption(
+        out,
+        "power_series_orders",
+        "The power series (the Taylor polynomial of $T$, float64): $L_\\infty$ error of $T_1$ on the test grid "
+        "against the order.",
+    )
     _attach_figures(results, out)
 
 

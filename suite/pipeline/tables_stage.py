@@ -29,6 +29,38 @@ def power_series_orders_table(profile: Profile, orders: tuple[int, ...] = (2, 4,
     return pd.DataFrame(rows).set_index(["problem", "order"])
 
 
+def power_series_finding(problem, cells: dict, orders: range = range(2, 21)) -> str:
+    """Why our power-series cells differ from the paper's, measured: ours is the Taylor polynomial of T
+    (tests/test_power_series.py: its coefficients are the closed form's Taylor coefficients to 1e-10); for
+    every order in ``orders``, the worst cell's factor between ours and the paper's, and the best of them."""
+    points = evaluation_grid(problem.domain_lower, problem.n)
+    worst = {}
+    for order in orders:
+        (solution,) = build_solver("power-series", {"order": str(order)}).solve(problem, [0])
+        norms = error_norms(solution.T_hat(points), problem.reference_T(points))
+        factors = []
+        for key, value in norms.items():
+            component, norm = key.split("_")
+            paper_value = cells.get(component, {}).get(norm)
+            paper_value = paper_value[0] if isinstance(paper_value, list) else paper_value
+            if paper_value and value > 0:
+                factors.append(max(value / paper_value, paper_value / value))
+        if factors:
+            worst[order] = max(factors)
+    if not worst:
+        return ""
+    best = min(worst, key=worst.get)
+    at_six = (
+        f"at the paper's order 6 its worst cell is a factor {worst[6]:.3g} from the paper's; " if 6 in worst else ""
+    )  # noqa: E501
+    return (
+        "Ours is the exact Taylor polynomial of T (its coefficients equal the closed form's Taylor coefficients "
+        f"to 1e-10, tests/test_power_series.py): {at_six}of the orders {orders.start} to {orders.stop - 1} the "
+        f"closest to the paper's cells (order {best}) is still a factor {worst[best]:.3g} off in its worst cell. "
+        "The paper's power-series numbers are not those of the Taylor polynomial of any of these orders."
+    )
+
+
 def stage_tables(profile: Profile, out: Path, metrics_path: Path, observer_dir: Path) -> None:
     out.mkdir(parents=True, exist_ok=True)
     paper = reporting.load_paper()["problems"]
@@ -86,6 +118,8 @@ def stage_tables(profile: Profile, out: Path, metrics_path: Path, observer_dir: 
                 f"{problem_name}, {reporting.SOLVER_TITLES[solver]}: the paper's value beside ours and the ratio "
                 f"of the medians ({len(frame)} repeats, {len(frame) - len(reporting.usable(frame))} failed)."
             )
+            if solver == "power-series":
+                caption += " " + power_series_finding(problem, cells)
             name = f"{problem_name}_{solver}_comparison.tex"
             (out / name).write_text(reporting.to_latex(comparison, caption, f"ours:{problem_name}-{solver}-vs-paper"))
             markdown.append(reporting.to_markdown(comparison, caption))
