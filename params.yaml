@@ -1,5 +1,6 @@
-# The pipeline's profiles (dvc.yaml reads `profile`); switch by editing `profile:` below (DVC's `-S profile=...`
-# is taken by `dvc exp run`, not by `dvc repro`).
+# The pipeline's profiles (dvc.yaml reads `profile`). `bash scripts/reproduce.sh <profile>` runs another one in
+# a copy of the tree under runs/<profile>/ (no tracked file changes); editing `profile:` below switches this
+# tree's (DVC's `-S profile=...` is taken by `dvc exp run`, not by `dvc repro`).
 # fast (the default, the README's main job): every table with the paper's repeat counts in about 10 minutes on
 #   2 cores. Greedy and black-box PINNs with a fixed linear part (the Sylvester solution) and Chebyshev-Lobatto
 #   training nodes, the paper's schedules, budgets read off benchmarks/time_to_accuracy.py

@@ -6,14 +6,25 @@ import enum
 from abc import ABC, abstractmethod
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
-from typing import Any, ClassVar
+from typing import Any, ClassVar, Protocol, runtime_checkable
 
 import numpy as np
+import torch
 
 from problems.base import ProblemBase
 from suite.core.errors import ConfigError
 
 ArrayMap = Callable[[np.ndarray], np.ndarray]
+
+
+@runtime_checkable
+class DifferentiableMap(Protocol):
+    """A T_hat that also evaluates on torch tensors, differentiably (the observer's Newton takes its Jacobian
+    by autograd): the power series' polynomial and the PINNs' networks are; a plain ArrayMap is not."""
+
+    def __call__(self, x: np.ndarray) -> np.ndarray: ...
+
+    def torch(self, x: torch.Tensor) -> torch.Tensor: ...
 
 
 class Status(enum.Enum):
@@ -54,6 +65,12 @@ class Solver(ABC):
     name: ClassVar[str]
     stochastic: ClassVar[bool] = False
     accepts: ClassVar[tuple[str, ...]] = ("model",)
+    # repeats the runner hands one solve() at most (a deterministic solver solves once for all repeats)
+    batch_size: ClassVar[int] = 16
+
+    def validate(self, problem: ProblemBase) -> None:
+        """Every refusal that needs the problem, before any work; subclasses add theirs to this one."""
+        self.check_problem(problem)
 
     def check_problem(self, problem: ProblemBase) -> None:
         if problem.kind not in self.accepts:

@@ -58,9 +58,7 @@ class Experiment:
         built_problem, built_solver = experiment.build()
         built_solver.check_problem(built_problem)
         check_assumptions(built_problem).require()  # the problem's own faults first, then the solver's
-        validate = getattr(built_solver, "validate", None)
-        if validate is not None:
-            validate(built_problem)
+        built_solver.validate(built_problem)
         return experiment
 
     @cached_property

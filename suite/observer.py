@@ -21,6 +21,7 @@ import pandas as pd
 import torch
 
 from problems.base import ModelProblem, ProblemBase
+from solvers.base import DifferentiableMap
 from suite.core.errors import ConfigError, require_integer
 from suite.core.grids import equispaced_grid
 
@@ -61,7 +62,7 @@ class NewtonResult:
 
 def _values(T: Callable, x: np.ndarray) -> np.ndarray:
     with np.errstate(all="ignore"):
-        if hasattr(T, "torch"):
+        if isinstance(T, DifferentiableMap):
             with torch.no_grad():
                 return T.torch(torch.as_tensor(x, dtype=torch.float64)).numpy()
         return np.asarray(T(x), dtype=np.float64)
@@ -70,7 +71,7 @@ def _values(T: Callable, x: np.ndarray) -> np.ndarray:
 def values_and_jacobian(T: Callable, x: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """T at points (P, n) and its Jacobian (P, n, n), J[p, i, j] = dT_i/dx_j (x_p)."""
     P, n = x.shape
-    if hasattr(T, "torch"):
+    if isinstance(T, DifferentiableMap):
         point = torch.as_tensor(x, dtype=torch.float64).clone().requires_grad_(True)
         values = T.torch(point)
         rows = []

@@ -107,9 +107,7 @@ def _chunks(experiment: Experiment, missing: list[int], options: RunOptions) -> 
     _, solver = experiment.build()
     if not type(solver).stochastic:
         return [missing]  # a deterministic solver gives every repeat the same map: solve once
-    size = options.chunk_size or max(
-        1, min(DEFAULT_CHUNK, getattr(solver, "batch_size", DEFAULT_CHUNK), math.ceil(len(missing) / options.n_jobs))
-    )
+    size = options.chunk_size or max(1, min(DEFAULT_CHUNK, solver.batch_size, math.ceil(len(missing) / options.n_jobs)))
     return [missing[i : i + size] for i in range(0, len(missing), size)]
 
 
