@@ -11,6 +11,7 @@ store has them, and ``obsbench sync`` logs them later.
 from __future__ import annotations
 
 import contextlib
+import logging
 import os
 import platform
 import subprocess
@@ -49,6 +50,19 @@ def _local_store_path(uri: str) -> Path | None:
     if uri.startswith("file://"):
         return Path(uri[len("file://") :])
     return None
+
+
+@contextlib.contextmanager
+def _quiet_mlflow_store():
+    """MLflow's database layer logs each failed statement with its ~60-line traceback before raising; the
+    caller turns the exception into one warning, so that log is switched off for the call."""
+    logger = logging.getLogger("mlflow.store")
+    previous = logger.level
+    logger.setLevel(logging.CRITICAL)
+    try:
+        yield
+    finally:
+        logger.setLevel(previous)
 
 
 def resolve_uri(uri: str | None = None) -> str:
@@ -173,11 +187,13 @@ class Tracker:
 
     def _call(self, what: str, function, *args, **kwargs):
         try:
-            return function(*args, **kwargs)
+            with _quiet_mlflow_store():
+                return function(*args, **kwargs)
         except Exception as error:  # MLflow raises MlflowException, requests' and SQLAlchemy's errors
-            raise TrackingUnavailable(
-                f"MLflow ({self.uri}) failed to {what}: {type(error).__name__}: {error}"
-            ) from None
+            # one line: SQLAlchemy's message goes on with the statement, its parameters and a link
+            first = str(error).strip().splitlines()[0] if str(error).strip() else ""
+            message = f"MLflow ({self.uri}) failed to {what}: {type(error).__name__}: {first}"
+            raise TrackingUnavailable(message) from None
 
     def _experiment_id(self, problem: str) -> str:
         name = f"obsbench/{problem}"

@@ -359,3 +359,32 @@ def test_a_repeat_that_used_its_budget_is_labelled_budget_and_old_stores_read_th
     old = table.set_column(table.schema.get_field_index("status"), "status", pa.array(["not_converged"] * 2))
     pq.write_table(old, path)
     assert store.load(experiment)["status"].tolist() == ["budget", "budget"]
+
+
+def test_a_locked_tracking_database_is_one_warning_line_not_mlflows_traceback(tmp_path, monkeypatch, capsys):
+    # measured before: a database locked while the repeats were logged printed MLflow's own 71-line log of
+    # the failed statement (its traceback, the SQL, the parameters) beside obsbench's warning
+    import logging
+    import sqlite3
+
+    monkeypatch.chdir(tmp_path)
+    uri = _sqlite_uri(tmp_path)
+    tracker = Tracker.connect(uri)
+    experiment = fast_experiment(1)
+    parent = tracker.begin(experiment)
+    report = run_experiment(experiment, ResultStore(tmp_path / "results"))
+    records = []
+    handler = logging.Handler()
+    handler.emit = records.append
+    logging.getLogger().addHandler(handler)
+    lock = sqlite3.connect(tmp_path / "mlflow.db", isolation_level=None)
+    lock.execute("BEGIN EXCLUSIVE")
+    try:
+        with pytest.raises(TrackingUnavailable) as caught:
+            tracker.log(experiment, report.frame, parent)
+    finally:
+        lock.execute("ROLLBACK")
+        logging.getLogger().removeHandler(handler)
+    assert "database is locked" in str(caught.value) and "\n" not in str(caught.value)
+    assert not [r for r in records if r.name.startswith("mlflow") and r.levelno >= logging.ERROR]
+    assert "Traceback" not in capsys.readouterr().err
