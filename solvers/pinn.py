@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import contextlib
 import math
+import os
 import sys
 import time
 from collections.abc import Sequence
@@ -27,7 +28,7 @@ from problems.base import ProblemBase
 from solvers.base import Solution, Solver, Status
 from solvers.levenberg_marquardt import LMOptions, StopReason, from_jacobian, levenberg_marquardt
 from solvers.network import INITIALIZATIONS, INVARIANT_BLOCK, Architecture, as_numpy_map, small_matmul
-from solvers.pinn_kernel import PinnLossKernel, network_outputs
+from solvers.pinn_kernel import CHUNK, PinnLossKernel, network_outputs
 from suite.core.errors import ConfigError, require_integer
 from suite.core.grids import TRAINING_GRIDS, training_grid
 from suite.core.linearization import linearize, sylvester_solution
@@ -139,8 +140,22 @@ class PinnSolver(Solver):
         self.check_problem(problem)
         n, parameters = problem.n, self.architecture(problem).parameter_count
         residuals = self.train_points**n * n + n + n * n
+        # the Jacobians of one kernel chunk ([J r], CHUNK x (P+1) x R; forward differences: the whole batch at
+        # once) and the normal equations of the batch ((P+1)^2 each); images and anchors at most double R
+        rows = 2 * max(residuals, parameters)
+        networks = self.batch_size * self.candidates
+        at_once = networks if self.finite_difference_jacobian() else CHUNK
+        needed = 8 * (at_once * (parameters + 1) * rows + 2 * networks * (parameters + 1) ** 2)
+        available = _memory_bytes() // 2
+        if needed > available:
+            raise ConfigError(
+                f"train_points={self.train_points}, widths={','.join(map(str, self.widths))}, batch_size="
+                f"{self.batch_size}: the LM's normal equations need about {needed / 2**30:.3g} GiB ({parameters} "
+                f"parameters, up to {rows} residuals per network), more than half of this machine's memory "
+                f"({available / 2**30:.3g} GiB): use fewer train_points, narrower widths or a smaller batch_size"
+            )
         if residuals < parameters:
-            needed = next(k for k in range(2, 10_000) if k**n * n + n + n * n >= parameters)
+            needed = next(k for k in range(2, 10_000) if k**n * n + n + n * n >= parameters)  # memory bounds P
             raise ConfigError(
                 f"train_points={self.train_points} gives {self.train_points**n} collocation points and {residuals} "
                 f"residuals, fewer than the network's {parameters} parameters: Levenberg-Marquardt needs at least "
@@ -381,6 +396,14 @@ def _choose_candidates(theta: torch.Tensor, stats: list[dict], k: int) -> tuple[
         record["candidate_iterations"] = sum(c["iterations"] for c in candidates)  # all candidates', to the choice
         kept.append(record)
     return theta[torch.as_tensor(rows)], kept
+
+
+def _memory_bytes() -> int:
+    """This machine's physical memory (POSIX; 16 GiB assumed where it cannot be read)."""
+    try:
+        return os.sysconf("SC_PAGE_SIZE") * os.sysconf("SC_PHYS_PAGES")
+    except (ValueError, OSError, AttributeError):
+        return 16 * 2**30
 
 
 @contextlib.contextmanager

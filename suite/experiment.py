@@ -17,6 +17,7 @@ from suite.core import config
 from suite.core.errors import require_integer
 from suite.core.linearization import check_assumptions
 from suite.core.seeds import repeat_seed
+from suite.run_options import MAX_REPEATS
 
 DEFAULT_ROOT_SEED = 0
 MAX_ROOT_SEED = 2**63 - 1  # the store keeps it in an int64 column
@@ -45,7 +46,7 @@ class Experiment:
         code_version: str = "",
     ) -> Experiment:
         """Validate everything a run needs before any work: names, settings, repeats, the problem's checks."""
-        require_integer("repeats", repeats)
+        require_integer("repeats", repeats, maximum=MAX_REPEATS, hint=" (split a larger study over root seeds)")
         require_integer("the root seed", root_seed, minimum=0, maximum=MAX_ROOT_SEED, hint=" (stored as int64)")
         experiment = cls(
             problem,

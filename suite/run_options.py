@@ -12,6 +12,7 @@ from pathlib import Path
 from suite.core.errors import ConfigError, require_integer
 
 DEFAULT_STORE = Path("results")
+MAX_REPEATS = 1_000_000  # repeats of one experiment (the store holds one row per repeat)
 BACKENDS = ("loky", "dask")
 DEFAULT_CHUNK = 16
 

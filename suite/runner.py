@@ -160,7 +160,9 @@ def run_experiment(
                 finally:
                     torch.set_num_threads(previous)
             else:
-                parallel = joblib.Parallel(n_jobs=options.n_jobs, return_as="generator_unordered")
+                # never more workers than tasks: --n-jobs 1000 would start 1000 processes for 2 chunks
+                workers = min(options.n_jobs, len(chunks))
+                parallel = joblib.Parallel(n_jobs=workers, return_as="generator_unordered")
                 for records in parallel(task(experiment, chunk, threads) for chunk in chunks):
                     _merge(store, experiment, records, bar, on_chunk)
     frame = store.load(experiment)

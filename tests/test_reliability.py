@@ -24,7 +24,7 @@ from suite.core.linearization import AssumptionError
 from suite.experiment import Experiment
 from suite.provenance import code_digest
 from suite.restamp import restamp_file
-from suite.runner import run_experiment
+from suite.runner import RunOptions, run_experiment
 from suite.store import PARAMETERS, ResultStore
 
 RUN = [sys.executable, "-m", "suite.cli", "run", "--problem", "bp1", "--solver", "pinn-greedy", "--no-tracking"]
@@ -388,3 +388,65 @@ def test_two_concurrent_runs_on_a_fresh_tracking_store_log_one_parent_and_one_ch
     children = runs[runs["tags.mlflow.parentRunId"].notna()]
     assert len(parents) == 1
     assert sorted(children["tags.obsbench.repeat"].astype(int)) == list(range(6))
+
+
+@pytest.mark.parametrize(
+    "arguments, message",
+    [
+        (["run", "--repeats", "1000000000000"], "--repeats: expected a positive integer at most 1,000,000"),
+        (["run", "--set", "train_points=200000"], "the LM's normal equations need about"),
+        (["run", "--set", "widths=100000000"], "more than half of this machine's memory"),
+        (["problems", "--order", "100000"], "--order: expected a positive integer at most 60"),
+        (["observe", "--steps", "100000000000"], "--steps: expected a positive integer at most 1,000,000"),
+    ],
+)
+def test_sizes_that_cannot_fit_are_refused_at_once_with_the_limit(tmp_path, arguments, message):
+    # each of these ran for minutes or died of MemoryError (298 GiB asked for) before
+    command = [sys.executable, "-m", "suite.cli", *arguments]
+    if arguments[0] in ("run", "observe"):
+        command += ["--problem", "bp1", "--solver", "pinn-greedy"]
+    if arguments[0] == "run":
+        command += ["--no-tracking", "--store", str(tmp_path / "r")]
+    started = time.perf_counter()
+    result = subprocess.run(command, cwd=tmp_path, env=environment(), capture_output=True, text=True, timeout=120)
+    assert result.returncode == 2 and message in result.stderr and "Traceback" not in result.stderr
+    assert time.perf_counter() - started < 60 and not (tmp_path / "r").exists()
+
+
+def test_n_jobs_beyond_the_task_count_starts_no_more_workers_than_tasks(tmp_path, monkeypatch):
+    import joblib
+
+    started = []
+    original = joblib.Parallel.__init__
+
+    def recording(self, *args, **kwargs):
+        started.append(kwargs.get("n_jobs"))
+        original(self, *args, **kwargs)
+
+    monkeypatch.setattr(joblib.Parallel, "__init__", recording)
+    report = run_experiment(experiment(2), ResultStore(tmp_path), RunOptions(n_jobs=1000, chunk_size=1))
+    assert started == [2] and len(report.frame) == 2
+
+
+def test_ctrl_c_is_one_line_that_says_what_was_kept_and_the_run_resumes(tmp_path):
+    # it printed a raw KeyboardInterrupt traceback
+    store = tmp_path / "r"
+    command = [sys.executable, "-m", "suite.cli", "run", "--problem", "bp1", "--solver", "pinn-greedy", "--repeats",
+               "40", "--chunk-size", "2", "--set", "max_iterations=300", "--store", str(store),
+               "--no-tracking"]  # fmt: skip
+    process = subprocess.Popen(command, cwd=tmp_path, env=environment(), stdout=subprocess.PIPE, stderr=subprocess.PIPE)
+    deadline = time.time() + 120
+    while not list(store.rglob("*.parquet")) and time.time() < deadline:
+        time.sleep(0.2)
+    process.send_signal(signal.SIGINT)
+    _, stderr = process.communicate(timeout=120)
+    text = stderr.decode()
+    assert process.returncode == 130, text[-2000:]
+    assert "obsbench: interrupted; every finished chunk of repeats is in the results store" in text
+    assert "Traceback" not in text
+    (path,) = store.rglob("*.parquet")
+    kept = len(pd.read_parquet(path))
+    assert 2 <= kept < 40
+    command[command.index("40")] = str(kept)  # the kept repeats again: all from the store, none recomputed
+    resumed = subprocess.run(command, cwd=tmp_path, env=environment(), capture_output=True, text=True, timeout=300)
+    assert resumed.returncode == 0 and f"(0 computed, {kept} reused from the store)" in resumed.stdout

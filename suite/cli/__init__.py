@@ -40,6 +40,11 @@ def main(argv: Sequence[str] | None = None) -> int:
     except ObsbenchError as error:  # a tracking failure (TrackingUnavailable) is one too
         print(f"obsbench: error: {error}", file=sys.stderr)
         return 2
+    except KeyboardInterrupt:
+        kept = " every finished chunk of repeats is in the results store;" if args.command == "run" else ""
+        again = " run the same command again to resume" if args.command == "run" else ""
+        print(f"obsbench: interrupted;{kept}{again}".rstrip(";"), file=sys.stderr)
+        return 130
 
 
 __all__ = ["COMMANDS", "build_parser", "main"]

@@ -5,17 +5,19 @@ from __future__ import annotations
 import argparse
 from collections.abc import Sequence
 
-from suite.run_options import BACKENDS, DEFAULT_STORE
+from suite.run_options import BACKENDS, DEFAULT_STORE, MAX_REPEATS
 
 
-def _integer_at_least(minimum: int):
+def _integer_at_least(minimum: int, maximum: int | None = None, why: str = ""):
     def parse(text: str) -> int:
         try:
             value = int(text)
         except ValueError:
             value = None
-        if value is None or value < minimum:
+        if value is None or value < minimum or (maximum is not None and value > maximum):
             label = "a positive integer" if minimum == 1 else f"an integer >= {minimum}"
+            if maximum is not None:
+                label += f" at most {maximum:,}{why}"
             raise argparse.ArgumentTypeError(f"expected {label}, got {text!r}")
         return value
 
@@ -23,9 +25,10 @@ def _integer_at_least(minimum: int):
 
 
 _positive_int = _integer_at_least(1)
-
-
 _nonnegative_int = _integer_at_least(0)
+_repeats = _integer_at_least(1, MAX_REPEATS, " (split a larger study over root seeds)")
+_check_order = _integer_at_least(1, 60, " (the divisors to check grow as order^n)")
+_steps = _integer_at_least(1, 1_000_000, " (one Newton solve per step and trajectory)")
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -33,7 +36,7 @@ def build_parser() -> argparse.ArgumentParser:
     commands = parser.add_subparsers(dest="command", required=True)
 
     listing = commands.add_parser("problems", help="list registered problems with their assumption reports")
-    listing.add_argument("--order", type=_positive_int, default=10, help="non-resonance check order (default 10)")
+    listing.add_argument("--order", type=_check_order, default=10, help="non-resonance check order (default 10)")
 
     commands.add_parser("solvers", help="list registered solvers and their options")
 
@@ -41,7 +44,7 @@ def build_parser() -> argparse.ArgumentParser:
     solve.add_argument("--problem", required=True, help="problem name (see `obsbench problems`)")
     solve.add_argument("--solver", required=True, help="solver name (see `obsbench solvers`)")
     solve.add_argument("--order", type=_positive_int, help="power-series order (same as --set order=N)")
-    solve.add_argument("--repeats", type=_positive_int, default=1, help="seeded repeats (default 1)")
+    solve.add_argument("--repeats", type=_repeats, default=1, help="seeded repeats (default 1)")
     solve.add_argument("--seed", type=_nonnegative_int, default=0, help="root seed (default 0)")
     solve.add_argument("--grid-size", type=_positive_int, default=20, help="Chebyshev test points per axis")
     solve.add_argument("--set", action="append", metavar="KEY=VALUE", help="solver option (repeatable)")
@@ -54,7 +57,7 @@ def build_parser() -> argparse.ArgumentParser:
     run.add_argument("--solver", required=True, help="solver name (see `obsbench solvers`)")
     run.add_argument(
         "--repeats",
-        type=_positive_int,
+        type=_repeats,
         default=1,
         help="seeded repeats 0..N-1 (default 1); "
         "stored repeats are reused, so asking for more computes only the new ones",
@@ -108,7 +111,7 @@ def build_parser() -> argparse.ArgumentParser:
     observe.add_argument("--load", metavar="NPZ", help="networks saved by --save-networks (or the runner)")
     observe.add_argument("--index", type=_nonnegative_int, default=0, help="which network of --load (default 0)")
     observe.add_argument("--save-networks", metavar="NPZ", help="write the trained network here")
-    observe.add_argument("--steps", type=_positive_int, default=50, help="simulated steps (default 50)")
+    observe.add_argument("--steps", type=_steps, default=50, help="simulated steps (default 50)")
     observe.add_argument(
         "--initial-state", metavar="X1,X2,...", help="true initial state (default: the problem's paper experiment)"
     )
@@ -118,7 +121,7 @@ def build_parser() -> argparse.ArgumentParser:
         default=7,
         help="initial states per axis for the convergence fraction (default 7; 0 skips it)",
     )
-    observe.add_argument("--horizon", type=_positive_int, default=60, help="steps of the convergence study")
+    observe.add_argument("--horizon", type=_steps, default=60, help="steps of the convergence study")
     observe.add_argument("--newton-max-iterations", type=_positive_int, default=50, help="Newton cap per step")
     observe.add_argument("--out", metavar="CSV", help="per-step record (default reports/observer/<label>.csv)")
     return parser
