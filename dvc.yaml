@@ -11,7 +11,7 @@ stages:
       - {problem: bp2, solver: pinn-greedy}
       - {problem: bp2, solver: pinn-blackbox}
     do:
-      cmd: python -m suite.pipeline experiment --problem ${item.problem} --solver ${item.solver}
+      cmd: bash scripts/pipeline-stage experiment --problem ${item.problem} --solver ${item.solver}
       deps:
         - solvers
         - problems
@@ -28,7 +28,7 @@ stages:
         - results/${item.problem}__${item.solver}:
             persist: true  # an interrupted run resumes from the repeats it stored
   observer:
-    cmd: python -m suite.pipeline observer
+    cmd: bash scripts/pipeline-stage observer
     deps:
       - results
       - suite/observer.py
@@ -41,7 +41,7 @@ stages:
       - reports/observer:
           cache: false
   tables:
-    cmd: python -m suite.pipeline tables
+    cmd: bash scripts/pipeline-stage tables
     deps:
       - results
       - reports/observer
@@ -59,7 +59,7 @@ stages:
       - reports/metrics.json:
           cache: false
   figures:
-    cmd: python -m suite.pipeline figures
+    cmd: bash scripts/pipeline-stage figures
     deps:
       - results
       - reports/observer
@@ -77,7 +77,7 @@ stages:
           cache: false
           x: s
   report:
-    cmd: python -m suite.pipeline report
+    cmd: bash scripts/pipeline-stage report
     deps:
       - reports/report.tex
       - reports/tables

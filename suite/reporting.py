@@ -58,6 +58,11 @@ def best_of(frame: pd.DataFrame, k: int) -> pd.DataFrame:
     return pd.DataFrame(rows, columns=[*ordered.columns, "selected_from", "restarts"])
 
 
+def count(number: int, noun: str) -> str:
+    """``1 repeat``, ``4 repeats``."""
+    return f"{number} {noun}" + ("" if number == 1 else "s")
+
+
 def statistics(frame: pd.DataFrame, metric: str) -> tuple[float, float, float] | None:
     """(median, p5, p95) of a metric over the usable repeats, None if there is none."""
     values = usable(frame)[metric].to_numpy(dtype=float)
@@ -144,7 +149,7 @@ def failures_note(frames: Mapping[str, pd.DataFrame]) -> str:
     parts = []
     for title, frame in frames.items():
         failed = len(frame) - len(usable(frame))
-        parts.append(f"{title}: {len(frame)} repeats, {failed} failed")
+        parts.append(f"{title}: {count(len(frame), 'repeat')}, {failed} failed")
     return "; ".join(parts)
 
 

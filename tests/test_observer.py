@@ -143,7 +143,7 @@ def test_observer_options_are_validated():
 
 
 def test_cli_observe_writes_the_per_step_record(tmp_path, capsys, monkeypatch):
-    monkeypatch.chdir(tmp_path)  # the default record path is reports/observer/ below the working directory
+    monkeypatch.chdir(tmp_path)  # the default record path is runs/observer/ below the working directory
     out = tmp_path / "run.csv"
     code = main(["observe", "--problem", "bp1", "--solver", "power-series", "--steps", "30", "--grid", "3"])
     code_out = main(["observe", "--problem", "bp1", "--solver", "power-series", "--steps", "30", "--out", str(out)])
@@ -154,7 +154,11 @@ def test_cli_observe_writes_the_per_step_record(tmp_path, capsys, monkeypatch):
     assert len(records) == 30
     assert {"x1", "x_hat1", "error", "newton_iterations", "newton_residual", "error_analytic"} <= set(records)
     assert records["x1"].iloc[0] == -0.495 and records["x2"].iloc[0] == 0.35  # the paper's initial state
-    assert (tmp_path / "reports" / "observer" / "bp1_power-series.csv").exists()
+    # not into reports/observer/ (the pipeline's, which DVC deletes), and named by its settings and start
+    assert not (tmp_path / "reports").exists()
+    assert (tmp_path / "runs" / "observer" / "bp1_power-series_x0=-0.495,0.35_steps=30.csv").exists()
+    assert main(["observe", "--problem", "bp1", "--solver", "power-series", "--steps", "30", "--set", "order=4"]) == 0
+    assert (tmp_path / "runs" / "observer" / "bp1_power-series__order=4_x0=-0.495,0.35_steps=30.csv").exists()
 
 
 def test_cli_observe_loads_a_saved_network(tmp_path, capsys):

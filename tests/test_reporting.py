@@ -266,3 +266,17 @@ def test_observer_curves_that_coincide_stay_distinguishable_and_the_map_error_ha
         if line.get_label() in deviations:
             assert (line.get_linestyle(), line.get_marker(), line.get_color()) == styles[line.get_label()]
     assert any("tolerance" in line.get_label() for line in right.lines)
+
+
+def test_every_stage_runs_with_the_projects_interpreter_whatever_the_shell(tmp_path):
+    # `.venv/bin/dvc repro` without an activated venv ran the stages with the system python ("No module named
+    # 'pandas'") after DVC had deleted reports/observer/
+    import yaml
+
+    stages = yaml.safe_load((ROOT / "dvc.yaml").read_text())["stages"]
+    commands = [stage["do"]["cmd"] if "do" in stage else stage["cmd"] for stage in stages.values()]
+    assert commands and all(command.startswith("bash scripts/pipeline-stage ") for command in commands)
+    bare = {"PATH": "/usr/bin:/bin", "HOME": str(tmp_path)}  # no venv on PATH, nothing activated
+    result = subprocess.run(["bash", str(ROOT / "scripts" / "pipeline-stage"), "--help"], cwd=tmp_path, env=bare,
+                            capture_output=True, text=True, timeout=120)  # fmt: skip
+    assert result.returncode == 0 and "usage: python -m suite.pipeline" in result.stdout, result.stderr[-2000:]

@@ -14,6 +14,7 @@ from suite.core import config
 from suite.core.errors import ConfigError, ObsbenchError
 from suite.core.linearization import check_assumptions
 from suite.core.seeds import repeat_seeds
+from suite.experiment import Experiment
 from suite.observer import NewtonOptions, convergence_study, run_observer
 
 
@@ -50,7 +51,13 @@ def _observer_map(args: argparse.Namespace, problem):
             raise ConfigError(f"--save-networks needs a network solver; {solver.name!r} does not train one")
         mapping = solution.T_hat
         save_networks(args.save_networks, mapping.architecture, mapping.params[None], [seed], problem=problem.name)
-    return solution.T_hat, solver.name if not type(solver).stochastic else f"{solver.name}-seed{seed}"
+    # the settings that differ from the defaults, as in a results file's name: two settings, two records
+    settings = tuple(sorted(config.parse_assignments(args.set).items()))
+    slug = Experiment(problem.name, solver.name, 1, args.seed, settings).slug
+    return solution.T_hat, slug if not type(solver).stochastic else f"{slug}-seed{seed}"
+
+
+DEFAULT_OUT = Path("runs") / "observer"  # not reports/observer/, which the pipeline owns (DVC deletes it)
 
 
 def _format_state(values) -> str:
@@ -70,7 +77,8 @@ def command_observe(args: argparse.Namespace) -> int:
     analytic_start = np.array(problem.observer_analytic_start) if problem.observer_analytic_start else None
     run = run_observer(problem, T_hat, start[None], args.steps, analytic_start=analytic_start, options=options)
     records = run.records()
-    out = Path(args.out) if args.out else Path("reports") / "observer" / f"{problem.name}_{label}.csv"
+    start_text = ",".join(f"{float(v):g}" for v in start)
+    out = Path(args.out) if args.out else DEFAULT_OUT / f"{problem.name}_{label}_x0={start_text}_steps={args.steps}.csv"
     out.parent.mkdir(parents=True, exist_ok=True)
     records.to_csv(out, index=False)
 

@@ -123,7 +123,11 @@ def build_parser() -> argparse.ArgumentParser:
     )
     observe.add_argument("--horizon", type=_steps, default=60, help="steps of the convergence study")
     observe.add_argument("--newton-max-iterations", type=_positive_int, default=50, help="Newton cap per step")
-    observe.add_argument("--out", metavar="CSV", help="per-step record (default reports/observer/<label>.csv)")
+    observe.add_argument(
+        "--out",
+        metavar="CSV",
+        help="per-step record (default runs/observer/<problem>_<solver, settings>_x0=..._steps=N.csv)",
+    )
     return parser
 
 

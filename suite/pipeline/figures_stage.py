@@ -36,7 +36,7 @@ def stage_figures(profile: Profile, out: Path, plots: Path, observer_dir: Path) 
         figures.surfaces(
             axis,
             problem.reference_T(fine),
-            f"{problem_name}: closed-form T on [{a}, 0]^2",
+            f"{problem_name}: closed-form $T$ on $[{a}, 0]^2$",
             out / f"{problem_name}_T_surfaces",
         )
         write_caption(

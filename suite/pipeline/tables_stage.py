@@ -116,7 +116,8 @@ def stage_tables(profile: Profile, out: Path, metrics_path: Path, observer_dir: 
             comparison = reporting.comparison_table(frame, cells, problem.n, deterministic=solver == "power-series")
             caption = (
                 f"{problem_name}, {reporting.SOLVER_TITLES[solver]}: the paper's value beside ours and the ratio "
-                f"of the medians ({len(frame)} repeats, {len(frame) - len(reporting.usable(frame))} failed)."
+                f"of the medians ({reporting.count(len(frame), 'repeat')}, "
+                f"{len(frame) - len(reporting.usable(frame))} failed)."
             )
             if solver == "power-series":
                 caption += " " + power_series_finding(problem, cells)
