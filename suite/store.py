@@ -24,7 +24,8 @@ import pandas as pd
 from filelock import FileLock
 
 from solvers.base import LEGACY_STATUSES
-from suite.core.errors import StoreError
+from suite.core.errors import ConfigError, StoreError
+from suite.core.metrics import metric_names
 from suite.experiment import Experiment
 from suite.run_options import DEFAULT_STORE
 
@@ -49,8 +50,6 @@ PARQUET_MAGIC = b"PAR1"
 
 
 def record_keys(n: int) -> tuple[str, ...]:
-    from suite.core.metrics import metric_names
-
     return (*RECORD_KEYS, *metric_names(n))
 
 
@@ -78,7 +77,10 @@ class ResultStore:
 
         # one open() of one inode: pyarrow opens a path more than once, and a writer's rename between
         # those opens would pair the old file's footer with the new file's pages
-        data = Path(path).read_bytes()
+        try:
+            data = Path(path).read_bytes()
+        except OSError as error:  # a directory named *.parquet, a file without read permission
+            raise unreadable(f"{type(error).__name__}: {error.strerror or error}") from None
         if len(data) < 12 or data[:4] != PARQUET_MAGIC or data[-4:] != PARQUET_MAGIC:
             # a cheap check with a plain reason, before pyarrow parses a footer that is not there
             raise unreadable("not a whole parquet file: it does not begin and end with PAR1")
@@ -92,9 +94,7 @@ class ResultStore:
             # a reader that lives into interpreter shutdown aborts the process (apache/arrow#34314)
             gc.collect()
             raise unreadable(failure)
-        missing = [key for key in RECORD_KEYS if key not in frame.columns]
-        if missing:
-            raise StoreError(f"results file {path} lacks the columns {', '.join(missing)}; move it aside and rerun")
+        _check_schema(frame, Path(path), unreadable)
         frame["status"] = frame["status"].replace(LEGACY_STATUSES)  # e.g. not_converged, now budget
         return frame
 
@@ -171,6 +171,46 @@ class ResultStore:
         root = Path(self.root)
         if root.exists():
             yield from sorted(root.rglob("*.parquet"))  # also the pipeline's per-experiment stores below results/
+
+
+def _check_schema(frame: pd.DataFrame, path: Path, unreadable) -> None:
+    """What every reader relies on, checked once here: the record columns, at least one row, integer repeats,
+    one experiment whose settings parse, the metric columns of its problem, and that the file is the one its
+    name says (a copied or renamed file would be read as another experiment's)."""
+    missing = [key for key in RECORD_KEYS if key not in frame.columns]
+    if missing:
+        raise unreadable(f"it lacks the columns {', '.join(missing)}")
+    if frame.empty:
+        raise unreadable("it holds no repeats")
+    if not pd.api.types.is_integer_dtype(frame["repeat"]):
+        raise unreadable(f"its repeat column holds {frame['repeat'].dtype}, not integers")
+    for key in ("problem", "solver", "config", "root_seed"):
+        if frame[key].nunique(dropna=False) != 1:
+            raise unreadable(f"its rows belong to more than one experiment (several values of {key})")
+    try:
+        settings = json.loads(frame["config"].iloc[0])
+        if not isinstance(settings, dict):
+            raise ValueError("not a JSON object")
+    except ValueError as error:
+        raise unreadable(f"its config is not the JSON of the settings ({error})") from None
+    from problems import problem_registry
+    from suite.core.errors import UnknownNameError
+
+    problem = str(frame["problem"].iloc[0])
+    try:
+        n = problem_registry()[problem].n
+    except UnknownNameError as error:
+        raise unreadable(str(error)) from None
+    absent = [name for name in metric_names(n) if name not in frame.columns]
+    if absent:
+        raise unreadable(f"it lacks the metric columns {', '.join(absent)}")
+    try:
+        expected = Path(problem) / f"{experiment_of(frame).slug}.parquet"
+    except ConfigError as error:
+        raise unreadable(str(error)) from None
+    if path.parent.name != expected.parent.name or path.name != expected.name:
+        here = f"{path.parent.name}/{path.name}"
+        raise unreadable(f"it holds {frame['label'].iloc[0]}, whose file is {expected}, not {here}")
 
 
 def _rescue(experiment: Experiment, rows: pd.DataFrame) -> Path:

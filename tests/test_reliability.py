@@ -450,3 +450,40 @@ def test_ctrl_c_is_one_line_that_says_what_was_kept_and_the_run_resumes(tmp_path
     command[command.index("40")] = str(kept)  # the kept repeats again: all from the store, none recomputed
     resumed = subprocess.run(command, cwd=tmp_path, env=environment(), capture_output=True, text=True, timeout=300)
     assert resumed.returncode == 0 and f"(0 computed, {kept} reused from the store)" in resumed.stdout
+
+
+def _rewritten(path: Path, change) -> None:
+    frame = pd.read_parquet(path)
+    change(frame).to_parquet(path, index=False)
+
+
+@pytest.mark.parametrize(
+    "damage, reason",
+    [
+        (lambda path: _rewritten(path, lambda f: f.iloc[:0]), "it holds no repeats"),
+        (lambda path: _rewritten(path, lambda f: f.drop(columns=["T2_Linf"])), "lacks the metric columns T2_Linf"),
+        (lambda path: _rewritten(path, lambda f: f.assign(repeat=f["repeat"].astype(str))), "not integers"),
+        (lambda path: _rewritten(path, lambda f: f.assign(config="{not json")), "config is not the JSON"),
+        (lambda path: path.rename(path.with_name("pinn-greedy.parquet")), "whose file is bp1/pinn-greedy__"),
+    ],
+)
+def test_every_store_reader_refuses_a_damaged_or_foreign_file_by_name(tmp_path, damage, reason):
+    # runs crashed (IndexError on a zero-row file, KeyError on a missing metric), run merged NaN metrics into
+    # old rows, and runs/sync/restamp read a renamed file as another experiment's
+    store = ResultStore(tmp_path / "r")
+    run_experiment(experiment(2), store)
+    (path,) = (tmp_path / "r").rglob("*.parquet")
+    damage(path)
+    (target,) = (tmp_path / "r").rglob("*.parquet")
+    with pytest.raises(StoreError, match=reason):
+        ResultStore.read_file(target)
+    for command in (["runs"], ["sync", "--tracking-uri", f"sqlite:///{tmp_path / 'm.db'}"], ["restamp"]):
+        arguments = [sys.executable, "-m", "suite.cli", *command, "--store", str(tmp_path / "r")]
+        result = subprocess.run(arguments, cwd=tmp_path, env=environment(), capture_output=True, text=True, timeout=120)
+        assert "Traceback" not in result.stderr and reason in result.stderr, (command, result.stderr[-1500:])
+
+
+def test_a_folder_named_like_a_results_file_is_named_not_a_traceback(tmp_path):
+    (tmp_path / "r" / "bp1" / "x.parquet").mkdir(parents=True)
+    with pytest.raises(StoreError, match="is unreadable .*IsADirectoryError"):
+        ResultStore.read_file(tmp_path / "r" / "bp1" / "x.parquet")
