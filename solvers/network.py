@@ -196,19 +196,50 @@ def save_networks(path, architecture: Architecture, parameters: np.ndarray, seed
 
 
 def load_networks(path) -> tuple[Architecture, np.ndarray, np.ndarray, dict]:
-    """The inverse of :func:`save_networks`: (architecture, parameters (S, P), seeds (S,), metadata)."""
+    """The inverse of :func:`save_networks`: (architecture, parameters (S, P), seeds (S,), metadata). A file
+    that is not such a record is refused with what is wrong (nothing in it is ever executed: no pickles)."""
     import json
+    import zipfile
 
-    with np.load(path, allow_pickle=False) as data:
-        spec = json.loads(str(data["architecture"]))
-        linear = spec.get("linear")
+    def bad(reason: str) -> ConfigError:
+        return ConfigError(f"{path} is not a saved-networks file (.npz from --save-networks): {reason}")
+
+    try:
+        with np.load(path, allow_pickle=False) as data:
+            missing = [key for key in ("architecture", "parameters", "seeds", "metadata") if key not in data.files]
+            if missing:
+                raise bad(f"it lacks {', '.join(missing)}")
+            spec, parameters, seeds, metadata = (
+                json.loads(str(data["architecture"])),
+                np.asarray(data["parameters"]),
+                np.asarray(data["seeds"]),
+                json.loads(str(data["metadata"])),
+            )
+    except (OSError, ValueError, zipfile.BadZipFile, EOFError, MemoryError) as error:  # json: ValueError
+        if isinstance(error, ConfigError):
+            raise
+        raise bad(f"{type(error).__name__}: {error}") from None
+    if not isinstance(spec, dict) or not {"n", "widths", "activation"} <= set(spec):
+        raise bad("its architecture needs n, widths and activation")
+    if not isinstance(metadata, dict):
+        raise bad("its metadata is not a JSON object")
+    linear = spec.get("linear")
+    try:
         architecture = Architecture(
-            spec["n"], tuple(spec["widths"]), spec["activation"], None if linear is None else tuple(map(tuple, linear))
+            require_integer("the architecture's n", spec["n"]),
+            tuple(spec["widths"]),
+            spec["activation"],
+            None if linear is None else tuple(map(tuple, linear)),
         )
-        parameters, seeds = data["parameters"], data["seeds"]
-        metadata = json.loads(str(data["metadata"]))
-    if parameters.shape[1] != architecture.parameter_count:
-        raise ValueError(
-            f"{path}: {parameters.shape[1]} parameters per network, architecture needs {architecture.parameter_count}"
+    except (ConfigError, TypeError) as error:
+        raise bad(f"its architecture is not valid: {error}") from None
+    if parameters.ndim != 2 or parameters.shape[1] != architecture.parameter_count:
+        raise bad(
+            f"parameters have shape {parameters.shape}; the architecture needs (networks, "
+            f"{architecture.parameter_count})"
         )
-    return architecture, parameters, seeds, metadata
+    if parameters.dtype.kind != "f" or not np.all(np.isfinite(parameters)):
+        raise bad("its parameters are not all finite floating-point numbers")
+    if seeds.ndim != 1 or len(seeds) != len(parameters) or len(seeds) == 0 or seeds.dtype.kind not in "iu":
+        raise bad(f"it needs one integer seed per network, got seeds of shape {seeds.shape} for {len(parameters)}")
+    return architecture, parameters.astype(np.float64), seeds, metadata

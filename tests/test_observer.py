@@ -177,3 +177,48 @@ def test_cli_observe_refuses_a_bad_initial_state(capsys):
     assert "--initial-state must be 2 finite numbers" in capsys.readouterr().err
     assert main(["observe", "--problem", "bp1"]) == 2
     assert "--solver" in capsys.readouterr().err
+
+
+def _saved(tmp_path, name, **arrays):
+    import json
+
+    from solvers.network import Architecture
+
+    architecture = Architecture(2, (5, 5), "sigmoid")
+    fields = {
+        "parameters": np.zeros((2, architecture.parameter_count)),
+        "seeds": np.array([1, 2]),
+        "architecture": json.dumps({"n": 2, "widths": [5, 5], "activation": "sigmoid", "linear": None}),
+        "metadata": json.dumps({"problem": "bp1"}),
+    }
+    fields.update(arrays)
+    path = tmp_path / f"{name}.npz"
+    np.savez(path, **{key: value for key, value in fields.items() if value is not None})
+    return path
+
+
+@pytest.mark.parametrize(
+    "name, arrays, reason",
+    [
+        ("missing", {"seeds": None}, "it lacks seeds"),
+        ("one_dimensional", {"parameters": np.zeros(57)}, "parameters have shape (57,)"),
+        (
+            "other_n",
+            {"architecture": '{"n": 3, "widths": [5, 5], "activation": "sigmoid"}', "parameters": np.zeros((2, 68))},
+            "holds networks for n = 3",
+        ),  # fmt: skip
+        ("bad_metadata", {"metadata": "{not json"}, "JSONDecodeError"),
+        ("no_seeds", {"seeds": np.array([], dtype=np.int64), "parameters": np.zeros((0, 57))}, "one integer seed"),
+        ("nan", {"parameters": np.full((2, 57), np.nan)}, "not all finite"),
+        ("pickle", {"metadata": np.array([{"a": 1}], dtype=object)}, "allow_pickle"),
+    ],
+)
+def test_observe_load_refuses_a_malformed_networks_file_by_name(tmp_path, capsys, name, arrays, reason):
+    # each of these was a traceback (safely: np.load never unpickles here)
+    path = _saved(tmp_path, name, **arrays)
+    assert (
+        main(["observe", "--problem", "bp1", "--load", str(path), "--steps", "3", "--out", str(tmp_path / "o.csv")])
+        == 2
+    )
+    err = capsys.readouterr().err
+    assert reason in err and str(path) in err and "Traceback" not in err

@@ -32,6 +32,10 @@ def _observer_map(args: argparse.Namespace, problem):
     """T_hat from --load (a saved network) or by training --solver on the first repeat's seed."""
     if args.load:
         architecture, parameters, seeds, metadata = load_networks(args.load)
+        if architecture.n != problem.n:
+            raise ConfigError(
+                f"{args.load} holds networks for n = {architecture.n}; {problem.name!r} has n = {problem.n}"
+            )
         if args.index >= len(parameters):
             raise ConfigError(f"--index {args.index} is out of range: {args.load} holds {len(parameters)} networks")
         if metadata.get("problem") not in (None, problem.name, problem.name.removesuffix("-bb")):
