@@ -22,13 +22,15 @@ import torch
 from tqdm.auto import tqdm
 
 from solvers.base import USABLE_STATUSES, Status
+from suite.core.errors import ConfigError
 from suite.core.metrics import metric_names
 from suite.evaluation import score
 from suite.experiment import Experiment
 from suite.run_options import BACKENDS, DEFAULT_CHUNK, RunOptions
 from suite.store import PARAMETERS, ResultStore
 
-__all__ = ["BACKENDS", "RunOptions", "RunReport", "run_chunk", "run_experiment"]
+__all__ = ["BACKENDS", "RunOptions", "RunReport", "check_backend", "run_chunk", "run_experiment"]
+SCHEDULER_TIMEOUT_S = 10
 
 
 @dataclass(frozen=True)
@@ -111,12 +113,29 @@ def _chunks(experiment: Experiment, missing: list[int], options: RunOptions) -> 
     return [missing[i : i + size] for i in range(0, len(missing), size)]
 
 
+def _dask_client(options: RunOptions):
+    """A client of the scheduler, or an error naming it (an unreachable address or one that is not one)."""
+    from dask.distributed import Client
+
+    try:
+        return Client(options.scheduler, timeout=f"{SCHEDULER_TIMEOUT_S}s")
+    except (OSError, ValueError, TimeoutError) as error:
+        raise ConfigError(
+            f"--scheduler {options.scheduler}: no Dask scheduler answered within {SCHEDULER_TIMEOUT_S} s "
+            f"({type(error).__name__}: {error}); start one (`dask scheduler`) or use --backend loky"
+        ) from None
+
+
+def check_backend(options: RunOptions) -> None:
+    """Refuse, before any work or tracking, a Dask scheduler that cannot be reached."""
+    if options.backend == "dask":
+        _dask_client(options).close()
+
+
 @contextlib.contextmanager
 def _backend(options: RunOptions):
     if options.backend == "dask":
-        from dask.distributed import Client
-
-        with Client(options.scheduler, timeout="30s") as client, joblib.parallel_config(backend="dask"):
+        with _dask_client(options) as client, joblib.parallel_config(backend="dask"):
             yield client
     else:
         with joblib.parallel_config(backend="loky", inner_max_num_threads=1):
@@ -136,6 +155,7 @@ def run_experiment(
     missing = store.missing(experiment)
     if missing:
         store.probe(experiment)  # a store that cannot be written is refused before any training
+        check_backend(options)
     reused = experiment.repeats - len(missing)
     if missing:
         chunks = _chunks(experiment, missing, options)
@@ -163,8 +183,16 @@ def run_experiment(
                 # never more workers than tasks: --n-jobs 1000 would start 1000 processes for 2 chunks
                 workers = min(options.n_jobs, len(chunks))
                 parallel = joblib.Parallel(n_jobs=workers, return_as="generator_unordered")
-                for records in parallel(task(experiment, chunk, threads) for chunk in chunks):
-                    _merge(store, experiment, records, bar, on_chunk)
+                try:
+                    for records in parallel(task(experiment, chunk, threads) for chunk in chunks):
+                        _merge(store, experiment, records, bar, on_chunk)
+                except (OSError, TimeoutError) as error:  # run_chunk never raises: the cluster went away
+                    if options.backend != "dask":
+                        raise
+                    raise ConfigError(
+                        f"the Dask scheduler {options.scheduler} was lost mid-run ({type(error).__name__}: {error}); "
+                        f"every finished chunk is in {store.path(experiment)}: run again to resume"
+                    ) from None
     frame = store.load(experiment)
     frame = frame[frame["repeat"] < experiment.repeats].reset_index(drop=True)
     return RunReport(experiment, frame, len(missing), reused, time.perf_counter() - started)

@@ -11,7 +11,7 @@ from dataclasses import dataclass
 
 from suite.experiment import Experiment
 from suite.run_options import RunOptions
-from suite.runner import RunReport, run_experiment
+from suite.runner import RunReport, check_backend, run_experiment
 from suite.store import ResultStore
 from suite.tracking import Tracker, TrackingUnavailable
 
@@ -35,6 +35,7 @@ def run_tracked(
 ) -> TrackedRun:
     if store.missing(experiment):
         store.probe(experiment)  # refused before the tracking server gets a parent run, and before training
+        check_backend(options or RunOptions())
     later = f"the results are stored anyway, and `obsbench sync --store {store.root}` logs them later"
     tracker = parent = None
     if track:

@@ -487,3 +487,17 @@ def test_a_folder_named_like_a_results_file_is_named_not_a_traceback(tmp_path):
     (tmp_path / "r" / "bp1" / "x.parquet").mkdir(parents=True)
     with pytest.raises(StoreError, match="is unreadable .*IsADirectoryError"):
         ResultStore.read_file(tmp_path / "r" / "bp1" / "x.parquet")
+
+
+@pytest.mark.parametrize(
+    "address, reason",
+    [("notanaddress", "missing port number"), ("tcp://127.0.0.1:1", "Timed out trying to connect")],
+)
+def test_an_unusable_dask_scheduler_is_refused_before_work_and_tracking(tmp_path, address, reason):
+    # it waited 30 s and raised OSError (or ValueError), leaving the MLflow parent run RUNNING
+    command = [*RUN[:7], "pinn-single", "--backend", "dask", "--scheduler", address, "--store", str(tmp_path / "r"),
+               "--tracking-uri", f"sqlite:///{tmp_path / 'mlflow.db'}"]  # fmt: skip
+    result = subprocess.run(command, cwd=tmp_path, env=environment(), capture_output=True, text=True, timeout=120)
+    assert result.returncode == 2 and "Traceback" not in result.stderr
+    assert f"--scheduler {address}: no Dask scheduler answered" in result.stderr and reason in result.stderr
+    assert not (tmp_path / "mlflow.db").exists() and not list(tmp_path.rglob("*.parquet"))
