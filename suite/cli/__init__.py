@@ -41,10 +41,24 @@ def main(argv: Sequence[str] | None = None) -> int:
         print(f"obsbench: error: {error}", file=sys.stderr)
         return 2
     except KeyboardInterrupt:
+        _stop_workers()
         kept = " every finished chunk of repeats is in the results store;" if args.command == "run" else ""
         again = " run the same command again to resume" if args.command == "run" else ""
         print(f"obsbench: interrupted;{kept}{again}".rstrip(";"), file=sys.stderr)
         return 130
+
+
+def _stop_workers() -> None:
+    """Shut loky's worker pool down before exiting, so that its semaphores are released (otherwise
+    multiprocessing's resource tracker warns of leaked semaphores after an interrupted parallel run)."""
+    if "joblib" not in sys.modules:
+        return
+    from joblib.externals.loky import get_reusable_executor
+
+    try:
+        get_reusable_executor().shutdown(wait=True, kill_workers=True)
+    except Exception:  # already broken by the interrupt: nothing left to release
+        pass
 
 
 __all__ = ["COMMANDS", "build_parser", "main"]
