@@ -25,7 +25,7 @@ from solvers import build_solver
 from solvers.base import LEGACY_STATUSES
 from solvers.network import NetworkMap
 from suite.core.grids import equispaced_grid
-from suite.core.metrics import NORMS
+from suite.core.metrics import NORMS, Summary
 from suite.core.seeds import repeat_seeds
 from suite.evaluation import score
 from suite.observer import convergence_study
@@ -266,8 +266,8 @@ def run_study(study: Study, out: Path, batch: int) -> None:
 
 
 def cell(values: np.ndarray) -> tuple[float, float, float]:
-    p5, median, p95 = np.percentile(values, [5, 50, 95])
-    return float(median), float(p5), float(p95)
+    summary = Summary.of(values)
+    return summary.median, summary.p5, summary.p95
 
 
 def write_summary(out: Path) -> None:

@@ -7,7 +7,7 @@ import numpy as np
 from problems.base import ProblemBase
 from solvers.base import Solution
 from suite.core.grids import TEST_POINTS_PER_AXIS, evaluation_grid
-from suite.core.metrics import error_norms, metric_names
+from suite.core.metrics import Summary, error_norms, metric_names
 
 
 def score(problem: ProblemBase, solution: Solution, *, grid_size: int = TEST_POINTS_PER_AXIS) -> dict[str, float]:
@@ -24,12 +24,4 @@ def score(problem: ProblemBase, solution: Solution, *, grid_size: int = TEST_POI
 
 def summarize(records: list[dict[str, float]], names: list[str]) -> dict[str, dict[str, float]]:
     """{metric: {"median", "p5", "p95", "count"}} over the finite values of each metric."""
-    out = {}
-    for name in names:
-        values = np.array([r[name] for r in records if np.isfinite(r.get(name, np.nan))], dtype=float)
-        if len(values) == 0:
-            out[name] = {"median": float("nan"), "p5": float("nan"), "p95": float("nan"), "count": 0}
-        else:
-            p5, median, p95 = np.percentile(values, [5, 50, 95])
-            out[name] = {"median": float(median), "p5": float(p5), "p95": float(p95), "count": int(len(values))}
-    return out
+    return {name: vars(Summary.of([r.get(name, np.nan) for r in records])) for name in names}

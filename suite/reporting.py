@@ -16,7 +16,7 @@ import pandas as pd
 
 from solvers.base import USABLE_STATUSES
 from suite.core.errors import require_integer
-from suite.core.metrics import NORMS
+from suite.core.metrics import NORMS, Summary
 
 PAPER_TABLES = Path(__file__).resolve().parents[1] / "reference" / "paper_tables.json"
 NORM_LABELS = {"L1": "L1", "L2": "L2", "Linf": "Linf"}
@@ -65,12 +65,8 @@ def count(number: int, noun: str) -> str:
 
 def statistics(frame: pd.DataFrame, metric: str) -> tuple[float, float, float] | None:
     """(median, p5, p95) of a metric over the usable repeats, None if there is none."""
-    values = usable(frame)[metric].to_numpy(dtype=float)
-    values = values[np.isfinite(values)]
-    if not len(values):
-        return None
-    p5, median, p95 = np.percentile(values, [5, 50, 95])
-    return float(median), float(p5), float(p95)
+    summary = Summary.of(usable(frame)[metric].to_numpy(dtype=float))
+    return (summary.median, summary.p5, summary.p95) if summary.count else None
 
 
 def format_number(value: float) -> str:

@@ -28,7 +28,7 @@ from filelock import FileLock, Timeout
 
 from solvers.base import USABLE_STATUSES
 from suite.core.errors import ObsbenchError
-from suite.core.metrics import metric_names
+from suite.core.metrics import Summary, metric_names
 from suite.experiment import Experiment
 from suite.store import PARAMETERS, export_networks
 
@@ -111,11 +111,9 @@ def aggregate_metrics(frame: pd.DataFrame, n: int) -> dict[str, float]:
     usable = frame[frame["status"].isin(USABLE_STATUSES)]
     out = {"repeats": float(len(frame)), "failures": float(len(frame) - len(usable))}
     for name in metric_names(n):
-        values = usable[name].to_numpy(dtype=float)
-        values = values[np.isfinite(values)]
-        if len(values):
-            p5, median, p95 = np.percentile(values, [5, 50, 95])
-            out.update({f"{name}_median": median, f"{name}_p5": p5, f"{name}_p95": p95})
+        summary = Summary.of(usable[name].to_numpy(dtype=float))
+        if summary.count:
+            out.update({f"{name}_median": summary.median, f"{name}_p5": summary.p5, f"{name}_p95": summary.p95})
     for name in ("loss", "wall_time_s"):
         values = usable[name].to_numpy(dtype=float)
         if len(values) and np.isfinite(values).any():

@@ -34,3 +34,14 @@ def test_norms_are_unnormalised_sums_per_component():
     assert norms["T1_L1"] == 3.0 and norms["T1_L2"] == pytest.approx(np.sqrt(5)) and norms["T1_Linf"] == 2.0
     assert norms["T2_L1"] == 3.0 and norms["T2_L2"] == 3.0 and norms["T2_Linf"] == 3.0
     assert list(norms) == metric_names(2)
+
+
+def test_one_summary_of_repeats_for_every_table_log_and_printout():
+    # the median and percentiles were computed in five places (cli, evaluation, reporting, tracking, a benchmark)
+    from suite.core.metrics import Summary
+
+    summary = Summary.of([np.nan, 3.0, 1.0, np.inf, 2.0])
+    assert (summary.median, summary.count) == (2.0, 3)  # only the finite values count
+    assert summary.p5 == np.percentile([1.0, 2.0, 3.0], 5) and summary.p95 == np.percentile([1.0, 2.0, 3.0], 95)
+    empty = Summary.of([np.nan])
+    assert empty.count == 0 and np.isnan(empty.median)

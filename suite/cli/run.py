@@ -5,14 +5,12 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
-import numpy as np
-
 from problems import get_problem
 from solvers.base import USABLE_STATUSES
 from suite.cli.common import warn
 from suite.core import config
 from suite.core.errors import StoreError
-from suite.core.metrics import metric_names
+from suite.core.metrics import Summary, metric_names
 from suite.experiment import Experiment
 from suite.provenance import code_digest
 from suite.runner import RunOptions, RunReport
@@ -29,11 +27,9 @@ def _print_summary(report: RunReport, problem_n: int) -> None:
         f"the store), {report.failures} failed, {report.seconds:.1f} s"
     )
     for name in metric_names(problem_n):
-        values = usable[name].to_numpy(dtype=float)
-        values = values[np.isfinite(values)]
-        if len(values):
-            p5, median, p95 = np.percentile(values, [5, 50, 95])
-            print(f"  {name:8} {median:.3e} ({p5:.3e}, {p95:.3e})")
+        summary = Summary.of(usable[name].to_numpy(dtype=float))
+        if summary.count:
+            print(f"  {name:8} {summary.median:.3e} ({summary.p5:.3e}, {summary.p95:.3e})")
     for row in frame[~frame["status"].isin(USABLE_STATUSES)].itertuples():
         print(f"  repeat {row.repeat} (seed {row.seed}) {row.status}: {row.message}")
 

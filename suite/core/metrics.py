@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from dataclasses import dataclass
+
 import numpy as np
 
 NORMS = ("L1", "L2", "Linf")
@@ -25,3 +27,23 @@ def error_norms(estimate: np.ndarray, reference: np.ndarray) -> dict[str, float]
 
 def metric_names(n: int) -> list[str]:
     return [f"T{j + 1}_{norm}" for j in range(n) for norm in NORMS]
+
+
+@dataclass(frozen=True)
+class Summary:
+    """How the tables report a metric over repeats: median and 5th/95th percentiles of its finite values."""
+
+    median: float
+    p5: float
+    p95: float
+    count: int
+
+    @classmethod
+    def of(cls, values) -> Summary:
+        """Over the finite entries of ``values`` (NaN statistics and count 0 when there is none)."""
+        finite = np.asarray(values, dtype=np.float64)
+        finite = finite[np.isfinite(finite)]
+        if not len(finite):
+            return cls(float("nan"), float("nan"), float("nan"), 0)
+        p5, median, p95 = np.percentile(finite, [5, 50, 95])
+        return cls(float(median), float(p5), float(p95), int(len(finite)))
