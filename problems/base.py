@@ -44,6 +44,9 @@ class ProblemBase:
     # the paper's observer experiment: the true initial state, and where the analytic observer's estimate starts
     observer_initial_state: tuple[float, ...] = ()
     observer_analytic_start: tuple[float, ...] = ()
+    # the registered problem this one is another form of (a simulator wrapping a model problem), if any: the
+    # pipeline runs a solver that does not take the model form on it, and the contract tests compare the two
+    model_form: str = ""
 
     kind = "abstract"
 
@@ -173,7 +176,6 @@ class BlackBoxProblem(ProblemBase):
     measure: ArrayMap = field(default=None, repr=False)
     b_numpy: ArrayMap = field(default=None, repr=False)
     reference: ArrayMap | None = field(default=None, repr=False)
-    model_form: str = ""  # the registered model problem this simulator wraps, if any (contract tests compare them)
 
     kind = "black-box"
 

@@ -63,10 +63,17 @@ class Solver(ABC):
     """Subclasses are frozen dataclasses; their fields are the solver's settings (validated on build)."""
 
     name: ClassVar[str]
+    title: ClassVar[str] = ""  # how tables and figures name it ("PINN greedy"); the name where empty
+    # its column in reference/paper_tables.json (problems -> problem -> column), if the paper has one
+    paper_column: ClassVar[str | None] = None
     stochastic: ClassVar[bool] = False
     accepts: ClassVar[tuple[str, ...]] = ("model",)
     # repeats the runner hands one solve() at most (a deterministic solver solves once for all repeats)
     batch_size: ClassVar[int] = 16
+
+    @classmethod
+    def display_title(cls) -> str:
+        return cls.title or cls.name
 
     def validate(self, problem: ProblemBase) -> None:
         """Every refusal that needs the problem, before any work; subclasses add theirs to this one."""

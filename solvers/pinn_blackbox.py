@@ -24,6 +24,7 @@ class PinnBlackBox(PinnSolver):
     jacobian: str = "finite-difference"
 
     name: ClassVar[str] = "pinn-blackbox"
+    title: ClassVar[str] = "PINN black-box (greedy)"
     accepts: ClassVar[tuple[str, ...]] = ("black-box",)
 
     def __post_init__(self) -> None:

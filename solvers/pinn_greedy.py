@@ -14,6 +14,8 @@ from solvers.pinn import PinnSolver
 @dataclass(frozen=True)
 class PinnGreedy(PinnSolver):
     name: ClassVar[str] = "pinn-greedy"
+    title: ClassVar[str] = "PINN greedy"
+    paper_column: ClassVar[str | None] = "pinn_greedy"
 
     def default_schedule(self, problem: ProblemBase) -> tuple[float, ...]:
         return problem.greedy_schedule

@@ -9,6 +9,8 @@ from solvers.pinn import PinnSolver
 @dataclass(frozen=True)
 class PinnSingle(PinnSolver):
     name: ClassVar[str] = "pinn-single"
+    title: ClassVar[str] = "PINN entire domain"
+    paper_column: ClassVar[str | None] = "pinn_single"
 
 
 SOLVERS = (PinnSingle,)

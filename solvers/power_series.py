@@ -157,6 +157,8 @@ class PowerSeriesSolver(Solver):
     warn_divisor: float = RESONANCE_WARN
 
     name: ClassVar[str] = "power-series"
+    title: ClassVar[str] = "power series"
+    paper_column: ClassVar[str | None] = "power_series_6"
 
     def __post_init__(self) -> None:
         require_integer("order", self.order, maximum=60, hint=" (the Taylor tables grow as order^(2n))")

@@ -14,20 +14,23 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 
+from solvers import solver_registry
 from solvers.base import USABLE_STATUSES
 from suite.core.errors import require_integer
 from suite.core.metrics import NORMS, Summary
 
 PAPER_TABLES = Path(__file__).resolve().parents[1] / "reference" / "paper_tables.json"
 NORM_LABELS = {"L1": "L1", "L2": "L2", "Linf": "Linf"}
-# the paper's column for each of our solvers
-PAPER_COLUMN = {"power-series": "power_series_6", "pinn-single": "pinn_single", "pinn-greedy": "pinn_greedy"}
-SOLVER_TITLES = {
-    "power-series": "power series",
-    "pinn-single": "PINN entire domain",
-    "pinn-greedy": "PINN greedy",
-    "pinn-blackbox": "PINN black-box (greedy)",
-}
+
+
+def solver_title(solver: str) -> str:
+    """How tables and figures name a solver: its class's ``title`` (solvers/*.py), so a new one needs no edit."""
+    return solver_registry()[solver].display_title()
+
+
+def paper_column(solver: str) -> str | None:
+    """The solver's column in reference/paper_tables.json, None if the paper has none."""
+    return solver_registry()[solver].paper_column
 
 
 def load_paper(path: Path = PAPER_TABLES) -> dict:

@@ -280,3 +280,21 @@ def test_every_stage_runs_with_the_projects_interpreter_whatever_the_shell(tmp_p
     result = subprocess.run(["bash", str(ROOT / "scripts" / "pipeline-stage"), "--help"], cwd=tmp_path, env=bare,
                             capture_output=True, text=True, timeout=120)  # fmt: skip
     assert result.returncode == 0 and "usage: python -m suite.pipeline" in result.stdout, result.stderr[-2000:]
+
+
+def test_solver_titles_paper_columns_and_problem_forms_come_from_the_plug_ins():
+    # they were hard-coded in the reporting module and the pipeline (six solver loops, a "-bb" suffix)
+    from suite.core.errors import ConfigError
+    from suite.pipeline.profiles import problem_for
+
+    assert (
+        reporting.solver_title("pinn-greedy") == "PINN greedy"
+        and reporting.paper_column("pinn-greedy") == "pinn_greedy"
+    )
+    assert reporting.paper_column("pinn-blackbox") is None
+    assert problem_for("bp1", "pinn-greedy") == "bp1" and problem_for("bp1", "pinn-blackbox") == "bp1-bb"
+    with pytest.raises(ConfigError, match="no registered problem is its twin"):
+        problem_for("tri3", "pinn-blackbox")
+    profile = load_profile(name="quick")
+    assert profile.paper_solvers() == ["power-series", "pinn-single", "pinn-greedy"]
+    assert profile.network_solvers(model_only=True) == ["pinn-single", "pinn-greedy"]

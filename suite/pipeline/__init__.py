@@ -25,9 +25,7 @@ from suite.pipeline.observer_stage import (
     stage_observer,
 )
 from suite.pipeline.profiles import (
-    BLACK_BOX,
     ROOT,
-    SOLVERS,
     ObserverSpec,
     Profile,
     ProfileResults,
@@ -44,13 +42,11 @@ from suite.tracking import Tracker, TrackingUnavailable
 
 __all__ = [
     "ANALYTIC_CURVE",
-    "BLACK_BOX",
     "EXACT_NEWTON_CURVE",
     "ObserverSpec",
     "Profile",
     "ProfileResults",
     "ROOT",
-    "SOLVERS",
     "SolverSpec",
     "copy_working_tree",
     "evaluate_networks",

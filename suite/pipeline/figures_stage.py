@@ -47,16 +47,16 @@ def stage_figures(profile: Profile, out: Path, plots: Path, observer_dir: Path) 
         first_repeats = []
         maps = {"power series": power_series_map(profile, problem_name)}
         band_sources = {}
-        for solver in ("pinn-single", "pinn-greedy", "pinn-blackbox"):
+        for solver in profile.network_solvers():
             found = results.networks(problem_name, solver)
             if found is None:
                 continue
             repeats, theta, architecture = found
             from solvers.network import NetworkMap
 
-            maps[f"{reporting.SOLVER_TITLES[solver]} (repeat {repeats[0]})"] = NetworkMap(architecture, theta[0])
-            first_repeats.append(f"{reporting.SOLVER_TITLES[solver]} repeat {repeats[0]}")
-            band_sources[reporting.SOLVER_TITLES[solver]] = (theta, architecture)
+            maps[f"{reporting.solver_title(solver)} (repeat {repeats[0]})"] = NetworkMap(architecture, theta[0])
+            first_repeats.append(f"{reporting.solver_title(solver)} repeat {repeats[0]}")
+            band_sources[reporting.solver_title(solver)] = (theta, architecture)
         for grid_name, points in (("test", evaluation_grid(a, 2)), ("train", training_grid(a, 2))):
             reference = problem.reference_T(points)
             errors = {name: mapping(points) - reference for name, mapping in maps.items()}
@@ -95,11 +95,11 @@ def stage_figures(profile: Profile, out: Path, plots: Path, observer_dir: Path) 
                 f"percentile band over the stored repeats of each PINN ({'; '.join(bands)}).",
             )
         curves, estimates = {}, {}
-        for solver in ("power-series", "pinn-greedy", "pinn-single"):
+        for solver in profile.solvers:  # those the observer stage ran (it writes one record each)
             path = observer_dir / f"{problem_name}_{solver}.csv"
             if path.exists():
                 record = pd.read_csv(path)
-                name = f"Newton on {reporting.SOLVER_TITLES[solver]}"
+                name = f"Newton on {reporting.solver_title(solver)}"
                 curves[name] = record["error"].to_numpy()
                 estimates[name] = record[[f"x_hat{j + 1}" for j in range(problem.n)]].to_numpy()
                 for label, prefix, error in (

@@ -40,7 +40,7 @@ def stage_observer(profile: Profile, out: Path) -> None:
         start = np.array([problem.observer_initial_state])
         analytic = np.array(problem.observer_analytic_start) if problem.observer_analytic_start else None
         maps = {"power-series": [(0, power_series_map(profile, problem_name))]}
-        for solver in ("pinn-single", "pinn-greedy"):
+        for solver in profile.network_solvers(model_only=True):
             found = results.networks(problem_name, solver, profile.observer.networks)
             if found is not None:
                 repeats, theta, architecture = found

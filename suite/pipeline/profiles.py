@@ -10,6 +10,8 @@ from pathlib import Path
 import pandas as pd
 import yaml
 
+from problems import problem_registry
+from solvers import solver_registry
 from suite import reporting
 from suite.core.errors import ConfigError, require_integer
 from suite.experiment import Experiment
@@ -17,12 +19,6 @@ from suite.provenance import code_digest
 from suite.store import ResultStore, parameter_matrix
 
 ROOT = Path(__file__).resolve().parents[2]
-
-
-SOLVERS = ("power-series", "pinn-single", "pinn-greedy", "pinn-blackbox")
-
-
-BLACK_BOX = {"pinn-blackbox": "-bb"}
 
 
 @dataclass(frozen=True)
@@ -53,6 +49,20 @@ class Profile:
     uncertainty_counts: tuple[int, ...] = (100, 200, 300, 400)
     best_of: int | None = None  # also report the PINNs with k restarts per repeat, selected by training loss
 
+    def paper_solvers(self) -> list[str]:
+        """The profile's solvers that have a column in the paper's tables, in the profile's order."""
+        return [solver for solver in self.solvers if reporting.paper_column(solver)]
+
+    def network_solvers(self, *, model_only: bool = False) -> list[str]:
+        """The profile's seeded (network-training) solvers, in its order; ``model_only``: those that run on the
+        model form of a problem."""
+        registry = solver_registry()
+        return [
+            solver
+            for solver in self.solvers
+            if registry[solver].stochastic and (not model_only or "model" in registry[solver].accepts)
+        ]
+
 
 def load_profile(path: Path = ROOT / "params.yaml", name: str | None = None) -> Profile:
     params = yaml.safe_load(Path(path).read_text())
@@ -61,7 +71,7 @@ def load_profile(path: Path = ROOT / "params.yaml", name: str | None = None) -> 
     if name not in profiles:
         raise ConfigError(f"params.yaml: profile {name!r} is not defined; defined: {', '.join(profiles)}")
     spec = profiles[name]
-    unknown = set(spec.get("solvers", {})) - set(SOLVERS)
+    unknown = set(spec.get("solvers", {})) - set(solver_registry())
     if unknown:
         raise ConfigError(f"params.yaml profile {name!r}: unknown solver(s) {', '.join(sorted(unknown))}")
     best_of = spec.get("best_of")
@@ -96,9 +106,25 @@ def _text_values(settings: dict | None) -> dict[str, str]:
     return {key: str(value) for key, value in (settings or {}).items()}
 
 
+def problem_for(problem: str, solver: str) -> str:
+    """The registered problem ``solver`` runs for the profile's ``problem``: the problem itself if the solver
+    accepts its form, else its registered twin of a form the solver accepts (bp1 -> bp1-bb for pinn-blackbox)."""
+    accepts = solver_registry()[solver].accepts
+    registry = problem_registry()
+    if registry[problem].kind in accepts:
+        return problem
+    twins = [name for name, p in registry.items() if p.model_form == problem and p.kind in accepts]
+    if not twins:
+        raise ConfigError(
+            f"solver {solver!r} accepts {', '.join(accepts)} problems; {problem!r} is {registry[problem].kind} "
+            "and no registered problem is its twin of that form (problems.base.as_black_box makes one)"
+        )
+    return twins[0]
+
+
 def experiment_for(profile: Profile, problem: str, solver: str) -> Experiment:
     spec = profile.solvers[solver]
-    name = problem + BLACK_BOX.get(solver, "")
+    name = problem_for(problem, solver)
     return Experiment.create(
         name, solver, spec.repeats, settings=spec.settings_for(problem), code_version=code_digest(name)
     )

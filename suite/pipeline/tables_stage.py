@@ -9,7 +9,7 @@ import numpy as np
 import pandas as pd
 
 from problems import get_problem
-from solvers import build_solver
+from solvers import build_solver, solver_registry
 from suite import reporting
 from suite.core.grids import evaluation_grid
 from suite.core.metrics import error_norms
@@ -84,12 +84,15 @@ def stage_tables(profile: Profile, out: Path, metrics_path: Path, observer_dir: 
     for problem_name in profile.problems:
         problem = get_problem(problem_name)
         frames = {
-            reporting.SOLVER_TITLES[s]: f
-            for s in ("power-series", "pinn-single", "pinn-greedy")
+            reporting.solver_title(s): f
+            for s in profile.paper_solvers()
             if (f := results.frame(problem_name, s)) is not None
         }
         errors_label, uq_label = labels.get(problem_name, (f"tab:{problem_name}", f"tab:{problem_name}-uq"))
-        table = reporting.error_table(frames, problem.n, deterministic=(reporting.SOLVER_TITLES["power-series"],))
+        deterministic = tuple(
+            reporting.solver_title(s) for s in profile.paper_solvers() if not solver_registry()[s].stochastic
+        )
+        table = reporting.error_table(frames, problem.n, deterministic=deterministic)
         caption = (
             f"{problem_name}: errors of the computed T against the closed form on the 20x20 Chebyshev test grid, "
             f"median (5th, 95th percentile) over repeats (profile {profile.name}; "
@@ -108,14 +111,14 @@ def stage_tables(profile: Profile, out: Path, metrics_path: Path, observer_dir: 
             (out / f"{problem_name}_uncertainty.tex").write_text(reporting.to_latex(uq, caption, f"ours:{uq_label}"))
             markdown.append(reporting.to_markdown(uq, caption))
         metrics[problem_name] = {}
-        for solver in ("power-series", "pinn-single", "pinn-greedy"):
+        for solver in profile.paper_solvers():
             frame = results.frame(problem_name, solver)
             if frame is None:
                 continue
-            cells = paper.get(problem_name, {}).get(reporting.PAPER_COLUMN[solver], {})
+            cells = paper.get(problem_name, {}).get(reporting.paper_column(solver), {})
             comparison = reporting.comparison_table(frame, cells, problem.n, deterministic=solver == "power-series")
             caption = (
-                f"{problem_name}, {reporting.SOLVER_TITLES[solver]}: the paper's value beside ours and the ratio "
+                f"{problem_name}, {reporting.solver_title(solver)}: the paper's value beside ours and the ratio "
                 f"of the medians ({reporting.count(len(frame), 'repeat')}, "
                 f"{len(frame) - len(reporting.usable(frame))} failed)."
             )
@@ -210,13 +213,13 @@ def _best_of_tables(profile, results, problem_name, paper, out, markdown, metric
     """The PINNs with ``best_of`` restarts per repeat, each repeat the lowest training loss of k stored ones."""
     k, n = profile.best_of, get_problem(problem_name).n
     selected = {}
-    for solver in ("pinn-single", "pinn-greedy"):
+    for solver in (s for s in profile.paper_solvers() if solver_registry()[s].stochastic):
         frame = results.frame(problem_name, solver)
         if frame is not None and len(frame) >= k:
             selected[solver] = reporting.best_of(frame, k)
     if not selected:
         return
-    titles = {solver: f"{reporting.SOLVER_TITLES[solver]}, best of {k}" for solver in selected}
+    titles = {solver: f"{reporting.solver_title(solver)}, best of {k}" for solver in selected}
     table = reporting.error_table({titles[s]: f for s, f in selected.items()}, n)
     caption = (
         f"Beyond the paper: {problem_name}, each repeat the lowest final training loss of {k} consecutive stored "
@@ -226,7 +229,7 @@ def _best_of_tables(profile, results, problem_name, paper, out, markdown, metric
     markdown.append(reporting.to_markdown(table, caption))
     if "pinn-greedy" in selected:
         frame = selected["pinn-greedy"]
-        cells = paper.get(problem_name, {}).get(reporting.PAPER_COLUMN["pinn-greedy"], {})
+        cells = paper.get(problem_name, {}).get(reporting.paper_column("pinn-greedy"), {})
         comparison = reporting.comparison_table(frame, cells, n)
         caption = (
             f"{problem_name}, {titles['pinn-greedy']} (by training loss): the paper's greedy value beside ours and "
