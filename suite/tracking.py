@@ -223,7 +223,17 @@ class Tracker:
             self.client.create_run,
             experiment_id,
             run_name=experiment.label,
-            tags={FINGERPRINT_TAG: experiment.fingerprint, "obsbench.label": experiment.label},
+            tags={
+                FINGERPRINT_TAG: experiment.fingerprint,
+                "obsbench.label": experiment.label,
+                # the run's description in the MLflow UI
+                "mlflow.note.content": (
+                    f"{experiment.solver} on {experiment.problem}, {experiment.repeats} seeded repeats (root seed "
+                    f"{experiment.root_seed}); settings that differ from the defaults: "
+                    f"{', '.join(f'{k}={v}' for k, v in experiment.differing.items()) or 'none'}. One child run "
+                    "per repeat; aggregate metrics (median, p5, p95 over the usable repeats) on this run."
+                ),
+            },
         )
         params = {"problem": experiment.problem, "solver": experiment.solver, "root_seed": experiment.root_seed}
         params.update({f"solver.{k}": v for k, v in experiment.resolved_settings.items()})
@@ -301,11 +311,14 @@ class Tracker:
         names = metric_names(n)
         for row in pending.itertuples(index=False):
             values = row._asdict()
+            # the run's times are the training's (wall_time_s per repeat), not the few ms logging takes
+            seconds = float(values["wall_time_s"]) if np.isfinite(float(values["wall_time_s"])) else 0.0
             child = self._call(
                 "create a child run",
                 self.client.create_run,
                 experiment_id,
-                run_name=f"{experiment.label} #{values['repeat']}",
+                start_time=now - int(1000 * seconds),
+                run_name=f"#{values['repeat']} seed {values['seed']} {values['status']}",
                 tags={"mlflow.parentRunId": parent, REPEAT_TAG: str(values["repeat"])},
             )
             metrics = [
@@ -321,5 +334,5 @@ class Tracker:
                 params=[Param("seed", str(values["seed"])), Param("repeat", str(values["repeat"]))],
                 tags=[RunTag("status", str(values["status"])), RunTag("message", str(values["message"])[:5000])],
             )
-            self._call("close a child run", self.client.set_terminated, child.info.run_id)
+            self._call("close a child run", self.client.set_terminated, child.info.run_id, end_time=now)
         return pending

@@ -86,3 +86,23 @@ def test_a_negative_initial_state_is_accepted_as_the_value_it_is(tmp_path):
     bad = run("observe", "--problem", "bp1", "--solver", "power-series", "--initial-state", "-0.3",
               "--out", str(tmp_path / "bad.csv"))  # fmt: skip
     assert bad.returncode == 2 and "--initial-state must be 2 finite numbers" in bad.stderr
+
+
+def test_every_subcommand_help_page_describes_it_and_shows_every_default(capsys):
+    # `--grid-size` and `--horizon` had their defaults nowhere, and subcommand pages had no description
+    import argparse
+
+    from suite.cli.parser import build_parser
+
+    parser = build_parser()
+    commands = next(a for a in parser._actions if isinstance(a, argparse._SubParsersAction))
+    for name, sub in commands.choices.items():
+        assert sub.description, name
+        page = sub.format_help()
+        for action in sub._actions:
+            absent = action.default is None or action.default is False or action.default is argparse.SUPPRESS
+            if action.option_strings and not absent and action.help:
+                assert "default" in (action.help or "") or f"(default: {action.default})" in " ".join(page.split()), (
+                    name,
+                    action.option_strings,
+                )

@@ -388,3 +388,23 @@ def test_a_locked_tracking_database_is_one_warning_line_not_mlflows_traceback(tm
     assert "database is locked" in str(caught.value) and "\n" not in str(caught.value)
     assert not [r for r in records if r.name.startswith("mlflow") and r.levelno >= logging.ERROR]
     assert "Traceback" not in capsys.readouterr().err
+
+
+def test_mlflow_child_runs_last_as_long_as_their_training_and_say_which_repeat(tmp_path, monkeypatch):
+    # a child's Duration read 76-139 ms while its training took 1.8 s, and names were truncated labels
+    monkeypatch.chdir(tmp_path)
+    uri = _sqlite_uri(tmp_path)
+    tracker = Tracker.connect(uri)
+    experiment = fast_experiment(2)
+    parent = tracker.begin(experiment)
+    report = run_experiment(experiment, ResultStore(tmp_path / "results"))
+    tracker.log(experiment, report.frame, parent)
+    client = mlflow.MlflowClient(uri)
+    note = client.get_run(parent).data.tags["mlflow.note.content"]
+    assert note.startswith("pinn-greedy on bp1, 2 seeded repeats") and "max_iterations=" in note
+    runs = client.search_runs([client.get_run(parent).info.experiment_id], f"tags.mlflow.parentRunId = '{parent}'")
+    for run in runs:
+        row = report.frame.set_index("repeat").loc[int(run.data.tags["obsbench.repeat"])]
+        assert run.info.run_name == f"#{int(run.data.tags['obsbench.repeat'])} seed {row['seed']} {row['status']}"
+        duration = (run.info.end_time - run.info.start_time) / 1000
+        assert abs(duration - row["wall_time_s"]) < 0.002  # milliseconds, as MLflow stores them

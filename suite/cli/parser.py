@@ -31,9 +31,26 @@ _check_order = _integer_at_least(1, 60, " (the divisors to check grow as order^n
 _steps = _integer_at_least(1, 1_000_000, " (one Newton solve per step and trajectory)")
 
 
+class _DefaultsShown(argparse.HelpFormatter):
+    """Every option's default in its help line, unless the line states it already or there is none."""
+
+    def _get_help_string(self, action: argparse.Action) -> str:
+        text = action.help or ""
+        absent = action.default is None or action.default is False or action.default is argparse.SUPPRESS
+        shown = not absent and "default" not in text
+        return f"{text} (default: %(default)s)" if shown and action.option_strings else text
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="obsbench", description=__doc__)
     commands = parser.add_subparsers(dest="command", required=True)
+    add_parser = commands.add_parser
+
+    def command(name: str, **kwargs) -> argparse.ArgumentParser:
+        """A subcommand whose help page describes it (its one-line help) and shows every default."""
+        return add_parser(name, description=kwargs.get("help"), formatter_class=_DefaultsShown, **kwargs)
+
+    commands.add_parser = command
 
     listing = commands.add_parser("problems", help="list registered problems with their assumption reports")
     listing.add_argument("--order", type=_check_order, default=10, help="non-resonance check order (default 10)")
