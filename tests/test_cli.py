@@ -106,3 +106,16 @@ def test_every_subcommand_help_page_describes_it_and_shows_every_default(capsys)
                     name,
                     action.option_strings,
                 )
+
+
+def test_obsbench_solvers_lists_each_option_with_its_default_on_its_own_line(capsys):
+    from solvers import solver_registry
+    from suite.core import config
+
+    assert main(["solvers"]) == 0
+    out = capsys.readouterr().out
+    for name, cls in solver_registry().items():
+        assert f"{name}: {cls.display_title()}; accepts" in out
+        for key in config.field_names(cls):
+            assert any(line.split()[:2] == ["--set", key] for line in out.splitlines() if line.startswith("  --set"))
+    assert "  --set max_iterations      default 50000" in out

@@ -25,9 +25,15 @@ def command_problems(args: argparse.Namespace) -> int:
 
 
 def command_solvers(_: argparse.Namespace) -> int:
+    """One block per solver: what it is, then its --set options and their defaults, one per line."""
     for name, cls in solver_registry().items():
-        options = ", ".join(f"{key}={value!r}" for key, value in config.settings(cls()).items())
-        print(f"{name} (accepts {', '.join(cls.accepts)} problems): {options}")
+        print(f"{name}: {cls.display_title()}; accepts {', '.join(cls.accepts)} problems; "
+              f"{'seeded' if cls.stochastic else 'deterministic'}")  # fmt: skip
+        settings = config.settings(cls())
+        width = max(map(len, settings), default=0)
+        for key, value in settings.items():
+            print(f"  --set {key:<{width}}  default {config.as_text(value) or '(empty)'}")
+        print()
     for file, why in solver_registry().broken.items():
         print(f"{file}: REFUSED, the file does not load: {why}")
     return 0
