@@ -72,10 +72,10 @@ stages:
     outs:
       - reports/figures:
           cache: false
-    plots:
+      # the plot data: drawn by the top-level `plots:` below only (a stage-level plots entry drew every
+      # column of every CSV as two more, unintended plots)
       - reports/plots:
           cache: false
-          x: s
   report:
     cmd: bash scripts/pipeline-stage report
     deps:

@@ -298,3 +298,13 @@ def test_solver_titles_paper_columns_and_problem_forms_come_from_the_plug_ins():
     profile = load_profile(name="quick")
     assert profile.paper_solvers() == ["power-series", "pinn-single", "pinn-greedy"]
     assert profile.network_solvers(model_only=True) == ["pinn-single", "pinn-greedy"]
+
+
+def test_dvc_plots_draws_only_the_intended_plots():
+    # a stage-level `plots: reports/plots` without `y` added two plots of every column to the page
+    import yaml
+
+    pipeline_file = yaml.safe_load((ROOT / "dvc.yaml").read_text())
+    assert all("plots" not in stage for stage in pipeline_file["stages"].values())
+    titles = [next(iter(entry)) for entry in pipeline_file["plots"]]
+    assert titles and all(entry[title].get("y") for entry, title in zip(pipeline_file["plots"], titles))
