@@ -361,18 +361,23 @@ def test_a_repeat_that_used_its_budget_is_labelled_budget_and_old_stores_read_th
     assert store.load(experiment)["status"].tolist() == ["budget", "budget"]
 
 
+def _begun_and_run(tmp_path, monkeypatch, repeats: int):
+    """A fresh local tracking store, the experiment's parent run opened, its repeats run (not yet logged)."""
+    monkeypatch.chdir(tmp_path)  # artifacts of the embedded store land in ./mlruns
+    uri = _sqlite_uri(tmp_path)
+    tracker = Tracker.connect(uri)
+    experiment = fast_experiment(repeats)
+    parent = tracker.begin(experiment)
+    return uri, tracker, experiment, parent, run_experiment(experiment, ResultStore(tmp_path / "results"))
+
+
 def test_a_locked_tracking_database_is_one_warning_line_not_mlflows_traceback(tmp_path, monkeypatch, capsys):
     # measured before: a database locked while the repeats were logged printed MLflow's own 71-line log of
     # the failed statement (its traceback, the SQL, the parameters) beside obsbench's warning
     import logging
     import sqlite3
 
-    monkeypatch.chdir(tmp_path)
-    uri = _sqlite_uri(tmp_path)
-    tracker = Tracker.connect(uri)
-    experiment = fast_experiment(1)
-    parent = tracker.begin(experiment)
-    report = run_experiment(experiment, ResultStore(tmp_path / "results"))
+    uri, tracker, experiment, parent, report = _begun_and_run(tmp_path, monkeypatch, 1)
     records = []
     handler = logging.Handler()
     handler.emit = records.append
@@ -392,12 +397,7 @@ def test_a_locked_tracking_database_is_one_warning_line_not_mlflows_traceback(tm
 
 def test_mlflow_child_runs_last_as_long_as_their_training_and_say_which_repeat(tmp_path, monkeypatch):
     # a child's Duration read 76-139 ms while its training took 1.8 s, and names were truncated labels
-    monkeypatch.chdir(tmp_path)
-    uri = _sqlite_uri(tmp_path)
-    tracker = Tracker.connect(uri)
-    experiment = fast_experiment(2)
-    parent = tracker.begin(experiment)
-    report = run_experiment(experiment, ResultStore(tmp_path / "results"))
+    uri, tracker, experiment, parent, report = _begun_and_run(tmp_path, monkeypatch, 2)
     tracker.log(experiment, report.frame, parent)
     client = mlflow.MlflowClient(uri)
     note = client.get_run(parent).data.tags["mlflow.note.content"]
