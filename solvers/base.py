@@ -75,6 +75,11 @@ class Solver(ABC):
     def display_title(cls) -> str:
         return cls.title or cls.name
 
+    def network_architecture(self, problem: ProblemBase):
+        """The network whose parameters this solver stores per repeat (solvers.network.Architecture), or None
+        for a solver that trains none: the store exports the networks of solvers that have one."""
+        return None
+
     def validate(self, problem: ProblemBase) -> None:
         """Every refusal that needs the problem, before any work; subclasses add theirs to this one."""
         self.check_problem(problem)

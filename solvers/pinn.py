@@ -109,6 +109,9 @@ class PinnSolver(Solver):
         """Whether the residual Jacobian is taken by forward differences (the paper's MATLAB setting)."""
         return False
 
+    def network_architecture(self, problem: ProblemBase) -> Architecture:
+        return self.architecture(problem)
+
     def architecture(self, problem: ProblemBase) -> Architecture:
         linear = tuple(map(tuple, self.target_jacobian(problem))) if self.fixed_linear else None
         return Architecture(problem.n, self.widths, self.activation, linear)

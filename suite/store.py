@@ -263,13 +263,13 @@ def export_networks(experiment: Experiment, frame: pd.DataFrame, path: Path) -> 
 
     repeats, parameters = parameter_matrix(frame)
     problem, solver = experiment.build()
-    architecture = getattr(solver, "architecture", None)
+    architecture = solver.network_architecture(problem)
     if not len(repeats) or architecture is None:
         return None
     seeds = frame.set_index("repeat").loc[repeats, "seed"].to_numpy(np.int64)
     save_networks(
         path,
-        architecture(problem),
+        architecture,
         parameters,
         seeds,
         problem=experiment.problem,

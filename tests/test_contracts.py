@@ -132,6 +132,9 @@ def test_every_solver_gives_a_finite_record_that_survives_the_store(solver, prob
         assert record["parameters"] is None or all(math.isfinite(v) for v in record[PARAMETERS])
         if problem.has_reference:
             assert all(math.isfinite(record[name]) for name in names)
+    architecture = experiment.solver_object.network_architecture(problem)  # the networks the store exports
+    if architecture is not None:
+        assert all(len(r[PARAMETERS]) == architecture.parameter_count for r in records if r[PARAMETERS] is not None)
     report = run_experiment(experiment, ResultStore(tmp_path), RunOptions(n_jobs=1))
     stored = ResultStore(tmp_path).load(experiment)
     assert len(stored) == 2 and report.computed == 2
