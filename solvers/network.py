@@ -204,21 +204,21 @@ def load_networks(path) -> tuple[Architecture, np.ndarray, np.ndarray, dict]:
     def bad(reason: str) -> ConfigError:
         return ConfigError(f"{path} is not a saved-networks file (.npz from --save-networks): {reason}")
 
+    keys = ("architecture", "parameters", "seeds", "metadata")
     try:
         with np.load(path, allow_pickle=False) as data:
-            missing = [key for key in ("architecture", "parameters", "seeds", "metadata") if key not in data.files]
-            if missing:
-                raise bad(f"it lacks {', '.join(missing)}")
-            spec, parameters, seeds, metadata = (
-                json.loads(str(data["architecture"])),
-                np.asarray(data["parameters"]),
-                np.asarray(data["seeds"]),
-                json.loads(str(data["metadata"])),
-            )
+            missing = [key for key in keys if key not in data.files]
+            if not missing:
+                spec, parameters, seeds, metadata = (
+                    json.loads(str(data["architecture"])),
+                    np.asarray(data["parameters"]),
+                    np.asarray(data["seeds"]),
+                    json.loads(str(data["metadata"])),
+                )
     except (OSError, ValueError, zipfile.BadZipFile, EOFError, MemoryError) as error:  # json: ValueError
-        if isinstance(error, ConfigError):
-            raise
         raise bad(f"{type(error).__name__}: {error}") from None
+    if missing:
+        raise bad(f"it lacks {', '.join(missing)}")
     if not isinstance(spec, dict) or not {"n", "widths", "activation"} <= set(spec):
         raise bad("its architecture needs n, widths and activation")
     if not isinstance(metadata, dict):

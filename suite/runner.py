@@ -29,7 +29,7 @@ from suite.experiment import Experiment
 from suite.run_options import BACKENDS, DEFAULT_CHUNK, RunOptions
 from suite.store import PARAMETERS, ResultStore
 
-__all__ = ["BACKENDS", "RunOptions", "RunReport", "check_backend", "run_chunk", "run_experiment"]
+__all__ = ["BACKENDS", "RunOptions", "RunReport", "run_chunk", "run_experiment"]
 SCHEDULER_TIMEOUT_S = 10
 
 
@@ -126,12 +126,6 @@ def _dask_client(options: RunOptions):
         ) from None
 
 
-def check_backend(options: RunOptions) -> None:
-    """Refuse, before any work or tracking, a Dask scheduler that cannot be reached."""
-    if options.backend == "dask":
-        _dask_client(options).close()
-
-
 @contextlib.contextmanager
 def _backend(options: RunOptions):
     if options.backend == "dask":
@@ -147,17 +141,21 @@ def run_experiment(
     store: ResultStore,
     options: RunOptions | None = None,
     *,
+    on_start: Callable[[], None] | None = None,
     on_chunk: Callable[[pd.DataFrame], None] | None = None,
 ) -> RunReport:
-    """Compute the repeats ``store`` lacks (0 .. repeats-1), writing each finished chunk; return them all."""
+    """Compute the repeats ``store`` lacks (0 .. repeats-1), writing each finished chunk; return them all.
+
+    ``on_start`` runs once the store is known to take the results and the backend to answer, before any
+    training (the tracker opens its parent run there, so a refused run leaves no run behind)."""
     options = options or RunOptions()
     started = time.perf_counter()
     missing = store.missing(experiment)
+    reused = experiment.repeats - len(missing)
+    if not missing and on_start is not None:
+        on_start()
     if missing:
         store.probe(experiment)  # a store that cannot be written is refused before any training
-        check_backend(options)
-    reused = experiment.repeats - len(missing)
-    if missing:
         chunks = _chunks(experiment, missing, options)
         # one torch thread per worker, whatever n_jobs is: with 2 threads the LM solves reduce in another order
         # and a repeat's parameters differ from the 1-thread ones by ~1e-7 after a few hundred iterations, so
@@ -170,7 +168,9 @@ def run_experiment(
             disable=(not options.progress) if options.progress is not None else None,
         )
         task = joblib.delayed(run_chunk)
-        with bar, _backend(options):
+        with bar, _backend(options):  # an unreachable Dask scheduler is refused here
+            if on_start is not None:
+                on_start()
             if options.n_jobs == 1 and options.backend == "loky":
                 previous = torch.get_num_threads()
                 try:

@@ -23,8 +23,9 @@ import numpy as np
 import pandas as pd
 from filelock import FileLock
 
+from problems import problem_registry
 from solvers.base import LEGACY_STATUSES
-from suite.core.errors import ConfigError, StoreError
+from suite.core.errors import ObsbenchError, StoreError, UnknownNameError
 from suite.core.metrics import metric_names
 from suite.experiment import Experiment
 from suite.run_options import DEFAULT_STORE
@@ -193,9 +194,6 @@ def _check_schema(frame: pd.DataFrame, path: Path, unreadable) -> None:
             raise ValueError("not a JSON object")
     except ValueError as error:
         raise unreadable(f"its config is not the JSON of the settings ({error})") from None
-    from problems import problem_registry
-    from suite.core.errors import UnknownNameError
-
     problem = str(frame["problem"].iloc[0])
     try:
         n = problem_registry()[problem].n
@@ -206,7 +204,7 @@ def _check_schema(frame: pd.DataFrame, path: Path, unreadable) -> None:
         raise unreadable(f"it lacks the metric columns {', '.join(absent)}")
     try:
         expected = Path(problem) / f"{experiment_of(frame).slug}.parquet"
-    except ConfigError as error:
+    except ObsbenchError as error:  # an unknown solver or option, a value out of range
         raise unreadable(str(error)) from None
     if path.parent.name != expected.parent.name or path.name != expected.name:
         here = f"{path.parent.name}/{path.name}"

@@ -11,7 +11,7 @@ from dataclasses import dataclass
 
 from suite.experiment import Experiment
 from suite.run_options import RunOptions
-from suite.runner import RunReport, check_backend, run_experiment
+from suite.runner import RunReport, run_experiment
 from suite.store import ResultStore
 from suite.tracking import Tracker, TrackingUnavailable
 
@@ -33,23 +33,25 @@ def run_tracked(
     uri: str | None = None,
     warn: Callable[[str], None] = print,
 ) -> TrackedRun:
-    if store.missing(experiment):
-        store.probe(experiment)  # refused before the tracking server gets a parent run, and before training
-        check_backend(options or RunOptions())
     later = f"the results are stored anyway, and `obsbench sync --store {store.root}` logs them later"
-    tracker = parent = None
-    if track:
+    opened: dict = {}
+
+    def begin() -> None:
+        """The parent run, opened once the store and the backend are known to work (so a refused run leaves
+        no run behind in MLflow) and before any training."""
         try:
             tracker = Tracker.connect(uri)
-            parent = tracker.begin(experiment)
+            opened["parent"] = tracker.begin(experiment)
+            opened["tracker"] = tracker
         except TrackingUnavailable as error:
             warn(f"{error}; {later}")
-            tracker = None
-    report = run_experiment(experiment, store, options)
+
+    report = run_experiment(experiment, store, options, on_start=begin if track else None)
+    tracker = opened.get("tracker")
     if tracker is None:
         return TrackedRun(report)
     try:
-        timing = tracker.log(experiment, report.frame, parent)
+        timing = tracker.log(experiment, report.frame, opened["parent"])
     except TrackingUnavailable as error:
         warn(f"{error}; {later}")
         return TrackedRun(report)

@@ -42,9 +42,10 @@ def main(argv: Sequence[str] | None = None) -> int:
         return 2
     except KeyboardInterrupt:
         _stop_workers()
-        kept = " every finished chunk of repeats is in the results store;" if args.command == "run" else ""
-        again = " run the same command again to resume" if args.command == "run" else ""
-        print(f"obsbench: interrupted;{kept}{again}".rstrip(";"), file=sys.stderr)
+        message = "obsbench: interrupted"
+        if args.command == "run":
+            message += "; every finished chunk of repeats is in the results store; run the same command again to resume"
+        print(message, file=sys.stderr)
         return 130
 
 

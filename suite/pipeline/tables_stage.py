@@ -15,31 +15,39 @@ from suite.core.grids import evaluation_grid
 from suite.core.metrics import error_norms
 from suite.pipeline.profiles import Profile, ProfileResults, profile_statement
 
+FINDING_ORDERS = range(2, 21)  # the orders the power-series finding compares with the paper
+TABLE_ORDERS = (2, 4, 6, 8, 10, 12)  # the orders of the power-series table
 
-def power_series_orders_table(profile: Profile, orders: tuple[int, ...] = (2, 4, 6, 8, 10, 12)) -> pd.DataFrame:
-    rows = []
-    for problem_name in profile.problems:
-        problem = get_problem(problem_name)
-        points = evaluation_grid(problem.domain_lower, problem.n)
-        for order in orders:
-            (solution,) = build_solver("power-series", {"order": str(order)}).solve(problem, [0])
-            norms = error_norms(solution.T_hat(points), problem.reference_T(points))
-            rows.append({"problem": problem_name, "order": order,
-                         **{key: reporting.format_number(value) for key, value in norms.items()}})  # fmt: skip
+
+def power_series_norms(problem, orders) -> dict[int, dict[str, float]]:
+    """The power series' error norms on the test grid, per order: each order solved once for the stage."""
+    points = evaluation_grid(problem.domain_lower, problem.n)
+    norms = {}
+    for order in orders:
+        (solution,) = build_solver("power-series", {"order": str(order)}).solve(problem, [0])
+        norms[order] = error_norms(solution.T_hat(points), problem.reference_T(points))
+    return norms
+
+
+def power_series_orders_table(norms: dict[str, dict[int, dict[str, float]]], orders=TABLE_ORDERS) -> pd.DataFrame:
+    """``norms[problem][order]`` (from :func:`power_series_norms`) as the table of the chosen orders."""
+    rows = [
+        {"problem": problem, "order": order, **{key: reporting.format_number(v) for key, v in by_order[order].items()}}
+        for problem, by_order in norms.items()
+        for order in orders
+    ]
     return pd.DataFrame(rows).set_index(["problem", "order"])
 
 
-def power_series_finding(problem, cells: dict, orders: range = range(2, 21)) -> str:
+def power_series_finding(norms: dict[int, dict[str, float]], cells: dict) -> str:
     """Why our power-series cells differ from the paper's, measured: ours is the Taylor polynomial of T
     (tests/test_power_series.py: its coefficients are the closed form's Taylor coefficients to 1e-10); for
-    every order in ``orders``, the worst cell's factor between ours and the paper's, and the best of them."""
-    points = evaluation_grid(problem.domain_lower, problem.n)
+    every order in ``norms`` (from :func:`power_series_norms`), the worst cell's factor between ours and the
+    paper's, and the best of them."""
     worst = {}
-    for order in orders:
-        (solution,) = build_solver("power-series", {"order": str(order)}).solve(problem, [0])
-        norms = error_norms(solution.T_hat(points), problem.reference_T(points))
+    for order, by_metric in norms.items():
         factors = []
-        for key, value in norms.items():
+        for key, value in by_metric.items():
             component, norm = key.split("_")
             paper_value = cells.get(component, {}).get(norm)
             paper_value = paper_value[0] if isinstance(paper_value, list) else paper_value
@@ -52,10 +60,10 @@ def power_series_finding(problem, cells: dict, orders: range = range(2, 21)) -> 
     best = min(worst, key=worst.get)
     at_six = (
         f"at the paper's order 6 its worst cell is a factor {worst[6]:.3g} from the paper's; " if 6 in worst else ""
-    )  # noqa: E501
+    )
     return (
         "Ours is the exact Taylor polynomial of T (its coefficients equal the closed form's Taylor coefficients "
-        f"to 1e-10, tests/test_power_series.py): {at_six}of the orders {orders.start} to {orders.stop - 1} the "
+        f"to 1e-10, tests/test_power_series.py): {at_six}of the orders {min(norms)} to {max(norms)} the "
         f"closest to the paper's cells (order {best}) is still a factor {worst[best]:.3g} off in its worst cell. "
         "The paper's power-series numbers are not those of the Taylor polynomial of any of these orders."
     )
@@ -81,6 +89,8 @@ def stage_tables(profile: Profile, out: Path, metrics_path: Path, observer_dir: 
         return f"in the paper's Table {numbers[label]}" if label in numbers else "(no paper table)"
 
     results = ProfileResults(profile)
+    orders = sorted({*FINDING_ORDERS, *TABLE_ORDERS})
+    series_norms = {name: power_series_norms(get_problem(name), orders) for name in profile.problems}
     for problem_name in profile.problems:
         problem = get_problem(problem_name)
         frames = {
@@ -123,7 +133,8 @@ def stage_tables(profile: Profile, out: Path, metrics_path: Path, observer_dir: 
                 f"{len(frame) - len(reporting.usable(frame))} failed)."
             )
             if solver == "power-series":
-                caption += " " + power_series_finding(problem, cells)
+                finding_norms = {k: v for k, v in series_norms[problem_name].items() if k in FINDING_ORDERS}
+                caption += " " + power_series_finding(finding_norms, cells)
             name = f"{problem_name}_{solver}_comparison.tex"
             (out / name).write_text(reporting.to_latex(comparison, caption, f"ours:{problem_name}-{solver}-vs-paper"))
             markdown.append(reporting.to_markdown(comparison, caption))
@@ -153,7 +164,7 @@ def stage_tables(profile: Profile, out: Path, metrics_path: Path, observer_dir: 
             stats = reporting.statistics(blackbox, "T1_Linf")
             if stats is not None:
                 metrics[problem_name]["pinn-blackbox"] = {"T1_Linf_median": stats[0]}
-    orders_table = power_series_orders_table(profile)
+    orders_table = power_series_orders_table(series_norms)
     caption = (
         "Beyond the paper: power-series errors on the test grid against the order (float64 recursion; the paper "
         "reports order 6 only)."
