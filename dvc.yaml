@@ -1,100 +1,115 @@
-# `dvc repro` runs everything; see params.yaml for the profiles and README.md for timings.
+# `dvc repro` runs every profile of params.yaml's pipeline_profiles; README.md has the timings. Each profile's
+# stores (results/<profile>/) and reports (reports/<profile>/) are outputs with `cache: false`, tracked by git:
+# a fresh clone has every repeat, so `dvc status` is clean there and no stage retrains. To retrain one:
+# `dvc repro --force experiment@fast-bp1-pinn-greedy` after removing its store, or `bash scripts/reproduce.sh
+# fast` for a whole profile in a copy of the tree.
 stages:
   experiment:
-    foreach:
-      - {problem: bp1, solver: power-series}
-      - {problem: bp1, solver: pinn-single}
-      - {problem: bp1, solver: pinn-greedy}
-      - {problem: bp1, solver: pinn-blackbox}
-      - {problem: bp2, solver: power-series}
-      - {problem: bp2, solver: pinn-single}
-      - {problem: bp2, solver: pinn-greedy}
-      - {problem: bp2, solver: pinn-blackbox}
-    do:
-      cmd: bash scripts/pipeline-stage experiment --problem ${item.problem} --solver ${item.solver}
-      deps:
-        - solvers
-        - problems
-        - suite/core
-        - suite/evaluation.py
-        - suite/provenance.py
-        - suite/experiment.py
-        - suite/runner.py
-        - suite/store.py
-      params:
-        - profile
-        - profiles.${profile}.solvers.${item.solver}
-      outs:
-        - results/${item.problem}__${item.solver}:
-            persist: true  # an interrupted run resumes from the repeats it stored
+    matrix:  # every profile in pipeline_profiles defines these problems and solvers (tests/test_pipeline_files.py)
+      profile: ${pipeline_profiles}
+      problem: [bp1, bp2]
+      solver: [power-series, pinn-single, pinn-greedy, pinn-blackbox]
+    cmd: >-
+      bash scripts/pipeline-stage experiment --profile ${item.profile} --problem ${item.problem}
+      --solver ${item.solver}
+    deps:
+      - solvers
+      - problems
+      - suite/core
+      - suite/evaluation.py
+      - suite/provenance.py
+      - suite/experiment.py
+      - suite/runner.py
+      - suite/store.py
+    params:
+      - profiles.${item.profile}.solvers.${item.solver}
+    outs:
+      - results/${item.profile}/${item.problem}__${item.solver}:
+          cache: false
+          persist: true  # an interrupted run resumes from the repeats it stored
   observer:
-    cmd: bash scripts/pipeline-stage observer
-    deps:
-      - results
-      - suite/observer.py
-      - suite/pipeline/profiles.py
-      - suite/pipeline/observer_stage.py
-    params:
-      - profile
-      - profiles.${profile}.observer
-    outs:
-      - reports/observer:
-          cache: false
+    foreach: ${pipeline_profiles}
+    do:
+      cmd: bash scripts/pipeline-stage observer --profile ${item}
+      deps:
+        - results/${item}
+        - suite/observer.py
+        - suite/pipeline/profiles.py
+        - suite/pipeline/observer_stage.py
+      params:
+        - profiles.${item}.observer
+      outs:
+        - reports/${item}/observer:
+            cache: false
   tables:
-    cmd: bash scripts/pipeline-stage tables
-    deps:
-      - results
-      - reports/observer
-      - reference/paper_tables.json
-      - suite/reporting.py
-      - suite/pipeline/profiles.py
-      - suite/pipeline/tables_stage.py
-    params:
-      - profile
-      - profiles.${profile}
-    outs:
-      - reports/tables:
-          cache: false
-    metrics:
-      - reports/metrics.json:
-          cache: false
+    foreach: ${pipeline_profiles}
+    do:
+      cmd: bash scripts/pipeline-stage tables --profile ${item}
+      deps:
+        - results  # a profile's `beside` table reads another profile's stores
+        - reports/${item}/observer
+        - reference/paper_tables.json
+        - suite/reporting.py
+        - suite/pipeline/profiles.py
+        - suite/pipeline/tables_stage.py
+      params:
+        - profiles.${item}
+      outs:
+        - reports/${item}/tables:
+            cache: false
+      metrics:
+        - reports/${item}/metrics.json:
+            cache: false
   figures:
-    cmd: bash scripts/pipeline-stage figures
-    deps:
-      - results
-      - reports/observer
-      - suite/figures.py
-      - suite/pipeline/profiles.py
-      - suite/pipeline/figures_stage.py
-    params:
-      - profile
-      - profiles.${profile}
-    outs:
-      - reports/figures:
-          cache: false
-      # the plot data: drawn by the top-level `plots:` below only (a stage-level plots entry drew every
-      # column of every CSV as two more, unintended plots)
-      - reports/plots:
-          cache: false
+    foreach: ${pipeline_profiles}
+    do:
+      cmd: bash scripts/pipeline-stage figures --profile ${item}
+      deps:
+        - results/${item}
+        - reports/${item}/observer
+        - suite/figures.py
+        - suite/pipeline/profiles.py
+        - suite/pipeline/figures_stage.py
+      params:
+        - profiles.${item}
+      outs:
+        - reports/${item}/figures:
+            cache: false
+        # the plot data: drawn by the top-level `plots:` below only (a stage-level plots entry drew every
+        # column of every CSV as two more, unintended plots)
+        - reports/${item}/plots:
+            cache: false
   report:
-    cmd: bash scripts/pipeline-stage report
-    deps:
-      - reports/report.tex
-      - reports/tables
-      - reports/figures
-      - reports/pinn_accuracy/studies.tex
-      - reports/pinn_accuracy/beyond.tex
-    outs:
-      - reports/report.pdf:
-          cache: false
+    foreach: ${pipeline_profiles}
+    do:
+      cmd: bash scripts/pipeline-stage report --profile ${item}
+      deps:
+        - reports/report.tex
+        - reports/${item}/tables
+        - reports/${item}/figures
+        - reports/pinn_accuracy/studies.tex
+        - reports/pinn_accuracy/beyond.tex
+      outs:
+        - reports/${item}/report.pdf:
+            cache: false
 plots:
-  - bp1 error along the diagonal (median across repeats):
+  - bp1 error along the diagonal (median across repeats, profile fast):
       x: s
       y:
-        reports/plots/bp1_error_band.csv: [PINN greedy T1 median, PINN entire domain T1 median]
+        reports/fast/plots/bp1_error_band.csv: [PINN greedy T1 median, PINN entire domain T1 median]
       y_label: "|T1_hat - T1|"
-  - bp2 error along the diagonal (median across repeats):
+  - bp2 error along the diagonal (median across repeats, profile fast):
       x: s
       y:
-        reports/plots/bp2_error_band.csv: [PINN greedy T1 median, PINN entire domain T1 median]
+        reports/fast/plots/bp2_error_band.csv: [PINN greedy T1 median, PINN entire domain T1 median]
+      y_label: "|T1_hat - T1|"
+  - bp1 error along the diagonal (median across repeats, profile paper):
+      x: s
+      y:
+        reports/paper/plots/bp1_error_band.csv: [PINN greedy T1 median, PINN entire domain T1 median]
+      y_label: "|T1_hat - T1|"
+  - bp2 error along the diagonal (median across repeats, profile paper):
+      x: s
+      y:
+        reports/paper/plots/bp2_error_band.csv: [PINN greedy T1 median, PINN entire domain T1 median]
       y_label: "|T1_hat - T1|"

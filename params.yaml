@@ -1,6 +1,9 @@
-# The pipeline's profiles (dvc.yaml reads `profile`). `bash scripts/reproduce.sh <profile>` runs another one in
-# a copy of the tree under runs/<profile>/ (no tracked file changes); editing `profile:` below switches this
-# tree's (DVC's `-S profile=...` is taken by `dvc exp run`, not by `dvc repro`).
+# The pipeline's profiles. `dvc repro` runs every profile in `pipeline_profiles` (the first is the default of
+# the obsbench commands that take one): each keeps its stores in results/<profile>/ (tracked by git, so a fresh
+# clone regenerates every report without retraining) and its reports in reports/<profile>/.
+# `bash scripts/reproduce.sh <profile>` retrains one profile from scratch in a copy of the tree under
+# runs/<profile>/ (any profile defined below, quick included) and compares its stores with the committed ones;
+# no tracked file of this tree changes.
 # fast (the default, the README's main job): every table with the paper's repeat counts in about 10 minutes on
 #   2 cores. Greedy and black-box PINNs with a fixed linear part (the Sylvester solution) and Chebyshev-Lobatto
 #   training nodes, the paper's schedules, budgets read off benchmarks/time_to_accuracy.py
@@ -16,8 +19,9 @@
 #   5000) the smallest at which it beats single-domain training by the paper's >= 10x on the median Linf(T1)
 #   (reports/pinn_accuracy.md).
 #   best_of: each repeat also reported as the lowest training loss of 4 (400 greedy repeats -> 100).
+#   beside: its report also tabulates the fast profile's results beside the paper's method and the paper.
 # quick: the same pipeline on a handful of cheap repeats, a few minutes on 2 cores (CI's test uses it).
-profile: fast
+pipeline_profiles: [fast, paper]
 profiles:
   fast:
     problems: [bp1, bp2]
@@ -43,6 +47,7 @@ profiles:
     n_jobs: 2
     uncertainty_counts: [100, 200, 300, 400]
     best_of: 4
+    beside: fast
     solvers:
       power-series: {repeats: 1, settings: {order: 6}}
       pinn-single: {repeats: 100, settings: {max_iterations: 5000}}

@@ -3,8 +3,8 @@
 Runs the whole pipeline from scratch in a temporary copy of the working tree (results, tables and
 figures removed; no compiled-kernel cache) and reads each stage's own timing lines: training and MLflow
 logging per experiment, then observer, tables, figures and the LaTeX report. ``--in-place`` runs
-`dvc repro` in this working tree instead, on the profile params.yaml names (so that its outputs are kept:
-remove results/, mlflow.db and the __pycache__ folders first for a from-scratch time). Writes
+`dvc repro` in this working tree instead, on params.yaml's pipeline_profiles (so that its outputs are kept:
+remove results/<profile>/, mlflow.db and the __pycache__ folders first for a from-scratch time). Writes
 reports/benchmarks/pipeline_<profile>.json.
 """
 
@@ -21,7 +21,7 @@ import tempfile
 import time
 from pathlib import Path
 
-from suite.pipeline import ROOT, copy_working_tree
+from suite.pipeline import ROOT, copy_working_tree, pipeline_profiles
 
 STAGE = re.compile(r"^Running stage '([^']+)'")
 TRAINING = re.compile(r"\((\d+) computed\), (\d+) failed, ([0-9.]+) s$")
@@ -37,9 +37,7 @@ def main() -> None:
     environment = {k: v for k, v in os.environ.items() if not k.startswith("MLFLOW_")}
     environment["PATH"] = f"{Path(sys.executable).parent}{os.pathsep}{environment['PATH']}"
     if args.in_place:
-        import yaml
-
-        args.profile = yaml.safe_load((ROOT / "params.yaml").read_text())["profile"]
+        args.profile = "+".join(pipeline_profiles())
         started = time.perf_counter()
         result = subprocess.run([sys.executable, "-m", "dvc", "repro"], cwd=ROOT, env=environment,
                                 capture_output=True, text=True)  # fmt: skip
@@ -52,9 +50,7 @@ def main() -> None:
 def _in_a_copy(profile: str, environment: dict):
     with tempfile.TemporaryDirectory() as folder:
         repository = Path(folder)
-        copy_working_tree(repository)
-        params = repository / "params.yaml"
-        params.write_text(re.sub(r"^profile: .*$", f"profile: {profile}", params.read_text(), flags=re.M))
+        copy_working_tree(repository, (profile,))
         subprocess.run(["git", "init", "-q"], cwd=repository, check=True)
         started = time.perf_counter()
         result = subprocess.run([sys.executable, "-m", "dvc", "repro"], cwd=repository, env=environment,

@@ -47,6 +47,7 @@ RECORD_KEYS = (
     "wall_time_s",
 )
 PARAMETERS = "parameters"
+MEASURED_KEYS = ("wall_time_s",)  # the only stored values that are measured, not computed
 PARQUET_MAGIC = b"PAR1"
 
 
@@ -276,3 +277,23 @@ def export_networks(experiment: Experiment, frame: pd.DataFrame, path: Path) -> 
         fingerprint=experiment.fingerprint,
     )
     return path
+
+
+def computed_differences(fresh: pd.DataFrame, stored: pd.DataFrame) -> list[str]:
+    """Where two stores' records disagree in anything but the measured keys: the same repeats, each column
+    equal value for value (and dtype), every parameter bit. Empty when one is a bitwise recomputation of the
+    other."""
+    fresh = fresh.sort_values("repeat").reset_index(drop=True)
+    stored = stored.sort_values("repeat").reset_index(drop=True)
+    if fresh["repeat"].tolist() != stored["repeat"].tolist():
+        return [f"repeats {fresh['repeat'].tolist()[:5]}... against {stored['repeat'].tolist()[:5]}..."]
+    found = [
+        f"column {column}"
+        for column in sorted(set(fresh.columns) | set(stored.columns))
+        if column not in (*MEASURED_KEYS, PARAMETERS)
+        and (column not in fresh or column not in stored or not fresh[column].equals(stored[column]))
+    ]
+    for repeat, new, old in zip(fresh["repeat"], fresh[PARAMETERS], stored[PARAMETERS]):
+        if (new is None) != (old is None) or (new is not None and not np.array_equal(np.asarray(new), np.asarray(old))):
+            found.append(f"parameters of repeat {int(repeat)}")
+    return found

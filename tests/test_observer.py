@@ -154,7 +154,7 @@ def test_cli_observe_writes_the_per_step_record(tmp_path, capsys, monkeypatch):
     assert len(records) == 30
     assert {"x1", "x_hat1", "error", "newton_iterations", "newton_residual", "error_analytic"} <= set(records)
     assert records["x1"].iloc[0] == -0.495 and records["x2"].iloc[0] == 0.35  # the paper's initial state
-    # not into reports/observer/ (the pipeline's, which DVC deletes), and named by its settings and start
+    # not into reports/<profile>/observer/ (the pipeline's, which DVC deletes), and named by its settings and start
     assert not (tmp_path / "reports").exists()
     assert (tmp_path / "runs" / "observer" / "bp1_power-series_x0=-0.495,0.35_steps=30.csv").exists()
     assert main(["observe", "--problem", "bp1", "--solver", "power-series", "--steps", "30", "--set", "order=4"]) == 0

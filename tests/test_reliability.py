@@ -248,7 +248,7 @@ def test_the_pipeline_moves_results_of_other_code_aside_and_recomputes(tmp_path,
     params = tmp_path / "params.yaml"
     params.write_text((ROOT / "params.yaml").read_text())
     profile = pipeline.load_profile(params, "quick")
-    monkeypatch.setattr(pipeline.profiles, "store_for", lambda problem, solver: ResultStore(tmp_path / f"{problem}__{solver}"))  # fmt: skip  # noqa: E501
+    monkeypatch.setattr(pipeline.profiles, "store_for", lambda profile, problem, solver: ResultStore(tmp_path / f"{problem}__{solver}"))  # fmt: skip  # noqa: E501
     monkeypatch.setattr(pipeline.Tracker, "connect", classmethod(lambda cls, uri=None: (_ for _ in ()).throw(
         pipeline.TrackingUnavailable("tracking off in this test"))))  # fmt: skip
     pipeline.stage_experiment(profile, "bp1", "pinn-single", repeats=1)
@@ -267,7 +267,7 @@ def test_a_cli_run_into_the_pipeline_store_is_what_the_pipeline_reads_and_other_
     from suite.cli import run as cli_run
 
     profile = pipeline.load_profile(ROOT / "params.yaml", "quick")
-    monkeypatch.setattr(pipeline.profiles, "store_for", lambda problem, solver: ResultStore(tmp_path / f"{problem}__{solver}"))  # fmt: skip  # noqa: E501
+    monkeypatch.setattr(pipeline.profiles, "store_for", lambda profile, problem, solver: ResultStore(tmp_path / f"{problem}__{solver}"))  # fmt: skip  # noqa: E501
     settings = [f"{key}={value}" for key, value in profile.solvers["pinn-single"].settings.items()]
     arguments = ["run", "--problem", "bp1", "--solver", "pinn-single", "--repeats", "2", "--no-tracking"]
     arguments += ["--store", str(tmp_path / "bp1__pinn-single"), *sum((["--set", s] for s in settings), [])]

@@ -122,6 +122,18 @@ def test_unknown_profiles_are_refused_with_the_defined_ones(tmp_path):
     params.write_text(text.replace("per_problem: {bp2:", "per_problem: {bp3:", 1))
     with pytest.raises(ConfigError, match="bp3 is not among the profile's problems"):
         load_profile(params)
+    params.write_text(text.replace("pipeline_profiles: [fast, paper]", "pipeline_profiles: [fast, papr]", 1))
+    with pytest.raises(ConfigError, match="pipeline_profiles names papr, not defined under profiles"):
+        load_profile(params)
+    params.write_text(text.replace("pipeline_profiles: [fast, paper]", "pipeline_profiles: fast", 1))
+    with pytest.raises(ConfigError, match="pipeline_profiles must be a non-empty list"):
+        load_profile(params)
+    params.write_text(text.replace("beside: fast", "beside: paper", 1))
+    with pytest.raises(ConfigError, match="beside must name another defined profile"):
+        load_profile(params, "paper")
+    with pytest.raises(ConfigError, match="not defined"):
+        copy_working_tree(tmp_path / "copy", ("nope",))
+    assert not (tmp_path / "copy").exists()  # refused before anything was copied
 
 
 def test_the_error_map_draws_each_value_at_its_own_point():
@@ -214,11 +226,9 @@ def test_dvc_repro_of_the_quick_profile_in_a_fresh_copy(tmp_path):
     _pdflatex_or_skip()
     repository = tmp_path / "repo"
     repository.mkdir()
-    copy_working_tree(repository)
-    params = repository / "params.yaml"
-    text = params.read_text()
-    assert re.search(r"^profile: \w+$", text, flags=re.M)
-    params.write_text(re.sub(r"^profile: \w+$", "profile: quick", text, count=1, flags=re.M))
+    copy_working_tree(repository, ("quick",))
+    assert re.search(r"^pipeline_profiles: \[quick\]$", (repository / "params.yaml").read_text(), flags=re.M)
+    assert (repository / "results" / "fast").is_dir()  # the other profiles' stores stay; only quick is retrained
     environment = {k: v for k, v in os.environ.items() if not k.startswith("MLFLOW_")}
     environment["PATH"] = f"{Path(sys.executable).parent}{os.pathsep}{environment.get('PATH', '')}"
     dvc = [sys.executable, "-m", "dvc"]
@@ -231,16 +241,21 @@ def test_dvc_repro_of_the_quick_profile_in_a_fresh_copy(tmp_path):
         assert run(*command).returncode == 0
     first = run(*dvc, "repro")
     assert first.returncode == 0, first.stdout[-4000:] + first.stderr[-4000:]
-    assert (repository / "reports" / "report.pdf").read_bytes().startswith(b"%PDF-")
-    metrics = json.loads((repository / "reports" / "metrics.json").read_text())
+    assert "experiment@fast" not in first.stdout  # only the profiles of pipeline_profiles run
+    reports = repository / "reports" / "quick"
+    assert (reports / "report.pdf").read_bytes().startswith(b"%PDF-")
+    metrics = json.loads((reports / "metrics.json").read_text())
     assert metrics["profile"] == "quick" and np.isfinite(metrics["bp1"]["pinn-greedy"]["T1_Linf_median"])
     assert metrics["bp1"]["pinn-greedy-best-of-2"]["repeats"] == 3  # quick: 6 greedy repeats, best of 2
     for table in ("bp1_errors", "bp1_uncertainty", "bp2_errors", "bp1_pinn-greedy_comparison", "observer_convergence",
                   "bp1_best_of", "bp2_pinn-greedy_best_of_comparison"):  # fmt: skip
-        assert r"\toprule" in (repository / "reports" / "tables" / f"{table}.tex").read_text()
-    assert (repository / "reports" / "figures" / "bp1_error_band.png").stat().st_size > 10_000
+        assert r"\toprule" in (reports / "tables" / f"{table}.tex").read_text()
+    assert (reports / "figures" / "bp1_error_band.png").stat().st_size > 10_000
+    assert len(list((repository / "results" / "quick").rglob("*.parquet"))) == 8
     second = run(*dvc, "repro")
     assert second.returncode == 0 and "up to date" in second.stdout
+    status = run(*dvc, "status")
+    assert status.returncode == 0 and "up to date" in status.stdout, status.stdout[-2000:]
     shown = run(*dvc, "metrics", "show")
     assert shown.returncode == 0 and "T1_Linf_median" in shown.stdout
     plots = run(*dvc, "plots", "show", "--out", "plots-html")

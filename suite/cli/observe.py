@@ -61,7 +61,7 @@ def _observer_map(args: argparse.Namespace, problem):
     return solution.T_hat, slug if not type(solver).stochastic else f"{slug}-seed{seed}"
 
 
-DEFAULT_OUT = Path("runs") / "observer"  # not reports/observer/, which the pipeline owns (DVC deletes it)
+DEFAULT_OUT = Path("runs") / "observer"  # not reports/<profile>/observer/, which the pipeline owns (DVC deletes it)
 
 
 def _format_state(values) -> str:

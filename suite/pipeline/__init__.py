@@ -1,14 +1,18 @@
 """The DVC pipeline's stages: ``python -m suite.pipeline STAGE`` (see dvc.yaml), driven by params.yaml.
 
-params.yaml names the active ``profile`` and holds every profile: the problems, and per solver the
-repeats and settings. Stages:
+params.yaml holds every profile (the problems, and per solver the repeats and settings) and names the ones
+``dvc repro`` runs (``pipeline_profiles``). Every stage takes ``--profile``; a profile's stores are in
+``results/<profile>/`` and its reports in ``reports/<profile>/``. Stages:
 
-- ``experiment --problem P --solver S``: run the experiment into ``results/P__S/`` (resumable) and log it
-  to MLflow (a tracking failure is a warning: the store keeps the results, ``obsbench sync`` logs later).
+- ``experiment --problem P --solver S``: run the experiment into ``results/<profile>/P__S/`` (resumable) and log
+  it to MLflow (a tracking failure is a warning: the store keeps the results, ``obsbench sync`` logs later).
 - ``observer``: the paper's observer runs and the convergence fraction from a grid of initial states.
-- ``tables``: LaTeX tables under reports/tables/, headline numbers in reports/metrics.json.
-- ``figures``: PNG and PDF under reports/figures/, plot data under reports/plots/.
-- ``report``: compile reports/report.tex with pdflatex.
+- ``tables``: LaTeX tables under reports/<profile>/tables/, headline numbers in reports/<profile>/metrics.json.
+- ``figures``: PNG and PDF under reports/<profile>/figures/, plot data under reports/<profile>/plots/.
+- ``report``: compile reports/report.tex with pdflatex into reports/<profile>/report.pdf.
+
+And one command that is not a stage: ``compare --profile P --fresh DIR`` checks a retrained copy's stores
+(``scripts/reproduce.sh P`` makes one) against the committed ``results/P/``, bit for bit.
 
 One module per stage (``*_stage.py``); ``profiles`` reads params.yaml for all of them.
 """
@@ -33,7 +37,10 @@ from suite.pipeline.profiles import (
     copy_working_tree,
     experiment_for,
     load_profile,
+    pipeline_profiles,
     profile_statement,
+    reports_folder,
+    results_folder,
     store_for,
 )
 from suite.pipeline.report_stage import stage_report
@@ -52,6 +59,9 @@ __all__ = [
     "evaluate_networks",
     "experiment_for",
     "load_profile",
+    "pipeline_profiles",
+    "reports_folder",
+    "results_folder",
     "power_series_map",
     "power_series_orders_table",
     "profile_statement",

@@ -13,7 +13,7 @@ from suite.pipeline import __doc__ as pipeline_doc
 from suite.pipeline.experiment_stage import stage_experiment
 from suite.pipeline.figures_stage import stage_figures
 from suite.pipeline.observer_stage import stage_observer
-from suite.pipeline.profiles import ROOT, load_profile
+from suite.pipeline.profiles import ROOT, compare_with_committed, load_profile
 from suite.pipeline.report_stage import stage_report
 from suite.pipeline.tables_stage import stage_tables
 
@@ -22,18 +22,21 @@ def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(
         prog="python -m suite.pipeline", description=pipeline_doc, formatter_class=argparse.RawDescriptionHelpFormatter
     )
-    parser.add_argument("stage", choices=("experiment", "observer", "tables", "figures", "report"))
+    parser.add_argument("stage", choices=("experiment", "observer", "tables", "figures", "report", "compare"))
     parser.add_argument("--problem")
     parser.add_argument("--solver")
     parser.add_argument("--params", type=Path, default=ROOT / "params.yaml")
-    parser.add_argument("--profile", help="override params.yaml's profile")
+    parser.add_argument("--profile", help="the profile (default: the first of params.yaml's pipeline_profiles)")
     parser.add_argument("--repeats", type=int, help="experiment stage: run only the first N of the profile's repeats")
     parser.add_argument("--n-jobs", type=int, help="experiment stage: override the profile's n_jobs")
+    parser.add_argument(
+        "--fresh", type=Path, help="compare: a retrained results/<profile>/ to compare with the committed stores"
+    )
     args = parser.parse_args(argv)
     started = time.perf_counter()
     try:
         profile = load_profile(args.params, args.profile)
-        reports = ROOT / "reports"
+        reports = profile.reports
         if args.stage == "experiment":
             if not args.problem or not args.solver:
                 raise ConfigError("the experiment stage needs --problem and --solver")
@@ -45,11 +48,19 @@ def main(argv: list[str] | None = None) -> int:
         elif args.stage == "observer":
             stage_observer(profile, reports / "observer")
         elif args.stage == "tables":
-            stage_tables(profile, reports / "tables", reports / "metrics.json", reports / "observer")
+            beside = load_profile(args.params, profile.beside) if profile.beside else None
+            stage_tables(profile, reports / "tables", reports / "metrics.json", reports / "observer", beside)
         elif args.stage == "figures":
             stage_figures(profile, reports / "figures", reports / "plots", reports / "observer")
+        elif args.stage == "report":
+            stage_report(ROOT / "reports" / "report.tex", reports)
         else:
-            stage_report(reports / "report.tex")
+            if args.fresh is None:
+                raise ConfigError("compare needs --fresh, the retrained copy's results/<profile>/ folder")
+            lines = compare_with_committed(profile, args.fresh)
+            print("\n".join(lines))
+            if any("DIFFERS" in line for line in lines):
+                return 1
     except ObsbenchError as error:
         print(f"obsbench pipeline: error: {error}", file=sys.stderr)
         return 2

@@ -1,4 +1,4 @@
-"""Stage ``experiment --problem P --solver S``: the profile's experiment into ``results/P__S/`` (resumable),
+"""Stage ``experiment --problem P --solver S``: the profile's experiment into ``results/<profile>/P__S/`` (resumable),
 logged to MLflow (a tracking failure is a warning: the store keeps the results, ``obsbench sync`` logs later)."""
 
 from __future__ import annotations
@@ -14,7 +14,7 @@ def stage_experiment(profile: Profile, problem: str, solver: str, repeats: int |
     experiment = experiment_for(profile, problem, solver)
     if repeats is not None:
         experiment = experiment.with_repeats(min(repeats, experiment.repeats))
-    store = profiles.store_for(problem, solver)  # looked up here so that a test can point it elsewhere
+    store = profiles.store_for(profile.name, problem, solver)  # looked up here so that a test can point it elsewhere
     path = store.path(experiment)
     if path.exists():
         previous = store.read_file(path)

@@ -1,4 +1,4 @@
-"""Stage ``figures``: PNG and PDF under reports/figures/, plot data under reports/plots/."""
+"""Stage ``figures``: PNG and PDF under reports/<profile>/figures/, plot data under reports/<profile>/plots/."""
 
 from __future__ import annotations
 

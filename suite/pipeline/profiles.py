@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import re
 import shutil
 import subprocess
 from dataclasses import dataclass, field
@@ -16,7 +17,7 @@ from suite import reporting
 from suite.core.errors import ConfigError, require_integer
 from suite.experiment import Experiment
 from suite.provenance import code_digest
-from suite.store import ResultStore, parameter_matrix
+from suite.store import ResultStore, computed_differences, parameter_matrix
 
 ROOT = Path(__file__).resolve().parents[2]
 
@@ -48,6 +49,15 @@ class Profile:
     n_jobs: int = 2
     uncertainty_counts: tuple[int, ...] = (100, 200, 300, 400)
     best_of: int | None = None  # also report the PINNs with k restarts per repeat, selected by training loss
+    beside: str | None = None  # another profile whose results the report tabulates beside this one's
+
+    @property
+    def results(self) -> Path:
+        return results_folder(self.name)
+
+    @property
+    def reports(self) -> Path:
+        return reports_folder(self.name)
 
     def paper_solvers(self) -> list[str]:
         """The profile's solvers that have a column in the paper's tables, in the profile's order."""
@@ -64,13 +74,45 @@ class Profile:
         ]
 
 
-def load_profile(path: Path = ROOT / "params.yaml", name: str | None = None) -> Profile:
+def results_folder(profile: str) -> Path:
+    """The profile's stores: ``results/<profile>/<problem>__<solver>/`` (tracked by git, so they travel)."""
+    return ROOT / "results" / profile
+
+
+def reports_folder(profile: str) -> Path:
+    """The profile's tables, figures, observer runs, metrics.json and report.pdf."""
+    return ROOT / "reports" / profile
+
+
+def pipeline_profiles(path: Path = ROOT / "params.yaml") -> tuple[str, ...]:
+    """params.yaml's ``pipeline_profiles``: the profiles ``dvc repro`` runs, the first the default."""
     params = yaml.safe_load(Path(path).read_text())
-    name = name or params.get("profile")
+    names = params.get("pipeline_profiles")
+    if not isinstance(names, list) or not names or not all(isinstance(name, str) for name in names):
+        raise ConfigError(f"{path}: pipeline_profiles must be a non-empty list of profile names, e.g. [fast, paper]")
+    undefined = [name for name in names if name not in params.get("profiles", {})]
+    if undefined:
+        raise ConfigError(
+            f"{path}: pipeline_profiles names {', '.join(undefined)}, not defined under profiles "
+            f"(defined: {', '.join(params.get('profiles', {}))})"
+        )
+    return tuple(names)
+
+
+def load_profile(path: Path = ROOT / "params.yaml", name: str | None = None) -> Profile:
+    """The profile ``name`` of params.yaml; without a name, the default (the first of ``pipeline_profiles``)."""
+    params = yaml.safe_load(Path(path).read_text())
+    name = name or pipeline_profiles(path)[0]
     profiles = params.get("profiles", {})
     if name not in profiles:
         raise ConfigError(f"params.yaml: profile {name!r} is not defined; defined: {', '.join(profiles)}")
     spec = profiles[name]
+    beside = spec.get("beside")
+    if beside is not None and (beside not in profiles or beside == name):
+        raise ConfigError(
+            f"params.yaml profile {name!r}: beside must name another defined profile ({', '.join(profiles)}), "
+            f"not {beside!r}"
+        )
     unknown = set(spec.get("solvers", {})) - set(solver_registry())
     if unknown:
         raise ConfigError(f"params.yaml profile {name!r}: unknown solver(s) {', '.join(sorted(unknown))}")
@@ -99,6 +141,7 @@ def load_profile(path: Path = ROOT / "params.yaml", name: str | None = None) -> 
         n_jobs=int(spec.get("n_jobs", 2)),
         uncertainty_counts=tuple(spec.get("uncertainty_counts", (100, 200, 300, 400))),
         best_of=best_of,
+        beside=beside,
     )
 
 
@@ -130,8 +173,8 @@ def experiment_for(profile: Profile, problem: str, solver: str) -> Experiment:
     )
 
 
-def store_for(problem: str, solver: str) -> ResultStore:
-    return ResultStore(ROOT / "results" / f"{problem}__{solver}")
+def store_for(profile: str, problem: str, solver: str) -> ResultStore:
+    return ResultStore(results_folder(profile) / f"{problem}__{solver}")
 
 
 class ProfileResults:
@@ -156,7 +199,7 @@ class ProfileResults:
             frame = None
             if solver in self.profile.solvers:
                 experiment = self.experiment(problem, solver)
-                loaded = store_for(problem, solver).load(experiment)
+                loaded = store_for(self.profile.name, problem, solver).load(experiment)
                 if len(loaded):
                     frame = loaded[loaded["repeat"] < experiment.repeats].reset_index(drop=True)
             self._frames[key] = frame
@@ -176,9 +219,40 @@ class ProfileResults:
         return repeats, theta, built_solver.architecture(built_problem)
 
 
-def copy_working_tree(target: Path, root: Path = ROOT) -> None:
+def compare_with_committed(profile: Profile, fresh_results: Path) -> list[str]:
+    """One line per experiment of ``profile``: whether the stores under ``fresh_results`` (a retrained copy's
+    ``results/<profile>/``) hold the committed stores' numbers bit for bit (all but the training times)."""
+    lines = []
+    for problem in profile.problems:
+        for solver in profile.solvers:
+            experiment = experiment_for(profile, problem, solver)
+            committed_path = store_for(profile.name, problem, solver).path(experiment)
+            fresh_path = ResultStore(fresh_results / f"{problem}__{solver}").path(experiment)
+            name = f"{problem} {solver}"
+            if not fresh_path.exists():
+                lines.append(f"{name}: not retrained ({fresh_path} missing)")
+            elif not committed_path.exists():
+                lines.append(f"{name}: no committed store to compare with")
+            else:
+                differences = computed_differences(
+                    ResultStore.read_file(fresh_path), ResultStore.read_file(committed_path)
+                )
+                verdict = (
+                    "the committed numbers, bit for bit"
+                    if not differences
+                    else "DIFFERS: " + "; ".join(differences[:5])
+                )
+                lines.append(f"{name}: {verdict}")
+    return lines
+
+
+def copy_working_tree(target: Path, profiles: tuple[str, ...] | None = None, root: Path = ROOT) -> None:
     """The tracked and untracked-but-not-ignored files, as a fresh clone would have them (plus local edits),
-    without the pipeline's outputs: for running the pipeline from scratch elsewhere."""
+    set up to run only ``profiles`` (default: params.yaml's pipeline profiles) from scratch: their stores and
+    reports and ``dvc.lock`` left out; the other profiles' stores stay (a ``beside`` table reads them)."""
+    profiles = tuple(profiles or pipeline_profiles(root / "params.yaml"))
+    for profile in profiles:
+        load_profile(root / "params.yaml", profile)  # refused before anything is copied if not defined
     listed = subprocess.run(
         ["git", "ls-files", "--cached", "--others", "--exclude-standard", "-z"], cwd=root, capture_output=True,
         check=True,
@@ -188,22 +262,32 @@ def copy_working_tree(target: Path, root: Path = ROOT) -> None:
         if source.is_file():
             (target / name).parent.mkdir(parents=True, exist_ok=True)
             shutil.copy2(source, target / name)
-    for generated in ("results", "reports/tables", "reports/figures", "reports/observer", "reports/plots"):
-        shutil.rmtree(target / generated, ignore_errors=True)
-    for stale in ("dvc.lock", "reports/metrics.json", "reports/report.pdf"):
-        (target / stale).unlink(missing_ok=True)
+    for profile in profiles:
+        shutil.rmtree(target / "results" / profile, ignore_errors=True)
+        shutil.rmtree(target / "reports" / profile, ignore_errors=True)
+    (target / "dvc.lock").unlink(missing_ok=True)
+    params = target / "params.yaml"
+    listed = yaml.safe_dump(list(profiles), default_flow_style=True).strip()
+    text, replaced = re.subn(r"^pipeline_profiles: .*$", f"pipeline_profiles: {listed}", params.read_text(), count=1,
+                             flags=re.M)  # fmt: skip
+    if not replaced:
+        raise ConfigError(f"{params}: no `pipeline_profiles:` line to set")
+    params.write_text(text)
+
+
+def settings_text(spec: SolverSpec) -> str:
+    """A solver's settings in a profile, as the report prints them: ``k=v, ...; on bp2: k=v``."""
+    settings = ", ".join(f"{k}={v}" for k, v in spec.settings.items()) or "defaults"
+    overrides = "; ".join(
+        f"on {problem}: " + ", ".join(f"{k}={v}" for k, v in values.items())
+        for problem, values in spec.per_problem.items()
+    )
+    return settings + (f"; {overrides}" if overrides else "")
 
 
 def profile_statement(profile: Profile) -> str:
     """One LaTeX paragraph for the report's first page: which profile made it, with every solver's settings."""
-    parts = []
-    for solver, spec in profile.solvers.items():
-        settings = ", ".join(f"{k}={v}" for k, v in spec.settings.items()) or "defaults"
-        overrides = "; ".join(
-            f"on {problem}: " + ", ".join(f"{k}={v}" for k, v in values.items())
-            for problem, values in spec.per_problem.items()
-        )
-        parts.append(f"{solver}: {spec.repeats} repeats ({settings}{'; ' + overrides if overrides else ''})")
+    parts = [f"{solver}: {spec.repeats} repeats ({settings_text(spec)})" for solver, spec in profile.solvers.items()]
     text = (
         f"Made by the profile {profile.name} of params.yaml (problems {', '.join(profile.problems)}; "
         f"{'; '.join(parts)}" + (f"; best of {profile.best_of} by training loss" if profile.best_of else "") + ")."

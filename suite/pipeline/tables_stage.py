@@ -1,4 +1,5 @@
-"""Stage ``tables``: LaTeX tables under reports/tables/, headline numbers in reports/metrics.json."""
+"""Stage ``tables``: LaTeX tables under reports/<profile>/tables/, headline numbers in
+reports/<profile>/metrics.json."""
 
 from __future__ import annotations
 
@@ -13,7 +14,7 @@ from solvers import build_solver, solver_registry
 from suite import reporting
 from suite.core.grids import evaluation_grid
 from suite.core.metrics import error_norms
-from suite.pipeline.profiles import Profile, ProfileResults, profile_statement
+from suite.pipeline.profiles import Profile, ProfileResults, profile_statement, settings_text
 
 FINDING_ORDERS = range(2, 21)  # the orders the power-series finding compares with the paper
 TABLE_ORDERS = (2, 4, 6, 8, 10, 12)  # the orders of the power-series table
@@ -69,7 +70,10 @@ def power_series_finding(norms: dict[int, dict[str, float]], cells: dict) -> str
     )
 
 
-def stage_tables(profile: Profile, out: Path, metrics_path: Path, observer_dir: Path) -> None:
+def stage_tables(
+    profile: Profile, out: Path, metrics_path: Path, observer_dir: Path, beside: Profile | None = None
+) -> None:
+    """``beside``: the profile named by ``profile.beside``, tabulated beside this one's and the paper's."""
     out.mkdir(parents=True, exist_ok=True)
     paper = reporting.load_paper()["problems"]
     metrics: dict = {"profile": profile.name}
@@ -143,6 +147,8 @@ def stage_tables(profile: Profile, out: Path, metrics_path: Path, observer_dir: 
             metrics[problem_name][solver] = entry
         if profile.best_of:
             _best_of_tables(profile, results, problem_name, paper, out, markdown, metrics)
+        if beside is not None:
+            _beside_table(results, ProfileResults(beside), problem_name, paper, out, markdown, metrics)
         blackbox = results.frame(problem_name, "pinn-blackbox")
         if blackbox is not None:
             table = reporting.error_table(
@@ -251,3 +257,61 @@ def _best_of_tables(profile, results, problem_name, paper, out, markdown, metric
         markdown.append(reporting.to_markdown(comparison, caption))
         entry = {"repeats": len(frame), **_linf_metrics(frame, comparison, n)}
         metrics.setdefault(problem_name, {})[f"pinn-greedy-best-of-{k}"] = entry
+
+
+def _beside_table(results, other, problem_name, paper, out, markdown, metrics) -> None:
+    """Per network solver both profiles ran: the paper's median Linf, this profile's and the other's (median,
+    5th, 95th percentile over repeats), the other's ratio to the paper, and each one's training time per
+    repeat (median wall seconds of one repeat on one worker thread, as the store records it)."""
+    n = get_problem(problem_name).n
+    rows = []
+    for solver in results.profile.network_solvers():
+        if solver not in other.profile.solvers:
+            continue
+        ours, theirs = results.frame(problem_name, solver), other.frame(problem_name, solver)
+        if ours is None or theirs is None:
+            continue
+        column = reporting.paper_column(solver)
+        cells = paper.get(problem_name, {}).get(column, {}) if column else {}
+        for component in [f"T{j + 1}" for j in range(n)]:
+            paper_value = cells.get(component, {}).get("Linf")
+            paper_median = paper_value[0] if isinstance(paper_value, list) else paper_value
+            mine = reporting.statistics(ours, f"{component}_Linf")
+            best = reporting.statistics(theirs, f"{component}_Linf")
+            ratio = best[0] / paper_median if best is not None and paper_median else float("nan")
+            rows.append(
+                {
+                    "solver": reporting.solver_title(solver),
+                    "component": component,
+                    "in the paper": "n/a" if paper_median is None else reporting.format_number(paper_median),
+                    f"profile {results.profile.name}": reporting.format_cell(mine),
+                    f"profile {other.profile.name}": reporting.format_cell(best),
+                    f"{other.profile.name} / the paper": f"{ratio:.3g}" if np.isfinite(ratio) else "n/a",
+                    f"s/repeat {results.profile.name}": _seconds_per_repeat(ours),
+                    f"s/repeat {other.profile.name}": _seconds_per_repeat(theirs),
+                }
+            )
+            if best is not None:
+                entry = metrics.setdefault(problem_name, {}).setdefault(f"{solver}-{other.profile.name}", {})
+                entry[f"{component}_Linf_median"] = best[0]
+    if not rows:
+        return
+    table = pd.DataFrame(rows).set_index(["solver", "component"])
+    caption = (
+        f"Beyond the paper: {problem_name}, median Linf (5th, 95th percentile) over repeats of the profile "
+        f"{results.profile.name} (the paper's method) beside the profile {other.profile.name} "
+        f"({_settings_of(other.profile)}) and the paper's median; s/repeat is the median training time of one "
+        "repeat on one worker thread."
+    )
+    name = f"{problem_name}_beside"
+    (out / f"{name}.tex").write_text(reporting.to_latex(table, caption, f"ours:{name}-{other.profile.name}"))
+    markdown.append(reporting.to_markdown(table, caption))
+
+
+def _seconds_per_repeat(frame: pd.DataFrame) -> str:
+    seconds = pd.to_numeric(frame["wall_time_s"], errors="coerce").dropna()
+    return reporting.format_number(float(seconds.median())) if len(seconds) else "n/a"
+
+
+def _settings_of(profile: Profile) -> str:
+    return "; ".join(f"{solver} {settings_text(profile.solvers[solver])}" for solver in profile.network_solvers())

@@ -1,0 +1,111 @@
+"""The committed stores and reports of params.yaml's pipeline profiles: complete, made by today's code, and
+equal to what the code makes from them, so a fresh clone regenerates every report without retraining."""
+
+from __future__ import annotations
+
+import json
+import subprocess
+from pathlib import Path
+
+import numpy as np
+import pytest
+import yaml
+
+from suite.pipeline import (
+    ProfileResults,
+    experiment_for,
+    load_profile,
+    pipeline_profiles,
+    stage_tables,
+    store_for,
+)
+from suite.run_options import RunOptions
+from suite.runner import run_experiment
+from suite.store import ResultStore, computed_differences
+
+ROOT = Path(__file__).resolve().parents[1]
+PROFILES = pipeline_profiles()
+RETRAINED_REPEATS = 2  # per experiment of the default profile's first problem: about 10 s on one core
+
+
+def _git_tracked(folder: Path) -> set[str] | None:
+    listed = subprocess.run(["git", "ls-files", "-z", str(folder)], cwd=ROOT, capture_output=True)
+    if listed.returncode != 0:
+        return None  # not a git checkout (an exported tarball): nothing to check
+    return set(filter(None, listed.stdout.decode().split("\0")))
+
+
+def test_every_pipeline_profile_runs_the_dvc_matrix_exactly():
+    # dvc.yaml's experiment matrix is profile x problem x solver; a profile with another list of problems or
+    # solvers would get stages it cannot run, or lose experiments its tables expect
+    matrix = yaml.safe_load((ROOT / "dvc.yaml").read_text())["stages"]["experiment"]["matrix"]
+    assert matrix["profile"] == "${pipeline_profiles}"
+    for name in PROFILES:
+        profile = load_profile(name=name)
+        assert list(profile.problems) == matrix["problem"], name
+        assert list(profile.solvers) == matrix["solver"], name
+
+
+@pytest.mark.parametrize("name", PROFILES)
+def test_the_committed_stores_are_complete_current_and_tracked(name):
+    profile = load_profile(name=name)
+    tracked = _git_tracked(profile.results)
+    for problem in profile.problems:
+        for solver in profile.solvers:
+            experiment = experiment_for(profile, problem, solver)
+            path = store_for(name, problem, solver).path(experiment)
+            assert path.exists(), f"{path}: missing; `dvc repro experiment@{name}-{problem}-{solver}` makes it"
+            frame = ResultStore.read_file(path)
+            assert set(frame["fingerprint"]) == {experiment.fingerprint}, (
+                f"{path} was made by other code or settings: `obsbench restamp --store {profile.results} --check 2` "
+                "if no number changed, else recompute it"
+            )
+            assert sorted(frame["repeat"].astype(int)) == list(range(experiment.repeats)), path
+            if tracked is not None:
+                assert str(path.relative_to(ROOT)) in tracked, f"{path} is not committed (git add it)"
+
+
+@pytest.mark.parametrize("name", PROFILES)
+def test_the_committed_tables_and_metrics_are_what_the_code_makes_from_the_committed_stores(name, tmp_path):
+    profile = load_profile(name=name)
+    beside = load_profile(name=profile.beside) if profile.beside else None
+    stage_tables(profile, tmp_path / "tables", tmp_path / "metrics.json", profile.reports / "observer", beside)
+    committed = profile.reports / "tables"
+    made = sorted(path.name for path in (tmp_path / "tables").iterdir())
+    assert made == sorted(path.name for path in committed.iterdir())
+    for file_name in made:
+        assert (tmp_path / "tables" / file_name).read_bytes() == (committed / file_name).read_bytes(), (
+            f"{committed / file_name} differs from what the code makes: `dvc repro tables@{name}` and commit"
+        )
+    assert json.loads((tmp_path / "metrics.json").read_text()) == json.loads(
+        (profile.reports / "metrics.json").read_text()
+    )
+
+
+def test_a_retrained_store_equals_the_committed_one_bit_for_bit(tmp_path):
+    # retraining the first repeats of every experiment of the default profile's first problem gives the
+    # committed rows exactly: every column but the measured training time, every parameter bit
+    profile = load_profile()
+    results = ProfileResults(profile)
+    problem = profile.problems[0]
+    for solver in profile.solvers:
+        experiment = experiment_for(profile, problem, solver)
+        experiment = experiment.with_repeats(min(RETRAINED_REPEATS, experiment.repeats))
+        fresh = run_experiment(experiment, ResultStore(tmp_path / solver), RunOptions(n_jobs=1)).frame
+        fresh = fresh.sort_values("repeat").reset_index(drop=True)
+        committed = results.frame(problem, solver).iloc[: experiment.repeats]
+        assert computed_differences(fresh, committed) == [], solver
+
+
+def test_the_store_comparison_finds_a_changed_number_and_a_changed_parameter_bit(tmp_path):
+    # the check the retraining test and scripts/reproduce.sh rely on must be able to fail
+    frame = ProfileResults(load_profile()).frame(load_profile().problems[0], "pinn-greedy").iloc[:3]
+    assert computed_differences(frame.copy(), frame) == []
+    changed = frame.copy()
+    changed["wall_time_s"] = changed["wall_time_s"] * 2  # measured: not a difference
+    assert computed_differences(changed, frame) == []
+    changed["T1_Linf"] = changed["T1_Linf"].where(changed["repeat"] != 1, np.nextafter(changed["T1_Linf"], 1))
+    theta = np.array(changed["parameters"].iloc[2], copy=True)
+    theta[0] = np.nextafter(theta[0], np.inf)
+    changed["parameters"] = [changed["parameters"].iloc[0], changed["parameters"].iloc[1], theta]
+    assert computed_differences(changed, frame) == ["column T1_Linf", "parameters of repeat 2"]
