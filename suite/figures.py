@@ -91,6 +91,44 @@ def error_maps(points: np.ndarray, errors: Mapping[str, np.ndarray], title: str,
     return save(figure, stem)
 
 
+def basins(
+    panels: Mapping[tuple[str, str], tuple[np.ndarray, np.ndarray, np.ndarray]], horizon: int, title: str, stem: Path
+) -> list[Path]:
+    """panels[(row, column)] = (initial states (K, 2) of a tensor grid, settle step (K,) with -1 for never,
+    leaves the domain (K,)): a grid of panels (rows: problems, columns: inverses), the settle step coloured,
+    never-settling states grey, states whose true trajectory leaves the domain marked with a cross."""
+    rows = list(dict.fromkeys(row for row, _ in panels))
+    columns = list(dict.fromkeys(column for _, column in panels))
+    figure, axes = plt.subplots(
+        len(rows), len(columns), figsize=(4.4 * len(columns), 3.6 * len(rows)), squeeze=False, layout="constrained"
+    )
+    cmap = plt.get_cmap("viridis").with_extremes(bad="0.75")
+    mesh = None
+    for (row, column), (states, settle, leaves) in panels.items():
+        ax = axes[rows.index(row), columns.index(column)]
+        shown = np.where(settle >= 0, settle, np.nan).astype(float)
+        x1, x2, image = grid_image(states, shown)
+        mesh = ax.pcolormesh(x1, x2, np.ma.masked_invalid(image), cmap=cmap, vmin=0, vmax=horizon, shading="nearest")
+        left = states[leaves]
+        ax.scatter(left[:, 0], left[:, 1], marker="x", s=14, color="white", linewidths=0.8,
+                   label="true state leaves the domain")  # fmt: skip
+        ax.set_title(f"{row}, {column}: {100 * float(np.mean(settle >= 0)):.0f}% settle", fontsize=9)
+        ax.set_xlabel("$x_1(0)$")
+        ax.set_ylabel("$x_2(0)$")
+    for ax in axes.ravel():
+        if not ax.has_data():
+            ax.set_visible(False)
+    if mesh is not None:
+        figure.colorbar(mesh, ax=axes[:, -1].tolist(), label="settle step (grey: never)")
+    handles, labels = next(
+        (ax.get_legend_handles_labels() for ax in axes.ravel() if ax.get_legend_handles_labels()[0]), ([], [])
+    )
+    if handles:
+        figure.legend(handles[:1], labels[:1], loc="outside lower center", fontsize=8, facecolor="0.55")
+    figure.suptitle(title)
+    return save(figure, stem)
+
+
 def error_bands(s: np.ndarray, bands: Mapping[str, np.ndarray], title: str, stem: Path) -> list[Path]:
     """bands[name]: (3, len(s), n) = p5, median, p95 of |T_hat - T| along the diagonal x1 = x2 = s."""
     n = next(iter(bands.values())).shape[2]

@@ -9,10 +9,19 @@ form (``map.torch``: power series, networks, closed forms) and from central diff
 step that does not lower the residual is halved (backtracking); where no halving helps, a
 steepest-descent step on |T_hat(x) - z|^2 is tried; a point that still does not converge is recorded
 with its residual, never raised.
+
+Newton from the previous estimate (the paper's observer) cannot reach a state across a pole of T: the
+residual is infinite there, so no safeguarded step crosses it. bp2's T has the pole x1 = -1, and its true
+trajectories from x2 <= -0.6 cross it and settle at x1 = -2.6 .. -11.9, where the closed-form inverse follows
+them and Newton runs off to x1 -> +inf (where T1 comes closest to z). ``restarts_per_axis`` adds a restart
+set: where Newton from the warm start does not converge, it is run again from every point of an equispaced
+grid over the domain widened by ``restart_margin`` domain widths on each side, and the converged solution
+nearest the warm start is kept.
 """
 
 from __future__ import annotations
 
+import dataclasses
 from collections.abc import Callable
 from dataclasses import dataclass, field
 
@@ -26,6 +35,7 @@ from suite.core.errors import ConfigError, require_integer
 from suite.core.grids import equispaced_grid
 
 SETTLE_THRESHOLD = 1e-3
+OUTSIDE_SLACK = 0.1  # a trajectory leaves the domain when it goes further out than this fraction of its width
 
 
 @dataclass(frozen=True)
@@ -37,6 +47,11 @@ class NewtonOptions:
     max_iterations: int = 50
     max_halvings: int = 30
     initial_guess: float = 0.1
+    restarts_per_axis: int = 0  # 0: the paper's Newton, warm-started only; k: a k^n restart grid where it fails
+    restart_margin: float = 1.0  # the restart grid spans the domain widened by this many widths on each side
+    restart_max_iterations: int = 10  # per restart: from a grid point Newton either converges fast or not
+    restart_max_halvings: int = 10
+    restart_patience: int = 3  # an observer stops restarting a trajectory after this many futile restart sets
 
     def __post_init__(self) -> None:
         for label in ("abs_tol", "rel_tol"):
@@ -44,9 +59,34 @@ class NewtonOptions:
                 raise ConfigError(f"Newton {label} must be >= 0, got {getattr(self, label)!r}")
         if self.abs_tol == 0 and self.rel_tol == 0:
             raise ConfigError("Newton abs_tol and rel_tol cannot both be 0: the iteration could never stop")
-        for label in ("max_iterations", "max_halvings"):
+        for label in (
+            "max_iterations",
+            "max_halvings",
+            "restart_max_iterations",
+            "restart_max_halvings",
+            "restart_patience",
+        ):
             value = getattr(self, label)
             require_integer(f"Newton {label}", value)
+        if self.restarts_per_axis != 0:
+            require_integer("Newton restarts_per_axis", self.restarts_per_axis, hint=" or 0 for no restarts")
+        if not (np.isfinite(self.restart_margin) and self.restart_margin >= 0):
+            raise ConfigError(f"Newton restart_margin must be finite and >= 0, got {self.restart_margin!r}")
+
+    @property
+    def name(self) -> str:
+        """How the report names this inverse."""
+        if not self.restarts_per_axis:
+            return "Newton"
+        return f"Newton + {self.restarts_per_axis}^n restarts"
+
+    def restart_points(self, lower: float, upper: float, n: int) -> np.ndarray | None:
+        """The restart grid (K, n) for a domain [lower, upper]^n, or None without restarts."""
+        if not self.restarts_per_axis:
+            return None
+        width = upper - lower
+        low, high = lower - self.restart_margin * width, upper + self.restart_margin * width
+        return equispaced_grid(low, high, self.restarts_per_axis, n)
 
 
 @dataclass(frozen=True)
@@ -58,6 +98,7 @@ class NewtonResult:
     iterations: np.ndarray
     residual: np.ndarray
     damped: np.ndarray  # iterations that needed a halved or steepest-descent step
+    restarted: np.ndarray | None = None  # rows that ran the restart set (None: no restart set given)
 
 
 def _values(T: Callable, x: np.ndarray) -> np.ndarray:
@@ -116,9 +157,50 @@ def _first_improving(
 
 
 def newton_inverse(
-    T: Callable, z: np.ndarray, x0: np.ndarray, options: NewtonOptions = NewtonOptions()
+    T: Callable,
+    z: np.ndarray,
+    x0: np.ndarray,
+    options: NewtonOptions = NewtonOptions(),
+    restarts: np.ndarray | None = None,
+    may_restart: np.ndarray | None = None,
 ) -> NewtonResult:
-    """Solve T(x) = z at every row of z (P, n), starting from x0 (P, n)."""
+    """Solve T(x) = z at every row of z (P, n), starting from x0 (P, n); where that does not converge and
+    ``restarts`` (K, n) are given, from each restart point too (all failed rows x K restarts in one batch;
+    only rows where ``may_restart`` (P,) is true, if given), keeping the converged solution nearest x0.
+    Iterations count every run a row needed."""
+    result = _newton_from(T, z, x0, options)
+    if restarts is None or not len(restarts):
+        return result
+    retry = ~result.converged if may_restart is None else ~result.converged & may_restart
+    if not retry.any():
+        return dataclasses.replace(result, restarted=retry)
+    z = np.atleast_2d(np.asarray(z, dtype=np.float64))
+    start = np.array(np.broadcast_to(np.asarray(x0, dtype=np.float64), z.shape))
+    failed = np.flatnonzero(retry)
+    F, K = len(failed), len(restarts)
+    restart_options = dataclasses.replace(
+        options, max_iterations=options.restart_max_iterations, max_halvings=options.restart_max_halvings
+    )
+    again = _newton_from(T, np.repeat(z[failed], K, axis=0), np.tile(restarts, (F, 1)), restart_options)
+    solutions = again.x.reshape(F, K, -1)
+    with np.errstate(invalid="ignore"):
+        distance = np.linalg.norm(np.where(np.isfinite(start[failed]), start[failed], 0)[:, None] - solutions, axis=2)
+    score = np.where(again.converged.reshape(F, K) & np.isfinite(distance), distance, np.inf)
+    best = score.argmin(axis=1)
+    found = np.isfinite(score[np.arange(F), best])
+    x, converged, residual = result.x.copy(), result.converged.copy(), result.residual.copy()
+    rows, picked = failed[found], best[found]
+    x[rows] = solutions[found, picked]
+    converged[rows] = True
+    residual[rows] = again.residual.reshape(F, K)[found, picked]
+    iterations, damped = result.iterations.copy(), result.damped.copy()
+    iterations[failed] += again.iterations.reshape(F, K).sum(axis=1)
+    damped[failed] += again.damped.reshape(F, K).sum(axis=1)
+    return NewtonResult(x, converged, iterations, residual, damped, retry)
+
+
+def _newton_from(T: Callable, z: np.ndarray, x0: np.ndarray, options: NewtonOptions) -> NewtonResult:
+    """Safeguarded Newton from x0 (P, n) for every row of z (P, n)."""
     z = np.atleast_2d(np.asarray(z, dtype=np.float64))
     x = np.array(np.broadcast_to(np.asarray(x0, dtype=np.float64), z.shape))
     P = len(z)
@@ -251,7 +333,8 @@ class ObserverRun:
         return pd.DataFrame(frame)
 
 
-def _exact_T(problem: ProblemBase):
+def exact_map(problem: ProblemBase) -> ClosedForm | None:
+    """The problem's closed-form T in the map interface, or None where it has none."""
     if isinstance(problem, ModelProblem) and problem.T is not None:
         return ClosedForm(problem.T)
     return None
@@ -288,7 +371,7 @@ def run_observer(
         raise ConfigError(f"initial states must have {problem.n} coordinates for {problem.name!r}, got {x.shape[1]}")
     P, n = x.shape
     z = np.zeros((P, n)) if z0 is None else np.array(np.broadcast_to(z0, (P, n)), dtype=np.float64)
-    exact = _exact_T(problem)
+    exact = exact_map(problem)
     inverse = getattr(problem, "T_inverse", None)
     z_analytic = None
     if inverse is not None and exact is not None:
@@ -296,11 +379,21 @@ def run_observer(
         z_analytic = exact(np.array(start, dtype=np.float64))
     guess = np.full((P, n), options.initial_guess)
     guess_exact = guess.copy()
+    restarts = options.restart_points(problem.domain_lower, 0.0, n)
+    futile = np.zeros(P, dtype=np.int64)  # consecutive restart sets that did not converge, per trajectory
+    futile_exact = futile.copy()
+
+    def count_futile(counter: np.ndarray, result: NewtonResult) -> np.ndarray:
+        if result.restarted is None:
+            return counter
+        return np.where(result.converged, 0, counter + result.restarted)
+
     record = {key: [] for key in ("x", "y", "z", "x_hat", "conv", "its", "res", "damped", "exact", "analytic")}
     for _ in range(steps):
         with np.errstate(all="ignore"):
             y = problem._raw_output(x)
-        result = newton_inverse(T_hat, z, guess, options)
+        result = newton_inverse(T_hat, z, guess, options, restarts, futile < options.restart_patience)
+        futile = count_futile(futile, result)
         record["x"].append(x)
         record["y"].append(y)
         record["z"].append(z)
@@ -311,7 +404,11 @@ def run_observer(
         record["damped"].append(result.damped)
         guess = np.where(np.isfinite(result.x), result.x, options.initial_guess)
         if exact is not None:
-            inverted = newton_inverse(exact, z, guess_exact, options).x
+            exact_result = newton_inverse(
+                exact, z, guess_exact, options, restarts, futile_exact < options.restart_patience
+            )
+            futile_exact = count_futile(futile_exact, exact_result)
+            inverted = exact_result.x
             record["exact"].append(inverted)
             guess_exact = np.where(np.isfinite(inverted), inverted, options.initial_guess)
         if z_analytic is not None:
@@ -349,6 +446,8 @@ class ConvergenceSummary:
     threshold: float
     newton_failures: int  # (step, trajectory) pairs where Newton did not converge
     reference_settle_step: np.ndarray | None = None  # the same with the exact T (Newton), where it is known
+    inverse_iterations: float = float("nan")  # Newton iterations per (step, trajectory), restarts included
+    leaves_domain: np.ndarray | None = None  # True where the true trajectory leaves the domain (OUTSIDE_SLACK)
 
     @property
     def fraction(self) -> float:
@@ -370,6 +469,7 @@ class ConvergenceSummary:
             "threshold": self.threshold,
             "newton_failures": self.newton_failures,
             "exact_T_converged_fraction": reference,
+            "inverse_iterations": self.inverse_iterations,
         }
 
 
@@ -388,6 +488,9 @@ def convergence_study(
     in ``system_non_finite``, and left out of the fractions."""
     states = equispaced_grid(problem.domain_lower, 0.0, points_per_axis, problem.n)
     run = run_observer(problem, T_hat, states, horizon, options=options)
+    slack = OUTSIDE_SLACK * abs(problem.domain_lower)  # trajectories that only graze the box's edge stay in
+    with np.errstate(invalid="ignore"):
+        inside = (run.x >= problem.domain_lower - slack) & (run.x <= slack)
     return ConvergenceSummary(
         initial_states=states,
         settle_step=run.settle_step(threshold),
@@ -396,4 +499,6 @@ def convergence_study(
         threshold=threshold,
         newton_failures=int((~run.newton_converged).sum()),
         reference_settle_step=None if run.x_exact_newton is None else run.settle_step(threshold, run.x_exact_newton),
+        inverse_iterations=float(run.newton_iterations.mean()),
+        leaves_domain=~np.all(inside, axis=(0, 2)),
     )

@@ -222,3 +222,51 @@ def test_observe_load_refuses_a_malformed_networks_file_by_name(tmp_path, capsys
     )
     err = capsys.readouterr().err
     assert reason in err and str(path) in err and "Traceback" not in err
+
+
+def test_with_the_restart_set_the_exact_T_observer_settles_wherever_the_closed_form_inverse_does():
+    # bp2's true state crosses T's pole x1 = -1 from x2(0) <= -0.6 (and settles at x1 = -2.6 .. -11.9): Newton
+    # from the previous estimate cannot cross the pole (the residual is infinite there), so the paper's observer
+    # settles from only 4 of the 7 rows of initial states; the closed-form inverse of the same z settles from all
+    problem = get_problem("bp2")
+    states = np.array([[x1, x2] for x1 in np.linspace(-0.91, 0, 7) for x2 in np.linspace(-0.91, 0, 7)])
+    plain = run_observer(problem, ClosedForm(problem.T), states, 60)
+    analytic = plain.settle_step(estimate=plain.x_analytic) >= 0
+    assert analytic.all()
+    crossed = plain.x[-1, :, 0] < -1
+    assert crossed.sum() == 21 and np.all(states[crossed, 1] < -0.6)
+    assert np.array_equal(plain.settle_step() >= 0, ~crossed)  # exactly the crossed ones fail
+    restarted = run_observer(problem, ClosedForm(problem.T), states, 60, options=NewtonOptions(restarts_per_axis=3))
+    assert np.all(restarted.settle_step()[analytic] >= 0)
+    # where the paper's observer settled, both end at the same root: within Newton's residual tolerance 2e-6
+    # times |dT^-1/dz| <= 10 (1 + x1)^2 + 4 < 30 there, so 1e-4
+    assert np.max(np.abs(restarted.x_hat[-1, ~crossed] - plain.x_hat[-1, ~crossed])) < 1e-4
+
+
+def test_the_restart_set_keeps_the_converged_solution_nearest_the_warm_start():
+    def pole(x: torch.Tensor) -> torch.Tensor:  # x1 / (1 + x1) has a pole at x1 = -1; T = z1 = 2 is x1 = -2
+        return torch.stack([x[:, 0] / (1 + x[:, 0]), x[:, 1]], dim=1)
+
+    z, warm = np.array([[2.0, 0.3]]), np.array([[0.1, 0.1]])
+    assert not newton_inverse(ClosedForm(pole), z, warm).converged[0]  # cannot cross the pole from x1 = 0.1
+    restarts = NewtonOptions(restarts_per_axis=3).restart_points(-1.0, 0.0, 2)  # a grid over [-2, 1]^2
+    result = newton_inverse(ClosedForm(pole), z, warm, restarts=restarts)
+    assert result.converged[0] and result.restarted[0]
+    assert np.allclose(result.x[0], [-2.0, 0.3], atol=1e-5)
+
+    def square(x: torch.Tensor) -> torch.Tensor:  # not injective: z = 4 has x = 2 and x = -2
+        return torch.stack([x[:, 0] ** 2, x[:, 1]], dim=1)
+
+    far = newton_inverse(ClosedForm(square), np.array([[4.0, 0.0]]), np.array([[-1.5, 0.0]]), restarts=restarts)
+    assert far.converged[0] and far.x[0, 0] < 0  # from the warm start -1.5: the root -2, not 2
+    refused = newton_inverse(ClosedForm(pole), z, warm, restarts=restarts, may_restart=np.array([False]))
+    assert not refused.converged[0] and not refused.restarted[0]
+
+
+def test_restart_options_are_checked():
+    with pytest.raises(ConfigError, match="restarts_per_axis must be a positive integer"):
+        NewtonOptions(restarts_per_axis=-2)
+    with pytest.raises(ConfigError, match="restart_margin must be finite"):
+        NewtonOptions(restart_margin=float("inf"))
+    assert NewtonOptions().restart_points(-1.0, 0.0, 2) is None
+    assert NewtonOptions(restarts_per_axis=4).restart_points(-1.0, 0.0, 2).shape == (16, 2)

@@ -76,13 +76,15 @@ def command_observe(args: argparse.Namespace) -> int:
         start = np.array(problem.observer_initial_state, dtype=np.float64)
     else:
         raise ConfigError(f"problem {problem.name!r} has no default observer experiment; give --initial-state")
-    options = NewtonOptions(max_iterations=args.newton_max_iterations)
+    options = NewtonOptions(max_iterations=args.newton_max_iterations, restarts_per_axis=args.restarts)
     T_hat, label = _observer_map(args, problem)
     analytic_start = np.array(problem.observer_analytic_start) if problem.observer_analytic_start else None
     run = run_observer(problem, T_hat, start[None], args.steps, analytic_start=analytic_start, options=options)
     records = run.records()
     start_text = ",".join(f"{float(v):g}" for v in start)
-    out = Path(args.out) if args.out else DEFAULT_OUT / f"{problem.name}_{label}_x0={start_text}_steps={args.steps}.csv"
+    restarts = f"_restarts={args.restarts}" if args.restarts else ""
+    name = f"{problem.name}_{label}_x0={start_text}_steps={args.steps}{restarts}.csv"
+    out = Path(args.out) if args.out else DEFAULT_OUT / name
     out.parent.mkdir(parents=True, exist_ok=True)
     records.to_csv(out, index=False)
 
@@ -90,7 +92,10 @@ def command_observe(args: argparse.Namespace) -> int:
         step = int(run.settle_step(estimate=estimate)[0])
         return "never" if step < 0 else str(step)
 
-    print(f"{problem.name} observer with {label}: x(0) = {_format_state(start)}, z(0) = 0, {args.steps} steps -> {out}")
+    print(
+        f"{problem.name} observer with {label} ({options.name}): x(0) = {_format_state(start)}, z(0) = 0, "
+        f"{args.steps} steps -> {out}"
+    )
     print(
         f"  Newton-T_hat: final error {run.error[-1, 0]:.3e}, settles below 1e-3 after step {settle()}; "
         f"Newton iterations max {int(run.newton_iterations.max())}, "

@@ -141,6 +141,13 @@ def build_parser() -> argparse.ArgumentParser:
     observe.add_argument("--horizon", type=_steps, default=60, help="steps of the convergence study")
     observe.add_argument("--newton-max-iterations", type=_positive_int, default=50, help="Newton cap per step")
     observe.add_argument(
+        "--restarts",
+        type=_nonnegative_int,
+        default=0,
+        help="restart grid per axis for Newton where the warm start fails (0: the paper's Newton; 3: a 3^n grid "
+        "over the domain widened by its width each side)",
+    )
+    observe.add_argument(
         "--out",
         metavar="CSV",
         help="per-step record (default runs/observer/<problem>_<solver, settings>_x0=..._steps=N.csv)",

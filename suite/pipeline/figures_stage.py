@@ -141,6 +141,7 @@ def stage_figures(profile: Profile, out: Path, plots: Path, observer_dir: Path) 
             (solution,) = build_solver("power-series", {"order": str(order)}).solve(problem, [0])
             linf.append(error_norms(solution.T_hat(points), problem.reference_T(points))["T1_Linf"])
         order_curves[f"{problem_name} T1"] = (orders_range, np.array(linf))
+    _basin_figure(profile, observer_dir, out)
     figures.orders(order_curves, "Power series: Linf error of T1 vs order (float64)", out / "power_series_orders")
     write_caption(
         out,
@@ -149,6 +150,36 @@ def stage_figures(profile: Profile, out: Path, plots: Path, observer_dir: Path) 
         "against the order.",
     )
     _attach_figures(results, out)
+
+
+def _basin_figure(profile: Profile, observer_dir: Path, out: Path) -> None:
+    """The exact T's basin maps (the observer stage's basins.csv): per problem and inverse, which initial
+    states settle and when."""
+    path = observer_dir / "basins.csv"
+    if not path.exists():
+        return
+    frame = pd.read_csv(path)
+    if frame.empty:
+        return
+    panels = {}
+    for (problem_name, inverse), group in frame.groupby(["problem", "inverse"], sort=False):
+        states = group[["x1_0", "x2_0"]].to_numpy()
+        panels[(problem_name, inverse)] = (
+            states, group["settle_step"].to_numpy(), group["leaves_domain"].to_numpy(dtype=bool),
+        )  # fmt: skip
+    figures.basins(
+        panels, profile.observer.horizon, "Observer with the exact T: where it settles", out / "observer_basins"
+    )
+    grid = profile.observer.basin_grid
+    write_caption(
+        out,
+        "observer_basins",
+        f"The observer with the exact $T$ from a {grid}x{grid} grid of initial states ($z(0) = 0$, "
+        f"{profile.observer.horizon} steps): the step after which the estimate stays within $10^{{-3}}$ of the "
+        "state (grey: never), with the paper's Newton and with the restart set; crosses mark states whose true "
+        "trajectory leaves the domain by more than a tenth of its width. On bp2 the unsettled band (Newton) is "
+        "$x_2(0) \\le -0.6$, where the true $x_1$ crosses the pole $x_1 = -1$ of $T$.",
+    )
 
 
 def _attach_figures(results: ProfileResults, out: Path) -> None:

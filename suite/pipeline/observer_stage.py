@@ -10,7 +10,7 @@ import torch
 
 from problems import get_problem
 from solvers import build_solver
-from suite.observer import NewtonOptions, convergence_study, run_observer
+from suite.observer import ConvergenceSummary, NewtonOptions, convergence_study, exact_map, run_observer
 from suite.pipeline.profiles import Profile, ProfileResults, SolverSpec
 
 ANALYTIC_CURVE = r"analytic $T^{-1}$ (closed form)"
@@ -34,6 +34,8 @@ def stage_observer(profile: Profile, out: Path) -> None:
     out.mkdir(parents=True, exist_ok=True)
     options = NewtonOptions()
     rows, summaries = [], []
+    first_maps: dict[str, dict] = {}
+    known: dict[tuple, ConvergenceSummary] = {}  # the paper's Newton on each solver's first map, reused below
     results = ProfileResults(profile)
     for problem_name in profile.problems:
         problem = get_problem(problem_name)
@@ -47,6 +49,7 @@ def stage_observer(profile: Profile, out: Path) -> None:
                 from solvers.network import NetworkMap
 
                 maps[solver] = [(int(r), NetworkMap(architecture, t)) for r, t in zip(repeats, theta)]
+        first_maps[problem_name] = {solver: entries[0][1] for solver, entries in maps.items()}
         for solver, entries in maps.items():
             repeat, first = entries[0]
             run = run_observer(problem, first, start, profile.observer.steps, analytic_start=analytic, options=options)
@@ -65,12 +68,73 @@ def stage_observer(profile: Profile, out: Path) -> None:
                     "final_error": float(run.error[-1, 0]),
                 }
             )
-            for repeat, mapping in entries:
+            for index, (repeat, mapping) in enumerate(entries):
                 study = convergence_study(
                     problem, mapping, points_per_axis=profile.observer.grid, horizon=profile.observer.horizon,
                     options=options,
-                ).as_dict()  # fmt: skip
-                rows.append({"problem": problem_name, "solver": solver, "repeat": repeat, **study})
+                )  # fmt: skip
+                if index == 0:
+                    known[(problem_name, solver, options)] = study
+                rows.append({"problem": problem_name, "solver": solver, "repeat": repeat, **study.as_dict()})
     pd.DataFrame(rows).to_csv(out / "convergence.csv", index=False)
     pd.DataFrame(summaries).to_csv(out / "paper_runs.csv", index=False)
     print(pd.DataFrame(summaries).to_string(index=False))
+    inverses = (options, NewtonOptions(restarts_per_axis=profile.observer.restarts_per_axis))
+    comparison, basins = compare_inverses(profile, first_maps, inverses, known)
+    comparison.to_csv(out / "inverses.csv", index=False)
+    basins.to_csv(out / "basins.csv", index=False)
+    print(comparison.to_string(index=False))
+
+
+def compare_inverses(
+    profile: Profile,
+    first_maps: dict[str, dict],
+    inverses: tuple[NewtonOptions, ...],
+    known: dict[tuple, ConvergenceSummary] | None = None,
+) -> tuple[pd.DataFrame, pd.DataFrame]:
+    """Per problem and inverse: the convergence study of the exact T (where known) and of each solver's first
+    map on the profile's grid (settled fraction, median settle step, Newton iterations per step), and the
+    exact T's basin map on a finer grid (each initial state's settle step, and whether the true trajectory
+    leaves the domain). ``known[(problem, map, inverse)]``: studies already made on the same grid."""
+    known = known or {}
+    spec, rows, basin_rows = profile.observer, [], []
+    for problem_name, maps in first_maps.items():
+        problem = get_problem(problem_name)
+        exact = exact_map(problem)
+        candidates = {**({"exact T": exact} if exact is not None else {}), **maps}
+        for inverse in inverses:
+            for name, mapping in candidates.items():
+                study = known.get((problem_name, name, inverse)) or convergence_study(
+                    problem, mapping, points_per_axis=spec.grid, horizon=spec.horizon, options=inverse
+                )
+                summary = study.as_dict()
+                rows.append(
+                    {
+                        "problem": problem_name,
+                        "map": name,
+                        "inverse": inverse.name,
+                        "settled_fraction": summary["converged_fraction"],
+                        "median_settle_step": summary["median_settle_step"],
+                        "inverse_iterations": summary["inverse_iterations"],
+                        "leaves_domain": int(study.leaves_domain.sum()),
+                        "trajectories": summary["trajectories"],
+                    }
+                )
+            if exact is not None:
+                basin = convergence_study(
+                    problem, exact, points_per_axis=spec.basin_grid, horizon=spec.horizon, options=inverse
+                )
+                for state, settle, leaves, finite in zip(
+                    basin.initial_states, basin.settle_step, basin.leaves_domain, basin.system_finite
+                ):
+                    basin_rows.append(
+                        {
+                            "problem": problem_name,
+                            "inverse": inverse.name,
+                            **{f"x{i + 1}_0": float(v) for i, v in enumerate(state)},
+                            "settle_step": int(settle),
+                            "leaves_domain": bool(leaves),
+                            "system_finite": bool(finite),
+                        }
+                    )
+    return pd.DataFrame(rows), pd.DataFrame(basin_rows)

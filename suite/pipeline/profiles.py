@@ -38,6 +38,8 @@ class ObserverSpec:
     grid: int = 7
     horizon: int = 60
     steps: int = 50
+    restarts_per_axis: int = 3  # the restart grid of the inverse compared with the paper's Newton
+    basin_grid: int = 15  # initial states per axis of the basin map (exact T, both inverses)
 
 
 @dataclass(frozen=True)

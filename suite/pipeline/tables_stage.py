@@ -207,6 +207,9 @@ def stage_tables(
             metrics.setdefault(problem_name, {}).setdefault(solver, {})["observer_converged_fraction"] = float(
                 row["median_fraction"]
             )
+    inverses_path = observer_dir / "inverses.csv"
+    if inverses_path.exists():
+        _inverse_table(pd.read_csv(inverses_path), profile, out, markdown, metrics)
     (out / "tables.md").write_text("\n".join(markdown))
     metrics_path.parent.mkdir(parents=True, exist_ok=True)
     metrics_path.write_text(json.dumps(metrics, indent=2, sort_keys=True) + "\n")
@@ -315,3 +318,40 @@ def _seconds_per_repeat(frame: pd.DataFrame) -> str:
 
 def _settings_of(profile: Profile) -> str:
     return "; ".join(f"{solver} {settings_text(profile.solvers[solver])}" for solver in profile.network_solvers())
+
+
+def _inverse_table(frame: pd.DataFrame, profile: Profile, out: Path, markdown: list, metrics: dict) -> None:
+    """The observer's inverse maps side by side: per problem and map (the exact T, each solver's first
+    network), each inverse's settled fraction, median settle step and Newton iterations per step."""
+    if frame.empty:
+        return
+    order = list(dict.fromkeys(frame["inverse"]))
+    rows = []
+    for (problem_name, name), group in frame.groupby(["problem", "map"], sort=False):
+        row = {"problem": problem_name, "map": name}
+        for inverse in order:
+            entry = group[group["inverse"] == inverse]
+            if entry.empty:
+                continue
+            entry = entry.iloc[0]
+            steps = entry["median_settle_step"]
+            row[f"{inverse}: settled"] = f"{100 * entry['settled_fraction']:.1f}%"
+            row[f"{inverse}: step"] = "n/a" if not np.isfinite(steps) else f"{steps:.0f}"
+            row[f"{inverse}: its/step"] = f"{entry['inverse_iterations']:.2g}"
+            key = "observer_settled_restarts" if inverse != order[0] else "observer_settled_newton"
+            metrics.setdefault(problem_name, {}).setdefault(name, {})[key] = float(entry["settled_fraction"])
+        row["leave the domain"] = int(group["leaves_domain"].iloc[0])
+        rows.append(row)
+    table = pd.DataFrame(rows).set_index(["problem", "map"])
+    caption = (
+        f"Beyond the paper: the observer's inverse. From a {profile.observer.grid}x{profile.observer.grid} grid "
+        f"of initial states (z(0) = 0, {profile.observer.horizon} steps), the fraction whose estimate settles below "
+        "1e-3, the median step it settles at, and the Newton iterations per step (restarts included), with the "
+        f"paper's Newton (warm-started at the previous estimate) and with {order[-1]} (a grid over the domain "
+        "widened by its width on each side, tried where the warm start fails; the converged solution nearest "
+        "the warm start is kept). On bp2 the true state crosses T's pole x1 = -1 from x2 <= -0.6 and settles at "
+        "x1 = -2.6 to -11.9: Newton from the previous estimate cannot cross the pole, the restart set can. "
+        "'leave the domain': trajectories whose true state leaves the domain box, where learned maps extrapolate."
+    )
+    (out / "observer_inverses.tex").write_text(reporting.to_latex(table, caption, "ours:observer-inverses"))
+    markdown.append(reporting.to_markdown(table, caption))
