@@ -78,7 +78,7 @@ class NewtonOptions:
         """How the report names this inverse."""
         if not self.restarts_per_axis:
             return "Newton"
-        return f"Newton + {self.restarts_per_axis}^n restarts"
+        return f"Newton + restarts ({self.restarts_per_axis} per axis)"
 
     def restart_points(self, lower: float, upper: float, n: int) -> np.ndarray | None:
         """The restart grid (K, n) for a domain [lower, upper]^n, or None without restarts."""

@@ -153,21 +153,34 @@ def failures_note(frames: Mapping[str, pd.DataFrame]) -> str:
 
 
 def to_latex(
-    table: pd.DataFrame, caption: str, label: str, column_format: str | None = None, *, longtable: bool = False
+    table: pd.DataFrame,
+    caption: str,
+    label: str,
+    column_format: str | None = None,
+    *,
+    longtable: bool = False,
+    fit_width: bool = False,
 ) -> str:
     """booktabs LaTeX with every cell and header escaped; ``caption`` is escaped too. ``column_format``
     defaults to one ``l`` per column (give ``p{4cm}`` for a column of long text); ``longtable`` breaks a long
-    table across pages (the document needs the longtable package)."""
+    table across pages (the document needs the longtable package); ``fit_width`` shrinks a table wider than
+    the text to its width (the document needs graphicx)."""
     shown = table.drop(columns=[c for c in table.columns if str(c).startswith("_")]).reset_index()
     styler = shown.style.hide(axis="index").format(escape="latex").format_index(escape="latex", axis=1)
     placement = {"environment": "longtable"} if longtable else {"position": "htbp", "position_float": "centering"}
-    return styler.to_latex(
+    latex = styler.to_latex(
         hrules=True,
         caption=latex_text(caption),
         label=label,
         column_format=column_format or "l" * len(shown.columns),
         **placement,
     )
+    if fit_width and not longtable:
+        shrink = "\\resizebox{\\ifdim\\width>\\linewidth\\linewidth\\else\\width\\fi}{!}{"
+        latex = latex.replace("\\begin{tabular}", shrink + "\\begin{tabular}", 1).replace(
+            "\\end{tabular}", "\\end{tabular}}", 1
+        )
+    return latex
 
 
 def latex_text(text: str) -> str:
@@ -175,6 +188,7 @@ def latex_text(text: str) -> str:
     replacements = {
         "\\": r"\textbackslash{}", "&": r"\&", "%": r"\%", "$": r"\$", "#": r"\#", "_": r"\_",
         "{": r"\{", "}": r"\}", "~": r"\textasciitilde{}", "^": r"\textasciicircum{}",
+        "<": r"\textless{}", ">": r"\textgreater{}",  # the default OT1 font prints < and > as inverted marks
     }  # fmt: skip
     return "".join(replacements.get(ch, ch) for ch in text)
 

@@ -323,3 +323,17 @@ def test_dvc_plots_draws_only_the_intended_plots():
     assert all("plots" not in stage for stage in pipeline_file["stages"].values())
     titles = [next(iter(entry)) for entry in pipeline_file["plots"]]
     assert titles and all(entry[title].get("y") for entry, title in zip(pipeline_file["plots"], titles))
+
+
+def test_wide_tables_shrink_to_the_text_width_and_angle_brackets_print_as_such(tmp_path):
+    # the beside and inverse tables ran off the page; "x2 <= -0.6" printed as "x2 ¡= -0.6" in the default font
+    assert reporting.latex_text("a < b > c") == r"a \textless{} b \textgreater{} c"
+    table = reporting.error_table({"PINN greedy": frame_of([1.0, 2.0, 3.0])})
+    wide = reporting.to_latex(table, "x <= 1", "tab:w", fit_width=True)
+    assert wide.count(r"\resizebox{\ifdim\width>\linewidth\linewidth\else\width\fi}{!}{\begin{tabular}") == 1
+    assert r"\end{tabular}}" in wide and r"x \textless{}= 1" in wide
+    assert r"\resizebox" not in reporting.to_latex(table, "t", "tab:n")
+    _pdflatex_or_skip()
+    document = "\\documentclass{article}\\usepackage{booktabs}\\usepackage{graphicx}\\begin{document}\n"
+    (tmp_path / "w.tex").write_text(document + wide + "\n\\end{document}\n")
+    _compiles(tmp_path, "w.tex")

@@ -307,7 +307,9 @@ def _beside_table(results, other, problem_name, paper, out, markdown, metrics) -
         "repeat on one worker thread."
     )
     name = f"{problem_name}_beside"
-    (out / f"{name}.tex").write_text(reporting.to_latex(table, caption, f"ours:{name}-{other.profile.name}"))
+    (out / f"{name}.tex").write_text(
+        reporting.to_latex(table, caption, f"ours:{name}-{other.profile.name}", fit_width=True)
+    )
     markdown.append(reporting.to_markdown(table, caption))
 
 
@@ -328,21 +330,26 @@ def _inverse_table(frame: pd.DataFrame, profile: Profile, out: Path, markdown: l
     order = list(dict.fromkeys(frame["inverse"]))
     rows = []
     for (problem_name, name), group in frame.groupby(["problem", "map"], sort=False):
-        row = {"problem": problem_name, "map": name}
         for inverse in order:
             entry = group[group["inverse"] == inverse]
             if entry.empty:
                 continue
             entry = entry.iloc[0]
             steps = entry["median_settle_step"]
-            row[f"{inverse}: settled"] = f"{100 * entry['settled_fraction']:.1f}%"
-            row[f"{inverse}: step"] = "n/a" if not np.isfinite(steps) else f"{steps:.0f}"
-            row[f"{inverse}: its/step"] = f"{entry['inverse_iterations']:.2g}"
+            rows.append(
+                {
+                    "problem": problem_name,
+                    "map": name,
+                    "inverse": inverse,
+                    "settled": f"{100 * entry['settled_fraction']:.1f}%",
+                    "median settle step": "n/a" if not np.isfinite(steps) else f"{steps:.0f}",
+                    "iterations per step": f"{entry['inverse_iterations']:.2g}",
+                    "leave the domain": int(entry["leaves_domain"]),
+                }
+            )
             key = "observer_settled_restarts" if inverse != order[0] else "observer_settled_newton"
             metrics.setdefault(problem_name, {}).setdefault(name, {})[key] = float(entry["settled_fraction"])
-        row["leave the domain"] = int(group["leaves_domain"].iloc[0])
-        rows.append(row)
-    table = pd.DataFrame(rows).set_index(["problem", "map"])
+    table = pd.DataFrame(rows).set_index(["problem", "map", "inverse"])
     caption = (
         f"Beyond the paper: the observer's inverse. From a {profile.observer.grid}x{profile.observer.grid} grid "
         f"of initial states (z(0) = 0, {profile.observer.horizon} steps), the fraction whose estimate settles below "
@@ -353,5 +360,7 @@ def _inverse_table(frame: pd.DataFrame, profile: Profile, out: Path, markdown: l
         "x1 = -2.6 to -11.9: Newton from the previous estimate cannot cross the pole, the restart set can. "
         "'leave the domain': trajectories whose true state leaves the domain box, where learned maps extrapolate."
     )
-    (out / "observer_inverses.tex").write_text(reporting.to_latex(table, caption, "ours:observer-inverses"))
+    (out / "observer_inverses.tex").write_text(
+        reporting.to_latex(table, caption, "ours:observer-inverses", fit_width=True)
+    )
     markdown.append(reporting.to_markdown(table, caption))
