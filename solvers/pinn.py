@@ -16,6 +16,7 @@ import math
 import os
 import sys
 import time
+from abc import abstractmethod
 from collections.abc import Sequence
 from dataclasses import dataclass
 from typing import ClassVar
@@ -58,7 +59,8 @@ class Anchor:
 
 @dataclass(frozen=True)
 class PinnSolver(Solver):
-    """Settings shared by every PINN solver (fields are the CLI's --set keys)."""
+    """Settings shared by every PINN solver (fields are the CLI's --set keys); abstract: the registered
+    solvers (pinn_single, pinn_greedy, pinn_blackbox) each say how they schedule the domain."""
 
     widths: tuple[int, ...] = (5, 5)
     activation: str = "sigmoid"
@@ -117,8 +119,10 @@ class PinnSolver(Solver):
         return Architecture(problem.n, self.widths, self.activation, linear)
 
     # -- schedule -------------------------------------------------------------------------------
+    @abstractmethod
     def default_schedule(self, problem: ProblemBase) -> tuple[float, ...]:
-        return (problem.domain_lower,)
+        """The nested domains' lower corners a_1 > ... > a_K = the domain's, when ``schedule`` is not given:
+        what tells the registered PINN solvers apart (each a final subclass)."""
 
     def stages_for(self, problem: ProblemBase) -> tuple[float, ...]:
         schedule = tuple(self.schedule) or self.default_schedule(problem)

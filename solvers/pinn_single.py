@@ -3,6 +3,7 @@
 from dataclasses import dataclass
 from typing import ClassVar
 
+from problems.base import ProblemBase
 from solvers.pinn import PinnSolver
 
 
@@ -11,6 +12,9 @@ class PinnSingle(PinnSolver):
     name: ClassVar[str] = "pinn-single"
     title: ClassVar[str] = "PINN entire domain"
     paper_column: ClassVar[str | None] = "pinn_single"
+
+    def default_schedule(self, problem: ProblemBase) -> tuple[float, ...]:
+        return (problem.domain_lower,)
 
 
 SOLVERS = (PinnSingle,)

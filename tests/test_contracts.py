@@ -169,3 +169,18 @@ def test_every_solver_is_a_frozen_dataclass_whose_defaults_build(solver):
     assert cls.name == solver and cls.accepts
     defaults = build_solver(solver, {})
     assert config.differing_fields(defaults) == {}
+
+
+def test_every_registered_solver_is_a_final_class_and_their_shared_bases_are_abstract():
+    # PinnGreedy and PinnBlackBox once subclassed the concrete single-domain solver and switched on a flag
+    import inspect
+
+    from solvers.pinn import PinnSolver
+
+    classes = list(solver_registry().values())
+    for cls in classes:
+        assert not inspect.isabstract(cls), cls
+        assert not any(issubclass(other, cls) for other in classes if other is not cls), f"{cls} is subclassed"
+    assert inspect.isabstract(PinnSolver)
+    with pytest.raises(TypeError, match="abstract"):
+        PinnSolver()
