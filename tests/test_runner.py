@@ -307,7 +307,7 @@ def test_the_experiment_stages_depend_on_exactly_the_code_the_digest_covers():
 
     from suite.provenance import NUMERICAL_CODE, ROOT
 
-    stage = yaml.safe_load((ROOT / "dvc.yaml").read_text())["stages"]["experiment"]["do"]
+    stage = yaml.safe_load((ROOT / "dvc.yaml").read_text())["stages"]["experiment"]  # a matrix stage: no "do"
     runner_code = {"suite/provenance.py", "suite/experiment.py", "suite/runner.py", "suite/store.py"}
     assert set(stage["deps"]) == set(NUMERICAL_CODE) | runner_code
     assert all((ROOT / entry).exists() for entry in NUMERICAL_CODE)

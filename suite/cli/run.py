@@ -13,6 +13,7 @@ from suite.core.errors import StoreError
 from suite.core.metrics import Summary, metric_names
 from suite.experiment import Experiment
 from suite.provenance import code_digest
+from suite.reporting import count
 from suite.runner import RunOptions, RunReport
 from suite.store import ResultStore, experiment_of
 from suite.tracked import run_tracked
@@ -23,8 +24,8 @@ def _print_summary(report: RunReport, problem_n: int) -> None:
     frame = report.frame
     usable = frame[frame["status"].isin(USABLE_STATUSES)]
     print(
-        f"{report.experiment.label}: {len(frame)} repeats ({report.computed} computed, {report.reused} reused from "
-        f"the store), {report.failures} failed, {report.seconds:.1f} s"
+        f"{report.experiment.label}: {count(len(frame), 'repeat')} ({report.computed} computed, {report.reused} "
+        f"reused from the store), {report.failures} failed, {report.seconds:.1f} s"
     )
     for name in metric_names(problem_n):
         summary = Summary.of(usable[name].to_numpy(dtype=float))
@@ -89,7 +90,7 @@ def command_sync(args: argparse.Namespace) -> int:
         frame = store.read_file(path)
         experiment = experiment_of(frame)
         timing = tracker.log(experiment, frame, tracker.begin(experiment))
-        print(f"{experiment.label}: {len(frame)} repeats, {timing['children_logged']} newly logged")
+        print(f"{experiment.label}: {count(len(frame), 'repeat')}, {timing['children_logged']} newly logged")
     return 0
 
 
@@ -104,7 +105,7 @@ def command_restamp(args: argparse.Namespace) -> int:
     for path in files:
         report = restamp_file(path, check=args.check, dry_run=args.dry_run)
         checked = f", checked repeats {', '.join(map(str, report.checked))}" if report.checked else ""
-        print(f"{report.label}: {report.repeats} repeats, {report.outcome}{checked}  ({path})", flush=True)
+        print(f"{report.label}: {count(report.repeats, 'repeat')}, {report.outcome}{checked}  ({path})", flush=True)
         if report.outcome == "mismatch":
             mismatched += 1
             warn(report.detail)
