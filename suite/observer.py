@@ -183,7 +183,7 @@ def newton_inverse(
     )
     again = _newton_from(T, np.repeat(z[failed], K, axis=0), np.tile(restarts, (F, 1)), restart_options)
     solutions = again.x.reshape(F, K, -1)
-    with np.errstate(invalid="ignore"):
+    with np.errstate(invalid="ignore", over="ignore"):  # a diverged restart's distance is inf: never chosen
         distance = np.linalg.norm(np.where(np.isfinite(start[failed]), start[failed], 0)[:, None] - solutions, axis=2)
     score = np.where(again.converged.reshape(F, K) & np.isfinite(distance), distance, np.inf)
     best = score.argmin(axis=1)
