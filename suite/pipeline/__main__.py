@@ -57,9 +57,9 @@ def main(argv: list[str] | None = None) -> int:
         else:
             if args.fresh is None:
                 raise ConfigError("compare needs --fresh, the retrained copy's results/<profile>/ folder")
-            lines = compare_with_committed(profile, args.fresh)
+            lines, differing = compare_with_committed(profile, args.fresh)
             print("\n".join(lines))
-            if any("DIFFERS" in line for line in lines):
+            if differing:
                 return 1
     except ObsbenchError as error:
         print(f"obsbench pipeline: error: {error}", file=sys.stderr)

@@ -221,10 +221,11 @@ class ProfileResults:
         return repeats, theta, built_solver.architecture(built_problem)
 
 
-def compare_with_committed(profile: Profile, fresh_results: Path) -> list[str]:
-    """One line per experiment of ``profile``: whether the stores under ``fresh_results`` (a retrained copy's
-    ``results/<profile>/``) hold the committed stores' numbers bit for bit (all but the training times)."""
-    lines = []
+def compare_with_committed(profile: Profile, fresh_results: Path) -> tuple[list[str], int]:
+    """One line per experiment of ``profile`` saying whether the stores under ``fresh_results`` (a retrained
+    copy's ``results/<profile>/``) hold the committed stores' numbers bit for bit (all but the training
+    times), and how many differ."""
+    lines, differing = [], 0
     for problem in profile.problems:
         for solver in profile.solvers:
             experiment = experiment_for(profile, problem, solver)
@@ -239,13 +240,12 @@ def compare_with_committed(profile: Profile, fresh_results: Path) -> list[str]:
                 differences = computed_differences(
                     ResultStore.read_file(fresh_path), ResultStore.read_file(committed_path)
                 )
+                differing += bool(differences)
                 verdict = (
-                    "the committed numbers, bit for bit"
-                    if not differences
-                    else "DIFFERS: " + "; ".join(differences[:5])
+                    "DIFFERS: " + "; ".join(differences[:5]) if differences else "the committed numbers, bit for bit"
                 )
                 lines.append(f"{name}: {verdict}")
-    return lines
+    return lines, differing
 
 
 def copy_working_tree(target: Path, profiles: tuple[str, ...] | None = None, root: Path = ROOT) -> None:
