@@ -41,7 +41,7 @@ profiles:
       pinn-blackbox:
         repeats: 100
         settings: {jacobian: exact, fixed_linear: true, train_grid: lobatto, max_iterations: 200}
-    observer: {networks: 10, grid: 7, horizon: 60, steps: 50, restarts_per_axis: 3, basin_grid: 15}
+    observer: {networks: 10, grid: 7, horizon: 60, steps: 50, restarts_per_axis: 3, basin_grid: 15, noise_levels: [0, 0.001, 0.01], noise_seeds: 5}
   paper:
     problems: [bp1, bp2]
     n_jobs: 2
@@ -53,7 +53,7 @@ profiles:
       pinn-single: {repeats: 100, settings: {max_iterations: 5000}}
       pinn-greedy: {repeats: 400, settings: {max_iterations: 2000}, per_problem: {bp2: {max_iterations: 5000}}}
       pinn-blackbox: {repeats: 100, settings: {max_iterations: 100}}
-    observer: {networks: 10, grid: 7, horizon: 60, steps: 50, restarts_per_axis: 3, basin_grid: 15}
+    observer: {networks: 10, grid: 7, horizon: 60, steps: 50, restarts_per_axis: 3, basin_grid: 15, noise_levels: [0, 0.001, 0.01], noise_seeds: 5}
   quick:
     problems: [bp1, bp2]
     n_jobs: 2
@@ -64,4 +64,4 @@ profiles:
       pinn-single: {repeats: 4, settings: {max_iterations: 40}}
       pinn-greedy: {repeats: 6, settings: {max_iterations: 10}}
       pinn-blackbox: {repeats: 2, settings: {max_iterations: 2}}
-    observer: {networks: 2, grid: 4, horizon: 40, steps: 40, restarts_per_axis: 3, basin_grid: 6}
+    observer: {networks: 2, grid: 4, horizon: 40, steps: 40, restarts_per_axis: 3, basin_grid: 6, noise_levels: [0, 0.01], noise_seeds: 2, noise_grid: 2}

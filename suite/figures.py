@@ -203,6 +203,47 @@ def observer_errors(
     return save(figure, stem)
 
 
+def noise_robustness(
+    panels: Mapping[str, Mapping[str, tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]]], title: str, stem: Path
+) -> list[Path]:
+    """panels[start][estimator] = (noise levels, median, p5, p95) of the steady error: one panel per set of
+    initial states, the noise levels evenly spaced (0 included), one style per estimator in every panel,
+    5th-95th percentile bars over noise seeds."""
+    names = list(dict.fromkeys(name for curves in panels.values() for name in curves))
+    colours = plt.rcParams["axes.prop_cycle"].by_key()["color"]
+    figure, axes = plt.subplots(1, len(panels), figsize=(6.0 * len(panels), 4.2), squeeze=False, sharey=True)
+    offsets = np.linspace(-0.15, 0.15, max(len(names), 1))  # side by side, so that bars do not overlap
+    floored = False
+    for ax, (start, curves) in zip(axes[0], panels.items()):
+        levels = sorted({float(v) for values in curves.values() for v in values[0]})
+        for name, (noise, median, p5, p95) in curves.items():
+            index = names.index(name)
+            line, marker = STYLES[index % len(STYLES)]
+            where = np.array([levels.index(float(v)) for v in noise]) + offsets[index]
+            shown = np.clip(median, FLOOR, None)
+            floored |= bool(np.any(median < FLOOR))
+            finite = np.isfinite(median)
+            ax.errorbar(
+                where[finite],
+                shown[finite],
+                yerr=np.abs(np.clip(np.vstack([p5, p95])[:, finite], FLOOR, None) - shown[finite]),
+                color=colours[index % len(colours)],
+                linestyle=line,
+                marker=marker,
+                markersize=5,
+                fillstyle="none",
+                capsize=2,
+                label=name,
+            )
+        ax.set_xticks(range(len(levels)), [f"{v:g}" for v in levels])
+        _log_axes(ax, r"measurement noise $\sigma$", "", start, legend_size=7)
+    below = f" (below {FLOOR:g}: drawn at it)" if floored else ""
+    axes[0, 0].set_ylabel("steady error, median over initial states" + below)
+    figure.suptitle(title)
+    figure.tight_layout()
+    return save(figure, stem)
+
+
 def orders(table: Mapping[str, tuple[np.ndarray, np.ndarray]], title: str, stem: Path) -> list[Path]:
     """table[label] = (orders, Linf error of T1 on the test grid)."""
     figure, ax = plt.subplots(figsize=(6.0, 4.0))

@@ -36,6 +36,39 @@ from suite.core.grids import equispaced_grid
 
 SETTLE_THRESHOLD = 1e-3
 OUTSIDE_SLACK = 0.1  # a trajectory leaves the domain when it goes further out than this fraction of its width
+STEADY_TAIL = 10  # the steady error: the largest estimation error over the horizon's last this many steps
+
+
+def estimation_error(estimate: np.ndarray, truth: np.ndarray) -> np.ndarray:
+    """|estimate - truth|_inf over the last axis; inf where either is not finite."""
+    with np.errstate(invalid="ignore"):
+        error = np.max(np.abs(estimate - truth), axis=-1)
+    return np.where(np.isfinite(error), error, np.inf)
+
+
+def settle_steps(error: np.ndarray, threshold: float = SETTLE_THRESHOLD) -> np.ndarray:
+    """Per trajectory of an error (steps, P): the first step after which it stays below ``threshold`` to the
+    horizon; -1 for never."""
+    below = error < threshold
+    # stays below from t on <=> every later step is below: a reversed cumulative AND
+    stays = np.flip(np.logical_and.accumulate(np.flip(below, axis=0), axis=0), axis=0)
+    return np.where(stays.any(axis=0), np.argmax(stays, axis=0), -1)
+
+
+def check_noise(noise: float) -> None:
+    if not (isinstance(noise, int | float) and np.isfinite(noise) and noise >= 0):
+        raise ConfigError(f"measurement noise must be a finite number >= 0 (a standard deviation), got {noise!r}")
+
+
+def add_noise(y: np.ndarray, noise: float, rng: np.random.Generator) -> np.ndarray:
+    """y + noise * N(0, 1), one draw per output value in C order (the observer and the filters draw alike, so
+    that one seed gives them the same noise)."""
+    return y + noise * rng.standard_normal(np.shape(y)) if noise > 0 else y
+
+
+def steady_errors(error: np.ndarray, tail: int = STEADY_TAIL) -> np.ndarray:
+    """Per trajectory of an error (steps, P): its largest value over the last ``tail`` steps."""
+    return np.max(error[-tail:], axis=0)
 
 
 @dataclass(frozen=True)
@@ -290,24 +323,14 @@ class ObserverRun:
     def steps(self) -> int:
         return self.x.shape[0]
 
-    @staticmethod
-    def _error(estimate: np.ndarray, truth: np.ndarray) -> np.ndarray:
-        with np.errstate(invalid="ignore"):
-            error = np.max(np.abs(estimate - truth), axis=-1)
-        return np.where(np.isfinite(error), error, np.inf)
-
     @property
     def error(self) -> np.ndarray:
         """|x_hat(t) - x(t)|_inf, (steps, P); inf where either is not finite."""
-        return self._error(self.x_hat, self.x)
+        return estimation_error(self.x_hat, self.x)
 
     def settle_step(self, threshold: float = SETTLE_THRESHOLD, estimate: np.ndarray | None = None) -> np.ndarray:
         """First step after which the error stays below ``threshold`` to the horizon; -1 for never."""
-        error = self._error(self.x_hat if estimate is None else estimate, self.x)
-        below = error < threshold
-        # stays below from t on <=> every later step is below: a reversed cumulative AND
-        stays = np.flip(np.logical_and.accumulate(np.flip(below, axis=0), axis=0), axis=0)
-        return np.where(stays.any(axis=0), np.argmax(stays, axis=0), -1)
+        return settle_steps(estimation_error(self.x_hat if estimate is None else estimate, self.x), threshold)
 
     def records(self) -> pd.DataFrame:
         """One row per (trajectory, step)."""
@@ -329,7 +352,7 @@ class ObserverRun:
         for label, values in (("x_exact_newton", self.x_exact_newton), ("x_analytic", self.x_analytic)):
             if values is not None:
                 columns(label, values)
-                frame[f"error_{label.removeprefix('x_')}"] = self._error(values, self.x).T.ravel()
+                frame[f"error_{label.removeprefix('x_')}"] = estimation_error(values, self.x).T.ravel()
         return pd.DataFrame(frame)
 
 
@@ -363,15 +386,24 @@ def run_observer(
     z0: np.ndarray | None = None,
     analytic_start: np.ndarray | None = None,
     options: NewtonOptions = NewtonOptions(),
+    noise: float = 0.0,
+    noise_seed: int = 0,
+    exact_reference: bool = True,
 ) -> ObserverRun:
-    """Simulate P trajectories from ``initial_states`` (P, n) for ``steps`` steps; z(0) = z0 (default 0)."""
+    """Simulate P trajectories from ``initial_states`` (P, n) for ``steps`` steps; z(0) = z0 (default 0).
+
+    ``noise``: the observer (and the analytic one) is fed y + noise * N(0, 1), seeded by ``noise_seed``; the
+    system is not disturbed. ``exact_reference``: also invert each z with the exact T and run the analytic
+    observer (where the problem has them)."""
     require_integer("steps", steps)
+    check_noise(noise)
+    rng = np.random.default_rng(noise_seed)
     x = np.atleast_2d(np.asarray(initial_states, dtype=np.float64))
     if x.shape[1] != problem.n:
         raise ConfigError(f"initial states must have {problem.n} coordinates for {problem.name!r}, got {x.shape[1]}")
     P, n = x.shape
     z = np.zeros((P, n)) if z0 is None else np.array(np.broadcast_to(z0, (P, n)), dtype=np.float64)
-    exact = exact_map(problem)
+    exact = exact_map(problem) if exact_reference else None
     inverse = getattr(problem, "T_inverse", None)
     z_analytic = None
     if inverse is not None and exact is not None:
@@ -391,7 +423,7 @@ def run_observer(
     record = {key: [] for key in ("x", "y", "z", "x_hat", "conv", "its", "res", "damped", "exact", "analytic")}
     for _ in range(steps):
         with np.errstate(all="ignore"):
-            y = problem._raw_output(x)
+            y = add_noise(problem._raw_output(x), noise, rng)
         result = newton_inverse(T_hat, z, guess, options, restarts, futile < options.restart_patience)
         futile = count_futile(futile, result)
         record["x"].append(x)
@@ -448,6 +480,14 @@ class ConvergenceSummary:
     reference_settle_step: np.ndarray | None = None  # the same with the exact T (Newton), where it is known
     inverse_iterations: float = float("nan")  # Newton iterations per (step, trajectory), restarts included
     leaves_domain: np.ndarray | None = None  # True where the true trajectory leaves the domain (OUTSIDE_SLACK)
+    steady_error: np.ndarray | None = None  # per trajectory, the largest error over the last STEADY_TAIL steps
+
+    @property
+    def median_steady_error(self) -> float:
+        """Over the trajectories along which the system stays finite."""
+        if self.steady_error is None or not self.system_finite.any():
+            return float("nan")
+        return float(np.median(self.steady_error[self.system_finite]))
 
     @property
     def fraction(self) -> float:
@@ -481,13 +521,17 @@ def convergence_study(
     horizon: int = 60,
     threshold: float = SETTLE_THRESHOLD,
     options: NewtonOptions = NewtonOptions(),
+    exact_reference: bool = True,
 ) -> ConvergenceSummary:
     """Run the observer from every point of an equispaced grid over the domain and count what settles.
+
+    ``exact_reference``: also with the exact T (where known); it does not depend on T_hat, so a caller that
+    studies several maps of one problem on one grid needs it once.
 
     A true trajectory that reaches a point where Phi is not finite (bp1: 1 + x1 + x2 = 0) is counted apart,
     in ``system_non_finite``, and left out of the fractions."""
     states = equispaced_grid(problem.domain_lower, 0.0, points_per_axis, problem.n)
-    run = run_observer(problem, T_hat, states, horizon, options=options)
+    run = run_observer(problem, T_hat, states, horizon, options=options, exact_reference=exact_reference)
     slack = OUTSIDE_SLACK * abs(problem.domain_lower)  # trajectories that only graze the box's edge stay in
     with np.errstate(invalid="ignore"):
         inside = (run.x >= problem.domain_lower - slack) & (run.x <= slack)
@@ -501,4 +545,5 @@ def convergence_study(
         reference_settle_step=None if run.x_exact_newton is None else run.settle_step(threshold, run.x_exact_newton),
         inverse_iterations=float(run.newton_iterations.mean()),
         leaves_domain=~np.all(inside, axis=(0, 2)),
+        steady_error=steady_errors(run.error),
     )

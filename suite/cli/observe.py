@@ -15,7 +15,8 @@ from suite.core.errors import ConfigError, ObsbenchError
 from suite.core.linearization import check_assumptions
 from suite.core.seeds import repeat_seeds
 from suite.experiment import Experiment
-from suite.observer import NewtonOptions, convergence_study, run_observer
+from suite.kalman import FILTER_TITLES, filter_study, run_filter
+from suite.observer import NewtonOptions, convergence_study, estimation_error, run_observer, settle_steps
 
 
 def _parse_state(text: str, n: int) -> np.ndarray:
@@ -79,11 +80,18 @@ def command_observe(args: argparse.Namespace) -> int:
     options = NewtonOptions(max_iterations=args.newton_max_iterations, restarts_per_axis=args.restarts)
     T_hat, label = _observer_map(args, problem)
     analytic_start = np.array(problem.observer_analytic_start) if problem.observer_analytic_start else None
-    run = run_observer(problem, T_hat, start[None], args.steps, analytic_start=analytic_start, options=options)
+    noise = {"noise": args.noise, "noise_seed": args.noise_seed}
+    run = run_observer(problem, T_hat, start[None], args.steps, analytic_start=analytic_start, options=options, **noise)
     records = run.records()
+    filters = {kind: run_filter(problem, kind, start[None], args.steps, **noise) for kind in args.filter or ()}
+    for kind, filtered in filters.items():
+        for i in range(problem.n):
+            records[f"x_{kind}{i + 1}"] = filtered.x_hat[:, 0, i]
+        records[f"error_{kind}"] = estimation_error(filtered.x_hat, filtered.x)[:, 0]
     start_text = ",".join(f"{float(v):g}" for v in start)
     restarts = f"_restarts={args.restarts}" if args.restarts else ""
-    name = f"{problem.name}_{label}_x0={start_text}_steps={args.steps}{restarts}.csv"
+    noisy = f"_noise={args.noise:g}_seed={args.noise_seed}" if args.noise else ""
+    name = f"{problem.name}_{label}_x0={start_text}_steps={args.steps}{restarts}{noisy}.csv"
     out = Path(args.out) if args.out else DEFAULT_OUT / name
     out.parent.mkdir(parents=True, exist_ok=True)
     records.to_csv(out, index=False)
@@ -94,7 +102,9 @@ def command_observe(args: argparse.Namespace) -> int:
 
     print(
         f"{problem.name} observer with {label} ({options.name}): x(0) = {_format_state(start)}, z(0) = 0, "
-        f"{args.steps} steps -> {out}"
+        f"{args.steps} steps"
+        + (f", noise {args.noise:g} on y (seed {args.noise_seed})" if args.noise else "")
+        + f" -> {out}"
     )
     print(
         f"  Newton-T_hat: final error {run.error[-1, 0]:.3e}, settles below 1e-3 after step {settle()}; "
@@ -109,7 +119,17 @@ def command_observe(args: argparse.Namespace) -> int:
             f"  analytic T^-1 observer (x_hat(0) = {_format_state(problem.observer_analytic_start)}): "
             f"settles after step {settle(run.x_analytic)}"
         )
+    for kind, filtered in filters.items():
+        error = estimation_error(filtered.x_hat, filtered.x)
+        step = int(settle_steps(error)[0])
+        print(
+            f"  {FILTER_TITLES[kind]} (x_hat(0) = 0, prediction from y up to t-1): final error {error[-1, 0]:.3e}, "
+            f"settles below 1e-3 after step {'never' if step < 0 else step}"
+        )
     if args.grid:
+        for kind in filters:
+            fraction = filter_study(problem, kind, points_per_axis=args.grid, horizon=args.horizon).fraction
+            print(f"  {FILTER_TITLES[kind]} from the same grid: {fraction:.1%} settle below 1e-3")
         study = convergence_study(
             problem, T_hat, points_per_axis=args.grid, horizon=args.horizon, options=options
         ).as_dict()

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import argparse
+import math
 from collections.abc import Sequence
 
 from suite.run_options import BACKENDS, DEFAULT_STORE, MAX_REPEATS
@@ -29,6 +30,16 @@ _nonnegative_int = _integer_at_least(0)
 _repeats = _integer_at_least(1, MAX_REPEATS, " (split a larger study over root seeds)")
 _check_order = _integer_at_least(1, 60, " (the divisors to check grow as order^n)")
 _steps = _integer_at_least(1, 1_000_000, " (one Newton solve per step and trajectory)")
+
+
+def _noise(text: str) -> float:
+    try:
+        value = float(text)
+    except ValueError:
+        value = math.nan
+    if not (math.isfinite(value) and value >= 0):
+        raise argparse.ArgumentTypeError(f"expected a finite standard deviation >= 0, got {text!r}")
+    return value
 
 
 class _DefaultsShown(argparse.HelpFormatter):
@@ -146,6 +157,16 @@ def build_parser() -> argparse.ArgumentParser:
         default=0,
         help="restart grid per axis for Newton where the warm start fails (0: the paper's Newton; 3: a 3^n grid "
         "over the domain widened by its width each side)",
+    )
+    observe.add_argument(
+        "--noise", type=_noise, default=0.0, help="standard deviation of the Gaussian noise added to y (0: none)"
+    )
+    observe.add_argument("--noise-seed", type=_nonnegative_int, default=0, help="seed of the measurement noise")
+    observe.add_argument(
+        "--filter",
+        action="append",
+        choices=("ekf", "ukf"),
+        help="also run this Kalman filter on the same trajectory and noise (repeatable: --filter ekf --filter ukf)",
     )
     observe.add_argument(
         "--out",

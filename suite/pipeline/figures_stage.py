@@ -12,9 +12,10 @@ from solvers import build_solver
 from suite import figures, reporting
 from suite.core.grids import evaluation_grid, training_grid
 from suite.core.metrics import error_norms
-from suite.observer import NewtonOptions
+from suite.observer import STEADY_TAIL, NewtonOptions
 from suite.pipeline.observer_stage import ANALYTIC_CURVE, EXACT_NEWTON_CURVE, evaluate_networks, power_series_map
 from suite.pipeline.profiles import Profile, ProfileResults
+from suite.robustness import summarize
 from suite.tracking import Tracker, TrackingUnavailable
 
 
@@ -142,6 +143,7 @@ def stage_figures(profile: Profile, out: Path, plots: Path, observer_dir: Path) 
             linf.append(error_norms(solution.T_hat(points), problem.reference_T(points))["T1_Linf"])
         order_curves[f"{problem_name} T1"] = (orders_range, np.array(linf))
     _basin_figure(profile, observer_dir, out)
+    _robustness_figures(profile, observer_dir, out)
     figures.orders(order_curves, "Power series: Linf error of T1 vs order (float64)", out / "power_series_orders")
     write_caption(
         out,
@@ -180,6 +182,37 @@ def _basin_figure(profile: Profile, observer_dir: Path, out: Path) -> None:
         "trajectory leaves the domain by more than a tenth of its width. On bp2 the unsettled band (Newton) is "
         "$x_2(0) \\le -0.6$, where the true $x_1$ crosses the pole $x_1 = -1$ of $T$.",
     )
+
+
+def _robustness_figures(profile: Profile, observer_dir: Path, out: Path) -> None:
+    """Per problem, the robustness study's steady error against the noise level (the observer stage's
+    robustness.csv): inside and outside the domain, every estimator."""
+    path = observer_dir / "robustness.csv"
+    if not path.exists():
+        return
+    summary = summarize(pd.read_csv(path))
+    spec = profile.observer
+    for problem_name, frame in summary.groupby("problem", sort=False):
+        panels = {
+            start: {
+                name: tuple(curve[column].to_numpy() for column in ("noise", "median", "p5", "p95"))
+                for name, curve in group.groupby("estimator", sort=False)
+            }
+            for start, group in frame.groupby("start", sort=False)
+        }
+        stem = f"{problem_name}_observer_noise"
+        figures.noise_robustness(panels, f"{problem_name}: estimation error under measurement noise", out / stem)
+        write_caption(
+            out,
+            stem,
+            f"{problem_name}: the steady error (the largest error over the last {STEADY_TAIL} of "
+            f"{spec.horizon} steps, median over initial states) against the standard deviation of the noise added to "
+            f"$y$; median and 5th--95th percentile over {spec.noise_seeds} noise seeds. Left: a {spec.noise_grid}"
+            f"$\\times${spec.noise_grid} grid over the domain; right: the points of that grid over the domain "
+            f"widened by {spec.outside_margin:g} of its width on each side that lie outside it. The KKL observer "
+            "inverts each map with the restart set (at most 20 Newton iterations and 10 halvings per step); the "
+            "extended Kalman filter assumes the noise's variance.",
+        )
 
 
 def _attach_figures(results: ProfileResults, out: Path) -> None:

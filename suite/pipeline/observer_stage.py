@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 from pathlib import Path
 
 import numpy as np
@@ -10,9 +11,13 @@ import torch
 
 from problems import get_problem
 from solvers import build_solver
+from suite import reporting
+from suite.kalman import FILTER_TITLES, filter_study
 from suite.observer import ConvergenceSummary, NewtonOptions, convergence_study, exact_map, run_observer
 from suite.pipeline.profiles import Profile, ProfileResults, SolverSpec
+from suite.robustness import robustness_study, summarize
 
+ROBUSTNESS_NEWTON = {"max_iterations": 20, "max_halvings": 10}
 ANALYTIC_CURVE = r"analytic $T^{-1}$ (closed form)"
 
 
@@ -50,6 +55,7 @@ def stage_observer(profile: Profile, out: Path) -> None:
 
                 maps[solver] = [(int(r), NetworkMap(architecture, t)) for r, t in zip(repeats, theta)]
         first_maps[problem_name] = {solver: entries[0][1] for solver, entries in maps.items()}
+        reference = None
         for solver, entries in maps.items():
             repeat, first = entries[0]
             run = run_observer(problem, first, start, profile.observer.steps, analytic_start=analytic, options=options)
@@ -71,11 +77,15 @@ def stage_observer(profile: Profile, out: Path) -> None:
             for index, (repeat, mapping) in enumerate(entries):
                 study = convergence_study(
                     problem, mapping, points_per_axis=profile.observer.grid, horizon=profile.observer.horizon,
-                    options=options,
+                    options=options, exact_reference=reference is None,
                 )  # fmt: skip
                 if index == 0:
                     known[(problem_name, solver, options)] = study
-                rows.append({"problem": problem_name, "solver": solver, "repeat": repeat, **study.as_dict()})
+                row = study.as_dict()
+                # the exact T's observer does not depend on the map: computed with the problem's first study
+                reference = row["exact_T_converged_fraction"] if reference is None else reference
+                row["exact_T_converged_fraction"] = reference
+                rows.append({"problem": problem_name, "solver": solver, "repeat": repeat, **row})
     pd.DataFrame(rows).to_csv(out / "convergence.csv", index=False)
     pd.DataFrame(summaries).to_csv(out / "paper_runs.csv", index=False)
     print(pd.DataFrame(summaries).to_string(index=False))
@@ -84,6 +94,63 @@ def stage_observer(profile: Profile, out: Path) -> None:
     comparison.to_csv(out / "inverses.csv", index=False)
     basins.to_csv(out / "basins.csv", index=False)
     print(comparison.to_string(index=False))
+    filters = compare_filters(profile)
+    filters.to_csv(out / "filters.csv", index=False)
+    print(filters.to_string(index=False))
+    robustness = pd.concat([robustness_of(profile, name, maps, inverses[-1]) for name, maps in first_maps.items()])
+    robustness.to_csv(out / "robustness.csv", index=False)
+    print(summarize(robustness).to_string(index=False))
+
+
+def robustness_of(profile: Profile, problem_name: str, maps: dict, inverse: NewtonOptions) -> pd.DataFrame:
+    """The robustness study (``suite.robustness``) of one problem: the exact T (where known), the power series
+    and each solver's first network, inverted with ``inverse`` capped at ROBUSTNESS_NEWTON (the paper's 50
+    iterations and 30 halvings per step cost 25x more where a map has no inverse, as bp2's power series, and
+    change nothing where it has one), beside the profile's noise filters."""
+    problem = get_problem(problem_name)
+    exact = exact_map(problem)
+    named = {**({"exact T": exact} if exact is not None else {})}
+    named |= {reporting.solver_title(solver): mapping for solver, mapping in maps.items()}
+    spec = profile.observer
+    return robustness_study(
+        problem,
+        named,
+        spec.noise_filters,
+        noise_levels=spec.noise_levels,
+        noise_seeds=spec.noise_seeds,
+        points_per_axis=spec.noise_grid,
+        outside_margin=spec.outside_margin,
+        horizon=spec.horizon,
+        inverse=dataclasses.replace(inverse, **ROBUSTNESS_NEWTON),
+    )
+
+
+def _study_row(problem_name: str, name: str, inverse: str, study: ConvergenceSummary) -> dict:
+    summary = study.as_dict()
+    return {
+        "problem": problem_name,
+        "map": name,
+        "inverse": inverse,
+        "settled_fraction": summary["converged_fraction"],
+        "median_settle_step": summary["median_settle_step"],
+        "inverse_iterations": summary["inverse_iterations"],
+        "leaves_domain": int(study.leaves_domain.sum()),
+        "trajectories": summary["trajectories"],
+        "median_steady_error": study.median_steady_error,
+    }
+
+
+def compare_filters(profile: Profile) -> pd.DataFrame:
+    """The classical baselines (``suite.kalman``) on the convergence study's grid and horizon, initial
+    estimate the origin: one row per problem and filter, the columns of ``compare_inverses``."""
+    spec = profile.observer
+    rows = []
+    for problem_name in profile.problems:
+        problem = get_problem(problem_name)
+        for kind in spec.filters:
+            study = filter_study(problem, kind, points_per_axis=spec.grid, horizon=spec.horizon)
+            rows.append(_study_row(problem_name, FILTER_TITLES[kind], "none (a filter)", study))
+    return pd.DataFrame(rows)
 
 
 def compare_inverses(
@@ -107,19 +174,7 @@ def compare_inverses(
                 study = known.get((problem_name, name, inverse)) or convergence_study(
                     problem, mapping, points_per_axis=spec.grid, horizon=spec.horizon, options=inverse
                 )
-                summary = study.as_dict()
-                rows.append(
-                    {
-                        "problem": problem_name,
-                        "map": name,
-                        "inverse": inverse.name,
-                        "settled_fraction": summary["converged_fraction"],
-                        "median_settle_step": summary["median_settle_step"],
-                        "inverse_iterations": summary["inverse_iterations"],
-                        "leaves_domain": int(study.leaves_domain.sum()),
-                        "trajectories": summary["trajectories"],
-                    }
-                )
+                rows.append(_study_row(problem_name, name, inverse.name, study))
             if exact is not None:
                 basin = convergence_study(
                     problem, exact, points_per_axis=spec.basin_grid, horizon=spec.horizon, options=inverse

@@ -16,6 +16,7 @@ from solvers import solver_registry
 from suite import reporting
 from suite.core.errors import ConfigError, require_integer
 from suite.experiment import Experiment
+from suite.kalman import FILTERS
 from suite.provenance import code_digest
 from suite.store import ResultStore, computed_differences, parameter_matrix
 
@@ -40,6 +41,25 @@ class ObserverSpec:
     steps: int = 50
     restarts_per_axis: int = 3  # the restart grid of the inverse compared with the paper's Newton
     basin_grid: int = 15  # initial states per axis of the basin map (exact T, both inverses)
+    filters: tuple[str, ...] = FILTERS  # the classical baselines run from the same grid (suite.kalman)
+    # the robustness study (suite.robustness): measurement noise levels (standard deviations), noise seeds per
+    # level, initial states per axis inside the domain and over the domain widened by outside_margin widths
+    noise_levels: tuple[float, ...] = (0.0, 0.001, 0.01)
+    noise_filters: tuple[str, ...] = ("ekf",)  # the UKF (filterpy, one trajectory at a time) costs 2-3x the EKF
+    noise_seeds: int = 5
+    noise_grid: int = 3
+    outside_margin: float = 0.5
+
+    def __post_init__(self) -> None:
+        object.__setattr__(self, "filters", tuple(self.filters))
+        object.__setattr__(self, "noise_filters", tuple(self.noise_filters))
+        object.__setattr__(self, "noise_levels", tuple(float(v) for v in self.noise_levels))
+        unknown = [kind for kind in (*self.filters, *self.noise_filters) if kind not in FILTERS]
+        if unknown:
+            raise ConfigError(
+                f"params.yaml observer.filters / noise_filters: unknown filter(s) {', '.join(map(str, unknown))}; "
+                f"choose among {', '.join(FILTERS)} (or [] for none)"
+            )
 
 
 @dataclass(frozen=True)

@@ -14,7 +14,9 @@ from solvers import build_solver, solver_registry
 from suite import reporting
 from suite.core.grids import evaluation_grid
 from suite.core.metrics import error_norms
+from suite.observer import STEADY_TAIL
 from suite.pipeline.profiles import Profile, ProfileResults, profile_statement, settings_text
+from suite.robustness import STARTS, summarize
 
 FINDING_ORDERS = range(2, 21)  # the orders the power-series finding compares with the paper
 TABLE_ORDERS = (2, 4, 6, 8, 10, 12)  # the orders of the power-series table
@@ -209,7 +211,14 @@ def stage_tables(
             )
     inverses_path = observer_dir / "inverses.csv"
     if inverses_path.exists():
-        _inverse_table(pd.read_csv(inverses_path), profile, out, markdown, metrics)
+        inverses = pd.read_csv(inverses_path)
+        _inverse_table(inverses, profile, out, markdown, metrics)
+        robustness_path = observer_dir / "robustness.csv"
+        if robustness_path.exists():
+            _robustness_tables(pd.read_csv(robustness_path), profile, out, markdown, metrics)
+        filters_path = observer_dir / "filters.csv"
+        if filters_path.exists():
+            _baselines_table(inverses, pd.read_csv(filters_path), profile, out, markdown, metrics)
     (out / "tables.md").write_text("\n".join(markdown))
     metrics_path.parent.mkdir(parents=True, exist_ok=True)
     metrics_path.write_text(json.dumps(metrics, indent=2, sort_keys=True) + "\n")
@@ -320,6 +329,86 @@ def _seconds_per_repeat(frame: pd.DataFrame) -> str:
 
 def _settings_of(profile: Profile) -> str:
     return "; ".join(f"{solver} {settings_text(profile.solvers[solver])}" for solver in profile.network_solvers())
+
+
+def _robustness_tables(frame: pd.DataFrame, profile: Profile, out: Path, markdown: list, metrics: dict) -> None:
+    """Per problem: each estimator's steady error per set of initial states and noise level, median (5th,
+    95th percentile) over noise seeds."""
+    if frame.empty:
+        return
+    spec = profile.observer
+    for problem_name, summary in summarize(frame).groupby("problem", sort=False):
+        table = {}
+        for _, row in summary.iterrows():
+            stats = (row["median"], row["p5"], row["p95"])
+            cell = "inf" if row["median"] == np.inf else reporting.format_cell(stats, deterministic=row["seeds"] == 1)
+            column = f"{'inside' if row['start'] == STARTS[0] else 'outside'}, sigma {row['noise']:g}"
+            table.setdefault(row["estimator"], {})[column] = cell
+            if row["start"] == STARTS[0] and row["noise"] == max(spec.noise_levels):
+                entry = metrics.setdefault(problem_name, {}).setdefault(row["estimator"], {})
+                entry["noisy_steady_error_median"] = float(row["median"])
+        shown = pd.DataFrame.from_dict(table, orient="index")
+        shown.index.name = "estimator"
+        counts = frame[(frame["problem"] == problem_name) & (frame["seed"] == 0)].drop_duplicates("start")
+        sizes = ", ".join(f"{row['trajectories']} {row['start']}" for _, row in counts.iterrows())
+        caption = (
+            f"Beyond the paper: {problem_name} under measurement noise. The steady error (the largest estimation "
+            f"error over the last {STEADY_TAIL} of {spec.horizon} steps, median over initial states) with "
+            f"y + sigma N(0, 1) fed to every estimator, median (5th, 95th percentile) over {spec.noise_seeds} noise "
+            f"seeds (one where sigma = 0). Initial states: a {spec.noise_grid}x{spec.noise_grid} grid over the "
+            f"domain, and the points of that grid over the domain widened by {spec.outside_margin:g} of its width "
+            f"on each side that lie outside it ({sizes} where the system stays finite). KKL maps are inverted with "
+            "the restart set (at most 20 Newton iterations and 10 halvings per step); the extended Kalman filter "
+            "assumes R = sigma^2 (1e-4 without noise)."
+        )
+        (out / f"{problem_name}_robustness.tex").write_text(
+            reporting.to_latex(shown, caption, f"ours:{problem_name}-robustness", fit_width=True)
+        )
+        markdown.append(reporting.to_markdown(shown, caption))
+
+
+def _baselines_table(
+    inverses: pd.DataFrame, filters: pd.DataFrame, profile: Profile, out: Path, markdown: list, metrics: dict
+) -> None:
+    """The KKL observer (each map with the last, strongest inverse of ``inverses``) beside the classical
+    filters, on the same grid of initial states: settled fraction, median settle step, median steady error."""
+    if inverses.empty or filters.empty or "median_steady_error" not in inverses:
+        return
+    strongest = list(dict.fromkeys(inverses["inverse"]))[-1]
+    kkl = inverses[inverses["inverse"] == strongest].assign(observer=lambda f: "KKL, " + f["map"])
+    baselines = filters.assign(observer=filters["map"])
+    rows = []
+    for problem_name in dict.fromkeys(list(kkl["problem"]) + list(filters["problem"])):
+        chosen = pd.concat([kkl[kkl["problem"] == problem_name], baselines[baselines["problem"] == problem_name]])
+        for _, entry in chosen.iterrows():
+            steps, steady = entry["median_settle_step"], entry["median_steady_error"]
+            rows.append(
+                {
+                    "problem": problem_name,
+                    "observer": entry["observer"],
+                    "settled": f"{100 * entry['settled_fraction']:.1f}%",
+                    "median settle step": "n/a" if not np.isfinite(steps) else f"{steps:.0f}",
+                    "median steady error": "inf" if steady == np.inf else reporting.format_number(float(steady)),
+                }
+            )
+        for _, entry in filters[filters["problem"] == problem_name].iterrows():
+            metrics.setdefault(problem_name, {}).setdefault(entry["map"], {})["observer_settled"] = float(
+                entry["settled_fraction"]
+            )
+    table = pd.DataFrame(rows).set_index(["problem", "observer"])
+    caption = (
+        f"Beyond the paper: the KKL observer beside the classical baselines. From the same "
+        f"{profile.observer.grid}x{profile.observer.grid} grid of initial states over {profile.observer.horizon} "
+        f"steps: the KKL observer (z(0) = 0, each map inverted with {strongest}) and the extended and unscented "
+        "Kalman filters on the problem's own Phi and h (initial estimate the origin, P(0) = 0.1 I, Q = 1e-6 I, "
+        "R = 1e-4 I; their estimate at t is the prediction from y(0..t-1), the outputs the KKL estimate uses). "
+        "Settled: the estimate stays below 1e-3 from some step on; steady error: the median over trajectories "
+        f"of the largest error over the last {STEADY_TAIL} steps."
+    )
+    (out / "observer_baselines.tex").write_text(
+        reporting.to_latex(table, caption, "ours:observer-baselines", fit_width=True)
+    )
+    markdown.append(reporting.to_markdown(table, caption))
 
 
 def _inverse_table(frame: pd.DataFrame, profile: Profile, out: Path, markdown: list, metrics: dict) -> None:
