@@ -89,6 +89,8 @@ stages:
         - reports/${item}/figures
         - reports/pinn_accuracy/studies.tex
         - reports/pinn_accuracy/beyond.tex
+        - reports/benchmarks/lm_vs_adam.tex
+        - reports/benchmarks/lm_vs_adam.pdf
       outs:
         - reports/${item}/report.pdf:
             cache: false

@@ -27,7 +27,7 @@ from tqdm.auto import tqdm
 
 from problems.base import ProblemBase
 from solvers.base import Solution, Solver, Status
-from solvers.levenberg_marquardt import LMOptions, StopReason, from_jacobian, levenberg_marquardt
+from solvers.levenberg_marquardt import LMOptions, LMResult, StopReason, from_jacobian, levenberg_marquardt
 from solvers.network import INITIALIZATIONS, INVARIANT_BLOCK, Architecture, as_numpy_map, small_matmul
 from solvers.pinn_kernel import CHUNK, PinnLossKernel, network_outputs
 from suite.core.errors import ConfigError, require_integer
@@ -294,6 +294,18 @@ class PinnSolver(Solver):
         )
 
     # -- training -------------------------------------------------------------------------------
+    def minimise(
+        self,
+        theta: torch.Tensor,
+        problem: ProblemBase,
+        stage: Stage,
+        architecture: Architecture,
+        dT0: torch.Tensor,
+        anchor: Anchor | None,
+    ) -> LMResult:
+        """One stage's training of every network from theta (S, P): Levenberg-Marquardt on the stage's loss."""
+        return levenberg_marquardt(theta, self.linearise_function(problem, stage, architecture, dT0, anchor), self.lm)
+
     def train(self, problem: ProblemBase, seeds: Sequence[int]) -> tuple[np.ndarray, list[dict]]:
         """Train one network per seed through the schedule; returns parameters (S, P) and per-seed stats.
 
@@ -323,9 +335,7 @@ class PinnSolver(Solver):
                 # continuation with memory: keep T_hat near the previous stage's T_hat on the previous grid
                 points = stage.inputs[stage.anchor_start : stage.anchor_start + stage.anchor_count]
                 anchor = Anchor(network_outputs(architecture, theta, points))
-            result = levenberg_marquardt(
-                theta, self.linearise_function(problem, stage, architecture, dT0, anchor), self.lm
-            )
+            result = self.minimise(theta, problem, stage, architecture, dT0, anchor)
             theta = torch.as_tensor(result.theta)
             previous = lower
             for s, record in enumerate(stats):

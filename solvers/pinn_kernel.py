@@ -492,6 +492,24 @@ class PinnLossKernel:
         r, jt = self._run(theta, rows, True)
         return r.clone(), jt[:, : self.P].transpose(1, 2)
 
+    def residual_and_gradient(self, theta: torch.Tensor, rows: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """(r (S, R), J^T r (S, P)), CHUNK networks at a time (the products summed per row, whatever the batch)."""
+        S, P = theta.shape[0], self.P
+        r = torch.empty(S, self.R, dtype=torch.float64)
+        gradient = torch.empty(S, P, dtype=torch.float64)
+        if self._buffer is None:
+            self._buffer = torch.empty(CHUNK, P + 1, self.R, dtype=torch.float64)
+        theta_np = np.ascontiguousarray(theta.numpy())
+        rows_np = np.ascontiguousarray(rows.numpy(), dtype=np.int64)
+        for start in range(0, S, CHUNK):
+            stop = min(start + CHUNK, S)
+            jt = self._buffer[: stop - start]
+            jt_np = jt.numpy()
+            self._call(theta_np[start:stop], rows_np[start:stop], jt_np[:, P], jt_np, True)
+            r[start:stop] = jt[:, P]
+            gradient[start:stop] = (jt[:, :P] * jt[:, P : P + 1]).sum(-1)
+        return r, gradient
+
     def residual_and_normal_equations(self, theta: torch.Tensor, rows: torch.Tensor):
         """(r (S, R), J^T r (S, P), J^T J (S, P, P)), from the product of [J r]^T with itself.
 

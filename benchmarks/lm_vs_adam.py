@@ -1,0 +1,141 @@
+"""Benchmark: Levenberg-Marquardt (the paper's optimizer) against Adam (the public learned-observer codes'),
+time to accuracy on bp1 and bp2.
+
+Run on purpose: ``python benchmarks/lm_vs_adam.py`` (a few minutes on 2 cores; one core is used). Both train
+the paper's 2-5-5-2 sigmoid network on the paper's loss over the greedy schedule (``pinn-greedy`` and
+``pinn-adam`` with ``schedule_of=greedy``, every other setting the paper's), on the same seeds, at a ladder
+of iteration budgets per stage. Per budget: the CPU seconds per repeat (``time.process_time`` of the whole
+solve divided by the seeds, one torch thread), the loss evaluations per repeat (trial points of the LM,
+gradient evaluations of Adam), and L_inf(T1 - T1_hat) on the 20x20 Chebyshev test grid (median, 5th and
+95th percentile over seeds).
+
+Writes reports/benchmarks/lm_vs_adam.json, .md, .tex (a LaTeX table the report inputs) and .png/.pdf.
+"""
+
+from __future__ import annotations
+
+import os
+
+for _variable in ("OMP_NUM_THREADS", "MKL_NUM_THREADS", "OPENBLAS_NUM_THREADS"):
+    os.environ[_variable] = "1"
+
+import argparse  # noqa: E402
+import json  # noqa: E402
+import platform  # noqa: E402
+import time  # noqa: E402
+from pathlib import Path  # noqa: E402
+
+import numpy as np  # noqa: E402
+import pandas as pd  # noqa: E402
+
+from problems import get_problem  # noqa: E402
+from solvers import build_solver  # noqa: E402
+from suite import reporting  # noqa: E402
+from suite.core.seeds import repeat_seeds  # noqa: E402
+from suite.evaluation import score  # noqa: E402
+
+ROOT = Path(__file__).resolve().parents[1]
+BUDGETS = {"pinn-greedy": (10, 30, 100, 300), "pinn-adam": (30, 100, 300, 1000)}
+TITLES = {"pinn-greedy": "Levenberg-Marquardt", "pinn-adam": "Adam"}
+
+
+def run(problem_name: str, solver_name: str, budget: int, seeds: list[int]) -> dict:
+    problem = get_problem(problem_name)
+    settings = {"max_iterations": str(budget)}
+    if solver_name == "pinn-adam":
+        settings["schedule_of"] = "greedy"
+    solver = build_solver(solver_name, settings)
+    started = time.process_time()
+    solutions = solver.solve(problem, seeds)
+    seconds = (time.process_time() - started) / len(seeds)
+    errors = np.array([score(problem, s)["T1_Linf"] for s in solutions])
+    finite = errors[np.isfinite(errors)]
+    stats = [float(np.percentile(finite, q)) if len(finite) else float("nan") for q in (50, 5, 95)]
+    return {
+        "problem": problem_name,
+        "optimizer": TITLES[solver_name],
+        "iterations_per_stage": budget,
+        "seeds": len(seeds),
+        "cpu_s_per_repeat": seconds,
+        "loss_evaluations_per_repeat": float(np.mean([s.stats["evaluations"] for s in solutions])),
+        "median_loss": float(np.median([s.stats["loss"] for s in solutions])),
+        "T1_Linf_median": stats[0],
+        "T1_Linf_p5": stats[1],
+        "T1_Linf_p95": stats[2],
+    }
+
+
+def plot(frame: pd.DataFrame, out: Path) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    problems = list(dict.fromkeys(frame["problem"]))
+    figure, axes = plt.subplots(2, len(problems), figsize=(5.4 * len(problems), 7.6), squeeze=False)
+    for column, problem_name in enumerate(problems):
+        for row, (x, label) in enumerate(
+            (("cpu_s_per_repeat", "CPU s per repeat (one core)"), ("loss_evaluations_per_repeat", "loss evaluations"))
+        ):
+            ax = axes[row, column]
+            for (optimizer, group), style in zip(frame[frame["problem"] == problem_name].groupby("optimizer"), "os"):
+                ax.plot(group[x], group["T1_Linf_median"], marker=style, label=f"{optimizer}, median")
+                ax.fill_between(group[x], group["T1_Linf_p5"], group["T1_Linf_p95"], alpha=0.2, label="5th-95th")
+            ax.set(xscale="log", yscale="log", xlabel=label, ylabel=r"$L_\infty(\hat T_1 - T_1)$", title=problem_name)
+            ax.grid(True, which="both", alpha=0.3)
+            ax.legend(fontsize=8)
+    figure.suptitle("Time to accuracy, greedy schedule: Levenberg-Marquardt against Adam")
+    figure.tight_layout()
+    figure.savefig(out / "lm_vs_adam.png", dpi=120)
+    figure.savefig(out / "lm_vs_adam.pdf", metadata={"CreationDate": None})  # the same bytes every run
+    plt.close(figure)
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--seeds", type=int, default=8)
+    parser.add_argument("--problems", default="bp1,bp2")
+    parser.add_argument("--out", type=Path, default=ROOT / "reports" / "benchmarks")
+    parser.add_argument("--plot-only", action="store_true", help="redraw from the saved JSON")
+    args = parser.parse_args()
+    args.out.mkdir(parents=True, exist_ok=True)
+    if args.plot_only:
+        frame = pd.DataFrame(json.loads((args.out / "lm_vs_adam.json").read_text())["rows"])
+    else:
+        rows = []
+        for solver_name in BUDGETS:  # compile the kernels and warm up before anything is timed
+            run("bp1", solver_name, 2, [0])
+        for problem_name in args.problems.split(","):
+            for solver_name, budgets in BUDGETS.items():
+                seeds = repeat_seeds(0, problem_name, "lm-vs-adam", args.seeds)
+                for budget in budgets:
+                    rows.append(run(problem_name, solver_name, budget, seeds))
+                    print(json.dumps(rows[-1]), flush=True)
+        frame = pd.DataFrame(rows)
+        machine = f"{platform.machine()} {os.cpu_count()} cores, one torch thread, CPU time"
+        (args.out / "lm_vs_adam.json").write_text(json.dumps({"machine": machine, "rows": rows}, indent=2) + "\n")
+    shown = frame.assign(
+        **{
+            "L_inf(T1) median (p5, p95)": [
+                reporting.format_cell((r.T1_Linf_median, r.T1_Linf_p5, r.T1_Linf_p95)) for r in frame.itertuples()
+            ],
+            "CPU s per repeat": frame["cpu_s_per_repeat"].map(reporting.format_number),
+            "loss evaluations": frame["loss_evaluations_per_repeat"].map(lambda v: f"{v:.0f}"),
+            "median loss": frame["median_loss"].map(reporting.format_number),
+        }
+    ).set_index(["problem", "optimizer", "iterations_per_stage"])[
+        ["CPU s per repeat", "loss evaluations", "median loss", "L_inf(T1) median (p5, p95)"]
+    ]
+    caption = (
+        f"Levenberg-Marquardt against Adam on the paper's network, loss and greedy schedule ({int(frame['seeds'][0])} "
+        "seeds per cell, the same seeds for both; benchmarks/lm_vs_adam.py, run on purpose on a 2-core x86_64 "
+        "machine, one core). Adam: full batch, learning rate 1e-2 decaying exponentially to 1e-4 over each stage."
+    )
+    (args.out / "lm_vs_adam.tex").write_text(reporting.to_latex(shown, caption, "ours:lm-vs-adam", fit_width=True))
+    (args.out / "lm_vs_adam.md").write_text(reporting.to_markdown(shown, caption) + "\n")
+    print(shown.to_string())
+    plot(frame, args.out)
+
+
+if __name__ == "__main__":
+    main()
