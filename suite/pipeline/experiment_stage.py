@@ -5,6 +5,7 @@ from __future__ import annotations
 
 from suite.pipeline import profiles
 from suite.pipeline.profiles import Profile, experiment_for
+from suite.reporting import count
 from suite.run_options import RunOptions
 from suite.tracked import run_tracked
 
@@ -29,8 +30,8 @@ def stage_experiment(profile: Profile, problem: str, solver: str, repeats: int |
     run = run_tracked(experiment, store, RunOptions(n_jobs=profile.n_jobs), warn=lambda text: print(f"warning: {text}"))
     report = run.report
     print(
-        f"{experiment.label}: {len(report.frame)} repeats ({report.computed} computed), {report.failures} failed, "
-        f"{report.seconds:.1f} s"
+        f"{experiment.label}: {count(len(report.frame), 'repeat')} ({report.computed} computed), "
+        f"{report.failures} failed, {report.seconds:.1f} s"
     )
     if run.uri is not None:
-        print(f"  MLflow: {run.children_logged} repeat runs logged in {run.logging_seconds:.1f} s")
+        print(f"  MLflow: {count(run.children_logged, 'repeat run')} logged in {run.logging_seconds:.1f} s")

@@ -4,11 +4,13 @@ from __future__ import annotations
 
 from pathlib import Path
 
+import joblib
 import numpy as np
 import pandas as pd
 
 from problems import get_problem
 from solvers import build_solver
+from solvers.pinn import one_torch_thread
 from suite import figures, reporting
 from suite.core.grids import evaluation_grid, training_grid
 from suite.core.metrics import error_norms
@@ -25,125 +27,17 @@ def write_caption(out: Path, stem: str, text: str) -> None:
 
 
 def stage_figures(profile: Profile, out: Path, plots: Path, observer_dir: Path) -> None:
+    """Per problem one task (its surfaces, error maps, bands, observer figure and power-series orders), and one
+    for the observer studies' figures, in parallel over the profile's n_jobs (joblib, loky)."""
     out.mkdir(parents=True, exist_ok=True)
     plots.mkdir(parents=True, exist_ok=True)
-    order_curves = {}
-    results = ProfileResults(profile)
-    for problem_name in profile.problems:
-        problem = get_problem(problem_name)
-        a = problem.domain_lower
-        axis = np.linspace(a, 0.0, 81)
-        fine = np.stack(np.meshgrid(axis, axis, indexing="ij"), axis=-1).reshape(-1, 2)
-        figures.surfaces(
-            axis,
-            problem.reference_T(fine),
-            f"{problem_name}: closed-form $T$ on $[{a}, 0]^2$",
-            out / f"{problem_name}_T_surfaces",
-        )
-        write_caption(
-            out,
-            f"{problem_name}_T_surfaces",
-            f"{problem_name}: the closed-form $T_1$ and $T_2$ on the domain $[{a}, 0]^2$ (81 $\\times$ 81 points).",
-        )
-        first_repeats = []
-        maps = {"power series": power_series_map(profile, problem_name)}
-        band_sources = {}
-        for solver in profile.network_solvers():
-            found = results.networks(problem_name, solver)
-            if found is None:
-                continue
-            repeats, theta, architecture = found
-            from solvers.network import NetworkMap
-
-            maps[f"{reporting.solver_title(solver)} (repeat {repeats[0]})"] = NetworkMap(architecture, theta[0])
-            first_repeats.append(f"{reporting.solver_title(solver)} repeat {repeats[0]}")
-            band_sources[reporting.solver_title(solver)] = (theta, architecture)
-        for grid_name, points in (("test", evaluation_grid(a, 2)), ("train", training_grid(a, 2))):
-            reference = problem.reference_T(points)
-            errors = {name: mapping(points) - reference for name, mapping in maps.items()}
-            figures.error_maps(
-                points,
-                errors,
-                rf"{problem_name}: $|\hat T - T|$ on the {grid_name} grid",
-                out / f"{problem_name}_error_maps_{grid_name}",
-            )
-            grid_text = "20 $\\times$ 20 Chebyshev test grid" if grid_name == "test" else "training grid"
-            write_caption(
-                out,
-                f"{problem_name}_error_maps_{grid_name}",
-                f"{problem_name}: $|\\hat T - T|$ on the {grid_text}, for the power series of order 6 and one "
-                f"network of each PINN ({', '.join(first_repeats) or 'none stored'}; the first usable stored repeat).",
-            )
-        s = np.linspace(a, 0.0, 60)
-        diagonal = np.stack([s, s], axis=-1)
-        reference = problem.reference_T(diagonal)
-        bands, table = {}, {"s": s}
-        for name, (theta, architecture) in band_sources.items():
-            error = np.abs(evaluate_networks(architecture, theta, diagonal) - reference)  # (R, 60, n)
-            bands[f"{name}, {len(theta)} repeats"] = np.percentile(error, [5, 50, 95], axis=0)
-            for j in range(problem.n):
-                for label, q in (("p5", 5), ("median", 50), ("p95", 95)):
-                    table[f"{name} T{j + 1} {label}"] = np.percentile(error[:, :, j], q, axis=0)
-        if bands:
-            figures.error_bands(
-                s, bands, f"{problem_name}: error along the diagonal across repeats", out / f"{problem_name}_error_band"
-            )
-            pd.DataFrame(table).to_csv(plots / f"{problem_name}_error_band.csv", index=False)
-            write_caption(
-                out,
-                f"{problem_name}_error_band",
-                f"{problem_name}: $|\\hat T - T|$ along the diagonal $x_1 = x_2 = s$: median (line) and 5th--95th "
-                f"percentile band over the stored repeats of each PINN ({'; '.join(bands)}).",
-            )
-        curves, estimates = {}, {}
-        for solver in profile.solvers:  # those the observer stage ran (it writes one record each)
-            path = observer_dir / f"{problem_name}_{solver}.csv"
-            if path.exists():
-                record = pd.read_csv(path)
-                name = f"Newton on {reporting.solver_title(solver)}"
-                curves[name] = record["error"].to_numpy()
-                estimates[name] = record[[f"x_hat{j + 1}" for j in range(problem.n)]].to_numpy()
-                for label, prefix, error in (
-                    (ANALYTIC_CURVE, "x_analytic", "error_analytic"),
-                    (EXACT_NEWTON_CURVE, "x_exact_newton", "error_exact_newton"),
-                ):
-                    if error in record and label not in curves:
-                        curves[label] = record[error].to_numpy()
-                        estimates[label] = record[[f"{prefix}{j + 1}" for j in range(problem.n)]].to_numpy()
-        if curves:
-            reference = ANALYTIC_CURVE if ANALYTIC_CURVE in estimates else None
-            deviations = {
-                name: np.max(np.abs(x_hat - estimates[reference]), axis=1)
-                for name, x_hat in estimates.items()
-                if reference is not None and name != reference
-            }
-            figures.observer_errors(
-                curves,
-                f"{problem_name}: observer error from x(0) = {tuple(problem.observer_initial_state)}",
-                out / f"{problem_name}_observer",
-                deviations=deviations or None,
-                reference="closed-form inverse's estimate",
-                tolerance=NewtonOptions().abs_tol,
-            )
-            write_caption(
-                out,
-                f"{problem_name}_observer",
-                f"{problem_name}: the paper's observer run from $x(0) = {tuple(problem.observer_initial_state)}$ "
-                "(the networks: the first usable stored repeat). Left: the estimation error with each inverse; "
-                "the curves coincide while the observer's own transient, which decays as $A^t$ whatever the map, "
-                "dominates. Right: the distance of each estimate from the closed-form inverse's, the error the map "
-                "itself adds. Newton stops at its tolerance $10^{-6}$: below that line a curve shows where "
-                "Newton happened to stop, not the map's accuracy.",
-            )
-        points = evaluation_grid(a, 2)
-        orders_range = np.arange(1, 13)
-        linf = []
-        for order in orders_range:
-            (solution,) = build_solver("power-series", {"order": str(order)}).solve(problem, [0])
-            linf.append(error_norms(solution.T_hat(points), problem.reference_T(points))["T1_Linf"])
-        order_curves[f"{problem_name} T1"] = (orders_range, np.array(linf))
-    _basin_figure(profile, observer_dir, out)
-    _robustness_figures(profile, observer_dir, out)
+    tasks = [
+        joblib.delayed(_one_thread)(_problem_figures, profile, name, out, plots, observer_dir)
+        for name in profile.problems
+    ]
+    tasks.append(joblib.delayed(_one_thread)(_study_figures, profile, observer_dir, out))
+    done = joblib.Parallel(n_jobs=max(1, min(profile.n_jobs, len(tasks))), backend="loky")(tasks)
+    order_curves = dict(entry for entry in done if entry is not None)
     figures.orders(order_curves, "Power series: Linf error of T1 vs order (float64)", out / "power_series_orders")
     write_caption(
         out,
@@ -151,7 +45,136 @@ def stage_figures(profile: Profile, out: Path, plots: Path, observer_dir: Path) 
         "The power series (the Taylor polynomial of $T$, float64): $L_\\infty$ error of $T_1$ on the test grid "
         "against the order.",
     )
-    _attach_figures(results, out)
+    _attach_figures(ProfileResults(profile), out)
+
+
+def _one_thread(function, *args):
+    with one_torch_thread():  # parallelism is across processes
+        return function(*args)
+
+
+def _study_figures(profile: Profile, observer_dir: Path, out: Path) -> None:
+    _basin_figure(profile, observer_dir, out)
+    _robustness_figures(profile, observer_dir, out)
+
+
+def _problem_figures(
+    profile: Profile, problem_name: str, out: Path, plots: Path, observer_dir: Path
+) -> tuple[str, tuple[np.ndarray, np.ndarray]]:
+    """One problem's figures; returns its power-series order curve."""
+    results = ProfileResults(profile)
+    problem = get_problem(problem_name)
+    a = problem.domain_lower
+    axis = np.linspace(a, 0.0, 81)
+    fine = np.stack(np.meshgrid(axis, axis, indexing="ij"), axis=-1).reshape(-1, 2)
+    figures.surfaces(
+        axis,
+        problem.reference_T(fine),
+        f"{problem_name}: closed-form $T$ on $[{a}, 0]^2$",
+        out / f"{problem_name}_T_surfaces",
+    )
+    write_caption(
+        out,
+        f"{problem_name}_T_surfaces",
+        f"{problem_name}: the closed-form $T_1$ and $T_2$ on the domain $[{a}, 0]^2$ (81 $\\times$ 81 points).",
+    )
+    first_repeats = []
+    maps = {"power series": power_series_map(profile, problem_name)}
+    band_sources = {}
+    for solver in profile.network_solvers():
+        found = results.networks(problem_name, solver)
+        if found is None:
+            continue
+        repeats, theta, architecture = found
+        from solvers.network import NetworkMap
+
+        maps[f"{reporting.solver_title(solver)} (repeat {repeats[0]})"] = NetworkMap(architecture, theta[0])
+        first_repeats.append(f"{reporting.solver_title(solver)} repeat {repeats[0]}")
+        band_sources[reporting.solver_title(solver)] = (theta, architecture)
+    for grid_name, points in (("test", evaluation_grid(a, 2)), ("train", training_grid(a, 2))):
+        reference = problem.reference_T(points)
+        errors = {name: mapping(points) - reference for name, mapping in maps.items()}
+        figures.error_maps(
+            points,
+            errors,
+            rf"{problem_name}: $|\hat T - T|$ on the {grid_name} grid",
+            out / f"{problem_name}_error_maps_{grid_name}",
+        )
+        grid_text = "20 $\\times$ 20 Chebyshev test grid" if grid_name == "test" else "training grid"
+        write_caption(
+            out,
+            f"{problem_name}_error_maps_{grid_name}",
+            f"{problem_name}: $|\\hat T - T|$ on the {grid_text}, for the power series of order 6 and one "
+            f"network of each PINN ({', '.join(first_repeats) or 'none stored'}; the first usable stored repeat).",
+        )
+    s = np.linspace(a, 0.0, 60)
+    diagonal = np.stack([s, s], axis=-1)
+    reference = problem.reference_T(diagonal)
+    bands, table = {}, {"s": s}
+    for name, (theta, architecture) in band_sources.items():
+        error = np.abs(evaluate_networks(architecture, theta, diagonal) - reference)  # (R, 60, n)
+        bands[f"{name}, {len(theta)} repeats"] = np.percentile(error, [5, 50, 95], axis=0)
+        for j in range(problem.n):
+            for label, q in (("p5", 5), ("median", 50), ("p95", 95)):
+                table[f"{name} T{j + 1} {label}"] = np.percentile(error[:, :, j], q, axis=0)
+    if bands:
+        figures.error_bands(
+            s, bands, f"{problem_name}: error along the diagonal across repeats", out / f"{problem_name}_error_band"
+        )
+        pd.DataFrame(table).to_csv(plots / f"{problem_name}_error_band.csv", index=False)
+        write_caption(
+            out,
+            f"{problem_name}_error_band",
+            f"{problem_name}: $|\\hat T - T|$ along the diagonal $x_1 = x_2 = s$: median (line) and 5th--95th "
+            f"percentile band over the stored repeats of each PINN ({'; '.join(bands)}).",
+        )
+    curves, estimates = {}, {}
+    for solver in profile.solvers:  # those the observer stage ran (it writes one record each)
+        path = observer_dir / f"{problem_name}_{solver}.csv"
+        if path.exists():
+            record = pd.read_csv(path)
+            name = f"Newton on {reporting.solver_title(solver)}"
+            curves[name] = record["error"].to_numpy()
+            estimates[name] = record[[f"x_hat{j + 1}" for j in range(problem.n)]].to_numpy()
+            for label, prefix, error in (
+                (ANALYTIC_CURVE, "x_analytic", "error_analytic"),
+                (EXACT_NEWTON_CURVE, "x_exact_newton", "error_exact_newton"),
+            ):
+                if error in record and label not in curves:
+                    curves[label] = record[error].to_numpy()
+                    estimates[label] = record[[f"{prefix}{j + 1}" for j in range(problem.n)]].to_numpy()
+    if curves:
+        reference = ANALYTIC_CURVE if ANALYTIC_CURVE in estimates else None
+        deviations = {
+            name: np.max(np.abs(x_hat - estimates[reference]), axis=1)
+            for name, x_hat in estimates.items()
+            if reference is not None and name != reference
+        }
+        figures.observer_errors(
+            curves,
+            f"{problem_name}: observer error from x(0) = {tuple(problem.observer_initial_state)}",
+            out / f"{problem_name}_observer",
+            deviations=deviations or None,
+            reference="closed-form inverse's estimate",
+            tolerance=NewtonOptions().abs_tol,
+        )
+        write_caption(
+            out,
+            f"{problem_name}_observer",
+            f"{problem_name}: the paper's observer run from $x(0) = {tuple(problem.observer_initial_state)}$ "
+            "(the networks: the first usable stored repeat). Left: the estimation error with each inverse; "
+            "the curves coincide while the observer's own transient, which decays as $A^t$ whatever the map, "
+            "dominates. Right: the distance of each estimate from the closed-form inverse's, the error the map "
+            "itself adds. Newton stops at its tolerance $10^{-6}$: below that line a curve shows where "
+            "Newton happened to stop, not the map's accuracy.",
+        )
+    points = evaluation_grid(a, 2)
+    orders_range = np.arange(1, 13)
+    linf = []
+    for order in orders_range:
+        (solution,) = build_solver("power-series", {"order": str(order)}).solve(problem, [0])
+        linf.append(error_norms(solution.T_hat(points), problem.reference_T(points))["T1_Linf"])
+    return f"{problem_name} T1", (orders_range, np.array(linf))
 
 
 def _basin_figure(profile: Profile, observer_dir: Path, out: Path) -> None:

@@ -5,12 +5,15 @@ from __future__ import annotations
 import dataclasses
 from pathlib import Path
 
+import joblib
 import numpy as np
 import pandas as pd
 import torch
 
 from problems import get_problem
 from solvers import build_solver
+from solvers.network import NetworkMap
+from solvers.pinn import one_torch_thread
 from suite import reporting
 from suite.kalman import FILTER_TITLES, filter_study
 from suite.observer import ConvergenceSummary, NewtonOptions, convergence_study, exact_map, run_observer
@@ -36,31 +39,59 @@ def power_series_map(profile: Profile, problem: str):
 
 
 def stage_observer(profile: Profile, out: Path) -> None:
+    """Per problem, two independent tasks run in parallel over the profile's n_jobs (joblib, loky): the paper's
+    runs, the convergence studies and the inverse comparison; and the filters and the noise study. Each task's
+    rows come back in a fixed order, so the files do not depend on the worker count."""
     out.mkdir(parents=True, exist_ok=True)
-    options = NewtonOptions()
-    rows, summaries = [], []
-    first_maps: dict[str, dict] = {}
-    known: dict[tuple, ConvergenceSummary] = {}  # the paper's Newton on each solver's first map, reused below
+    tasks = [(task, name) for name in profile.problems for task in (_observe_with_maps, _observe_baselines)]
+    workers = max(1, min(profile.n_jobs, len(tasks)))
+    parts = joblib.Parallel(n_jobs=workers, backend="loky")(
+        joblib.delayed(task)(profile, name, out) for task, name in tasks
+    )
+    frames = {key: pd.DataFrame([row for part in parts for row in part.get(key, [])]) for key in OBSERVER_FILES}
+    for key, frame in frames.items():
+        frame.to_csv(out / f"{key}.csv", index=False)
+    print(frames["paper_runs"].to_string(index=False))
+    print(frames["inverses"].to_string(index=False))
+    print(frames["filters"].to_string(index=False))
+    if not frames["robustness"].empty:
+        print(summarize(frames["robustness"]).to_string(index=False))
+
+
+OBSERVER_FILES = ("convergence", "paper_runs", "inverses", "basins", "filters", "robustness")
+
+
+def _maps(profile: Profile, problem_name: str) -> dict[str, list]:
+    """The power series and the first ``observer.networks`` networks of each model-form PINN solver."""
     results = ProfileResults(profile)
-    for problem_name in profile.problems:
+    maps = {"power-series": [(0, power_series_map(profile, problem_name))]}
+    for solver in profile.network_solvers(model_only=True):
+        found = results.networks(problem_name, solver, profile.observer.networks)
+        if found is not None:
+            repeats, theta, architecture = found
+            maps[solver] = [(int(r), NetworkMap(architecture, t)) for r, t in zip(repeats, theta)]
+    return maps
+
+
+def _inverses(profile: Profile) -> tuple[NewtonOptions, NewtonOptions]:
+    return NewtonOptions(), NewtonOptions(restarts_per_axis=profile.observer.restarts_per_axis)
+
+
+def _observe_with_maps(profile: Profile, problem_name: str, out: Path) -> dict[str, list]:
+    """The paper's observer run of each map (its per-step record written to ``out``), the convergence study of
+    every network, and the inverse comparison with the basin maps."""
+    with one_torch_thread():
         problem = get_problem(problem_name)
+        options = _inverses(profile)[0]
         start = np.array([problem.observer_initial_state])
         analytic = np.array(problem.observer_analytic_start) if problem.observer_analytic_start else None
-        maps = {"power-series": [(0, power_series_map(profile, problem_name))]}
-        for solver in profile.network_solvers(model_only=True):
-            found = results.networks(problem_name, solver, profile.observer.networks)
-            if found is not None:
-                repeats, theta, architecture = found
-                from solvers.network import NetworkMap
-
-                maps[solver] = [(int(r), NetworkMap(architecture, t)) for r, t in zip(repeats, theta)]
-        first_maps[problem_name] = {solver: entries[0][1] for solver, entries in maps.items()}
-        reference = None
+        maps = _maps(profile, problem_name)
+        known: dict[tuple, ConvergenceSummary] = {}  # the paper's Newton on each solver's first map, reused below
+        rows, summaries, reference = [], [], None
         for solver, entries in maps.items():
             repeat, first = entries[0]
             run = run_observer(problem, first, start, profile.observer.steps, analytic_start=analytic, options=options)
             run.records().to_csv(out / f"{problem_name}_{solver}.csv", index=False)
-
             summaries.append(
                 {
                     "problem": problem_name,
@@ -86,20 +117,23 @@ def stage_observer(profile: Profile, out: Path) -> None:
                 reference = row["exact_T_converged_fraction"] if reference is None else reference
                 row["exact_T_converged_fraction"] = reference
                 rows.append({"problem": problem_name, "solver": solver, "repeat": repeat, **row})
-    pd.DataFrame(rows).to_csv(out / "convergence.csv", index=False)
-    pd.DataFrame(summaries).to_csv(out / "paper_runs.csv", index=False)
-    print(pd.DataFrame(summaries).to_string(index=False))
-    inverses = (options, NewtonOptions(restarts_per_axis=profile.observer.restarts_per_axis))
-    comparison, basins = compare_inverses(profile, first_maps, inverses, known)
-    comparison.to_csv(out / "inverses.csv", index=False)
-    basins.to_csv(out / "basins.csv", index=False)
-    print(comparison.to_string(index=False))
-    filters = compare_filters(profile)
-    filters.to_csv(out / "filters.csv", index=False)
-    print(filters.to_string(index=False))
-    robustness = pd.concat([robustness_of(profile, name, maps, inverses[-1]) for name, maps in first_maps.items()])
-    robustness.to_csv(out / "robustness.csv", index=False)
-    print(summarize(robustness).to_string(index=False))
+        first_maps = {problem_name: {solver: entries[0][1] for solver, entries in maps.items()}}
+        comparison, basins = compare_inverses(profile, first_maps, _inverses(profile), known)
+    return {
+        "convergence": rows,
+        "paper_runs": summaries,
+        "inverses": comparison.to_dict("records"),
+        "basins": basins.to_dict("records"),
+    }
+
+
+def _observe_baselines(profile: Profile, problem_name: str, out: Path) -> dict[str, list]:
+    """The Kalman filters from the convergence study's grid, and the noise study of every first map."""
+    with one_torch_thread():
+        maps = {solver: entries[0][1] for solver, entries in _maps(profile, problem_name).items()}
+        filters = compare_filters(profile, (problem_name,))
+        robustness = robustness_of(profile, problem_name, maps, _inverses(profile)[-1])
+    return {"filters": filters.to_dict("records"), "robustness": robustness.to_dict("records")}
 
 
 def robustness_of(profile: Profile, problem_name: str, maps: dict, inverse: NewtonOptions) -> pd.DataFrame:
@@ -140,12 +174,12 @@ def _study_row(problem_name: str, name: str, inverse: str, study: ConvergenceSum
     }
 
 
-def compare_filters(profile: Profile) -> pd.DataFrame:
+def compare_filters(profile: Profile, problems: tuple[str, ...] | None = None) -> pd.DataFrame:
     """The classical baselines (``suite.kalman``) on the convergence study's grid and horizon, initial
     estimate the origin: one row per problem and filter, the columns of ``compare_inverses``."""
     spec = profile.observer
     rows = []
-    for problem_name in profile.problems:
+    for problem_name in problems or profile.problems:
         problem = get_problem(problem_name)
         for kind in spec.filters:
             study = filter_study(problem, kind, points_per_axis=spec.grid, horizon=spec.horizon)

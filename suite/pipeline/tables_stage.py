@@ -214,10 +214,10 @@ def stage_tables(
         inverses = pd.read_csv(inverses_path)
         _inverse_table(inverses, profile, out, markdown, metrics)
         robustness_path = observer_dir / "robustness.csv"
-        if robustness_path.exists():
+        if robustness_path.exists() and robustness_path.stat().st_size > 1:  # an empty study writes an empty file
             _robustness_tables(pd.read_csv(robustness_path), profile, out, markdown, metrics)
         filters_path = observer_dir / "filters.csv"
-        if filters_path.exists():
+        if filters_path.exists() and filters_path.stat().st_size > 1:
             _baselines_table(inverses, pd.read_csv(filters_path), profile, out, markdown, metrics)
     (out / "tables.md").write_text("\n".join(markdown))
     metrics_path.parent.mkdir(parents=True, exist_ok=True)
@@ -375,7 +375,9 @@ def _baselines_table(
     if inverses.empty or filters.empty or "median_steady_error" not in inverses:
         return
     strongest = list(dict.fromkeys(inverses["inverse"]))[-1]
-    kkl = inverses[inverses["inverse"] == strongest].assign(observer=lambda f: "KKL, " + f["map"])
+    registered = solver_registry()
+    titles = {name: reporting.solver_title(name) if name in registered else name for name in inverses["map"]}
+    kkl = inverses[inverses["inverse"] == strongest].assign(observer=lambda f: "KKL, " + f["map"].map(titles))
     baselines = filters.assign(observer=filters["map"])
     rows = []
     for problem_name in dict.fromkeys(list(kkl["problem"]) + list(filters["problem"])):
