@@ -24,14 +24,16 @@ from problems.base import ModelProblem, ProblemBase
 from suite.core.errors import ConfigError, require_integer
 from suite.core.grids import equispaced_grid
 from suite.observer import (
-    OUTSIDE_SLACK,
     SETTLE_THRESHOLD,
     ConvergenceSummary,
     add_noise,
     check_noise,
     estimation_error,
+    initial_state_array,
+    leaves_domain,
     settle_steps,
     steady_errors,
+    step_system,
 )
 
 FILTERS = ("ekf", "ukf")
@@ -82,29 +84,40 @@ def _outputs(problem: ProblemBase, x: np.ndarray) -> np.ndarray:
 
 
 def _step(problem: ProblemBase, x: np.ndarray) -> np.ndarray:
-    with np.errstate(all="ignore"):
-        return np.asarray(problem._raw_step(x), dtype=np.float64).reshape(x.shape)
+    return np.asarray(step_system(problem, x), dtype=np.float64).reshape(x.shape)
 
 
-def jacobians(problem: ProblemBase, x: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """dPhi/dx (P, n, n) and dh/dx (P, m, n) at the points x (P, n)."""
+def _jacobian(problem: ProblemBase, x: np.ndarray, model_map: str, values) -> np.ndarray:
+    """d values / dx (P, k, n) at the points x (P, n): autograd of the model problem's torch function
+    ``model_map`` ("phi" or "h"), or central differences of ``values(problem, x) -> (P, k)`` for a simulator."""
     if isinstance(problem, ModelProblem):
+        function = getattr(problem, model_map)
         points = torch.as_tensor(x, dtype=torch.float64)
         with np.errstate(all="ignore"):
-            F = torch.func.vmap(torch.func.jacrev(problem.phi))(points)
-            H = torch.func.vmap(torch.func.jacrev(lambda p: problem.h(p).reshape(-1)))(points)
-        return F.numpy(), H.numpy()
-    P, n = x.shape
-    F = np.empty((P, n, n))
-    H = np.empty((P, _outputs(problem, x[:1]).shape[1], n))
-    for j in range(n):
+            return torch.func.vmap(torch.func.jacrev(lambda p: function(p).reshape(-1)))(points).numpy()
+    columns = []
+    for j in range(x.shape[1]):
         step = FD_STEP * np.maximum(1.0, np.abs(x[:, j]))
         up, down = x.copy(), x.copy()
         up[:, j] += step
         down[:, j] -= step
-        F[:, :, j] = (_step(problem, up) - _step(problem, down)) / (2 * step[:, None])
-        H[:, :, j] = (_outputs(problem, up) - _outputs(problem, down)) / (2 * step[:, None])
-    return F, H
+        columns.append((values(problem, up) - values(problem, down)) / (2 * step[:, None]))
+    return np.stack(columns, axis=-1)
+
+
+def state_jacobian(problem: ProblemBase, x: np.ndarray) -> np.ndarray:
+    """dPhi/dx (P, n, n) at the points x (P, n)."""
+    return _jacobian(problem, x, "phi", _step)
+
+
+def output_jacobian(problem: ProblemBase, x: np.ndarray) -> np.ndarray:
+    """dh/dx (P, m, n) at the points x (P, n)."""
+    return _jacobian(problem, x, "h", _outputs)
+
+
+def jacobians(problem: ProblemBase, x: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """dPhi/dx (P, n, n) and dh/dx (P, m, n) at the points x (P, n)."""
+    return state_jacobian(problem, x), output_jacobian(problem, x)
 
 
 def _measurements(
@@ -112,9 +125,7 @@ def _measurements(
 ) -> tuple[np.ndarray, np.ndarray]:
     """The true trajectories (steps, P, n) and their outputs (steps, P, m) plus noise * N(0, 1), seeded."""
     require_integer("steps", steps)
-    x = np.atleast_2d(np.asarray(initial_states, dtype=np.float64))
-    if x.shape[1] != problem.n:
-        raise ConfigError(f"initial states must have {problem.n} coordinates for {problem.name!r}, got {x.shape[1]}")
+    x = initial_state_array(problem, initial_states)
     check_noise(noise)
     rng = np.random.default_rng(noise_seed)
     states, outputs = [], []
@@ -161,7 +172,7 @@ def _ekf(problem: ProblemBase, y: np.ndarray, mean: np.ndarray, options: KalmanO
         if not alive.any():
             continue
         xs, Ps = mean[alive], covariance[alive]
-        _, H = jacobians(problem, xs)
+        H = output_jacobian(problem, xs)
         innovation = y[t, alive] - _outputs(problem, xs)
         S = H @ Ps @ H.transpose(0, 2, 1) + R
         with np.errstate(all="ignore"):
@@ -169,7 +180,7 @@ def _ekf(problem: ProblemBase, y: np.ndarray, mean: np.ndarray, options: KalmanO
         updated = xs + np.einsum("pij,pj->pi", gain, innovation)
         joseph = eye - gain @ H
         Ps = joseph @ Ps @ joseph.transpose(0, 2, 1) + gain @ R @ gain.transpose(0, 2, 1)
-        F, _ = jacobians(problem, updated)
+        F = state_jacobian(problem, updated)
         mean[alive] = _step(problem, updated)
         covariance[alive] = F @ Ps @ F.transpose(0, 2, 1) + Q
     return np.stack(predictions)
@@ -223,9 +234,6 @@ def filter_study(
     states = equispaced_grid(problem.domain_lower, 0.0, points_per_axis, problem.n)
     run = run_filter(problem, kind, states, horizon, options=options)
     error = estimation_error(run.x_hat, run.x)
-    slack = OUTSIDE_SLACK * abs(problem.domain_lower)
-    with np.errstate(invalid="ignore"):
-        inside = (run.x >= problem.domain_lower - slack) & (run.x <= slack)
     return ConvergenceSummary(
         initial_states=states,
         settle_step=settle_steps(error, threshold),
@@ -233,6 +241,6 @@ def filter_study(
         horizon=horizon,
         threshold=threshold,
         newton_failures=0,
-        leaves_domain=~np.all(inside, axis=(0, 2)),
+        leaves_domain=leaves_domain(problem, run.x),
         steady_error=steady_errors(error),
     )

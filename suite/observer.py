@@ -296,7 +296,24 @@ def _newton_from(T: Callable, z: np.ndarray, x0: np.ndarray, options: NewtonOpti
     return NewtonResult(x, converged, iterations, residual, damped)
 
 
-def _step_system(problem: ProblemBase, x: np.ndarray) -> np.ndarray:
+def initial_state_array(problem: ProblemBase, initial_states: np.ndarray) -> np.ndarray:
+    """The initial states as a float64 array (P, n), refused where they do not have the problem's n coordinates."""
+    x = np.atleast_2d(np.asarray(initial_states, dtype=np.float64))
+    if x.shape[1] != problem.n:
+        raise ConfigError(f"initial states must have {problem.n} coordinates for {problem.name!r}, got {x.shape[1]}")
+    return x
+
+
+def leaves_domain(problem: ProblemBase, x: np.ndarray) -> np.ndarray:
+    """Per trajectory of states x (steps, P, n): whether it goes further out of the domain box than
+    OUTSIDE_SLACK of its width (trajectories that only graze the box's edge stay in)."""
+    slack = OUTSIDE_SLACK * abs(problem.domain_lower)
+    with np.errstate(invalid="ignore"):
+        inside = (x >= problem.domain_lower - slack) & (x <= slack)
+    return ~np.all(inside, axis=(0, 2))
+
+
+def step_system(problem: ProblemBase, x: np.ndarray) -> np.ndarray:
     """Phi without the finiteness refusal: a trajectory that leaves the maps' domain turns non-finite and is
     recorded as such."""
     with np.errstate(all="ignore"):
@@ -398,9 +415,7 @@ def run_observer(
     require_integer("steps", steps)
     check_noise(noise)
     rng = np.random.default_rng(noise_seed)
-    x = np.atleast_2d(np.asarray(initial_states, dtype=np.float64))
-    if x.shape[1] != problem.n:
-        raise ConfigError(f"initial states must have {problem.n} coordinates for {problem.name!r}, got {x.shape[1]}")
+    x = initial_state_array(problem, initial_states)
     P, n = x.shape
     z = np.zeros((P, n)) if z0 is None else np.array(np.broadcast_to(z0, (P, n)), dtype=np.float64)
     exact = exact_map(problem) if exact_reference else None
@@ -451,7 +466,7 @@ def run_observer(
             z = z @ problem.A.T + injection
             if z_analytic is not None:
                 z_analytic = z_analytic @ problem.A.T + injection
-            x = _step_system(problem, x)
+            x = step_system(problem, x)
     stacked = {key: np.stack(values) if values else None for key, values in record.items()}
     return ObserverRun(
         x=stacked["x"],
@@ -532,9 +547,6 @@ def convergence_study(
     in ``system_non_finite``, and left out of the fractions."""
     states = equispaced_grid(problem.domain_lower, 0.0, points_per_axis, problem.n)
     run = run_observer(problem, T_hat, states, horizon, options=options, exact_reference=exact_reference)
-    slack = OUTSIDE_SLACK * abs(problem.domain_lower)  # trajectories that only graze the box's edge stay in
-    with np.errstate(invalid="ignore"):
-        inside = (run.x >= problem.domain_lower - slack) & (run.x <= slack)
     return ConvergenceSummary(
         initial_states=states,
         settle_step=run.settle_step(threshold),
@@ -544,6 +556,6 @@ def convergence_study(
         newton_failures=int((~run.newton_converged).sum()),
         reference_settle_step=None if run.x_exact_newton is None else run.settle_step(threshold, run.x_exact_newton),
         inverse_iterations=float(run.newton_iterations.mean()),
-        leaves_domain=~np.all(inside, axis=(0, 2)),
+        leaves_domain=leaves_domain(problem, run.x),
         steady_error=steady_errors(run.error),
     )

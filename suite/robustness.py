@@ -133,8 +133,6 @@ def summarize(frame: pd.DataFrame) -> pd.DataFrame:
         values = group["median_steady_error"].to_numpy()
         values = values[~np.isnan(values)]
         stats = [percentile(values, q) if len(values) else math.nan for q in (50, 5, 95)]
-        rows.append(
-            dict(zip(["problem", "estimator", "start", "noise"], key)) | dict(zip(["median", "p5", "p95"], stats))
-        )
-        rows[-1]["seeds"] = len(group)
+        columns = dict(zip(["problem", "estimator", "start", "noise"], key))
+        rows.append(columns | dict(zip(["median", "p5", "p95"], stats)) | {"seeds": len(group)})
     return pd.DataFrame(rows)
