@@ -70,6 +70,7 @@ stages:
         - suite/figures.py
         - suite/pipeline/profiles.py
         - suite/pipeline/figures_stage.py
+        - suite/pipeline/tables_stage.py  # the power-series orders curve
       params:
         - profiles.${item}
       outs:

@@ -12,6 +12,7 @@ import numpy as np
 import torch
 
 from problems.base import ProblemBase
+from solvers.network import NetworkMap
 from suite.core.errors import ConfigError
 
 ArrayMap = Callable[[np.ndarray], np.ndarray]
@@ -79,6 +80,21 @@ class Solver(ABC):
         """The network whose parameters this solver stores per repeat (solvers.network.Architecture), or None
         for a solver that trains none: the store exports the networks of solvers that have one."""
         return None
+
+    def load_map(self, problem: ProblemBase, parameters: np.ndarray) -> DifferentiableMap:
+        """The map one stored repeat describes (its ``parameters`` column, as ``Solution.parameters`` was
+        flattened), without solving again: the pipeline's observer and figures read stored maps this way.
+        The default rebuilds the solver's network; a solver that stores another kind of map overrides it."""
+        architecture = self.network_architecture(problem)
+        if architecture is None:
+            raise ConfigError(f"solver {self.name!r} stores no map that can be loaded back")
+        values = np.array(parameters, dtype=np.float64).ravel()  # a copy: a store column may be read-only
+        if values.size != architecture.parameter_count:
+            raise ConfigError(
+                f"solver {self.name!r} on {problem.name!r}: stored parameters have {values.size} values, its network "
+                f"takes {architecture.parameter_count}: the store belongs to other settings"
+            )
+        return NetworkMap(architecture, values)
 
     def validate(self, problem: ProblemBase) -> None:
         """Every refusal that needs the problem, before any work; subclasses add theirs to this one."""

@@ -170,6 +170,17 @@ class PowerSeriesSolver(Solver):
                 f"smaller; 0: never), got {self.warn_divisor!r}"
             )
 
+    def load_map(self, problem: ProblemBase, parameters: np.ndarray) -> PowerSeries:
+        """The stored coefficients (n x M, flattened) as the polynomial; ``degrees`` is empty (no solve ran)."""
+        monomials = basis(problem.n, self.order)
+        values = np.array(parameters, dtype=np.float64).ravel()  # a copy: a store column may be read-only
+        if values.size != problem.n * monomials.size:
+            raise ConfigError(
+                f"power series of order {self.order} on {problem.name!r}: stored coefficients have {values.size} "
+                f"values, the polynomial takes {problem.n * monomials.size}: the store belongs to other settings"
+            )
+        return PowerSeries(values.reshape(problem.n, monomials.size), monomials, (), self.digits)
+
     def solve(self, problem: ProblemBase, seeds: Sequence[int]) -> list[Solution]:
         self.check_problem(problem)
         with warnings.catch_warnings(record=True) as caught:

@@ -19,16 +19,23 @@ DEFAULT_CHUNK = 16
 
 @dataclass(frozen=True)
 class RunOptions:
-    n_jobs: int = 1
+    # parallel tasks; None: 1 with loky, the cluster's worker threads with dask
+    n_jobs: int | None = None
     backend: str = "loky"
     scheduler: str | None = None  # a Dask scheduler address, e.g. tcp://127.0.0.1:8786
     chunk_size: int | None = None  # repeats per task; default min(16, the solver's batch size, an even split)
     progress: bool | None = None  # None: a bar only on a terminal
 
     def __post_init__(self) -> None:
-        require_integer("n_jobs", self.n_jobs)
+        if self.n_jobs is not None:
+            require_integer("n_jobs", self.n_jobs)
         if self.backend not in BACKENDS:
             raise ConfigError(f"backend must be one of {', '.join(BACKENDS)}, got {self.backend!r}")
+        if self.backend != "dask" and self.scheduler:
+            raise ConfigError(
+                f"--scheduler {self.scheduler} is only used by the dask backend, and the backend is {self.backend}: "
+                "add --backend dask, or drop --scheduler"
+            )
         if self.backend == "dask" and not self.scheduler:
             raise ConfigError("the dask backend needs --scheduler ADDRESS (e.g. tcp://127.0.0.1:8786)")
         if self.chunk_size is not None:

@@ -7,9 +7,12 @@ raises is retried one repeat at a time, so one bad repeat is recorded as failed 
 
 from __future__ import annotations
 
+import concurrent.futures
 import contextlib
 import json
+import logging
 import math
+import sys
 import time
 import traceback
 from collections.abc import Callable
@@ -29,7 +32,7 @@ from suite.experiment import Experiment
 from suite.run_options import BACKENDS, DEFAULT_CHUNK, RunOptions
 from suite.store import PARAMETERS, ResultStore
 
-__all__ = ["BACKENDS", "RunOptions", "RunReport", "run_chunk", "run_experiment"]
+__all__ = ["BACKENDS", "RunOptions", "RunReport", "record_of", "run_chunk", "run_experiment"]
 SCHEDULER_TIMEOUT_S = 10
 
 
@@ -60,7 +63,8 @@ def _identity(experiment: Experiment, index: int) -> dict:
     }
 
 
-def _record(experiment: Experiment, problem, index: int, solution, seconds: float) -> dict:
+def record_of(experiment: Experiment, problem, index: int, solution, seconds: float) -> dict:
+    """Repeat ``index``'s row of the store (and of MLflow's child run) from its solution."""
     record = _identity(experiment, index) | {
         "status": solution.status.value,
         "message": solution.message,
@@ -102,15 +106,25 @@ def run_chunk(experiment: Experiment, indices: list[int], threads: int) -> list[
             return [record for i in indices for record in run_chunk(experiment, [i], threads)]
         return [_failure(experiment, problem, indices[0], error, time.perf_counter() - started)]
     seconds = (time.perf_counter() - started) / len(indices)
-    return [_record(experiment, problem, i, s, seconds) for i, s in zip(indices, solutions)]
+    return [record_of(experiment, problem, i, s, seconds) for i, s in zip(indices, solutions)]
 
 
-def _chunks(experiment: Experiment, missing: list[int], options: RunOptions) -> list[list[int]]:
+def _chunks(experiment: Experiment, missing: list[int], options: RunOptions, n_jobs: int) -> list[list[int]]:
     _, solver = experiment.build()
     if not type(solver).stochastic:
         return [missing]  # a deterministic solver gives every repeat the same map: solve once
-    size = options.chunk_size or max(1, min(DEFAULT_CHUNK, solver.batch_size, math.ceil(len(missing) / options.n_jobs)))
+    size = options.chunk_size or max(1, min(DEFAULT_CHUNK, solver.batch_size, math.ceil(len(missing) / n_jobs)))
     return [missing[i : i + size] for i in range(0, len(missing), size)]
+
+
+def _parallel_tasks(options: RunOptions, client) -> int:
+    """How many chunks run at once: --n-jobs, or by default 1 with loky and the cluster's worker threads with
+    Dask (at least 1: a cluster whose workers have not joined yet still gets the tasks, queued)."""
+    if options.n_jobs is not None:
+        return options.n_jobs
+    if client is None:
+        return 1
+    return max(1, sum(client.nthreads().values()))
 
 
 def _dask_client(options: RunOptions):
@@ -126,10 +140,59 @@ def _dask_client(options: RunOptions):
         ) from None
 
 
+class _OneLineForDistributed(logging.Filter):
+    """distributed logs a lost scheduler's reconnect attempts as ERROR records with chained tracebacks (about 40
+    lines, even when every chunk came back): keep the first one's message as one line, drop the rest."""
+
+    def __init__(self) -> None:
+        super().__init__()
+        self.first: str | None = None
+
+    def filter(self, record: logging.LogRecord) -> bool:
+        if record.levelno < logging.ERROR:
+            return True
+        if self.first is None:
+            error = record.exc_info[1] if record.exc_info else None
+            chain = []
+            while error is not None and len(chain) < 10:
+                chain.append(error)
+                error = error.__cause__ or error.__context__
+            # the root cause (a refused connection) says more than the CancelledError that ends the chain
+            cause = next((e for e in reversed(chain) if isinstance(e, OSError)), chain[0] if chain else None)
+            message = record.getMessage().strip()
+            parts = (message, f"{type(cause).__name__}: {cause}" if cause else "")
+            self.first = ", ".join(part for part in parts if part)
+        return False
+
+
+@contextlib.contextmanager
+def _distributed_errors_in_one_line(options: RunOptions):
+    import distributed  # noqa: F401  (it installs its log handlers on import)
+
+    handlers = logging.getLogger("distributed").handlers
+    one_line = _OneLineForDistributed()
+    for handler in handlers:
+        handler.addFilter(one_line)
+    try:
+        yield
+    except BaseException:
+        raise  # the error that ends the run says it; the warning below would repeat it
+    else:
+        if one_line.first is not None:
+            tqdm.write(
+                f"obsbench: warning: the connection to the Dask scheduler {options.scheduler} failed during the run "
+                f"({one_line.first.strip()}); every chunk that came back is stored",
+                file=sys.stderr,
+            )
+    finally:
+        for handler in handlers:
+            handler.removeFilter(one_line)
+
+
 @contextlib.contextmanager
 def _backend(options: RunOptions):
     if options.backend == "dask":
-        with _dask_client(options) as client, joblib.parallel_config(backend="dask"):
+        with _distributed_errors_in_one_line(options), _dask_client(options) as client:
             yield client
     else:
         with joblib.parallel_config(backend="loky", inner_max_num_threads=1):
@@ -156,7 +219,6 @@ def run_experiment(
         on_start()
     if missing:
         store.probe(experiment)  # a store that cannot be written is refused before any training
-        chunks = _chunks(experiment, missing, options)
         # one torch thread per worker, whatever n_jobs is: with 2 threads the LM solves reduce in another order
         # and a repeat's parameters differ from the 1-thread ones by ~1e-7 after a few hundred iterations, so
         # the parallelism is across workers only (use n_jobs = cores) and every repeat is bitwise reproducible
@@ -168,10 +230,12 @@ def run_experiment(
             disable=(not options.progress) if options.progress is not None else None,
         )
         task = joblib.delayed(run_chunk)
-        with bar, _backend(options):  # an unreachable Dask scheduler is refused here
+        with bar, _backend(options) as client:  # an unreachable Dask scheduler is refused here
+            n_jobs = _parallel_tasks(options, client)
+            chunks = _chunks(experiment, missing, options, n_jobs)
             if on_start is not None:
                 on_start()
-            if options.n_jobs == 1 and options.backend == "loky":
+            if n_jobs == 1 and options.backend == "loky":
                 previous = torch.get_num_threads()
                 try:
                     results = (run_chunk(experiment, chunk, threads) for chunk in chunks)
@@ -180,18 +244,32 @@ def run_experiment(
                 finally:
                     torch.set_num_threads(previous)
             else:
-                # never more workers than tasks: --n-jobs 1000 would start 1000 processes for 2 chunks
-                workers = min(options.n_jobs, len(chunks))
-                parallel = joblib.Parallel(n_jobs=workers, return_as="generator_unordered")
+                if client is not None:
+                    # the cluster's own slots set the concurrency. Not joblib's dask backend: it runs a batch in
+                    # this process whenever the cluster has one worker thread (its effective n_jobs is then 1)
+                    from distributed import as_completed
+
+                    futures = client.map(
+                        run_chunk, [experiment] * len(chunks), chunks, [threads] * len(chunks), pure=False
+                    )
+                    outputs = (future.result() for future in as_completed(futures))
+                else:
+                    # never more workers than tasks: --n-jobs 1000 would start 1000 processes for 2 chunks
+                    workers = min(n_jobs, len(chunks))
+                    parallel = joblib.Parallel(n_jobs=workers, return_as="generator_unordered")
+                    outputs = parallel(task(experiment, chunk, threads) for chunk in chunks)
                 try:
-                    for records in parallel(task(experiment, chunk, threads) for chunk in chunks):
+                    for records in outputs:
                         _merge(store, experiment, records, bar, on_chunk)
-                except (OSError, TimeoutError) as error:  # run_chunk never raises: the cluster went away
+                except (OSError, TimeoutError, concurrent.futures.CancelledError) as error:
+                    # run_chunk never raises and a failed write is a StoreError: the cluster went away (a lost
+                    # scheduler cancels every pending future: distributed's FutureCancelledError)
                     if options.backend != "dask":
                         raise
+                    first_line = str(error).strip().splitlines()[0] if str(error).strip() else ""
                     raise ConfigError(
-                        f"the Dask scheduler {options.scheduler} was lost mid-run ({type(error).__name__}: {error}); "
-                        f"every finished chunk is in {store.path(experiment)}: run again to resume"
+                        f"the Dask scheduler {options.scheduler} was lost mid-run ({type(error).__name__}: "
+                        f"{first_line}); every finished chunk is in {store.path(experiment)}: run again to resume"
                     ) from None
     frame = store.load(experiment)
     frame = frame[frame["repeat"] < experiment.repeats].reset_index(drop=True)

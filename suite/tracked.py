@@ -1,4 +1,5 @@
-"""The runner with MLflow logging, as ``obsbench run`` and the pipeline's experiment stage both use it.
+"""MLflow logging around a run, one sequence for ``obsbench run``, ``obsbench solve --track`` and the pipeline's
+experiment stage.
 
 Tracking never costs a run: connecting and opening the parent run happen before the work, logging after
 it, and any tracking failure is one warning (the store keeps every repeat; ``obsbench sync`` logs later).
@@ -9,6 +10,8 @@ from __future__ import annotations
 from collections.abc import Callable
 from dataclasses import dataclass
 
+import pandas as pd
+
 from suite.experiment import Experiment
 from suite.run_options import RunOptions
 from suite.runner import RunReport, run_experiment
@@ -18,10 +21,42 @@ from suite.tracking import Tracker, TrackingUnavailable
 
 @dataclass(frozen=True)
 class TrackedRun:
-    report: RunReport
+    report: RunReport | None
     uri: str | None = None  # where the repeats were logged; None: not logged
     children_logged: int = 0
     logging_seconds: float = 0.0
+
+
+class TrackingSession:
+    """One experiment's parent run: ``begin`` before the work (so a refused run leaves no run behind and an
+    unusable tracking backend is known before any training), ``finish`` with the repeats' records after it.
+    Every failure is one call of ``warn`` ending in ``later`` (what to do instead); none raises."""
+
+    def __init__(self, experiment: Experiment, uri: str | None, warn: Callable[[str], None], later: str) -> None:
+        self.experiment = experiment
+        self.uri = uri
+        self.warn = warn
+        self.later = later
+        self.tracker: Tracker | None = None
+        self.parent: str | None = None
+
+    def begin(self) -> None:
+        try:
+            tracker = Tracker.connect(self.uri)
+            self.parent = tracker.begin(self.experiment)
+            self.tracker = tracker
+        except TrackingUnavailable as error:
+            self.warn(f"{error}; {self.later}")
+
+    def finish(self, frame: pd.DataFrame, report: RunReport | None = None) -> TrackedRun:
+        if self.tracker is None or self.parent is None:
+            return TrackedRun(report)
+        try:
+            timing = self.tracker.log(self.experiment, frame, self.parent)
+        except TrackingUnavailable as error:
+            self.warn(f"{error}; {self.later}")
+            return TrackedRun(report)
+        return TrackedRun(report, self.tracker.uri, timing["children_logged"], timing["seconds"])
 
 
 def run_tracked(
@@ -33,26 +68,8 @@ def run_tracked(
     uri: str | None = None,
     warn: Callable[[str], None] = print,
 ) -> TrackedRun:
+    """``run_experiment`` into ``store``, logged to MLflow unless ``track`` is false."""
     later = f"the results are stored anyway, and `obsbench sync --store {store.root}` logs them later"
-    opened: dict = {}
-
-    def begin() -> None:
-        """The parent run, opened once the store and the backend are known to work (so a refused run leaves
-        no run behind in MLflow) and before any training."""
-        try:
-            tracker = Tracker.connect(uri)
-            opened["parent"] = tracker.begin(experiment)
-            opened["tracker"] = tracker
-        except TrackingUnavailable as error:
-            warn(f"{error}; {later}")
-
-    report = run_experiment(experiment, store, options, on_start=begin if track else None)
-    tracker = opened.get("tracker")
-    if tracker is None:
-        return TrackedRun(report)
-    try:
-        timing = tracker.log(experiment, report.frame, opened["parent"])
-    except TrackingUnavailable as error:
-        warn(f"{error}; {later}")
-        return TrackedRun(report)
-    return TrackedRun(report, tracker.uri, timing["children_logged"], timing["seconds"])
+    session = TrackingSession(experiment, uri, warn, later)
+    report = run_experiment(experiment, store, options, on_start=session.begin if track else None)
+    return session.finish(report.frame, report) if track else TrackedRun(report)

@@ -121,6 +121,19 @@ def aggregate_metrics(frame: pd.DataFrame, n: int) -> dict[str, float]:
     return {k: float(v) for k, v in out.items()}
 
 
+def mlflow_experiment_name(problem: str) -> str:
+    """``obsbench/<problem>``, where a black-box twin's runs go under its model problem (``bp1-bb`` under
+    ``obsbench/bp1``), beside the model-based runs they are compared with; the parent's ``problem`` parameter
+    still names the form it ran on."""
+    from problems import get_problem
+
+    try:
+        model_form = get_problem(problem).model_form
+    except ObsbenchError:  # a problem no longer registered (an old store synced): its own name
+        model_form = ""
+    return f"obsbench/{model_form or problem}"
+
+
 @dataclass
 class Tracker:
     """Logs experiments to one MLflow backend; ``begin`` before the parallel work, ``log`` after it."""
@@ -194,7 +207,7 @@ class Tracker:
             raise TrackingUnavailable(message) from None
 
     def _experiment_id(self, problem: str) -> str:
-        name = f"obsbench/{problem}"
+        name = mlflow_experiment_name(problem)
         found = self._call("look up an experiment", self.client.get_experiment_by_name, name)
         if found is not None:
             return found.experiment_id

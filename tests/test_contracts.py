@@ -147,6 +147,25 @@ def test_every_solver_gives_a_finite_record_that_survives_the_store(solver, prob
 
 
 @pytest.mark.parametrize("solver, problem_name", PAIRS)
+def test_every_solver_loads_the_map_it_stored_back_bit_for_bit(solver, problem_name, tmp_path):
+    """The pipeline's observer and figures read maps from the stores (Solver.load_map) instead of solving
+    again: the loaded map must evaluate exactly as the solved one, and parameters of the wrong length
+    (a store of other settings) are refused by name."""
+    problem = PROBLEMS[problem_name]
+    experiment = Experiment.create(problem_name, solver, 1, settings=tiny_settings(solver, problem_name))
+    run_experiment(experiment, ResultStore(tmp_path), RunOptions(n_jobs=1))
+    (row,) = ResultStore(tmp_path).load(experiment).to_dict("records")
+    (solution,) = experiment.solver_object.solve(problem, [int(row["seed"])])
+    loaded = experiment.solver_object.load_map(problem, np.asarray(row[PARAMETERS]))
+    grid = evaluation_grid(problem.domain_lower, problem.n, 5)
+    assert np.array_equal(loaded(grid), solution.T_hat(grid))
+    points = torch.as_tensor(grid)
+    assert torch.equal(loaded.torch(points), torch.as_tensor(solution.T_hat(grid)))
+    with pytest.raises(ConfigError, match="stored .* have 3 values"):
+        experiment.solver_object.load_map(problem, np.ones(3))
+
+
+@pytest.mark.parametrize("solver, problem_name", PAIRS)
 def test_every_solver_gives_a_seed_the_same_numbers_in_any_batch(solver, problem_name):
     problem = PROBLEMS[problem_name]
     settings = tiny_settings(solver, problem_name)

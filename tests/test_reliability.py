@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import contextlib
 import io
 import os
 import signal
@@ -25,7 +26,7 @@ from suite.experiment import Experiment
 from suite.provenance import code_digest
 from suite.restamp import restamp_file
 from suite.runner import RunOptions, run_experiment
-from suite.store import PARAMETERS, ResultStore
+from suite.store import PARAMETERS, ResultStore, computed_differences
 
 RUN = [sys.executable, "-m", "suite.cli", "run", "--problem", "bp1", "--solver", "pinn-greedy", "--no-tracking"]
 SLOW_ENOUGH = ["--set", "max_iterations=30", "--chunk-size", "1"]  # ~0.5 s per repeat: time to kill in between
@@ -184,6 +185,13 @@ def test_two_concurrent_runs_of_one_experiment_leave_one_clean_record_per_repeat
         (
             ["--problem", "bp1", "--solver", "pinn-single", "--set", "damping_up=1"],
             "damping_up must be a finite number > 1",
+        ),
+        # silently read as widths=5,5 before
+        (["--problem", "bp1", "--solver", "pinn-greedy", "--set", "widths=5,,5"], "an entry between commas is empty"),
+        # silently ignored before (the run went on with loky)
+        (
+            ["--problem", "bp1", "--solver", "pinn-greedy", "--scheduler", "tcp://127.0.0.1:8786"],
+            "is only used by the dask backend, and the backend is loky: add --backend dask, or drop --scheduler",
         ),
     ],
 )
@@ -501,3 +509,131 @@ def test_an_unusable_dask_scheduler_is_refused_before_work_and_tracking(tmp_path
     assert result.returncode == 2 and "Traceback" not in result.stderr
     assert f"--scheduler {address}: no Dask scheduler answered" in result.stderr and reason in result.stderr
     assert not (tmp_path / "mlflow.db").exists() and not list(tmp_path.rglob("*.parquet"))
+
+
+def _free_port() -> int:
+    import socket
+
+    with socket.socket() as sock:
+        sock.bind(("127.0.0.1", 0))
+        return sock.getsockname()[1]
+
+
+def test_a_dask_scheduler_killed_mid_run_is_one_line_and_keeps_every_finished_chunk(tmp_path):
+    # a real scheduler and two worker processes; the scheduler is SIGKILLed once the first chunk is stored.
+    # It used to end in a traceback (and distributed's ~40-line reconnect log); and `--backend dask` without
+    # --n-jobs ran every repeat in the client's own process (joblib runs n_jobs=1 sequentially), so no
+    # cluster was ever used
+    dask = str(Path(sys.executable).with_name("dask"))
+    port = _free_port()
+    address = f"tcp://127.0.0.1:{port}"
+    scheduler = subprocess.Popen(
+        [dask, "scheduler", "--host", "127.0.0.1", "--port", str(port), "--no-dashboard"],
+        stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, start_new_session=True,
+    )  # fmt: skip
+    workers = subprocess.Popen(
+        [dask, "worker", address, "--nthreads", "1", "--nworkers", "2", "--no-dashboard"],
+        stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, start_new_session=True,
+    )  # fmt: skip
+    store = tmp_path / "r"
+    repeats = 8
+    command = [*RUN[:-1], "--repeats", str(repeats), "--set", "max_iterations=150", "--chunk-size", "1",
+               "--backend", "dask", "--scheduler", address, "--store", str(store), "--no-tracking"]  # fmt: skip
+    try:
+        run = subprocess.Popen(command, cwd=tmp_path, env=environment(), stdout=subprocess.PIPE,
+                               stderr=subprocess.PIPE, text=True)  # fmt: skip
+        deadline = time.monotonic() + 120
+        while not list(store.rglob("*.parquet")) and run.poll() is None and time.monotonic() < deadline:
+            time.sleep(0.02)
+        os.killpg(scheduler.pid, signal.SIGKILL)
+        scheduler.wait()
+        _, err = run.communicate(timeout=120)
+    finally:
+        for process in (scheduler, workers):
+            with contextlib.suppress(ProcessLookupError):
+                os.killpg(process.pid, signal.SIGKILL)
+            process.wait()
+    assert "Traceback" not in err and err.count("\n") <= 2, err[-3000:]
+    kept = ResultStore.read_file(next(store.rglob("*.parquet")))
+    done = Experiment.create(
+        "bp1", "pinn-greedy", repeats, settings={"max_iterations": "150"}, code_version=code_digest("bp1")
+    )
+    if run.returncode == 0:  # every chunk came back before the connection went: at most the one-line warning
+        assert len(kept) == repeats
+    else:
+        assert run.returncode == 2 and "was lost mid-run" in err and "run again to resume" in err, err
+        assert 1 <= len(kept) < repeats
+    # the kept repeats are the ones a local run computes, and the rerun computes only the rest
+    local = run_experiment(done, ResultStore(tmp_path / "local"))
+    assert not computed_differences(kept, local.frame[local.frame["repeat"].isin(kept["repeat"])])
+    resumed = run_experiment(done, ResultStore(store))
+    assert resumed.computed == repeats - len(kept) and resumed.reused == len(kept)
+
+
+def _unwritable_folders(tmp_path: Path) -> list[Path]:
+    """Folders this process cannot write into: a chmod 555 one (root ignores the mode bits, so only for others)
+    and a sysfs folder (the kernel refuses new files there to root too)."""
+    folders = []
+    if os.geteuid() != 0:
+        locked = tmp_path / "locked"
+        locked.mkdir()
+        locked.chmod(0o555)
+        folders.append(locked)
+    sysfs = Path("/sys/kernel")
+    if sysfs.is_dir():
+        try:
+            (sysfs / "obsbench-probe").mkdir()
+        except OSError:
+            folders.append(sysfs)
+        else:
+            (sysfs / "obsbench-probe").rmdir()
+    return folders
+
+
+def test_an_unwritable_store_folder_is_refused_before_training_as_any_user(tmp_path, monkeypatch):
+    # the probe used to be tested only through a plain file: as root a chmod'ed folder is writable, so the
+    # unwritable case also runs against a kernel file system
+    folders = _unwritable_folders(tmp_path)
+    if not folders:
+        pytest.skip("no folder here refuses this user's writes")
+    trained = []
+    monkeypatch.setattr("suite.runner.run_chunk", lambda *args, **kwargs: trained.append(1) or [])
+    for folder in folders:
+        with pytest.raises(StoreError, match=r"cannot write results into .*; choose a writable --store"):
+            run_experiment(experiment(2), ResultStore(folder / "results"))
+    assert not trained
+    result = subprocess.run(
+        [*RUN, "--repeats", "1", "--store", str(folders[-1] / "results")],
+        cwd=tmp_path, env=environment(), capture_output=True, text=True, timeout=120,
+    )  # fmt: skip
+    assert result.returncode == 2 and "Traceback" not in result.stderr
+    assert "cannot write results into" in result.stderr and "choose a writable --store" in result.stderr
+
+
+def test_an_empty_store_an_initial_state_outside_the_domain_and_json_nan_are_handled(tmp_path, capsys, monkeypatch):
+    # `--store ""` wrote into the current folder; an observer start outside the domain was taken silently; the
+    # JSON of a repeat with NaN metrics printed NaN, which no JSON parser takes
+    import json
+
+    from suite import cli
+
+    with pytest.raises(SystemExit) as raised:
+        cli.main(["run", "--problem", "bp1", "--solver", "pinn-greedy", "--store", "", "--no-tracking"])
+    assert raised.value.code == 2 and "--store: expected a folder path, got an empty string" in capsys.readouterr().err
+    observe = ["observe", "--problem", "bp1", "--solver", "power-series", "--steps", "3", "--grid", "0",
+               "--out", str(tmp_path / "x.csv")]  # fmt: skip
+    assert cli.main([*observe, "--initial-state", "0.2,-0.1"]) == 2
+    assert "lies outside the domain [-0.495, 0]^2" in capsys.readouterr().err and not (tmp_path / "x.csv").exists()
+    assert cli.main([*observe, "--initial-state", "0.2,-0.1", "--outside-domain"]) == 0
+    capsys.readouterr()
+    # a repeat that failed: its metrics are NaN
+    from solvers.base import Solution, Status
+    from solvers.power_series import PowerSeriesSolver
+
+    failed = [Solution(seed=0, status=Status.FAILED, message="injected", stats={"loss": float("inf")})]
+    monkeypatch.setattr(PowerSeriesSolver, "solve", lambda self, problem, seeds: failed)
+    assert cli.main(["solve", "--problem", "bp1", "--solver", "power-series", "--json"]) == 0
+    text = capsys.readouterr().out
+    payload = json.loads(text, parse_constant=lambda name: pytest.fail(f"{name} in the JSON"))
+    assert payload["summary"]["T1_Linf"]["median"] is None and payload["records"][0]["loss"] is None
+    assert "NaN" not in text and "Infinity" not in text

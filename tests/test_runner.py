@@ -21,6 +21,7 @@ from suite.cli import main
 from suite.core.errors import ConfigError, UnknownNameError
 from suite.core.seeds import repeat_seed
 from suite.experiment import Experiment
+from suite.provenance import code_digest
 from suite.runner import RunOptions, run_chunk, run_experiment
 from suite.store import PARAMETERS, ResultStore, record_keys
 from suite.tracking import Tracker, TrackingUnavailable
@@ -118,7 +119,7 @@ def test_a_repeat_that_raises_is_recorded_and_the_others_go_on(tmp_path, monkeyp
 
     original = Experiment.build
     monkeypatch.setattr(Experiment, "build", lambda self: (original(self)[0], Fragile(original(self)[1])))
-    monkeypatch.setattr("suite.runner._chunks", lambda experiment, missing, options: [missing])
+    monkeypatch.setattr("suite.runner._chunks", lambda experiment, missing, options, n_jobs: [missing])
     report = run_experiment(experiment, ResultStore(tmp_path))
     statuses = report.frame.set_index("repeat")["status"]
     assert statuses[2] == "failed" and report.failures == 1
@@ -300,6 +301,22 @@ def test_the_dask_backend_gives_the_same_results_as_loky(tmp_path):
     assert_same_results(on_dask.frame, on_loky.frame)
 
 
+def test_the_dask_backend_computes_on_the_cluster_even_with_one_worker_thread(tmp_path):
+    # `--backend dask` without --n-jobs (and any one-thread cluster) once ran every repeat in the client's own
+    # process: joblib's dask backend runs a batch locally whenever its effective n_jobs is 1
+    from dask.distributed import Client, LocalCluster
+
+    with LocalCluster(
+        n_workers=1, threads_per_worker=1, host="127.0.0.1", dashboard_address=None, processes=True
+    ) as cluster:
+        options = RunOptions(backend="dask", scheduler=cluster.scheduler_address, chunk_size=1)
+        on_dask = run_experiment(fast_experiment(2), ResultStore(tmp_path / "dask"), options)
+        with Client(cluster.scheduler_address) as client:
+            executed = client.run(lambda dask_worker: dask_worker.state.executed_count)
+    assert list(executed.values()) == [2]  # both chunks ran on the worker
+    assert_same_results(on_dask.frame, run_experiment(fast_experiment(2), ResultStore(tmp_path / "loky")).frame)
+
+
 def test_the_experiment_stages_depend_on_exactly_the_code_the_digest_covers():
     # the code digest (suite.provenance.NUMERICAL_CODE) decides when stored repeats are stale; dvc.yaml's
     # experiment stages must rerun on the same files, plus the code that runs and stores them
@@ -408,3 +425,50 @@ def test_mlflow_child_runs_last_as_long_as_their_training_and_say_which_repeat(t
         assert run.info.run_name == f"#{int(run.data.tags['obsbench.repeat'])} seed {row['seed']} {row['status']}"
         duration = (run.info.end_time - run.info.start_time) / 1000
         assert abs(duration - row["wall_time_s"]) < 0.002  # milliseconds, as MLflow stores them
+
+
+def test_solve_with_track_logs_what_run_logs_through_the_same_session(tmp_path, monkeypatch, capsys):
+    # `obsbench solve` used to log nothing; with --track it opens the experiment's parent run and logs one child
+    # per repeat through suite.tracked.TrackingSession, the sequence `obsbench run` uses, and stores nothing
+    monkeypatch.chdir(tmp_path)
+    uri = _sqlite_uri(tmp_path)
+    arguments = ["--problem", "bp1", "--solver", "pinn-greedy", "--repeats", "2", "--set", "max_iterations=3"]
+    assert main(["solve", *arguments, "--track", "--tracking-uri", uri]) == 0
+    assert "logged to MLflow" in capsys.readouterr().err and not (tmp_path / "results").exists()
+    assert main(["run", *arguments, "--repeats", "3", "--tracking-uri", uri]) == 0  # the same experiment
+    capsys.readouterr()
+    mlflow.set_tracking_uri(uri)
+    runs = mlflow.search_runs(experiment_names=["obsbench/bp1"])
+    parents = runs[runs["tags.mlflow.parentRunId"].isna()]
+    children = runs[runs["tags.mlflow.parentRunId"].notna()]
+    assert len(parents) == 1 and len(children) == 3  # solve's 2 repeats are run's repeats 0 and 1
+    stored = ResultStore(tmp_path / "results").load(
+        Experiment.create("bp1", "pinn-greedy", 3, 0, {"max_iterations": 3}, code_digest("bp1"))
+    )
+    by_repeat = children.set_index(children["tags.obsbench.repeat"].astype(int)).sort_index()
+    np.testing.assert_array_equal(by_repeat["metrics.T1_Linf"].to_numpy(), stored["T1_Linf"].to_numpy())
+
+
+def test_solve_with_track_and_an_unusable_tracking_store_warns_once_and_solves(tmp_path, monkeypatch, capsys):
+    monkeypatch.chdir(tmp_path)
+    (tmp_path / "mlflow.db").write_bytes(b"this is not an SQLite database" * 100)
+    arguments = ["solve", "--problem", "bp1", "--solver", "power-series", "--order", "4", "--track"]
+    assert main([*arguments, "--tracking-uri", "sqlite:///mlflow.db"]) == 0
+    captured = capsys.readouterr()
+    assert captured.err.count("goes on untracked") == 1 and "Traceback" not in captured.err
+    assert "T1   Linf" in captured.out
+
+
+def test_black_box_runs_are_logged_beside_the_model_runs_they_are_compared_with(tmp_path, monkeypatch):
+    # they lived in an experiment of their own (obsbench/bp1-bb), away from the greedy runs of the same table
+    monkeypatch.chdir(tmp_path)
+    uri = _sqlite_uri(tmp_path)
+    tracker = Tracker.connect(uri)
+    experiment = Experiment.create("bp1-bb", "pinn-blackbox", 1, settings={"max_iterations": "2"})
+    report = run_experiment(experiment, ResultStore(tmp_path / "results"))
+    tracker.log(experiment, report.frame, tracker.begin(experiment))
+    mlflow.set_tracking_uri(uri)
+    runs = mlflow.search_runs(experiment_names=["obsbench/bp1"])
+    parents = runs[runs["tags.mlflow.parentRunId"].isna()]
+    assert len(parents) == 1 and parents["params.problem"].iloc[0] == "bp1-bb"
+    assert mlflow.get_experiment_by_name("obsbench/bp1-bb") is None

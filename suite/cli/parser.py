@@ -42,6 +42,13 @@ def _noise(text: str) -> float:
     return value
 
 
+def _folder(text: str) -> str:
+    """A folder path; an empty one (`--store ""`) once wrote into the current folder."""
+    if not text.strip():
+        raise argparse.ArgumentTypeError("expected a folder path, got an empty string (the default is results/)")
+    return text
+
+
 class _DefaultsShown(argparse.HelpFormatter):
     """Every option's default in its help line, unless the line states it already or there is none."""
 
@@ -76,6 +83,14 @@ def build_parser() -> argparse.ArgumentParser:
     solve.add_argument("--seed", type=_nonnegative_int, default=0, help="root seed (default 0)")
     solve.add_argument("--grid-size", type=_positive_int, default=20, help="Chebyshev test points per axis")
     solve.add_argument("--set", action="append", metavar="KEY=VALUE", help="solver option (repeatable)")
+    solve.add_argument(
+        "--track",
+        action="store_true",
+        help="log the repeats to MLflow as `obsbench run` does (default: off; nothing is stored either way)",
+    )
+    solve.add_argument(
+        "--tracking-uri", help="MLflow tracking URI (default $MLFLOW_TRACKING_URI or sqlite:///mlflow.db)"
+    )
     solve.add_argument("--json", action="store_true", help="print the numbers as JSON instead of a table")
 
     run = commands.add_parser(
@@ -95,13 +110,14 @@ def build_parser() -> argparse.ArgumentParser:
     run.add_argument(
         "--n-jobs",
         type=_positive_int,
-        default=1,
-        help="parallel workers, one torch thread each (default 1; use the core count)",
+        default=None,
+        help="parallel workers, one torch thread each (default: 1 with loky, use the core count; with dask, "
+        "the cluster's worker threads)",
     )
     run.add_argument("--backend", choices=BACKENDS, default="loky", help="joblib backend (default loky)")
     run.add_argument("--scheduler", metavar="ADDRESS", help="Dask scheduler address for --backend dask")
     run.add_argument("--chunk-size", type=_positive_int, help="repeats per task (default: min(16, an even split))")
-    run.add_argument("--store", default=str(DEFAULT_STORE), help="results folder (default results/)")
+    run.add_argument("--store", default=str(DEFAULT_STORE), type=_folder, help="results folder (default results/)")
     run.add_argument("--tracking-uri", help="MLflow tracking URI (default $MLFLOW_TRACKING_URI or sqlite:///mlflow.db)")
     run.add_argument("--no-tracking", action="store_true", help="store the results without logging to MLflow")
     run.add_argument(
@@ -112,10 +128,10 @@ def build_parser() -> argparse.ArgumentParser:
     )
 
     runs = commands.add_parser("runs", help="list the experiments the results store holds")
-    runs.add_argument("--store", default=str(DEFAULT_STORE), help="results folder (default results/)")
+    runs.add_argument("--store", default=str(DEFAULT_STORE), type=_folder, help="results folder (default results/)")
 
     sync = commands.add_parser("sync", help="log every stored experiment to MLflow (what a failed tracking missed)")
-    sync.add_argument("--store", default=str(DEFAULT_STORE), help="results folder (default results/)")
+    sync.add_argument("--store", default=str(DEFAULT_STORE), type=_folder, help="results folder (default results/)")
     sync.add_argument(
         "--tracking-uri", help="MLflow tracking URI (default $MLFLOW_TRACKING_URI or sqlite:///mlflow.db)"
     )
@@ -125,7 +141,7 @@ def build_parser() -> argparse.ArgumentParser:
         help="after a code change that should not change numbers: recompute a sample of each stored experiment "
         "and, where all match bit for bit, stamp it as the current code's",
     )
-    restamp.add_argument("--store", default=str(DEFAULT_STORE), help="results folder (default results/)")
+    restamp.add_argument("--store", default=str(DEFAULT_STORE), type=_folder, help="results folder (default results/)")
     restamp.add_argument("--check", type=int, default=1, help="repeats recomputed per file (default 1)")
     restamp.add_argument("--dry-run", action="store_true", help="check only; write nothing")
 
@@ -167,6 +183,11 @@ def build_parser() -> argparse.ArgumentParser:
         action="append",
         choices=("ekf", "ukf"),
         help="also run this Kalman filter on the same trajectory and noise (repeatable: --filter ekf --filter ukf)",
+    )
+    observe.add_argument(
+        "--outside-domain",
+        action="store_true",
+        help="accept an --initial-state outside the domain [a, 0]^n, where T_hat was not fitted (a robustness run)",
     )
     observe.add_argument(
         "--out",

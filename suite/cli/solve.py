@@ -4,16 +4,15 @@ from __future__ import annotations
 
 import argparse
 import json
+import sys
 import time
 
-from problems import get_problem
-from solvers import build_solver
-from suite.cli.common import json_default
+from suite.cli.common import finite_or_null, json_default, warn
 from suite.core import config
-from suite.core.linearization import check_assumptions
 from suite.core.metrics import NORMS, metric_names
-from suite.core.seeds import repeat_seeds
 from suite.evaluation import score, summarize
+from suite.experiment import Experiment
+from suite.provenance import code_digest
 
 
 def _format_cell(summary: dict[str, float], deterministic: bool) -> str:
@@ -24,18 +23,45 @@ def _format_cell(summary: dict[str, float], deterministic: bool) -> str:
     return f"{summary['median']:.3e} ({summary['p5']:.3e}, {summary['p95']:.3e})"
 
 
+def _log(session, experiment: Experiment, problem, solutions, elapsed: float) -> None:
+    """The solve's repeats as MLflow child runs of the experiment's parent (what `obsbench run` logs)."""
+    import pandas as pd
+
+    from suite.runner import record_of
+
+    per_repeat = elapsed / max(1, len(solutions))
+    frame = pd.DataFrame([record_of(experiment, problem, i, s, per_repeat) for i, s in enumerate(solutions)])
+    tracked = session.finish(frame)
+    if tracked.uri is not None:
+        print(
+            f"logged to MLflow ({tracked.uri}): {tracked.children_logged} new repeat runs, "
+            f"{tracked.logging_seconds:.1f} s",
+            file=sys.stderr,
+        )
+
+
 def command_solve(args: argparse.Namespace) -> int:
-    problem = get_problem(args.problem)
     overrides = config.parse_assignments(args.set)
     if args.order is not None:
         overrides["order"] = str(args.order)
-    solver = build_solver(args.solver, overrides)
-    solver.check_problem(problem)
-    check_assumptions(problem).require()
-    seeds = repeat_seeds(args.seed, problem.name, solver.name, args.repeats)
+    # the same validation and the same seeds as `obsbench run` (repeat i of root seed --seed)
+    experiment = Experiment.create(
+        args.problem, args.solver, args.repeats, args.seed, overrides, code_digest(args.problem)
+    )
+    problem, solver = experiment.build()
+    seeds = [experiment.seed(i) for i in range(experiment.repeats)]
+    session = None
+    if args.track:
+        from suite.tracked import TrackingSession
+
+        later = "the solve goes on untracked (`obsbench run` with the same settings stores and logs these repeats)"
+        session = TrackingSession(experiment, args.tracking_uri, warn, later)
+        session.begin()
     started = time.perf_counter()
     solutions = solver.solve(problem, seeds)
     elapsed = time.perf_counter() - started
+    if session is not None:
+        _log(session, experiment, problem, solutions, elapsed)
     records = []
     for solution in solutions:
         record = {"seed": solution.seed, "status": solution.status.value, "message": solution.message}
@@ -55,7 +81,7 @@ def command_solve(args: argparse.Namespace) -> int:
             "summary": summary,
             "records": records,
         }
-        print(json.dumps(payload, indent=2, default=json_default))
+        print(json.dumps(finite_or_null(payload), indent=2, default=json_default, allow_nan=False))
         return 0
     failures = sum(1 for s in solutions if not s.status.usable)
     label = "value" if deterministic else f"median (p5, p95) over {len(solutions) - failures} repeats"

@@ -30,7 +30,10 @@ def _coerce(key: str, text: Any, annotation: Any) -> Any:
         raise ConfigError("; ".join(errors))
     if origin is tuple:
         element = args[0] if args else str
-        parts = [p for p in text.replace(";", ",").split(",") if p.strip()]
+        parts = text.replace(";", ",").split(",")
+        if any(not part.strip() for part in parts) and text.strip():
+            raise ConfigError(f"{key}={text!r}: an entry between commas is empty; write every entry (e.g. {key}=5,5)")
+        parts = [p for p in parts if p.strip()]
         try:
             return tuple(_coerce(key, p.strip(), element) for p in parts)
         except ConfigError:

@@ -25,7 +25,6 @@ from suite.pipeline.observer_stage import (
     ANALYTIC_CURVE,
     EXACT_NEWTON_CURVE,
     evaluate_networks,
-    power_series_map,
     stage_observer,
 )
 from suite.pipeline.profiles import (
@@ -62,7 +61,6 @@ __all__ = [
     "pipeline_profiles",
     "reports_folder",
     "results_folder",
-    "power_series_map",
     "power_series_orders_table",
     "profile_statement",
     "stage_experiment",

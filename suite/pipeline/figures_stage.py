@@ -9,14 +9,14 @@ import numpy as np
 import pandas as pd
 
 from problems import get_problem
-from solvers import build_solver
+from solvers.network import NetworkMap
 from solvers.pinn import one_torch_thread
 from suite import figures, reporting
 from suite.core.grids import evaluation_grid, training_grid
-from suite.core.metrics import error_norms
 from suite.observer import STEADY_TAIL, NewtonOptions
-from suite.pipeline.observer_stage import ANALYTIC_CURVE, EXACT_NEWTON_CURVE, evaluate_networks, power_series_map
+from suite.pipeline.observer_stage import ANALYTIC_CURVE, EXACT_NEWTON_CURVE, evaluate_networks
 from suite.pipeline.profiles import Profile, ProfileResults
+from suite.pipeline.tables_stage import power_series_norms
 from suite.robustness import summarize
 from suite.tracking import Tracker, TrackingUnavailable
 
@@ -79,15 +79,18 @@ def _problem_figures(
         f"{problem_name}: the closed-form $T_1$ and $T_2$ on the domain $[{a}, 0]^2$ (81 $\\times$ 81 points).",
     )
     first_repeats = []
-    maps = {"power series": power_series_map(profile, problem_name)}
+    seeded = profile.network_solvers()
+    maps = {
+        reporting.solver_title(solver): stored[0][1]
+        for solver in profile.model_solvers()
+        if solver not in seeded and (stored := results.maps(problem_name, solver, 1))
+    }  # the deterministic solvers' stored maps (the power series)
     band_sources = {}
-    for solver in profile.network_solvers():
+    for solver in seeded:
         found = results.networks(problem_name, solver)
         if found is None:
             continue
         repeats, theta, architecture = found
-        from solvers.network import NetworkMap
-
         maps[f"{reporting.solver_title(solver)} (repeat {repeats[0]})"] = NetworkMap(architecture, theta[0])
         first_repeats.append(f"{reporting.solver_title(solver)} repeat {repeats[0]}")
         band_sources[reporting.solver_title(solver)] = (theta, architecture)
@@ -168,13 +171,9 @@ def _problem_figures(
             "itself adds. Newton stops at its tolerance $10^{-6}$: below that line a curve shows where "
             "Newton happened to stop, not the map's accuracy.",
         )
-    points = evaluation_grid(a, 2)
     orders_range = np.arange(1, 13)
-    linf = []
-    for order in orders_range:
-        (solution,) = build_solver("power-series", {"order": str(order)}).solve(problem, [0])
-        linf.append(error_norms(solution.T_hat(points), problem.reference_T(points))["T1_Linf"])
-    return f"{problem_name} T1", (orders_range, np.array(linf))
+    norms = power_series_norms(problem, orders_range)
+    return f"{problem_name} T1", (orders_range, np.array([norms[order]["T1_Linf"] for order in orders_range]))
 
 
 def _basin_figure(profile: Profile, observer_dir: Path, out: Path) -> None:

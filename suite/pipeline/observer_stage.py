@@ -11,13 +11,11 @@ import pandas as pd
 import torch
 
 from problems import get_problem
-from solvers import build_solver
-from solvers.network import NetworkMap
 from solvers.pinn import one_torch_thread
 from suite import reporting
 from suite.kalman import FILTER_TITLES, filter_study
 from suite.observer import ConvergenceSummary, NewtonOptions, convergence_study, exact_map, run_observer
-from suite.pipeline.profiles import Profile, ProfileResults, SolverSpec
+from suite.pipeline.profiles import Profile, ProfileResults
 from suite.robustness import robustness_study, summarize
 
 ROBUSTNESS_NEWTON = {"max_iterations": 20, "max_halvings": 10}
@@ -30,12 +28,6 @@ EXACT_NEWTON_CURVE = r"Newton on the exact $T$"
 def evaluate_networks(architecture, theta: np.ndarray, points: np.ndarray) -> np.ndarray:
     with torch.no_grad():
         return architecture.forward(torch.as_tensor(theta), torch.as_tensor(points)).numpy()  # (R, M, n)
-
-
-def power_series_map(profile: Profile, problem: str):
-    order = int(profile.solvers.get("power-series", SolverSpec(1, {"order": "6"})).settings.get("order", 6))
-    (solution,) = build_solver("power-series", {"order": str(order)}).solve(get_problem(problem), [0])
-    return solution.T_hat
 
 
 def stage_observer(profile: Profile, out: Path) -> None:
@@ -62,15 +54,15 @@ OBSERVER_FILES = ("convergence", "paper_runs", "inverses", "basins", "filters", 
 
 
 def _maps(profile: Profile, problem_name: str) -> dict[str, list]:
-    """The power series and the first ``observer.networks`` networks of each model-form PINN solver."""
+    """[(repeat, T_hat)] per model-form solver, loaded from the stores: a deterministic solver's one map (the
+    power series), and the first ``observer.networks`` networks of each seeded one."""
     results = ProfileResults(profile)
-    maps = {"power-series": [(0, power_series_map(profile, problem_name))]}
-    for solver in profile.network_solvers(model_only=True):
-        found = results.networks(problem_name, solver, profile.observer.networks)
-        if found is not None:
-            repeats, theta, architecture = found
-            maps[solver] = [(int(r), NetworkMap(architecture, t)) for r, t in zip(repeats, theta)]
-    return maps
+    seeded = profile.network_solvers(model_only=True)
+    maps = {
+        solver: results.maps(problem_name, solver, profile.observer.networks if solver in seeded else 1)
+        for solver in profile.model_solvers()
+    }
+    return {solver: entries for solver, entries in maps.items() if entries}
 
 
 def _inverses(profile: Profile) -> tuple[NewtonOptions, NewtonOptions]:

@@ -85,6 +85,11 @@ class Profile:
         """The profile's solvers that have a column in the paper's tables, in the profile's order."""
         return [solver for solver in self.solvers if reporting.paper_column(solver)]
 
+    def model_solvers(self) -> list[str]:
+        """The profile's solvers that run on the model form of a problem, in its order."""
+        registry = solver_registry()
+        return [solver for solver in self.solvers if "model" in registry[solver].accepts]
+
     def network_solvers(self, *, model_only: bool = False) -> list[str]:
         """The profile's seeded (network-training) solvers, in its order; ``model_only``: those that run on the
         model form of a problem."""
@@ -226,6 +231,20 @@ class ProfileResults:
                     frame = loaded[loaded["repeat"] < experiment.repeats].reset_index(drop=True)
             self._frames[key] = frame
         return self._frames[key]
+
+    def maps(self, problem: str, solver: str, limit: int | None = None) -> list[tuple[int, object]]:
+        """[(repeat, T_hat)] of the first ``limit`` stored usable repeats, loaded from their stored parameters
+        (``Solver.load_map``: the power series' coefficients, the PINNs' networks), never solved again."""
+        frame = self.frame(problem, solver)
+        if frame is None:
+            return []
+        repeats, parameters = parameter_matrix(reporting.usable(frame))
+        if limit is not None:
+            repeats, parameters = repeats[:limit], parameters[:limit]
+        if not len(repeats):
+            return []
+        built_problem, built_solver = self.experiment(problem, solver).build()
+        return [(int(r), built_solver.load_map(built_problem, p)) for r, p in zip(repeats, parameters)]
 
     def networks(self, problem: str, solver: str, limit: int | None = None):
         """(repeats, theta (R, P), architecture) of the stored usable networks, or None."""
