@@ -27,6 +27,62 @@ stages:
       - results/${item.profile}/${item.problem}__${item.solver}:
           cache: false
           persist: true  # an interrupted run resumes from the repeats it stored
+  experiment-beyond:  # the beyond profile (params.yaml): problems past the paper's two
+    matrix:
+      problem: [tri3, duffing]
+      solver: [power-series, pinn-single, pinn-greedy, pinn-blackbox]
+    cmd: >-
+      bash scripts/pipeline-stage experiment --profile beyond --problem ${item.problem} --solver ${item.solver}
+    deps:
+      - solvers
+      - problems
+      - suite/core
+      - suite/evaluation.py
+      - suite/provenance.py
+      - suite/experiment.py
+      - suite/runner.py
+      - suite/store.py
+    params:
+      - profiles.beyond.solvers.${item.solver}
+    outs:
+      - results/beyond/${item.problem}__${item.solver}:
+          cache: false
+          persist: true
+  beyond:
+    cmd: bash scripts/pipeline-stage beyond --profile beyond
+    deps:
+      - results/beyond
+      - suite/evaluation.py
+      - suite/observer.py
+      - suite/figures.py
+      - suite/pipeline/profiles.py
+      - suite/pipeline/beyond_stage.py
+    params:
+      - profiles.beyond
+    outs:
+      - reports/beyond:
+          cache: false
+  lm-vs-adam:  # the optimizer baseline (issue 18): a benchmark of CPU time, so its timings differ run to run
+    cmd: bash scripts/pipeline-stage benchmarks/lm_vs_adam.py
+    deps:
+      - benchmarks/lm_vs_adam.py
+      - solvers
+      - problems/base.py
+      - problems/bp1.py
+      - problems/bp2.py
+      - suite/core
+      - suite/evaluation.py
+    outs:
+      - reports/benchmarks/lm_vs_adam.json:
+          cache: false
+      - reports/benchmarks/lm_vs_adam.md:
+          cache: false
+      - reports/benchmarks/lm_vs_adam.tex:
+          cache: false
+      - reports/benchmarks/lm_vs_adam.png:
+          cache: false
+      - reports/benchmarks/lm_vs_adam.pdf:
+          cache: false
   observer:
     foreach: ${pipeline_profiles}
     do:
@@ -92,6 +148,7 @@ stages:
         - reports/pinn_accuracy/beyond.tex
         - reports/benchmarks/lm_vs_adam.tex
         - reports/benchmarks/lm_vs_adam.pdf
+        - reports/beyond
       outs:
         - reports/${item}/report.pdf:
             cache: false

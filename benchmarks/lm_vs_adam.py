@@ -1,7 +1,8 @@
 """Benchmark: Levenberg-Marquardt (the paper's optimizer) against Adam (the public learned-observer codes'),
 time to accuracy on bp1 and bp2.
 
-Run on purpose: ``python benchmarks/lm_vs_adam.py`` (a few minutes on 2 cores; one core is used). Both train
+Run by dvc.yaml's ``lm-vs-adam`` stage, or on purpose: ``python benchmarks/lm_vs_adam.py`` (about 70 s; one
+core is used). Both train
 the paper's 2-5-5-2 sigmoid network on the paper's loss over the greedy schedule (``pinn-greedy`` and
 ``pinn-adam`` with ``schedule_of=greedy``, every other setting the paper's), on the same seeds, at a ladder
 of iteration budgets per stage. Per budget: the CPU seconds per repeat (``time.process_time`` of the whole
@@ -128,8 +129,9 @@ def main() -> None:
     ]
     caption = (
         f"Levenberg-Marquardt against Adam on the paper's network, loss and greedy schedule ({int(frame['seeds'][0])} "
-        "seeds per cell, the same seeds for both; benchmarks/lm_vs_adam.py, run on purpose on a 2-core x86_64 "
-        "machine, one core). Adam: full batch, learning rate 1e-2 decaying exponentially to 1e-4 over each stage."
+        "seeds per cell, the same seeds for both; benchmarks/lm_vs_adam.py, the lm-vs-adam stage, on a "
+        "2-core x86_64 machine, one core). Adam: full batch, learning rate 1e-2 decaying exponentially to 1e-4 over "
+        "each stage."
     )
     (args.out / "lm_vs_adam.tex").write_text(reporting.to_latex(shown, caption, "ours:lm-vs-adam", fit_width=True))
     (args.out / "lm_vs_adam.md").write_text(reporting.to_markdown(shown, caption) + "\n")

@@ -176,6 +176,10 @@ class BlackBoxProblem(ProblemBase):
     measure: ArrayMap = field(default=None, repr=False)
     b_numpy: ArrayMap = field(default=None, repr=False)
     reference: ArrayMap | None = field(default=None, repr=False)
+    # how far its simulator's Phi may be from its model form's (the registered ``model_form``), in max |.|
+    # over the domain: 0 where both are one function (as_black_box), the integration error of the model's
+    # discretisation where the simulator integrates a continuous-time system (problems/duffing.py)
+    model_form_tolerance: float = 0.0
 
     kind = "black-box"
 

@@ -8,7 +8,7 @@ T is singular on x2 + x3 = -1; the domain [-0.45, 0]^3 keeps 1 + x2 + x3 >= 0.1.
 import numpy as np
 import torch
 
-from problems.base import ModelProblem
+from problems.base import ModelProblem, as_black_box
 
 A = np.array([[0.6, 0.5, 0.0], [0.0, 0.45, 0.5], [0.0, 0.0, 0.2]])
 
@@ -40,18 +40,21 @@ def phi(x: torch.Tensor) -> torch.Tensor:
     return T_inverse(torch.stack(z_next, dim=-1))
 
 
+TRI3 = ModelProblem(
+    name="tri3",
+    description="n = 3 problem conjugate to linear observer dynamics; closed-form T and T^-1",
+    n=3,
+    A=A,
+    domain_lower=-0.45,
+    greedy_schedule=(-0.1, -0.2, -0.3, -0.4, -0.45),
+    phi=phi,
+    h=h,
+    b=b,
+    T=T,
+    T_inverse=T_inverse,
+)
+
 PROBLEMS = (
-    ModelProblem(
-        name="tri3",
-        description="n = 3 problem conjugate to linear observer dynamics; closed-form T and T^-1",
-        n=3,
-        A=A,
-        domain_lower=-0.45,
-        greedy_schedule=(-0.1, -0.2, -0.3, -0.4, -0.45),
-        phi=phi,
-        h=h,
-        b=b,
-        T=T,
-        T_inverse=T_inverse,
-    ),
+    TRI3,
+    as_black_box(TRI3, name="tri3-bb", description="tri3 behind a numpy simulator (black-box form)"),
 )

@@ -251,3 +251,25 @@ def orders(table: Mapping[str, tuple[np.ndarray, np.ndarray]], title: str, stem:
         ax.plot(x, np.clip(y, FLOOR, None), marker="o", label=label)
     _log_axes(ax, "power-series order", r"$L_\infty$ error on the test grid", title)
     return save(figure, stem)
+
+
+def residual_strips(rows, stem: Path) -> list[Path]:
+    """rows: a frame with columns problem, solver (its title) and residual (one map's largest residual
+    component Linf): one panel per problem, each repeat a dot per solver, the median a bar."""
+    problems = list(dict.fromkeys(rows["problem"]))
+    figure, axes = plt.subplots(1, len(problems), figsize=(4.2 * len(problems), 3.6), squeeze=False)
+    for ax, problem in zip(axes[0], problems):
+        part = rows[rows["problem"] == problem]
+        solvers = list(dict.fromkeys(part["solver"]))
+        for position, solver in enumerate(solvers):
+            values = np.clip(part.loc[part["solver"] == solver, "residual"].to_numpy(float), FLOOR, None)
+            jitter = np.linspace(-0.15, 0.15, len(values)) if len(values) > 1 else np.zeros(1)
+            ax.plot(position + jitter, values, "o", markersize=3, alpha=0.6, color=f"C{position}")
+            ax.hlines(np.median(values), position - 0.25, position + 0.25, color="black", linewidth=1.5)
+        ax.set_xticks(range(len(solvers)), solvers, rotation=20, ha="right", fontsize=8)
+        ax.set_yscale("log")
+        ax.grid(True, which="both", axis="y", alpha=0.3)
+        ax.set_title(problem)
+        ax.set_ylabel(r"functional-equation residual, $L_\infty$")
+    figure.tight_layout()
+    return save(figure, stem)

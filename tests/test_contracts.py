@@ -88,7 +88,9 @@ def test_every_black_box_twin_agrees_with_its_model_form(name):
     assert model.kind == "model" and box.n == model.n and box.domain_lower == model.domain_lower
     assert np.array_equal(box.A, model.A) and box.greedy_schedule == model.greedy_schedule
     x = evaluation_grid(model.domain_lower, model.n, 7)
-    assert np.array_equal(box.step(x), model.step(x))
+    # the same function (tolerance 0), or a model that discretises what the simulator integrates, to its stated
+    # integration error
+    assert np.max(np.abs(box.step(x) - model.step(x))) <= box.model_form_tolerance
     assert np.array_equal(box.output(x), model.output(x))
     assert np.array_equal(box.injection(box.output(x)), model.injection(model.output(x)))
     assert box.has_reference == model.has_reference

@@ -106,7 +106,7 @@ def test_unknown_profiles_are_refused_with_the_defined_ones(tmp_path):
     params.write_text((ROOT / "params.yaml").read_text())
     assert load_profile(params).name == "fast"
     assert load_profile(params, "quick").solvers["pinn-greedy"].repeats >= 1
-    with pytest.raises(ConfigError, match="defined: fast, paper, quick"):
+    with pytest.raises(ConfigError, match="defined: fast, paper, beyond, quick"):
         load_profile(params, "fastest")
     params.write_text((ROOT / "params.yaml").read_text().replace("best_of: 4", "best_of: 0", 1))
     with pytest.raises(ConfigError, match="best_of must be a positive integer"):
@@ -242,6 +242,9 @@ def test_dvc_repro_of_the_quick_profile_in_a_fresh_copy(tmp_path):
     first = run(*dvc, "repro")
     assert first.returncode == 0, first.stdout[-4000:] + first.stderr[-4000:]
     assert "experiment@fast" not in first.stdout  # only the profiles of pipeline_profiles run
+    # the stages of no profile (beyond) stay locked: their committed inputs are unchanged, so they do not run
+    assert "experiment-beyond@" not in first.stdout and "Running stage 'beyond'" not in first.stdout
+    assert "Running stage 'lm-vs-adam'" not in first.stdout
     reports = repository / "reports" / "quick"
     assert (reports / "report.pdf").read_bytes().startswith(b"%PDF-")
     metrics = json.loads((reports / "metrics.json").read_text())
@@ -308,8 +311,9 @@ def test_solver_titles_paper_columns_and_problem_forms_come_from_the_plug_ins():
     )
     assert reporting.paper_column("pinn-blackbox") is None
     assert problem_for("bp1", "pinn-greedy") == "bp1" and problem_for("bp1", "pinn-blackbox") == "bp1-bb"
+    assert problem_for("tri3", "pinn-blackbox") == "tri3-bb" and problem_for("duffing", "pinn-blackbox") == "duffing-bb"
     with pytest.raises(ConfigError, match="no registered problem is its twin"):
-        problem_for("tri3", "pinn-blackbox")
+        problem_for("duffing-bb", "pinn-greedy")  # a simulator has no model form to give a model-based solver
     profile = load_profile(name="quick")
     assert profile.paper_solvers() == ["power-series", "pinn-single", "pinn-greedy"]
     assert profile.network_solvers(model_only=True) == ["pinn-single", "pinn-greedy"]

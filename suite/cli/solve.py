@@ -9,8 +9,9 @@ import time
 
 from suite.cli.common import finite_or_null, json_default, warn
 from suite.core import config
+from suite.core.grids import evaluation_grid
 from suite.core.metrics import NORMS, metric_names
-from suite.evaluation import score, summarize
+from suite.evaluation import residual_metric_names, residual_norms, residual_system, score, summarize
 from suite.experiment import Experiment
 from suite.provenance import code_digest
 
@@ -62,13 +63,21 @@ def command_solve(args: argparse.Namespace) -> int:
     elapsed = time.perf_counter() - started
     if session is not None:
         _log(session, experiment, problem, solutions, elapsed)
+    # the functional equation's residual from calls of the system's Phi (its simulator where it has one): the
+    # score of a problem without a closed-form T, and a check of any map
+    system = residual_system(problem.model_form or problem.name)
+    points = evaluation_grid(problem.domain_lower, problem.n, args.grid_size)
+    images = system.step(points)
     records = []
     for solution in solutions:
         record = {"seed": solution.seed, "status": solution.status.value, "message": solution.message}
         record.update(score(problem, solution, grid_size=args.grid_size))
+        usable = solution.status.usable and solution.T_hat is not None
+        residual = residual_norms(system, solution.T_hat, points, images) if usable else {}
+        record.update({name: residual.get(name, float("nan")) for name in residual_metric_names(problem.n)})
         record.update({k: v for k, v in solution.stats.items() if isinstance(v, int | float | str | list)})
         records.append(record)
-    names = metric_names(problem.n)
+    names = metric_names(problem.n) + residual_metric_names(problem.n)
     summary = summarize(records, names)
     deterministic = not type(solver).stochastic
     if args.json:
@@ -85,8 +94,9 @@ def command_solve(args: argparse.Namespace) -> int:
         return 0
     failures = sum(1 for s in solutions if not s.status.usable)
     label = "value" if deterministic else f"median (p5, p95) over {len(solutions) - failures} repeats"
+    reference = "T_hat - T" if problem.has_reference else "T_hat - T (no closed-form T: n/a)"
     print(
-        f"{problem.name} / {solver.name}: errors of T_hat - T on the {args.grid_size}^{problem.n} "
+        f"{problem.name} / {solver.name}: errors of {reference} on the {args.grid_size}^{problem.n} "
         f"Chebyshev test grid ({label}; {elapsed:.2f} s)"
     )
     width = 40 if not deterministic else 12
@@ -95,6 +105,11 @@ def command_solve(args: argparse.Namespace) -> int:
         for norm in NORMS:
             key = f"T{j + 1}_{norm}"
             print(f"T{j + 1:<3} {norm:5} {_format_cell(summary[key], deterministic)}")
+    print(f"residual T_hat(Phi(x)) - A T_hat(x) - b(h(x)), Phi from {system.name} ({system.kind}), same grid:")
+    for j in range(problem.n):
+        for norm in NORMS:
+            key = f"R{j + 1}_{norm}"
+            print(f"R{j + 1:<3} {norm:5} {_format_cell(summary[key], deterministic)}")
     if failures:
         print(f"{failures} of {len(solutions)} repeats failed:")
         for solution in solutions:

@@ -10,6 +10,7 @@ from pathlib import Path
 
 from suite.core.errors import ConfigError, ObsbenchError
 from suite.pipeline import __doc__ as pipeline_doc
+from suite.pipeline.beyond_stage import stage_beyond
 from suite.pipeline.experiment_stage import stage_experiment
 from suite.pipeline.figures_stage import stage_figures
 from suite.pipeline.observer_stage import stage_observer
@@ -22,7 +23,7 @@ def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(
         prog="python -m suite.pipeline", description=pipeline_doc, formatter_class=argparse.RawDescriptionHelpFormatter
     )
-    parser.add_argument("stage", choices=("experiment", "observer", "tables", "figures", "report", "compare"))
+    parser.add_argument("stage", choices=("experiment", "observer", "tables", "figures", "beyond", "report", "compare"))
     parser.add_argument("--problem")
     parser.add_argument("--solver")
     parser.add_argument("--params", type=Path, default=ROOT / "params.yaml")
@@ -52,6 +53,8 @@ def main(argv: list[str] | None = None) -> int:
             stage_tables(profile, reports / "tables", reports / "metrics.json", reports / "observer", beside)
         elif args.stage == "figures":
             stage_figures(profile, reports / "figures", reports / "plots", reports / "observer")
+        elif args.stage == "beyond":
+            stage_beyond(profile, reports)
         elif args.stage == "report":
             stage_report(ROOT / "reports" / "report.tex", reports)
         else:

@@ -306,7 +306,7 @@ def copy_working_tree(target: Path, profiles: tuple[str, ...] | None = None, roo
     for profile in profiles:
         shutil.rmtree(target / "results" / profile, ignore_errors=True)
         shutil.rmtree(target / "reports" / profile, ignore_errors=True)
-    (target / "dvc.lock").unlink(missing_ok=True)
+    _drop_locked_stages(target / "dvc.lock", profiles)
     params = target / "params.yaml"
     listed = yaml.safe_dump(list(profiles), default_flow_style=True).strip()
     text, replaced = re.subn(r"^pipeline_profiles: .*$", f"pipeline_profiles: {listed}", params.read_text(), count=1,
@@ -314,6 +314,22 @@ def copy_working_tree(target: Path, profiles: tuple[str, ...] | None = None, roo
     if not replaced:
         raise ConfigError(f"{params}: no `pipeline_profiles:` line to set")
     params.write_text(text)
+
+
+def _drop_locked_stages(lock: Path, profiles: tuple[str, ...]) -> None:
+    """``dvc.lock`` without the entries of ``profiles``' stages (``experiment@<profile>-...``, ``<stage>@<profile>``),
+    which therefore run; the stages of no pipeline profile (the beyond stages) stay locked, so they run only if
+    their inputs differ from the committed ones."""
+    if not lock.exists():
+        return
+    content = yaml.safe_load(lock.read_text()) or {}
+
+    def retrained(stage: str) -> bool:
+        _, _, item = stage.partition("@")
+        return any(item == profile or item.startswith(f"{profile}-") for profile in profiles)
+
+    content["stages"] = {name: entry for name, entry in content.get("stages", {}).items() if not retrained(name)}
+    lock.write_text(yaml.safe_dump(content, sort_keys=False))
 
 
 def settings_text(spec: SolverSpec) -> str:

@@ -1,0 +1,135 @@
+"""Stage ``beyond``: problems past the paper's two (``profiles.beyond`` in params.yaml): a three-state problem
+with a closed-form T (tri3) and a sampled continuous-time system known by its simulator (duffing), scored by
+the functional equation's residual from simulator calls, by the error against T where T is known, and by the
+observer's settle fraction from a grid of initial states."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+
+from problems import get_problem
+from solvers import solver_registry
+from solvers.pinn import one_torch_thread
+from suite import figures, reporting
+from suite.core.grids import evaluation_grid
+from suite.core.metrics import Summary
+from suite.evaluation import residual_norms, residual_system
+from suite.observer import NewtonOptions, convergence_study
+from suite.pipeline.figures_stage import write_caption
+from suite.pipeline.profiles import Profile, ProfileResults
+
+
+def residual_points(n: int) -> int:
+    """Test points per axis for the residual: the paper's 20 in 2-D, 10 (1000 points) in 3-D, 6 beyond."""
+    return {1: 20, 2: 20, 3: 10}.get(n, 6)
+
+
+def beyond_rows(profile: Profile) -> pd.DataFrame:
+    """One row per (problem, solver, stored usable repeat): its residual norms, and for the first repeat of each
+    solver the observer's settle fraction."""
+    results = ProfileResults(profile)
+    rows = []
+    for problem_name in profile.problems:
+        model = get_problem(problem_name)
+        system = residual_system(problem_name)
+        points = evaluation_grid(model.domain_lower, model.n, residual_points(model.n))
+        images = system.step(points)  # the simulator's calls, once per problem
+        for solver in profile.solvers:
+            frame = results.frame(problem_name, solver)
+            if frame is None:
+                continue
+            metrics = frame.set_index("repeat")
+            for index, (repeat, mapping) in enumerate(results.maps(problem_name, solver)):
+                row = {"problem": problem_name, "solver": solver, "repeat": repeat, "repeats": len(frame),
+                       "usable": len(reporting.usable(frame))}  # fmt: skip
+                row.update(residual_norms(system, mapping, points, images))
+                for name in (f"T{j + 1}_Linf" for j in range(model.n)):
+                    row[name] = float(metrics.loc[repeat, name])
+                if index == 0:
+                    study = convergence_study(
+                        model, mapping, points_per_axis=profile.observer.grid, horizon=profile.observer.horizon,
+                        options=NewtonOptions(restarts_per_axis=profile.observer.restarts_per_axis),
+                        exact_reference=False,
+                    )  # fmt: skip
+                    row["settled_fraction"] = study.fraction
+                    settled = study.settle_step[study.system_finite & (study.settle_step >= 0)]
+                    row["median_settle_step"] = float(np.median(settled)) if len(settled) else float("nan")
+                rows.append(row)
+    return pd.DataFrame(rows)
+
+
+def beyond_table(rows: pd.DataFrame, problem_name: str) -> pd.DataFrame:
+    """Per solver: the residual's largest component Linf and (where T is known) Linf(T1), median (5th, 95th
+    percentile) over the usable repeats; the first map's observer settle fraction."""
+    model = get_problem(problem_name)
+    part = rows[rows["problem"] == problem_name]
+    table = {}
+    for solver, group in part.groupby("solver", sort=False):
+        stochastic = solver_registry()[solver].stochastic
+        title = reporting.solver_title(solver)
+        residual = group[[c for c in group.columns if c.startswith("R") and c.endswith("_Linf")]].max(axis=1)
+        entry = {"usable / repeats": f"{int(group['usable'].iloc[0])} / {int(group['repeats'].iloc[0])}"}
+        entry["residual Linf (largest component)"] = _cell(residual.to_numpy(), stochastic)
+        if model.has_reference:
+            error = group[[f"T{j + 1}_Linf" for j in range(model.n)]].max(axis=1)
+            entry["Linf error of T (largest component)"] = _cell(error.to_numpy(), stochastic)
+        first = group.iloc[0]
+        entry["observer settled (first map)"] = f"{100 * first['settled_fraction']:.1f}%"
+        step = first["median_settle_step"]
+        entry["median settle step"] = "-" if not np.isfinite(step) else f"{step:.0f}"
+        table[title] = entry
+    frame = pd.DataFrame(table).T
+    frame.index.name = "solver"
+    return frame
+
+
+def _cell(values: np.ndarray, stochastic: bool) -> str:
+    summary = Summary.of(values)
+    if not summary.count:
+        return "n/a"
+    if not stochastic:
+        return f"{summary.median:.2e}"
+    return f"{summary.median:.2e} ({summary.p5:.2e}, {summary.p95:.2e})"
+
+
+def stage_beyond(profile: Profile, out: Path) -> None:
+    tables, figure_folder = out / "tables", out / "figures"
+    tables.mkdir(parents=True, exist_ok=True)
+    figure_folder.mkdir(parents=True, exist_ok=True)
+    with one_torch_thread():
+        rows = beyond_rows(profile)
+    rows.to_csv(out / "rows.csv", index=False)
+    markdown = []
+    for problem_name in profile.problems:
+        model = get_problem(problem_name)
+        system = residual_system(problem_name)
+        table = beyond_table(rows, problem_name)
+        against = f"the simulator {system.name!r} ({system.description})" if system is not model else "its own Phi"
+        caption = (
+            f"Beyond the paper: {problem_name} (n = {model.n}; {model.description}). The residual "
+            f"T_hat(Phi(x)) - A T_hat(x) - b(h(x)) on the {residual_points(model.n)}^{model.n} Chebyshev test grid, "
+            f"Phi from {against}; median (5th, 95th percentile) over the usable repeats"
+            + ("; the error against the closed-form T" if model.has_reference else "; there is no closed-form T")
+            + f". Observer: from a {profile.observer.grid}^{model.n} grid of initial states, z(0) = 0, "
+            f"{profile.observer.horizon} steps, settled below 1e-3, Newton with restarts (profile {profile.name})."
+        )
+        latex = reporting.to_latex(table, caption, f"ours:{problem_name}-beyond", fit_width=True)
+        (tables / f"{problem_name}_beyond.tex").write_text(latex)
+        markdown.append(reporting.to_markdown(table, caption))
+    (tables / "tables.md").write_text("\n\n".join(markdown) + "\n")
+    residual_columns = [c for c in rows.columns if c.startswith("R") and c.endswith("_Linf")]
+    plotted = rows.assign(
+        residual=rows[residual_columns].max(axis=1), solver=rows["solver"].map(reporting.solver_title)
+    )
+    figures.residual_strips(plotted, figure_folder / "beyond_residuals")
+    write_caption(
+        figure_folder,
+        "beyond_residuals",
+        "Beyond the paper: the functional equation's residual $L_\\infty$ (largest component, on the test grid, "
+        f"$\\Phi$ from each problem's simulator) of every stored map; a dot per repeat, the bar the median "
+        f"(profile {profile.name}).",
+    )
+    print(rows.groupby(["problem", "solver"])[residual_columns].median().to_string())

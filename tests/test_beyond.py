@@ -1,0 +1,107 @@
+"""Problems past the paper's two: the functional-equation residual, the sampled Duffing oscillator's two forms,
+and the beyond profile's committed stores and tables."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import torch
+import yaml
+
+from problems import get_problem
+from solvers import build_solver
+from suite.core.grids import evaluation_grid
+from suite.evaluation import equation_residual, residual_norms, residual_system
+from suite.pipeline import experiment_for, load_profile, store_for
+from suite.pipeline.beyond_stage import stage_beyond
+from suite.pipeline.profiles import ROOT
+from suite.store import ResultStore
+
+BEYOND = load_profile(name="beyond")
+
+
+def _torch_map(function):
+    return lambda x: function(torch.as_tensor(x, dtype=torch.float64)).numpy()
+
+
+@pytest.mark.parametrize("name", ["bp1", "bp2", "tri3"])
+def test_the_exact_T_leaves_only_rounding_in_the_residual(name):
+    # T(Phi(x)) = A T(x) + b(h(x)) is an identity: what is left is float64 rounding of each term, 1e-12 of the
+    # size of T (|T| <= ~3 on these domains)
+    problem = get_problem(name)
+    points = evaluation_grid(problem.domain_lower, problem.n, 9)
+    norms = residual_norms(problem, _torch_map(problem.T), points)
+    assert max(norms[f"R{j + 1}_Linf"] for j in range(problem.n)) < 1e-12 * 10
+
+
+def test_the_residual_of_a_perturbed_T_is_the_perturbation_pushed_through_the_equation():
+    # T + eps * L with L linear: the residual is eps * (L(Phi(x)) - A L(x)) exactly (to rounding), a
+    # closed-form oracle for the residual's bookkeeping (which side Phi, which side A)
+    problem = get_problem("bp1")
+    points = evaluation_grid(problem.domain_lower, problem.n, 7)
+    L = np.array([[0.3, -0.2], [0.1, 0.4]])
+    eps = 1e-3
+    exact = _torch_map(problem.T)
+    residual = equation_residual(problem, lambda x: exact(x) + eps * np.asarray(x) @ L.T, points)
+    expected = eps * (problem.step(points) @ L.T - points @ L.T @ problem.A.T)
+    np.testing.assert_allclose(residual, expected, rtol=0, atol=1e-14)
+    images = problem.step(points)  # the caller's images give the same numbers
+    assert np.array_equal(residual, equation_residual(problem, lambda x: exact(x) + eps * np.asarray(x) @ L.T,
+                                                      points, images))  # fmt: skip
+
+
+def test_the_sampled_duffing_model_integrates_what_its_simulator_integrates():
+    # the torch model (10 RK4 substeps of 0.01) against scipy's DOP853 at rtol 1e-12: RK4's global error over
+    # one period is ~(0.01)^4 * 0.1 * |x^(5)| ~ 1e-10 here; the declared tolerance is 1e-8
+    model, box = get_problem("duffing"), get_problem("duffing-bb")
+    x = evaluation_grid(model.domain_lower, model.n, 15)
+    gap = np.max(np.abs(model.step(x) - box.step(x)))
+    assert gap < box.model_form_tolerance == 1e-8 and gap > 0  # two integrators, not one function twice
+    assert residual_system("duffing") is box and residual_system("tri3").name == "tri3-bb"
+
+
+def test_the_power_series_of_the_sampled_system_converges_near_the_origin():
+    # no closed-form T, but the Taylor polynomial of order N leaves a residual of degree N + 1 near 0: on a box of
+    # half-width 0.05, raising the order from 2 to 6 must shrink it by orders of magnitude
+    problem, box = get_problem("duffing"), get_problem("duffing-bb")
+    points = evaluation_grid(-0.05, 2, 9)
+    linf = {}
+    for order in (2, 4, 6):
+        (solution,) = build_solver("power-series", {"order": str(order)}).solve(problem, [0])
+        norms = residual_norms(box, solution.T_hat, points)
+        linf[order] = max(norms["R1_Linf"], norms["R2_Linf"])
+    assert linf[6] < 1e-3 * linf[2] and linf[4] < linf[2]
+
+
+def test_the_beyond_profile_runs_the_dvc_matrix_and_its_stores_are_complete_and_current():
+    matrix = yaml.safe_load((ROOT / "dvc.yaml").read_text())["stages"]["experiment-beyond"]["matrix"]
+    assert list(BEYOND.problems) == matrix["problem"] and list(BEYOND.solvers) == matrix["solver"]
+    for problem in BEYOND.problems:
+        for solver in BEYOND.solvers:
+            experiment = experiment_for(BEYOND, problem, solver)
+            path = store_for(BEYOND.name, problem, solver).path(experiment)
+            assert path.exists(), f"{path}: missing; `dvc repro experiment-beyond@{problem}-{solver}` makes it"
+            frame = ResultStore.read_file(path)
+            assert set(frame["fingerprint"]) == {experiment.fingerprint}, path
+            assert sorted(frame["repeat"].astype(int)) == list(range(experiment.repeats)), path
+
+
+def test_the_committed_beyond_tables_are_what_the_code_makes(tmp_path):
+    stage_beyond(BEYOND, tmp_path)
+    committed = BEYOND.reports / "tables"
+    made = sorted(path.name for path in (tmp_path / "tables").iterdir())
+    assert made == sorted(path.name for path in committed.iterdir())
+    for name in made:
+        assert (tmp_path / "tables" / name).read_bytes() == (committed / name).read_bytes(), (
+            f"{committed / name} differs from what the code makes: `dvc repro beyond` and commit"
+        )
+
+
+def test_obsbench_solve_scores_a_problem_without_closed_form_by_its_residual(capsys):
+    from suite.cli import main
+
+    assert main(["solve", "--problem", "duffing", "--solver", "power-series", "--order", "4"]) == 0
+    out = capsys.readouterr().out
+    rows = {tuple(line.split()[:2]): line.split()[2] for line in out.splitlines() if line[:1] in "TR" and "  " in line}
+    assert rows[("T1", "Linf")] == "n/a" and "Phi from duffing-bb (black-box)" in out
+    assert 0 < float(rows[("R1", "Linf")]) < 1e-2 and 0 < float(rows[("R2", "Linf")]) < 1e-2
