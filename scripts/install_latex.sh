@@ -1,7 +1,10 @@
 #!/usr/bin/env bash
-# pdflatex with booktabs and graphicx from Debian's packages, if it is not there yet (needs root or sudo).
+# pdflatex with booktabs, graphicx and the Latin Modern fonts from Debian's packages, if they are not there yet
+# (needs root or sudo).
 set -euo pipefail
-if command -v pdflatex >/dev/null 2>&1; then
+# lmodern: the Latin Modern fonts in T1 encoding (the report's \usepackage[T1]{fontenc}; without them T1 would
+# fall back to bitmap fonts)
+if command -v pdflatex >/dev/null 2>&1 && kpsewhich lmodern.sty >/dev/null 2>&1; then
     exit 0
 fi
 SUDO=""
@@ -10,4 +13,4 @@ if [ "$(id -u)" -ne 0 ]; then
 fi
 $SUDO apt-get update -qq
 DEBIAN_FRONTEND=noninteractive $SUDO apt-get install -y -qq --no-install-recommends \
-    texlive-latex-base texlive-latex-recommended >/dev/null
+    texlive-latex-base texlive-latex-recommended lmodern >/dev/null

@@ -19,13 +19,15 @@ from matplotlib.colors import LogNorm  # noqa: E402
 FLOOR = 1e-12  # errors below this are drawn at it on log scales
 
 
-def _log_axes(ax, xlabel: str, ylabel: str, title: str | None = None, legend_size: int = 8) -> None:
-    """Log y axis, axis labels, a light grid on major and minor ticks, the legend, and the title if given."""
+def _log_axes(ax, xlabel: str, ylabel: str, title: str | None = None, legend_size: int | None = 8) -> None:
+    """Log y axis, axis labels, a light grid on major and minor ticks, the legend (``legend_size`` None: none),
+    and the title if given."""
     ax.set_yscale("log")
     ax.set_xlabel(xlabel)
     ax.set_ylabel(ylabel)
     ax.grid(True, which="both", alpha=0.3)
-    ax.legend(fontsize=legend_size)
+    if legend_size is not None:
+        ax.legend(fontsize=legend_size)
     if title:
         ax.set_title(title)
 
@@ -139,9 +141,14 @@ def error_bands(s: np.ndarray, bands: Mapping[str, np.ndarray], title: str, stem
             low, median, high = (np.clip(band[k, :, j], FLOOR, None) for k in range(3))
             (line,) = ax.plot(s, median, label=f"{name} (median)")
             ax.fill_between(s, low, high, alpha=0.25, color=line.get_color(), label=f"{name} (5-95%)")
-        _log_axes(ax, "$s$ on the diagonal $x_1 = x_2 = s$", f"$|\\hat T_{j + 1} - T_{j + 1}|$", legend_size=7)
+        _log_axes(ax, "$s$ on the diagonal $x_1 = x_2 = s$", f"$|\\hat T_{j + 1} - T_{j + 1}|$", legend_size=None)
     figure.suptitle(title)
     figure.tight_layout()
+    # one legend for both panels, below them: inside an axes it covered the upper band
+    handles, labels = axes[0, 0].get_legend_handles_labels()
+    figure.legend(
+        handles, labels, loc="upper center", bbox_to_anchor=(0.5, 0.0), ncol=len(bands), fontsize=8, frameon=False
+    )  # a column per solver: its median above its band
     return save(figure, stem)
 
 

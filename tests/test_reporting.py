@@ -220,6 +220,11 @@ def test_the_report_compiles_when_a_profile_made_only_some_tables(tmp_path):
     (tmp_path / "tables" / "bp1_errors.tex").write_text(reporting.to_latex(table, "only this one", "tab:1"))
     shutil.copy(ROOT / "reports" / "report.tex", tmp_path / "report.tex")
     _compiles(tmp_path, "report.tex")
+    # [T1]{fontenc} with Latin Modern (scripts/install_latex.sh installs lmodern): scalable Type 1 fonts, never
+    # the bitmap (Type 3) fonts T1 falls back to without them
+    if shutil.which("pdffonts") and subprocess.run(["kpsewhich", "lmodern.sty"], capture_output=True).returncode == 0:
+        fonts = subprocess.run(["pdffonts", str(tmp_path / "report.pdf")], capture_output=True, text=True).stdout
+        assert "LMRoman" in fonts and "Type 3" not in fonts, fonts
 
 
 def test_dvc_repro_of_the_quick_profile_in_a_fresh_copy(tmp_path):
@@ -243,7 +248,7 @@ def test_dvc_repro_of_the_quick_profile_in_a_fresh_copy(tmp_path):
     assert first.returncode == 0, first.stdout[-4000:] + first.stderr[-4000:]
     assert "experiment@fast" not in first.stdout  # only the profiles of pipeline_profiles run
     # the stages of no profile (beyond) stay locked: their committed inputs are unchanged, so they do not run
-    assert "experiment-beyond@" not in first.stdout and "Running stage 'beyond'" not in first.stdout
+    assert "Running stage 'experiment-beyond@" not in first.stdout and "Running stage 'beyond'" not in first.stdout
     assert "Running stage 'lm-vs-adam'" not in first.stdout
     reports = repository / "reports" / "quick"
     assert (reports / "report.pdf").read_bytes().startswith(b"%PDF-")
@@ -341,3 +346,22 @@ def test_wide_tables_shrink_to_the_text_width_and_angle_brackets_print_as_such(t
     document = "\\documentclass{article}\\usepackage{booktabs}\\usepackage{graphicx}\\begin{document}\n"
     (tmp_path / "w.tex").write_text(document + wide + "\n\\end{document}\n")
     _compiles(tmp_path, "w.tex")
+
+
+def test_the_error_band_legend_sits_below_the_panels_not_over_the_bands(monkeypatch, tmp_path):
+    # the legend inside each panel covered the upper 95th-percentile band (bp2's T2 panel)
+    from suite import figures
+
+    captured = {}
+    monkeypatch.setattr(figures, "save", lambda figure, stem: captured.setdefault("figure", figure) and [])
+    s = np.linspace(-0.9, 0.0, 20)
+    band = np.stack([np.full((20, 2), 1e-4), np.full((20, 2), 1e-3), np.full((20, 2), 1e-2)])
+    figures.error_bands(s, {"PINN greedy": band, "PINN entire domain": band}, "t", tmp_path / "b")
+    figure = captured["figure"]
+    assert all(ax.get_legend() is None for ax in figure.axes)
+    (legend,) = figure.legends
+    figure.canvas.draw()
+    renderer = figure.canvas.get_renderer()
+    legend_top = legend.get_window_extent(renderer).y1
+    assert all(legend_top <= ax.get_window_extent(renderer).y0 for ax in figure.axes)
+    assert len(legend.get_texts()) == 4
