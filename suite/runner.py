@@ -118,8 +118,9 @@ def _chunks(experiment: Experiment, missing: list[int], options: RunOptions, n_j
 
 
 def _parallel_tasks(options: RunOptions, client) -> int:
-    """How many chunks run at once: --n-jobs, or by default 1 with loky and the cluster's worker threads with
-    Dask (at least 1: a cluster whose workers have not joined yet still gets the tasks, queued)."""
+    """The parallelism the repeats are split for: --n-jobs, or by default 1 with loky and the cluster's worker
+    threads with Dask (at least 1: a cluster whose workers have not joined yet still gets the tasks, queued).
+    With loky it is also the worker count; on a cluster the cluster's own slots set how many chunks run at once."""
     if options.n_jobs is not None:
         return options.n_jobs
     if client is None:

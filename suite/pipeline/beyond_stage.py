@@ -87,12 +87,10 @@ def beyond_table(rows: pd.DataFrame, problem_name: str) -> pd.DataFrame:
 
 
 def _cell(values: np.ndarray, stochastic: bool) -> str:
+    """median (5th, 95th percentile) in the tables' one format (``reporting.format_cell``)."""
     summary = Summary.of(values)
-    if not summary.count:
-        return "n/a"
-    if not stochastic:
-        return f"{summary.median:.2e}"
-    return f"{summary.median:.2e} ({summary.p5:.2e}, {summary.p95:.2e})"
+    stats = (summary.median, summary.p5, summary.p95) if summary.count else None
+    return reporting.format_cell(stats, deterministic=not stochastic)
 
 
 def stage_beyond(profile: Profile, out: Path) -> None:
