@@ -7,6 +7,7 @@ import numpy as np
 import pytest
 import torch
 import yaml
+from test_committed_results import assert_same_files  # pytest puts tests/ (no __init__.py) on sys.path
 
 from problems import get_problem
 from solvers import build_solver
@@ -88,13 +89,7 @@ def test_the_beyond_profile_runs_the_dvc_matrix_and_its_stores_are_complete_and_
 
 def test_the_committed_beyond_tables_are_what_the_code_makes(tmp_path):
     stage_beyond(BEYOND, tmp_path)
-    committed = BEYOND.reports / "tables"
-    made = sorted(path.name for path in (tmp_path / "tables").iterdir())
-    assert made == sorted(path.name for path in committed.iterdir())
-    for name in made:
-        assert (tmp_path / "tables" / name).read_bytes() == (committed / name).read_bytes(), (
-            f"{committed / name} differs from what the code makes: `dvc repro beyond` and commit"
-        )
+    assert_same_files(tmp_path / "tables", BEYOND.reports / "tables", "dvc repro beyond")
 
 
 def test_obsbench_solve_scores_a_problem_without_closed_form_by_its_residual(capsys):

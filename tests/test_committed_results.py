@@ -35,6 +35,17 @@ def _git_tracked(folder: Path) -> set[str] | None:
     return set(filter(None, listed.stdout.decode().split("\0")))
 
 
+def assert_same_files(made: Path, committed: Path, remedy: str) -> None:
+    """The folder ``made`` holds the files ``committed`` holds, byte for byte; ``remedy``: the command that
+    regenerates them."""
+    names = sorted(path.name for path in made.iterdir())
+    assert names == sorted(path.name for path in committed.iterdir())
+    for file_name in names:
+        assert (made / file_name).read_bytes() == (committed / file_name).read_bytes(), (
+            f"{committed / file_name} differs from what the code makes: `{remedy}` and commit"
+        )
+
+
 def test_every_pipeline_profile_runs_the_dvc_matrix_exactly():
     # dvc.yaml's experiment matrix is profile x problem x solver; a profile with another list of problems or
     # solvers would get stages it cannot run, or lose experiments its tables expect
@@ -70,13 +81,7 @@ def test_the_committed_tables_and_metrics_are_what_the_code_makes_from_the_commi
     profile = load_profile(name=name)
     beside = load_profile(name=profile.beside) if profile.beside else None
     stage_tables(profile, tmp_path / "tables", tmp_path / "metrics.json", profile.reports / "observer", beside)
-    committed = profile.reports / "tables"
-    made = sorted(path.name for path in (tmp_path / "tables").iterdir())
-    assert made == sorted(path.name for path in committed.iterdir())
-    for file_name in made:
-        assert (tmp_path / "tables" / file_name).read_bytes() == (committed / file_name).read_bytes(), (
-            f"{committed / file_name} differs from what the code makes: `dvc repro tables@{name}` and commit"
-        )
+    assert_same_files(tmp_path / "tables", profile.reports / "tables", f"dvc repro tables@{name}")
     assert json.loads((tmp_path / "metrics.json").read_text()) == json.loads(
         (profile.reports / "metrics.json").read_text()
     )
