@@ -232,15 +232,17 @@ class ProfileResults:
             self._frames[key] = frame
         return self._frames[key]
 
+    def _stored_parameters(self, problem: str, solver: str, limit: int | None):
+        """(repeats, parameters (R, P)) of the first ``limit`` stored usable repeats that hold parameters (both
+        empty where nothing is stored)."""
+        frame = self.frame(problem, solver)
+        repeats, parameters = parameter_matrix(pd.DataFrame() if frame is None else reporting.usable(frame))
+        return (repeats, parameters) if limit is None else (repeats[:limit], parameters[:limit])
+
     def maps(self, problem: str, solver: str, limit: int | None = None) -> list[tuple[int, object]]:
         """[(repeat, T_hat)] of the first ``limit`` stored usable repeats, loaded from their stored parameters
         (``Solver.load_map``: the power series' coefficients, the PINNs' networks), never solved again."""
-        frame = self.frame(problem, solver)
-        if frame is None:
-            return []
-        repeats, parameters = parameter_matrix(reporting.usable(frame))
-        if limit is not None:
-            repeats, parameters = repeats[:limit], parameters[:limit]
+        repeats, parameters = self._stored_parameters(problem, solver, limit)
         if not len(repeats):
             return []
         built_problem, built_solver = self.experiment(problem, solver).build()
@@ -248,14 +250,9 @@ class ProfileResults:
 
     def networks(self, problem: str, solver: str, limit: int | None = None):
         """(repeats, theta (R, P), architecture) of the stored usable networks, or None."""
-        frame = self.frame(problem, solver)
-        if frame is None:
-            return None
-        repeats, theta = parameter_matrix(reporting.usable(frame))
+        repeats, theta = self._stored_parameters(problem, solver, limit)
         if not len(repeats):
             return None
-        if limit is not None:
-            repeats, theta = repeats[:limit], theta[:limit]
         built_problem, built_solver = self.experiment(problem, solver).build()
         return repeats, theta, built_solver.architecture(built_problem)
 
