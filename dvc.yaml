@@ -152,6 +152,13 @@ stages:
       outs:
         - reports/${item}/report.pdf:
             cache: false
+  plots-page:  # the offline HTML template of `dvc plots show` (.dvc/config's plots.html_template)
+    cmd: bash scripts/pipeline-stage plots-page
+    deps:
+      - suite/pipeline/plots_page.py
+    outs:
+      - reports/plots_template.html:
+          cache: false
 plots:
   - bp1 error along the diagonal (median across repeats, profile fast):
       x: s

@@ -268,7 +268,8 @@ def test_dvc_repro_of_the_quick_profile_in_a_fresh_copy(tmp_path):
     assert shown.returncode == 0 and "T1_Linf_median" in shown.stdout
     plots = run(*dvc, "plots", "show", "--out", "plots-html")
     assert plots.returncode == 0, plots.stderr[-2000:]
-    assert (repository / "plots-html" / "index.html").stat().st_size > 1000
+    page = (repository / "plots-html" / "index.html").read_text(encoding="utf-8")
+    assert "cdn.jsdelivr" not in page and '<meta charset="utf-8">' in page  # the offline template (.dvc/config)
 
 
 def test_observer_curves_that_coincide_stay_distinguishable_and_the_map_error_has_its_own_panel(monkeypatch, tmp_path):

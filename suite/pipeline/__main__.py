@@ -14,6 +14,7 @@ from suite.pipeline.beyond_stage import stage_beyond
 from suite.pipeline.experiment_stage import stage_experiment
 from suite.pipeline.figures_stage import stage_figures
 from suite.pipeline.observer_stage import stage_observer
+from suite.pipeline.plots_page import stage_plots_page
 from suite.pipeline.profiles import ROOT, compare_with_committed, load_profile
 from suite.pipeline.report_stage import stage_report
 from suite.pipeline.tables_stage import stage_tables
@@ -23,7 +24,7 @@ def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(
         prog="python -m suite.pipeline", description=pipeline_doc, formatter_class=argparse.RawDescriptionHelpFormatter
     )
-    parser.add_argument("stage", choices=("experiment", "observer", "tables", "figures", "beyond", "report", "compare"))
+    parser.add_argument("stage", choices=("experiment", "observer", "tables", "figures", "beyond", "report", "plots-page", "compare"))
     parser.add_argument("--problem")
     parser.add_argument("--solver")
     parser.add_argument("--params", type=Path, default=ROOT / "params.yaml")
@@ -57,6 +58,8 @@ def main(argv: list[str] | None = None) -> int:
             stage_beyond(profile, reports)
         elif args.stage == "report":
             stage_report(ROOT / "reports" / "report.tex", reports)
+        elif args.stage == "plots-page":
+            stage_plots_page(ROOT / "reports")
         else:
             if args.fresh is None:
                 raise ConfigError("compare needs --fresh, the retrained copy's results/<profile>/ folder")
