@@ -24,7 +24,9 @@ def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(
         prog="python -m suite.pipeline", description=pipeline_doc, formatter_class=argparse.RawDescriptionHelpFormatter
     )
-    parser.add_argument("stage", choices=("experiment", "observer", "tables", "figures", "beyond", "report", "plots-page", "compare"))
+    parser.add_argument(
+        "stage", choices=("experiment", "observer", "tables", "figures", "beyond", "report", "plots-page", "compare")
+    )
     parser.add_argument("--problem")
     parser.add_argument("--solver")
     parser.add_argument("--params", type=Path, default=ROOT / "params.yaml")
