@@ -114,7 +114,7 @@ stages:
         - reports/${item}/tables:
             cache: false
       metrics:
-        - reports/${item}/metrics.json:
+        - reports/${item}/metrics:  # a JSON file per (problem, estimator): a row each in `dvc metrics show`
             cache: false
   figures:
     foreach: ${pipeline_profiles}

@@ -3,7 +3,6 @@ equal to what the code makes from them, so a fresh clone regenerates every repor
 
 from __future__ import annotations
 
-import json
 import subprocess
 from pathlib import Path
 
@@ -38,8 +37,8 @@ def _git_tracked(folder: Path) -> set[str] | None:
 def assert_same_files(made: Path, committed: Path, remedy: str) -> None:
     """The folder ``made`` holds the files ``committed`` holds, byte for byte; ``remedy``: the command that
     regenerates them."""
-    names = sorted(path.name for path in made.iterdir())
-    assert names == sorted(path.name for path in committed.iterdir())
+    names = sorted(str(path.relative_to(made)) for path in made.rglob("*") if path.is_file())
+    assert names == sorted(str(path.relative_to(committed)) for path in committed.rglob("*") if path.is_file())
     for file_name in names:
         assert (made / file_name).read_bytes() == (committed / file_name).read_bytes(), (
             f"{committed / file_name} differs from what the code makes: `{remedy}` and commit"
@@ -80,11 +79,9 @@ def test_the_committed_stores_are_complete_current_and_tracked(name):
 def test_the_committed_tables_and_metrics_are_what_the_code_makes_from_the_committed_stores(name, tmp_path):
     profile = load_profile(name=name)
     beside = load_profile(name=profile.beside) if profile.beside else None
-    stage_tables(profile, tmp_path / "tables", tmp_path / "metrics.json", profile.reports / "observer", beside)
+    stage_tables(profile, tmp_path / "tables", tmp_path / "metrics", profile.reports / "observer", beside)
     assert_same_files(tmp_path / "tables", profile.reports / "tables", f"dvc repro tables@{name}")
-    assert json.loads((tmp_path / "metrics.json").read_text()) == json.loads(
-        (profile.reports / "metrics.json").read_text()
-    )
+    assert_same_files(tmp_path / "metrics", profile.reports / "metrics", f"dvc repro tables@{name}")
 
 
 def test_a_retrained_store_equals_the_committed_one_bit_for_bit(tmp_path):

@@ -252,9 +252,10 @@ def test_dvc_repro_of_the_quick_profile_in_a_fresh_copy(tmp_path):
     assert "Running stage 'lm-vs-adam'" not in first.stdout
     reports = repository / "reports" / "quick"
     assert (reports / "report.pdf").read_bytes().startswith(b"%PDF-")
-    metrics = json.loads((reports / "metrics.json").read_text())
-    assert metrics["profile"] == "quick" and np.isfinite(metrics["bp1"]["pinn-greedy"]["T1_Linf_median"])
-    assert metrics["bp1"]["pinn-greedy-best-of-2"]["repeats"] == 3  # quick: 6 greedy repeats, best of 2
+    greedy = json.loads((reports / "metrics" / "bp1" / "pinn-greedy.json").read_text())
+    assert np.isfinite(greedy["T1_Linf_median"]) and greedy["repeats"] == 6
+    best_of = json.loads((reports / "metrics" / "bp1" / "pinn-greedy-best-of-2.json").read_text())
+    assert best_of["repeats"] == 3  # quick: 6 greedy repeats, best of 2
     for table in ("bp1_errors", "bp1_uncertainty", "bp2_errors", "bp1_pinn-greedy_comparison", "observer_convergence",
                   "bp1_best_of", "bp2_pinn-greedy_best_of_comparison"):  # fmt: skip
         assert r"\toprule" in (reports / "tables" / f"{table}.tex").read_text()
@@ -266,6 +267,10 @@ def test_dvc_repro_of_the_quick_profile_in_a_fresh_copy(tmp_path):
     assert status.returncode == 0 and "up to date" in status.stdout, status.stdout[-2000:]
     shown = run(*dvc, "metrics", "show")
     assert shown.returncode == 0 and "T1_Linf_median" in shown.stdout
+    # a row per (problem, estimator) and a column per key, not one row of every number
+    rows = [line for line in shown.stdout.splitlines() if line.startswith("reports/quick/metrics/")]
+    assert "reports/quick/metrics/bp1/pinn-greedy.json" in shown.stdout and len(rows) >= 8
+    assert len(shown.stdout.splitlines()[0].split()) <= 12
     plots = run(*dvc, "plots", "show", "--out", "plots-html")
     assert plots.returncode == 0, plots.stderr[-2000:]
     page = (repository / "plots-html" / "index.html").read_text(encoding="utf-8")

@@ -7,7 +7,7 @@ params.yaml holds every profile (the problems, and per solver the repeats and se
 - ``experiment --problem P --solver S``: run the experiment into ``results/<profile>/P__S/`` (resumable) and log
   it to MLflow (a tracking failure is a warning: the store keeps the results, ``obsbench sync`` logs later).
 - ``observer``: the paper's observer runs and the convergence fraction from a grid of initial states.
-- ``tables``: LaTeX tables under reports/<profile>/tables/, headline numbers in reports/<profile>/metrics.json.
+- ``tables``: LaTeX tables under reports/<profile>/tables/, headline numbers in reports/<profile>/metrics/.
 - ``figures``: PNG and PDF under reports/<profile>/figures/, plot data under reports/<profile>/plots/.
 - ``report``: compile reports/report.tex with pdflatex into reports/<profile>/report.pdf.
 

@@ -53,7 +53,7 @@ def main(argv: list[str] | None = None) -> int:
             stage_observer(profile, reports / "observer")
         elif args.stage == "tables":
             beside = load_profile(args.params, profile.beside) if profile.beside else None
-            stage_tables(profile, reports / "tables", reports / "metrics.json", reports / "observer", beside)
+            stage_tables(profile, reports / "tables", reports / "metrics", reports / "observer", beside)
         elif args.stage == "figures":
             stage_figures(profile, reports / "figures", reports / "plots", reports / "observer")
         elif args.stage == "beyond":

@@ -107,7 +107,7 @@ def results_folder(profile: str) -> Path:
 
 
 def reports_folder(profile: str) -> Path:
-    """The profile's tables, figures, observer runs, metrics.json and report.pdf."""
+    """The profile's tables, figures, observer runs, metrics/ and report.pdf."""
     return ROOT / "reports" / profile
 
 

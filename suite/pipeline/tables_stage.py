@@ -1,9 +1,11 @@
 """Stage ``tables``: LaTeX tables under reports/<profile>/tables/, headline numbers in
-reports/<profile>/metrics.json."""
+reports/<profile>/metrics/."""
 
 from __future__ import annotations
 
 import json
+import re
+import shutil
 from pathlib import Path
 
 import numpy as np
@@ -73,12 +75,13 @@ def power_series_finding(norms: dict[int, dict[str, float]], cells: dict) -> str
 
 
 def stage_tables(
-    profile: Profile, out: Path, metrics_path: Path, observer_dir: Path, beside: Profile | None = None
+    profile: Profile, out: Path, metrics_dir: Path, observer_dir: Path, beside: Profile | None = None
 ) -> None:
-    """``beside``: the profile named by ``profile.beside``, tabulated beside this one's and the paper's."""
+    """``beside``: the profile named by ``profile.beside``, tabulated beside this one's and the paper's.
+    The headline numbers go to ``metrics_dir`` (see :func:`write_metrics`)."""
     out.mkdir(parents=True, exist_ok=True)
     paper = reporting.load_paper()["problems"]
-    metrics: dict = {"profile": profile.name}
+    metrics: dict = {}
     markdown = [
         f"# obsbench tables (profile {profile.name})",
         "",
@@ -145,12 +148,13 @@ def stage_tables(
             (out / name).write_text(reporting.to_latex(comparison, caption, f"ours:{problem_name}-{solver}-vs-paper"))
             markdown.append(reporting.to_markdown(comparison, caption))
             entry = _linf_metrics(frame, comparison, problem.n)
+            entry["repeats"] = len(frame)
             entry["failures"] = int(len(frame) - len(reporting.usable(frame)))
             metrics[problem_name][solver] = entry
         if profile.best_of:
             _best_of_tables(profile, results, problem_name, paper, out, markdown, metrics)
         if beside is not None:
-            _beside_table(results, ProfileResults(beside), problem_name, paper, out, markdown, metrics)
+            _beside_table(results, ProfileResults(beside), problem_name, paper, out, markdown)
         blackbox = results.frame(problem_name, "pinn-blackbox")
         if blackbox is not None:
             table = reporting.error_table(
@@ -169,9 +173,11 @@ def stage_tables(
                 reporting.to_latex(table, caption, f"ours:{problem_name}-bb")
             )
             markdown.append(reporting.to_markdown(table, caption))
-            stats = reporting.statistics(blackbox, "T1_Linf")
-            if stats is not None:
-                metrics[problem_name]["pinn-blackbox"] = {"T1_Linf_median": stats[0]}
+            entry = {"repeats": len(blackbox), "failures": int(len(blackbox) - len(reporting.usable(blackbox)))}
+            for component in [f"T{j + 1}" for j in range(problem.n)]:
+                if (stats := reporting.statistics(blackbox, f"{component}_Linf")) is not None:
+                    entry[f"{component}_Linf_median"] = stats[0]
+            metrics[problem_name]["pinn-blackbox"] = entry
     orders_table = power_series_orders_table(series_norms)
     caption = (
         "Beyond the paper: power-series errors on the test grid against the order (float64 recursion; the paper "
@@ -206,7 +212,7 @@ def stage_tables(
         (out / "observer_convergence.tex").write_text(reporting.to_latex(shown, caption, "ours:observer-convergence"))
         markdown.append(reporting.to_markdown(shown, caption))
         for (problem_name, solver), row in summary.iterrows():
-            metrics.setdefault(problem_name, {}).setdefault(solver, {})["observer_converged_fraction"] = float(
+            metrics.setdefault(problem_name, {}).setdefault(solver, {})["converged"] = float(
                 row["median_fraction"]
             )
     inverses_path = observer_dir / "inverses.csv"
@@ -220,13 +226,38 @@ def stage_tables(
         if filters_path.exists() and filters_path.stat().st_size > 1:
             _baselines_table(inverses, pd.read_csv(filters_path), profile, out, markdown, metrics)
     (out / "tables.md").write_text("\n".join(markdown))
-    metrics_path.parent.mkdir(parents=True, exist_ok=True)
-    metrics_path.write_text(json.dumps(metrics, indent=2, sort_keys=True) + "\n")
+    write_metrics(metrics, metrics_dir)
     print(json.dumps(metrics, indent=2, sort_keys=True))
 
 
+def write_metrics(metrics: dict[str, dict[str, dict[str, float]]], folder: Path) -> None:
+    """One flat JSON file per (problem, estimator), ``folder/<problem>/<estimator>.json``, every file drawing
+    from the same few keys, so that ``dvc metrics show`` prints a row per estimator and a column per key
+    (medians over repeats: T<i>_Linf_median; the ratio of that median to the paper's, T<i>_vs_paper; repeats,
+    failures; the observer's settled fraction with Newton, settled, and with the restart set, settled_restarts;
+    the median converged fraction over networks, converged; the steady error at the largest noise level,
+    noisy_error) rather than one row of every number."""
+    if folder.exists():
+        shutil.rmtree(folder)  # an estimator the profile no longer has must not linger as a stale row
+    for problem_name, entries in metrics.items():
+        (folder / problem_name).mkdir(parents=True)
+        for name, values in entries.items():
+            path = folder / problem_name / f"{re.sub(r'[^A-Za-z0-9.]+', '-', name).strip('-')}.json"
+            if path.exists():
+                raise ValueError(f"two metrics entries of {problem_name} share the file name {path.name}")
+            path.write_text(json.dumps(values, indent=2, sort_keys=True) + "\n")
+
+
+def _estimated_by(estimator: str) -> str:
+    """The metrics entry of a robustness estimator: "KKL, PINN greedy" is pinn-greedy's, "KKL, exact T" the
+    exact T's, a filter its own."""
+    name = estimator.removeprefix("KKL, ")
+    by_title = {reporting.solver_title(solver): solver for solver in solver_registry()}
+    return by_title.get(name, name)
+
+
 def _linf_metrics(frame: pd.DataFrame, comparison: pd.DataFrame, n: int) -> dict:
-    """metrics.json's headline numbers: each component's median Linf and, where the paper has it, the ratio."""
+    """The metrics' headline numbers: each component's median Linf and, where the paper has it, the ratio."""
     entry = {}
     for component in [f"T{j + 1}" for j in range(n)]:
         stats = reporting.statistics(frame, f"{component}_Linf")
@@ -234,7 +265,7 @@ def _linf_metrics(frame: pd.DataFrame, comparison: pd.DataFrame, n: int) -> dict
             entry[f"{component}_Linf_median"] = stats[0]
             ratio = comparison.loc[(component, "Linf"), "_ratio"]
             if np.isfinite(ratio):
-                entry[f"{component}_Linf_ratio_to_paper"] = float(ratio)
+                entry[f"{component}_vs_paper"] = float(ratio)
     return entry
 
 
@@ -271,7 +302,7 @@ def _best_of_tables(profile, results, problem_name, paper, out, markdown, metric
         metrics.setdefault(problem_name, {})[f"pinn-greedy-best-of-{k}"] = entry
 
 
-def _beside_table(results, other, problem_name, paper, out, markdown, metrics) -> None:
+def _beside_table(results, other, problem_name, paper, out, markdown) -> None:
     """Per network solver both profiles ran: the paper's median Linf, this profile's and the other's (median,
     5th, 95th percentile over repeats), the other's ratio to the paper, and each one's training time per
     repeat (median wall seconds of one repeat on one worker thread, as the store records it)."""
@@ -303,9 +334,6 @@ def _beside_table(results, other, problem_name, paper, out, markdown, metrics) -
                     f"s/repeat {other.profile.name}": _seconds_per_repeat(theirs),
                 }
             )
-            if best is not None:
-                entry = metrics.setdefault(problem_name, {}).setdefault(f"{solver}-{other.profile.name}", {})
-                entry[f"{component}_Linf_median"] = best[0]
     if not rows:
         return
     table = pd.DataFrame(rows).set_index(["solver", "component"])
@@ -345,8 +373,8 @@ def _robustness_tables(frame: pd.DataFrame, profile: Profile, out: Path, markdow
             column = f"{'inside' if row['start'] == STARTS[0] else 'outside'}, sigma {row['noise']:g}"
             table.setdefault(row["estimator"], {})[column] = cell
             if row["start"] == STARTS[0] and row["noise"] == max(spec.noise_levels):
-                entry = metrics.setdefault(problem_name, {}).setdefault(row["estimator"], {})
-                entry["noisy_steady_error_median"] = float(row["median"])
+                entry = metrics.setdefault(problem_name, {}).setdefault(_estimated_by(row["estimator"]), {})
+                entry["noisy_error"] = float(row["median"])
         shown = pd.DataFrame.from_dict(table, orient="index")
         shown.index.name = "estimator"
         counts = frame[(frame["problem"] == problem_name) & (frame["seed"] == 0)].drop_duplicates("start")
@@ -394,7 +422,7 @@ def _baselines_table(
                 }
             )
         for _, entry in filters[filters["problem"] == problem_name].iterrows():
-            metrics.setdefault(problem_name, {}).setdefault(entry["map"], {})["observer_settled"] = float(
+            metrics.setdefault(problem_name, {}).setdefault(entry["map"], {})["settled"] = float(
                 entry["settled_fraction"]
             )
     table = pd.DataFrame(rows).set_index(["problem", "observer"])
@@ -438,7 +466,7 @@ def _inverse_table(frame: pd.DataFrame, profile: Profile, out: Path, markdown: l
                     "leave the domain": int(entry["leaves_domain"]),
                 }
             )
-            key = "observer_settled_restarts" if inverse != order[0] else "observer_settled_newton"
+            key = "settled_restarts" if inverse != order[0] else "settled"
             metrics.setdefault(problem_name, {}).setdefault(name, {})[key] = float(entry["settled_fraction"])
     table = pd.DataFrame(rows).set_index(["problem", "map", "inverse"])
     caption = (
