@@ -27,7 +27,7 @@ from __future__ import annotations
 import enum
 import math
 from collections.abc import Callable
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 import torch
@@ -93,6 +93,10 @@ class LMOptions:
             )
 
 
+# the loss curve keeps the loss after these many iterations (geometrically spaced), plus the first and the last
+CURVE_POINTS = 10
+
+
 @dataclass
 class LMResult:
     theta: np.ndarray  # (S, P)
@@ -100,6 +104,25 @@ class LMResult:
     iterations: np.ndarray  # (S,)
     evaluations: np.ndarray  # (S,)
     reasons: list[StopReason]
+    # the loss curve: (row, iterations done, loss then) triples, in iteration order per row (see loss_curve)
+    curve_rows: np.ndarray = field(default_factory=lambda: np.zeros(0, dtype=np.int64))
+    curve_iterations: np.ndarray = field(default_factory=lambda: np.zeros(0, dtype=np.int64))
+    curve_losses: np.ndarray = field(default_factory=lambda: np.zeros(0))
+
+    def loss_curve(self, row: int) -> list[tuple[int, float]]:
+        """Row ``row``'s loss after 0 iterations, after each of the curve's iteration counts it reached, and at
+        its end: (iterations, loss) pairs."""
+        mine = self.curve_rows == row
+        points = list(zip(self.curve_iterations[mine].tolist(), self.curve_losses[mine].tolist()))
+        if not points or points[-1][0] != int(self.iterations[row]):
+            points.append((int(self.iterations[row]), float(self.loss[row])))
+        return points
+
+
+def curve_iterations(max_iterations: int, points: int = CURVE_POINTS) -> np.ndarray:
+    """The iteration counts at which the loss curve samples the loss: 0 and ``points`` geometrically spaced
+    counts up to ``max_iterations`` (fewer where they round to the same integer)."""
+    return np.unique(np.concatenate([[0], np.geomspace(1, max(max_iterations, 1), points).round()])).astype(np.int64)
 
 
 # These take the parameters of some problems (K, P) and which problems they are (K row indices into theta0),
@@ -158,6 +181,9 @@ def levenberg_marquardt(
     trial = np.empty_like(theta)
     step = np.empty_like(theta)
     proposed = np.empty(S, dtype=np.int64)
+    sampled = np.zeros(options.max_iterations + 1, dtype=bool)
+    sampled[curve_iterations(options.max_iterations)] = True
+    curve = [(np.arange(S), np.zeros(S, dtype=np.int64), loss.copy())]
     while True:
         count = _propose(
             theta,
@@ -207,9 +233,16 @@ def levenberg_marquardt(
             evaluations,
             reason,
         )
+        done = iterations[rows]
+        kept = sampled[np.minimum(done, options.max_iterations)]
+        if kept.any():
+            curve.append((rows[kept], done[kept], loss[rows[kept]]))
         if progress is not None:
             progress(int(np.sum(reason != RUNNING)))
-    return LMResult(theta, loss, iterations, evaluations, [_REASONS[code] for code in reason])
+    curve_rows, curve_done, curve_losses = (np.concatenate(column) for column in zip(*curve))
+    return LMResult(
+        theta, loss, iterations, evaluations, [_REASONS[code] for code in reason], curve_rows, curve_done, curve_losses
+    )
 
 
 @njit(cache=True, fastmath={"reassoc", "contract", "nsz"}, error_model="numpy")

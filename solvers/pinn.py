@@ -345,6 +345,7 @@ class PinnSolver(Solver):
                         "loss": float(result.loss[s]),
                         "iterations": int(result.iterations[s]),
                         "reason": result.reasons[s].value,
+                        "curve": result.loss_curve(s),  # (iterations, loss) pairs: the stage's loss curve
                     }
                 )
                 record["iterations"] += int(result.iterations[s])

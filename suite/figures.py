@@ -36,7 +36,9 @@ def save(figure, stem: Path) -> list[Path]:
     stem.parent.mkdir(parents=True, exist_ok=True)
     paths = [stem.with_suffix(".png"), stem.with_suffix(".pdf")]
     figure.savefig(paths[0], dpi=140, bbox_inches="tight")
-    figure.savefig(paths[1], bbox_inches="tight", metadata={"CreationDate": None})  # the same bytes every run
+    # the same bytes every run (no creation date); the heatmaps are drawn as images at 300 dpi (rasterized=True):
+    # as vector quads every PDF viewer's anti-aliasing draws light seams between the cells
+    figure.savefig(paths[1], dpi=300, bbox_inches="tight", metadata={"CreationDate": None})
     plt.close(figure)
     return paths
 
@@ -49,7 +51,7 @@ def surfaces(axis: np.ndarray, values: np.ndarray, title: str, stem: Path) -> li
     for j in range(n):
         ax = axes[0, j]
         grid = values[:, j].reshape(K, K).T  # rows: x2, columns: x1
-        mesh = ax.pcolormesh(axis, axis, grid, shading="auto", cmap="viridis")
+        mesh = ax.pcolormesh(axis, axis, grid, shading="auto", cmap="viridis", rasterized=True)
         ax.contour(axis, axis, grid, colors="white", linewidths=0.5, levels=10)
         figure.colorbar(mesh, ax=ax, label=f"$T_{j + 1}(x_1, x_2)$")
         ax.set_xlabel("$x_1$")
@@ -83,7 +85,7 @@ def error_maps(points: np.ndarray, errors: Mapping[str, np.ndarray], title: str,
         for j in range(n):
             ax = axes[r, j]
             x1, x2, shown = grid_image(points, np.clip(np.abs(errors[name][:, j]), norm.vmin, None))
-            mesh = ax.pcolormesh(x1, x2, shown, norm=norm, cmap="magma", shading="nearest")
+            mesh = ax.pcolormesh(x1, x2, shown, norm=norm, cmap="magma", shading="nearest", rasterized=True)
             ax.set_title(f"{name}: $|\\hat T_{j + 1} - T_{j + 1}|$", fontsize=9)
             ax.set_xlabel("$x_1$")
             ax.set_ylabel("$x_2$")
@@ -110,7 +112,9 @@ def basins(
         ax = axes[rows.index(row), columns.index(column)]
         shown = np.where(settle >= 0, settle, np.nan).astype(float)
         x1, x2, image = grid_image(states, shown)
-        mesh = ax.pcolormesh(x1, x2, np.ma.masked_invalid(image), cmap=cmap, vmin=0, vmax=horizon, shading="nearest")
+        mesh = ax.pcolormesh(
+            x1, x2, np.ma.masked_invalid(image), cmap=cmap, vmin=0, vmax=horizon, shading="nearest", rasterized=True
+        )
         left = states[leaves]
         ax.scatter(left[:, 0], left[:, 1], marker="x", s=14, color="white", linewidths=0.8,
                    label="true state leaves the domain")  # fmt: skip

@@ -47,7 +47,12 @@ RECORD_KEYS = (
     "wall_time_s",
 )
 PARAMETERS = "parameters"
+# each stage's loss curve, as JSON [[stage, iterations, loss], ...] (stage from 1; the loss to 6 significant
+# digits, for drawing; null where it is not finite);
+# stores written before it have no such column, which is not a difference (see computed_differences)
+LOSS_CURVE = "loss_curve"
 MEASURED_KEYS = ("wall_time_s",)  # the only stored values that are measured, not computed
+OPTIONAL_KEYS = (LOSS_CURVE,)
 PARQUET_MAGIC = b"PAR1"
 
 
@@ -279,10 +284,29 @@ def export_networks(experiment: Experiment, frame: pd.DataFrame, path: Path) -> 
     return path
 
 
+def encode_loss_curve(stages: list[dict]) -> str | None:
+    """The LOSS_CURVE cell of a solution's per-stage stats (each stage's "curve": (iterations, loss) pairs);
+    None for a solver without stages."""
+    triples = [
+        [index, int(iterations), float(f"{loss:.6g}") if np.isfinite(loss) else None]
+        for index, stage in enumerate(stages, start=1)
+        for iterations, loss in stage.get("curve", ())
+    ]
+    return json.dumps(triples, allow_nan=False) if triples else None
+
+
+def decode_loss_curve(cell) -> list[tuple[int, int, float]]:
+    """(stage, iterations, loss) triples of a LOSS_CURVE cell (none for an empty cell or an older store)."""
+    if not isinstance(cell, str):
+        return []
+    return [(int(stage), int(iterations), np.nan if loss is None else float(loss)) for stage, iterations, loss in
+            json.loads(cell)]  # fmt: skip
+
+
 def computed_differences(fresh: pd.DataFrame, stored: pd.DataFrame) -> list[str]:
     """Where two stores' records disagree in anything but the measured keys: the same repeats, each column
-    equal value for value (and dtype), every parameter bit. Empty when one is a bitwise recomputation of the
-    other."""
+    equal value for value (and dtype), every parameter bit; an optional column (OPTIONAL_KEYS) only where both
+    have it. Empty when one is a bitwise recomputation of the other."""
     fresh = fresh.sort_values("repeat").reset_index(drop=True)
     stored = stored.sort_values("repeat").reset_index(drop=True)
     if fresh["repeat"].tolist() != stored["repeat"].tolist():
@@ -292,6 +316,7 @@ def computed_differences(fresh: pd.DataFrame, stored: pd.DataFrame) -> list[str]
         for column in sorted(set(fresh.columns) | set(stored.columns))
         if column not in (*MEASURED_KEYS, PARAMETERS)
         and (column not in fresh or column not in stored or not fresh[column].equals(stored[column]))
+        and not (column in OPTIONAL_KEYS and (column not in fresh or column not in stored))
     ]
     for repeat, new, old in zip(fresh["repeat"], fresh[PARAMETERS], stored[PARAMETERS]):
         if (new is None) != (old is None) or (new is not None and not np.array_equal(np.asarray(new), np.asarray(old))):

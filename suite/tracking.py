@@ -30,11 +30,13 @@ from solvers.base import USABLE_STATUSES
 from suite.core.errors import ObsbenchError
 from suite.core.metrics import Summary, metric_names
 from suite.experiment import Experiment
-from suite.store import PARAMETERS, export_networks
+from suite.store import LOSS_CURVE, PARAMETERS, decode_loss_curve, export_networks
 
 DEFAULT_URI = "sqlite:///mlflow.db"
 FINGERPRINT_TAG = "obsbench.fingerprint"
 REPEAT_TAG = "obsbench.repeat"
+LOSS_CURVE_METRIC = "train_loss"
+MLFLOW_BATCH_METRICS = 1000  # the most metrics one log_batch request takes
 LOCK_TIMEOUT_S = 600
 HTTP_LIMITS = {"MLFLOW_HTTP_REQUEST_MAX_RETRIES": "1", "MLFLOW_HTTP_REQUEST_TIMEOUT": "10"}
 
@@ -303,7 +305,7 @@ class Tracker:
         children = time.perf_counter() - started
         with tempfile.TemporaryDirectory() as folder:
             records = Path(folder) / f"{experiment.slug}.records.csv"
-            frame.drop(columns=[PARAMETERS], errors="ignore").to_csv(records, index=False)
+            frame.drop(columns=[PARAMETERS, LOSS_CURVE], errors="ignore").to_csv(records, index=False)
             self._call("upload the records", self.client.log_artifact, parent, str(records))
             networks = export_networks(experiment, frame, Path(folder) / f"{experiment.slug}.networks.npz")
             if networks is not None:
@@ -339,6 +341,20 @@ class Tracker:
                 for k in (*names, "loss", "iterations", "wall_time_s")
                 if np.isfinite(float(values[k]))
             ]
+            # the loss curve, a series per stage (train_loss/stage_01, ...: MLflow groups them in one section),
+            # stepped by the stage's iterations; older stores have none
+            curve = [
+                Metric(f"{LOSS_CURVE_METRIC}/stage_{stage:02d}", loss, now, iterations)
+                for stage, iterations, loss in decode_loss_curve(values.get(LOSS_CURVE))
+                if np.isfinite(loss)
+            ]
+            for start in range(0, len(curve), MLFLOW_BATCH_METRICS):
+                self._call(
+                    "log a loss curve",
+                    self.client.log_batch,
+                    child.info.run_id,
+                    metrics=curve[start : start + MLFLOW_BATCH_METRICS],
+                )
             self._call(
                 "log a repeat",
                 self.client.log_batch,

@@ -177,6 +177,43 @@ def test_seed_result_does_not_depend_on_its_batch(threads):
     assert len({round(float(s.parameters[0]), 12) for s in batch}) == 16  # seeds do differ
 
 
+def test_each_stage_keeps_its_loss_curve_and_a_seeds_curve_does_not_depend_on_its_batch():
+    # the loss curve the store keeps (and MLflow draws): from the stage's start to its end, at the sampled
+    # iteration counts, each point the loss then (LM accepts only decreases, so it never rises)
+    from solvers.levenberg_marquardt import curve_iterations
+
+    problem = get_problem("bp1")
+    settings = {"max_iterations": "30", "schedule": "-0.2,-0.495"}
+    seeds = repeat_seeds(0, "bp1", "pinn-greedy", 4)
+    batch = build_solver("pinn-greedy", settings).solve(problem, seeds)
+    alone = build_solver("pinn-greedy", settings).solve(problem, [seeds[2]])[0]
+    sampled = set(curve_iterations(30).tolist())
+    assert list(curve_iterations(30)) == sorted(sampled) and {0, 1, 30} <= sampled and len(sampled) <= 11
+    for solution in batch:
+        assert len(solution.stats["stages"]) == 2
+        for stage in solution.stats["stages"]:
+            done, losses = zip(*stage["curve"])
+            assert done[0] == 0 and done[-1] == stage["iterations"] and list(done) == sorted(set(done))
+            assert set(done[:-1]) <= sampled and losses[-1] == stage["loss"]
+            assert all(later <= earlier for earlier, later in zip(losses, losses[1:]))
+    assert [s["curve"] for s in batch[2].stats["stages"]] == [s["curve"] for s in alone.stats["stages"]]
+
+
+def test_the_loss_curve_of_a_batched_lm_follows_every_row_to_its_own_end():
+    def residual_and_jacobian(theta, rows=None):
+        x = theta[:, 0]
+        J = torch.zeros(theta.shape[0], 2, 2, dtype=theta.dtype)
+        J[:, 0, 0], J[:, 0, 1], J[:, 1, 0] = -20 * x, 10.0, -1.0
+        return torch.stack([10 * (theta[:, 1] - x**2), 1 - x], dim=-1), J
+
+    starts = torch.tensor([[-1.2, 1.0], [1.0, 1.0]], dtype=torch.float64)
+    result = levenberg_marquardt(starts, from_jacobian(residual_and_jacobian), LMOptions(max_iterations=500))
+    far, at_minimum = result.loss_curve(0), result.loss_curve(1)
+    assert far[0] == (0, pytest.approx(24.2, rel=1e-14))
+    assert far[-1] == (int(result.iterations[0]), float(result.loss[0]))
+    assert len(far) > 3 and at_minimum == [(0, 0.0)] + ([(1, 0.0)] if result.iterations[1] else [])
+
+
 def test_candidates_continue_the_one_with_the_lowest_geometric_mean_stage_loss():
     # k candidates train side by side through `choose_after` stages; the chosen one must then equal, bit for
     # bit, that candidate's initialisation trained alone (choosing perturbs nothing), and it must be the one

@@ -169,6 +169,20 @@ def test_a_figure_drawn_twice_gives_the_same_bytes(tmp_path):
         assert one.read_bytes() == other.read_bytes()
 
 
+def test_heatmaps_are_images_in_the_pdf_so_no_viewer_draws_seams_between_their_cells(monkeypatch, tmp_path):
+    # the error maps' cells, drawn as vector quads, showed light lines between them in the report's PDF
+    from matplotlib.collections import QuadMesh
+
+    captured = []
+    monkeypatch.setattr(figures, "save", lambda figure, stem: captured.append(figure) or [])
+    axis = np.linspace(-0.5, 0, 5)
+    grid = np.stack(np.meshgrid(axis, axis, indexing="ij"), -1).reshape(-1, 2)
+    figures.surfaces(axis, grid**2, "surfaces", tmp_path / "a")
+    figures.error_maps(grid, {"x": grid * 1e-3}, "maps", tmp_path / "b")
+    meshes = [c for figure in captured for ax in figure.axes for c in ax.collections if isinstance(c, QuadMesh)]
+    assert len(meshes) == 8 and all(mesh.get_rasterized() for mesh in meshes)  # 4 maps and their colorbars
+
+
 def test_every_figure_writes_a_png_and_a_pdf(tmp_path):
     axis = np.linspace(-0.5, 0, 5)
     grid = np.stack(np.meshgrid(axis, axis, indexing="ij"), -1).reshape(-1, 2)

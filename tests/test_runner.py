@@ -16,6 +16,7 @@ import numpy as np
 import pandas as pd
 import pytest
 
+from problems import get_problem
 from solvers.base import Solution, Status
 from suite.cli import main
 from suite.core.errors import ConfigError, UnknownNameError
@@ -23,7 +24,7 @@ from suite.core.seeds import repeat_seed
 from suite.experiment import Experiment
 from suite.provenance import code_digest
 from suite.runner import RunOptions, run_chunk, run_experiment
-from suite.store import PARAMETERS, ResultStore, record_keys
+from suite.store import LOSS_CURVE, PARAMETERS, ResultStore, decode_loss_curve, record_keys
 from suite.tracking import Tracker, TrackingUnavailable
 
 FAST = {"max_iterations": "5"}  # a few LM iterations per greedy stage: enough to exercise everything, ~0.1 s per seed
@@ -426,6 +427,14 @@ def test_mlflow_child_runs_last_as_long_as_their_training_and_say_which_repeat(t
         assert run.info.run_name == f"#{int(run.data.tags['obsbench.repeat'])} seed {row['seed']} {row['status']}"
         duration = (run.info.end_time - run.info.start_time) / 1000
         assert abs(duration - row["wall_time_s"]) < 0.002  # milliseconds, as MLflow stores them
+        # the stored loss curve, a series per stage, stepped by the stage's iterations
+        stored = decode_loss_curve(row[LOSS_CURVE])
+        stages = sorted({stage for stage, _, _ in stored})
+        assert len(stages) == len(fast_experiment(1).build()[1].stages_for(get_problem("bp1"))) > 1
+        for stage in stages:
+            history = client.get_metric_history(run.info.run_id, f"train_loss/stage_{stage:02d}")
+            drawn = sorted((metric.step, metric.value) for metric in history)
+            assert drawn == [(done, loss) for s, done, loss in stored if s == stage] and drawn[0][0] == 0
 
 
 def test_solve_with_track_logs_what_run_logs_through_the_same_session(tmp_path, monkeypatch, capsys):

@@ -212,9 +212,7 @@ def stage_tables(
         (out / "observer_convergence.tex").write_text(reporting.to_latex(shown, caption, "ours:observer-convergence"))
         markdown.append(reporting.to_markdown(shown, caption))
         for (problem_name, solver), row in summary.iterrows():
-            metrics.setdefault(problem_name, {}).setdefault(solver, {})["converged"] = float(
-                row["median_fraction"]
-            )
+            metrics.setdefault(problem_name, {}).setdefault(solver, {})["converged"] = float(row["median_fraction"])
     inverses_path = observer_dir / "inverses.csv"
     if inverses_path.exists():
         inverses = pd.read_csv(inverses_path)
