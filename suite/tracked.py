@@ -1,12 +1,15 @@
 """MLflow logging around a run, one sequence for ``obsbench run``, ``obsbench solve --track`` and the pipeline's
 experiment stage.
 
-Tracking never costs a run: connecting and opening the parent run happen before the work, logging after
-it, and any tracking failure is one warning (the store keeps every repeat; ``obsbench sync`` logs later).
+Tracking never costs a run: connecting and opening the parent run happen before the work, each chunk's child
+runs are logged as the chunk is stored (beside the chunks still training), the parent's aggregates and
+artifacts after the work, and any tracking failure is one warning (the store keeps every repeat; ``obsbench
+sync`` logs later).
 """
 
 from __future__ import annotations
 
+import time
 from collections.abc import Callable
 from dataclasses import dataclass
 
@@ -39,6 +42,8 @@ class TrackingSession:
         self.later = later
         self.tracker: Tracker | None = None
         self.parent: str | None = None
+        self.chunk_children = 0  # children logged by ``chunk`` as their chunks finished
+        self.chunk_seconds = 0.0
 
     def begin(self) -> None:
         try:
@@ -48,6 +53,20 @@ class TrackingSession:
         except TrackingUnavailable as error:
             self.warn(f"{error}; {self.later}")
 
+    def chunk(self, rows: pd.DataFrame) -> None:
+        """A finished chunk's repeats, logged at once as child runs: the logging overlaps the chunks still
+        training, and an interrupted run has logged what it stored. A failure warns once and leaves the rest
+        to ``obsbench sync``."""
+        if self.tracker is None or self.parent is None:
+            return
+        started = time.perf_counter()
+        try:
+            self.chunk_children += self.tracker.log_children(self.experiment, rows, self.parent)
+        except TrackingUnavailable as error:
+            self.warn(f"{error}; {self.later}")
+            self.tracker = None
+        self.chunk_seconds += time.perf_counter() - started
+
     def finish(self, frame: pd.DataFrame, report: RunReport | None = None) -> TrackedRun:
         if self.tracker is None or self.parent is None:
             return TrackedRun(report)
@@ -56,7 +75,8 @@ class TrackingSession:
         except TrackingUnavailable as error:
             self.warn(f"{error}; {self.later}")
             return TrackedRun(report)
-        return TrackedRun(report, self.tracker.uri, timing["children_logged"], timing["seconds"])
+        children = timing["children_logged"] + self.chunk_children
+        return TrackedRun(report, self.tracker.uri, children, timing["seconds"] + self.chunk_seconds)
 
 
 def run_tracked(
@@ -71,5 +91,11 @@ def run_tracked(
     """``run_experiment`` into ``store``, logged to MLflow unless ``track`` is false."""
     later = f"the results are stored anyway, and `obsbench sync --store {store.root}` logs them later"
     session = TrackingSession(experiment, uri, warn, later)
-    report = run_experiment(experiment, store, options, on_start=session.begin if track else None)
+    report = run_experiment(
+        experiment,
+        store,
+        options,
+        on_start=session.begin if track else None,
+        on_chunk=session.chunk if track else None,
+    )
     return session.finish(report.frame, report) if track else TrackedRun(report)

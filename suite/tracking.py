@@ -36,7 +36,7 @@ DEFAULT_URI = "sqlite:///mlflow.db"
 FINGERPRINT_TAG = "obsbench.fingerprint"
 REPEAT_TAG = "obsbench.repeat"
 LOSS_CURVE_METRIC = "train_loss"
-MLFLOW_BATCH_METRICS = 1000  # the most metrics one log_batch request takes
+MLFLOW_BATCH_ENTITIES = 1000  # the most metrics, params and tags one log_batch request takes
 LOCK_TIMEOUT_S = 600
 HTTP_LIMITS = {"MLFLOW_HTTP_REQUEST_MAX_RETRIES": "1", "MLFLOW_HTTP_REQUEST_TIMEOUT": "10"}
 
@@ -315,6 +315,15 @@ class Tracker:
         self._call("close the parent run", self.client.set_terminated, parent)
         return {"children_logged": len(pending), "seconds": time.perf_counter() - started, "children_s": children}
 
+    def log_children(self, experiment: Experiment, frame: pd.DataFrame, parent: str) -> int:
+        """One child run per repeat of ``frame`` that has none yet (a chunk as it finishes, while the others
+        train: ``log`` then finds them logged); returns how many it logged."""
+        run = self._call("read the parent run", self.client.get_run, parent)
+        n = sum(1 for c in frame.columns if c.startswith("T") and c.endswith("_Linf"))
+        with self.serialised():
+            pending = self._log_children(experiment, frame, parent, run.info.experiment_id, n, int(time.time() * 1000))
+        return len(pending)
+
     def _log_children(
         self, experiment: Experiment, frame: pd.DataFrame, parent: str, experiment_id: str, n: int, now: int
     ):
@@ -342,26 +351,28 @@ class Tracker:
                 if np.isfinite(float(values[k]))
             ]
             # the loss curve, a series per stage (train_loss/stage_01, ...: MLflow groups them in one section),
-            # stepped by the stage's iterations; older stores have none
-            curve = [
+            # stepped by the stage's iterations; older stores have none. One request (one transaction) per
+            # MLFLOW_BATCH_ENTITIES, the first with the params and tags
+            metrics += [
                 Metric(f"{LOSS_CURVE_METRIC}/stage_{stage:02d}", loss, now, iterations)
                 for stage, iterations, loss in decode_loss_curve(values.get(LOSS_CURVE))
                 if np.isfinite(loss)
             ]
-            for start in range(0, len(curve), MLFLOW_BATCH_METRICS):
+            params = [Param("seed", str(values["seed"])), Param("repeat", str(values["repeat"]))]
+            tags = [RunTag("status", str(values["status"])), RunTag("message", str(values["message"])[:5000])]
+            room = MLFLOW_BATCH_ENTITIES - len(params) - len(tags)
+            batches = [metrics[:room]] + [
+                metrics[start : start + MLFLOW_BATCH_ENTITIES]
+                for start in range(room, len(metrics), MLFLOW_BATCH_ENTITIES)
+            ]
+            for index, batch in enumerate(batches):
                 self._call(
-                    "log a loss curve",
+                    "log a repeat",
                     self.client.log_batch,
                     child.info.run_id,
-                    metrics=curve[start : start + MLFLOW_BATCH_METRICS],
+                    metrics=batch,
+                    params=params if index == 0 else [],
+                    tags=tags if index == 0 else [],
                 )
-            self._call(
-                "log a repeat",
-                self.client.log_batch,
-                child.info.run_id,
-                metrics=metrics,
-                params=[Param("seed", str(values["seed"])), Param("repeat", str(values["repeat"]))],
-                tags=[RunTag("status", str(values["status"])), RunTag("message", str(values["message"])[:5000])],
-            )
             self._call("close a child run", self.client.set_terminated, child.info.run_id, end_time=now)
         return pending

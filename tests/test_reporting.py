@@ -241,10 +241,59 @@ def test_the_report_compiles_when_a_profile_made_only_some_tables(tmp_path):
         assert "LMRoman" in fonts and "Type 3" not in fonts, fonts
 
 
+def _caption(tex: str) -> str:
+    """The argument of the first \\caption{...} in ``tex`` (braces balanced)."""
+    start = tex.index("\\caption{") + len("\\caption{")
+    depth, end = 1, start
+    while depth:
+        depth += {"{": 1, "}": -1}.get(tex[end], 0) if tex[end - 1] != "\\" else 0
+        end += 1
+    return tex[start : end - 1]
+
+
+@pytest.mark.parametrize("name", ["fast", "paper"])
+def test_every_committed_caption_says_in_words_what_is_drawn_and_over_how_many_repeats(name):
+    # captions were file names with underscores printed as dot accents ("bp1˙error˙band") and internal keys
+    # ("Paper: tab:NormsS2_Ex2"); the report falls back to the file name where a figure has no caption file
+    from suite.pipeline import ProfileResults
+
+    profile = load_profile(name=name)
+    reports = ROOT / "reports" / name
+    figures_drawn = sorted((reports / "figures").glob("*.pdf"))
+    assert figures_drawn
+    for pdf in figures_drawn:
+        assert pdf.with_suffix(".tex").exists(), f"{pdf.name} has no caption: the report would print its file name"
+        caption = _caption(pdf.with_suffix(".tex").read_text())
+        words = re.sub(r"\$[^$]*\$", "", caption)  # what is not mathematics
+        assert pdf.stem not in caption and not re.search(r"(?<!\\)_", words), caption
+        assert len(words.split()) >= 8, caption
+    for table in sorted((reports / "tables").glob("*.tex")):
+        if "\\caption{" in (text := table.read_text()):
+            assert "tab:" not in _caption(text), table.name
+    numbers = {"bp1": (1, 2), "bp2": (3, 4)}  # the paper's tables, by their number in the paper
+    for problem in profile.problems:
+        errors, uncertainty = numbers[problem]
+        assert f"As in the paper's Table {errors}." in _caption(
+            (reports / "tables" / f"{problem}_errors.tex").read_text()
+        )
+        assert f"As in the paper's Table {uncertainty}." in _caption(
+            (reports / "tables" / f"{problem}_uncertainty.tex").read_text()
+        )
+        band = _caption((reports / "figures" / f"{problem}_error_band.tex").read_text())
+        for solver in profile.network_solvers():
+            stored = ProfileResults(profile).frame(problem, solver)
+            assert f"{reporting.solver_title(solver)}, {len(stored)} repeats" in band, band
+
+
+def _git_status(root: Path) -> str:
+    return subprocess.run(["git", "status", "--porcelain"], cwd=root, capture_output=True, text=True, check=True).stdout
+
+
 def test_dvc_repro_of_the_quick_profile_in_a_fresh_copy(tmp_path):
     _pdflatex_or_skip()
     repository = tmp_path / "repo"
     repository.mkdir()
+    before = _git_status(ROOT)  # running the quick profile edits no file of this tree (profile isolation)
     copy_working_tree(repository, ("quick",))
     assert re.search(r"^pipeline_profiles: \[quick\]$", (repository / "params.yaml").read_text(), flags=re.M)
     assert (repository / "results" / "fast").is_dir()  # the other profiles' stores stay; only quick is retrained
@@ -287,6 +336,7 @@ def test_dvc_repro_of_the_quick_profile_in_a_fresh_copy(tmp_path):
     assert len(shown.stdout.splitlines()[0].split()) <= 12
     plots = run(*dvc, "plots", "show", "--out", "plots-html")
     assert plots.returncode == 0, plots.stderr[-2000:]
+    assert _git_status(ROOT) == before
     page = (repository / "plots-html" / "index.html").read_text(encoding="utf-8")
     assert "cdn.jsdelivr" not in page and '<meta charset="utf-8">' in page  # the offline template (.dvc/config)
 

@@ -437,6 +437,49 @@ def test_mlflow_child_runs_last_as_long_as_their_training_and_say_which_repeat(t
             assert drawn == [(done, loss) for s, done, loss in stored if s == stage] and drawn[0][0] == 0
 
 
+def test_child_runs_are_logged_as_their_chunks_are_stored_not_all_after_the_run(tmp_path, monkeypatch):
+    # logging 400 children after training kept one core idle for 15 s per experiment; each chunk's children
+    # are now logged when it is stored, while the other chunks train
+    from suite.tracked import run_tracked
+
+    monkeypatch.chdir(tmp_path)
+    uri = _sqlite_uri(tmp_path)
+    seen_at_finish = []
+    original = Tracker.log
+
+    def counting_log(self, experiment, frame, parent, figures=()):
+        client = mlflow.MlflowClient(uri)
+        ids = [client.get_run(parent).info.experiment_id]
+        seen_at_finish.append(len(client.search_runs(ids, f"tags.mlflow.parentRunId = '{parent}'")))
+        return original(self, experiment, frame, parent, figures)
+
+    monkeypatch.setattr(Tracker, "log", counting_log)
+    run = run_tracked(fast_experiment(3), ResultStore(tmp_path / "results"), RunOptions(chunk_size=1), uri=uri)
+    assert seen_at_finish == [3] and run.children_logged == 3  # every child was there before the final log
+    client = mlflow.MlflowClient(uri)
+    parent = client.search_runs(
+        [client.get_experiment_by_name("obsbench/bp1").experiment_id], "tags.mlflow.runName != ''"
+    )
+    assert len(parent) == 4  # one parent, three children, none twice
+
+
+def test_a_loss_curve_longer_than_one_mlflow_request_is_logged_whole(tmp_path, monkeypatch):
+    # MLflow takes at most 1000 metrics, params and tags per log_batch: a long curve is split, none dropped
+    import json
+
+    uri, tracker, experiment, parent, report = _begun_and_run(tmp_path, monkeypatch, 1)
+    long_curve = [[1 + k // 500, k % 500, 1.0 / (1 + k)] for k in range(1500)]
+    frame = report.frame.assign(**{LOSS_CURVE: [json.dumps(long_curve)]})
+    tracker.log(experiment, frame, parent)
+    client = mlflow.MlflowClient(uri)
+    (child,) = client.search_runs([client.get_run(parent).info.experiment_id], f"tags.mlflow.parentRunId = '{parent}'")
+    for stage in (1, 2, 3):
+        history = client.get_metric_history(child.info.run_id, f"train_loss/stage_{stage:02d}")
+        assert sorted(metric.step for metric in history) == list(range(500))
+    assert child.data.params == {"seed": str(frame["seed"].iloc[0]), "repeat": "0"}
+    assert np.isfinite(child.data.metrics["T1_Linf"])
+
+
 def test_solve_with_track_logs_what_run_logs_through_the_same_session(tmp_path, monkeypatch, capsys):
     # `obsbench solve` used to log nothing; with --track it opens the experiment's parent run and logs one child
     # per repeat through suite.tracked.TrackingSession, the sequence `obsbench run` uses, and stores nothing
