@@ -303,10 +303,21 @@ def decode_loss_curve(cell) -> list[tuple[int, int, float]]:
             json.loads(cell)]  # fmt: skip
 
 
+def _column_differs(column: str, fresh: pd.DataFrame, stored: pd.DataFrame) -> bool:
+    """An optional column is compared only on the rows where both have it (a store resumed across the change
+    that added it has it on its later rows only)."""
+    if column not in OPTIONAL_KEYS:
+        return column not in fresh or column not in stored or not fresh[column].equals(stored[column])
+    if column not in fresh or column not in stored:
+        return False
+    both = fresh[column].notna() & stored[column].notna()
+    return fresh.loc[both, column].tolist() != stored.loc[both, column].tolist()
+
+
 def computed_differences(fresh: pd.DataFrame, stored: pd.DataFrame) -> list[str]:
     """Where two stores' records disagree in anything but the measured keys: the same repeats, each column
-    equal value for value (and dtype), every parameter bit; an optional column (OPTIONAL_KEYS) only where both
-    have it. Empty when one is a bitwise recomputation of the other."""
+    equal value for value (and dtype), every parameter bit; an optional column (OPTIONAL_KEYS) only on the rows
+    where both have it. Empty when one is a bitwise recomputation of the other."""
     fresh = fresh.sort_values("repeat").reset_index(drop=True)
     stored = stored.sort_values("repeat").reset_index(drop=True)
     if fresh["repeat"].tolist() != stored["repeat"].tolist():
@@ -314,9 +325,7 @@ def computed_differences(fresh: pd.DataFrame, stored: pd.DataFrame) -> list[str]
     found = [
         f"column {column}"
         for column in sorted(set(fresh.columns) | set(stored.columns))
-        if column not in (*MEASURED_KEYS, PARAMETERS)
-        and (column not in fresh or column not in stored or not fresh[column].equals(stored[column]))
-        and not (column in OPTIONAL_KEYS and (column not in fresh or column not in stored))
+        if column not in (*MEASURED_KEYS, PARAMETERS) and _column_differs(column, fresh, stored)
     ]
     for repeat, new, old in zip(fresh["repeat"], fresh[PARAMETERS], stored[PARAMETERS]):
         if (new is None) != (old is None) or (new is not None and not np.array_equal(np.asarray(new), np.asarray(old))):

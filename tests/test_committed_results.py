@@ -20,7 +20,7 @@ from suite.pipeline import (
 )
 from suite.run_options import RunOptions
 from suite.runner import run_experiment
-from suite.store import ResultStore, computed_differences
+from suite.store import LOSS_CURVE, ResultStore, computed_differences
 
 ROOT = Path(__file__).resolve().parents[1]
 PROFILES = pipeline_profiles()
@@ -111,3 +111,10 @@ def test_the_store_comparison_finds_a_changed_number_and_a_changed_parameter_bit
     theta[0] = np.nextafter(theta[0], np.inf)
     changed["parameters"] = [changed["parameters"].iloc[0], changed["parameters"].iloc[1], theta]
     assert computed_differences(changed, frame) == ["column T1_Linf", "parameters of repeat 2"]
+    # the loss curve, added later, counts only where both stores have it (older stores, or rows of a store
+    # resumed across that change, have none); where both do, it must agree
+    older = frame.drop(columns=[LOSS_CURVE])
+    resumed = frame.assign(**{LOSS_CURVE: [None, *frame[LOSS_CURVE].iloc[1:]]})
+    assert computed_differences(frame, older) == [] and computed_differences(resumed, frame) == []
+    other = frame.assign(**{LOSS_CURVE: [frame[LOSS_CURVE].iloc[1], *frame[LOSS_CURVE].iloc[1:]]})
+    assert computed_differences(other, frame) == [f"column {LOSS_CURVE}"]
