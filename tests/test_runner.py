@@ -46,7 +46,9 @@ def assert_same_results(a: pd.DataFrame, b: pd.DataFrame) -> None:
 
 def test_a_worker_record_has_exactly_the_pinned_keys():
     (record,) = run_chunk(fast_experiment(1), [0], threads=1)
-    assert tuple(k for k in record if k != PARAMETERS) == record_keys(2)
+    assert tuple(k for k in record if k not in (PARAMETERS, LOSS_CURVE)) == record_keys(2)
+    assert list(record)[-2:] == [LOSS_CURVE, PARAMETERS]  # the optional curve, then the parameters
+    assert decode_loss_curve(record[LOSS_CURVE])[0][:2] == (1, 0)  # stage 1 at 0 iterations first
     assert record_keys(2) == (
         "problem", "solver", "label", "config", "fingerprint", "code_version", "root_seed", "repeat", "seed",
         "status", "message", "loss", "iterations", "wall_time_s",
