@@ -16,7 +16,6 @@ The observer: A = diag(0.5, 0.6) (A's eigenvalues are far from those of dPhi(0),
 """
 
 import numpy as np
-import scipy.integrate
 import torch
 
 from problems.base import BlackBoxProblem, ModelProblem
@@ -71,6 +70,8 @@ def simulate(x: np.ndarray) -> np.ndarray:
     flat = x.reshape(-1, 2)
     if flat.size == 0:
         return x.copy()
+    import scipy.integrate  # here, not at the top: it costs every command 0.16 s of CPU at start-up
+
     solution = scipy.integrate.solve_ivp(
         _field_numpy, (0.0, DELTA), flat.ravel(), method="DOP853", rtol=1e-12, atol=1e-14
     )
