@@ -123,6 +123,11 @@ def aggregate_metrics(frame: pd.DataFrame, n: int) -> dict[str, float]:
     return {k: float(v) for k, v in out.items()}
 
 
+def _components(frame: pd.DataFrame) -> int:
+    """The number of components n of T a store frame scores (its T<i>_Linf columns)."""
+    return sum(1 for c in frame.columns if c.startswith("T") and c.endswith("_Linf"))
+
+
 def mlflow_experiment_name(problem: str) -> str:
     """``obsbench/<problem>``, where a black-box twin's runs go under its model problem (``bp1-bb`` under
     ``obsbench/bp1``), beside the model-based runs they are compared with; the parent's ``problem`` parameter
@@ -289,19 +294,15 @@ class Tracker:
         from mlflow.entities import Metric
 
         started = time.perf_counter()
-        n = sum(1 for c in frame.columns if c.startswith("T") and c.endswith("_Linf"))
-        run = self._call("read the parent run", self.client.get_run, parent)
-        experiment_id = run.info.experiment_id
         now = int(time.time() * 1000)
-        aggregates = aggregate_metrics(frame, n)
+        aggregates = aggregate_metrics(frame, _components(frame))
         self._call(
             "log aggregate metrics",
             self.client.log_batch,
             parent,
             metrics=[Metric(k, v, now, 0) for k, v in aggregates.items() if np.isfinite(v)],
         )
-        with self.serialised():  # another process logging the same repeats waits, then finds them logged
-            pending = self._log_children(experiment, frame, parent, experiment_id, n, now)
+        logged = self.log_children(experiment, frame, parent)
         children = time.perf_counter() - started
         with tempfile.TemporaryDirectory() as folder:
             records = Path(folder) / f"{experiment.slug}.records.csv"
@@ -313,26 +314,22 @@ class Tracker:
             for figure in figures:
                 self._call("upload a figure", self.client.log_artifact, parent, str(figure), "figures")
         self._call("close the parent run", self.client.set_terminated, parent)
-        return {"children_logged": len(pending), "seconds": time.perf_counter() - started, "children_s": children}
+        return {"children_logged": logged, "seconds": time.perf_counter() - started, "children_s": children}
 
     def log_children(self, experiment: Experiment, frame: pd.DataFrame, parent: str) -> int:
-        """One child run per repeat of ``frame`` that has none yet (a chunk as it finishes, while the others
+        """One child run per repeat of ``frame`` that has none yet (also a chunk as it finishes, while the others
         train: ``log`` then finds them logged); returns how many it logged."""
-        run = self._call("read the parent run", self.client.get_run, parent)
-        n = sum(1 for c in frame.columns if c.startswith("T") and c.endswith("_Linf"))
-        with self.serialised():
-            pending = self._log_children(experiment, frame, parent, run.info.experiment_id, n, int(time.time() * 1000))
-        return len(pending)
+        experiment_id = self._call("read the parent run", self.client.get_run, parent).info.experiment_id
+        with self.serialised():  # another process logging the same repeats waits, then finds them logged
+            return len(self._log_children(experiment, frame, parent, experiment_id, int(time.time() * 1000)))
 
-    def _log_children(
-        self, experiment: Experiment, frame: pd.DataFrame, parent: str, experiment_id: str, n: int, now: int
-    ):
+    def _log_children(self, experiment: Experiment, frame: pd.DataFrame, parent: str, experiment_id: str, now: int):
         """One child run per repeat that has none yet; returns the repeats logged."""
         from mlflow.entities import Metric, Param, RunTag
 
         done = self.logged_repeats(parent, experiment_id)
         pending = frame[~frame["repeat"].astype(int).isin(done)]
-        names = metric_names(n)
+        names = metric_names(_components(frame))
         for row in pending.itertuples(index=False):
             values = row._asdict()
             # the run's times are the training's (wall_time_s per repeat), not the few ms logging takes

@@ -147,10 +147,7 @@ def stage_tables(
             name = f"{problem_name}_{solver}_comparison.tex"
             (out / name).write_text(reporting.to_latex(comparison, caption, f"ours:{problem_name}-{solver}-vs-paper"))
             markdown.append(reporting.to_markdown(comparison, caption))
-            entry = _linf_metrics(frame, comparison, problem.n)
-            entry["repeats"] = len(frame)
-            entry["failures"] = int(len(frame) - len(reporting.usable(frame)))
-            metrics[problem_name][solver] = entry
+            metrics[problem_name][solver] = _linf_metrics(frame, problem.n, comparison) | _counts(frame)
         if profile.best_of:
             _best_of_tables(profile, results, problem_name, paper, out, markdown, metrics)
         if beside is not None:
@@ -173,11 +170,7 @@ def stage_tables(
                 reporting.to_latex(table, caption, f"ours:{problem_name}-bb")
             )
             markdown.append(reporting.to_markdown(table, caption))
-            entry = {"repeats": len(blackbox), "failures": int(len(blackbox) - len(reporting.usable(blackbox)))}
-            for component in [f"T{j + 1}" for j in range(problem.n)]:
-                if (stats := reporting.statistics(blackbox, f"{component}_Linf")) is not None:
-                    entry[f"{component}_Linf_median"] = stats[0]
-            metrics[problem_name]["pinn-blackbox"] = entry
+            metrics[problem_name]["pinn-blackbox"] = _linf_metrics(blackbox, problem.n) | _counts(blackbox)
     orders_table = power_series_orders_table(series_norms)
     caption = (
         "Beyond the paper: power-series errors on the test grid against the order (float64 recursion; the paper "
@@ -254,17 +247,23 @@ def _estimated_by(estimator: str) -> str:
     return by_title.get(name, name)
 
 
-def _linf_metrics(frame: pd.DataFrame, comparison: pd.DataFrame, n: int) -> dict:
-    """The metrics' headline numbers: each component's median Linf and, where the paper has it, the ratio."""
+def _linf_metrics(frame: pd.DataFrame, n: int, comparison: pd.DataFrame | None = None) -> dict:
+    """The metrics' headline numbers: each component's median Linf and, where the paper has it (a
+    ``comparison`` table), the ratio."""
     entry = {}
     for component in [f"T{j + 1}" for j in range(n)]:
         stats = reporting.statistics(frame, f"{component}_Linf")
         if stats is not None:
             entry[f"{component}_Linf_median"] = stats[0]
-            ratio = comparison.loc[(component, "Linf"), "_ratio"]
+            ratio = np.nan if comparison is None else comparison.loc[(component, "Linf"), "_ratio"]
             if np.isfinite(ratio):
                 entry[f"{component}_vs_paper"] = float(ratio)
     return entry
+
+
+def _counts(frame: pd.DataFrame) -> dict:
+    """The metrics' repeat and failure counts."""
+    return {"repeats": len(frame), "failures": int(len(frame) - len(reporting.usable(frame)))}
 
 
 def _best_of_tables(profile, results, problem_name, paper, out, markdown, metrics) -> None:
@@ -296,7 +295,7 @@ def _best_of_tables(profile, results, problem_name, paper, out, markdown, metric
         name = f"{problem_name}_pinn-greedy_best_of_comparison.tex"
         (out / name).write_text(reporting.to_latex(comparison, caption, f"ours:{problem_name}-best-of-vs-paper"))
         markdown.append(reporting.to_markdown(comparison, caption))
-        entry = {"repeats": len(frame), **_linf_metrics(frame, comparison, n)}
+        entry = {"repeats": len(frame), **_linf_metrics(frame, n, comparison)}
         metrics.setdefault(problem_name, {})[f"pinn-greedy-best-of-{k}"] = entry
 
 
