@@ -1,0 +1,143 @@
+"""Benchmark: restarts chosen by training loss (the greedy PINN's `candidates` option) against bimodal seeds.
+
+Run on purpose: ``python benchmarks/greedy_candidates.py [--seeds 64] [--problems bp1,bp2]`` (about 10
+minutes on 2 cores). Each variant trains the greedy PINN over the first N repeat seeds of the fast profile's
+experiment (the seeds its store holds, `suite.core.seeds.repeat_seeds`), with the fast profile's settings
+(fixed linear part, Chebyshev-Lobatto nodes) and one change. Reported per variant: the median and 95th
+percentile of every cell of the paper's table, the largest share of seeds above the paper's greedy median in
+any cell (goal 3 of issue 15 needs it below 5%: every 95th percentile below the paper's median), and the
+CPU seconds per repeat (process time of the training, summed over workers).
+
+Writes reports/benchmarks/greedy_candidates.json and .md.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import time
+from pathlib import Path
+
+import numpy as np
+from joblib import Parallel, delayed
+
+ROOT = Path(__file__).resolve().parents[1]
+CELLS = [f"{component}_{norm}" for component in ("T1", "T2") for norm in ("L1", "L2", "Linf")]
+FAST = {"fixed_linear": "true", "train_grid": "lobatto"}
+
+
+def _candidates(iterations: str, candidates: int, choose_after: int) -> dict:
+    return {"max_iterations": iterations, "candidates": str(candidates), "choose_after": str(choose_after)}
+
+
+VARIANTS = {
+    "bp1": {
+        "400 it/stage (fast profile)": {"max_iterations": "400"},
+        "300 it/stage": {"max_iterations": "300"},
+        "600 it/stage": {"max_iterations": "600"},
+        "400 it/stage, 2 candidates chosen after stage 4": _candidates("400", 2, 4),
+        "400 it/stage, 4 candidates chosen after stage 8": _candidates("400", 4, 8),
+    },
+    "bp2": {
+        "200 it/stage (fast profile before this benchmark)": {"max_iterations": "200"},
+        "400 it/stage": {"max_iterations": "400"},
+        "200 it/stage, 2 candidates chosen after stage 5": _candidates("200", 2, 5),
+        "200 it/stage, 3 candidates chosen after stage 5": _candidates("200", 3, 5),
+        "150 it/stage, 2 candidates chosen after stage 5": _candidates("150", 2, 5),
+    },
+}
+
+
+def train(problem_name: str, options: dict, seeds: list[int]) -> tuple[list[dict], float]:
+    import torch
+
+    from problems import get_problem
+    from solvers import build_solver
+    from suite.evaluation import score
+
+    torch.set_num_threads(1)
+    problem = get_problem(problem_name)
+    started = time.process_time()
+    solutions = build_solver("pinn-greedy", options).solve(problem, seeds)
+    cpu = time.process_time() - started
+    return [score(problem, solution) for solution in solutions], cpu
+
+
+def measure(problem_name: str, options: dict, seeds: list[int], n_jobs: int) -> dict:
+    parts = Parallel(n_jobs=n_jobs)(delayed(train)(problem_name, options, seeds[i::n_jobs]) for i in range(n_jobs))
+    rows = [row for part, _ in parts for row in part]
+    cpu = sum(seconds for _, seconds in parts)
+    return {
+        "cells": {
+            cell: {
+                "median": float(np.median([row[cell] for row in rows])),
+                "p95": float(np.percentile([row[cell] for row in rows], 95)),
+                "values": [row[cell] for row in rows],
+            }
+            for cell in CELLS
+        },
+        "cpu_seconds_per_repeat": cpu / len(seeds),
+    }
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--seeds", type=int, default=64)
+    parser.add_argument("--problems", default="bp1,bp2")
+    parser.add_argument("--n-jobs", type=int, default=2)
+    parser.add_argument("--out", type=Path, default=ROOT / "reports" / "benchmarks")
+    args = parser.parse_args()
+    from suite.core.seeds import repeat_seeds
+
+    paper = json.loads((ROOT / "reference" / "paper_tables.json").read_text())["problems"]
+    report: dict = {"seeds": args.seeds, "settings": FAST, "problems": {}}
+    for problem_name in args.problems.split(","):
+        seeds = [int(s) for s in repeat_seeds(0, problem_name, "pinn-greedy", args.seeds)]
+        medians = {
+            f"{c}_{n}": paper[problem_name]["pinn_greedy"][c][n][0] for c in ("T1", "T2") for n in ("L1", "L2", "Linf")
+        }
+        results = {}
+        for name, change in VARIANTS[problem_name].items():
+            result = measure(problem_name, {**FAST, **change}, seeds, args.n_jobs)
+            above = {cell: float(np.mean(np.array(result["cells"][cell]["values"]) > medians[cell])) for cell in CELLS}
+            result["share_above_paper_median"] = above
+            result["worst_share_above_paper_median"] = max(above.values())
+            result["worst_median_over_paper"] = max(result["cells"][c]["median"] / medians[c] for c in CELLS)
+            results[name] = result
+            share = result["worst_share_above_paper_median"]
+            print(problem_name, name, f"{result['cpu_seconds_per_repeat']:.2f} s/repeat, above {share:.3f}", flush=True)
+        report["problems"][problem_name] = {"paper_median": medians, "variants": results}
+    args.out.mkdir(parents=True, exist_ok=True)
+    (args.out / "greedy_candidates.json").write_text(json.dumps(report, indent=1))
+    lines = [
+        "# Greedy PINN: restarts chosen by training loss against bimodal seeds",
+        "",
+        f"`python benchmarks/greedy_candidates.py --seeds {args.seeds}`: the fast profile's first {args.seeds} "
+        "repeat seeds, fixed linear part and Chebyshev-Lobatto nodes, one change per row. `above` is the largest "
+        "share of seeds whose error exceeds the paper's greedy median in any of the six cells (every 95th "
+        "percentile is below the paper's median when it is under 5%); `worst median / paper` the largest ratio "
+        "of our median to the paper's (10x below: <= 0.1). CPU seconds per repeat, training only.",
+        "",
+    ]
+    for problem_name, entry in report["problems"].items():
+        lines += [
+            f"## {problem_name}",
+            "",
+            "| variant | CPU s per repeat | above | worst median / paper | Linf(T1) median (p95) "
+            "| L1(T2) median (p95) |",
+            "|---|---|---|---|---|---|",
+        ]
+        for name, result in entry["variants"].items():
+            t1, t2 = result["cells"]["T1_Linf"], result["cells"]["T2_L1"]
+            lines.append(
+                f"| {name} | {result['cpu_seconds_per_repeat']:.2f} | {result['worst_share_above_paper_median']:.1%} | "
+                f"{result['worst_median_over_paper']:.3g} | {t1['median']:.3g} ({t1['p95']:.3g}) | "
+                f"{t2['median']:.3g} ({t2['p95']:.3g}) |"
+            )
+        lines.append("")
+    (args.out / "greedy_candidates.md").write_text("\n".join(lines))
+    print("\n".join(lines))
+
+
+if __name__ == "__main__":
+    main()
