@@ -442,7 +442,10 @@ def test_ctrl_c_is_one_line_that_says_what_was_kept_and_the_run_resumes(tmp_path
     command = [sys.executable, "-m", "suite.cli", "run", "--problem", "bp1", "--solver", "pinn-greedy", "--repeats",
                "40", "--chunk-size", "2", "--set", "max_iterations=300", "--store", str(store),
                "--no-tracking"]  # fmt: skip
-    process = subprocess.Popen(command, cwd=tmp_path, env=environment(), stdout=subprocess.PIPE, stderr=subprocess.PIPE)
+    # Ctrl-C as in a terminal: the child starts with SIGINT at its default (a shell without job control starts
+    # background jobs with SIGINT ignored, and Python then installs no KeyboardInterrupt handler)
+    process = subprocess.Popen(command, cwd=tmp_path, env=environment(), stdout=subprocess.PIPE, stderr=subprocess.PIPE,
+                               preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL))  # fmt: skip
     deadline = time.time() + 120
     while not list(store.rglob("*.parquet")) and time.time() < deadline:
         time.sleep(0.2)
