@@ -3,7 +3,8 @@
 Run on purpose: ``python benchmarks/greedy_candidates.py [--seeds 64] [--problems bp1,bp2]`` (about 10
 minutes on 2 cores). Each variant trains the greedy PINN over the first N repeat seeds of the fast profile's
 experiment (the seeds its store holds, `suite.core.seeds.repeat_seeds`), with the fast profile's settings
-(fixed linear part, Chebyshev-Lobatto nodes) and one change. Reported per variant: the median and 95th
+(fixed linear part, Chebyshev-Lobatto nodes) and one change (candidates, or longer first stages:
+``stage_iterations``). Reported per variant: the median and 95th
 percentile of every cell of the paper's table, the largest share of seeds above the paper's greedy median in
 any cell (goal 3 of issue 15 needs it below 5%: every 95th percentile below the paper's median), and the
 CPU seconds per repeat (process time of the training, summed over workers).
@@ -37,6 +38,12 @@ VARIANTS = {
         "600 it/stage": {"max_iterations": "600"},
         "400 it/stage, 2 candidates chosen after stage 4": _candidates("400", 2, 4),
         "400 it/stage, 4 candidates chosen after stage 8": _candidates("400", 4, 8),
+        "400 it/stage, stage 1 at 3000": {"max_iterations": "400", "stage_iterations": "3000"},
+        "400 it/stage, stages 1-2 at 4000": {"max_iterations": "400", "stage_iterations": "4000,4000"},
+        "400 it/stage, stage 1 at 3000, 2 candidates chosen after stage 2": {
+            **_candidates("400", 2, 2),
+            "stage_iterations": "3000",
+        },
     },
     "bp2": {
         "200 it/stage (fast profile before this benchmark)": {"max_iterations": "200"},

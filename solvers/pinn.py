@@ -12,6 +12,7 @@ The loss is the sum of the weighted squares; the paper uses equal weights.
 from __future__ import annotations
 
 import contextlib
+import dataclasses
 import math
 import os
 import sys
@@ -82,6 +83,9 @@ class PinnSolver(Solver):
     # than the last stage's loss)
     candidates: int = 1
     choose_after: int = 1
+    # LM iteration budgets of the first stages (the rest get max_iterations): on bp1 the first stage's
+    # convergence decides many missed seeds (benchmarks/greedy_candidates.py)
+    stage_iterations: tuple[int, ...] = ()
     batch_size: int = 64
     schedule: tuple[float, ...] = ()
 
@@ -97,6 +101,8 @@ class PinnSolver(Solver):
         require_integer("batch_size", self.batch_size)
         require_integer("candidates", self.candidates, hint=" (networks trained per repeat; 1: no restarts)")
         require_integer("choose_after", self.choose_after, hint=" (the stage after which one candidate goes on)")
+        for budget in self.stage_iterations:
+            require_integer("stage_iterations", budget, hint=" (LM iterations of each of the first stages)")
         for name in ("w_equation", "w_origin", "w_jacobian", "anchor_weight"):
             value = getattr(self, name)
             if not (math.isfinite(value) and value >= 0):
@@ -169,6 +175,11 @@ class PinnSolver(Solver):
                 f"as many residuals as parameters; use train_points >= {needed} (or a smaller network)"
             )
         stages = self.stages_for(problem)
+        if len(self.stage_iterations) > len(stages):
+            raise ConfigError(
+                f"stage_iterations gives {len(self.stage_iterations)} budgets but the schedule has {len(stages)} "
+                f"stage(s): give at most {len(stages)} (the later stages get max_iterations={self.lm.max_iterations})"
+            )
         if self.candidates > 1 and self.choose_after > len(stages):
             raise ConfigError(
                 f"choose_after={self.choose_after} but the schedule has {len(stages)} stage(s): choose the "
@@ -335,7 +346,7 @@ class PinnSolver(Solver):
                 # continuation with memory: keep T_hat near the previous stage's T_hat on the previous grid
                 points = stage.inputs[stage.anchor_start : stage.anchor_start + stage.anchor_count]
                 anchor = Anchor(network_outputs(architecture, theta, points))
-            result = self.minimise(theta, problem, stage, architecture, dT0, anchor)
+            result = self.for_stage(index).minimise(theta, problem, stage, architecture, dT0, anchor)
             theta = torch.as_tensor(result.theta)
             previous = lower
             for s, record in enumerate(stats):
@@ -355,6 +366,13 @@ class PinnSolver(Solver):
             if k > 1 and index == self.choose_after:
                 theta, stats = _choose_candidates(theta, stats, k)
         return theta.numpy(), stats
+
+    def for_stage(self, index: int) -> PinnSolver:
+        """These settings with stage ``index``'s (1-based) iteration budget as max_iterations."""
+        if index > len(self.stage_iterations):
+            return self
+        budget = self.stage_iterations[index - 1]
+        return dataclasses.replace(self, lm=dataclasses.replace(self.lm, max_iterations=budget))
 
     def solve(self, problem: ProblemBase, seeds: Sequence[int]) -> list[Solution]:
         self.validate(problem)

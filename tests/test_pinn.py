@@ -243,6 +243,32 @@ def test_choosing_after_a_stage_the_schedule_lacks_is_refused():
         build_solver("pinn-single", {"candidates": "0"})
 
 
+def test_stage_iterations_budget_the_first_stages_and_leave_the_rest_at_max_iterations():
+    # xtol=0: no stage stops before its budget, so each stage's iteration count is its budget exactly; the
+    # budgets equal to max_iterations must train bit for bit what max_iterations alone trains
+    problem = get_problem("bp1")
+    settings = {"max_iterations": "6", "xtol": "0", "schedule": "-0.2,-0.35,-0.495"}
+    seeds = repeat_seeds(0, "bp1", "pinn-greedy", 2)
+    for name in ("pinn-greedy", "pinn-blackbox"):
+        target = problem if name == "pinn-greedy" else get_problem("bp1-bb")
+        budgeted = build_solver(name, {**settings, "stage_iterations": "11,3"}).solve(target, seeds)
+        for solution in budgeted:
+            assert [stage["iterations"] for stage in solution.stats["stages"]] == [11, 3, 6]
+        plain = build_solver(name, settings).solve(target, seeds)
+        same = build_solver(name, {**settings, "stage_iterations": "6,6,6"}).solve(target, seeds)
+        for a, b in zip(plain, same):
+            assert np.array_equal(a.parameters, b.parameters)
+        assert not np.array_equal(plain[0].parameters, budgeted[0].parameters)
+
+
+def test_more_stage_budgets_than_stages_or_a_zero_budget_are_refused():
+    solver = build_solver("pinn-single", {"stage_iterations": "100,100"})
+    with pytest.raises(ConfigError, match="stage_iterations gives 2 budgets but the schedule has 1 stage"):
+        solver.solve(get_problem("bp1"), [0])
+    with pytest.raises(ConfigError, match="stage_iterations must be a positive integer"):
+        build_solver("pinn-greedy", {"stage_iterations": "100,0"})
+
+
 def test_greedy_training_learns_T_on_a_small_domain():
     # On [-0.2, 0]^2 150 iterations per stage must beat 1 iteration per stage by far: a broken trainer,
     # Jacobian or loss fails this. Measured: median Linf(T1) 1.3e-2 against 9.8e-2.

@@ -341,7 +341,10 @@ def settings_text(spec: SolverSpec) -> str:
 
 def profile_statement(profile: Profile) -> str:
     """One LaTeX paragraph for the report's first page: which profile made it, with every solver's settings."""
-    parts = [f"{solver}: {spec.repeats} repeats ({settings_text(spec)})" for solver, spec in profile.solvers.items()]
+    parts = [
+        f"{solver}: {spec.repeats} repeat{'' if spec.repeats == 1 else 's'} ({settings_text(spec)})"
+        for solver, spec in profile.solvers.items()
+    ]
     text = (
         f"Made by the profile {profile.name} of params.yaml (problems {', '.join(profile.problems)}; "
         f"{'; '.join(parts)}" + (f"; best of {profile.best_of} by training loss" if profile.best_of else "") + ")."
