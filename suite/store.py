@@ -93,7 +93,12 @@ class ResultStore:
             raise unreadable("not a whole parquet file: it does not begin and end with PAR1")
         failure = None
         try:
-            frame = pd.read_parquet(io.BytesIO(data), page_checksum_verification=True)
+            # decoded in this thread (use_threads=False, pre_buffer=False): a failed read then leaves no task of
+            # pyarrow's thread pools running into interpreter shutdown, where it aborts the process (the CLI's
+            # exit 2 on a damaged store came out once as SIGABRT, "terminate called without an active exception")
+            frame = pd.read_parquet(
+                io.BytesIO(data), page_checksum_verification=True, use_threads=False, pre_buffer=False
+            )
         except Exception as error:  # pyarrow raises several types for damaged files
             failure = f"{type(error).__name__}: {error}"
         if failure is not None:
