@@ -5,12 +5,13 @@
 # runs/<profile>/ (any profile defined below, quick included) and compares its stores with the committed ones;
 # no tracked file of this tree changes.
 # fast (the default, the README's main job): every table with the paper's repeat counts in about 10 minutes on
-#   2 cores (593 and 695 s measured on the same code, 2026-12-15). Greedy and black-box PINNs with a fixed linear part (the Sylvester solution) and Chebyshev-Lobatto
-#   training nodes, the paper's schedules, budgets read off benchmarks/time_to_accuracy.py
+#   2 cores (593 and 695 s measured on the same code, 2026-12-15). Greedy and black-box PINNs with a fixed
+#   linear part (the Sylvester solution) and Chebyshev-Lobatto training nodes, the paper's schedules, budgets
+#   read off benchmarks/time_to_accuracy.py
 #   (reports/benchmarks/time_to_accuracy.md): 400 LM iterations per stage on bp1, 200 on bp2; on bp2 each repeat
 #   trains 2 candidates through the first 5 stages and keeps the one with the lower stage losses (restarts by
-#   training loss: reports/benchmarks/greedy_candidates.md; 0 of 64 seeds above the paper's median against 8 of 64
-#   without, for 1.35x the CPU; on bp1 no candidate setting measured there gets under 5%). Single-domain:
+#   training loss: reports/benchmarks/greedy_candidates.md; 0 of 64 seeds above the paper's median against 5 of 64
+#   without, for 1.28-1.31x the CPU; on bp1 no setting measured there gets under 5%). Single-domain:
 #   the paper's method at 5000 iterations on bp1 (the fixed linear part does not help there), the fixed linear
 #   part and Lobatto nodes at 1000 on bp2. The black-box PINN with exact network Jacobians (jacobian=exact).
 # paper: the paper's repeat counts (400 greedy, 100 for the PINN others; the power series is deterministic).

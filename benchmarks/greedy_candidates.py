@@ -23,7 +23,6 @@ import numpy as np
 from joblib import Parallel, delayed
 
 ROOT = Path(__file__).resolve().parents[1]
-CELLS = [f"{component}_{norm}" for component in ("T1", "T2") for norm in ("L1", "L2", "Linf")]
 FAST = {"fixed_linear": "true", "train_grid": "lobatto"}
 
 
@@ -70,7 +69,7 @@ def train(problem_name: str, options: dict, seeds: list[int]) -> tuple[list[dict
     return [score(problem, solution) for solution in solutions], cpu
 
 
-def measure(problem_name: str, options: dict, seeds: list[int], n_jobs: int) -> dict:
+def measure(problem_name: str, options: dict, seeds: list[int], n_jobs: int, cells: list[str]) -> dict:
     parts = Parallel(n_jobs=n_jobs)(delayed(train)(problem_name, options, seeds[i::n_jobs]) for i in range(n_jobs))
     rows = [row for part, _ in parts for row in part]
     cpu = sum(seconds for _, seconds in parts)
@@ -81,7 +80,7 @@ def measure(problem_name: str, options: dict, seeds: list[int], n_jobs: int) -> 
                 "p95": float(np.percentile([row[cell] for row in rows], 95)),
                 "values": [row[cell] for row in rows],
             }
-            for cell in CELLS
+            for cell in cells
         },
         "cpu_seconds_per_repeat": cpu / len(seeds),
     }
@@ -94,22 +93,24 @@ def main() -> None:
     parser.add_argument("--n-jobs", type=int, default=2)
     parser.add_argument("--out", type=Path, default=ROOT / "reports" / "benchmarks")
     args = parser.parse_args()
+    from suite.core.metrics import metric_names
     from suite.core.seeds import repeat_seeds
+    from suite.reporting import load_paper
 
-    paper = json.loads((ROOT / "reference" / "paper_tables.json").read_text())["problems"]
+    paper = load_paper()["problems"]
     report: dict = {"seeds": args.seeds, "settings": FAST, "problems": {}}
     for problem_name in args.problems.split(","):
         seeds = [int(s) for s in repeat_seeds(0, problem_name, "pinn-greedy", args.seeds)]
-        medians = {
-            f"{c}_{n}": paper[problem_name]["pinn_greedy"][c][n][0] for c in ("T1", "T2") for n in ("L1", "L2", "Linf")
-        }
+        cells = metric_names(2)
+        greedy = paper[problem_name]["pinn_greedy"]
+        medians = {cell: greedy[cell.split("_")[0]][cell.split("_")[1]][0] for cell in cells}
         results = {}
         for name, change in VARIANTS[problem_name].items():
-            result = measure(problem_name, {**FAST, **change}, seeds, args.n_jobs)
-            above = {cell: float(np.mean(np.array(result["cells"][cell]["values"]) > medians[cell])) for cell in CELLS}
+            result = measure(problem_name, {**FAST, **change}, seeds, args.n_jobs, cells)
+            above = {cell: float(np.mean(np.array(result["cells"][cell]["values"]) > medians[cell])) for cell in cells}
             result["share_above_paper_median"] = above
             result["worst_share_above_paper_median"] = max(above.values())
-            result["worst_median_over_paper"] = max(result["cells"][c]["median"] / medians[c] for c in CELLS)
+            result["worst_median_over_paper"] = max(result["cells"][c]["median"] / medians[c] for c in cells)
             results[name] = result
             share = result["worst_share_above_paper_median"]
             print(problem_name, name, f"{result['cpu_seconds_per_repeat']:.2f} s/repeat, above {share:.3f}", flush=True)

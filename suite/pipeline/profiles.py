@@ -342,7 +342,7 @@ def settings_text(spec: SolverSpec) -> str:
 def profile_statement(profile: Profile) -> str:
     """One LaTeX paragraph for the report's first page: which profile made it, with every solver's settings."""
     parts = [
-        f"{solver}: {spec.repeats} repeat{'' if spec.repeats == 1 else 's'} ({settings_text(spec)})"
+        f"{solver}: {reporting.count(spec.repeats, 'repeat')} ({settings_text(spec)})"
         for solver, spec in profile.solvers.items()
     ]
     text = (
