@@ -23,7 +23,8 @@ class RunOptions:
     n_jobs: int | None = None
     backend: str = "loky"
     scheduler: str | None = None  # a Dask scheduler address, e.g. tcp://127.0.0.1:8786
-    chunk_size: int | None = None  # repeats per task; default min(16, the solver's batch size, an even split)
+    # repeats per task; default at most min(16, the solver's batch size), in a multiple of n_jobs balanced chunks
+    chunk_size: int | None = None
     progress: bool | None = None  # None: a bar only on a terminal
 
     def __post_init__(self) -> None:

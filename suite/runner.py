@@ -115,8 +115,15 @@ def _chunks(experiment: Experiment, missing: list[int], options: RunOptions, n_j
     _, solver = experiment.build()
     if not type(solver).stochastic:
         return [missing]  # a deterministic solver gives every repeat the same map: solve once
-    size = options.chunk_size or max(1, min(DEFAULT_CHUNK, solver.batch_size, math.ceil(len(missing) / n_jobs)))
-    return [missing[i : i + size] for i in range(0, len(missing), size)]
+    if options.chunk_size:
+        return [missing[i : i + options.chunk_size] for i in range(0, len(missing), options.chunk_size)]
+    # at most min(16, batch size) repeats a chunk, and a multiple of n_jobs chunks of sizes differing by at most
+    # one, so that no worker idles through the last chunk (400 repeats on 2 workers: 26 chunks of 15 or 16, not
+    # 25 of 16, whose last one ran alone); a repeat's numbers do not depend on its chunk
+    size = max(1, min(DEFAULT_CHUNK, solver.batch_size))
+    count = math.ceil(len(missing) / size)
+    count = min(len(missing), math.ceil(count / n_jobs) * n_jobs)
+    return [part.tolist() for part in np.array_split(np.asarray(missing, dtype=np.int64), count)]
 
 
 def _parallel_tasks(options: RunOptions, client) -> int:

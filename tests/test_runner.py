@@ -23,7 +23,8 @@ from suite.core.errors import ConfigError, UnknownNameError
 from suite.core.seeds import repeat_seed
 from suite.experiment import Experiment
 from suite.provenance import code_digest
-from suite.runner import RunOptions, run_chunk, run_experiment
+from suite.run_options import DEFAULT_CHUNK
+from suite.runner import RunOptions, _chunks, run_chunk, run_experiment
 from suite.store import LOSS_CURVE, PARAMETERS, ResultStore, decode_loss_curve, record_keys
 from suite.tracking import Tracker, TrackingUnavailable
 
@@ -103,6 +104,24 @@ def test_results_are_bitwise_identical_for_one_and_two_loky_workers(tmp_path):
     one = run_experiment(fast_experiment(4), ResultStore(tmp_path / "one"), RunOptions(n_jobs=1))
     two = run_experiment(fast_experiment(4), ResultStore(tmp_path / "two"), RunOptions(n_jobs=2, chunk_size=1))
     assert_same_results(one.frame, two.frame)
+
+
+@pytest.mark.parametrize(
+    ("missing", "n_jobs", "expected"), [(400, 2, 26), (100, 2, 8), (3, 2, 2), (17, 1, 2), (37, 4, 4), (1, 2, 1)]
+)
+def test_default_chunks_are_balanced_over_the_workers(missing, n_jobs, expected):
+    repeats = list(range(5, 5 + missing))  # a resumed run's missing repeats need not start at 0
+    chunks = _chunks(fast_experiment(1), repeats, RunOptions(n_jobs=n_jobs), n_jobs)
+    sizes = [len(chunk) for chunk in chunks]
+    assert [i for chunk in chunks for i in chunk] == repeats
+    assert max(sizes) <= DEFAULT_CHUNK and max(sizes) - min(sizes) <= 1
+    assert len(chunks) % n_jobs == 0 or len(chunks) == missing  # no worker idles through a lone last chunk
+    assert len(chunks) == expected
+
+
+def test_an_explicit_chunk_size_is_kept():
+    chunks = _chunks(fast_experiment(1), list(range(10)), RunOptions(n_jobs=2, chunk_size=4), 2)
+    assert [len(chunk) for chunk in chunks] == [4, 4, 2]
 
 
 def test_a_repeat_that_raises_is_recorded_and_the_others_go_on(tmp_path, monkeypatch):

@@ -14,61 +14,52 @@ params.yaml holds every profile (the problems, and per solver the repeats and se
 And one command that is not a stage: ``compare --profile P --fresh DIR`` checks a retrained copy's stores
 (``scripts/reproduce.sh P`` makes one) against the committed ``results/P/``, bit for bit.
 
-One module per stage (``*_stage.py``); ``profiles`` reads params.yaml for all of them.
+One module per stage (``*_stage.py``); ``profiles`` reads params.yaml for all of them. The names below are
+imported on first use, so that a stage process loads only its own module (an experiment stage no longer
+imports matplotlib: about 0.8 s of CPU per stage).
 """
 
 from __future__ import annotations
 
-from suite.pipeline.experiment_stage import stage_experiment
-from suite.pipeline.figures_stage import stage_figures
-from suite.pipeline.observer_stage import (
-    ANALYTIC_CURVE,
-    EXACT_NEWTON_CURVE,
-    evaluate_networks,
-    stage_observer,
-)
-from suite.pipeline.profiles import (
-    ROOT,
-    ObserverSpec,
-    Profile,
-    ProfileResults,
-    SolverSpec,
-    copy_working_tree,
-    experiment_for,
-    load_profile,
-    pipeline_profiles,
-    profile_statement,
-    reports_folder,
-    results_folder,
-    store_for,
-)
-from suite.pipeline.report_stage import stage_report
-from suite.pipeline.tables_stage import power_series_orders_table, stage_tables
-from suite.tracking import Tracker, TrackingUnavailable
+import importlib
 
-__all__ = [
-    "ANALYTIC_CURVE",
-    "EXACT_NEWTON_CURVE",
-    "ObserverSpec",
-    "Profile",
-    "ProfileResults",
-    "ROOT",
-    "SolverSpec",
-    "copy_working_tree",
-    "evaluate_networks",
-    "experiment_for",
-    "load_profile",
-    "pipeline_profiles",
-    "reports_folder",
-    "results_folder",
-    "power_series_orders_table",
-    "profile_statement",
-    "stage_experiment",
-    "stage_figures",
-    "stage_observer",
-    "stage_report",
-    "stage_tables",
-    "store_for",
-    "Tracker",
-    "TrackingUnavailable",
-]
+# public name -> the module under suite.pipeline (or the absolute module) that defines it
+_EXPORTS = {
+    "ANALYTIC_CURVE": "observer_stage",
+    "EXACT_NEWTON_CURVE": "observer_stage",
+    "evaluate_networks": "observer_stage",
+    "stage_observer": "observer_stage",
+    "stage_experiment": "experiment_stage",
+    "stage_figures": "figures_stage",
+    "stage_report": "report_stage",
+    "power_series_orders_table": "tables_stage",
+    "stage_tables": "tables_stage",
+    "Tracker": "suite.tracking",
+    "TrackingUnavailable": "suite.tracking",
+    **{
+        name: "profiles"
+        for name in (
+            "ROOT",
+            "ObserverSpec",
+            "Profile",
+            "ProfileResults",
+            "SolverSpec",
+            "copy_working_tree",
+            "experiment_for",
+            "load_profile",
+            "pipeline_profiles",
+            "profile_statement",
+            "reports_folder",
+            "results_folder",
+            "store_for",
+        )
+    },
+}
+__all__ = sorted(_EXPORTS)
+
+
+def __getattr__(name: str):
+    if name not in _EXPORTS:
+        raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
+    module = _EXPORTS[name]
+    return getattr(importlib.import_module(module if "." in module else f"{__name__}.{module}"), name)

@@ -10,14 +10,7 @@ from pathlib import Path
 
 from suite.core.errors import ConfigError, ObsbenchError
 from suite.pipeline import __doc__ as pipeline_doc
-from suite.pipeline.beyond_stage import stage_beyond
-from suite.pipeline.experiment_stage import stage_experiment
-from suite.pipeline.figures_stage import stage_figures
-from suite.pipeline.observer_stage import stage_observer
-from suite.pipeline.plots_page import stage_plots_page
 from suite.pipeline.profiles import ROOT, compare_with_committed, load_profile
-from suite.pipeline.report_stage import stage_report
-from suite.pipeline.tables_stage import stage_tables
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -48,19 +41,33 @@ def main(argv: list[str] | None = None) -> int:
                 raise ConfigError(f"profile {profile.name!r} defines no {args.solver!r} experiment")
             if args.n_jobs is not None:
                 profile = dataclasses.replace(profile, n_jobs=args.n_jobs)
+            from suite.pipeline.experiment_stage import stage_experiment
+
             stage_experiment(profile, args.problem, args.solver, args.repeats)
         elif args.stage == "observer":
+            from suite.pipeline.observer_stage import stage_observer
+
             stage_observer(profile, reports / "observer")
         elif args.stage == "tables":
+            from suite.pipeline.tables_stage import stage_tables
+
             beside = load_profile(args.params, profile.beside) if profile.beside else None
             stage_tables(profile, reports / "tables", reports / "metrics", reports / "observer", beside)
         elif args.stage == "figures":
+            from suite.pipeline.figures_stage import stage_figures
+
             stage_figures(profile, reports / "figures", reports / "plots", reports / "observer")
         elif args.stage == "beyond":
+            from suite.pipeline.beyond_stage import stage_beyond
+
             stage_beyond(profile, reports)
         elif args.stage == "report":
+            from suite.pipeline.report_stage import stage_report
+
             stage_report(ROOT / "reports" / "report.tex", reports)
         elif args.stage == "plots-page":
+            from suite.pipeline.plots_page import stage_plots_page
+
             stage_plots_page(ROOT / "reports")
         else:
             if args.fresh is None:
