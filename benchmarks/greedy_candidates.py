@@ -1,13 +1,14 @@
 """Benchmark: restarts chosen by training loss (the greedy PINN's `candidates` option) against bimodal seeds.
 
-Run on purpose: ``python benchmarks/greedy_candidates.py [--seeds 64] [--problems bp1,bp2]`` (about 10
-minutes on 2 cores). Each variant trains the greedy PINN over the first N repeat seeds of the fast profile's
-experiment (the seeds its store holds, `suite.core.seeds.repeat_seeds`), with the fast profile's settings
-(fixed linear part, Chebyshev-Lobatto nodes) and one change (candidates, or longer first stages:
-``stage_iterations``). Reported per variant: the median and 95th
-percentile of every cell of the paper's table, the largest share of seeds above the paper's greedy median in
-any cell (goal 3 of issue 15 needs it below 5%: every 95th percentile below the paper's median), and the
-CPU seconds per repeat (process time of the training, summed over workers).
+Run on purpose: ``python benchmarks/greedy_candidates.py [--seeds 64] [--problems bp1,bp2]`` (about 20
+minutes on 2 cores; a run of some problems keeps the others' committed rows). Each variant trains the greedy
+PINN over the first N repeat seeds of the fast profile's experiment (the seeds its store holds,
+`suite.core.seeds.repeat_seeds`), with the fast profile's settings (fixed linear part, Chebyshev-Lobatto
+nodes) and one change (candidates, longer first stages or shorter late ones: ``stage_iterations``). Reported
+per variant: the median and 95th percentile of every cell of the paper's table, the largest share of seeds
+above the paper's greedy median in any cell (goal 3 of issue 15 needs it below 5%: every 95th percentile
+below the paper's median), the largest ratio of a median to the paper's (goal 3 needs <= 0.1), and the CPU
+seconds per repeat (process time of the training, summed over workers).
 
 Writes reports/benchmarks/greedy_candidates.json and .md.
 """
@@ -30,6 +31,7 @@ def _candidates(iterations: str, candidates: int, choose_after: int) -> dict:
     return {"max_iterations": iterations, "candidates": str(candidates), "choose_after": str(choose_after)}
 
 
+FIRST_FOUR = "400,400,400,400"
 VARIANTS = {
     "bp1": {
         "400 it/stage (fast profile)": {"max_iterations": "400"},
@@ -42,6 +44,21 @@ VARIANTS = {
         "400 it/stage, stage 1 at 3000, 2 candidates chosen after stage 2": {
             **_candidates("400", 2, 2),
             "stage_iterations": "3000",
+        },
+        # cheaper late stages, the saving spent on candidates: do the last 14 stages need 400?
+        "stages 1-4 at 400, then 200": {"max_iterations": "200", "stage_iterations": FIRST_FOUR},
+        "stages 1-4 at 400, then 150": {"max_iterations": "150", "stage_iterations": FIRST_FOUR},
+        "stages 1-4 at 400, then 150, 4 candidates chosen after stage 4": {
+            **_candidates("150", 4, 4),
+            "stage_iterations": FIRST_FOUR,
+        },
+        "stages 1-4 at 400, then 150, 8 candidates chosen after stage 4": {
+            **_candidates("150", 8, 4),
+            "stage_iterations": FIRST_FOUR,
+        },
+        "stage 1 at 3000, 2-4 at 400, then 150, 4 candidates chosen after stage 4": {
+            **_candidates("150", 4, 4),
+            "stage_iterations": "3000,400,400,400",
         },
     },
     "bp2": {
@@ -99,6 +116,11 @@ def main() -> None:
 
     paper = load_paper()["problems"]
     report: dict = {"seeds": args.seeds, "settings": FAST, "problems": {}}
+    committed = args.out / "greedy_candidates.json"
+    if committed.exists():  # a run of some problems keeps the others' committed results (same seeds only)
+        previous = json.loads(committed.read_text())
+        if previous.get("seeds") == args.seeds:
+            report["problems"] = previous["problems"]
     for problem_name in args.problems.split(","):
         seeds = [int(s) for s in repeat_seeds(0, problem_name, "pinn-greedy", args.seeds)]
         cells = metric_names(2)
@@ -115,6 +137,7 @@ def main() -> None:
             share = result["worst_share_above_paper_median"]
             print(problem_name, name, f"{result['cpu_seconds_per_repeat']:.2f} s/repeat, above {share:.3f}", flush=True)
         report["problems"][problem_name] = {"paper_median": medians, "variants": results}
+    report["problems"] = {name: report["problems"][name] for name in VARIANTS if name in report["problems"]}
     args.out.mkdir(parents=True, exist_ok=True)
     (args.out / "greedy_candidates.json").write_text(json.dumps(report, indent=1))
     lines = [

@@ -116,7 +116,11 @@ def build_parser() -> argparse.ArgumentParser:
     )
     run.add_argument("--backend", choices=BACKENDS, default="loky", help="joblib backend (default loky)")
     run.add_argument("--scheduler", metavar="ADDRESS", help="Dask scheduler address for --backend dask")
-    run.add_argument("--chunk-size", type=_positive_int, help="repeats per task (default: min(16, an even split))")
+    run.add_argument(
+        "--chunk-size",
+        type=_positive_int,
+        help="repeats per task (default: at most 16, split into a multiple of --n-jobs chunks of sizes within one)",
+    )
     run.add_argument("--store", default=str(DEFAULT_STORE), type=_folder, help="results folder (default results/)")
     run.add_argument("--tracking-uri", help="MLflow tracking URI (default $MLFLOW_TRACKING_URI or sqlite:///mlflow.db)")
     run.add_argument("--no-tracking", action="store_true", help="store the results without logging to MLflow")
