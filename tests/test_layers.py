@@ -67,3 +67,30 @@ def test_the_layer_check_sees_an_upward_import(tmp_path):
         "suite.runner",
         "suite.runner.run_chunk",
     ]
+
+
+HEAVY = ("mlflow", "matplotlib", "dvc", "seaborn")
+
+
+@pytest.mark.parametrize(
+    ("code", "absent"),
+    [
+        # the quick look: `obsbench solve` loads none of the tracking, pipeline or plotting libraries
+        (
+            "from suite.cli import main; main(['solve', '--problem', 'bp1', '--solver', 'power-series', "
+            "'--order', '2'])",
+            HEAVY,
+        ),
+        # a pipeline stage process loads only its own stage: the experiment stages do not load matplotlib
+        ("import suite.pipeline.__main__, suite.pipeline.experiment_stage", ("matplotlib", "seaborn", "dvc")),
+    ],
+)
+def test_entry_points_import_only_what_they_need(code, absent):
+    import subprocess
+    import sys
+
+    script = f"import sys\n{code}\nprint(sorted({{m.split('.')[0] for m in sys.modules}}))"
+    result = subprocess.run([sys.executable, "-c", script], cwd=ROOT, capture_output=True, text=True, check=True)
+    loaded = set(ast.literal_eval(result.stdout.strip().splitlines()[-1]))
+    assert "torch" in loaded  # the check sees the modules that were imported
+    assert not loaded & set(absent), f"{code!r} imported {sorted(loaded & set(absent))}"
