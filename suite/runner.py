@@ -112,6 +112,8 @@ def run_chunk(experiment: Experiment, indices: list[int], threads: int) -> list[
 
 
 def _chunks(experiment: Experiment, missing: list[int], options: RunOptions, n_jobs: int) -> list[list[int]]:
+    if not missing:
+        return []
     _, solver = experiment.build()
     if not type(solver).stochastic:
         return [missing]  # a deterministic solver gives every repeat the same map: solve once

@@ -119,6 +119,10 @@ def test_default_chunks_are_balanced_over_the_workers(missing, n_jobs, expected)
     assert len(chunks) == expected
 
 
+def test_no_missing_repeats_make_no_chunks():
+    assert _chunks(fast_experiment(1), [], RunOptions(n_jobs=2), 2) == []
+
+
 def test_an_explicit_chunk_size_is_kept():
     chunks = _chunks(fast_experiment(1), list(range(10)), RunOptions(n_jobs=2, chunk_size=4), 2)
     assert [len(chunk) for chunk in chunks] == [4, 4, 2]
