@@ -30,7 +30,7 @@ from solvers.network import Architecture
 
 ACTIVATION_CODES = {"sigmoid": 0, "tanh": 1}
 _NO_JACOBIAN = np.zeros((1, 1, 1))
-CHUNK = 16  # networks per pass: 16 Jacobians of the paper's network (3.4 MB) stay in a 4 MB L2 cache
+CHUNK = 16  # networks per pass through one reused buffer (3.4 MB for the paper's network); 4 to 32 cost the same here
 
 
 LOG2E = 1.4426950408889634
