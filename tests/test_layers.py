@@ -3,6 +3,8 @@
 from __future__ import annotations
 
 import ast
+import subprocess
+import sys
 from pathlib import Path
 
 import pytest
@@ -86,9 +88,6 @@ HEAVY = ("mlflow", "matplotlib", "dvc", "seaborn")
     ],
 )
 def test_entry_points_import_only_what_they_need(code, absent):
-    import subprocess
-    import sys
-
     script = f"import sys\n{code}\nprint(sorted({{m.split('.')[0] for m in sys.modules}}))"
     result = subprocess.run([sys.executable, "-c", script], cwd=ROOT, capture_output=True, text=True, check=True)
     loaded = set(ast.literal_eval(result.stdout.strip().splitlines()[-1]))
