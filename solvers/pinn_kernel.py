@@ -78,6 +78,49 @@ def _exp_polynomial(x, sign, poly, bits):
         bits[m] = (np.int64(k) + 1023) << 52
 
 
+@njit(cache=True, fastmath={"contract"}, error_model="numpy")
+def _weighted_sum(out, start, weights, first, stride, inputs, count, factor, use_factor, Q):
+    """out[m] = (((start + w_0 u_0[m]) + w_1 u_1[m]) + ...) (times factor[m] if use_factor), w_j =
+    weights[first + j stride], u_j = inputs[j], m < Q: one fused multiply-add per term, in the order of j, the
+    same rounding as adding the terms one pass at a time, but out is read and written once per four terms."""
+    j = 0
+    while j < count:
+        take = min(4, count - j)
+        last = use_factor and j + take == count
+        w0 = weights[first + j * stride]
+        u0 = inputs[j]
+        if take == 4:
+            w1, w2, w3 = (
+                weights[first + (j + 1) * stride],
+                weights[first + (j + 2) * stride],
+                weights[first + (j + 3) * stride],
+            )
+            u1, u2, u3 = inputs[j + 1], inputs[j + 2], inputs[j + 3]
+            for m in range(Q):
+                value = (((start if j == 0 else out[m]) + w0 * u0[m]) + w1 * u1[m]) + w2 * u2[m]
+                out[m] = value + w3 * u3[m]
+        elif take == 3:
+            w1, w2 = weights[first + (j + 1) * stride], weights[first + (j + 2) * stride]
+            u1, u2 = inputs[j + 1], inputs[j + 2]
+            for m in range(Q):
+                out[m] = (((start if j == 0 else out[m]) + w0 * u0[m]) + w1 * u1[m]) + w2 * u2[m]
+        elif take == 2:
+            w1 = weights[first + (j + 1) * stride]
+            u1 = inputs[j + 1]
+            for m in range(Q):
+                out[m] = ((start if j == 0 else out[m]) + w0 * u0[m]) + w1 * u1[m]
+        else:
+            for m in range(Q):
+                out[m] = (start if j == 0 else out[m]) + w0 * u0[m]
+        if last:
+            for m in range(Q):
+                out[m] *= factor[m]
+        j += take
+    if count == 0:
+        for m in range(Q):
+            out[m] = start * factor[m] if use_factor else start
+
+
 @njit(cache=True, fastmath=False, error_model="numpy")
 def _activate(a, slope, code, bits, poly):
     """a <- sigma(a) and slope <- sigma'(a), in place over one unit's points (arrays of one length)."""
@@ -86,9 +129,7 @@ def _activate(a, slope, code, bits, poly):
         _exp_polynomial(a, -1.0, poly, bits)
         scale = bits.view(np.float64)
         for m in range(Q):
-            poly[m] = 1.0 / (1.0 + poly[m] * scale[m])
-        for m in range(Q):
-            value = poly[m]
+            value = 1.0 / (1.0 + poly[m] * scale[m])
             a[m] = value
             slope[m] = value * (1.0 - value)
     else:
@@ -121,19 +162,37 @@ def _curvature(value: float, code: int) -> float:
 
 
 @njit(cache=True, fastmath=False, error_model="numpy")
-def _pinning(theta, sizes, offsets, code, D, dD, want_derivative):
-    """D = dT_hat/dx(0) (n, n) and, if asked, dD/dtheta (P, n, n), for one network."""
+def _pinning_buffers(sizes, P):
+    """Scratch arrays for ``_pinning`` (h, R_l, V_l, S_l, sigma'', B_l, Z, next Z), allocated once per batch."""
     L = len(sizes) - 1
     n = sizes[0]
     width = 0
     for l in range(L + 1):
         width = max(width, sizes[l])
+    return (
+        np.zeros((L + 1, width)),
+        np.zeros((L + 1, width, n)),
+        np.zeros((L, width, n)),
+        np.ones((L, width)),
+        np.zeros((L, width)),
+        np.zeros((L, n, width)),
+        np.zeros((width, P)),
+        np.zeros((width, P)),
+    )
+
+
+@njit(cache=True, fastmath=False, error_model="numpy")
+def _pinning(theta, sizes, offsets, code, D, dD, want_derivative, buffers):
+    """D = dT_hat/dx(0) (n, n) and, if asked, dD/dtheta (n, n, P), for one network (buffers: ``_pinning_buffers``)."""
+    L = len(sizes) - 1
+    n = sizes[0]
     P = theta.shape[0]
-    h = np.zeros((L + 1, width))  # h[l]: the input of layer l at x = 0
-    prefix = np.zeros((L + 1, width, n))  # R_l, R_0 = I
-    pre = np.zeros((L, width, n))  # V_l = W_l R_{l-1}
-    s0 = np.ones((L, width))
-    t0 = np.zeros((L, width))
+    h, prefix, pre, s0, t0, suffix, Z, Z_new = buffers
+    h[:] = 0.0  # h[l]: the input of layer l at x = 0
+    prefix[:] = 0.0  # R_l, R_0 = I
+    pre[:] = 0.0  # V_l = W_l R_{l-1}
+    s0[:] = 1.0
+    t0[:] = 0.0
     for q in range(n):
         prefix[0, q, q] = 1.0
     for l in range(L):
@@ -160,7 +219,7 @@ def _pinning(theta, sizes, offsets, code, D, dD, want_derivative):
     if not want_derivative:
         return
     # suffix B_l (n x N_l): B_{L-1} = I, B_{l-1} = (B_l S_l) W_l
-    suffix = np.zeros((L, n, width))
+    suffix[:] = 0.0
     for k in range(n):
         suffix[L - 1, k, k] = 1.0
     for l in range(L - 1, 0, -1):
@@ -174,9 +233,9 @@ def _pinning(theta, sizes, offsets, code, D, dD, want_derivative):
     for p in range(P):
         for k in range(n):
             for q in range(n):
-                dD[p, k, q] = 0.0
-    Z = np.zeros((width, P))
-    Z_new = np.zeros((width, P))
+                dD[k, q, p] = 0.0
+    Z[:] = 0.0
+    Z_new[:] = 0.0
     for l in range(L):
         out_width, in_width, base = sizes[l + 1], sizes[l], offsets[l]
         for i in range(out_width):
@@ -185,17 +244,20 @@ def _pinning(theta, sizes, offsets, code, D, dD, want_derivative):
                 for k in range(n):
                     bs = suffix[l, k, i] * s0[l, i]
                     for q in range(n):
-                        dD[p, k, q] += bs * prefix[l, j, q]
+                        dD[k, q, p] += bs * prefix[l, j, q]
         if l == L - 1:
             break
         # Z_l = W_l S_{l-1} Z_{l-1} + direct terms (Z_{-1} = 0)
         for i in range(out_width):
+            row = Z_new[i]
             for p in range(P):
-                v = 0.0
-                if l > 0:
-                    for j in range(in_width):
-                        v += theta[base + i * in_width + j] * s0[l - 1, j] * Z[j, p]
-                Z_new[i, p] = v
+                row[p] = 0.0
+            if l > 0:
+                for j in range(in_width):
+                    weight = theta[base + i * in_width + j] * s0[l - 1, j]
+                    previous = Z[j]
+                    for p in range(P):
+                        row[p] += weight * previous[p]
             for j in range(in_width):
                 Z_new[i, base + i * in_width + j] += h[l, j]
             Z_new[i, base + out_width * in_width + i] += 1.0
@@ -208,7 +270,7 @@ def _pinning(theta, sizes, offsets, code, D, dD, want_derivative):
                     outer = suffix[l, k, i] * pre[l, i, q] * t0[l, i]
                     if outer != 0.0:
                         for p in range(P):
-                            dD[p, k, q] += outer * Z[i, p]
+                            dD[k, q, p] += outer * Z[i, p]
 
 
 @njit(cache=True, fastmath={"contract"}, error_model="numpy")
@@ -224,20 +286,16 @@ def _forward(theta, sizes, offsets, code, linear, X, hs, slopes, out, bits, poly
         for i in range(out_width):
             a = target_rows[i]
             c = theta[base + out_width * in_width + i]
-            for m in range(Q):
-                a[m] = c
-            for j in range(in_width):
-                w = theta[base + i * in_width + j]
-                h = hs[l, j]
-                for m in range(Q):
-                    a[m] += w * h[m]
+            _weighted_sum(a, c, theta, base + i * in_width, 1, hs[l], in_width, a, False, Q)
             if l < L - 1:
                 _activate(a, slopes[l, i], code, bits, poly)
             else:
+                # the fixed linear part: hs[0] holds X^T
                 for q in range(n):
                     w = linear[i, q]
+                    h = hs[0, q]
                     for m in range(Q):
-                        a[m] += w * X[m, q]
+                        a[m] += w * h[m]
 
 
 @njit(cache=True, fastmath=False, error_model="numpy")
@@ -263,6 +321,71 @@ def _outputs(theta_all, X, sizes, offsets, code, linear, result):
     hs, slopes, bits, poly = _layer_buffers(sizes, X)
     for s in range(theta_all.shape[0]):
         _forward(theta_all[s], sizes, offsets, code, linear, X, hs, slopes, result[s], bits, poly)
+
+
+@njit(cache=True, fastmath={"contract"}, error_model="numpy")
+def _backpropagate(theta, sizes, offsets, slopes, G):
+    """The output's sensitivities to each layer's pre-activations, G[l][k, i, m] = sum_j G[l+1][k, j, m]
+    W_{l+1}[j, i] sigma'(a_l[i, m]), from G[L-1] = I (set once by the caller)."""
+    L = len(sizes) - 1
+    n = sizes[0]
+    Q = G.shape[3]
+    for l in range(L - 2, -1, -1):
+        out_next, in_next, base_next = sizes[l + 2], sizes[l + 1], offsets[l + 1]
+        for k in range(n):
+            for i in range(in_next):
+                _weighted_sum(
+                    G[l, k, i], 0.0, theta, base_next + i, in_next, G[l + 1, k], out_next, slopes[l, i], True, Q
+                )
+
+
+@njit(cache=True, fastmath={"contract"}, error_model="numpy")
+def _fill_jacobian(sizes, offsets, A, G, GA, hs, dD, weights, M, K, jt):
+    """jt (P, R): the transposed Jacobian of one network's residuals (rows in ``_evaluate``'s order), from its
+    layer inputs hs, sensitivities G and pinning derivative dD (n, n, P); GA is scratch for A G at the points."""
+    L = len(sizes) - 1
+    n = sizes[0]
+    w_e, w_o, w_j, w_a = weights[0], weights[1], weights[2], weights[3]
+    origin = 2 * M
+    first_anchor = 2 * M + 1
+    base_rows = n * M + n + n * n
+    for l in range(L):
+        out_width, in_width, base = sizes[l + 1], sizes[l], offsets[l]
+        for k in range(n):
+            for i in range(out_width):
+                mixed = GA[k, i]
+                for m in range(M):
+                    mixed[m] = 0.0
+                for q in range(n):
+                    w = A[k, q]
+                    g = G[l, q, i]
+                    for m in range(M):
+                        mixed[m] += w * g[m]
+        for i in range(out_width):
+            c_row = base + out_width * in_width + i
+            for j in range(in_width + 1):
+                p = base + i * in_width + j if j < in_width else c_row
+                row = jt[p]
+                for k in range(n):
+                    g_images = G[l, k, i]
+                    g_mixed = GA[k, i]
+                    start = k * M
+                    if j < in_width:
+                        h = hs[l, j]
+                        for m in range(M):
+                            row[start + m] = w_e * (g_images[M + m] * h[M + m] - g_mixed[m] * h[m])
+                        row[n * M + k] = w_o * (g_images[origin] * h[origin])
+                        for t in range(K):
+                            row[base_rows + k * K + t] = w_a * (g_images[first_anchor + t] * h[first_anchor + t])
+                    else:
+                        for m in range(M):
+                            row[start + m] = w_e * (g_images[M + m] - g_mixed[m])
+                        row[n * M + k] = w_o * g_images[origin]
+                        for t in range(K):
+                            row[base_rows + k * K + t] = w_a * g_images[first_anchor + t]
+                for k in range(n):
+                    for q in range(n):
+                        row[n * M + n + k * n + q] = w_j * dD[k, q, p]
 
 
 @njit(cache=True, fastmath={"contract"}, error_model="numpy")
@@ -302,13 +425,17 @@ def _evaluate(
     base_rows = n * M + n + n * n
     out = np.zeros((n, Q))
     G = np.zeros((L, n, width, Q))
+    for k in range(n):
+        for m in range(Q):
+            G[L - 1, k, k, m] = 1.0
     GA = np.zeros((n, width, M))
     D = np.zeros((n, n))
-    dD = np.zeros((P, n, n))
+    dD = np.zeros((n, n, P))
+    pinning_buffers = _pinning_buffers(sizes, P)
     for s in range(S):
         theta = theta_all[s]
         _forward(theta, sizes, offsets, code, linear, X, hs, slopes, out, scratch_bits, scratch_poly)
-        _pinning(theta, sizes, offsets, code, D, dD, want_jacobian)
+        _pinning(theta, sizes, offsets, code, D, dD, want_jacobian, pinning_buffers)
         r = r_out[s]
         for k in range(n):
             for m in range(M):
@@ -324,64 +451,8 @@ def _evaluate(
         if not want_jacobian:
             continue
         jt = jt_out[s]
-        # back-propagation: G[L-1] = I, G[l][k, i, m] = sum_j G[l+1][k, j, m] W_{l+1}[j, i] sigma'(a_l[i, m])
-        for k in range(n):
-            for i in range(n):
-                value = 1.0 if i == k else 0.0
-                for m in range(Q):
-                    G[L - 1, k, i, m] = value
-        for l in range(L - 2, -1, -1):
-            out_next, in_next, base_next = sizes[l + 2], sizes[l + 1], offsets[l + 1]
-            for k in range(n):
-                for i in range(in_next):
-                    g = G[l, k, i]
-                    for m in range(Q):
-                        g[m] = 0.0
-                    for j in range(out_next):
-                        w = theta[base_next + j * in_next + i]
-                        upper = G[l + 1, k, j]
-                        for m in range(Q):
-                            g[m] += upper[m] * w
-                    slope = slopes[l, i]
-                    for m in range(Q):
-                        g[m] *= slope[m]
-        for l in range(L):
-            out_width, in_width, base = sizes[l + 1], sizes[l], offsets[l]
-            for k in range(n):
-                for i in range(out_width):
-                    mixed = GA[k, i]
-                    for m in range(M):
-                        mixed[m] = 0.0
-                    for q in range(n):
-                        w = A[k, q]
-                        g = G[l, q, i]
-                        for m in range(M):
-                            mixed[m] += w * g[m]
-            for i in range(out_width):
-                c_row = base + out_width * in_width + i
-                for j in range(in_width + 1):
-                    p = base + i * in_width + j if j < in_width else c_row
-                    row = jt[p]
-                    for k in range(n):
-                        g_images = G[l, k, i]
-                        g_mixed = GA[k, i]
-                        start = k * M
-                        if j < in_width:
-                            h = hs[l, j]
-                            for m in range(M):
-                                row[start + m] = w_e * (g_images[M + m] * h[M + m] - g_mixed[m] * h[m])
-                            row[n * M + k] = w_o * (g_images[origin] * h[origin])
-                            for t in range(K):
-                                row[base_rows + k * K + t] = w_a * (g_images[first_anchor + t] * h[first_anchor + t])
-                        else:
-                            for m in range(M):
-                                row[start + m] = w_e * (g_images[M + m] - g_mixed[m])
-                            row[n * M + k] = w_o * g_images[origin]
-                            for t in range(K):
-                                row[base_rows + k * K + t] = w_a * g_images[first_anchor + t]
-                    for k in range(n):
-                        for q in range(n):
-                            row[n * M + n + k * n + q] = w_j * dD[p, k, q]
+        _backpropagate(theta, sizes, offsets, slopes, G)
+        _fill_jacobian(sizes, offsets, A, G, GA, hs, dD, weights, M, K, jt)
 
 
 def _layout(architecture: Architecture):

@@ -434,3 +434,36 @@ def test_black_box_exact_jacobian_equals_the_model_jacobian():
     assert torch.allclose(r_exact, r_model, atol=1e-8, rtol=0)
     with pytest.raises(ConfigError, match="jacobian must be one of finite-difference, exact"):
         build_solver("pinn-blackbox", {"jacobian": "adjoint"})
+
+
+def test_grouped_weighted_sum_rounds_exactly_like_one_pass_per_term():
+    # the kernel sums a layer's terms four to a pass; the stored results stay valid only if that is bit for bit
+    # the sum of one fused multiply-add per term, in order, that the kernel computed before (reference below)
+    from numba import njit
+
+    from solvers.pinn_kernel import _weighted_sum
+
+    @njit(fastmath={"contract"}, error_model="numpy")
+    def one_pass_per_term(out, start, weights, first, stride, inputs, count, factor, use_factor, Q):
+        for m in range(Q):
+            out[m] = start
+        for j in range(count):
+            w = weights[first + j * stride]
+            u = inputs[j]
+            for m in range(Q):
+                out[m] += w * u[m]
+        if use_factor:
+            for m in range(Q):
+                out[m] *= factor[m]
+
+    rng = np.random.default_rng(3)
+    Q = 37
+    inputs = rng.normal(size=(9, Q))
+    weights = rng.normal(size=40)
+    factor = rng.uniform(0.1, 0.3, size=Q)
+    for count in range(10):
+        for start, use_factor, stride in ((0.0, True, 3), (0.7, False, 1), (-1.3, True, 4)):
+            grouped, reference = np.empty(Q), np.empty(Q)
+            _weighted_sum(grouped, start, weights, 2, stride, inputs, count, factor, use_factor, Q)
+            one_pass_per_term(reference, start, weights, 2, stride, inputs, count, factor, use_factor, Q)
+            assert np.array_equal(grouped.view(np.int64), reference.view(np.int64)), (count, start, use_factor)
