@@ -407,7 +407,7 @@ def _update(
             for p in range(P):
                 theta[s, p] = trial[k, p]
                 gradient[s, p] = g[k, p]
-                for q in range(P):
+                for q in range(p + 1):  # the lower triangle: all the Cholesky factorisation reads
                     normal[s, p, q] = N[k, p, q]
                 fresh = max(N[k, p, p], EPS)
                 scale[s, p] = max(scale[s, p], fresh) if scaling == 2 else fresh
