@@ -1,0 +1,187 @@
+"""Benchmark: where one Levenberg-Marquardt iteration's time goes, beside its FLOP floor.
+
+Run on purpose: ``python benchmarks/lm_breakdown.py`` (about a minute). One core (one torch thread, one BLAS
+thread), CPU time (``time.process_time``), bp1's last greedy stage with the paper's 2-5-5-2 network (P = 57,
+R = 456, the protocol of ``benchmarks/lm_throughput.py``), S seeds per batch, ``--rounds`` interleaved rounds
+(medians over rounds).
+
+  * whole LM: ``levenberg_marquardt`` for ``--iterations`` iterations, with its three calls timed inside it:
+    ``_propose`` (damped Cholesky solve and trial point), the linearisation (the compiled kernel, then
+    ``torch.bmm`` for [J r]^T [J r] and the buffer's copies) and ``_update`` (acceptance and state copy);
+  * the kernel's parts, each in a compiled loop over one network: forward pass, pinning derivative,
+    back-propagation, Jacobian fill;
+  * the floor: 2 P^2 R + 2 P R + P^3 / 3 + 2 P^2 FLOPs at the best ``torch.bmm`` rate of the round.
+
+Writes reports/benchmarks/lm_breakdown.json and .md.
+"""
+
+from __future__ import annotations
+
+import os
+
+for _variable in ("OMP_NUM_THREADS", "MKL_NUM_THREADS", "OPENBLAS_NUM_THREADS"):
+    os.environ[_variable] = "1"  # one core, before numpy and torch load their BLAS
+
+import argparse  # noqa: E402
+import dataclasses  # noqa: E402
+import json  # noqa: E402
+import platform  # noqa: E402
+import sys  # noqa: E402
+import time  # noqa: E402
+from pathlib import Path  # noqa: E402
+
+import numpy as np  # noqa: E402
+import torch  # noqa: E402
+from numba import njit  # noqa: E402
+
+import solvers.levenberg_marquardt as lm  # noqa: E402
+import solvers.pinn_kernel as pk  # noqa: E402
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from lm_throughput import matmul_rate, stage_kernel  # noqa: E402
+
+ROOT = Path(__file__).resolve().parents[1]
+REPEATS = 2000  # kernel-part calls per timing
+
+
+@njit
+def _time_forward(reps, theta, sizes, offsets, code, linear, X, hs, slopes, out, bits, poly):
+    for _ in range(reps):
+        pk._forward(theta, sizes, offsets, code, linear, X, hs, slopes, out, bits, poly)
+
+
+@njit
+def _time_pinning(reps, theta, sizes, offsets, code, D, dD, buffers):
+    for _ in range(reps):
+        pk._pinning(theta, sizes, offsets, code, D, dD, True, buffers)
+
+
+@njit
+def _time_backpropagation(reps, theta, sizes, offsets, slopes, G):
+    for _ in range(reps):
+        pk._backpropagate(theta, sizes, offsets, slopes, G)
+
+
+@njit
+def _time_fill(reps, sizes, offsets, A, G, GA, hs, dD, weights, M, K, jt):
+    for _ in range(reps):
+        pk._fill_jacobian(sizes, offsets, A, G, GA, hs, dD, weights, M, K, jt)
+
+
+def kernel_parts(kernel, theta: np.ndarray) -> dict[str, float]:
+    """Microseconds per network of each part of the compiled kernel (one network, its buffers hot)."""
+    k = kernel
+    n, P, L = k.n, k.P, len(k.sizes) - 1
+    hs, slopes, bits, poly = pk._layer_buffers(k.sizes, k.X)
+    width, Q = hs.shape[1], k.X.shape[0]
+    out, G, GA = np.zeros((n, Q)), np.zeros((L, n, width, Q)), np.zeros((n, width, k.M))
+    for q in range(n):
+        G[L - 1, q, q] = 1.0
+    D, dD, buffers = np.zeros((n, n)), np.zeros((n, n, P)), pk._pinning_buffers(k.sizes, P)
+    jt = np.zeros((P + 1, k.R))
+    pk._forward(theta, k.sizes, k.offsets, k.code, k.linear, k.X, hs, slopes, out, bits, poly)
+    layout = (k.sizes, k.offsets, k.code, k.linear)
+    cases = {
+        "forward pass": (_time_forward, (theta, *layout, k.X, hs, slopes, out, bits, poly)),
+        "pinning derivative": (_time_pinning, (theta, k.sizes, k.offsets, k.code, D, dD, buffers)),
+        "back-propagation": (_time_backpropagation, (theta, k.sizes, k.offsets, slopes, G)),
+        "Jacobian fill": (_time_fill, (k.sizes, k.offsets, k.A, G, GA, hs, dD, k.weights, k.M, k.K, jt)),
+    }
+    result = {}
+    for name, (loop, arguments) in cases.items():
+        loop(1, *arguments)
+        best = np.inf
+        for _ in range(5):
+            started = time.process_time()
+            loop(REPEATS, *arguments)
+            best = min(best, time.process_time() - started)
+        result[f"kernel part, one network alone: {name}"] = best / REPEATS * 1e6
+    return result
+
+
+def whole_lm(kernel, options, theta0: np.ndarray, iterations: int) -> dict[str, float]:
+    """Microseconds per seed-iteration of the whole LM and of the calls inside it."""
+    spent = {"propose": 0.0, "kernel": 0.0, "linearise": 0.0, "update": 0.0}
+
+    def timed(function, key):
+        def wrapper(*arguments):
+            started = time.process_time()
+            value = function(*arguments)
+            spent[key] += time.process_time() - started
+            return value
+
+        return wrapper
+
+    original = (lm._propose, lm._update, kernel._call)
+    lm._propose, lm._update = timed(lm._propose, "propose"), timed(lm._update, "update")
+    kernel._call = timed(kernel._call, "kernel")
+    linearise = timed(kernel.residual_and_normal_equations, "linearise")
+    try:
+        opts = dataclasses.replace(options, max_iterations=iterations, xtol=1e-300)
+        started = time.process_time()
+        lm.levenberg_marquardt(torch.as_tensor(theta0), linearise, opts)
+        total = time.process_time() - started
+    finally:
+        lm._propose, lm._update = original[0], original[1]
+        del kernel._call  # the instance attribute; the class's method shows through again
+    scale = 1e6 / (len(theta0) * iterations)
+    return {
+        "whole LM": total * scale,
+        "kernel (residuals and J)": spent["kernel"] * scale,
+        "J^T J product and copies": (spent["linearise"] - spent["kernel"]) * scale,
+        "damped Cholesky solve (_propose)": spent["propose"] * scale,
+        "acceptance (_update)": spent["update"] * scale,
+        "the rest (Python)": (total - sum(spent[key] for key in ("propose", "linearise", "update"))) * scale,
+    }
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--seeds", type=int, default=64, help="seeds per batch S")
+    parser.add_argument("--iterations", type=int, default=100, help="LM iterations per seed")
+    parser.add_argument("--rounds", type=int, default=3, help="interleaved rounds (medians are reported)")
+    parser.add_argument("--out", type=Path, default=ROOT / "reports" / "benchmarks")
+    args = parser.parse_args()
+    torch.set_num_threads(1)
+    _, kernel, options = stage_kernel()
+    P, R = kernel.P, kernel.R
+    theta0 = np.random.default_rng(0).normal(scale=0.5, size=(args.seeds, P))
+    whole_lm(kernel, options, theta0, 2)  # compile and warm up
+    rounds = []
+    for _ in range(args.rounds):
+        rate = matmul_rate()
+        rounds.append({"bmm_gflops": rate, **whole_lm(kernel, options, theta0, args.iterations)})
+        rounds[-1].update(kernel_parts(kernel, theta0[0]))
+    medians = {key: float(np.median([row[key] for row in rounds])) for key in rounds[0]}
+    flops = 2 * P * P * R + 2 * P * R + P**3 / 3 + 2 * P * P
+    floor_us = flops / (medians["bmm_gflops"] * 1e9) * 1e6
+    report = {
+        "machine": f"{platform.machine()} {os.cpu_count()} cores, torch {torch.__version__}; one core, CPU time",
+        "protocol": f"bp1 last greedy stage, P = {P}, R = {R}, S = {args.seeds}, {args.iterations} iterations, "
+        f"{args.rounds} interleaved rounds (medians)",
+        "floor_us_per_seed_iteration": floor_us,
+        "medians_us": medians,
+        "rounds": rounds,
+    }
+    args.out.mkdir(parents=True, exist_ok=True)
+    (args.out / "lm_breakdown.json").write_text(json.dumps(report, indent=2) + "\n")
+    lines = [
+        "# Where one Levenberg-Marquardt iteration's time goes",
+        "",
+        f"Machine: {report['machine']}. Protocol: {report['protocol']}.",
+        "",
+        f"FLOP floor: {flops / 1e6:.2f} MFLOP per iteration at {medians['bmm_gflops']:.1f} GFLOP/s (torch.bmm) = "
+        f"**{floor_us:.1f} us per seed-iteration**.",
+        "",
+        "| part | us per seed-iteration | x floor |",
+        "|---|---|---|",
+    ]
+    for key, value in medians.items():
+        if key != "bmm_gflops":
+            lines.append(f"| {key} | {value:.1f} | {value / floor_us:.2f} |")
+    (args.out / "lm_breakdown.md").write_text("\n".join(lines) + "\n")
+    print("\n".join(lines))
+
+
+if __name__ == "__main__":
+    main()
