@@ -45,9 +45,9 @@ REPEATS = 2000  # kernel-part calls per timing
 
 
 @njit
-def _time_forward(reps, theta, sizes, offsets, code, linear, X, hs, slopes, out, bits, poly):
+def _time_forward(reps, theta, sizes, offsets, code, linear, hs, slopes, out, bits, poly):
     for _ in range(reps):
-        pk._forward(theta, sizes, offsets, code, linear, X, hs, slopes, out, bits, poly)
+        pk._forward(theta, sizes, offsets, code, linear, hs, slopes, out, bits, poly)
 
 
 @njit
@@ -79,10 +79,10 @@ def kernel_parts(kernel, theta: np.ndarray) -> dict[str, float]:
         G[L - 1, q, q] = 1.0
     D, dD, buffers = np.zeros((n, n)), np.zeros((n, n, P)), pk._pinning_buffers(k.sizes, P)
     jt = np.zeros((P + 1, k.R))
-    pk._forward(theta, k.sizes, k.offsets, k.code, k.linear, k.X, hs, slopes, out, bits, poly)
+    pk._forward(theta, k.sizes, k.offsets, k.code, k.linear, hs, slopes, out, bits, poly)
     layout = (k.sizes, k.offsets, k.code, k.linear)
     cases = {
-        "forward pass": (_time_forward, (theta, *layout, k.X, hs, slopes, out, bits, poly)),
+        "forward pass": (_time_forward, (theta, *layout, hs, slopes, out, bits, poly)),
         "pinning derivative": (_time_pinning, (theta, k.sizes, k.offsets, k.code, D, dD, buffers)),
         "back-propagation": (_time_backpropagation, (theta, k.sizes, k.offsets, slopes, G)),
         "Jacobian fill": (_time_fill, (k.sizes, k.offsets, k.A, G, GA, hs, dD, k.weights, k.M, k.K, jt)),

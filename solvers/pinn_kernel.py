@@ -230,10 +230,7 @@ def _pinning(theta, sizes, offsets, code, D, dD, want_derivative, buffers):
                 for i in range(out_width):
                     v += suffix[l, k, i] * s0[l, i] * theta[base + i * in_width + j]
                 suffix[l - 1, k, j] = v
-    for p in range(P):
-        for k in range(n):
-            for q in range(n):
-                dD[k, q, p] = 0.0
+    dD[:] = 0.0
     Z[:] = 0.0
     Z_new[:] = 0.0
     for l in range(L):
@@ -274,12 +271,12 @@ def _pinning(theta, sizes, offsets, code, D, dD, want_derivative, buffers):
 
 
 @njit(cache=True, fastmath={"contract"}, error_model="numpy")
-def _forward(theta, sizes, offsets, code, linear, X, hs, slopes, out, bits, poly):
-    """One network at the points X (Q, n): hs[l] the input of layer l (hs[0] = X^T, set by the caller),
-    slopes[l] = sigma'(a_l), out (n, Q) the output."""
+def _forward(theta, sizes, offsets, code, linear, hs, slopes, out, bits, poly):
+    """One network at Q points: hs[l] (width, Q) the input of layer l (hs[0] = the points transposed, set by the
+    caller), slopes[l] = sigma'(a_l), out (n, Q) the output."""
     L = len(sizes) - 1
     n = sizes[0]
-    Q = X.shape[0]
+    Q = hs.shape[2]
     for l in range(L):
         out_width, in_width, base = sizes[l + 1], sizes[l], offsets[l]
         target_rows = hs[l + 1] if l < L - 1 else out
@@ -320,7 +317,7 @@ def _outputs(theta_all, X, sizes, offsets, code, linear, result):
     """result (S, n, Q): every network's output at the points X (Q, n)."""
     hs, slopes, bits, poly = _layer_buffers(sizes, X)
     for s in range(theta_all.shape[0]):
-        _forward(theta_all[s], sizes, offsets, code, linear, X, hs, slopes, result[s], bits, poly)
+        _forward(theta_all[s], sizes, offsets, code, linear, hs, slopes, result[s], bits, poly)
 
 
 @njit(cache=True, fastmath={"contract"}, error_model="numpy")
@@ -434,7 +431,7 @@ def _evaluate(
     pinning_buffers = _pinning_buffers(sizes, P)
     for s in range(S):
         theta = theta_all[s]
-        _forward(theta, sizes, offsets, code, linear, X, hs, slopes, out, scratch_bits, scratch_poly)
+        _forward(theta, sizes, offsets, code, linear, hs, slopes, out, scratch_bits, scratch_poly)
         _pinning(theta, sizes, offsets, code, D, dD, want_jacobian, pinning_buffers)
         r = r_out[s]
         for k in range(n):
