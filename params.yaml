@@ -12,8 +12,10 @@
 #   trains 2 candidates through the first 5 stages and keeps the one with the lower stage losses (restarts by
 #   training loss: reports/benchmarks/greedy_candidates.md; 0 of 64 seeds above the paper's median against 5 of 64
 #   without, for 1.28-1.31x the CPU; on bp1 no setting measured there gets under 5%). Single-domain:
-#   the paper's method at 5000 iterations on bp1 (the fixed linear part does not help there), the fixed linear
-#   part and Lobatto nodes at 1000 on bp2. The black-box PINN with exact network Jacobians (jacobian=exact).
+#   the fixed linear part and Lobatto nodes at 1000 iterations; on bp1 also a 2x10x10x2 network and the equation
+#   collocated at the images within 2 of the origin (image_radius: bp1's Phi maps every point of the box out of
+#   it, so the equation at the grid alone does not determine T_hat there; README, "The fast profile").
+#   The black-box PINN with exact network Jacobians (jacobian=exact).
 # paper: the paper's repeat counts (400 greedy, 100 for the PINN others; the power series is deterministic).
 #   Iteration budgets per LM run are ours, not the paper's 50000: at 50000 per greedy stage one repeat takes
 #   ~20 min on 2 cores. (The paper's MATLAB runs could not reach 50000 either: with forward-difference
@@ -36,8 +38,8 @@ profiles:
       power-series: {repeats: 1, settings: {order: 6}}
       pinn-single:
         repeats: 100
-        settings: {max_iterations: 5000}
-        per_problem: {bp2: {fixed_linear: true, train_grid: lobatto, max_iterations: 1000}}
+        settings: {fixed_linear: true, train_grid: lobatto, max_iterations: 1000}
+        per_problem: {bp1: {widths: [10, 10], image_radius: 2}}
       pinn-greedy:
         repeats: 400
         settings: {fixed_linear: true, train_grid: lobatto, max_iterations: 400}

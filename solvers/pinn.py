@@ -69,6 +69,11 @@ class PinnSolver(Solver):
     train_points: int = 15
     train_grid: str = "equispaced"
     extra_image_points: bool = False
+    # collocate also at the images Phi(x_i), inside the stage's box or not, that lie with their own images within
+    # this max-norm radius of the origin (0: off). Where Phi maps the box out of itself (bp1: every image has
+    # x1 > 0), the equation at x_i only ties T_hat(x_i) to T_hat at a point no other equation sees, so the loss
+    # does not determine T_hat on the box; the equation at the images closes that gap
+    image_radius: float = 0.0
     # T_hat(x) = dT/dx(0) x + network(x): the Sylvester solution as a fixed linear part, the network learns the rest
     fixed_linear: bool = False
     # the optimizer's settings (max_iterations, xtol, damping_strategy, ...), set by their own keys: --set xtol=1e-10
@@ -103,7 +108,7 @@ class PinnSolver(Solver):
         require_integer("choose_after", self.choose_after, hint=" (the stage after which one candidate goes on)")
         for budget in self.stage_iterations:
             require_integer("stage_iterations", budget, hint=" (LM iterations of each of the first stages)")
-        for name in ("w_equation", "w_origin", "w_jacobian", "anchor_weight"):
+        for name in ("w_equation", "w_origin", "w_jacobian", "anchor_weight", "image_radius"):
             value = getattr(self, name)
             if not (math.isfinite(value) and value >= 0):
                 raise ConfigError(f"{name} must be a finite number >= 0, got {value!r}")
@@ -200,10 +205,16 @@ class PinnSolver(Solver):
         images = problem.step(grid)
         forcing = problem.injection(problem.output(grid))
         points = grid
-        if self.extra_image_points:
-            # collocate also at the images that fall inside the stage's box (they constrain T_hat there too)
-            inside = np.all((images >= lower) & (images <= 0), axis=1)
-            extra = images[inside]
+        if self.extra_image_points or self.image_radius > 0:
+            # collocate also at the images that fall inside the stage's box (they constrain T_hat there too), or
+            # at those within image_radius of the origin whose own images are too
+            keep = np.zeros(len(images), dtype=bool)
+            if self.extra_image_points:
+                keep |= np.all((images >= lower) & (images <= 0), axis=1)
+            if self.image_radius > 0:
+                near = np.all(np.abs(images) <= self.image_radius, axis=1)
+                keep[near] |= np.all(np.abs(problem.step(images[near])) <= self.image_radius, axis=1)
+            extra = images[keep]
             points = np.vstack([grid, extra])
             images = np.vstack([images, problem.step(extra)])
             forcing = np.vstack([forcing, problem.injection(problem.output(extra))])

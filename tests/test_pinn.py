@@ -467,3 +467,48 @@ def test_grouped_weighted_sum_rounds_exactly_like_one_pass_per_term():
             _weighted_sum(grouped, start, weights, 2, stride, inputs, count, factor, use_factor, Q)
             one_pass_per_term(reference, start, weights, 2, stride, inputs, count, factor, use_factor, Q)
             assert np.array_equal(grouped.view(np.int64), reference.view(np.int64)), (count, start, use_factor)
+
+
+def test_every_image_of_bp1s_box_leaves_it_so_the_equation_alone_does_not_pin_T_there():
+    # Phi_1(x) = exp(0.2 x2 / (1 + x2)) sqrt(s) - 1 - 0.4 x2 - 0.5 ln s (s = 1 + x1 + x2) is > 0 on the box
+    # x <= 0, x != 0: the equation at x_i ties T_hat(x_i) only to T_hat at a point outside the box
+    problem = get_problem("bp1")
+    grid = build_solver("pinn-single", {}).build_stage(problem, problem.domain_lower).inputs[:225].numpy()
+    images = problem.step(grid)
+    away = np.any(grid != 0, axis=1)
+    assert np.all(images[away, 0] > 0)
+
+
+@pytest.mark.parametrize("radius", [0.5, 2.0])
+def test_image_radius_collocates_at_the_images_that_stay_within_it(radius):
+    problem = get_problem("bp1")
+    plain = build_solver("pinn-single", {}).build_stage(problem, problem.domain_lower)
+    solver = build_solver("pinn-single", {"image_radius": str(radius)})
+    stage = solver.build_stage(problem, problem.domain_lower)
+    grid = plain.inputs[: plain.points].numpy()
+    images = problem.step(grid)
+    near = np.all(np.abs(images) <= radius, axis=1) & np.all(np.abs(problem.step(images)) <= radius, axis=1)
+    assert 0 < near.sum() < len(grid)
+    assert stage.points == len(grid) + near.sum()
+    points = stage.inputs[: stage.points].numpy()
+    np.testing.assert_array_equal(points[len(grid) :], images[near])
+    # each collocation point's image follows it, and the forcing is b(h(x)) at every point
+    np.testing.assert_array_equal(stage.inputs[stage.points : 2 * stage.points].numpy(), problem.step(points))
+    np.testing.assert_array_equal(stage.forcing.numpy(), problem.injection(problem.output(points)))
+
+
+def test_image_radius_jacobian_is_exact():
+    # more collocation rows through the same kernel: exact to rounding like the plain stage (1e-13)
+    _, _, architecture, residual, jacobian = stage_functions("bp1", image_radius=2.0, widths="4,3")
+    theta = torch.as_tensor(np.stack([architecture.initial_parameters(s, "normal") for s in range(2)]))
+    rows = torch.arange(2)
+    r, J = jacobian(theta, rows)
+    reference = torch.func.vmap(torch.func.jacfwd(lambda t: residual(t[None], rows[:1])[0]))(theta)
+    assert r.shape[1] > 2 * 225 + 6
+    assert torch.allclose(J, reference, atol=1e-13, rtol=0)
+
+
+@pytest.mark.parametrize("value", ["-1", "inf", "nan"])
+def test_image_radius_must_be_finite_and_not_negative(value):
+    with pytest.raises(ConfigError, match="image_radius"):
+        build_solver("pinn-single", {"image_radius": value})

@@ -640,3 +640,13 @@ def test_an_empty_store_an_initial_state_outside_the_domain_and_json_nan_are_han
     payload = json.loads(text, parse_constant=lambda name: pytest.fail(f"{name} in the JSON"))
     assert payload["summary"]["T1_Linf"]["median"] is None and payload["records"][0]["loss"] is None
     assert "NaN" not in text and "Infinity" not in text
+
+
+def test_a_yaml_list_in_a_profile_setting_is_the_comma_separated_text_the_solvers_take(tmp_path):
+    params = tmp_path / "params.yaml"
+    params.write_text(
+        "pipeline_profiles: [mine]\nprofiles:\n  mine:\n    problems: [bp1]\n    solvers:\n"
+        "      pinn-single: {repeats: 1, settings: {widths: [10, 10]}, per_problem: {bp1: {widths: [4, 3, 2]}}}\n"
+    )
+    profile = pipeline.load_profile(params, "mine")
+    assert dict(pipeline.experiment_for(profile, "bp1", "pinn-single").settings)["widths"] == "4,3,2"

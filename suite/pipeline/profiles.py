@@ -173,7 +173,11 @@ def load_profile(path: Path = ROOT / "params.yaml", name: str | None = None) -> 
 
 
 def _text_values(settings: dict | None) -> dict[str, str]:
-    return {key: str(value) for key, value in (settings or {}).items()}
+    """The settings as the solvers' ``--set`` text; a YAML list is its entries joined by commas (widths: [10, 10])."""
+    text = {}
+    for key, value in (settings or {}).items():
+        text[key] = ",".join(map(str, value)) if isinstance(value, list) else str(value)
+    return text
 
 
 def problem_for(problem: str, solver: str) -> str:
