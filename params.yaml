@@ -12,7 +12,7 @@
 #   trains 2 candidates through the first 5 stages and keeps the one with the lower stage losses (restarts by
 #   training loss: reports/benchmarks/greedy_candidates.md; 0 of 64 seeds above the paper's median against 5 of 64
 #   without, for 1.28-1.31x the CPU; on bp1 no setting measured there gets under 5%). Single-domain:
-#   the fixed linear part and Lobatto nodes at 1000 iterations; on bp1 also a 2x10x10x2 network and the equation
+#   the fixed linear part and Lobatto nodes at 1000 iterations; on bp1 also a 2x8x8x2 network and the equation
 #   collocated at the images within 2 of the origin (image_radius: bp1's Phi maps every point of the box out of
 #   it, so the equation at the grid alone does not determine T_hat there; README, "The fast profile").
 #   The black-box PINN with exact network Jacobians (jacobian=exact).
@@ -39,7 +39,7 @@ profiles:
       pinn-single:
         repeats: 100
         settings: {fixed_linear: true, train_grid: lobatto, max_iterations: 1000}
-        per_problem: {bp1: {widths: [10, 10], image_radius: 2}}
+        per_problem: {bp1: {widths: [8, 8], image_radius: 2}}
       pinn-greedy:
         repeats: 400
         settings: {fixed_linear: true, train_grid: lobatto, max_iterations: 400}
