@@ -5,10 +5,12 @@
 # runs/<profile>/ (any profile defined below, quick included) and compares its stores with the committed ones;
 # no tracked file of this tree changes.
 # fast (the default, the README's main job): every table with the paper's repeat counts in under 10 minutes on
-#   2 cores (513 and 521 s measured from scratch, 2026-12-15). Greedy and black-box PINNs with a fixed
+#   2 cores (measured from scratch: README, "The fast profile"). Greedy and black-box PINNs with a fixed
 #   linear part (the Sylvester solution) and Chebyshev-Lobatto training nodes, the paper's schedules, budgets
 #   read off benchmarks/time_to_accuracy.py
-#   (reports/benchmarks/time_to_accuracy.md): 400 LM iterations per stage on bp1, 200 on bp2; on bp2 each repeat
+#   (reports/benchmarks/time_to_accuracy.md): 400 LM iterations per stage on bp1, 200 on bp2; on bp1 the greedy
+#   PINN collocates also at the images within 0.5 of the origin, on 12 nodes per axis (image_radius, train_points:
+#   bp1's Phi maps the box out of itself; README, "The fast profile"); on bp2 each repeat
 #   trains 2 candidates through the first 5 stages and keeps the one with the lower stage losses (restarts by
 #   training loss: reports/benchmarks/greedy_candidates.md; 0 of 64 seeds above the paper's median against 5 of 64
 #   without, for 1.28-1.31x the CPU; on bp1 no setting measured there gets under 5%). Single-domain:
@@ -43,7 +45,9 @@ profiles:
       pinn-greedy:
         repeats: 400
         settings: {fixed_linear: true, train_grid: lobatto, max_iterations: 400}
-        per_problem: {bp2: {max_iterations: 200, candidates: 2, choose_after: 5}}
+        per_problem:
+          bp1: {image_radius: 0.5, train_points: 12}
+          bp2: {max_iterations: 200, candidates: 2, choose_after: 5}
       pinn-blackbox:
         repeats: 100
         settings: {jacobian: exact, fixed_linear: true, train_grid: lobatto, max_iterations: 200}
