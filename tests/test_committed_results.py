@@ -118,3 +118,17 @@ def test_the_store_comparison_finds_a_changed_number_and_a_changed_parameter_bit
     assert computed_differences(frame, older) == [] and computed_differences(resumed, frame) == []
     other = frame.assign(**{LOSS_CURVE: [frame[LOSS_CURVE].iloc[1], *frame[LOSS_CURVE].iloc[1:]]})
     assert computed_differences(other, frame) == [f"column {LOSS_CURVE}"]
+
+
+def test_the_fast_profile_meets_the_accuracy_goal_in_every_cell_of_the_papers_tables():
+    # issue 15's goal 3, from the committed stores: every median >= 10x below the paper's and every 95th
+    # percentile below the paper's median, in each PINN cell (entire domain, greedy, greedy uncertainty)
+    import importlib.util
+
+    spec = importlib.util.spec_from_file_location("accuracy_goal", ROOT / "benchmarks" / "accuracy_goal.py")
+    accuracy_goal = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(accuracy_goal)
+    rows = accuracy_goal.cells("fast")
+    assert len(rows) == 72  # 2 problems x (6 entire-domain + 6 greedy + 4 x 6 uncertainty) cells
+    misses = [row for row in rows if row["median_below_by"] < 10 or row["p95_over_paper_median"] >= 1]
+    assert not misses, misses
