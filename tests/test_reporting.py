@@ -13,6 +13,7 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 import pytest
+import yaml
 
 from suite import figures, reporting
 from suite.core.errors import ConfigError
@@ -118,8 +119,9 @@ def test_unknown_profiles_are_refused_with_the_defined_ones(tmp_path):
     fast = load_profile(params)
     assert dict(experiment_for(fast, "bp2", "pinn-greedy").settings)["max_iterations"] == "200"
     text = (ROOT / "params.yaml").read_text()
-    assert "per_problem: {bp2:" in text
-    params.write_text(text.replace("per_problem: {bp2:", "per_problem: {bp3:", 1))
+    stray = yaml.safe_load(text)
+    stray["profiles"]["fast"]["solvers"]["pinn-greedy"]["per_problem"] = {"bp3": {"max_iterations": 10}}
+    params.write_text(yaml.safe_dump(stray))
     with pytest.raises(ConfigError, match="bp3 is not among the profile's problems"):
         load_profile(params)
     params.write_text(text.replace("pipeline_profiles: [fast, paper]", "pipeline_profiles: [fast, papr]", 1))
