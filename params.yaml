@@ -17,7 +17,7 @@
 #   the fixed linear part and Lobatto nodes at 1000 iterations; on bp1 also a 2x8x8x2 network and the equation
 #   collocated at the images within 2 of the origin (image_radius: bp1's Phi maps every point of the box out of
 #   it, so the equation at the grid alone does not determine T_hat there; README, "The fast profile").
-#   The black-box PINN with exact network Jacobians (jacobian=exact).
+#   The black-box PINN with exact network Jacobians (jacobian=exact), on bp1 at the images like the greedy one.
 # paper: the paper's repeat counts (400 greedy, 100 for the PINN others; the power series is deterministic).
 #   Iteration budgets per LM run are ours, not the paper's 50000: at 50000 per greedy stage one repeat takes
 #   ~20 min on 2 cores. (The paper's MATLAB runs could not reach 50000 either: with forward-difference
@@ -51,6 +51,7 @@ profiles:
       pinn-blackbox:
         repeats: 100
         settings: {jacobian: exact, fixed_linear: true, train_grid: lobatto, max_iterations: 200}
+        per_problem: {bp1: {image_radius: 0.5, train_points: 12}}
     observer: {networks: 10, grid: 7, horizon: 60, steps: 50, restarts_per_axis: 3, basin_grid: 15, noise_levels: [0, 0.001, 0.01], noise_seeds: 5}
   paper:
     problems: [bp1, bp2]
