@@ -18,12 +18,17 @@ from pathlib import Path
 
 import numpy as np
 
-from suite.core.metrics import NORMS, Summary
+from suite.core.metrics import NORMS
 from suite.pipeline.profiles import ProfileResults, load_profile
-from suite.reporting import load_paper, paper_column, usable
+from suite.reporting import load_paper, paper_column, statistics, usable
 
 ROOT = Path(__file__).resolve().parents[1]
 SPEEDUP = 10.0  # the median must be this many times below the paper's
+
+
+def missed(row: dict) -> bool:
+    """Whether a cell of :func:`cells` misses the goal."""
+    return row["median_below_by"] < SPEEDUP or row["p95_over_paper_median"] >= 1.0
 
 
 def cells(profile_name: str) -> list[dict]:
@@ -39,15 +44,17 @@ def cells(profile_name: str) -> list[dict]:
             column = paper_column(solver)
             if frame is None or column not in paper[problem]:
                 continue
-            frame = usable(frame).sort_values("repeat")
+            # the first N repeats, failed ones included, as the uncertainty tables take them (reporting)
+            frame = frame.sort_values("repeat")
             tables = {"errors": (paper[problem][column], frame)}
             if solver == "pinn-greedy":
                 for count, reference in paper[problem].get(f"{column}_uq", {}).items():
-                    tables[f"first {count}"] = (reference, frame.head(int(count)))
+                    tables[f"first {count}"] = (reference, frame.iloc[: int(count)])
             for table, (reference, rows_used) in tables.items():
                 for component, norms in reference.items():
                     for norm in NORMS:
-                        ours = Summary.of(rows_used[f"{component}_{norm}"])
+                        stats = statistics(rows_used, f"{component}_{norm}")
+                        median, p95 = (np.nan, np.nan) if stats is None else (stats[0], stats[2])
                         theirs = norms[norm][0]
                         rows.append(
                             {
@@ -55,12 +62,12 @@ def cells(profile_name: str) -> list[dict]:
                                 "solver": solver,
                                 "table": table,
                                 "cell": f"{norm}({component})",
-                                "repeats": ours.count,
-                                "median": ours.median,
-                                "p95": ours.p95,
+                                "repeats": len(usable(rows_used)),
+                                "median": median,
+                                "p95": p95,
                                 "paper_median": theirs,
-                                "median_below_by": theirs / ours.median if ours.median > 0 else np.inf,
-                                "p95_over_paper_median": ours.p95 / theirs,
+                                "median_below_by": theirs / median if median > 0 else np.inf,
+                                "p95_over_paper_median": p95 / theirs,
                             }
                         )
     return rows
@@ -74,7 +81,7 @@ def main() -> None:
     rows = cells(args.profile)
     if not rows:
         raise SystemExit(f"profile {args.profile!r} has no stored PINN results for the paper's problems")
-    misses = [r for r in rows if r["median_below_by"] < SPEEDUP or r["p95_over_paper_median"] >= 1.0]
+    misses = [r for r in rows if missed(r)]
     worst_median = min(rows, key=lambda r: r["median_below_by"])
     worst_tail = max(rows, key=lambda r: r["p95_over_paper_median"])
     lines = [
@@ -93,7 +100,7 @@ def main() -> None:
         "|---|---|---|---|---|---|---|---|---|---|",
     ]
     for r in rows:
-        flag = " **miss**" if r in misses else ""
+        flag = " **miss**" if missed(r) else ""
         lines.append(
             f"| {r['problem']} | {r['solver']} | {r['table']} | {r['cell']} | {r['repeats']} | {r['median']:.3g} | "
             f"{r['p95']:.3g} | {r['paper_median']:.3g} | {r['median_below_by']:.1f}x | "

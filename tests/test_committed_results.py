@@ -130,5 +130,6 @@ def test_the_fast_profile_meets_the_accuracy_goal_in_every_cell_of_the_papers_ta
     spec.loader.exec_module(accuracy_goal)
     rows = accuracy_goal.cells("fast")
     assert len(rows) == 72  # 2 problems x (6 entire-domain + 6 greedy + 4 x 6 uncertainty) cells
-    misses = [row for row in rows if row["median_below_by"] < 10 or row["p95_over_paper_median"] >= 1]
+    assert accuracy_goal.SPEEDUP == 10
+    misses = [row for row in rows if accuracy_goal.missed(row)]
     assert not misses, misses
