@@ -1,17 +1,13 @@
 # `dvc repro` runs every profile of params.yaml's pipeline_profiles; README.md has the timings. Each profile's
 # stores (results/<profile>/) and reports (reports/<profile>/) are outputs with `cache: false`, tracked by git:
 # a fresh clone has every repeat, so `dvc status` is clean there and no stage retrains. To retrain one:
-# `dvc repro --force experiment@fast-bp1-pinn-greedy` after removing its store, or `bash scripts/reproduce.sh
-# fast` for a whole profile in a copy of the tree.
+# `rm -r results/fast/bp1__pinn-greedy && dvc repro experiments@fast` (the stage finds the other stores complete and
+# recomputes only that one), or `bash scripts/reproduce.sh fast` for a whole profile in a copy of the tree.
 stages:
-  experiment:
-    matrix:  # every profile in pipeline_profiles defines these problems and solvers (tests/test_pipeline_files.py)
+  experiments:  # every experiment of a profile (problems x solvers) in one process: see suite/pipeline/experiment_stage.py
+    matrix:
       profile: ${pipeline_profiles}
-      problem: [bp1, bp2]
-      solver: [power-series, pinn-single, pinn-greedy, pinn-blackbox]
-    cmd: >-
-      bash scripts/pipeline-stage experiment --profile ${item.profile} --problem ${item.problem}
-      --solver ${item.solver}
+    cmd: bash scripts/pipeline-stage experiment --profile ${item.profile}
     deps:
       - solvers
       - problems
@@ -22,17 +18,14 @@ stages:
       - suite/runner.py
       - suite/store.py
     params:
-      - profiles.${item.profile}.solvers.${item.solver}
+      - profiles.${item.profile}.problems
+      - profiles.${item.profile}.solvers
     outs:
-      - results/${item.profile}/${item.problem}__${item.solver}:
+      - results/${item.profile}:
           cache: false
           persist: true  # an interrupted run resumes from the repeats it stored
-  experiment-beyond:  # the beyond profile (params.yaml): problems past the paper's two
-    matrix:
-      problem: [tri3, duffing]
-      solver: [power-series, pinn-single, pinn-greedy, pinn-blackbox]
-    cmd: >-
-      bash scripts/pipeline-stage experiment --profile beyond --problem ${item.problem} --solver ${item.solver}
+  experiments-beyond:  # the beyond profile (params.yaml): problems past the paper's two
+    cmd: bash scripts/pipeline-stage experiment --profile beyond
     deps:
       - solvers
       - problems
@@ -43,9 +36,10 @@ stages:
       - suite/runner.py
       - suite/store.py
     params:
-      - profiles.beyond.solvers.${item.solver}
+      - profiles.beyond.problems
+      - profiles.beyond.solvers
     outs:
-      - results/beyond/${item.problem}__${item.solver}:
+      - results/beyond:
           cache: false
           persist: true
   beyond:

@@ -65,7 +65,7 @@ profiles:
       pinn-greedy: {repeats: 400, settings: {max_iterations: 2000}, per_problem: {bp2: {max_iterations: 5000}}}
       pinn-blackbox: {repeats: 100, settings: {max_iterations: 100}}
     observer: {networks: 10, grid: 7, horizon: 60, steps: 50, restarts_per_axis: 3, basin_grid: 15, noise_levels: [0, 0.001, 0.01], noise_seeds: 5}
-  # beyond: not a pipeline profile (the paper's tables are bp1/bp2's): dvc.yaml's experiment-beyond and beyond
+  # beyond: not a pipeline profile (the paper's tables are bp1/bp2's): dvc.yaml's experiments-beyond and beyond
   # stages run it into results/beyond/ and reports/beyond/, which every profile's report includes. tri3 (n = 3,
   # closed-form T) and the sampled Duffing oscillator (a simulator, no closed-form T), small seeded studies.
   beyond:

@@ -74,14 +74,15 @@ def test_the_power_series_of_the_sampled_system_converges_near_the_origin():
     assert linf[6] < 1e-3 * linf[2] and linf[4] < linf[2]
 
 
-def test_the_beyond_profile_runs_the_dvc_matrix_and_its_stores_are_complete_and_current():
-    matrix = yaml.safe_load((ROOT / "dvc.yaml").read_text())["stages"]["experiment-beyond"]["matrix"]
-    assert list(BEYOND.problems) == matrix["problem"] and list(BEYOND.solvers) == matrix["solver"]
+def test_the_beyond_profile_runs_in_its_dvc_stage_and_its_stores_are_complete_and_current():
+    stage = yaml.safe_load((ROOT / "dvc.yaml").read_text())["stages"]["experiments-beyond"]
+    assert stage["cmd"] == f"bash scripts/pipeline-stage experiment --profile {BEYOND.name}"
+    assert [list(out) for out in stage["outs"]] == [[str(BEYOND.results.relative_to(ROOT))]]
     for problem in BEYOND.problems:
         for solver in BEYOND.solvers:
             experiment = experiment_for(BEYOND, problem, solver)
             path = store_for(BEYOND.name, problem, solver).path(experiment)
-            assert path.exists(), f"{path}: missing; `dvc repro experiment-beyond@{problem}-{solver}` makes it"
+            assert path.exists(), f"{path}: missing; `dvc repro experiments-beyond` makes it"
             frame = ResultStore.read_file(path)
             assert set(frame["fingerprint"]) == {experiment.fingerprint}, path
             assert sorted(frame["repeat"].astype(int)) == list(range(experiment.repeats)), path

@@ -45,15 +45,17 @@ def assert_same_files(made: Path, committed: Path, remedy: str) -> None:
         )
 
 
-def test_every_pipeline_profile_runs_the_dvc_matrix_exactly():
-    # dvc.yaml's experiment matrix is profile x problem x solver; a profile with another list of problems or
-    # solvers would get stages it cannot run, or lose experiments its tables expect
-    matrix = yaml.safe_load((ROOT / "dvc.yaml").read_text())["stages"]["experiment"]["matrix"]
-    assert matrix["profile"] == "${pipeline_profiles}"
+def test_every_pipeline_profile_runs_its_experiments_in_one_dvc_stage_that_reruns_on_their_settings():
+    # one stage per profile runs all its experiments (suite/pipeline/experiment_stage.py); it must rerun when the
+    # profile's problems or solvers change, and write where the downstream stages and the tests read
+    stage = yaml.safe_load((ROOT / "dvc.yaml").read_text())["stages"]["experiments"]
+    assert stage["matrix"] == {"profile": "${pipeline_profiles}"}
+    assert stage["cmd"] == "bash scripts/pipeline-stage experiment --profile ${item.profile}"
+    assert set(stage["params"]) == {"profiles.${item.profile}.problems", "profiles.${item.profile}.solvers"}
+    (out,) = stage["outs"]
+    assert out == {"results/${item.profile}": {"cache": False, "persist": True}}
     for name in PROFILES:
-        profile = load_profile(name=name)
-        assert list(profile.problems) == matrix["problem"], name
-        assert list(profile.solvers) == matrix["solver"], name
+        assert load_profile(name=name).results == ROOT / "results" / name
 
 
 @pytest.mark.parametrize("name", PROFILES)
@@ -64,7 +66,7 @@ def test_the_committed_stores_are_complete_current_and_tracked(name):
         for solver in profile.solvers:
             experiment = experiment_for(profile, problem, solver)
             path = store_for(name, problem, solver).path(experiment)
-            assert path.exists(), f"{path}: missing; `dvc repro experiment@{name}-{problem}-{solver}` makes it"
+            assert path.exists(), f"{path}: missing; `dvc repro experiments@{name}` makes it"
             frame = ResultStore.read_file(path)
             assert set(frame["fingerprint"]) == {experiment.fingerprint}, (
                 f"{path} was made by other code or settings: `obsbench restamp --store {profile.results} --check 2` "

@@ -268,6 +268,41 @@ def test_the_pipeline_moves_results_of_other_code_aside_and_recomputes(tmp_path,
         pipeline.load_profile(params, "nope")
 
 
+def test_the_experiment_stage_runs_every_experiment_of_a_profile_and_refuses_a_bad_one_before_any_training(
+    tmp_path, monkeypatch
+):
+    params = tmp_path / "params.yaml"
+    params.write_text((ROOT / "params.yaml").read_text())
+    profile = pipeline.load_profile(params, "quick")
+    monkeypatch.setattr(pipeline.profiles, "store_for", lambda profile, problem, solver: ResultStore(tmp_path / f"{problem}__{solver}"))  # fmt: skip  # noqa: E501
+    monkeypatch.setattr(pipeline.Tracker, "connect", classmethod(lambda cls, uri=None: (_ for _ in ()).throw(
+        pipeline.TrackingUnavailable("tracking off in this test"))))  # fmt: skip
+    real_experiment_for = pipeline.profiles.experiment_for
+
+    def refuse_the_last(profile, problem, solver):
+        if (problem, solver) == (profile.problems[-1], list(profile.solvers)[-1]):
+            raise ConfigError(f"{solver}: a bad setting")
+        return real_experiment_for(profile, problem, solver)
+
+    from suite.pipeline import experiment_stage
+
+    monkeypatch.setattr(experiment_stage, "experiment_for", refuse_the_last)
+    with pytest.raises(ConfigError, match="a bad setting"):
+        pipeline.stage_experiments(profile, repeats=1)
+    assert not list(tmp_path.rglob("*.parquet"))  # the first experiments did not train either
+    with pytest.raises(ConfigError, match=r"defines no solver 'pinn-nope'.*its solvers: power-series"):
+        pipeline.stage_experiments(profile, solvers=("pinn-nope",))
+    with pytest.raises(ConfigError, match=r"defines no problem 'bp9'"):
+        pipeline.stage_experiments(profile, problems=("bp9",))
+    monkeypatch.setattr(experiment_stage, "experiment_for", real_experiment_for)
+    pipeline.stage_experiments(profile, problems=("bp2",), repeats=1)
+    made = sorted(path.relative_to(tmp_path).parts[0] for path in tmp_path.rglob("*.parquet"))
+    assert made == sorted(f"bp2__{solver}" for solver in profile.solvers)
+    for solver in profile.solvers:
+        frame = ResultStore(tmp_path / f"bp2__{solver}").load(real_experiment_for(profile, "bp2", solver).with_repeats(1))
+        assert frame["repeat"].tolist() == [0]
+
+
 def test_a_cli_run_into_the_pipeline_store_is_what_the_pipeline_reads_and_other_code_is_refused(
     tmp_path, monkeypatch, capsys
 ):

@@ -311,9 +311,10 @@ def test_dvc_repro_of_the_quick_profile_in_a_fresh_copy(tmp_path):
         assert run(*command).returncode == 0
     first = run(*dvc, "repro")
     assert first.returncode == 0, first.stdout[-4000:] + first.stderr[-4000:]
-    assert "experiment@fast" not in first.stdout  # only the profiles of pipeline_profiles run
+    assert "Running stage 'experiments@quick'" in first.stdout  # all 8 experiments in one stage
+    assert "experiments@fast" not in first.stdout  # only the profiles of pipeline_profiles run
     # the stages of no profile (beyond) stay locked: their committed inputs are unchanged, so they do not run
-    assert "Running stage 'experiment-beyond@" not in first.stdout and "Running stage 'beyond'" not in first.stdout
+    assert "Running stage 'experiments-beyond'" not in first.stdout and "Running stage 'beyond'" not in first.stdout
     assert "Running stage 'lm-vs-adam'" not in first.stdout
     reports = repository / "reports" / "quick"
     assert (reports / "report.pdf").read_bytes().startswith(b"%PDF-")

@@ -352,7 +352,7 @@ def test_the_experiment_stages_depend_on_exactly_the_code_the_digest_covers():
 
     stages = yaml.safe_load((ROOT / "dvc.yaml").read_text())["stages"]
     runner_code = {"suite/provenance.py", "suite/experiment.py", "suite/runner.py", "suite/store.py"}
-    for name in ("experiment", "experiment-beyond"):  # matrix stages: no "do"
+    for name in ("experiments", "experiments-beyond"):  # not foreach stages: no "do"
         assert set(stages[name]["deps"]) == set(NUMERICAL_CODE) | runner_code, name
     assert all((ROOT / entry).exists() for entry in NUMERICAL_CODE)
 

@@ -4,8 +4,9 @@ params.yaml holds every profile (the problems, and per solver the repeats and se
 ``dvc repro`` runs (``pipeline_profiles``). Every stage takes ``--profile``; a profile's stores are in
 ``results/<profile>/`` and its reports in ``reports/<profile>/``. Stages:
 
-- ``experiment --problem P --solver S``: run the experiment into ``results/<profile>/P__S/`` (resumable) and log
-  it to MLflow (a tracking failure is a warning: the store keeps the results, ``obsbench sync`` logs later).
+- ``experiment [--problem P] [--solver S]``: run the profile's experiments (all, or those of P and/or S), each
+  into ``results/<profile>/P__S/`` (resumable), and log them to MLflow (a tracking failure is a warning: the
+  store keeps the results, ``obsbench sync`` logs later). dvc.yaml runs a profile's experiments in one stage.
 - ``observer``: the paper's observer runs and the convergence fraction from a grid of initial states.
 - ``tables``: LaTeX tables under reports/<profile>/tables/, headline numbers in reports/<profile>/metrics/.
 - ``figures``: PNG and PDF under reports/<profile>/figures/, plot data under reports/<profile>/plots/.
@@ -30,6 +31,7 @@ _EXPORTS = {
     "evaluate_networks": "observer_stage",
     "stage_observer": "observer_stage",
     "stage_experiment": "experiment_stage",
+    "stage_experiments": "experiment_stage",
     "stage_figures": "figures_stage",
     "stage_report": "report_stage",
     "power_series_orders_table": "tables_stage",

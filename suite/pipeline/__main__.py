@@ -20,8 +20,8 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument(
         "stage", choices=("experiment", "observer", "tables", "figures", "beyond", "report", "plots-page", "compare")
     )
-    parser.add_argument("--problem")
-    parser.add_argument("--solver")
+    parser.add_argument("--problem", help="experiment stage: only this problem's experiments (default: every one)")
+    parser.add_argument("--solver", help="experiment stage: only this solver's experiments (default: every one)")
     parser.add_argument("--params", type=Path, default=ROOT / "params.yaml")
     parser.add_argument("--profile", help="the profile (default: the first of params.yaml's pipeline_profiles)")
     parser.add_argument("--repeats", type=int, help="experiment stage: run only the first N of the profile's repeats")
@@ -35,15 +35,16 @@ def main(argv: list[str] | None = None) -> int:
         profile = load_profile(args.params, args.profile)
         reports = profile.reports
         if args.stage == "experiment":
-            if not args.problem or not args.solver:
-                raise ConfigError("the experiment stage needs --problem and --solver")
-            if args.solver not in profile.solvers:
-                raise ConfigError(f"profile {profile.name!r} defines no {args.solver!r} experiment")
             if args.n_jobs is not None:
                 profile = dataclasses.replace(profile, n_jobs=args.n_jobs)
-            from suite.pipeline.experiment_stage import stage_experiment
+            from suite.pipeline.experiment_stage import stage_experiments
 
-            stage_experiment(profile, args.problem, args.solver, args.repeats)
+            stage_experiments(
+                profile,
+                (args.problem,) if args.problem else None,
+                (args.solver,) if args.solver else None,
+                args.repeats,
+            )
         elif args.stage == "observer":
             from suite.pipeline.observer_stage import stage_observer
 

@@ -1,8 +1,15 @@
-"""Stage ``experiment --problem P --solver S``: the profile's experiment into ``results/<profile>/P__S/`` (resumable),
-logged to MLflow (a tracking failure is a warning: the store keeps the results, ``obsbench sync`` logs later)."""
+"""Stage ``experiment``: a profile's experiments into ``results/<profile>/P__S/`` (resumable), each logged to MLflow
+(a tracking failure is a warning: the store keeps the results, ``obsbench sync`` logs later).
+
+dvc.yaml runs every experiment of a profile in one stage, so in one process: the interpreter, torch, MLflow and
+the two loky workers start once instead of once per experiment (on the quick profile 14.6 s against 76.6 s for
+its 8 experiments as 8 processes, on this 2-core machine). Which repeats run is still decided per experiment by
+its store: a complete, current store costs a read, so a changed setting recomputes only what it changed."""
 
 from __future__ import annotations
 
+from suite.core.errors import ConfigError
+from suite.experiment import Experiment
 from suite.pipeline import profiles
 from suite.pipeline.profiles import Profile, experiment_for
 from suite.reporting import count
@@ -10,11 +17,39 @@ from suite.run_options import RunOptions
 from suite.tracked import run_tracked
 
 
+def stage_experiments(
+    profile: Profile,
+    problems: tuple[str, ...] | None = None,
+    solvers: tuple[str, ...] | None = None,
+    repeats: int | None = None,
+) -> None:
+    """The profile's experiments (problems x solvers, or only the given ones), one after the other. Every one
+    is built and validated before the first trains, so a bad setting in the last costs no training.
+    ``repeats`` computes only the first N of each experiment's repeats (a later full run resumes from them)."""
+    for asked, known, what in ((problems, profile.problems, "problem"), (solvers, tuple(profile.solvers), "solver")):
+        unknown = [item for item in asked or () if item not in known]
+        if unknown:
+            raise ConfigError(
+                f"profile {profile.name!r} defines no {what} {', '.join(map(repr, unknown))}; "
+                f"its {what}s: {', '.join(known)}"
+            )
+    experiments = []
+    for problem in problems or profile.problems:
+        for solver in solvers or tuple(profile.solvers):
+            experiment = experiment_for(profile, problem, solver)
+            if repeats is not None:
+                experiment = experiment.with_repeats(min(repeats, experiment.repeats))
+            experiments.append((problem, solver, experiment))
+    for problem, solver, experiment in experiments:
+        _run_one(profile, problem, solver, experiment)
+
+
 def stage_experiment(profile: Profile, problem: str, solver: str, repeats: int | None = None) -> None:
-    """``repeats`` computes only the first N of the profile's repeats (a later full run resumes from them)."""
-    experiment = experiment_for(profile, problem, solver)
-    if repeats is not None:
-        experiment = experiment.with_repeats(min(repeats, experiment.repeats))
+    """One experiment of the profile (``repeats``: as in :func:`stage_experiments`)."""
+    stage_experiments(profile, (problem,), (solver,), repeats)
+
+
+def _run_one(profile: Profile, problem: str, solver: str, experiment: Experiment) -> None:
     store = profiles.store_for(profile.name, problem, solver)  # looked up here so that a test can point it elsewhere
     path = store.path(experiment)
     if path.exists():

@@ -318,16 +318,16 @@ def copy_working_tree(target: Path, profiles: tuple[str, ...] | None = None, roo
 
 
 def _drop_locked_stages(lock: Path, profiles: tuple[str, ...]) -> None:
-    """``dvc.lock`` without the entries of ``profiles``' stages (``experiment@<profile>-...``, ``<stage>@<profile>``),
-    which therefore run; the stages of no pipeline profile (the beyond stages) stay locked, so they run only if
-    their inputs differ from the committed ones."""
+    """``dvc.lock`` without the entries of ``profiles``' stages (``<stage>@<profile>``), which therefore run; the
+    stages of no pipeline profile (the beyond stages) stay locked, so they run only if their inputs differ from the
+    committed ones."""
     if not lock.exists():
         return
     content = yaml.safe_load(lock.read_text()) or {}
 
     def retrained(stage: str) -> bool:
         _, _, item = stage.partition("@")
-        return any(item == profile or item.startswith(f"{profile}-") for profile in profiles)
+        return item in profiles
 
     content["stages"] = {name: entry for name, entry in content.get("stages", {}).items() if not retrained(name)}
     lock.write_text(yaml.safe_dump(content, sort_keys=False))
