@@ -299,8 +299,8 @@ def test_the_experiment_stage_runs_every_experiment_of_a_profile_and_refuses_a_b
     made = sorted(path.relative_to(tmp_path).parts[0] for path in tmp_path.rglob("*.parquet"))
     assert made == sorted(f"bp2__{solver}" for solver in profile.solvers)
     for solver in profile.solvers:
-        frame = ResultStore(tmp_path / f"bp2__{solver}").load(real_experiment_for(profile, "bp2", solver).with_repeats(1))
-        assert frame["repeat"].tolist() == [0]
+        one = real_experiment_for(profile, "bp2", solver).with_repeats(1)
+        assert ResultStore(tmp_path / f"bp2__{solver}").load(one)["repeat"].tolist() == [0]
 
 
 def test_a_cli_run_into_the_pipeline_store_is_what_the_pipeline_reads_and_other_code_is_refused(
