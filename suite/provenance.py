@@ -1,5 +1,6 @@
 """Which code made a stored result: a digest of the numerical code, stamped into every experiment that the
-runner stores (``obsbench run`` and the pipeline alike), so results of other code are never reused."""
+runner stores (``obsbench run`` and the pipeline alike), so results of other code are never reused; and on which
+numeric platform each repeat was computed (``numeric_platform``, stored per row)."""
 
 from __future__ import annotations
 
@@ -46,3 +47,26 @@ def problem_module_path(problem: str) -> str:
     from problems import problem_registry
 
     return problem_registry().origin(problem).replace(".", "/") + ".py"
+
+
+@functools.cache
+def numeric_platform() -> str:
+    """What decides a repeat's last bits besides the code, the settings and the seed: the CPU model numba
+    compiles the LM's loops for (its vector width sets how the reassociated sums round), the instruction set
+    torch's kernels and its BLAS dispatch on, and torch's version. Repeats are bit for bit reproducible on one
+    platform whatever the batch or worker count; across platforms they agree in the first iterations and then
+    drift apart as round-off grows along the LM trajectory (measured: an AVX-512 and an AVX2 machine give the
+    same seeds' T errors to 1e-3..1e-5 relative on most repeats, 20% on some single-domain bp1 ones)."""
+    import platform
+
+    import numba
+    import torch
+
+    cpu = numba.config.CPU_NAME or _host_cpu_name()
+    return f"{platform.machine()} {cpu} {torch.backends.cpu.get_cpu_capability()} torch-{torch.__version__}"
+
+
+def _host_cpu_name() -> str:
+    from llvmlite import binding
+
+    return binding.get_host_cpu_name()

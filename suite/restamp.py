@@ -21,9 +21,9 @@ import pandas as pd
 from suite.core.errors import require_integer
 from suite.core.metrics import metric_names
 from suite.experiment import Experiment
-from suite.provenance import code_digest
+from suite.provenance import code_digest, numeric_platform
 from suite.runner import run_chunk
-from suite.store import PARAMETERS, ResultStore, experiment_of
+from suite.store import PARAMETERS, PLATFORM, UNKNOWN_PLATFORM, ResultStore, experiment_of
 
 COMPARED = ("status", "loss", "iterations")
 
@@ -67,6 +67,19 @@ def _differences(stored: pd.Series, fresh: dict, n: int) -> list[str]:
     return found
 
 
+def _mismatch_advice(stored: pd.Series, path: Path) -> str:
+    made_on = stored.get(PLATFORM)
+    made_on = made_on if isinstance(made_on, str) else UNKNOWN_PLATFORM
+    here = numeric_platform()
+    if made_on != here:
+        return (
+            f"The stored repeat was computed on the numeric platform {made_on!r}, this machine is {here!r}: "
+            "numbers are reproducible bit for bit on their own platform only, so this check proves nothing here. "
+            f"Restamp on a machine of that platform, or recompute (move {path} aside and run again)"
+        )
+    return f"The current code computes other numbers: recompute (move {path} aside and run again)"
+
+
 def restamp_file(path: Path, check: int = 1, dry_run: bool = False) -> RestampReport:
     """Verify ``check`` repeats of one store file under the current code; restamp the file if all match."""
     require_integer("check", check, hint=" (repeats recomputed per file)")
@@ -95,8 +108,7 @@ def restamp_file(path: Path, check: int = 1, dry_run: bool = False) -> RestampRe
                 len(frame),
                 tuple(checked),
                 "mismatch",
-                f"repeat {index}: {'; '.join(problems)}. The current code computes other numbers: recompute "
-                f"(move {path} aside and run again)",
+                f"repeat {index}: {'; '.join(problems)}. " + _mismatch_advice(by_repeat.loc[index], path),
             )
     if dry_run:
         return RestampReport(path, current.label, len(frame), tuple(checked), "would restamp")

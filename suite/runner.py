@@ -29,8 +29,9 @@ from suite.core.errors import ConfigError
 from suite.core.metrics import metric_names
 from suite.evaluation import score
 from suite.experiment import Experiment
+from suite.provenance import numeric_platform
 from suite.run_options import BACKENDS, DEFAULT_CHUNK, RunOptions
-from suite.store import LOSS_CURVE, PARAMETERS, ResultStore, encode_loss_curve
+from suite.store import LOSS_CURVE, PARAMETERS, PLATFORM, ResultStore, encode_loss_curve
 
 __all__ = ["BACKENDS", "RunOptions", "RunReport", "record_of", "run_chunk", "run_experiment"]
 SCHEDULER_TIMEOUT_S = 10
@@ -73,6 +74,7 @@ def record_of(experiment: Experiment, problem, index: int, solution, seconds: fl
         "wall_time_s": seconds,
     }
     record.update(score(problem, solution))
+    record[PLATFORM] = numeric_platform()
     record[LOSS_CURVE] = encode_loss_curve(solution.stats.get("stages", []))
     parameters = solution.parameters if solution.status.usable else None
     record[PARAMETERS] = None if parameters is None else np.asarray(parameters, dtype=np.float64).ravel().tolist()
@@ -90,6 +92,7 @@ def _failure(experiment: Experiment, problem, index: int, error: BaseException, 
         "wall_time_s": seconds,
     }
     record.update(dict.fromkeys(metric_names(problem.n), float("nan")))
+    record[PLATFORM] = numeric_platform()
     record[LOSS_CURVE] = None
     record[PARAMETERS] = None
     return record

@@ -51,8 +51,17 @@ PARAMETERS = "parameters"
 # digits, for drawing; null where it is not finite);
 # stores written before it have no such column, which is not a difference (see computed_differences)
 LOSS_CURVE = "loss_curve"
+# the numeric platform that computed the row (suite.provenance.numeric_platform); stores written before it have
+# none ("unknown"). Not a computed value: a row's numbers are reproducible bit for bit on its own platform only
+PLATFORM = "platform"
+UNKNOWN_PLATFORM = "unknown"
 MEASURED_KEYS = ("wall_time_s",)  # the only stored values that are measured, not computed
 OPTIONAL_KEYS = (LOSS_CURVE,)
+# across platforms the same seed starts from the same network, and the LM's first iterations agree to round-off
+# before it grows along the trajectory: the loss curve's points up to this many iterations of the first stage
+# must agree to CURVE_RTOL (the curve keeps 6 significant digits, so two roundings differ by up to 1e-5 relative)
+CROSS_PLATFORM_ITERATIONS = 2
+CURVE_RTOL = 2e-5
 PARQUET_MAGIC = b"PAR1"
 
 
@@ -330,9 +339,70 @@ def computed_differences(fresh: pd.DataFrame, stored: pd.DataFrame) -> list[str]
     found = [
         f"column {column}"
         for column in sorted(set(fresh.columns) | set(stored.columns))
-        if column not in (*MEASURED_KEYS, PARAMETERS) and _column_differs(column, fresh, stored)
+        if column not in (*MEASURED_KEYS, PLATFORM, PARAMETERS) and _column_differs(column, fresh, stored)
     ]
     for repeat, new, old in zip(fresh["repeat"], fresh[PARAMETERS], stored[PARAMETERS]):
         if (new is None) != (old is None) or (new is not None and not np.array_equal(np.asarray(new), np.asarray(old))):
             found.append(f"parameters of repeat {int(repeat)}")
     return found
+
+
+def platforms(frame: pd.DataFrame) -> list[str]:
+    """Each row's numeric platform (UNKNOWN_PLATFORM where the store predates the column)."""
+    if PLATFORM not in frame:
+        return [UNKNOWN_PLATFORM] * len(frame)
+    return [value if isinstance(value, str) else UNKNOWN_PLATFORM for value in frame[PLATFORM]]
+
+
+def cross_platform_differences(fresh: pd.DataFrame, stored: pd.DataFrame) -> list[str]:
+    """What must hold between a recomputation and a store made on another numeric platform, where the end
+    results differ by round-off grown along each LM trajectory: the same repeats, seeds, statuses and iteration
+    budgets' experiment (fingerprint), and each repeat's loss curve equal to CURVE_RTOL through the first
+    CROSS_PLATFORM_ITERATIONS iterations (the same initial network and first steps). A repeat without a loss curve
+    (the power series, an older store) is compared on its error norms instead, to 1e-6 relative wherever they
+    exceed 1e-9 (a closed-form computation: only round-off-level norms differ more). Empty when all hold."""
+    fresh = fresh.sort_values("repeat").reset_index(drop=True)
+    stored = stored.sort_values("repeat").reset_index(drop=True)
+    if fresh["repeat"].tolist() != stored["repeat"].tolist():
+        return [f"repeats {fresh['repeat'].tolist()[:5]}... against {stored['repeat'].tolist()[:5]}..."]
+    found = [f"column {key}" for key in ("fingerprint", "seed", "status") if not fresh[key].equals(stored[key])]
+    norms = [column for column in fresh.columns if column in stored and column.startswith("T") and
+             column.rpartition("_")[2] in ("L1", "L2", "Linf")]  # fmt: skip
+    for index, repeat in enumerate(fresh["repeat"]):
+        new = decode_loss_curve(fresh[LOSS_CURVE].iloc[index]) if LOSS_CURVE in fresh else []
+        old = decode_loss_curve(stored[LOSS_CURVE].iloc[index]) if LOSS_CURVE in stored else []
+        if new and old:
+            early_new = [(i, loss) for stage, i, loss in new if stage == 1 and i <= CROSS_PLATFORM_ITERATIONS]
+            early_old = [(i, loss) for stage, i, loss in old if stage == 1 and i <= CROSS_PLATFORM_ITERATIONS]
+            if [i for i, _ in early_new] != [i for i, _ in early_old] or not np.allclose(
+                [loss for _, loss in early_new], [loss for _, loss in early_old], rtol=CURVE_RTOL, atol=0
+            ):
+                found.append(f"first iterations' losses of repeat {int(repeat)}: {early_new} against {early_old}")
+            continue
+        a, b = fresh.loc[index, norms].to_numpy(float), stored.loc[index, norms].to_numpy(float)
+        large = (np.abs(a) > 1e-9) | (np.abs(b) > 1e-9)
+        if not np.allclose(a[large], b[large], rtol=1e-6, atol=0, equal_nan=True):
+            found.append(f"error norms of repeat {int(repeat)}")
+    return found
+
+
+def reproduction_differences(fresh: pd.DataFrame, stored: pd.DataFrame) -> tuple[list[str], str]:
+    """How a recomputation (``fresh``, made on this machine) disagrees with a store, and how they were compared:
+    bit for bit (``computed_differences``) where the stored rows come from this numeric platform or match
+    anyway; where they do not and were made on another platform or on one not recorded, by
+    ``cross_platform_differences``. Returns (differences, a phrase saying how)."""
+    fresh = fresh.sort_values("repeat").reset_index(drop=True)
+    stored = stored.sort_values("repeat").reset_index(drop=True)
+    bitwise = computed_differences(fresh, stored)
+    if not bitwise:
+        return [], "bit for bit"
+    if fresh["repeat"].tolist() != stored["repeat"].tolist():
+        return bitwise, "bit for bit"
+    made_on, here = np.array(platforms(stored)), np.array(platforms(fresh))
+    same = (made_on == here) & (made_on != UNKNOWN_PLATFORM)  # an unrecorded platform is not known to be this one
+    if same.all():
+        return bitwise, "bit for bit"
+    found = computed_differences(fresh[same], stored[same]) if same.any() else []
+    found += cross_platform_differences(fresh[~same], stored[~same])
+    others = ", ".join(sorted(set(made_on[~same])))
+    return found, f"across platforms (stored on {others}; here {here[0]})"

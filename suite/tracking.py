@@ -30,7 +30,7 @@ from solvers.base import USABLE_STATUSES
 from suite.core.errors import ObsbenchError
 from suite.core.metrics import Summary, metric_names
 from suite.experiment import Experiment
-from suite.store import LOSS_CURVE, PARAMETERS, decode_loss_curve, export_networks
+from suite.store import LOSS_CURVE, PARAMETERS, PLATFORM, decode_loss_curve, export_networks
 
 DEFAULT_URI = "sqlite:///mlflow.db"
 FINGERPRINT_TAG = "obsbench.fingerprint"
@@ -357,6 +357,8 @@ class Tracker:
             ]
             params = [Param("seed", str(values["seed"])), Param("repeat", str(values["repeat"]))]
             tags = [RunTag("status", str(values["status"])), RunTag("message", str(values["message"])[:5000])]
+            if isinstance(values.get(PLATFORM), str):  # where its numbers were computed (older stores: not known)
+                tags.append(RunTag("obsbench.platform", values[PLATFORM]))
             room = MLFLOW_BATCH_ENTITIES - len(params) - len(tags)
             batches = [metrics[:room]] + [
                 metrics[start : start + MLFLOW_BATCH_ENTITIES]

@@ -3,6 +3,8 @@ equal to what the code makes from them, so a fresh clone regenerates every repor
 
 from __future__ import annotations
 
+import json
+import re
 import subprocess
 from pathlib import Path
 
@@ -18,9 +20,17 @@ from suite.pipeline import (
     stage_tables,
     store_for,
 )
+from suite.provenance import numeric_platform
 from suite.run_options import RunOptions
 from suite.runner import run_experiment
-from suite.store import LOSS_CURVE, ResultStore, computed_differences
+from suite.store import (
+    LOSS_CURVE,
+    PLATFORM,
+    ResultStore,
+    computed_differences,
+    platforms,
+    reproduction_differences,
+)
 
 ROOT = Path(__file__).resolve().parents[1]
 PROFILES = pipeline_profiles()
@@ -34,15 +44,57 @@ def _git_tracked(folder: Path) -> set[str] | None:
     return set(filter(None, listed.stdout.decode().split("\0")))
 
 
+# The tables stage computes one table itself instead of reading stores: the power series' errors at orders 2-12.
+# Its bp1 T2 entries are round-off (bp1's T2 = x2 exactly), amplified by the high-order coefficient solves, so
+# they differ between CPUs (order 12, T2 L1: 2.61e-5 on the machine that made the table before 2026-12-18, 2.13e-5
+# on an AMD EPYC with AVX2; every entry above 1e-4 agreed to all printed digits). Rows of that table may differ in
+# such entries only.
+ORDERS_TABLE_FILES = ("power_series_orders.tex", "tables.md")
+ORDERS_ROW = re.compile(r"^\|? ?[A-Za-z]\w* (\||&) \d+ (\||&) ")  # "bp1 & 12 & ..." or "| bp1 | 12 | ..."
+NUMBER = re.compile(r"[-+]?(?:\d+\.?\d*|\.\d+)(?:e[-+]?\d+)?")
+ROUNDOFF_NORM = 1e-4
+
+
+def _rows_agree_but_for_roundoff(made: str, committed: str) -> bool:
+    if not (ORDERS_ROW.match(made) and ORDERS_ROW.match(committed)):
+        return False
+    if NUMBER.sub("#", made) != NUMBER.sub("#", committed):
+        return False
+    pairs = zip(NUMBER.findall(made), NUMBER.findall(committed))
+    return all(a == b or max(abs(float(a)), abs(float(b))) < ROUNDOFF_NORM for a, b in pairs)
+
+
 def assert_same_files(made: Path, committed: Path, remedy: str) -> None:
-    """The folder ``made`` holds the files ``committed`` holds, byte for byte; ``remedy``: the command that
-    regenerates them."""
+    """The folder ``made`` holds the files ``committed`` holds, byte for byte (the power-series orders table:
+    but for round-off-level entries, see ORDERS_TABLE_FILES); ``remedy``: the command that regenerates them."""
     names = sorted(str(path.relative_to(made)) for path in made.rglob("*") if path.is_file())
     assert names == sorted(str(path.relative_to(committed)) for path in committed.rglob("*") if path.is_file())
     for file_name in names:
-        assert (made / file_name).read_bytes() == (committed / file_name).read_bytes(), (
-            f"{committed / file_name} differs from what the code makes: `{remedy}` and commit"
-        )
+        new, old = (made / file_name).read_bytes(), (committed / file_name).read_bytes()
+        if new != old and Path(file_name).name in ORDERS_TABLE_FILES:
+            new_lines, old_lines = new.decode().splitlines(), old.decode().splitlines()
+            if len(new_lines) == len(old_lines) and all(
+                a == b or _rows_agree_but_for_roundoff(a, b) for a, b in zip(new_lines, old_lines)
+            ):
+                continue
+        assert new == old, f"{committed / file_name} differs from what the code makes: `{remedy}` and commit"
+
+
+def test_the_orders_table_comparison_allows_only_roundoff_level_entries_to_differ():
+    committed = "bp1 & 12 & 13.8 & 3.01 & 1.49 & 2.61e-05 & 3.90e-06 & 1.16e-06 \\\\"
+    assert _rows_agree_but_for_roundoff(
+        "bp1 & 12 & 13.8 & 3.01 & 1.49 & 2.13e-05 & 3.19e-06 & 9.46e-07 \\\\", committed
+    )
+    assert not _rows_agree_but_for_roundoff(
+        "bp1 & 12 & 13.9 & 3.01 & 1.49 & 2.61e-05 & 3.90e-06 & 1.16e-06 \\\\", committed
+    )
+    assert not _rows_agree_but_for_roundoff(
+        "bp1 & 12 & 13.8 & 3.01 & 1.49 & 2.61e-04 & 3.90e-06 & 1.16e-06 \\\\", committed
+    )
+    assert not _rows_agree_but_for_roundoff(
+        "bp1 & 10 & 13.8 & 3.01 & 1.49 & 2.61e-05 & 3.90e-06 & 1.16e-06 \\\\", committed
+    )
+    assert not _rows_agree_but_for_roundoff("\\caption{x 2.1e-05}", "\\caption{x 2.6e-05}")  # not a table row
 
 
 def test_every_pipeline_profile_runs_its_experiments_in_one_dvc_stage_that_reruns_on_their_settings():
@@ -86,9 +138,11 @@ def test_the_committed_tables_and_metrics_are_what_the_code_makes_from_the_commi
     assert_same_files(tmp_path / "metrics", profile.reports / "metrics", f"dvc repro tables@{name}")
 
 
-def test_a_retrained_store_equals_the_committed_one_bit_for_bit(tmp_path):
+def test_a_retrained_store_equals_the_committed_one_bit_for_bit_on_its_platform(tmp_path):
     # retraining the first repeats of every experiment of the default profile's first problem gives the
-    # committed rows exactly: every column but the measured training time, every parameter bit
+    # committed rows exactly (every column but the measured training time, every parameter bit) where they were
+    # made on this machine's numeric platform; rows made on another CPU must show the same seeds, statuses and
+    # first LM iterations (suite.store.reproduction_differences; its own test below shows both checks can fail)
     profile = load_profile()
     results = ProfileResults(profile)
     problem = profile.problems[0]
@@ -98,7 +152,9 @@ def test_a_retrained_store_equals_the_committed_one_bit_for_bit(tmp_path):
         fresh = run_experiment(experiment, ResultStore(tmp_path / solver), RunOptions(n_jobs=1)).frame
         fresh = fresh.sort_values("repeat").reset_index(drop=True)
         committed = results.frame(problem, solver).iloc[: experiment.repeats]
-        assert computed_differences(fresh, committed) == [], solver
+        differences, how = reproduction_differences(fresh, committed)
+        assert differences == [], f"{solver}, compared {how}"
+        assert all(platform == numeric_platform() for platform in platforms(fresh))
 
 
 def test_the_store_comparison_finds_a_changed_number_and_a_changed_parameter_bit(tmp_path):
@@ -120,6 +176,34 @@ def test_the_store_comparison_finds_a_changed_number_and_a_changed_parameter_bit
     assert computed_differences(frame, older) == [] and computed_differences(resumed, frame) == []
     other = frame.assign(**{LOSS_CURVE: [frame[LOSS_CURVE].iloc[1], *frame[LOSS_CURVE].iloc[1:]]})
     assert computed_differences(other, frame) == [f"column {LOSS_CURVE}"]
+
+
+def test_a_store_of_another_platform_is_compared_on_what_holds_across_platforms():
+    frame = ProfileResults(load_profile()).frame(load_profile().problems[0], "pinn-greedy").iloc[:3]
+    here = frame.assign(**{PLATFORM: numeric_platform()})
+    elsewhere = frame.assign(**{PLATFORM: "x86_64 other-cpu AVX512 torch-0"})
+    drifted = here.copy()  # the end of each trajectory drifted by round-off growth, as between two CPUs
+    drifted["T1_Linf"] = drifted["T1_Linf"] * (1 + 1e-3)
+    drifted["parameters"] = [np.asarray(theta) * (1 + 1e-9) for theta in drifted["parameters"]]
+    assert reproduction_differences(here, here) == ([], "bit for bit")
+    differences, how = reproduction_differences(drifted, elsewhere)
+    assert differences == [] and how.startswith("across platforms (stored on x86_64 other-cpu AVX512 torch-0")
+    assert reproduction_differences(drifted, here)[0] == [  # on one platform the same drift is a difference
+        "column T1_Linf", "parameters of repeat 0", "parameters of repeat 1", "parameters of repeat 2"]  # fmt: skip
+    assert reproduction_differences(drifted, frame)[0] == []  # a store of no recorded platform: as another one
+    # what must hold across platforms can fail: a first-iteration loss, a seed
+    curves = list(drifted[LOSS_CURVE])
+    first = json.loads(curves[1])
+    first[1][2] = first[1][2] * (1 + 1e-3)  # stage 1's loss after its first iteration
+    curves[1] = json.dumps(first)
+    broken = drifted.assign(**{LOSS_CURVE: curves})
+    (found,), _ = reproduction_differences(broken, elsewhere)
+    assert found.startswith("first iterations' losses of repeat 1")
+    reseeded = drifted.assign(seed=drifted["seed"] + 1)
+    assert "column seed" in reproduction_differences(reseeded, elsewhere)[0]
+    series = ProfileResults(load_profile()).frame(load_profile().problems[0], "power-series")
+    moved = series.assign(T1_Linf=series["T1_Linf"] * (1 + 1e-5), **{PLATFORM: numeric_platform()})
+    assert reproduction_differences(moved, series.assign(**{PLATFORM: "elsewhere"}))[0] == ["error norms of repeat 0"]
 
 
 def test_the_fast_profile_meets_the_accuracy_goal_in_every_cell_of_the_papers_tables():

@@ -161,8 +161,13 @@ def test_every_solver_loads_the_map_it_stored_back_bit_for_bit(solver, problem_n
     loaded = experiment.solver_object.load_map(problem, np.asarray(row[PARAMETERS]))
     grid = evaluation_grid(problem.domain_lower, problem.n, 5)
     assert np.array_equal(loaded(grid), solution.T_hat(grid))
+    # the torch evaluation (the observer's Newton steps use it) is the same map; its kernels may sum in another
+    # order than numpy's, by CPU (on an AVX2 machine the power series differs by 1-2 ulp of max|T|, on the
+    # machine before bit for bit), so it agrees to 16 ulp of the map's scale
     points = torch.as_tensor(grid)
-    assert torch.equal(loaded.torch(points), torch.as_tensor(solution.T_hat(grid)))
+    expected = solution.T_hat(grid)
+    scale = float(np.max(np.abs(expected))) if expected.size else 0.0
+    np.testing.assert_allclose(loaded.torch(points).numpy(), expected, rtol=0, atol=16 * np.finfo(float).eps * scale)
     with pytest.raises(ConfigError, match="stored .* have 3 values"):
         experiment.solver_object.load_map(problem, np.ones(3))
 

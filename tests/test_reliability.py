@@ -23,10 +23,10 @@ from suite import pipeline, reporting
 from suite.core.errors import ConfigError, StoreError
 from suite.core.linearization import AssumptionError
 from suite.experiment import Experiment
-from suite.provenance import code_digest
+from suite.provenance import code_digest, numeric_platform
 from suite.restamp import restamp_file
 from suite.runner import RunOptions, run_experiment
-from suite.store import PARAMETERS, ResultStore, computed_differences
+from suite.store import PARAMETERS, PLATFORM, ResultStore, computed_differences
 
 RUN = [sys.executable, "-m", "suite.cli", "run", "--problem", "bp1", "--solver", "pinn-greedy", "--no-tracking"]
 SLOW_ENOUGH = ["--set", "max_iterations=30", "--chunk-size", "1"]  # ~0.5 s per repeat: time to kill in between
@@ -357,6 +357,12 @@ def test_restamp_refuses_results_the_current_code_does_not_reproduce_and_leaves_
     assert report.outcome == "mismatch" and "repeat 0" in report.detail and "T1_Linf" in report.detail
     assert path.read_bytes() == untouched
     assert restamp_file(path, check=1, dry_run=True).outcome == "mismatch"
+    assert "The current code computes other numbers" in report.detail  # made here: the code's doing
+    frame[PLATFORM] = "x86_64 other-cpu AVX512 torch-0"  # made on another CPU: a mismatch proves nothing here
+    frame.to_parquet(path, index=False)
+    elsewhere = restamp_file(path, check=1)
+    assert elsewhere.outcome == "mismatch" and "numeric platform 'x86_64 other-cpu AVX512 torch-0'" in elsewhere.detail
+    assert f"this machine is {numeric_platform()!r}" in elsewhere.detail
 
 
 def test_cli_restamp_dry_run_writes_nothing_and_a_real_run_makes_the_store_current(tmp_path, capsys):

@@ -15,6 +15,7 @@ import mlflow
 import numpy as np
 import pandas as pd
 import pytest
+import torch
 
 from problems import get_problem
 from solvers.base import Solution, Status
@@ -22,10 +23,10 @@ from suite.cli import main
 from suite.core.errors import ConfigError, UnknownNameError
 from suite.core.seeds import repeat_seed
 from suite.experiment import Experiment
-from suite.provenance import code_digest
+from suite.provenance import code_digest, numeric_platform
 from suite.run_options import DEFAULT_CHUNK
 from suite.runner import RunOptions, _chunks, run_chunk, run_experiment
-from suite.store import LOSS_CURVE, PARAMETERS, ResultStore, decode_loss_curve, record_keys
+from suite.store import LOSS_CURVE, PARAMETERS, PLATFORM, ResultStore, decode_loss_curve, record_keys
 from suite.tracking import Tracker, TrackingUnavailable
 
 FAST = {"max_iterations": "5"}  # a few LM iterations per greedy stage: enough to exercise everything, ~0.1 s per seed
@@ -47,8 +48,9 @@ def assert_same_results(a: pd.DataFrame, b: pd.DataFrame) -> None:
 
 def test_a_worker_record_has_exactly_the_pinned_keys():
     (record,) = run_chunk(fast_experiment(1), [0], threads=1)
-    assert tuple(k for k in record if k not in (PARAMETERS, LOSS_CURVE)) == record_keys(2)
-    assert list(record)[-2:] == [LOSS_CURVE, PARAMETERS]  # the optional curve, then the parameters
+    assert tuple(k for k in record if k not in (PARAMETERS, LOSS_CURVE, PLATFORM)) == record_keys(2)
+    assert list(record)[-3:] == [PLATFORM, LOSS_CURVE, PARAMETERS]  # optional: where, the curve; the parameters
+    assert record[PLATFORM] == numeric_platform() and record[PLATFORM].split()[-1] == f"torch-{torch.__version__}"
     assert decode_loss_curve(record[LOSS_CURVE])[0][:2] == (1, 0)  # stage 1 at 0 iterations first
     assert record_keys(2) == (
         "problem", "solver", "label", "config", "fingerprint", "code_version", "root_seed", "repeat", "seed",

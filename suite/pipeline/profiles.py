@@ -18,7 +18,7 @@ from suite.core.errors import ConfigError, require_integer
 from suite.experiment import Experiment
 from suite.kalman import FILTERS
 from suite.provenance import code_digest
-from suite.store import ResultStore, computed_differences, parameter_matrix
+from suite.store import ResultStore, parameter_matrix, reproduction_differences
 
 ROOT = Path(__file__).resolve().parents[2]
 
@@ -264,7 +264,8 @@ class ProfileResults:
 def compare_with_committed(profile: Profile, fresh_results: Path) -> tuple[list[str], int]:
     """One line per experiment of ``profile`` saying whether the stores under ``fresh_results`` (a retrained
     copy's ``results/<profile>/``) hold the committed stores' numbers bit for bit (all but the training
-    times), and how many differ."""
+    times; on another numeric platform than the committed rows', what holds across platforms:
+    ``suite.store.reproduction_differences``), and how many differ."""
     lines, differing = [], 0
     for problem in profile.problems:
         for solver in profile.solvers:
@@ -277,13 +278,19 @@ def compare_with_committed(profile: Profile, fresh_results: Path) -> tuple[list[
             elif not committed_path.exists():
                 lines.append(f"{name}: no committed store to compare with")
             else:
-                differences = computed_differences(
+                differences, how = reproduction_differences(
                     ResultStore.read_file(fresh_path), ResultStore.read_file(committed_path)
                 )
                 differing += bool(differences)
-                verdict = (
-                    "DIFFERS: " + "; ".join(differences[:5]) if differences else "the committed numbers, bit for bit"
-                )
+                if differences:
+                    verdict = f"DIFFERS ({how}): " + "; ".join(differences[:5])
+                elif how == "bit for bit":
+                    verdict = "the committed numbers, bit for bit"
+                else:
+                    verdict = (
+                        f"what holds {how}: the same seeds, statuses and first LM iterations (the power series: "
+                        "error norms to 1e-6); the final numbers differ by round-off grown along each trajectory"
+                    )
                 lines.append(f"{name}: {verdict}")
     return lines, differing
 
