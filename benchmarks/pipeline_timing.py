@@ -13,7 +13,6 @@ from __future__ import annotations
 import argparse
 import json
 import os
-import platform
 import re
 import subprocess
 import sys
@@ -22,10 +21,11 @@ import time
 from pathlib import Path
 
 from suite.pipeline import ROOT, copy_working_tree, pipeline_profiles
+from suite.provenance import numeric_platform
 
 STAGE = re.compile(r"^Running stage '([^']+)'")
 TRAINING = re.compile(r"\((\d+) computed\), (\d+) failed, ([0-9.]+) s$")
-MLFLOW = re.compile(r"MLflow: (\d+) repeat runs logged in ([0-9.]+) s")
+MLFLOW = re.compile(r"MLflow: (\d+) repeat runs? logged in ([0-9.]+) s")
 TOOK = re.compile(r"^stage \S+ took ([0-9.]+) s")
 
 
@@ -67,18 +67,24 @@ def _report(profile: str, result, total: float) -> None:
         if match := STAGE.match(line):
             current = match.group(1)
             stages[current] = {}
-        elif current and (match := TRAINING.search(line)):
-            stages[current].update(repeats=int(match.group(1)), training_s=float(match.group(3)))
-        elif current and (match := MLFLOW.search(line)):
-            stages[current]["mlflow_s"] = float(match.group(2))
+        elif current and (match := TRAINING.search(line)):  # an experiment stage runs each of a profile's
+            label = line[: match.start()].rsplit(":", 1)[0].strip()
+            experiment = {"repeats": int(match.group(1)), "training_s": float(match.group(3))}
+            stages[current].setdefault("experiments", {})[label] = experiment
+        elif current and (match := MLFLOW.search(line)) and stages[current].get("experiments"):
+            experiment["mlflow_s"] = float(match.group(2))
         elif current and (match := TOOK.match(line)):
             stages[current]["stage_s"] = float(match.group(1))
     summary = {
         "profile": profile,
-        "machine": f"{platform.machine()}, {os.cpu_count()} cores",
+        "machine": f"{os.cpu_count()} cores, {numeric_platform()}",
         "dvc_repro_s": round(total, 1),
-        "training_s": round(sum(s.get("training_s", 0) for s in stages.values()), 1),
-        "mlflow_s": round(sum(s.get("mlflow_s", 0) for s in stages.values()), 1),
+        "training_s": round(
+            sum(e["training_s"] for s in stages.values() for e in s.get("experiments", {}).values()), 1
+        ),
+        "mlflow_s": round(
+            sum(e.get("mlflow_s", 0) for s in stages.values() for e in s.get("experiments", {}).values()), 1
+        ),
         "stages": stages,
     }
     out = ROOT / "reports" / "benchmarks" / f"pipeline_{profile}.json"
