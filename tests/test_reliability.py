@@ -252,13 +252,19 @@ def test_a_failed_repeat_keeps_the_others_and_the_tables_count_it(tmp_path, monk
     assert "3 repeats, 1 failed" in reporting.failures_note({"PINN greedy": report.frame})
 
 
-def test_the_pipeline_moves_results_of_other_code_aside_and_recomputes(tmp_path, monkeypatch):
+def quick_profile_into(tmp_path: Path, monkeypatch) -> tuple[Path, pipeline.Profile]:
+    """params.yaml's quick profile (from a copy of params.yaml), its stores under tmp_path, tracking off."""
     params = tmp_path / "params.yaml"
     params.write_text((ROOT / "params.yaml").read_text())
     profile = pipeline.load_profile(params, "quick")
     monkeypatch.setattr(pipeline.profiles, "store_for", lambda profile, problem, solver: ResultStore(tmp_path / f"{problem}__{solver}"))  # fmt: skip  # noqa: E501
     monkeypatch.setattr(pipeline.Tracker, "connect", classmethod(lambda cls, uri=None: (_ for _ in ()).throw(
         pipeline.TrackingUnavailable("tracking off in this test"))))  # fmt: skip
+    return params, profile
+
+
+def test_the_pipeline_moves_results_of_other_code_aside_and_recomputes(tmp_path, monkeypatch):
+    params, profile = quick_profile_into(tmp_path, monkeypatch)
     pipeline.stage_experiment(profile, "bp1", "pinn-single", repeats=1)
     monkeypatch.setattr(pipeline.profiles, "code_digest", lambda *args, **kwargs: "other-code")
     pipeline.stage_experiment(profile, "bp1", "pinn-single", repeats=1)
@@ -271,12 +277,7 @@ def test_the_pipeline_moves_results_of_other_code_aside_and_recomputes(tmp_path,
 def test_the_experiment_stage_runs_every_experiment_of_a_profile_and_refuses_a_bad_one_before_any_training(
     tmp_path, monkeypatch
 ):
-    params = tmp_path / "params.yaml"
-    params.write_text((ROOT / "params.yaml").read_text())
-    profile = pipeline.load_profile(params, "quick")
-    monkeypatch.setattr(pipeline.profiles, "store_for", lambda profile, problem, solver: ResultStore(tmp_path / f"{problem}__{solver}"))  # fmt: skip  # noqa: E501
-    monkeypatch.setattr(pipeline.Tracker, "connect", classmethod(lambda cls, uri=None: (_ for _ in ()).throw(
-        pipeline.TrackingUnavailable("tracking off in this test"))))  # fmt: skip
+    _, profile = quick_profile_into(tmp_path, monkeypatch)
     real_experiment_for = pipeline.profiles.experiment_for
 
     def refuse_the_last(profile, problem, solver):
