@@ -33,7 +33,6 @@ for _variable in ("OMP_NUM_THREADS", "MKL_NUM_THREADS", "OPENBLAS_NUM_THREADS"):
 import argparse  # noqa: E402
 import dataclasses  # noqa: E402
 import json  # noqa: E402
-import platform  # noqa: E402
 import time  # noqa: E402
 from pathlib import Path  # noqa: E402
 
@@ -46,6 +45,7 @@ from problems import get_problem  # noqa: E402
 from solvers import build_solver  # noqa: E402
 from solvers.levenberg_marquardt import levenberg_marquardt  # noqa: E402
 from suite.core.seeds import repeat_seeds  # noqa: E402
+from suite.provenance import numeric_platform  # noqa: E402
 
 ROOT = Path(__file__).resolve().parents[1]
 SUITE_BATCHES = (1, 16, 64, 256)
@@ -209,8 +209,8 @@ def main() -> None:
             "speedup_by_batch": {str(row["seeds"]): ms / row["ms_per_seed_iteration"] for row in suite},
         }
     report = {
-        "machine": f"{platform.machine()} {os.cpu_count()} cores ({platform.processor() or 'cpu'}), torch "
-        f"{torch.__version__}, scipy {scipy.__version__}, numpy {np.__version__}; one core, CPU time",
+        "machine": f"{os.cpu_count()} cores, {numeric_platform()}, scipy {scipy.__version__}, numpy "
+        f"{np.__version__}; one core, CPU time",
         "protocol": f"bp1 last greedy stage [-0.495, 0]^2, 15x15 grid, P = {P}, R = {R}, {args.iterations} LM "
         f"iterations per seed, {args.rounds} interleaved rounds (medians)",
         "floor": {
