@@ -2,10 +2,11 @@
 # Set up a fresh machine and run the pipeline (MLflow in ./mlflow.db).
 #   bash scripts/reproduce.sh           # `dvc repro` here: every profile of params.yaml's pipeline_profiles
 #                                       # from the committed stores (on a fresh clone nothing is stale: seconds)
-#   bash scripts/reproduce.sh fast      # retrain one profile from scratch (the README's main job: fast, about
-#                                       # 10 min on 2 cores) in a copy of this tree under runs/<profile>/, then
-#                                       # compare its stores with the committed ones bit for bit; quick and
-#                                       # any other defined profile work too. No tracked file here changes.
+#   bash scripts/reproduce.sh fast      # retrain one profile from scratch (the README's main job: fast, 10-17
+#                                       # min on 2 cores, by CPU) in a copy of this tree under runs/<profile>/,
+#                                       # then compare its stores with the committed ones (bit for bit on their
+#                                       # own CPU, elsewhere what holds across CPUs); quick and any other
+#                                       # defined profile work too. No tracked file here changes.
 set -euo pipefail
 cd "$(dirname "$0")/.."
 bash scripts/setup_env.sh pipeline

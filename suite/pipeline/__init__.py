@@ -13,7 +13,8 @@ params.yaml holds every profile (the problems, and per solver the repeats and se
 - ``report``: compile reports/report.tex with pdflatex into reports/<profile>/report.pdf.
 
 And one command that is not a stage: ``compare --profile P --fresh DIR`` checks a retrained copy's stores
-(``scripts/reproduce.sh P`` makes one) against the committed ``results/P/``, bit for bit.
+(``scripts/reproduce.sh P`` makes one) against the committed ``results/P/``: bit for bit where the committed rows
+come from this numeric platform, else on what holds across CPUs (``suite.store.reproduction_differences``).
 
 One module per stage (``*_stage.py``); ``profiles`` reads params.yaml for all of them. The names below are
 imported on first use, so that a stage process loads only its own module (an experiment stage no longer
