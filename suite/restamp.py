@@ -23,7 +23,7 @@ from suite.core.metrics import metric_names
 from suite.experiment import Experiment
 from suite.provenance import code_digest, numeric_platform
 from suite.runner import run_chunk
-from suite.store import PARAMETERS, PLATFORM, UNKNOWN_PLATFORM, ResultStore, experiment_of
+from suite.store import PARAMETERS, ResultStore, experiment_of, platforms
 
 COMPARED = ("status", "loss", "iterations")
 
@@ -67,9 +67,9 @@ def _differences(stored: pd.Series, fresh: dict, n: int) -> list[str]:
     return found
 
 
-def _mismatch_advice(stored: pd.Series, path: Path) -> str:
-    made_on = stored.get(PLATFORM)
-    made_on = made_on if isinstance(made_on, str) else UNKNOWN_PLATFORM
+def _mismatch_advice(stored: pd.DataFrame, path: Path) -> str:
+    """Why a recomputed repeat (the one row of ``stored``) may differ: the code, or another numeric platform."""
+    (made_on,) = platforms(stored)
     here = numeric_platform()
     if made_on != here:
         return (
@@ -108,7 +108,7 @@ def restamp_file(path: Path, check: int = 1, dry_run: bool = False) -> RestampRe
                 len(frame),
                 tuple(checked),
                 "mismatch",
-                f"repeat {index}: {'; '.join(problems)}. " + _mismatch_advice(by_repeat.loc[index], path),
+                f"repeat {index}: {'; '.join(problems)}. " + _mismatch_advice(by_repeat.loc[[index]], path),
             )
     if dry_run:
         return RestampReport(path, current.label, len(frame), tuple(checked), "would restamp")

@@ -347,6 +347,11 @@ def computed_differences(fresh: pd.DataFrame, stored: pd.DataFrame) -> list[str]
     return found
 
 
+def components(frame: pd.DataFrame) -> int:
+    """The number of components n of T a store frame scores (its T<i>_Linf columns)."""
+    return sum(1 for c in frame.columns if c.startswith("T") and c.endswith("_Linf"))
+
+
 def platforms(frame: pd.DataFrame) -> list[str]:
     """Each row's numeric platform (UNKNOWN_PLATFORM where the store predates the column)."""
     if PLATFORM not in frame:
@@ -366,18 +371,19 @@ def cross_platform_differences(fresh: pd.DataFrame, stored: pd.DataFrame) -> lis
     if fresh["repeat"].tolist() != stored["repeat"].tolist():
         return [f"repeats {fresh['repeat'].tolist()[:5]}... against {stored['repeat'].tolist()[:5]}..."]
     found = [f"column {key}" for key in ("fingerprint", "seed", "status") if not fresh[key].equals(stored[key])]
-    norms = [column for column in fresh.columns if column in stored and column.startswith("T") and
-             column.rpartition("_")[2] in ("L1", "L2", "Linf")]  # fmt: skip
+    norms = list(metric_names(components(stored)))
+
+    def first_iterations(frame: pd.DataFrame, index: int) -> list[tuple[int, float]]:
+        curve = decode_loss_curve(frame[LOSS_CURVE].iloc[index]) if LOSS_CURVE in frame else []
+        return [(i, loss) for stage, i, loss in curve if stage == 1 and i <= CROSS_PLATFORM_ITERATIONS]
+
     for index, repeat in enumerate(fresh["repeat"]):
-        new = decode_loss_curve(fresh[LOSS_CURVE].iloc[index]) if LOSS_CURVE in fresh else []
-        old = decode_loss_curve(stored[LOSS_CURVE].iloc[index]) if LOSS_CURVE in stored else []
+        new, old = first_iterations(fresh, index), first_iterations(stored, index)
         if new and old:
-            early_new = [(i, loss) for stage, i, loss in new if stage == 1 and i <= CROSS_PLATFORM_ITERATIONS]
-            early_old = [(i, loss) for stage, i, loss in old if stage == 1 and i <= CROSS_PLATFORM_ITERATIONS]
-            if [i for i, _ in early_new] != [i for i, _ in early_old] or not np.allclose(
-                [loss for _, loss in early_new], [loss for _, loss in early_old], rtol=CURVE_RTOL, atol=0
+            if [i for i, _ in new] != [i for i, _ in old] or not np.allclose(
+                [loss for _, loss in new], [loss for _, loss in old], rtol=CURVE_RTOL, atol=0
             ):
-                found.append(f"first iterations' losses of repeat {int(repeat)}: {early_new} against {early_old}")
+                found.append(f"first iterations' losses of repeat {int(repeat)}: {new} against {old}")
             continue
         a, b = fresh.loc[index, norms].to_numpy(float), stored.loc[index, norms].to_numpy(float)
         large = (np.abs(a) > 1e-9) | (np.abs(b) > 1e-9)

@@ -30,7 +30,7 @@ from solvers.base import USABLE_STATUSES
 from suite.core.errors import ObsbenchError
 from suite.core.metrics import Summary, metric_names
 from suite.experiment import Experiment
-from suite.store import LOSS_CURVE, PARAMETERS, PLATFORM, decode_loss_curve, export_networks
+from suite.store import LOSS_CURVE, PARAMETERS, PLATFORM, components, decode_loss_curve, export_networks
 
 DEFAULT_URI = "sqlite:///mlflow.db"
 FINGERPRINT_TAG = "obsbench.fingerprint"
@@ -121,11 +121,6 @@ def aggregate_metrics(frame: pd.DataFrame, n: int) -> dict[str, float]:
         if len(values) and np.isfinite(values).any():
             out[f"{name}_median"] = float(np.nanmedian(values))
     return {k: float(v) for k, v in out.items()}
-
-
-def _components(frame: pd.DataFrame) -> int:
-    """The number of components n of T a store frame scores (its T<i>_Linf columns)."""
-    return sum(1 for c in frame.columns if c.startswith("T") and c.endswith("_Linf"))
 
 
 def mlflow_experiment_name(problem: str) -> str:
@@ -295,7 +290,7 @@ class Tracker:
 
         started = time.perf_counter()
         now = int(time.time() * 1000)
-        aggregates = aggregate_metrics(frame, _components(frame))
+        aggregates = aggregate_metrics(frame, components(frame))
         self._call(
             "log aggregate metrics",
             self.client.log_batch,
@@ -329,7 +324,7 @@ class Tracker:
 
         done = self.logged_repeats(parent, experiment_id)
         pending = frame[~frame["repeat"].astype(int).isin(done)]
-        names = metric_names(_components(frame))
+        names = metric_names(components(frame))
         for row in pending.itertuples(index=False):
             values = row._asdict()
             # the run's times are the training's (wall_time_s per repeat), not the few ms logging takes
