@@ -1,10 +1,11 @@
 """Benchmark: restarts chosen by training loss (the greedy PINN's `candidates` option) against bimodal seeds.
 
-Run on purpose: ``python benchmarks/greedy_candidates.py [--seeds 64] [--problems bp1,bp2]`` (about 20
-minutes on 2 cores; a run of some problems keeps the others' committed rows). Each variant trains the greedy
-PINN over the first N repeat seeds of the fast profile's experiment (the seeds its store holds,
-`suite.core.seeds.repeat_seeds`), with the fast profile's settings (fixed linear part, Chebyshev-Lobatto
-nodes) and one change (candidates, longer first stages or shorter late ones: ``stage_iterations``). Reported
+Run on purpose: ``python benchmarks/greedy_candidates.py [--seeds 64] [--problems bp1,bp2] [--only TEXT]``
+(about 30 minutes on 2 cores; a run of some problems, or of the variants whose names contain ``--only``, keeps
+the other committed rows). Each variant trains the greedy PINN over the first N repeat seeds of the fast
+profile's experiment (the seeds its store holds, `suite.core.seeds.repeat_seeds`), with the fast profile's
+settings (fixed linear part, Chebyshev-Lobatto nodes) and one change (candidates, longer first stages or
+shorter late ones: ``stage_iterations``; fewer, coarser stages: ``schedule``). Reported
 per variant: the median and 95th percentile of every cell of the paper's table, the largest share of seeds
 above the paper's greedy median in any cell (goal 3 of issue 15 needs it below 5%: every 95th percentile
 below the paper's median), the largest ratio of a median to the paper's (goal 3 needs <= 0.1), and the CPU
@@ -23,6 +24,8 @@ from pathlib import Path
 import numpy as np
 from joblib import Parallel, delayed
 
+from suite.provenance import numeric_platform
+
 ROOT = Path(__file__).resolve().parents[1]
 FAST = {"fixed_linear": "true", "train_grid": "lobatto"}
 
@@ -32,9 +35,12 @@ def _candidates(iterations: str, candidates: int, choose_after: int) -> dict:
 
 
 FIRST_FOUR = "400,400,400,400"
+# bp1's fast-profile collocation (params.yaml), beside which its coarser schedules are measured
+BP1_IMAGES = {"max_iterations": "400", "image_radius": "0.5", "train_points": "12"}
+BP2_RESTARTS = _candidates("200", 2, 5)
 VARIANTS = {
     "bp1": {
-        "400 it/stage (fast profile)": {"max_iterations": "400"},
+        "400 it/stage (fast profile before image collocation)": {"max_iterations": "400"},
         "300 it/stage": {"max_iterations": "300"},
         "600 it/stage": {"max_iterations": "600"},
         "400 it/stage, 2 candidates chosen after stage 4": _candidates("400", 2, 4),
@@ -60,6 +66,16 @@ VARIANTS = {
             **_candidates("150", 4, 4),
             "stage_iterations": "3000,400,400,400",
         },
+        # fewer greedy stages (issue 15): the paper's 18 end in steps of 0.01 and 0.001
+        "images within 0.5, 12 nodes, 400 it/stage, the paper's 18 stages (fast profile)": BP1_IMAGES,
+        "images within 0.5, 12 nodes, 400 it/stage, 7 stages (-0.1 .. -0.4, -0.45, -0.48, -0.495)": {
+            **BP1_IMAGES,
+            "schedule": "-0.1,-0.2,-0.3,-0.4,-0.45,-0.48,-0.495",
+        },
+        "images within 0.5, 12 nodes, 400 it/stage, 5 stages (-0.1 .. -0.4, -0.495)": {
+            **BP1_IMAGES,
+            "schedule": "-0.1,-0.2,-0.3,-0.4,-0.495",
+        },
     },
     "bp2": {
         "200 it/stage (fast profile before this benchmark)": {"max_iterations": "200"},
@@ -67,6 +83,20 @@ VARIANTS = {
         "200 it/stage, 2 candidates chosen after stage 5": _candidates("200", 2, 5),
         "200 it/stage, 3 candidates chosen after stage 5": _candidates("200", 3, 5),
         "150 it/stage, 2 candidates chosen after stage 5": _candidates("150", 2, 5),
+        # fewer greedy stages (issue 15): the paper's 19 end in 11 steps of 0.01
+        "200 it/stage, 2 candidates chosen after stage 5, the paper's 19 stages (fast profile)": BP2_RESTARTS,
+        "200 it/stage, 2 candidates chosen after stage 5, 10 stages (-0.1 .. -0.8, -0.85, -0.91)": {
+            **BP2_RESTARTS,
+            "schedule": "-0.1,-0.2,-0.3,-0.4,-0.5,-0.6,-0.7,-0.8,-0.85,-0.91",
+        },
+        "300 it/stage, 2 candidates chosen after stage 5, 10 stages (-0.1 .. -0.8, -0.85, -0.91)": {
+            **_candidates("300", 2, 5),
+            "schedule": "-0.1,-0.2,-0.3,-0.4,-0.5,-0.6,-0.7,-0.8,-0.85,-0.91",
+        },
+        "200 it/stage, 2 candidates chosen after stage 2, 5 stages (-0.2, -0.4, -0.6, -0.8, -0.91)": {
+            **_candidates("200", 2, 2),
+            "schedule": "-0.2,-0.4,-0.6,-0.8,-0.91",
+        },
     },
 }
 
@@ -100,6 +130,7 @@ def measure(problem_name: str, options: dict, seeds: list[int], n_jobs: int, cel
             for cell in cells
         },
         "cpu_seconds_per_repeat": cpu / len(seeds),
+        "machine": numeric_platform(),
     }
 
 
@@ -107,6 +138,7 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--seeds", type=int, default=64)
     parser.add_argument("--problems", default="bp1,bp2")
+    parser.add_argument("--only", default="", help="run only the variants whose names contain this text")
     parser.add_argument("--n-jobs", type=int, default=2)
     parser.add_argument("--out", type=Path, default=ROOT / "reports" / "benchmarks")
     args = parser.parse_args()
@@ -126,8 +158,11 @@ def main() -> None:
         cells = metric_names(2)
         greedy = paper[problem_name]["pinn_greedy"]
         medians = {cell: greedy[cell.split("_")[0]][cell.split("_")[1]][0] for cell in cells}
-        results = {}
+        kept = report["problems"].get(problem_name, {}).get("variants", {}) if args.only else {}
+        results = {name: result for name, result in kept.items() if name in VARIANTS[problem_name]}
         for name, change in VARIANTS[problem_name].items():
+            if args.only not in name:
+                continue
             result = measure(problem_name, {**FAST, **change}, seeds, args.n_jobs, cells)
             above = {cell: float(np.mean(np.array(result["cells"][cell]["values"]) > medians[cell])) for cell in cells}
             result["share_above_paper_median"] = above
@@ -136,7 +171,8 @@ def main() -> None:
             results[name] = result
             share = result["worst_share_above_paper_median"]
             print(problem_name, name, f"{result['cpu_seconds_per_repeat']:.2f} s/repeat, above {share:.3f}", flush=True)
-        report["problems"][problem_name] = {"paper_median": medians, "variants": results}
+        ordered = {name: results[name] for name in VARIANTS[problem_name] if name in results}
+        report["problems"][problem_name] = {"paper_median": medians, "variants": ordered}
     report["problems"] = {name: report["problems"][name] for name in VARIANTS if name in report["problems"]}
     args.out.mkdir(parents=True, exist_ok=True)
     (args.out / "greedy_candidates.json").write_text(json.dumps(report, indent=1))
@@ -147,21 +183,24 @@ def main() -> None:
         "repeat seeds, fixed linear part and Chebyshev-Lobatto nodes, one change per row. `above` is the largest "
         "share of seeds whose error exceeds the paper's greedy median in any of the six cells (every 95th "
         "percentile is below the paper's median when it is under 5%); `worst median / paper` the largest ratio "
-        "of our median to the paper's (10x below: <= 0.1). CPU seconds per repeat, training only.",
+        "of our median to the paper's (10x below: <= 0.1). CPU seconds per repeat, training only, on the "
+        "row's machine (its numeric platform; rows without one were measured on the machine of 2026-12-15): "
+        "compare CPU times within one machine only.",
         "",
     ]
     for problem_name, entry in report["problems"].items():
         lines += [
             f"## {problem_name}",
             "",
-            "| variant | CPU s per repeat | above | worst median / paper | Linf(T1) median (p95) "
+            "| variant | CPU s per repeat | machine | above | worst median / paper | Linf(T1) median (p95) "
             "| L1(T2) median (p95) |",
-            "|---|---|---|---|---|---|",
+            "|---|---|---|---|---|---|---|",
         ]
         for name, result in entry["variants"].items():
             t1, t2 = result["cells"]["T1_Linf"], result["cells"]["T2_L1"]
             lines.append(
-                f"| {name} | {result['cpu_seconds_per_repeat']:.2f} | {result['worst_share_above_paper_median']:.1%} | "
+                f"| {name} | {result['cpu_seconds_per_repeat']:.2f} | {result.get('machine', 'not recorded')} | "
+                f"{result['worst_share_above_paper_median']:.1%} | "
                 f"{result['worst_median_over_paper']:.3g} | {t1['median']:.3g} ({t1['p95']:.3g}) | "
                 f"{t2['median']:.3g} ({t2['p95']:.3g}) |"
             )

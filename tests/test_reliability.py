@@ -5,6 +5,7 @@ from __future__ import annotations
 import contextlib
 import io
 import os
+import shutil
 import signal
 import struct
 import subprocess
@@ -24,7 +25,7 @@ from suite.core.errors import ConfigError, StoreError
 from suite.core.linearization import AssumptionError
 from suite.experiment import Experiment
 from suite.provenance import code_digest, numeric_platform
-from suite.restamp import restamp_file
+from suite.restamp import OLD_CODE_PATHS, old_code, restamp_file
 from suite.runner import RunOptions, run_experiment
 from suite.store import PARAMETERS, PLATFORM, ResultStore, computed_differences
 
@@ -364,6 +365,73 @@ def test_restamp_refuses_results_the_current_code_does_not_reproduce_and_leaves_
     elsewhere = restamp_file(path, check=1)
     assert elsewhere.outcome == "mismatch" and "numeric platform 'x86_64 other-cpu AVX512 torch-0'" in elsewhere.detail
     assert f"this machine is {numeric_platform()!r}" in elsewhere.detail
+
+
+def old_code_copy(folder: Path, edit: tuple[str, str, str]) -> Path:
+    """The project's code copied to ``folder`` with one edit (file, old text, new text): the "code before"."""
+    for name in OLD_CODE_PATHS:
+        shutil.copytree(ROOT / name, folder / name, ignore=shutil.ignore_patterns("__pycache__"))
+    file, old, new = edit
+    text = (folder / file).read_text()
+    assert old in text
+    (folder / file).write_text(text.replace(old, new, 1))
+    return folder
+
+
+def foreign_store(tmp_path: Path, code_version: str) -> Path:
+    """A store file made by code ``code_version`` on another CPU (so a plain restamp cannot check it here)."""
+    store = ResultStore(tmp_path / "results")
+    old = experiment(3)
+    old = Experiment(old.problem, old.solver, 3, old.root_seed, old.settings, code_version=code_version)
+    run_experiment(old, store)
+    path = store.path(old)
+    frame = store.read_file(path)
+    frame[PLATFORM] = "x86_64 other-cpu AVX512 torch-0"
+    frame.to_parquet(path, index=False)
+    return path
+
+
+def test_restamp_against_the_old_code_compares_both_codes_here_for_results_made_on_another_cpu(tmp_path):
+    # the old code differs from the current one by a comment: another digest, the same numbers
+    tree = old_code_copy(tmp_path / "old", ("solvers/base.py", '"""', '"""Before the change. '))
+    old_digest = code_digest("bp1", root=tree)
+    assert old_digest != code_digest("bp1")
+    path = foreign_store(tmp_path, old_digest)
+    before = ResultStore.read_file(path)
+    report = restamp_file(path, check=2, against=tree)
+    assert report.outcome == "restamped" and report.checked == (0, 1)
+    after = ResultStore.read_file(path)
+    assert set(after["code_version"]) == {code_digest("bp1")}
+    assert same_numbers(before.drop(columns=["fingerprint", "code_version"]),
+                        after.drop(columns=["fingerprint", "code_version"]))  # fmt: skip
+    assert set(after[PLATFORM]) == {"x86_64 other-cpu AVX512 torch-0"}  # still where its numbers were made
+
+
+def test_restamp_against_old_code_that_computes_other_numbers_or_did_not_make_the_results_refuses(tmp_path):
+    # the old code's bp1 weights the origin term 2 instead of 1: other numbers from the same seeds
+    tree = old_code_copy(tmp_path / "old", ("solvers/pinn.py", "w_origin: float = 1.0", "w_origin: float = 2.0"))
+    path = foreign_store(tmp_path, code_digest("bp1", root=tree))
+    untouched = path.read_bytes()
+    report = restamp_file(path, check=1, against=tree)
+    assert report.outcome == "mismatch" and "repeat 0" in report.detail and f"code in {tree}" in report.detail
+    assert path.read_bytes() == untouched
+    with pytest.raises(ConfigError, match=r"digest for bp1 is \w+, the stored rows were made by code older"):
+        restamp_file(foreign_store(tmp_path / "other", "older"), against=tree)
+    with pytest.raises(ConfigError, match="neither a folder nor a git revision"):
+        with old_code("no-such-revision-xyz"):
+            pass
+
+
+def test_cli_restamp_against_a_git_revision_extracts_that_code(tmp_path, capsys):
+    from suite import cli
+
+    head = subprocess.run(["git", "-C", str(ROOT), "rev-parse", "HEAD"], capture_output=True, text=True)
+    with old_code("HEAD") as tree:
+        assert (tree / "solvers" / "pinn.py").is_file() and tree.name == head.stdout.strip()[:12]
+        assert not (tree / "results").exists()  # only the code
+    assert not tree.exists()
+    assert cli.main(["restamp", "--store", str(tmp_path), "--check", "0", "--against", "HEAD"]) == 2
+    assert "check must be a positive integer" in capsys.readouterr().err
 
 
 def test_cli_restamp_dry_run_writes_nothing_and_a_real_run_makes_the_store_current(tmp_path, capsys):

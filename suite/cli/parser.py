@@ -148,6 +148,12 @@ def build_parser() -> argparse.ArgumentParser:
     restamp.add_argument("--store", default=str(DEFAULT_STORE), type=_folder, help="results folder (default results/)")
     restamp.add_argument("--check", type=int, default=1, help="repeats recomputed per file (default 1)")
     restamp.add_argument("--dry-run", action="store_true", help="check only; write nothing")
+    restamp.add_argument(
+        "--against",
+        metavar="REVISION",
+        help="the git revision (or folder) of the code that made the results: compare the current code with it "
+        "on this machine instead of with the stored numbers (results made on another CPU)",
+    )
 
     observe = commands.add_parser(
         "observe", help="simulate the observer z+ = A z + b(y), x_hat = T_hat^-1(z) with a trained or loaded T_hat"

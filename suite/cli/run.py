@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import argparse
+import contextlib
 from pathlib import Path
 
 from problems import get_problem
@@ -95,18 +96,21 @@ def command_sync(args: argparse.Namespace) -> int:
 
 
 def command_restamp(args: argparse.Namespace) -> int:
-    from suite.restamp import restamp_file
+    from suite.core.errors import require_integer
+    from suite.restamp import CHECK_HINT, old_code, restamp_file
 
+    require_integer("check", args.check, hint=CHECK_HINT)  # before the old code is extracted
     store = ResultStore(Path(args.store))
     mismatched = 0
     files = list(store.files())
     if not files:
         print(f"no results in {args.store}/")
-    for path in files:
-        report = restamp_file(path, check=args.check, dry_run=args.dry_run)
-        checked = f", checked repeats {', '.join(map(str, report.checked))}" if report.checked else ""
-        print(f"{report.label}: {count(report.repeats, 'repeat')}, {report.outcome}{checked}  ({path})", flush=True)
-        if report.outcome == "mismatch":
-            mismatched += 1
-            warn(report.detail)
+    with old_code(args.against) if args.against else contextlib.nullcontext() as tree:
+        for path in files:
+            report = restamp_file(path, check=args.check, dry_run=args.dry_run, against=tree)
+            checked = f", checked repeats {', '.join(map(str, report.checked))}" if report.checked else ""
+            print(f"{report.label}: {count(report.repeats, 'repeat')}, {report.outcome}{checked}  ({path})", flush=True)
+            if report.outcome == "mismatch":
+                mismatched += 1
+                warn(report.detail)
     return 1 if mismatched else 0
