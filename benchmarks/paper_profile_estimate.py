@@ -7,7 +7,7 @@ thread) and its LM iterations. So the projection is sum(repeats x mean seconds p
 experiment; an experiment with no stored repeat borrows the seconds per repeat of the same solver on
 another problem. It also says how many LM iterations fit in 10 minutes at the measured seconds per
 seed-iteration: the budget a 10-minute paper profile would have to fit. Writes
-reports/benchmarks/pipeline_<profile>_estimate.{json,md}.
+reports/benchmarks/pipeline_<profile>_estimate[_<suffix>].{json,md} (``--suffix`` keeps another machine's files).
 
 ``--sample N`` measures instead of reading the store: it runs the first N repeats of every experiment of the
 profile (the runner's own chunks, ``n_jobs`` workers, a temporary store) and projects from those, so the
@@ -25,6 +25,7 @@ import tempfile
 from pathlib import Path
 
 from suite.pipeline import ROOT, ProfileResults, experiment_for, load_profile
+from suite.provenance import numeric_platform
 from suite.runner import RunOptions, run_experiment
 from suite.store import ResultStore
 
@@ -35,6 +36,7 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__)
     parser.add_argument("--profile", default="paper")
     parser.add_argument("--sample", type=int, default=0, help="measure N repeats of every experiment now")
+    parser.add_argument("--suffix", default="", help="written as pipeline_<profile>_estimate_<suffix>.*")
     args = parser.parse_args()
     profile = load_profile(name=args.profile)
     results = ProfileResults(profile)
@@ -75,7 +77,7 @@ def main() -> None:
     summary = {
         "profile": profile.name,
         "source": f"{args.sample} repeats per experiment measured" if args.sample else "stored repeats",
-        "machine": f"{platform.machine()}, {os.cpu_count()} cores",
+        "machine": f"{os.cpu_count()} cores, {numeric_platform() if args.sample else platform.machine()}",
         "n_jobs": profile.n_jobs,
         "experiments": rows,
         "projected_training_s": round(sum(r["projected_s"] for r in known), 1),
@@ -107,7 +109,8 @@ def main() -> None:
         f"{iterations:.3g}, so a 10-minute paper profile needs {summary['speedup_needed_for_10_minutes']}x "
         "less training time.",
     ]
-    out = ROOT / "reports" / "benchmarks" / f"pipeline_{profile.name}_estimate"
+    suffix = f"_{args.suffix}" if args.suffix else ""
+    out = ROOT / "reports" / "benchmarks" / f"pipeline_{profile.name}_estimate{suffix}"
     out.with_suffix(".json").write_text(json.dumps(summary, indent=2) + "\n")
     out.with_suffix(".md").write_text("\n".join(lines) + "\n")
     print("\n".join(lines))
