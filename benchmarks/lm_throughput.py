@@ -20,7 +20,8 @@ every trainer, ``--iterations`` LM iterations (trial points) per seed and no oth
     (triangular solves), at this machine's best batched float64 matmul rate measured in the same round
     (``torch.bmm`` on (64, 57, 456) x (64, 456, 57)).
 
-Writes reports/benchmarks/lm_throughput.json, .md and .png.
+Writes reports/benchmarks/lm_throughput[_<suffix>].json, .md and .png (``--gram-row-multiple 12``: the suite pads its
+J^T J product as the fast profile does, see benchmarks/gram_padding.py).
 """
 
 from __future__ import annotations
@@ -52,9 +53,9 @@ SUITE_BATCHES = (1, 16, 64, 256)
 PEERS = ("scipy-lm-exact", "scipy-trf-exact", "scipy-lm-fd")
 
 
-def stage_kernel():
+def stage_kernel(gram_row_multiple: int = 1):
     problem = get_problem("bp1")
-    solver = build_solver("pinn-greedy", {})
+    solver = build_solver("pinn-greedy", {"gram_row_multiple": str(gram_row_multiple)})
     architecture = solver.architecture(problem)
     stage = solver.build_stage(problem, problem.domain_lower)
     dT0 = torch.as_tensor(solver.target_jacobian(problem))
@@ -115,7 +116,7 @@ def run_peer(kernel, peer: str, theta0: np.ndarray, iterations: int) -> tuple[fl
     return seconds / trials, np.array(losses), trials / len(theta0)
 
 
-def plot(report: dict, out: Path) -> None:
+def plot(report: dict, out: Path, name: str = "lm_throughput") -> None:
     try:
         import matplotlib
 
@@ -142,7 +143,7 @@ def plot(report: dict, out: Path) -> None:
     axis.set_xticks(sizes, [str(s) for s in sizes])
     axis.legend(fontsize=8, loc="upper right")
     figure.tight_layout()
-    figure.savefig(out / "lm_throughput.png", dpi=120)
+    figure.savefig(out / f"{name}.png", dpi=120)
 
 
 def main() -> None:
@@ -152,12 +153,17 @@ def main() -> None:
     parser.add_argument("--peer-seeds", type=int, default=6, help="seeds for each scipy peer")
     parser.add_argument("--rounds", type=int, default=3, help="interleaved rounds (medians are reported)")
     parser.add_argument("--out", type=Path, default=ROOT / "reports" / "benchmarks")
+    parser.add_argument("--suffix", default="", help="written as lm_throughput_<suffix>.* (another machine's)")
+    parser.add_argument(
+        "--gram-row-multiple", type=int, default=1, help="the suite's J^T J rows padded to a multiple of this"
+    )
     args = parser.parse_args()
+    name = f"lm_throughput_{args.suffix}" if args.suffix else "lm_throughput"
     if args.plot_only:
-        plot(json.loads((args.out / "lm_throughput.json").read_text()), args.out)
+        plot(json.loads((args.out / f"{name}.json").read_text()), args.out, name)
         return
     torch.set_num_threads(1)
-    architecture, kernel, options = stage_kernel()
+    architecture, kernel, options = stage_kernel(args.gram_row_multiple)
     seeds = repeat_seeds(0, "bp1", "lm-benchmark", max(SUITE_BATCHES))
     theta_all = np.stack([architecture.initial_parameters(seed) for seed in seeds])
     run_suite(kernel, options, theta_all[:2], 2)  # compile and warm up
@@ -212,7 +218,8 @@ def main() -> None:
         "machine": f"{os.cpu_count()} cores, {numeric_platform()}, scipy {scipy.__version__}, numpy "
         f"{np.__version__}; one core, CPU time",
         "protocol": f"bp1 last greedy stage [-0.495, 0]^2, 15x15 grid, P = {P}, R = {R}, {args.iterations} LM "
-        f"iterations per seed, {args.rounds} interleaved rounds (medians)",
+        f"iterations per seed, {args.rounds} interleaved rounds (medians); the suite's J^T J product on "
+        f"{kernel.gram_rows} rows (gram_row_multiple {args.gram_row_multiple})",
         "floor": {
             "flops_per_iteration": flops,
             "bmm_gflops": rate,
@@ -223,7 +230,7 @@ def main() -> None:
         "peers": peers,
     }
     args.out.mkdir(parents=True, exist_ok=True)
-    (args.out / "lm_throughput.json").write_text(json.dumps(report, indent=2))
+    (args.out / f"{name}.json").write_text(json.dumps(report, indent=2))
     lines = [
         "# Levenberg-Marquardt throughput: the suite against its FLOP floor and scipy",
         "",
@@ -254,9 +261,9 @@ def main() -> None:
             f"| {peer} | {cells} | geometric mean {row['suite_over_peer_loss_geomean']:.3g}, suite lower or equal on "
             f"{row['suite_loss_lower_or_equal']} of {row['seeds']} seeds |"
         )
-    (args.out / "lm_throughput.md").write_text("\n".join(lines) + "\n")
+    (args.out / f"{name}.md").write_text("\n".join(lines) + "\n")
     print("\n".join(lines))
-    plot(report, args.out)
+    plot(report, args.out, name)
 
 
 if __name__ == "__main__":

@@ -93,6 +93,10 @@ class PinnSolver(Solver):
     stage_iterations: tuple[int, ...] = ()
     batch_size: int = 64
     schedule: tuple[float, ...] = ()
+    # the J^T J product's rows ([J r]^T: P + 1) padded with zero rows to a multiple of this (1: none). Its BLAS
+    # kernel runs edge code on other row counts: on AMD EPYC (znver3, znver5) the paper's network's 58 rows cost
+    # 1.31-1.38x 60 (benchmarks/gram_padding.py). The value of J^T J is the same, its rounding is not
+    gram_row_multiple: int = 1
 
     stochastic: ClassVar[bool] = True
 
@@ -104,6 +108,7 @@ class PinnSolver(Solver):
             raise ConfigError(f"init must be one of {', '.join(INITIALIZATIONS)}; got {self.init!r}")
         require_integer("train_points", self.train_points, minimum=2, hint=" (points per axis)")
         require_integer("batch_size", self.batch_size)
+        require_integer("gram_row_multiple", self.gram_row_multiple, maximum=64, hint=" (1: no padding; 12 on AMD EPYC)")
         require_integer("candidates", self.candidates, hint=" (networks trained per repeat; 1: no restarts)")
         require_integer("choose_after", self.choose_after, hint=" (the stage after which one candidate goes on)")
         for budget in self.stage_iterations:
@@ -313,6 +318,7 @@ class PinnSolver(Solver):
             anchor_points=stage.inputs[start : start + count].numpy() if anchored else None,
             anchor_targets=anchor.targets if anchored else None,
             anchor_weight=float(np.sqrt(self.anchor_weight)),
+            gram_row_multiple=self.gram_row_multiple,
         )
 
     # -- training -------------------------------------------------------------------------------

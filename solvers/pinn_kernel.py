@@ -495,6 +495,7 @@ class PinnLossKernel:
         anchor_points: np.ndarray | None = None,
         anchor_targets: torch.Tensor | None = None,
         anchor_weight: float = 0.0,
+        gram_row_multiple: int = 1,
     ) -> None:
         n = architecture.n
         self.sizes, self.offsets, self.code, self.linear = _layout(architecture)
@@ -511,7 +512,10 @@ class PinnLossKernel:
             np.zeros((1, n, 0)) if anchor_targets is None else np.ascontiguousarray(anchor_targets.numpy())
         )
         self.R = n * self.M + n + n * n + n * self.K
-        self._buffer: torch.Tensor | None = None  # (CHUNK, P + 1, R), reused by every call
+        # [J r]^T's rows (P + 1) padded with zero rows to a multiple of gram_row_multiple for the J^T J product:
+        # BLAS kernels work in register tiles and run edge code on other row counts (benchmarks/gram_padding.py)
+        self.gram_rows = -(-(self.P + 1) // gram_row_multiple) * gram_row_multiple
+        self._buffer: torch.Tensor | None = None  # (CHUNK, gram_rows, R), reused by every call
 
     def _run(self, theta: torch.Tensor, rows: torch.Tensor, want_jacobian: bool):
         """r (S, R) and, if asked, the buffer (S, P + 1, R) holding J^T with r as its last row."""
@@ -560,18 +564,25 @@ class PinnLossKernel:
         r, jt = self._run(theta, rows, True)
         return r.clone(), jt[:, : self.P].transpose(1, 2)
 
+    def _chunk_buffer(self) -> torch.Tensor:
+        """The reused (CHUNK, gram_rows, R) buffer: rows p < P the Jacobian's, row P the residual, the rest zero
+        (the compiled loop writes rows <= P only)."""
+        if self._buffer is None:
+            fill = torch.zeros if self.gram_rows > self.P + 1 else torch.empty
+            self._buffer = fill(CHUNK, self.gram_rows, self.R, dtype=torch.float64)
+        return self._buffer
+
     def residual_and_gradient(self, theta: torch.Tensor, rows: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         """(r (S, R), J^T r (S, P)), CHUNK networks at a time (the products summed per row, whatever the batch)."""
         S, P = theta.shape[0], self.P
         r = torch.empty(S, self.R, dtype=torch.float64)
         gradient = torch.empty(S, P, dtype=torch.float64)
-        if self._buffer is None:
-            self._buffer = torch.empty(CHUNK, P + 1, self.R, dtype=torch.float64)
+        buffer = self._chunk_buffer()
         theta_np = np.ascontiguousarray(theta.numpy())
         rows_np = np.ascontiguousarray(rows.numpy(), dtype=np.int64)
         for start in range(0, S, CHUNK):
             stop = min(start + CHUNK, S)
-            jt = self._buffer[: stop - start]
+            jt = buffer[: stop - start]
             jt_np = jt.numpy()
             self._call(theta_np[start:stop], rows_np[start:stop], jt_np[:, P], jt_np, True)
             r[start:stop] = jt[:, P]
@@ -582,17 +593,17 @@ class PinnLossKernel:
         """(r (S, R), J^T r (S, P), J^T J (S, P, P)), from the product of [J r]^T with itself.
 
         Computed CHUNK networks at a time through one reused buffer, so that the Jacobian is still in the
-        cache when the product reads it; J^T r and J^T J are views into the (S, P + 1, P + 1) product."""
+        cache when the product reads it; J^T r and J^T J are views into the (S, gram_rows, gram_rows) product (its
+        padding rows zero)."""
         S, P = theta.shape[0], self.P
         r = torch.empty(S, self.R, dtype=torch.float64)
-        gram = torch.empty(S, P + 1, P + 1, dtype=torch.float64)
-        if self._buffer is None:
-            self._buffer = torch.empty(CHUNK, P + 1, self.R, dtype=torch.float64)
+        gram = torch.empty(S, self.gram_rows, self.gram_rows, dtype=torch.float64)
+        buffer = self._chunk_buffer()
         theta_np = np.ascontiguousarray(theta.numpy())
         rows_np = np.ascontiguousarray(rows.numpy(), dtype=np.int64)
         for start in range(0, S, CHUNK):
             stop = min(start + CHUNK, S)
-            jt = self._buffer[: stop - start]
+            jt = buffer[: stop - start]
             jt_np = jt.numpy()
             self._call(theta_np[start:stop], rows_np[start:stop], jt_np[:, P], jt_np, True)
             torch.bmm(jt, jt.transpose(1, 2), out=gram[start:stop])

@@ -512,3 +512,37 @@ def test_image_radius_jacobian_is_exact():
 def test_image_radius_must_be_finite_and_not_negative(value):
     with pytest.raises(ConfigError, match="image_radius"):
         build_solver("pinn-single", {"image_radius": value})
+
+
+@pytest.mark.parametrize("multiple", [1, 12, 16])
+def test_padded_normal_equations_are_the_unpadded_ones_to_rounding_and_the_padding_stays_zero(multiple):
+    # the padding rows are zero, so J^T J and J^T r are the same sums; only the BLAS kernel's summation order
+    # may differ: entries agree to 1e-12 of the matrix's largest entry (sums of 456 products of O(1) entries,
+    # each rounded to 1e-16 relative)
+    problem = get_problem("bp1")
+    settings = {"fixed_linear": "true", "train_grid": "lobatto"}
+    plain_solver = build_solver("pinn-greedy", settings)
+    padded_solver = build_solver("pinn-greedy", {**settings, "gram_row_multiple": str(multiple)})
+    architecture = plain_solver.architecture(problem)
+    stage = plain_solver.build_stage(problem, problem.domain_lower)
+    dT0 = torch.as_tensor(plain_solver.target_jacobian(problem))
+    theta = torch.as_tensor(np.stack([architecture.initial_parameters(s, "normal") for s in range(20)]))
+    rows = torch.arange(20)
+    plain = plain_solver.loss_kernel(problem, stage, architecture, dT0).residual_and_normal_equations(theta, rows)
+    kernel = padded_solver.loss_kernel(problem, stage, architecture, dT0)
+    padded = kernel.residual_and_normal_equations(theta, rows)
+    P = architecture.parameter_count
+    assert kernel._buffer.shape[1] == -(-(P + 1) // multiple) * multiple
+    assert torch.equal(padded[0], plain[0])  # the residuals: the same compiled loop
+    for mine, reference in zip(padded[1:], plain[1:]):
+        assert mine.shape == reference.shape
+        assert torch.allclose(mine, reference, rtol=0, atol=1e-12 * float(reference.abs().max()))
+    assert not kernel._buffer[:, P + 1 :].any()  # the padding rows are never written
+    gradient = kernel.residual_and_gradient(theta, rows)[1]
+    assert torch.allclose(gradient, plain[1], rtol=0, atol=1e-12 * float(plain[1].abs().max()))
+
+
+@pytest.mark.parametrize("value", ["0", "-12", "65", "1.5"])
+def test_gram_row_multiple_must_be_a_small_positive_integer(value):
+    with pytest.raises(ConfigError, match="gram_row_multiple"):
+        build_solver("pinn-greedy", {"gram_row_multiple": value})
