@@ -104,10 +104,15 @@ def compare_training(profile, multiple: int, seeds_per_experiment: int, rounds: 
                     "experiment": experiment.label,
                     "cpu_s_per_repeat": {"1": plain, str(multiple): padded},
                     "speedup": plain / padded,
-                    "median_T1_Linf": {"1": float(np.median(errors[1])), str(multiple): float(np.median(errors[multiple]))},
+                    "median_T1_Linf": {
+                        "1": float(np.median(errors[1])),
+                        str(multiple): float(np.median(errors[multiple])),
+                    },
                 }
             )
-            print(f"{experiment.label}: {plain:.3f} -> {padded:.3f} CPU s per repeat ({plain / padded:.2f}x)", flush=True)
+            print(
+                f"{experiment.label}: {plain:.3f} -> {padded:.3f} CPU s per repeat ({plain / padded:.2f}x)", flush=True
+            )
     return rows
 
 

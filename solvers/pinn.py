@@ -108,7 +108,7 @@ class PinnSolver(Solver):
             raise ConfigError(f"init must be one of {', '.join(INITIALIZATIONS)}; got {self.init!r}")
         require_integer("train_points", self.train_points, minimum=2, hint=" (points per axis)")
         require_integer("batch_size", self.batch_size)
-        require_integer("gram_row_multiple", self.gram_row_multiple, maximum=64, hint=" (1: no padding; 12 on AMD EPYC)")
+        require_integer("gram_row_multiple", self.gram_row_multiple, maximum=64, hint=" (1: none; 12 on AMD EPYC)")
         require_integer("candidates", self.candidates, hint=" (networks trained per repeat; 1: no restarts)")
         require_integer("choose_after", self.choose_after, hint=" (the stage after which one candidate goes on)")
         for budget in self.stage_iterations:
