@@ -190,7 +190,8 @@ def test_a_store_of_another_platform_is_compared_on_what_holds_across_platforms(
     assert differences == [] and how.startswith("across platforms (stored on x86_64 other-cpu AVX512 torch-0")
     assert reproduction_differences(drifted, here)[0] == [  # on one platform the same drift is a difference
         "column T1_Linf", "parameters of repeat 0", "parameters of repeat 1", "parameters of repeat 2"]  # fmt: skip
-    assert reproduction_differences(drifted, frame)[0] == []  # a store of no recorded platform: as another one
+    unrecorded = frame.drop(columns=[PLATFORM], errors="ignore")  # a store written before the platform column
+    assert reproduction_differences(drifted, unrecorded)[0] == []  # a store of no recorded platform: as another one
     # what must hold across platforms can fail: a first-iteration loss, a seed
     curves = list(drifted[LOSS_CURVE])
     first = json.loads(curves[1])
