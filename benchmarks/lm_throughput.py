@@ -18,7 +18,8 @@ every trainer, ``--iterations`` LM iterations (trial points) per seed and no oth
     compiled residual, the paper's MATLAB setting.
   * floor: the FLOPs of one accepted iteration, 2 P^2 R (J^T J) + 2 P R (J^T r) + P^3 / 3 (Cholesky) + 2 P^2
     (triangular solves), at this machine's best batched float64 matmul rate measured in the same round
-    (``torch.bmm`` on (64, 57, 456) x (64, 456, 57)).
+    (``torch.bmm`` on (64, m, 456) x (64, 456, m), each at its own m^2 FLOPs, for m = 57, 58, 60 and 64: BLAS
+    kernels run edge code on some row counts, so the rate at 57 alone flatters a suite that pads its rows).
 
 Writes reports/benchmarks/lm_throughput[_<suffix>].json, .md and .png (``--gram-row-multiple 12``: the suite pads its
 J^T J product as the fast profile does, see benchmarks/gram_padding.py).
@@ -64,16 +65,19 @@ def stage_kernel(gram_row_multiple: int = 1):
     return architecture, kernel, options
 
 
-def matmul_rate(reps: int = 30) -> float:
-    """Best float64 GFLOP/s of torch.bmm on the normal-equation shape (64 seeds)."""
-    Jt = torch.randn(64, 57, 456, dtype=torch.float64, generator=torch.Generator().manual_seed(0))
-    out = torch.empty(64, 57, 57, dtype=torch.float64)
+RATE_ROWS = (57, 58, 60, 64)
+
+
+def matmul_rate(rows: int = 57, reps: int = 30) -> float:
+    """Best float64 GFLOP/s of torch.bmm on (64, rows, 456) x (64, 456, rows), counted at its own FLOPs."""
+    Jt = torch.randn(64, rows, 456, dtype=torch.float64, generator=torch.Generator().manual_seed(0))
+    out = torch.empty(64, rows, rows, dtype=torch.float64)
     best = np.inf
     for _ in range(reps):
         started = time.process_time()
         torch.bmm(Jt, Jt.transpose(1, 2), out=out)
         best = min(best, time.process_time() - started)
-    return 2 * 64 * 57 * 57 * 456 / best / 1e9
+    return 2 * 64 * rows * rows * 456 / best / 1e9
 
 
 def run_suite(kernel, options, theta0: np.ndarray, iterations: int) -> tuple[float, np.ndarray]:
@@ -168,11 +172,14 @@ def main() -> None:
     theta_all = np.stack([architecture.initial_parameters(seed) for seed in seeds])
     run_suite(kernel, options, theta_all[:2], 2)  # compile and warm up
     run_peer(kernel, "scipy-lm-exact", theta_all[:1], 2)
-    times = {f"suite-{S}": [] for S in SUITE_BATCHES} | {peer: [] for peer in PEERS} | {"rate": []}
+    times = (
+        {f"suite-{S}": [] for S in SUITE_BATCHES} | {peer: [] for peer in PEERS} | {f"rate-{m}": [] for m in RATE_ROWS}
+    )
     losses: dict[str, np.ndarray] = {}
     peer_trials: dict[str, float] = {}
     for round_index in range(args.rounds):
-        times["rate"].append(matmul_rate())
+        for rows in RATE_ROWS:
+            times[f"rate-{rows}"].append(matmul_rate(rows))
         for S in SUITE_BATCHES:
             cost, loss = run_suite(kernel, options, theta_all[:S], args.iterations)
             times[f"suite-{S}"].append(cost)
@@ -184,7 +191,9 @@ def main() -> None:
         print(f"round {round_index + 1}/{args.rounds} done", flush=True)
     P, R = kernel.P, kernel.R
     flops = 2 * P * P * R + 2 * P * R + P**3 / 3 + 2 * P * P
-    rate = float(np.median(times["rate"]))
+    rates = {rows: float(np.median(times[f"rate-{rows}"])) for rows in RATE_ROWS}
+    rate_rows = max(rates, key=rates.get)
+    rate = rates[rate_rows]
     floor_ms = flops / (rate * 1e9) * 1e3
     suite = []
     for S in SUITE_BATCHES:
@@ -223,7 +232,9 @@ def main() -> None:
         "floor": {
             "flops_per_iteration": flops,
             "bmm_gflops": rate,
-            "bmm_gflops_rounds": times["rate"],
+            "bmm_gflops_rows": rate_rows,
+            "bmm_gflops_by_rows": {str(rows): value for rows, value in rates.items()},
+            "bmm_gflops_rounds": {str(rows): times[f"rate-{rows}"] for rows in RATE_ROWS},
             "ms_per_seed_iteration": floor_ms,
         },
         "suite": suite,
@@ -236,7 +247,8 @@ def main() -> None:
         "",
         f"Machine: {report['machine']}. Protocol: {report['protocol']}.",
         "",
-        f"FLOP floor: {flops / 1e6:.2f} MFLOP per iteration at {rate:.1f} GFLOP/s (torch.bmm, measured in each "
+        f"FLOP floor: {flops / 1e6:.2f} MFLOP per iteration at {rate:.1f} GFLOP/s (torch.bmm at {rate_rows} rows, the "
+        f"best of {', '.join(f'{rows} rows {value:.1f}' for rows, value in rates.items())}; measured in each "
         f"round) = **{floor_ms:.4f} ms per seed-iteration**.",
         "",
         "| trainer | seeds | ms per seed-iteration | x floor | median final loss |",
