@@ -9,9 +9,12 @@ time, interleaved rounds (medians). It also says whether the padded product's to
 unpadded one bit for bit: padding is free of numerical change only if it does (it does not where measured, so
 adopting it changes every stored number and needs every store recomputed).
 
-With ``--train-seeds N`` (default 8; 0: off) it also trains each experiment's first N repeat seeds whole, with
-``gram_row_multiple`` 1 and ``--multiple`` (default 12) in interleaved rounds, one core each, and reports the
-CPU seconds per repeat and the two variants' median errors (the padding changes round-off, not the method).
+Beside the padded general products it times the symmetric one (BLAS syrk through numpy, one network per call: the
+kernel's ``gram_product=syrk``) on the unpadded rows.
+
+With ``--train-seeds N`` (default 8; 0: off) it also trains each experiment's first N repeat seeds whole under each
+of ``--train-variants`` (default: gram_row_multiple 1, 12, and gram_product=syrk) in interleaved rounds, one core,
+and reports the CPU seconds per repeat and the variants' median errors (they change round-off, not the method).
 
 Writes reports/benchmarks/gram_padding[_<suffix>].{json,md}.
 """
@@ -74,46 +77,66 @@ def same_bits(rows: int, residuals: int, extra: int) -> bool:
     return bool(torch.equal(torch.bmm(padded, padded.transpose(1, 2))[:, :rows, :rows], plain))
 
 
-def training_time(experiment: Experiment, multiple: int, seeds: list[int]) -> tuple[float, list[float]]:
-    """CPU seconds per repeat of ``experiment``'s solver with ``gram_row_multiple`` set, and each seed's
+def parse_variant(text: str) -> dict[str, str]:
+    """``gram_product=syrk,gram_row_multiple=1`` -> the settings it overrides."""
+    pairs = [item.partition("=") for item in text.split(",") if item]
+    if any(not key or not value for key, _, value in pairs):
+        raise SystemExit(f"--train-variants: {text!r} is not key=value[,key=value]")
+    return {key: value for key, _, value in pairs}
+
+
+def training_time(experiment: Experiment, overrides: dict[str, str], seeds: list[int]) -> tuple[float, list[float]]:
+    """CPU seconds per repeat of ``experiment``'s solver with ``overrides`` on its settings, and each seed's
     L_inf(T1)."""
     problem = experiment.build()[0]
-    settings = {**dict(experiment.settings), "gram_row_multiple": str(multiple)}
-    solver = build_solver(experiment.solver, settings)
+    solver = build_solver(experiment.solver, {**dict(experiment.settings), **overrides})
     started = time.process_time()
     solutions = solver.solve(problem, seeds)
     seconds = (time.process_time() - started) / len(seeds)
     return seconds, [score(problem, solution)["T1_Linf"] for solution in solutions]
 
 
-def compare_training(profile, multiple: int, seeds_per_experiment: int, rounds: int) -> list[dict]:
+def compare_training(profile, variants: list[str], seeds_per_experiment: int, rounds: int) -> list[dict]:
+    """Each PINN experiment's first seeds trained whole under every variant, interleaved; the speed-ups are
+    against the first variant."""
     rows = []
     for problem_name in profile.problems:
         for solver_name in profile.network_solvers():
             experiment = experiment_for(profile, problem_name, solver_name)
             seeds = [experiment.seed(index) for index in range(seeds_per_experiment)]
-            times = {1: [], multiple: []}
+            times = {variant: [] for variant in variants}
             errors = {}
-            for _ in range(rounds):  # interleaved: both variants once per round
-                for variant in times:
-                    seconds, errors[variant] = training_time(experiment, variant, seeds)
+            for _ in range(rounds):  # interleaved: every variant once per round
+                for variant in variants:
+                    seconds, errors[variant] = training_time(experiment, parse_variant(variant), seeds)
                     times[variant].append(seconds)
-            plain, padded = float(np.median(times[1])), float(np.median(times[multiple]))
+            cpu = {variant: float(np.median(values)) for variant, values in times.items()}
             rows.append(
                 {
                     "experiment": experiment.label,
-                    "cpu_s_per_repeat": {"1": plain, str(multiple): padded},
-                    "speedup": plain / padded,
-                    "median_T1_Linf": {
-                        "1": float(np.median(errors[1])),
-                        str(multiple): float(np.median(errors[multiple])),
-                    },
+                    "cpu_s_per_repeat": cpu,
+                    "speedup": {variant: cpu[variants[0]] / cpu[variant] for variant in variants},
+                    "median_T1_Linf": {variant: float(np.median(errors[variant])) for variant in variants},
                 }
             )
-            print(
-                f"{experiment.label}: {plain:.3f} -> {padded:.3f} CPU s per repeat ({plain / padded:.2f}x)", flush=True
-            )
+            print(f"{experiment.label}: " + ", ".join(f"{v} {cpu[v]:.3f}" for v in variants), flush=True)
     return rows
+
+
+def syrk_time(rows: int, residuals: int, rounds: int, repeats: int) -> list[float]:
+    """Microseconds per network of the symmetric product (numpy's BLAS syrk, one network per call, as the
+    kernel's gram_product=syrk does), one per round."""
+    generator = np.random.default_rng(0)
+    jt = generator.standard_normal((CHUNK, rows, residuals))
+    gram = np.empty((CHUNK, rows, rows))
+    times = []
+    for _ in range(rounds):
+        started = time.process_time()
+        for _ in range(repeats):
+            for network in range(CHUNK):
+                np.dot(jt[network], jt[network].T, out=gram[network])
+        times.append((time.process_time() - started) / repeats / CHUNK * 1e6)
+    return times
 
 
 def main() -> None:
@@ -125,7 +148,13 @@ def main() -> None:
     parser.add_argument("--out", type=Path, default=ROOT / "reports" / "benchmarks")
     parser.add_argument("--train-seeds", type=int, default=8, help="seeds per experiment trained whole (0: off)")
     parser.add_argument("--train-rounds", type=int, default=2)
-    parser.add_argument("--multiple", type=int, default=12, help="the gram_row_multiple the training compares")
+    parser.add_argument(
+        "--train-variants",
+        nargs="+",
+        default=["gram_row_multiple=1", "gram_row_multiple=12", "gram_product=syrk,gram_row_multiple=1"],
+        help="settings the training compares (key=value[,key=value] on the experiment's own; speed-ups against "
+        "the first)",
+    )
     args = parser.parse_args()
     torch.set_num_threads(1)
     profile = load_profile(name=args.profile)
@@ -137,9 +166,11 @@ def main() -> None:
     rows_out = []
     for (rows, residuals), users in sorted(shapes.items()):
         timings = {extra: [] for extra in EXTRA_ROWS}
-        for _ in range(args.rounds):  # interleaved: every padding once per round
+        symmetric = []
+        for _ in range(args.rounds):  # interleaved: every padding once per round, and the symmetric product
             for extra in EXTRA_ROWS:
                 timings[extra] += product_time(rows + extra, residuals, 1, args.repeats)
+            symmetric += syrk_time(rows, residuals, 1, args.repeats)
         medians = {extra: float(np.median(values)) for extra, values in timings.items()}
         best = min(medians, key=medians.get)
         rows_out.append(
@@ -151,10 +182,13 @@ def main() -> None:
                 "fastest_rows": rows + best,
                 "speedup_at_fastest": medians[0] / medians[best],
                 "fastest_equals_unpadded_bitwise": same_bits(rows, residuals, best) if best else True,
+                "syrk_us_per_network": float(np.median(symmetric)),
             }
         )
         print(f"{rows} x {residuals}: fastest at {rows + best} rows, {medians[0] / medians[best]:.2f}x", flush=True)
-    training = compare_training(profile, args.multiple, args.train_seeds, args.train_rounds) if args.train_seeds else []
+    training = (
+        compare_training(profile, args.train_variants, args.train_seeds, args.train_rounds) if args.train_seeds else []
+    )
     report = {
         "machine": f"{os.cpu_count()} cores, {numeric_platform()}",
         "profile": args.profile,
@@ -170,36 +204,37 @@ def main() -> None:
         f"`python benchmarks/gram_padding.py --profile {args.profile}`; {report['machine']}; one thread, CPU time, "
         f"{CHUNK} networks per call, medians of {args.rounds} interleaved rounds. Microseconds per network.",
         "",
-        "| shape (P + 1) x R | experiments | unpadded | fastest padding | x faster | same bits |",
-        "|---|---|---|---|---|---|",
+        "| shape (P + 1) x R | experiments | unpadded | fastest padding | x faster | same bits | syrk, unpadded |",
+        "|---|---|---|---|---|---|---|",
     ]
     for row in rows_out:
         times = row["us_per_network"]
         lines.append(
             f"| {row['rows']} x {row['residuals']} | {', '.join(row['experiments'])} | {times[str(row['rows'])]:.1f} "
             f"| {row['fastest_rows']} rows: {times[str(row['fastest_rows'])]:.1f} | {row['speedup_at_fastest']:.2f} "
-            f"| {'yes' if row['fastest_equals_unpadded_bitwise'] else 'no'} |"
+            f"| {'yes' if row['fastest_equals_unpadded_bitwise'] else 'no'} | {row['syrk_us_per_network']:.1f} |"
         )
     lines += ["", "Every padding measured (rows: us per network):", ""]
     for row in rows_out:
         cells = ", ".join(f"{rows}: {value:.0f}" for rows, value in row["us_per_network"].items())
         lines.append(f"- {row['rows']} x {row['residuals']}: {cells}")
     if training:
+        variants = args.train_variants
         lines += [
             "",
-            f"Whole training, the first {args.train_seeds} repeat seeds of each experiment, gram_row_multiple 1 "
-            f"against {args.multiple} (the rest of the experiment's settings the profile's), one core, CPU s per "
-            f"repeat, medians of {args.train_rounds} interleaved rounds:",
+            f"Whole training, the first {args.train_seeds} repeat seeds of each experiment under each variant of its "
+            f"settings (the rest the profile's), one core, CPU s per repeat (x faster than {variants[0]}) and median "
+            f"Linf(T1), medians of {args.train_rounds} interleaved rounds:",
             "",
-            f"| experiment | 1 | {args.multiple} | x faster | median Linf(T1), 1 | median Linf(T1), {args.multiple} |",
-            "|---|---|---|---|---|---|",
+            "| experiment | " + " | ".join(variants) + " |",
+            "|---|" + "---|" * len(variants),
         ]
         for row in training:
-            cpu, error = row["cpu_s_per_repeat"], row["median_T1_Linf"]
-            lines.append(
-                f"| {row['experiment']} | {cpu['1']:.3f} | {cpu[str(args.multiple)]:.3f} | {row['speedup']:.2f} "
-                f"| {error['1']:.3g} | {error[str(args.multiple)]:.3g} |"
+            cells = " | ".join(
+                f"{row['cpu_s_per_repeat'][v]:.3f} s ({row['speedup'][v]:.2f}x), {row['median_T1_Linf'][v]:.3g}"
+                for v in variants
             )
+            lines.append(f"| {row['experiment']} | {cells} |")
     (args.out / f"gram_padding{suffix}.md").write_text("\n".join(lines) + "\n")
     print("\n".join(lines))
 

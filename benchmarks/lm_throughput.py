@@ -21,8 +21,9 @@ every trainer, ``--iterations`` LM iterations (trial points) per seed and no oth
     (``torch.bmm`` on (64, m, 456) x (64, 456, m), each at its own m^2 FLOPs, for m = 57, 58, 60 and 64: BLAS
     kernels run edge code on some row counts, so the rate at 57 alone flatters a suite that pads its rows).
 
-Writes reports/benchmarks/lm_throughput[_<suffix>].json, .md and .png (``--gram-row-multiple 12``: the suite pads its
-J^T J product as the fast profile does, see benchmarks/gram_padding.py).
+Writes reports/benchmarks/lm_throughput[_<suffix>].json, .md and .png. ``--variants syrk:1,bmm:12,bmm:1`` times the
+suite with each J^T J product in the same rounds (``gram_product:gram_row_multiple``; the first is compared with the
+peers): the fast profile's symmetric product, the padded general one, the paper profile's.
 """
 
 from __future__ import annotations
@@ -54,9 +55,9 @@ SUITE_BATCHES = (1, 16, 64, 256)
 PEERS = ("scipy-lm-exact", "scipy-trf-exact", "scipy-lm-fd")
 
 
-def stage_kernel(gram_row_multiple: int = 1):
+def stage_kernel(gram_row_multiple: int = 1, gram_product: str = "bmm"):
     problem = get_problem("bp1")
-    solver = build_solver("pinn-greedy", {"gram_row_multiple": str(gram_row_multiple)})
+    solver = build_solver("pinn-greedy", {"gram_row_multiple": str(gram_row_multiple), "gram_product": gram_product})
     architecture = solver.architecture(problem)
     stage = solver.build_stage(problem, problem.domain_lower)
     dT0 = torch.as_tensor(solver.target_jacobian(problem))
@@ -129,14 +130,21 @@ def plot(report: dict, out: Path, name: str = "lm_throughput") -> None:
     except ImportError:
         return
     figure, axis = plt.subplots(figsize=(7, 4.2))
-    sizes = [row["seeds"] for row in report["suite"]]
-    axis.plot(sizes, [row["ms_per_seed_iteration"] for row in report["suite"]], "o-", label="suite (batched LM)")
+    sizes = sorted({row["seeds"] for row in report["suite"]})
+    for variant in dict.fromkeys(row.get("variant", "") for row in report["suite"]):
+        rows = [row for row in report["suite"] if row.get("variant", "") == variant]
+        label = f"suite ({variant})" if variant else "suite (batched LM)"
+        axis.plot([row["seeds"] for row in rows], [row["ms_per_seed_iteration"] for row in rows], "o-", label=label)
     styles = {"scipy-lm-exact": "--", "scipy-trf-exact": "-.", "scipy-lm-fd": ":"}
     for name, row in report["peers"].items():
         axis.axhline(row["ms_per_seed_iteration"], ls=styles[name], color="gray", label=f"{name} (per seed)")
     floor = report["floor"]["ms_per_seed_iteration"]
     axis.axhline(floor, color="k", lw=1, label="FLOP floor")
     axis.axhline(2 * floor, color="k", lw=1, ls="--", label="2 x floor")
+    if "symmetric_ms_per_seed_iteration" in report["floor"]:
+        axis.axhline(
+            report["floor"]["symmetric_ms_per_seed_iteration"], color="k", lw=1, ls=":", label="symmetric floor"
+        )
     axis.set(
         xscale="log",
         yscale="log",
@@ -159,31 +167,40 @@ def main() -> None:
     parser.add_argument("--out", type=Path, default=ROOT / "reports" / "benchmarks")
     parser.add_argument("--suffix", default="", help="written as lm_throughput_<suffix>.* (another machine's)")
     parser.add_argument(
-        "--gram-row-multiple", type=int, default=1, help="the suite's J^T J rows padded to a multiple of this"
+        "--variants",
+        default="bmm:1",
+        help="the suite's J^T J products, timed in the same rounds: comma-separated gram_product:gram_row_multiple "
+        "(default bmm:1; the fast profile's is syrk:1)",
     )
     args = parser.parse_args()
     name = f"lm_throughput_{args.suffix}" if args.suffix else "lm_throughput"
     if args.plot_only:
         plot(json.loads((args.out / f"{name}.json").read_text()), args.out, name)
         return
+    variants = []
+    for spec in args.variants.split(","):
+        product, _, multiple = spec.partition(":")
+        variants.append((product, int(multiple or 1)))
     torch.set_num_threads(1)
-    architecture, kernel, options = stage_kernel(args.gram_row_multiple)
+    kernels = {variant: stage_kernel(variant[1], variant[0]) for variant in variants}
+    architecture, kernel, options = kernels[variants[0]]
+    labels = {variant: f"{variant[0]}, rows to a multiple of {variant[1]}" for variant in variants}
     seeds = repeat_seeds(0, "bp1", "lm-benchmark", max(SUITE_BATCHES))
     theta_all = np.stack([architecture.initial_parameters(seed) for seed in seeds])
-    run_suite(kernel, options, theta_all[:2], 2)  # compile and warm up
+    for _, variant_kernel, _ in kernels.values():
+        run_suite(variant_kernel, options, theta_all[:2], 2)  # compile and warm up
     run_peer(kernel, "scipy-lm-exact", theta_all[:1], 2)
-    times = (
-        {f"suite-{S}": [] for S in SUITE_BATCHES} | {peer: [] for peer in PEERS} | {f"rate-{m}": [] for m in RATE_ROWS}
-    )
-    losses: dict[str, np.ndarray] = {}
+    suite_keys = [(variant, S) for variant in variants for S in SUITE_BATCHES]
+    times = {key: [] for key in suite_keys} | {peer: [] for peer in PEERS} | {f"rate-{m}": [] for m in RATE_ROWS}
+    losses: dict = {}
     peer_trials: dict[str, float] = {}
     for round_index in range(args.rounds):
         for rows in RATE_ROWS:
             times[f"rate-{rows}"].append(matmul_rate(rows))
-        for S in SUITE_BATCHES:
-            cost, loss = run_suite(kernel, options, theta_all[:S], args.iterations)
-            times[f"suite-{S}"].append(cost)
-            losses[f"suite-{S}"] = loss
+        for variant, S in suite_keys:
+            cost, loss = run_suite(kernels[variant][1], options, theta_all[:S], args.iterations)
+            times[(variant, S)].append(cost)
+            losses[(variant, S)] = loss
         for peer in PEERS:
             cost, loss, trials = run_peer(kernel, peer, theta_all[: args.peer_seeds], args.iterations)
             times[peer].append(cost)
@@ -191,23 +208,33 @@ def main() -> None:
         print(f"round {round_index + 1}/{args.rounds} done", flush=True)
     P, R = kernel.P, kernel.R
     flops = 2 * P * P * R + 2 * P * R + P**3 / 3 + 2 * P * P
+    # the same with the symmetric product's FLOPs for J^T J (one triangle: P (P + 1) R)
+    symmetric_flops = P * (P + 1) * R + 2 * P * R + P**3 / 3 + 2 * P * P
     rates = {rows: float(np.median(times[f"rate-{rows}"])) for rows in RATE_ROWS}
     rate_rows = max(rates, key=rates.get)
     rate = rates[rate_rows]
     floor_ms = flops / (rate * 1e9) * 1e3
+    symmetric_floor_ms = symmetric_flops / (rate * 1e9) * 1e3
     suite = []
-    for S in SUITE_BATCHES:
-        ms = 1e3 * float(np.median(times[f"suite-{S}"]))
+    for variant, S in suite_keys:
+        ms = 1e3 * float(np.median(times[(variant, S)]))
         suite.append(
             {
+                "variant": labels[variant],
+                "gram_product": variant[0],
+                "gram_row_multiple": variant[1],
                 "seeds": S,
                 "ms_per_seed_iteration": ms,
-                "rounds_ms": [1e3 * t for t in times[f"suite-{S}"]],
+                "rounds_ms": [1e3 * t for t in times[(variant, S)]],
                 "times_floor": ms / floor_ms,
-                "median_final_loss": float(np.median(losses[f"suite-{S}"])),
+                "times_symmetric_floor": ms / symmetric_floor_ms,
+                "median_final_loss": float(np.median(losses[(variant, S)])),
             }
         )
-    reference = losses[f"suite-{max(SUITE_BATCHES)}"][: args.peer_seeds]
+    headline = [
+        row for row in suite if row["gram_product"] == variants[0][0] and row["gram_row_multiple"] == variants[0][1]
+    ]
+    reference = losses[(variants[0], max(SUITE_BATCHES))][: args.peer_seeds]
     peers = {}
     for peer in PEERS:
         ms = 1e3 * float(np.median(times[peer]))
@@ -221,21 +248,24 @@ def main() -> None:
             "suite_losses_same_seeds": reference.tolist(),
             "suite_over_peer_loss_geomean": float(np.exp(np.mean(np.log(ratio)))),
             "suite_loss_lower_or_equal": int(np.sum(ratio <= 1 + 1e-9)),
-            "speedup_by_batch": {str(row["seeds"]): ms / row["ms_per_seed_iteration"] for row in suite},
+            "speedup_by_batch": {str(row["seeds"]): ms / row["ms_per_seed_iteration"] for row in headline},
         }
     report = {
         "machine": f"{os.cpu_count()} cores, {numeric_platform()}, scipy {scipy.__version__}, numpy "
         f"{np.__version__}; one core, CPU time",
         "protocol": f"bp1 last greedy stage [-0.495, 0]^2, 15x15 grid, P = {P}, R = {R}, {args.iterations} LM "
-        f"iterations per seed, {args.rounds} interleaved rounds (medians); the suite's J^T J product on "
-        f"{kernel.gram_rows} rows (gram_row_multiple {args.gram_row_multiple})",
+        f"iterations per seed, {args.rounds} interleaved rounds (medians); the suite's J^T J product: "
+        + "; ".join(f"{labels[v]} ({kernels[v][1].gram_rows} rows)" for v in variants)
+        + f" (the peer comparison against {labels[variants[0]]})",
         "floor": {
             "flops_per_iteration": flops,
+            "symmetric_flops_per_iteration": symmetric_flops,
             "bmm_gflops": rate,
             "bmm_gflops_rows": rate_rows,
             "bmm_gflops_by_rows": {str(rows): value for rows, value in rates.items()},
             "bmm_gflops_rounds": {str(rows): times[f"rate-{rows}"] for rows in RATE_ROWS},
             "ms_per_seed_iteration": floor_ms,
+            "symmetric_ms_per_seed_iteration": symmetric_floor_ms,
         },
         "suite": suite,
         "peers": peers,
@@ -249,22 +279,30 @@ def main() -> None:
         "",
         f"FLOP floor: {flops / 1e6:.2f} MFLOP per iteration at {rate:.1f} GFLOP/s (torch.bmm at {rate_rows} rows, the "
         f"best of {', '.join(f'{rows} rows {value:.1f}' for rows, value in rates.items())}; measured in each "
-        f"round) = **{floor_ms:.4f} ms per seed-iteration**.",
+        f"round) = **{floor_ms:.4f} ms per seed-iteration**; counting J^T J at the symmetric product's P (P + 1) R "
+        f"FLOPs, {symmetric_flops / 1e6:.2f} MFLOP = {symmetric_floor_ms:.4f} ms.",
         "",
-        "| trainer | seeds | ms per seed-iteration | x floor | median final loss |",
-        "|---|---|---|---|---|",
+        "| trainer | seeds | ms per seed-iteration | x floor | x symmetric floor | median final loss |",
+        "|---|---|---|---|---|---|",
     ]
     for row in suite:
         lines.append(
-            f"| suite, batch S = {row['seeds']} | {row['seeds']} | {row['ms_per_seed_iteration']:.4f} | "
-            f"{row['times_floor']:.2f} | {row['median_final_loss']:.3e} |"
+            f"| suite ({row['variant']}), batch S = {row['seeds']} | {row['seeds']} | "
+            f"{row['ms_per_seed_iteration']:.4f} | {row['times_floor']:.2f} | {row['times_symmetric_floor']:.2f} | "
+            f"{row['median_final_loss']:.3e} |"
         )
     for peer, row in peers.items():
         lines.append(
             f"| {peer} | {row['seeds']} | {row['ms_per_seed_iteration']:.4f} | "
-            f"{row['ms_per_seed_iteration'] / floor_ms:.1f} | {np.median(row['final_losses']):.3e} |"
+            f"{row['ms_per_seed_iteration'] / floor_ms:.1f} | "
+            f"{row['ms_per_seed_iteration'] / symmetric_floor_ms:.1f} | "
+            f"{np.median(row['final_losses']):.3e} |"
         )
-    lines += ["", "Speed-up of the suite over each peer (peer ms / suite ms, per seed-iteration):", ""]
+    lines += [
+        "",
+        f"Speed-up of the suite ({labels[variants[0]]}) over each peer (peer ms / suite ms, per seed-iteration):",
+        "",
+    ]
     lines.append("| peer | " + " | ".join(f"S = {S}" for S in SUITE_BATCHES) + " | final loss suite / peer |")
     lines.append("|---|" + "---|" * (len(SUITE_BATCHES) + 1))
     for peer, row in peers.items():

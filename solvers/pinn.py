@@ -24,13 +24,14 @@ from typing import ClassVar
 
 import numpy as np
 import torch
+from threadpoolctl import threadpool_limits
 from tqdm.auto import tqdm
 
 from problems.base import ProblemBase
 from solvers.base import Solution, Solver, Status
 from solvers.levenberg_marquardt import LMOptions, LMResult, StopReason, from_jacobian, levenberg_marquardt
 from solvers.network import INITIALIZATIONS, INVARIANT_BLOCK, Architecture, as_numpy_map, small_matmul
-from solvers.pinn_kernel import CHUNK, PinnLossKernel, network_outputs
+from solvers.pinn_kernel import CHUNK, GRAM_PRODUCTS, PinnLossKernel, network_outputs
 from suite.core.errors import ConfigError, require_integer
 from suite.core.grids import TRAINING_GRIDS, training_grid
 from suite.core.linearization import linearize, sylvester_solution
@@ -95,8 +96,11 @@ class PinnSolver(Solver):
     schedule: tuple[float, ...] = ()
     # the J^T J product's rows ([J r]^T: P + 1) padded with zero rows to a multiple of this (1: none). Its BLAS
     # kernel runs edge code on other row counts: on AMD EPYC (znver3, znver5) the paper's network's 58 rows cost
-    # 1.31-1.38x 60 (benchmarks/gram_padding.py). The value of J^T J is the same, its rounding is not
+    # 1.29x 60 (benchmarks/gram_padding.py). The value of J^T J is the same, its rounding is not
     gram_row_multiple: int = 1
+    # how J^T J is computed (solvers/pinn_kernel.py, GRAM_PRODUCTS): "bmm" torch's general batched product, "syrk"
+    # BLAS's symmetric product per network (half the FLOPs). The value of J^T J is the same, its rounding is not
+    gram_product: str = "bmm"
 
     stochastic: ClassVar[bool] = True
 
@@ -109,6 +113,8 @@ class PinnSolver(Solver):
         require_integer("train_points", self.train_points, minimum=2, hint=" (points per axis)")
         require_integer("batch_size", self.batch_size)
         require_integer("gram_row_multiple", self.gram_row_multiple, maximum=64, hint=" (1: none; 12 on AMD EPYC)")
+        if self.gram_product not in GRAM_PRODUCTS:
+            raise ConfigError(f"gram_product must be one of {', '.join(GRAM_PRODUCTS)}; got {self.gram_product!r}")
         require_integer("candidates", self.candidates, hint=" (networks trained per repeat; 1: no restarts)")
         require_integer("choose_after", self.choose_after, hint=" (the stage after which one candidate goes on)")
         for budget in self.stage_iterations:
@@ -319,6 +325,7 @@ class PinnSolver(Solver):
             anchor_targets=anchor.targets if anchored else None,
             anchor_weight=float(np.sqrt(self.anchor_weight)),
             gram_row_multiple=self.gram_row_multiple,
+            gram_product=self.gram_product,
         )
 
     # -- training -------------------------------------------------------------------------------
@@ -393,7 +400,7 @@ class PinnSolver(Solver):
 
     def solve(self, problem: ProblemBase, seeds: Sequence[int]) -> list[Solution]:
         self.validate(problem)
-        with one_torch_thread():
+        with single_threaded():
             return self._solve(problem, seeds)
 
     def _solve(self, problem: ProblemBase, seeds: Sequence[int]) -> list[Solution]:
@@ -460,14 +467,15 @@ def _memory_bytes() -> int:
 
 
 @contextlib.contextmanager
-def one_torch_thread():
-    """Training runs on one torch thread whatever the caller set (parallelism is across processes): at one
-    thread each network's batched products are computed by one kernel call, so its numbers do not depend on
-    its batch, and small batched linear algebra is faster than split across threads."""
+def single_threaded():
+    """Training runs on one torch thread and one BLAS thread whatever the caller set (parallelism is across
+    processes): at one thread each network's products are computed by one kernel call, so its numbers do not
+    depend on its batch, and small batched linear algebra is faster than split across threads."""
     previous = torch.get_num_threads()
     torch.set_num_threads(1)
     try:
-        yield
+        with threadpool_limits(limits=1, user_api="blas"):
+            yield
     finally:
         torch.set_num_threads(previous)
 

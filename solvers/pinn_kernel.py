@@ -30,7 +30,14 @@ from solvers.network import Architecture
 
 ACTIVATION_CODES = {"sigmoid": 0, "tanh": 1}
 _NO_JACOBIAN = np.zeros((1, 1, 1))
+# how J^T J (with J^T r) is computed from [J r]^T: "bmm", torch's general batched product (MKL), every network of a
+# chunk in one call; "syrk", numpy's symmetric rank-k update (its BLAS, OpenBLAS in the wheels) one network at a
+# time, half the FLOPs (benchmarks/gram_padding.py)
+GRAM_PRODUCTS = ("bmm", "syrk")
 CHUNK = 16  # networks per pass through one reused buffer (3.4 MB for the paper's network); 4 to 32 cost the same here
+# with "syrk" the product reads each network's rows right after the loop wrote them: 4 networks (0.85 MB for the
+# paper's network) stay in a 1 MB L2 cache; on the AMD EPYC znver5 0.098 ms per seed-iteration against 0.110 at 16
+SYRK_CHUNK = 4
 
 
 LOG2E = 1.4426950408889634
@@ -496,6 +503,7 @@ class PinnLossKernel:
         anchor_targets: torch.Tensor | None = None,
         anchor_weight: float = 0.0,
         gram_row_multiple: int = 1,
+        gram_product: str = "bmm",
     ) -> None:
         n = architecture.n
         self.sizes, self.offsets, self.code, self.linear = _layout(architecture)
@@ -515,7 +523,11 @@ class PinnLossKernel:
         # [J r]^T's rows (P + 1) padded with zero rows to a multiple of gram_row_multiple for the J^T J product:
         # BLAS kernels work in register tiles and run edge code on other row counts (benchmarks/gram_padding.py)
         self.gram_rows = -(-(self.P + 1) // gram_row_multiple) * gram_row_multiple
-        self._buffer: torch.Tensor | None = None  # (CHUNK, gram_rows, R), reused by every call
+        if gram_product not in GRAM_PRODUCTS:
+            raise ValueError(f"gram_product must be one of {', '.join(GRAM_PRODUCTS)}; got {gram_product!r}")
+        self.gram_product = gram_product
+        self.chunk = SYRK_CHUNK if gram_product == "syrk" else CHUNK  # networks per pass through the buffer
+        self._buffer: torch.Tensor | None = None  # (chunk, gram_rows, R), reused by every call
 
     def _run(self, theta: torch.Tensor, rows: torch.Tensor, want_jacobian: bool):
         """r (S, R) and, if asked, the buffer (S, P + 1, R) holding J^T with r as its last row."""
@@ -565,23 +577,23 @@ class PinnLossKernel:
         return r.clone(), jt[:, : self.P].transpose(1, 2)
 
     def _chunk_buffer(self) -> torch.Tensor:
-        """The reused (CHUNK, gram_rows, R) buffer: rows p < P the Jacobian's, row P the residual, the rest zero
+        """The reused (chunk, gram_rows, R) buffer: rows p < P the Jacobian's, row P the residual, the rest zero
         (the compiled loop writes rows <= P only)."""
         if self._buffer is None:
             fill = torch.zeros if self.gram_rows > self.P + 1 else torch.empty
-            self._buffer = fill(CHUNK, self.gram_rows, self.R, dtype=torch.float64)
+            self._buffer = fill(self.chunk, self.gram_rows, self.R, dtype=torch.float64)
         return self._buffer
 
     def residual_and_gradient(self, theta: torch.Tensor, rows: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
-        """(r (S, R), J^T r (S, P)), CHUNK networks at a time (the products summed per row, whatever the batch)."""
+        """(r (S, R), J^T r (S, P)), ``chunk`` networks at a time (the products summed per row, whatever the batch)."""
         S, P = theta.shape[0], self.P
         r = torch.empty(S, self.R, dtype=torch.float64)
         gradient = torch.empty(S, P, dtype=torch.float64)
         buffer = self._chunk_buffer()
         theta_np = np.ascontiguousarray(theta.numpy())
         rows_np = np.ascontiguousarray(rows.numpy(), dtype=np.int64)
-        for start in range(0, S, CHUNK):
-            stop = min(start + CHUNK, S)
+        for start in range(0, S, self.chunk):
+            stop = min(start + self.chunk, S)
             jt = buffer[: stop - start]
             jt_np = jt.numpy()
             self._call(theta_np[start:stop], rows_np[start:stop], jt_np[:, P], jt_np, True)
@@ -592,20 +604,26 @@ class PinnLossKernel:
     def residual_and_normal_equations(self, theta: torch.Tensor, rows: torch.Tensor):
         """(r (S, R), J^T r (S, P), J^T J (S, P, P)), from the product of [J r]^T with itself.
 
-        Computed CHUNK networks at a time through one reused buffer, so that the Jacobian is still in the
+        Computed ``chunk`` networks at a time through one reused buffer, so that the Jacobian is still in the
         cache when the product reads it; J^T r and J^T J are views into the (S, gram_rows, gram_rows) product (its
         padding rows zero)."""
         S, P = theta.shape[0], self.P
         r = torch.empty(S, self.R, dtype=torch.float64)
         gram = torch.empty(S, self.gram_rows, self.gram_rows, dtype=torch.float64)
+        gram_np = gram.numpy()
         buffer = self._chunk_buffer()
         theta_np = np.ascontiguousarray(theta.numpy())
         rows_np = np.ascontiguousarray(rows.numpy(), dtype=np.int64)
-        for start in range(0, S, CHUNK):
-            stop = min(start + CHUNK, S)
+        for start in range(0, S, self.chunk):
+            stop = min(start + self.chunk, S)
             jt = buffer[: stop - start]
             jt_np = jt.numpy()
             self._call(theta_np[start:stop], rows_np[start:stop], jt_np[:, P], jt_np, True)
-            torch.bmm(jt, jt.transpose(1, 2), out=gram[start:stop])
+            if self.gram_product == "syrk":
+                # numpy hands a matrix times its own transpose to BLAS syrk: one triangle, half the FLOPs
+                for network in range(stop - start):
+                    np.dot(jt_np[network], jt_np[network].T, out=gram_np[start + network])
+            else:
+                torch.bmm(jt, jt.transpose(1, 2), out=gram[start:stop])
             r[start:stop] = jt[:, P]
         return r, gram[:, :P, P], gram[:, :P, :P]

@@ -150,14 +150,15 @@ def test_an_option_key_declared_in_two_groups_is_refused():
         config.field_names(Clash)
 
 
-@pytest.mark.parametrize("threads", [1, 2])
-def test_seed_result_does_not_depend_on_its_batch(threads):
-    # the issue asks for 1e-12; the trainer is built to give bit-identical parameters, so test equality
+@pytest.mark.parametrize("threads, gram_product", [(1, "bmm"), (2, "bmm"), (2, "syrk")])
+def test_seed_result_does_not_depend_on_its_batch(threads, gram_product):
+    # the issue asks for 1e-12; the trainer is built to give bit-identical parameters, so test equality. With
+    # "syrk" the kernel passes 4 networks at a time, so 20 seeds cross five chunks
     previous = torch.get_num_threads()
     torch.set_num_threads(threads)
     try:
         problem = get_problem("bp1")
-        settings = {"max_iterations": "25", "schedule": "-0.2,-0.35,-0.495"}
+        settings = {"max_iterations": "25", "schedule": "-0.2,-0.35,-0.495", "gram_product": gram_product}
         seeds = repeat_seeds(0, "bp1", "pinn-greedy", 16)
         alone = build_solver("pinn-greedy", {**settings, "batch_size": "1"}).solve(problem, [seeds[5]])[0]
         batch = build_solver("pinn-greedy", {**settings, "batch_size": "16"}).solve(problem, seeds)
@@ -540,6 +541,38 @@ def test_padded_normal_equations_are_the_unpadded_ones_to_rounding_and_the_paddi
     assert not kernel._buffer[:, P + 1 :].any()  # the padding rows are never written
     gradient = kernel.residual_and_gradient(theta, rows)[1]
     assert torch.allclose(gradient, plain[1], rtol=0, atol=1e-12 * float(plain[1].abs().max()))
+
+
+@pytest.mark.parametrize("multiple", [1, 12])
+def test_symmetric_normal_equations_are_the_general_products_to_rounding(multiple):
+    # syrk computes one triangle of the same sums as bmm, in its own order, and numpy mirrors it: entries agree to
+    # 1e-12 of the largest (sums of 456 products of O(1) entries) and J^T J is exactly symmetric
+    problem = get_problem("bp1")
+    settings = {"fixed_linear": "true", "train_grid": "lobatto", "gram_row_multiple": str(multiple)}
+    general = build_solver("pinn-greedy", settings)
+    symmetric = build_solver("pinn-greedy", {**settings, "gram_product": "syrk"})
+    architecture = general.architecture(problem)
+    stage = general.build_stage(problem, problem.domain_lower)
+    dT0 = torch.as_tensor(general.target_jacobian(problem))
+    theta = torch.as_tensor(np.stack([architecture.initial_parameters(s, "normal") for s in range(10)]))
+    rows = torch.arange(10)
+    reference = general.loss_kernel(problem, stage, architecture, dT0).residual_and_normal_equations(theta, rows)
+    kernel = symmetric.loss_kernel(problem, stage, architecture, dT0)
+    mine = kernel.residual_and_normal_equations(theta, rows)
+    assert kernel.chunk < 10  # the batch crosses chunks
+    assert torch.equal(mine[0], reference[0])  # the residuals: the same compiled loop
+    for value, expected in zip(mine[1:], reference[1:]):
+        assert value.shape == expected.shape
+        assert torch.allclose(value, expected, rtol=0, atol=1e-12 * float(expected.abs().max()))
+    assert torch.equal(mine[2], mine[2].transpose(1, 2))
+    one = kernel.residual_and_normal_equations(theta[7:8], rows[7:8])
+    for value, alone in zip(mine, one):
+        assert torch.equal(value[7:8], alone)  # a network's numbers do not depend on its chunk
+
+
+def test_gram_product_must_be_a_known_one():
+    with pytest.raises(ConfigError, match="gram_product must be one of bmm, syrk"):
+        build_solver("pinn-greedy", {"gram_product": "gemm"})
 
 
 @pytest.mark.parametrize("value", ["0", "-12", "65", "1.5"])

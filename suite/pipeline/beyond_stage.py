@@ -12,7 +12,7 @@ import pandas as pd
 
 from problems import get_problem
 from solvers import solver_registry
-from solvers.pinn import one_torch_thread
+from solvers.pinn import single_threaded
 from suite import figures, reporting
 from suite.core.grids import evaluation_grid
 from suite.core.metrics import Summary
@@ -97,7 +97,7 @@ def stage_beyond(profile: Profile, out: Path) -> None:
     tables, figure_folder = out / "tables", out / "figures"
     tables.mkdir(parents=True, exist_ok=True)
     figure_folder.mkdir(parents=True, exist_ok=True)
-    with one_torch_thread():
+    with single_threaded():
         rows = beyond_rows(profile)
     rows.to_csv(out / "rows.csv", index=False)
     markdown = []

@@ -10,7 +10,7 @@ import pandas as pd
 
 from problems import get_problem
 from solvers.network import NetworkMap
-from solvers.pinn import one_torch_thread
+from solvers.pinn import single_threaded
 from suite import figures, reporting
 from suite.core.grids import evaluation_grid, training_grid
 from suite.observer import STEADY_TAIL, NewtonOptions
@@ -49,7 +49,7 @@ def stage_figures(profile: Profile, out: Path, plots: Path, observer_dir: Path) 
 
 
 def _one_thread(function, *args):
-    with one_torch_thread():  # parallelism is across processes
+    with single_threaded():  # parallelism is across processes
         return function(*args)
 
 

@@ -11,7 +11,7 @@ import pandas as pd
 import torch
 
 from problems import get_problem
-from solvers.pinn import one_torch_thread
+from solvers.pinn import single_threaded
 from suite import reporting
 from suite.kalman import FILTER_TITLES, filter_study
 from suite.observer import ConvergenceSummary, NewtonOptions, convergence_study, exact_map, run_observer
@@ -72,7 +72,7 @@ def _inverses(profile: Profile) -> tuple[NewtonOptions, NewtonOptions]:
 def _observe_with_maps(profile: Profile, problem_name: str, out: Path) -> dict[str, list]:
     """The paper's observer run of each map (its per-step record written to ``out``), the convergence study of
     every network, and the inverse comparison with the basin maps."""
-    with one_torch_thread():
+    with single_threaded():
         problem = get_problem(problem_name)
         options = _inverses(profile)[0]
         start = np.array([problem.observer_initial_state])
@@ -121,7 +121,7 @@ def _observe_with_maps(profile: Profile, problem_name: str, out: Path) -> dict[s
 
 def _observe_baselines(profile: Profile, problem_name: str, out: Path) -> dict[str, list]:
     """The Kalman filters from the convergence study's grid, and the noise study of every first map."""
-    with one_torch_thread():
+    with single_threaded():
         maps = {solver: entries[0][1] for solver, entries in _maps(profile, problem_name).items()}
         filters = compare_filters(profile, (problem_name,))
         robustness = robustness_of(profile, problem_name, maps, _inverses(profile)[-1])
