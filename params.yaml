@@ -20,8 +20,9 @@
 #   collocated at the images within 2 of the origin (image_radius: bp1's Phi maps every point of the box out of
 #   it, so the equation at the grid alone does not determine T_hat there; README, "The fast profile").
 #   The black-box PINN with exact network Jacobians (jacobian=exact), on bp1 at the images like the greedy one.
-#   Every PINN pads its J^T J product's rows to a multiple of 12 (gram_row_multiple: the product's BLAS kernel
-#   runs edge code on other row counts; reports/benchmarks/gram_padding_*.md).
+#   Every PINN computes J^T J with BLAS's symmetric product (gram_product: syrk, half the FLOPs of the general
+#   product; 1.16-1.34x faster whole training than the general product padded to 60 rows on the znver5:
+#   reports/benchmarks/gram_padding_znver5.md).
 # paper: the paper's repeat counts (400 greedy, 100 for the PINN others; the power series is deterministic).
 #   Iteration budgets per LM run are ours, not the paper's 50000: at 50000 per greedy stage one repeat takes
 #   ~20 min on 2 cores. (The paper's MATLAB runs could not reach 50000 either: with forward-difference
@@ -44,17 +45,17 @@ profiles:
       power-series: {repeats: 1, settings: {order: 6}}
       pinn-single:
         repeats: 100
-        settings: {fixed_linear: true, train_grid: lobatto, max_iterations: 1000, gram_row_multiple: 12}
+        settings: {fixed_linear: true, train_grid: lobatto, max_iterations: 1000, gram_product: syrk}
         per_problem: {bp1: {widths: [8, 8], image_radius: 2}}
       pinn-greedy:
         repeats: 400
-        settings: {fixed_linear: true, train_grid: lobatto, max_iterations: 400, gram_row_multiple: 12}
+        settings: {fixed_linear: true, train_grid: lobatto, max_iterations: 400, gram_product: syrk}
         per_problem:
           bp1: {image_radius: 0.5, train_points: 12}
           bp2: {max_iterations: 200, candidates: 2, choose_after: 5}
       pinn-blackbox:
         repeats: 100
-        settings: {jacobian: exact, fixed_linear: true, train_grid: lobatto, max_iterations: 200, gram_row_multiple: 12}
+        settings: {jacobian: exact, fixed_linear: true, train_grid: lobatto, max_iterations: 200, gram_product: syrk}
         per_problem: {bp1: {image_radius: 0.5, train_points: 12}}
     observer: {networks: 10, grid: 7, horizon: 60, steps: 50, restarts_per_axis: 3, basin_grid: 15, noise_levels: [0, 0.001, 0.01], noise_seeds: 5}
   paper:
