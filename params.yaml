@@ -6,8 +6,9 @@
 # no tracked file of this tree changes.
 # fast (the default, the README's main job): every table with the paper's repeat counts in about 10 minutes on
 #   2 cores on the machine of 2026-12-15 (584-617 s from scratch), 1031 s on the slower AMD EPYC of 2026-12-18,
-#   795 s on the AMD EPYC znver5 of 2026-12-20 that made the committed stores (1077 s there before
-#   gram_row_multiple; README, "The fast profile"). Greedy and black-box PINNs with a fixed
+#   452-576 s on the AMD EPYC znver5 of 2026-12-20 that made the committed stores (545 s there with the padded
+#   general product before gram_product=syrk, 1077 s unpadded; README, "The fast profile"). Greedy and black-box
+#   PINNs with a fixed
 #   linear part (the Sylvester solution) and Chebyshev-Lobatto training nodes, the paper's schedules, budgets
 #   read off benchmarks/time_to_accuracy.py
 #   (reports/benchmarks/time_to_accuracy.md): 400 LM iterations per stage on bp1, 200 on bp2; on bp1 the greedy

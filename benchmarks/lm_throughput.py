@@ -129,15 +129,15 @@ def plot(report: dict, out: Path, name: str = "lm_throughput") -> None:
         import matplotlib.pyplot as plt
     except ImportError:
         return
-    figure, axis = plt.subplots(figsize=(7, 4.2))
+    figure, axis = plt.subplots(figsize=(9.5, 4.2))
     sizes = sorted({row["seeds"] for row in report["suite"]})
     for variant in dict.fromkeys(row.get("variant", "") for row in report["suite"]):
         rows = [row for row in report["suite"] if row.get("variant", "") == variant]
         label = f"suite ({variant})" if variant else "suite (batched LM)"
         axis.plot([row["seeds"] for row in rows], [row["ms_per_seed_iteration"] for row in rows], "o-", label=label)
     styles = {"scipy-lm-exact": "--", "scipy-trf-exact": "-.", "scipy-lm-fd": ":"}
-    for name, row in report["peers"].items():
-        axis.axhline(row["ms_per_seed_iteration"], ls=styles[name], color="gray", label=f"{name} (per seed)")
+    for peer, row in report["peers"].items():
+        axis.axhline(row["ms_per_seed_iteration"], ls=styles[peer], color="gray", label=f"{peer} (per seed)")
     floor = report["floor"]["ms_per_seed_iteration"]
     axis.axhline(floor, color="k", lw=1, label="FLOP floor")
     axis.axhline(2 * floor, color="k", lw=1, ls="--", label="2 x floor")
@@ -153,7 +153,7 @@ def plot(report: dict, out: Path, name: str = "lm_throughput") -> None:
         title="bp1, 2-5-5-2 network, R = 456, P = 57",
     )
     axis.set_xticks(sizes, [str(s) for s in sizes])
-    axis.legend(fontsize=8, loc="upper right")
+    axis.legend(fontsize=8, loc="upper left", bbox_to_anchor=(1.01, 1.0))
     figure.tight_layout()
     figure.savefig(out / f"{name}.png", dpi=120)
 

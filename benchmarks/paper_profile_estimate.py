@@ -11,19 +11,22 @@ reports/benchmarks/pipeline_<profile>_estimate[_<suffix>].{json,md} (``--suffix`
 
 ``--sample N`` measures instead of reading the store: it runs the first N repeats of every experiment of the
 profile (the runner's own chunks, ``n_jobs`` workers, a temporary store) and projects from those, so the
-projection is of the code as it is now.
+projection is of the code as it is now. With it, ``--set KEY=VALUE`` (repeatable) changes a setting of every
+experiment whose solver has it (``--set gram_product=syrk``: the paper profile with the fast one's product).
 """
 
 from __future__ import annotations
 
 import argparse
-import dataclasses
 import json
 import os
 import platform
 import tempfile
 from pathlib import Path
 
+from solvers import solver_registry
+from suite.core import config
+from suite.experiment import Experiment
 from suite.pipeline import ROOT, ProfileResults, experiment_for, load_profile
 from suite.provenance import numeric_platform
 from suite.runner import RunOptions, run_experiment
@@ -37,7 +40,11 @@ def main() -> None:
     parser.add_argument("--profile", default="paper")
     parser.add_argument("--sample", type=int, default=0, help="measure N repeats of every experiment now")
     parser.add_argument("--suffix", default="", help="written as pipeline_<profile>_estimate_<suffix>.*")
+    parser.add_argument("--set", action="append", default=[], metavar="KEY=VALUE", help="with --sample: a setting")
     args = parser.parse_args()
+    overrides = dict(item.partition("=")[::2] for item in args.set)
+    if overrides and not args.sample:
+        parser.error("--set needs --sample (the stored repeats were made with the profile's own settings)")
     profile = load_profile(name=args.profile)
     results = ProfileResults(profile)
     sample_store = Path(tempfile.mkdtemp(prefix="obsbench-estimate-")) if args.sample else None
@@ -46,7 +53,16 @@ def main() -> None:
         for solver, spec in profile.solvers.items():
             if sample_store is not None:
                 experiment = experiment_for(profile, problem, solver)
-                sampled = dataclasses.replace(experiment, repeats=min(args.sample, experiment.repeats))
+                known = set(config.field_names(solver_registry()[solver]))
+                changed = {key: value for key, value in overrides.items() if key in known}
+                sampled = Experiment.create(
+                    experiment.problem,
+                    solver,
+                    min(args.sample, experiment.repeats),
+                    experiment.root_seed,
+                    {**dict(experiment.settings), **changed},
+                    experiment.code_version,
+                )
                 frame = run_experiment(sampled, ResultStore(sample_store), RunOptions(n_jobs=profile.n_jobs)).frame
                 print(f"{problem} {solver}: {len(frame)} repeats, {frame['wall_time_s'].mean():.2f} s each", flush=True)
             else:
@@ -77,6 +93,7 @@ def main() -> None:
     summary = {
         "profile": profile.name,
         "source": f"{args.sample} repeats per experiment measured" if args.sample else "stored repeats",
+        "settings_changed": overrides,
         "machine": f"{os.cpu_count()} cores, {numeric_platform() if args.sample else platform.machine()}",
         "n_jobs": profile.n_jobs,
         "experiments": rows,
@@ -89,6 +106,7 @@ def main() -> None:
     lines = [
         f"# Profile {profile.name}: time projected from "
         + (f"{args.sample} repeats of each experiment measured now" if args.sample else "the stored repeats")
+        + (f", with {', '.join(f'{k}={v}' for k, v in overrides.items())}" if overrides else "")
         + f" ({summary['machine']}, n_jobs {profile.n_jobs})",
         "",
         "| problem | solver | repeats | stored | s per repeat | LM iterations per repeat | projected s |",
