@@ -32,6 +32,9 @@
 #   greedy stage here within 3000 iterations: benchmarks/matlab_tolerances.py, 2 seeds each on bp1 and bp2.) Greedy gets 2000 per stage on bp1 and 5000 on bp2: of the budgets tried (500, 2000,
 #   5000) the smallest at which it beats single-domain training by the paper's >= 10x on the median Linf(T1)
 #   (reports/pinn_accuracy.md).
+#   gram_product: syrk (J^T J by BLAS's symmetric product, the fast profile's; the paper's method unchanged, only
+#   J^T J's rounding differs): 1.37-1.56x less training CPU, interleaved (reports/benchmarks/gram_padding_znver5_paper.md).
+#   The black-box PINN takes J by finite differences and forms J^T J outside the kernel, so it keeps the default.
 #   best_of: each repeat also reported as the lowest training loss of 4 (400 greedy repeats -> 100).
 #   beside: its report also tabulates the fast profile's results beside the paper's method and the paper.
 # quick: the same pipeline on a handful of cheap repeats, a few minutes on 2 cores (CI's test uses it).
@@ -67,8 +70,11 @@ profiles:
     beside: fast
     solvers:
       power-series: {repeats: 1, settings: {order: 6}}
-      pinn-single: {repeats: 100, settings: {max_iterations: 5000}}
-      pinn-greedy: {repeats: 400, settings: {max_iterations: 2000}, per_problem: {bp2: {max_iterations: 5000}}}
+      pinn-single: {repeats: 100, settings: {max_iterations: 5000, gram_product: syrk}}
+      pinn-greedy:
+        repeats: 400
+        settings: {max_iterations: 2000, gram_product: syrk}
+        per_problem: {bp2: {max_iterations: 5000}}
       pinn-blackbox: {repeats: 100, settings: {max_iterations: 100}}
     observer: {networks: 10, grid: 7, horizon: 60, steps: 50, restarts_per_axis: 3, basin_grid: 15, noise_levels: [0, 0.001, 0.01], noise_seeds: 5}
   # beyond: not a pipeline profile (the paper's tables are bp1/bp2's): dvc.yaml's experiments-beyond and beyond

@@ -515,29 +515,43 @@ def test_image_radius_must_be_finite_and_not_negative(value):
         build_solver("pinn-single", {"image_radius": value})
 
 
+def _normal_equations_under(reference_settings: dict, settings: dict, networks: int):
+    """bp1's last greedy stage, the paper's network: ``networks`` normal-initialised networks' (r, J^T r, J^T J)
+    from the kernel of ``reference_settings`` and from that of ``settings``; returns (theta, rows, the second
+    kernel, the reference's, the second's)."""
+    problem = get_problem("bp1")
+    reference_solver = build_solver("pinn-greedy", reference_settings)
+    architecture = reference_solver.architecture(problem)
+    stage = reference_solver.build_stage(problem, problem.domain_lower)
+    dT0 = torch.as_tensor(reference_solver.target_jacobian(problem))
+    theta = torch.as_tensor(np.stack([architecture.initial_parameters(s, "normal") for s in range(networks)]))
+    rows = torch.arange(networks)
+    reference = reference_solver.loss_kernel(problem, stage, architecture, dT0).residual_and_normal_equations(
+        theta, rows
+    )
+    kernel = build_solver("pinn-greedy", settings).loss_kernel(problem, stage, architecture, dT0)
+    return theta, rows, kernel, reference, kernel.residual_and_normal_equations(theta, rows)
+
+
+def _assert_equal_to_rounding(mine, reference):
+    # the residuals come from the same compiled loop; J^T r and J^T J are the same sums in another order: entries
+    # agree to 1e-12 of the matrix's largest entry (sums of 456 products of O(1) entries, each rounded to 1e-16)
+    assert torch.equal(mine[0], reference[0])
+    for value, expected in zip(mine[1:], reference[1:]):
+        assert value.shape == expected.shape
+        assert torch.allclose(value, expected, rtol=0, atol=1e-12 * float(expected.abs().max()))
+
+
 @pytest.mark.parametrize("multiple", [1, 12, 16])
 def test_padded_normal_equations_are_the_unpadded_ones_to_rounding_and_the_padding_stays_zero(multiple):
-    # the padding rows are zero, so J^T J and J^T r are the same sums; only the BLAS kernel's summation order
-    # may differ: entries agree to 1e-12 of the matrix's largest entry (sums of 456 products of O(1) entries,
-    # each rounded to 1e-16 relative)
-    problem = get_problem("bp1")
+    # the padding rows are zero, so J^T J and J^T r are the same sums; only the BLAS kernel's summation order differs
     settings = {"fixed_linear": "true", "train_grid": "lobatto"}
-    plain_solver = build_solver("pinn-greedy", settings)
-    padded_solver = build_solver("pinn-greedy", {**settings, "gram_row_multiple": str(multiple)})
-    architecture = plain_solver.architecture(problem)
-    stage = plain_solver.build_stage(problem, problem.domain_lower)
-    dT0 = torch.as_tensor(plain_solver.target_jacobian(problem))
-    theta = torch.as_tensor(np.stack([architecture.initial_parameters(s, "normal") for s in range(20)]))
-    rows = torch.arange(20)
-    plain = plain_solver.loss_kernel(problem, stage, architecture, dT0).residual_and_normal_equations(theta, rows)
-    kernel = padded_solver.loss_kernel(problem, stage, architecture, dT0)
-    padded = kernel.residual_and_normal_equations(theta, rows)
-    P = architecture.parameter_count
+    theta, rows, kernel, plain, padded = _normal_equations_under(
+        settings, {**settings, "gram_row_multiple": str(multiple)}, 20
+    )
+    P = kernel.P
     assert kernel._buffer.shape[1] == -(-(P + 1) // multiple) * multiple
-    assert torch.equal(padded[0], plain[0])  # the residuals: the same compiled loop
-    for mine, reference in zip(padded[1:], plain[1:]):
-        assert mine.shape == reference.shape
-        assert torch.allclose(mine, reference, rtol=0, atol=1e-12 * float(reference.abs().max()))
+    _assert_equal_to_rounding(padded, plain)
     assert not kernel._buffer[:, P + 1 :].any()  # the padding rows are never written
     gradient = kernel.residual_and_gradient(theta, rows)[1]
     assert torch.allclose(gradient, plain[1], rtol=0, atol=1e-12 * float(plain[1].abs().max()))
@@ -545,28 +559,16 @@ def test_padded_normal_equations_are_the_unpadded_ones_to_rounding_and_the_paddi
 
 @pytest.mark.parametrize("multiple", [1, 12])
 def test_symmetric_normal_equations_are_the_general_products_to_rounding(multiple):
-    # syrk computes one triangle of the same sums as bmm, in its own order, and numpy mirrors it: entries agree to
-    # 1e-12 of the largest (sums of 456 products of O(1) entries) and J^T J is exactly symmetric
-    problem = get_problem("bp1")
+    # syrk computes one triangle of the same sums as bmm, in its own order, and numpy mirrors it
     settings = {"fixed_linear": "true", "train_grid": "lobatto", "gram_row_multiple": str(multiple)}
-    general = build_solver("pinn-greedy", settings)
-    symmetric = build_solver("pinn-greedy", {**settings, "gram_product": "syrk"})
-    architecture = general.architecture(problem)
-    stage = general.build_stage(problem, problem.domain_lower)
-    dT0 = torch.as_tensor(general.target_jacobian(problem))
-    theta = torch.as_tensor(np.stack([architecture.initial_parameters(s, "normal") for s in range(10)]))
-    rows = torch.arange(10)
-    reference = general.loss_kernel(problem, stage, architecture, dT0).residual_and_normal_equations(theta, rows)
-    kernel = symmetric.loss_kernel(problem, stage, architecture, dT0)
-    mine = kernel.residual_and_normal_equations(theta, rows)
+    theta, rows, kernel, general, symmetric = _normal_equations_under(
+        settings, {**settings, "gram_product": "syrk"}, 10
+    )
     assert kernel.chunk < 10  # the batch crosses chunks
-    assert torch.equal(mine[0], reference[0])  # the residuals: the same compiled loop
-    for value, expected in zip(mine[1:], reference[1:]):
-        assert value.shape == expected.shape
-        assert torch.allclose(value, expected, rtol=0, atol=1e-12 * float(expected.abs().max()))
-    assert torch.equal(mine[2], mine[2].transpose(1, 2))
+    _assert_equal_to_rounding(symmetric, general)
+    assert torch.equal(symmetric[2], symmetric[2].transpose(1, 2))
     one = kernel.residual_and_normal_equations(theta[7:8], rows[7:8])
-    for value, alone in zip(mine, one):
+    for value, alone in zip(symmetric, one):
         assert torch.equal(value[7:8], alone)  # a network's numbers do not depend on its chunk
 
 

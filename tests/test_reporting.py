@@ -114,8 +114,15 @@ def test_unknown_profiles_are_refused_with_the_defined_ones(tmp_path):
         load_profile(params)
     params.write_text((ROOT / "params.yaml").read_text())
     profile = load_profile(params, "paper")
-    assert dict(experiment_for(profile, "bp1", "pinn-greedy").settings) == {"max_iterations": "2000"}
-    assert dict(experiment_for(profile, "bp2", "pinn-greedy").settings) == {"max_iterations": "5000"}
+    # per_problem overrides the profile's settings for that problem only, and keeps the others
+    assert dict(experiment_for(profile, "bp1", "pinn-greedy").settings) == {
+        "gram_product": "syrk",
+        "max_iterations": "2000",
+    }
+    assert dict(experiment_for(profile, "bp2", "pinn-greedy").settings) == {
+        "gram_product": "syrk",
+        "max_iterations": "5000",
+    }
     fast = load_profile(params)
     assert dict(experiment_for(fast, "bp2", "pinn-greedy").settings)["max_iterations"] == "200"
     text = (ROOT / "params.yaml").read_text()
