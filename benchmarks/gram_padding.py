@@ -37,6 +37,8 @@ import torch  # noqa: E402
 from solvers import build_solver  # noqa: E402
 from solvers.pinn import PinnSolver  # noqa: E402
 from solvers.pinn_kernel import CHUNK  # noqa: E402
+from suite.core import config  # noqa: E402
+from suite.core.errors import ConfigError  # noqa: E402
 from suite.evaluation import score  # noqa: E402
 from suite.experiment import Experiment  # noqa: E402
 from suite.pipeline import experiment_for, load_profile  # noqa: E402
@@ -79,10 +81,10 @@ def same_bits(rows: int, residuals: int, extra: int) -> bool:
 
 def parse_variant(text: str) -> dict[str, str]:
     """``gram_product=syrk,gram_row_multiple=1`` -> the settings it overrides."""
-    pairs = [item.partition("=") for item in text.split(",") if item]
-    if any(not key or not value for key, _, value in pairs):
-        raise SystemExit(f"--train-variants: {text!r} is not key=value[,key=value]")
-    return {key: value for key, _, value in pairs}
+    try:
+        return config.parse_assignments(text.split(","))
+    except ConfigError as error:
+        raise SystemExit(f"--train-variants {text!r}: {error}") from None
 
 
 def training_time(experiment: Experiment, overrides: dict[str, str], seeds: list[int]) -> tuple[float, list[float]]:
@@ -96,9 +98,11 @@ def training_time(experiment: Experiment, overrides: dict[str, str], seeds: list
     return seconds, [score(problem, solution)["T1_Linf"] for solution in solutions]
 
 
-def compare_training(profile, variants: list[str], seeds_per_experiment: int, rounds: int) -> list[dict]:
-    """Each PINN experiment's first seeds trained whole under every variant, interleaved; the speed-ups are
-    against the first variant."""
+def compare_training(
+    profile, variants: dict[str, dict[str, str]], seeds_per_experiment: int, rounds: int
+) -> list[dict]:
+    """Each PINN experiment's first seeds trained whole under every variant (its name -> the settings it
+    overrides), interleaved; the speed-ups are against the first variant."""
     rows = []
     for problem_name in profile.problems:
         for solver_name in profile.network_solvers():
@@ -107,15 +111,16 @@ def compare_training(profile, variants: list[str], seeds_per_experiment: int, ro
             times = {variant: [] for variant in variants}
             errors = {}
             for _ in range(rounds):  # interleaved: every variant once per round
-                for variant in variants:
-                    seconds, errors[variant] = training_time(experiment, parse_variant(variant), seeds)
+                for variant, overrides in variants.items():
+                    seconds, errors[variant] = training_time(experiment, overrides, seeds)
                     times[variant].append(seconds)
             cpu = {variant: float(np.median(values)) for variant, values in times.items()}
+            first = next(iter(variants))
             rows.append(
                 {
                     "experiment": experiment.label,
                     "cpu_s_per_repeat": cpu,
-                    "speedup": {variant: cpu[variants[0]] / cpu[variant] for variant in variants},
+                    "speedup": {variant: cpu[first] / cpu[variant] for variant in variants},
                     "median_T1_Linf": {variant: float(np.median(errors[variant])) for variant in variants},
                 }
             )
@@ -156,6 +161,7 @@ def main() -> None:
         "the first)",
     )
     args = parser.parse_args()
+    variants = {variant: parse_variant(variant) for variant in args.train_variants}  # refused before any work
     torch.set_num_threads(1)
     profile = load_profile(name=args.profile)
     shapes: dict[tuple[int, int], list[str]] = {}
@@ -186,9 +192,7 @@ def main() -> None:
             }
         )
         print(f"{rows} x {residuals}: fastest at {rows + best} rows, {medians[0] / medians[best]:.2f}x", flush=True)
-    training = (
-        compare_training(profile, args.train_variants, args.train_seeds, args.train_rounds) if args.train_seeds else []
-    )
+    training = compare_training(profile, variants, args.train_seeds, args.train_rounds) if args.train_seeds else []
     report = {
         "machine": f"{os.cpu_count()} cores, {numeric_platform()}",
         "profile": args.profile,

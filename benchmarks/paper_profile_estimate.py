@@ -26,6 +26,7 @@ from pathlib import Path
 
 from solvers import solver_registry
 from suite.core import config
+from suite.core.errors import ConfigError
 from suite.experiment import Experiment
 from suite.pipeline import ROOT, ProfileResults, experiment_for, load_profile
 from suite.provenance import numeric_platform
@@ -42,7 +43,10 @@ def main() -> None:
     parser.add_argument("--suffix", default="", help="written as pipeline_<profile>_estimate_<suffix>.*")
     parser.add_argument("--set", action="append", default=[], metavar="KEY=VALUE", help="with --sample: a setting")
     args = parser.parse_args()
-    overrides = dict(item.partition("=")[::2] for item in args.set)
+    try:
+        overrides = config.parse_assignments(args.set)
+    except ConfigError as error:
+        parser.error(str(error))
     if overrides and not args.sample:
         parser.error("--set needs --sample (the stored repeats were made with the profile's own settings)")
     profile = load_profile(name=args.profile)
