@@ -38,6 +38,9 @@ REPEAT_TAG = "obsbench.repeat"
 LOSS_CURVE_METRIC = "train_loss"
 MLFLOW_BATCH_ENTITIES = 1000  # the most metrics, params and tags one log_batch request takes
 LOCK_TIMEOUT_S = 600
+# how far back an incremental search of a parent's children looks before the previous search: none beside a
+# local store (a lock orders the writers, on one clock), five minutes for a server (other machines' clocks)
+CLOCK_SKEW_MS = {"local": 0, "server": 300_000}
 HTTP_LIMITS = {"MLFLOW_HTTP_REQUEST_MAX_RETRIES": "1", "MLFLOW_HTTP_REQUEST_TIMEOUT": "10"}
 
 
@@ -146,6 +149,8 @@ class Tracker:
     def __post_init__(self) -> None:
         self._client = None
         self._lock = None
+        # per parent run: the repeats known to have a child, and when (ms) the search that found them began
+        self._known_children: dict[str, tuple[set[int], int]] = {}
 
     @classmethod
     def connect(cls, uri: str | None = None) -> Tracker:
@@ -263,20 +268,32 @@ class Tracker:
         return run.info.run_id
 
     def logged_repeats(self, parent: str, experiment_id: str) -> set[int]:
-        repeats, token = set(), None
+        """The repeats of ``parent`` that have a child run. The first call lists every child; later calls of
+        this tracker list only the children that ended since its previous search began (every child is closed
+        at its logger's ``now``, taken under the lock after that search), so logging in chunks costs linear,
+        not quadratic, time in the children, and children another process logged meanwhile are still seen."""
+        skew = CLOCK_SKEW_MS["local" if _local_store_path(self.uri) is not None else "server"]
+        searched = int(time.time() * 1000)
+        known, since = self._known_children.get(parent, (set(), None))
+        query = f"tags.mlflow.parentRunId = '{parent}'"
+        if since is not None:
+            query += f" and attributes.end_time >= {since - skew}"
+        repeats, token = set(known), None
         while True:
             page = self._call(
                 "list child runs",
                 self.client.search_runs,
                 [experiment_id],
-                filter_string=f"tags.mlflow.parentRunId = '{parent}'",
+                filter_string=query,
                 max_results=1000,
                 page_token=token,
             )
             repeats.update(int(r.data.tags[REPEAT_TAG]) for r in page if REPEAT_TAG in r.data.tags)
             token = page.token
             if not token:
-                return repeats
+                break
+        self._known_children[parent] = (repeats, searched)
+        return set(repeats)
 
     def log_figures(self, experiment: Experiment, figures: list[Path]) -> None:
         """Attach figures (made after the runs, by the pipeline) to the experiment's parent run."""
@@ -320,22 +337,32 @@ class Tracker:
 
     def _log_children(self, experiment: Experiment, frame: pd.DataFrame, parent: str, experiment_id: str, now: int):
         """One child run per repeat that has none yet; returns the repeats logged."""
-        from mlflow.entities import Metric, Param, RunTag
+        from mlflow.entities import Metric, Param
 
         done = self.logged_repeats(parent, experiment_id)
         pending = frame[~frame["repeat"].astype(int).isin(done)]
+        known = self._known_children[parent][0]  # what this call logs is added as it is closed
         names = metric_names(components(frame))
         for row in pending.itertuples(index=False):
             values = row._asdict()
             # the run's times are the training's (wall_time_s per repeat), not the few ms logging takes
             seconds = float(values["wall_time_s"]) if np.isfinite(float(values["wall_time_s"])) else 0.0
+            # the tags go in with the run (one transaction fewer than in log_batch)
+            tags = {
+                "mlflow.parentRunId": parent,
+                REPEAT_TAG: str(values["repeat"]),
+                "status": str(values["status"]),
+                "message": str(values["message"])[:5000],
+            }
+            if isinstance(values.get(PLATFORM), str):  # where its numbers were computed (older stores: not known)
+                tags["obsbench.platform"] = values[PLATFORM]
             child = self._call(
                 "create a child run",
                 self.client.create_run,
                 experiment_id,
                 start_time=now - int(1000 * seconds),
                 run_name=f"#{values['repeat']} seed {values['seed']} {values['status']}",
-                tags={"mlflow.parentRunId": parent, REPEAT_TAG: str(values["repeat"])},
+                tags=tags,
             )
             metrics = [
                 Metric(k, float(values[k]), now, 0)
@@ -351,10 +378,7 @@ class Tracker:
                 if np.isfinite(loss)
             ]
             params = [Param("seed", str(values["seed"])), Param("repeat", str(values["repeat"]))]
-            tags = [RunTag("status", str(values["status"])), RunTag("message", str(values["message"])[:5000])]
-            if isinstance(values.get(PLATFORM), str):  # where its numbers were computed (older stores: not known)
-                tags.append(RunTag("obsbench.platform", values[PLATFORM]))
-            room = MLFLOW_BATCH_ENTITIES - len(params) - len(tags)
+            room = MLFLOW_BATCH_ENTITIES - len(params)
             batches = [metrics[:room]] + [
                 metrics[start : start + MLFLOW_BATCH_ENTITIES]
                 for start in range(room, len(metrics), MLFLOW_BATCH_ENTITIES)
@@ -366,7 +390,7 @@ class Tracker:
                     child.info.run_id,
                     metrics=batch,
                     params=params if index == 0 else [],
-                    tags=tags if index == 0 else [],
                 )
             self._call("close a child run", self.client.set_terminated, child.info.run_id, end_time=now)
+            known.add(int(values["repeat"]))
         return pending

@@ -507,6 +507,36 @@ def test_a_loss_curve_longer_than_one_mlflow_request_is_logged_whole(tmp_path, m
     assert np.isfinite(child.data.metrics["T1_Linf"])
 
 
+def test_a_tracker_logging_in_chunks_sees_the_children_another_tracker_logged_between_its_searches(
+    tmp_path, monkeypatch
+):
+    # a tracker's later searches list only the children closed since its previous one began (the full list
+    # made chunked logging quadratic: 9.1 s of 35 s for 400 children); what another process logged meanwhile
+    # must still be found, or it would be logged twice
+    uri, first, experiment, parent, report = _begun_and_run(tmp_path, monkeypatch, 6)
+    frame = report.frame.sort_values("repeat").reset_index(drop=True)
+    second = Tracker.connect(uri)
+    searches = []
+    original = Tracker.logged_repeats
+
+    def recording(self, parent_run, experiment_id):
+        found = original(self, parent_run, experiment_id)
+        searches.append((self is first, sorted(found)))
+        return found
+
+    monkeypatch.setattr(Tracker, "logged_repeats", recording)
+    assert first.log_children(experiment, frame.iloc[:2], parent) == 2
+    assert second.log_children(experiment, frame.iloc[:4], parent) == 2  # finds 0 and 1, logs 2 and 3
+    assert first.log_children(experiment, frame.iloc[:5], parent) == 1  # finds 2 and 3 by the later search
+    assert first.log_children(experiment, frame, parent) == 1
+    assert searches == [(True, []), (False, [0, 1]), (True, [0, 1, 2, 3]), (True, [0, 1, 2, 3, 4])]
+    client = mlflow.MlflowClient(uri)
+    children = client.search_runs([client.get_run(parent).info.experiment_id], f"tags.mlflow.parentRunId = '{parent}'")
+    assert sorted(int(run.data.tags["obsbench.repeat"]) for run in children) == list(range(6))
+    assert all(run.data.tags["status"] == frame["status"].iloc[0] for run in children)  # tags set at creation
+    assert all(run.info.status == "FINISHED" for run in children)
+
+
 def test_solve_with_track_logs_what_run_logs_through_the_same_session(tmp_path, monkeypatch, capsys):
     # `obsbench solve` used to log nothing; with --track it opens the experiment's parent run and logs one child
     # per repeat through suite.tracked.TrackingSession, the sequence `obsbench run` uses, and stores nothing
