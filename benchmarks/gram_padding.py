@@ -102,29 +102,42 @@ def compare_training(
     profile, variants: dict[str, dict[str, str]], seeds_per_experiment: int, rounds: int
 ) -> list[dict]:
     """Each PINN experiment's first seeds trained whole under every variant (its name -> the settings it
-    overrides), interleaved; the speed-ups are against the first variant."""
-    rows = []
+    overrides) its solver takes, interleaved; the speed-ups are against the first variant it takes. A variant a
+    solver refuses (the black-box's finite-difference Jacobian takes no product setting) is left out of that
+    experiment with the reason, found before any training."""
+    plans = []
     for problem_name in profile.problems:
         for solver_name in profile.network_solvers():
             experiment = experiment_for(profile, problem_name, solver_name)
-            seeds = [experiment.seed(index) for index in range(seeds_per_experiment)]
-            times = {variant: [] for variant in variants}
-            errors = {}
-            for _ in range(rounds):  # interleaved: every variant once per round
-                for variant, overrides in variants.items():
-                    seconds, errors[variant] = training_time(experiment, overrides, seeds)
-                    times[variant].append(seconds)
-            cpu = {variant: float(np.median(values)) for variant, values in times.items()}
-            first = next(iter(variants))
-            rows.append(
-                {
-                    "experiment": experiment.label,
-                    "cpu_s_per_repeat": cpu,
-                    "speedup": {variant: cpu[first] / cpu[variant] for variant in variants},
-                    "median_T1_Linf": {variant: float(np.median(errors[variant])) for variant in variants},
-                }
-            )
-            print(f"{experiment.label}: " + ", ".join(f"{v} {cpu[v]:.3f}" for v in variants), flush=True)
+            taken, refused = {}, {}
+            for variant, overrides in variants.items():
+                try:
+                    build_solver(experiment.solver, {**dict(experiment.settings), **overrides})
+                    taken[variant] = overrides
+                except ConfigError as error:
+                    refused[variant] = str(error)
+                    print(f"{experiment.label}: {variant} refused: {error}", flush=True)
+            plans.append((experiment, taken, refused))
+    rows = []
+    for experiment, taken, refused in plans:
+        row = {"experiment": experiment.label, "cpu_s_per_repeat": {}, "speedup": {}, "median_T1_Linf": {}}
+        row["refused"] = refused
+        rows.append(row)
+        if not taken:
+            continue
+        seeds = [experiment.seed(index) for index in range(seeds_per_experiment)]
+        times = {variant: [] for variant in taken}
+        errors = {}
+        for _ in range(rounds):  # interleaved: every variant once per round
+            for variant, overrides in taken.items():
+                seconds, errors[variant] = training_time(experiment, overrides, seeds)
+                times[variant].append(seconds)
+        cpu = {variant: float(np.median(values)) for variant, values in times.items()}
+        first = next(iter(taken))
+        row["cpu_s_per_repeat"] = cpu
+        row["speedup"] = {variant: cpu[first] / cpu[variant] for variant in taken}
+        row["median_T1_Linf"] = {variant: float(np.median(errors[variant])) for variant in taken}
+        print(f"{experiment.label}: " + ", ".join(f"{v} {cpu[v]:.3f}" for v in taken), flush=True)
     return rows
 
 
@@ -227,8 +240,8 @@ def main() -> None:
         lines += [
             "",
             f"Whole training, the first {args.train_seeds} repeat seeds of each experiment under each variant of its "
-            f"settings (the rest the profile's), one core, CPU s per repeat (x faster than {variants[0]}) and median "
-            f"Linf(T1), medians of {args.train_rounds} interleaved rounds:",
+            f"settings (the rest the profile's), one core, CPU s per repeat (x faster than the first variant its "
+            f"solver takes) and median Linf(T1), medians of {args.train_rounds} interleaved rounds:",
             "",
             "| experiment | " + " | ".join(variants) + " |",
             "|---|" + "---|" * len(variants),
@@ -236,6 +249,8 @@ def main() -> None:
         for row in training:
             cells = " | ".join(
                 f"{row['cpu_s_per_repeat'][v]:.3f} s ({row['speedup'][v]:.2f}x), {row['median_T1_Linf'][v]:.3g}"
+                if v in row["cpu_s_per_repeat"]
+                else "refused by the solver"
                 for v in variants
             )
             lines.append(f"| {row['experiment']} | {cells} |")

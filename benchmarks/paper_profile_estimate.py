@@ -36,6 +36,22 @@ from suite.store import ResultStore
 TEN_MINUTES_S = 600.0
 
 
+def sampled_experiment(profile, problem: str, solver: str, sample: int, overrides: dict[str, str]) -> Experiment:
+    """The first ``sample`` repeats of the profile's experiment, with the ``overrides`` its solver has and takes
+    (the black-box solver's finite-difference Jacobian refuses the product settings: it keeps its own)."""
+    experiment = experiment_for(profile, problem, solver)
+    known = set(config.field_names(solver_registry()[solver]))
+    changed = {key: value for key, value in overrides.items() if key in known}
+    arguments = (experiment.problem, solver, min(sample, experiment.repeats), experiment.root_seed)
+    try:
+        return Experiment.create(*arguments, {**dict(experiment.settings), **changed}, experiment.code_version)
+    except ConfigError as error:
+        if not changed:
+            raise
+        print(f"{problem} {solver}: keeps its own settings ({error})", flush=True)
+        return Experiment.create(*arguments, dict(experiment.settings), experiment.code_version)
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__)
     parser.add_argument("--profile", default="paper")
@@ -52,21 +68,16 @@ def main() -> None:
     profile = load_profile(name=args.profile)
     results = ProfileResults(profile)
     sample_store = Path(tempfile.mkdtemp(prefix="obsbench-estimate-")) if args.sample else None
+    samples = {}  # (problem, solver) -> the sampled experiment, every one built before any training
+    for problem in profile.problems:
+        for solver in profile.solvers:
+            if sample_store is not None:
+                samples[problem, solver] = sampled_experiment(profile, problem, solver, args.sample, overrides)
     rows = []
     for problem in profile.problems:
         for solver, spec in profile.solvers.items():
             if sample_store is not None:
-                experiment = experiment_for(profile, problem, solver)
-                known = set(config.field_names(solver_registry()[solver]))
-                changed = {key: value for key, value in overrides.items() if key in known}
-                sampled = Experiment.create(
-                    experiment.problem,
-                    solver,
-                    min(args.sample, experiment.repeats),
-                    experiment.root_seed,
-                    {**dict(experiment.settings), **changed},
-                    experiment.code_version,
-                )
+                sampled = samples[problem, solver]
                 frame = run_experiment(sampled, ResultStore(sample_store), RunOptions(n_jobs=profile.n_jobs)).frame
                 print(f"{problem} {solver}: {len(frame)} repeats, {frame['wall_time_s'].mean():.2f} s each", flush=True)
             else:

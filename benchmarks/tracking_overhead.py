@@ -2,8 +2,10 @@
 
 Trains a cheap experiment (bp1 pinn-greedy, ``max_iterations`` per stage, default 5) with R repeats into a
 temporary store, then logs it to a fresh embedded SQLite store (one parent, R child runs, artifacts) and,
-a second time, after nothing changed (the idempotent path a resumed run takes). Writes
-reports/benchmarks/tracking_overhead.json.
+a second time, after nothing changed (the idempotent path a resumed run takes); then, to another fresh store,
+in chunks of ``--chunk`` repeats as the pipeline logs them while the other chunks train (each chunk's search
+for the children already logged is what grew with the children before the searches became incremental), in
+wall and CPU time. Writes reports/benchmarks/tracking_overhead.json.
 """
 
 from __future__ import annotations
@@ -29,7 +31,10 @@ def main() -> None:
     parser.add_argument("--repeats", type=int, default=400)
     parser.add_argument("--iterations", type=int, default=5)
     parser.add_argument("--n-jobs", type=int, default=2)
+    parser.add_argument("--chunk", type=int, default=16, help="repeats per chunk (the pipeline's: 15-16 of 400)")
     args = parser.parse_args()
+    if args.chunk < 1:
+        parser.error("--chunk must be at least 1")
     experiment = Experiment.create("bp1", "pinn-greedy", args.repeats, settings={"max_iterations": args.iterations})
     with tempfile.TemporaryDirectory() as folder:
         os.chdir(folder)
@@ -44,6 +49,13 @@ def main() -> None:
         started = time.perf_counter()
         second = tracker.log(experiment, report.frame, tracker.begin(experiment))
         again = time.perf_counter() - started
+        chunked = Tracker.connect(f"sqlite:///{folder}/chunked.db")
+        chunk_parent = chunked.begin(experiment)
+        frame = report.frame.sort_values("repeat")
+        started, cpu = time.perf_counter(), time.process_time()
+        for start in range(0, len(frame), args.chunk):
+            chunked.log_children(experiment, frame.iloc[start : start + args.chunk], chunk_parent)
+        chunked_s, chunked_cpu = time.perf_counter() - started, time.process_time() - cpu
     result = {
         "machine": f"{platform.machine()}, {os.cpu_count()} cores",
         "repeats": args.repeats,
@@ -54,6 +66,9 @@ def main() -> None:
         "ms_per_child_run": 1000 * first["children_s"] / args.repeats,
         "tracking_relog_s (nothing new)": again,
         "relogged_children": second["children_logged"],
+        f"chunked_children_s (chunks of {args.chunk})": chunked_s,
+        "chunked_children_cpu_s": chunked_cpu,
+        "chunked_ms_cpu_per_child_run": 1000 * chunked_cpu / args.repeats,
     }
     out = ROOT / "reports" / "benchmarks" / "tracking_overhead.json"
     out.parent.mkdir(parents=True, exist_ok=True)

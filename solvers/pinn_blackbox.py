@@ -31,6 +31,15 @@ class PinnBlackBox(PinnSolver):
         super().__post_init__()
         if self.jacobian not in JACOBIANS:
             raise ConfigError(f"jacobian must be one of {', '.join(JACOBIANS)}; got {self.jacobian!r}")
+        # J^T J of a finite-difference Jacobian is formed outside the kernel these two settings choose the
+        # product of: they would enter the results' settings and change nothing
+        ignored = {"gram_product": (self.gram_product, "bmm"), "gram_row_multiple": (self.gram_row_multiple, 1)}
+        for key, (value, default) in ignored.items():
+            if self.finite_difference_jacobian() and value != default:
+                raise ConfigError(
+                    f"{key}={value} has no effect with jacobian=finite-difference (its J^T J is formed outside "
+                    f"the PINN kernel): leave {key} at {default!r} or set jacobian=exact"
+                )
 
     def finite_difference_jacobian(self) -> bool:
         return self.jacobian == "finite-difference"

@@ -328,6 +328,15 @@ def test_black_box_solver_refuses_model_problems_and_model_solvers_refuse_black_
         build_solver("pinn-greedy", {}).solve(get_problem("bp1-bb"), [0])
 
 
+@pytest.mark.parametrize("key, value", [("gram_product", "syrk"), ("gram_row_multiple", "12")])
+def test_black_box_refuses_product_settings_its_finite_difference_jacobian_ignores(key, value):
+    with pytest.raises(ConfigError, match=f"{key}={value} has no effect with jacobian=finite-difference"):
+        build_solver("pinn-blackbox", {key: value})
+    assert getattr(build_solver("pinn-blackbox", {key: value, "jacobian": "exact"}), key) == type(
+        getattr(build_solver("pinn-blackbox", {}), key)
+    )(value)  # the exact Jacobian goes through the kernel, which takes them
+
+
 def test_black_box_training_reduces_the_loss():
     problem = get_problem("bp2-bb")
     solver = build_solver("pinn-blackbox", {"greedy": "false", "max_iterations": "40"})

@@ -1,0 +1,103 @@
+"""Start-up cost of the command line: ``python benchmarks/startup.py [--rounds 5]``.
+
+Runs each command as a whole process, interleaved over rounds, and reads its CPU time (user + system, from
+``getrusage`` of the finished child) beside the interpreter alone and the imports it cannot avoid: torch (every
+problem is written in torch, so a command that builds a problem imports it) and numpy with scipy.linalg. Each
+command also reports which of the heavy packages it imported. Writes reports/benchmarks/startup.{json,md}.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import resource
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+
+ROOT = Path(__file__).resolve().parents[1]
+HEAVY = ("torch", "numba", "scipy", "pandas", "mlflow", "dvc", "matplotlib", "seaborn", "joblib")
+# name -> the Python statement the process runs
+FLOORS = {
+    "python (interpreter alone)": "pass",
+    "import numpy, scipy.linalg": "import numpy, scipy.linalg",
+    "import torch": "import torch",
+}
+COMMANDS = {
+    "obsbench --help": ["--help"],
+    "obsbench solvers": ["solvers"],
+    "obsbench problems": ["problems"],
+    "obsbench solve --problem bp1 --solver power-series --order 6": "solve --problem bp1 --solver power-series --order 6".split(),  # fmt: skip
+}
+
+
+def command_statement(arguments: list[str]) -> str:
+    """Run the CLI in-process as the console script does, then print the heavy packages it imported."""
+    return (
+        "import sys, contextlib, io\n"
+        "from suite.cli import main\n"
+        "with contextlib.redirect_stdout(io.StringIO()), contextlib.redirect_stderr(io.StringIO()):\n"
+        "    try:\n"
+        f"        main({arguments!r})\n"
+        "    except SystemExit:\n"
+        "        pass\n"
+        f"print(','.join(m for m in {HEAVY!r} if m in sys.modules))\n"
+    )
+
+
+def cpu_seconds(statement: str) -> tuple[float, str]:
+    """CPU seconds (user + system) of a fresh interpreter running ``statement``, and what it printed."""
+    before = resource.getrusage(resource.RUSAGE_CHILDREN)
+    done = subprocess.run([sys.executable, "-c", statement], capture_output=True, text=True, cwd=ROOT, check=True)
+    after = resource.getrusage(resource.RUSAGE_CHILDREN)
+    return (after.ru_utime - before.ru_utime) + (after.ru_stime - before.ru_stime), done.stdout.strip()
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__)
+    parser.add_argument("--rounds", type=int, default=5)
+    parser.add_argument("--out", type=Path, default=ROOT / "reports" / "benchmarks")
+    args = parser.parse_args()
+    if args.rounds < 1:
+        parser.error("--rounds must be at least 1")
+    statements = {**FLOORS, **{name: command_statement(argv) for name, argv in COMMANDS.items()}}
+    times = {name: [] for name in statements}
+    imported = {}
+    for _ in range(args.rounds):  # interleaved: every statement once per round
+        for name, statement in statements.items():
+            seconds, printed = cpu_seconds(statement)
+            times[name].append(seconds)
+            if name in COMMANDS:
+                imported[name] = printed.splitlines()[-1].split(",") if printed else []
+    from suite.provenance import numeric_platform
+
+    report = {
+        "machine": f"{os.cpu_count()} cores, {numeric_platform()}",
+        "rounds": args.rounds,
+        "cpu_s": {name: float(np.median(values)) for name, values in times.items()},
+        "cpu_s_all": times,
+        "imports": imported,
+    }
+    args.out.mkdir(parents=True, exist_ok=True)
+    (args.out / "startup.json").write_text(json.dumps(report, indent=2) + "\n")
+    lines = [
+        "# Start-up CPU of the command line",
+        "",
+        f"`python benchmarks/startup.py --rounds {args.rounds}`; {report['machine']}. Each line a whole process, CPU "
+        "seconds (user + system), median of the interleaved rounds (min-max in brackets).",
+        "",
+        "| process | CPU s | heavy packages it imported |",
+        "|---|---|---|",
+    ]
+    for name, values in times.items():
+        packages = ", ".join(imported[name]) or "none" if name in imported else ""
+        lines.append(f"| `{name}` | {report['cpu_s'][name]:.2f} ({min(values):.2f}-{max(values):.2f}) | {packages} |")
+    (args.out / "startup.md").write_text("\n".join(lines) + "\n")
+    print("\n".join(lines))
+
+
+if __name__ == "__main__":
+    main()
