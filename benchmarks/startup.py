@@ -26,11 +26,10 @@ FLOORS = {
     "import numpy, scipy.linalg": "import numpy, scipy.linalg",
     "import torch": "import torch",
 }
+# name -> the command line's arguments
 COMMANDS = {
-    "obsbench --help": ["--help"],
-    "obsbench solvers": ["solvers"],
-    "obsbench problems": ["problems"],
-    "obsbench solve --problem bp1 --solver power-series --order 6": "solve --problem bp1 --solver power-series --order 6".split(),  # fmt: skip
+    f"obsbench {line}": line.split()
+    for line in ("--help", "solvers", "problems", "solve --problem bp1 --solver power-series --order 6")
 }
 
 
