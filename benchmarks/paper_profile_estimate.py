@@ -68,11 +68,13 @@ def main() -> None:
     profile = load_profile(name=args.profile)
     results = ProfileResults(profile)
     sample_store = Path(tempfile.mkdtemp(prefix="obsbench-estimate-")) if args.sample else None
-    samples = {}  # (problem, solver) -> the sampled experiment, every one built before any training
-    for problem in profile.problems:
-        for solver in profile.solvers:
-            if sample_store is not None:
-                samples[problem, solver] = sampled_experiment(profile, problem, solver, args.sample, overrides)
+    # (problem, solver) -> the sampled experiment, every one built before any training
+    samples = {
+        (problem, solver): sampled_experiment(profile, problem, solver, args.sample, overrides)
+        for problem in profile.problems
+        for solver in profile.solvers
+        if sample_store is not None
+    }
     rows = []
     for problem in profile.problems:
         for solver, spec in profile.solvers.items():
