@@ -33,8 +33,21 @@ from suite.provenance import numeric_platform
 from suite.run_options import BACKENDS, DEFAULT_CHUNK, RunOptions
 from suite.store import LOSS_CURVE, PARAMETERS, PLATFORM, ResultStore, encode_loss_curve
 
-__all__ = ["BACKENDS", "RunOptions", "RunReport", "record_of", "run_chunk", "run_experiment"]
+__all__ = ["BACKENDS", "RunOptions", "RunReport", "loky_workers", "record_of", "run_chunk", "run_experiment"]
 SCHEDULER_TIMEOUT_S = 10
+# How long loky's idle workers wait for work before they quit. joblib's default, 300 s, races with new work: a
+# worker timing out while a task is being submitted can leave the pool waiting forever (loky 3.6 in joblib 1.6;
+# reproduced with idle_worker_timeout=0.2 and many small Parallel calls, one of which never returned). A day is
+# longer than any pause between the parallel calls of one process, so the timeout never fires while it works; the
+# workers end with the process (and with obsbench's interrupt handler).
+LOKY_IDLE_WORKER_TIMEOUT_S = 24 * 3600
+
+
+def loky_workers(**settings) -> contextlib.AbstractContextManager:
+    """joblib's configuration for every loky pool of the suite (the runner's, the observer's, the figures'):
+    one reused pool whose workers do not time out while the process runs (``LOKY_IDLE_WORKER_TIMEOUT_S``);
+    ``settings`` go on to ``joblib.parallel_config``."""
+    return joblib.parallel_config(backend="loky", idle_worker_timeout=LOKY_IDLE_WORKER_TIMEOUT_S, **settings)
 
 
 @dataclass(frozen=True)
@@ -210,7 +223,7 @@ def _backend(options: RunOptions):
         with _distributed_errors_in_one_line(options), _dask_client(options) as client:
             yield client
     else:
-        with joblib.parallel_config(backend="loky", inner_max_num_threads=1):
+        with loky_workers(inner_max_num_threads=1):
             yield None
 
 

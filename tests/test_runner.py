@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import ast
 import dataclasses
 import os
 import socket
@@ -25,7 +26,7 @@ from suite.core.seeds import repeat_seed
 from suite.experiment import Experiment
 from suite.provenance import code_digest, numeric_platform
 from suite.run_options import DEFAULT_CHUNK
-from suite.runner import RunOptions, _chunks, run_chunk, run_experiment
+from suite.runner import LOKY_IDLE_WORKER_TIMEOUT_S, RunOptions, _chunks, loky_workers, run_chunk, run_experiment
 from suite.store import LOSS_CURVE, PARAMETERS, PLATFORM, ResultStore, decode_loss_curve, record_keys
 from suite.tracking import Tracker, TrackingUnavailable
 
@@ -106,6 +107,41 @@ def test_results_are_bitwise_identical_for_one_and_two_loky_workers(tmp_path):
     one = run_experiment(fast_experiment(4), ResultStore(tmp_path / "one"), RunOptions(n_jobs=1))
     two = run_experiment(fast_experiment(4), ResultStore(tmp_path / "two"), RunOptions(n_jobs=2, chunk_size=1))
     assert_same_results(one.frame, two.frame)
+
+
+def test_loky_pools_keep_their_workers_through_any_pause_of_a_process():
+    # joblib's default idle timeout (300 s) races with new work and can hang the pool (suite/runner.py); the suite's
+    # pools wait a day, longer than any pause between one process's parallel calls (a pytest session's included)
+    import joblib
+
+    with loky_workers(inner_max_num_threads=1):
+        backend, _ = joblib.parallel.get_active_backend()
+        assert joblib.Parallel(n_jobs=2)(joblib.delayed(abs)(-i) for i in range(4)) == [0, 1, 2, 3]
+    assert backend.backend_kwargs["idle_worker_timeout"] == LOKY_IDLE_WORKER_TIMEOUT_S >= 3600
+
+
+def test_every_parallel_pool_of_the_suite_is_configured_by_loky_workers():
+    """No joblib.Parallel or parallel_config in suite/ picks its backend itself: one definition of the pools'
+    settings (runner.loky_workers), so none of them falls back to the racing idle timeout."""
+    root = Path(__file__).resolve().parents[1] / "suite"
+    offenders = []
+    for path in sorted(root.rglob("*.py")):
+        tree = ast.parse(path.read_text())
+        exempt = {
+            id(child)
+            for node in ast.walk(tree)
+            if isinstance(node, ast.FunctionDef) and (path.name, node.name) == ("runner.py", "loky_workers")
+            for child in ast.walk(node)
+        }
+        for node in ast.walk(tree):
+            if not isinstance(node, ast.Call) or id(node) in exempt:
+                continue
+            name = getattr(node.func, "attr", getattr(node.func, "id", ""))
+            if name in ("Parallel", "parallel_config", "parallel_backend") and any(
+                keyword.arg == "backend" for keyword in node.keywords
+            ):
+                offenders.append(f"{path.relative_to(root.parent)}:{node.lineno}")
+    assert not offenders, f"pools that choose their own backend (use suite.runner.loky_workers): {offenders}"
 
 
 @pytest.mark.parametrize(

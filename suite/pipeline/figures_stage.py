@@ -18,6 +18,7 @@ from suite.pipeline.observer_stage import ANALYTIC_CURVE, EXACT_NEWTON_CURVE, ev
 from suite.pipeline.profiles import Profile, ProfileResults
 from suite.pipeline.tables_stage import power_series_norms
 from suite.robustness import summarize
+from suite.runner import loky_workers
 from suite.tracking import Tracker, TrackingUnavailable
 
 
@@ -36,7 +37,8 @@ def stage_figures(profile: Profile, out: Path, plots: Path, observer_dir: Path) 
         for name in profile.problems
     ]
     tasks.append(joblib.delayed(_one_thread)(_study_figures, profile, observer_dir, out))
-    done = joblib.Parallel(n_jobs=max(1, min(profile.n_jobs, len(tasks))), backend="loky")(tasks)
+    with loky_workers():
+        done = joblib.Parallel(n_jobs=max(1, min(profile.n_jobs, len(tasks))))(tasks)
     order_curves = dict(entry for entry in done if entry is not None)
     figures.orders(order_curves, "Power series: Linf error of T1 vs order (float64)", out / "power_series_orders")
     write_caption(

@@ -17,6 +17,7 @@ from suite.kalman import FILTER_TITLES, filter_study
 from suite.observer import ConvergenceSummary, NewtonOptions, convergence_study, exact_map, run_observer
 from suite.pipeline.profiles import Profile, ProfileResults
 from suite.robustness import robustness_study, summarize
+from suite.runner import loky_workers
 
 ROBUSTNESS_NEWTON = {"max_iterations": 20, "max_halvings": 10}
 ANALYTIC_CURVE = r"analytic $T^{-1}$ (closed form)"
@@ -37,9 +38,8 @@ def stage_observer(profile: Profile, out: Path) -> None:
     out.mkdir(parents=True, exist_ok=True)
     tasks = [(task, name) for name in profile.problems for task in (_observe_with_maps, _observe_baselines)]
     workers = max(1, min(profile.n_jobs, len(tasks)))
-    parts = joblib.Parallel(n_jobs=workers, backend="loky")(
-        joblib.delayed(task)(profile, name, out) for task, name in tasks
-    )
+    with loky_workers():
+        parts = joblib.Parallel(n_jobs=workers)(joblib.delayed(task)(profile, name, out) for task, name in tasks)
     frames = {key: pd.DataFrame([row for part in parts for row in part.get(key, [])]) for key in OBSERVER_FILES}
     for key, frame in frames.items():
         frame.to_csv(out / f"{key}.csv", index=False)
