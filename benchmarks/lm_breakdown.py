@@ -1,16 +1,21 @@
 """Benchmark: where one Levenberg-Marquardt iteration's time goes, beside its FLOP floor.
 
-Run on purpose: ``python benchmarks/lm_breakdown.py`` (about a minute). One core (one torch thread, one BLAS
+Run on purpose: ``python benchmarks/lm_breakdown.py`` (under a minute). One core (one torch thread, one BLAS
 thread), CPU time (``time.process_time``), bp1's last greedy stage with the paper's 2-5-5-2 network (P = 57,
 R = 456, the protocol of ``benchmarks/lm_throughput.py``), S seeds per batch, ``--rounds`` interleaved rounds
 (medians over rounds).
 
   * whole LM: ``levenberg_marquardt`` for ``--iterations`` iterations, with its three calls timed inside it:
     ``_propose`` (damped Cholesky solve and trial point), the linearisation (the compiled kernel, then
-    ``torch.bmm`` for [J r]^T [J r] and the buffer's copies) and ``_update`` (acceptance and state copy);
+    the J^T J product for [J r]^T [J r] (``--gram-product``: ``syrk``, the profiles', or ``bmm``) and the
+    buffer's copies) and ``_update`` (acceptance and state copy);
   * the kernel's parts, each in a compiled loop over one network: forward pass, pinning derivative,
     back-propagation, Jacobian fill;
-  * the floor: 2 P^2 R + 2 P R + P^3 / 3 + 2 P^2 FLOPs at the best ``torch.bmm`` rate of the round.
+  * the floor: 2 P^2 R + 2 P R + P^3 / 3 + 2 P^2 FLOPs at the round's best ``torch.bmm`` rate over the row
+    counts of ``lm_throughput.RATE_ROWS`` (lm_throughput's floor);
+  * the fair peer of ``lm_throughput.py`` (scipy's MINPACK ``lm`` with the exact Jacobian, ``--peer-seeds``
+    seeds looped), in the same rounds: the budget per seed-iteration that being 10x faster than it leaves,
+    set against what the iteration spends outside the J^T J product.
 
 Writes reports/benchmarks/lm_breakdown.json and .md.
 """
@@ -25,7 +30,6 @@ for _variable in ("OMP_NUM_THREADS", "MKL_NUM_THREADS", "OPENBLAS_NUM_THREADS"):
 import argparse  # noqa: E402
 import dataclasses  # noqa: E402
 import json  # noqa: E402
-import platform  # noqa: E402
 import sys  # noqa: E402
 import time  # noqa: E402
 from pathlib import Path  # noqa: E402
@@ -36,12 +40,16 @@ from numba import njit  # noqa: E402
 
 import solvers.levenberg_marquardt as lm  # noqa: E402
 import solvers.pinn_kernel as pk  # noqa: E402
+from suite.provenance import numeric_platform  # noqa: E402
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from lm_throughput import matmul_rate, stage_kernel  # noqa: E402
+from lm_throughput import RATE_ROWS, matmul_rate, run_peer, stage_kernel  # noqa: E402
 
 ROOT = Path(__file__).resolve().parents[1]
 REPEATS = 2000  # kernel-part calls per timing
+PEER = "scipy-lm-exact"
+SPEED_UP_GOAL = 10  # issue 15's goal 2: at least 10x the fair peer at S >= 16
+PRODUCT_PART = "J^T J product and copies"
 
 
 @njit
@@ -128,11 +136,20 @@ def whole_lm(kernel, options, theta0: np.ndarray, iterations: int) -> dict[str, 
     return {
         "whole LM": total * scale,
         "kernel (residuals and J)": spent["kernel"] * scale,
-        "J^T J product and copies": (spent["linearise"] - spent["kernel"]) * scale,
+        PRODUCT_PART: (spent["linearise"] - spent["kernel"]) * scale,
         "damped Cholesky solve (_propose)": spent["propose"] * scale,
         "acceptance (_update)": spent["update"] * scale,
         "the rest (Python)": (total - sum(spent[key] for key in ("propose", "linearise", "update"))) * scale,
     }
+
+
+# what an iteration spends besides the J^T J product (whole_lm's keys)
+OUTSIDE_PRODUCT = (
+    "kernel (residuals and J)",
+    "damped Cholesky solve (_propose)",
+    "acceptance (_update)",
+    "the rest (Python)",
+)
 
 
 def main() -> None:
@@ -140,30 +157,52 @@ def main() -> None:
     parser.add_argument("--seeds", type=int, default=64, help="seeds per batch S")
     parser.add_argument("--iterations", type=int, default=100, help="LM iterations per seed")
     parser.add_argument("--rounds", type=int, default=3, help="interleaved rounds (medians are reported)")
+    parser.add_argument(
+        "--gram-product",
+        choices=("syrk", "bmm"),
+        default="syrk",
+        help="the suite's J^T J product (the profiles' is syrk)",
+    )
+    parser.add_argument("--peer-seeds", type=int, default=6, help="seeds the peer (scipy lm, exact J) runs each round")
     parser.add_argument("--out", type=Path, default=ROOT / "reports" / "benchmarks")
     args = parser.parse_args()
+    for name in ("seeds", "iterations", "rounds", "peer_seeds"):
+        if getattr(args, name) < 1:
+            parser.error(f"--{name.replace('_', '-')} must be at least 1, got {getattr(args, name)}")
     torch.set_num_threads(1)
-    _, kernel, options = stage_kernel()
+    _, kernel, options = stage_kernel(gram_product=args.gram_product)
     P, R = kernel.P, kernel.R
     theta0 = np.random.default_rng(0).normal(scale=0.5, size=(args.seeds, P))
     whole_lm(kernel, options, theta0, 2)  # compile and warm up
     rounds = []
     for _ in range(args.rounds):
-        rate = matmul_rate()
+        rate = max(matmul_rate(rows) for rows in RATE_ROWS)  # lm_throughput's floor: the best row count
         rounds.append({"bmm_gflops": rate, **whole_lm(kernel, options, theta0, args.iterations)})
         rounds[-1].update(kernel_parts(kernel, theta0[0]))
+        rounds[-1][f"peer: {PEER}"] = 1e6 * run_peer(kernel, PEER, theta0[: args.peer_seeds], args.iterations)[0]
     medians = {key: float(np.median([row[key] for row in rounds])) for key in rounds[0]}
     flops = 2 * P * P * R + 2 * P * R + P**3 / 3 + 2 * P * P
     floor_us = flops / (medians["bmm_gflops"] * 1e9) * 1e6
     report = {
-        "machine": f"{platform.machine()} {os.cpu_count()} cores, torch {torch.__version__}; one core, CPU time",
+        "machine": f"{os.cpu_count()} cores, {numeric_platform()}; one core, CPU time",
         "protocol": f"bp1 last greedy stage, P = {P}, R = {R}, S = {args.seeds}, {args.iterations} iterations, "
+        f"J^T J by {args.gram_product}; the peer {PEER} on {min(args.peer_seeds, args.seeds)} seeds, "
         f"{args.rounds} interleaved rounds (medians)",
+        "gram_product": args.gram_product,
         "floor_us_per_seed_iteration": floor_us,
         "medians_us": medians,
         "rounds": rounds,
     }
     args.out.mkdir(parents=True, exist_ok=True)
+    peer_us = medians[f"peer: {PEER}"]
+    budget_us = peer_us / SPEED_UP_GOAL
+    outside_us = sum(medians[key] for key in OUTSIDE_PRODUCT)
+    report["goal_2"] = {
+        "peer_us": peer_us,
+        "budget_us": budget_us,
+        "outside_product_us": outside_us,
+        "left_for_the_product_us": budget_us - outside_us,
+    }
     (args.out / "lm_breakdown.json").write_text(json.dumps(report, indent=2) + "\n")
     lines = [
         "# Where one Levenberg-Marquardt iteration's time goes",
@@ -179,6 +218,16 @@ def main() -> None:
     for key, value in medians.items():
         if key != "bmm_gflops":
             lines.append(f"| {key} | {value:.1f} | {value / floor_us:.2f} |")
+    symmetric_us = P * (P + 1) * R / (medians["bmm_gflops"] * 1e9) * 1e6
+    lines += [
+        "",
+        f"**Against the fair peer** ({PEER}, in the same rounds): {peer_us:.1f} us per seed-iteration, "
+        f"{peer_us / medians['whole LM']:.1f}x the suite's whole LM. Being {SPEED_UP_GOAL}x faster than it leaves "
+        f"{budget_us:.1f} us per seed-iteration. Outside the J^T J product the iteration spends {outside_us:.1f} us "
+        f"(kernel, Cholesky solve, acceptance, Python), so {budget_us - outside_us:.1f} us would be left for the "
+        f"product, whose symmetric FLOPs (P (P + 1) R) take {symmetric_us:.1f} us at the floor's bmm rate (the "
+        "rounds' median).",
+    ]
     (args.out / "lm_breakdown.md").write_text("\n".join(lines) + "\n")
     print("\n".join(lines))
 
