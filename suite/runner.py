@@ -44,8 +44,8 @@ LOKY_IDLE_WORKER_TIMEOUT_S = 24 * 3600
 
 
 def loky_workers(**settings) -> contextlib.AbstractContextManager:
-    """joblib's configuration for every loky pool of the suite (the runner's, the observer's, the figures'):
-    one reused pool whose workers do not time out while the process runs (``LOKY_IDLE_WORKER_TIMEOUT_S``);
+    """joblib's configuration for every loky pool of the suite (the runner's, the observer's, the figures'): loky's
+    reused pool, whose workers do not time out while the process runs (``LOKY_IDLE_WORKER_TIMEOUT_S``);
     ``settings`` go on to ``joblib.parallel_config``."""
     return joblib.parallel_config(backend="loky", idle_worker_timeout=LOKY_IDLE_WORKER_TIMEOUT_S, **settings)
 
