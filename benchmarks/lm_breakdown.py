@@ -143,15 +143,6 @@ def whole_lm(kernel, options, theta0: np.ndarray, iterations: int) -> dict[str, 
     }
 
 
-# what an iteration spends besides the J^T J product (whole_lm's keys)
-OUTSIDE_PRODUCT = (
-    "kernel (residuals and J)",
-    "damped Cholesky solve (_propose)",
-    "acceptance (_update)",
-    "the rest (Python)",
-)
-
-
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--seeds", type=int, default=64, help="seeds per batch S")
@@ -177,7 +168,8 @@ def main() -> None:
     rounds = []
     for _ in range(args.rounds):
         rate = max(matmul_rate(rows) for rows in RATE_ROWS)  # lm_throughput's floor: the best row count
-        rounds.append({"bmm_gflops": rate, **whole_lm(kernel, options, theta0, args.iterations)})
+        lm_parts = whole_lm(kernel, options, theta0, args.iterations)
+        rounds.append({"bmm_gflops": rate, **lm_parts})
         rounds[-1].update(kernel_parts(kernel, theta0[0]))
         rounds[-1][f"peer: {PEER}"] = 1e6 * run_peer(kernel, PEER, theta0[: args.peer_seeds], args.iterations)[0]
     medians = {key: float(np.median([row[key] for row in rounds])) for key in rounds[0]}
@@ -196,7 +188,8 @@ def main() -> None:
     args.out.mkdir(parents=True, exist_ok=True)
     peer_us = medians[f"peer: {PEER}"]
     budget_us = peer_us / SPEED_UP_GOAL
-    outside_us = sum(medians[key] for key in OUTSIDE_PRODUCT)
+    # what an iteration spends besides the J^T J product: whole_lm's parts but the whole and the product
+    outside_us = sum(medians[key] for key in lm_parts if key not in ("whole LM", PRODUCT_PART))
     report["goal_2"] = {
         "peer_us": peer_us,
         "budget_us": budget_us,

@@ -69,12 +69,15 @@ def main() -> None:
     results = ProfileResults(profile)
     sample_store = Path(tempfile.mkdtemp(prefix="obsbench-estimate-")) if args.sample else None
     # (problem, solver) -> the sampled experiment, every one built before any training
-    samples = {
-        (problem, solver): sampled_experiment(profile, problem, solver, args.sample, overrides)
-        for problem in profile.problems
-        for solver in profile.solvers
+    samples = (
+        {
+            (problem, solver): sampled_experiment(profile, problem, solver, args.sample, overrides)
+            for problem in profile.problems
+            for solver in profile.solvers
+        }
         if sample_store is not None
-    }
+        else {}
+    )
     rows = []
     for problem in profile.problems:
         for solver, spec in profile.solvers.items():
