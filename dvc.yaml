@@ -24,38 +24,44 @@ stages:
       - results/${item.profile}:
           cache: false
           persist: true  # an interrupted run resumes from the repeats it stored
-  experiments-beyond:  # the beyond profile (params.yaml): problems past the paper's two
-    cmd: bash scripts/pipeline-stage experiment --profile beyond
-    deps:
-      - solvers
-      - problems
-      - suite/core
-      - suite/evaluation.py
-      - suite/provenance.py
-      - suite/experiment.py
-      - suite/runner.py
-      - suite/store.py
-    params:
-      - profiles.beyond.problems
-      - profiles.beyond.solvers
-    outs:
-      - results/beyond:
-          cache: false
-          persist: true
-  beyond:
-    cmd: bash scripts/pipeline-stage beyond --profile beyond
-    deps:
-      - results/beyond
-      - suite/evaluation.py
-      - suite/observer.py
-      - suite/figures.py
-      - suite/pipeline/profiles.py
-      - suite/pipeline/beyond_stage.py
-    params:
-      - profiles.beyond
-    outs:
-      - reports/beyond:
-          cache: false
+  study-experiments:  # params.yaml's studies: each study's experiments, its plug-ins loaded (their folder a dependency)
+    foreach: ${studies}
+    do:
+      cmd: bash scripts/pipeline-stage experiment --profile ${key}
+      deps:
+        - solvers
+        - problems
+        - suite/core
+        - suite/evaluation.py
+        - suite/provenance.py
+        - suite/experiment.py
+        - suite/runner.py
+        - suite/store.py
+        - ${item}
+      params:
+        - profiles.${key}.problems
+        - profiles.${key}.solvers
+      outs:
+        - results/${key}:
+            cache: false
+            persist: true
+  study:  # a study's tables (one per problem: residual, error where T is known, observer) and figures
+    foreach: ${studies}
+    do:
+      cmd: bash scripts/pipeline-stage beyond --profile ${key}
+      deps:
+        - results/${key}
+        - suite/evaluation.py
+        - suite/observer.py
+        - suite/figures.py
+        - suite/pipeline/profiles.py
+        - suite/pipeline/beyond_stage.py
+        - ${item}
+      params:
+        - profiles.${key}
+      outs:
+        - reports/${key}:
+            cache: false
   lm-vs-adam:  # the optimizer baseline (issue 18): a benchmark of CPU time, so its timings differ run to run
     cmd: bash scripts/pipeline-stage benchmarks/lm_vs_adam.py
     deps:

@@ -77,9 +77,8 @@ profiles:
         per_problem: {bp2: {max_iterations: 5000}}
       pinn-blackbox: {repeats: 100, settings: {max_iterations: 100}}
     observer: {networks: 10, grid: 7, horizon: 60, steps: 50, restarts_per_axis: 3, basin_grid: 15, noise_levels: [0, 0.001, 0.01], noise_seeds: 5}
-  # beyond: not a pipeline profile (the paper's tables are bp1/bp2's): dvc.yaml's experiments-beyond and beyond
-  # stages run it into results/beyond/ and reports/beyond/, which every profile's report includes. tri3 (n = 3,
-  # closed-form T) and the sampled Duffing oscillator (a simulator, no closed-form T), small seeded studies.
+  # beyond: a study (see `studies` below): tri3 (n = 3, closed-form T) and the sampled Duffing oscillator (a
+  # simulator, no closed-form T), small seeded studies; every profile's report includes its tables.
   beyond:
     problems: [tri3, duffing]
     n_jobs: 2
@@ -98,6 +97,17 @@ profiles:
         settings: {jacobian: exact, fixed_linear: true, train_grid: lobatto, max_iterations: 200}
         per_problem: {tri3: {train_points: 8}}
     observer: {networks: 1, grid: 5, horizon: 60, steps: 50, restarts_per_axis: 3}
+  # examples: a study of plug-ins from outside the package (examples/): a damped pendulum known only by its
+  # simulator on the symmetric box [-0.8, 0.8]^2, and a least-squares polynomial solver, beside the black-box PINN
+  examples:
+    problems: [pendulum]
+    n_jobs: 2
+    solvers:
+      polyfit: {repeats: 1, settings: {degree: 5}}
+      pinn-blackbox:
+        repeats: 16
+        settings: {jacobian: exact, fixed_linear: true, train_grid: lobatto, max_iterations: 200}
+    observer: {networks: 1, grid: 7, horizon: 60, steps: 50, restarts_per_axis: 3}
   quick:
     problems: [bp1, bp2]
     n_jobs: 2
@@ -109,3 +119,10 @@ profiles:
       pinn-greedy: {repeats: 6, settings: {max_iterations: 10}}
       pinn-blackbox: {repeats: 2, settings: {max_iterations: 2}}
     observer: {networks: 2, grid: 4, horizon: 40, steps: 40, restarts_per_axis: 3, basin_grid: 6, noise_levels: [0, 0.01], noise_seeds: 2, noise_grid: 2}
+# Studies: profiles past the paper's tables, of any problems and solvers (dvc.yaml's study-experiments@<name> and
+# study@<name> stages: results/<name>/, reports/<name>/ with a table per problem and the residual's figures). Each
+# maps its profile to the folder (or file) of plug-ins its problems and solvers come from, a dependency of its
+# stages; `problems` where they are all built in. Add your own: a profile above and a line here.
+studies:
+  beyond: problems
+  examples: examples

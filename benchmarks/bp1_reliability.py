@@ -64,7 +64,7 @@ def train(options: dict, seeds: list[int], end: float | None = None) -> list[dic
     started = time.process_time()
     solutions = build_solver("pinn-greedy", options).solve(problem, seeds)
     cpu_per_seed = (time.process_time() - started) / len(seeds)
-    axis = np.linspace(problem.domain_lower, 0.0, 61)
+    axis = np.linspace(problem.box.lower[0], 0.0, 61)
     dense = np.stack(np.meshgrid(axis, axis), axis=-1).reshape(-1, 2)
     rows = []
     for solution in solutions:

@@ -49,7 +49,7 @@ def main() -> None:
     problem = get_problem(args.problem)
     solver = build_solver("pinn-single", {"max_iterations": str(args.iterations)})
     architecture = solver.architecture(problem)
-    stage = solver.build_stage(problem, problem.domain_lower)
+    stage = solver.build_stage(problem, problem.box)
     dT0 = torch.as_tensor(solver.target_jacobian(problem))
     residual = solver.residual_function(problem, stage, architecture, dT0)
     jacobian = solver.jacobian_function(problem, stage, architecture, dT0)

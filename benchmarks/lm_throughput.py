@@ -59,7 +59,7 @@ def stage_kernel(gram_row_multiple: int = 1, gram_product: str = "bmm"):
     problem = get_problem("bp1")
     solver = build_solver("pinn-greedy", {"gram_row_multiple": str(gram_row_multiple), "gram_product": gram_product})
     architecture = solver.architecture(problem)
-    stage = solver.build_stage(problem, problem.domain_lower)
+    stage = solver.build_stage(problem, problem.box)
     dT0 = torch.as_tensor(solver.target_jacobian(problem))
     kernel = solver.loss_kernel(problem, stage, architecture, dT0)
     options = dataclasses.replace(solver.lm, max_iterations=1)

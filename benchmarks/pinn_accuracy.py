@@ -205,7 +205,7 @@ def dense_linf(problem, T_hat) -> dict[str, float]:
     names = [f"T{k + 1}_Linf_dense" for k in range(problem.n)]
     if T_hat is None or not problem.has_reference:
         return dict.fromkeys(names, float("nan"))
-    points = equispaced_grid(problem.domain_lower, 0.0, DENSE_POINTS, problem.n)
+    points = equispaced_grid(problem.box, DENSE_POINTS)
     error = np.abs(np.asarray(T_hat(points), dtype=np.float64) - problem.reference_T(points)).max(axis=0)
     return dict(zip(names, map(float, error)))
 

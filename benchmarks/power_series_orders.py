@@ -33,7 +33,7 @@ def measure(problem_name: str, order: int, repeats: int) -> dict:
             started = time.perf_counter()
             series = solve_power_series(problem, order)
             best = min(best, time.perf_counter() - started)
-    points = evaluation_grid(problem.domain_lower, problem.n)
+    points = evaluation_grid(problem.box)
     row = {
         "problem": problem_name,
         "order": order,

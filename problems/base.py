@@ -14,6 +14,7 @@ from dataclasses import dataclass, field
 import numpy as np
 import torch
 
+from suite.core.box import Box, schedule_boxes
 from suite.core.errors import ConfigError, NonFiniteMapError
 
 TorchMap = Callable[[torch.Tensor], torch.Tensor]
@@ -38,8 +39,11 @@ class ProblemBase:
     description: str
     n: int
     A: np.ndarray
-    domain_lower: float
-    greedy_schedule: tuple[float, ...] = ()
+    # the shorthand for the domain [a, 0]^n (the paper's domains); or give ``domain``
+    domain_lower: float | None = None
+    # the nested domains of the greedy PINNs, ending at the domain: each entry a scale s in (0, 1] of the domain,
+    # a box ((lo, hi) per axis), or with ``domain_lower`` the lower corner a < 0 of [a, 0]^n (suite.core.box)
+    greedy_schedule: tuple = ()
     notes: str = ""
     # the paper's observer experiment: the true initial state, and where the analytic observer's estimate starts
     observer_initial_state: tuple[float, ...] = ()
@@ -47,6 +51,11 @@ class ProblemBase:
     # the registered problem this one is another form of (a simulator wrapping a model problem), if any: the
     # pipeline runs a solver that does not take the model form on it, and the contract tests compare the two
     model_form: str = ""
+    # the domain as one (lower, upper) pair per axis, any box containing the origin: ((-0.8, 0.8), (-0.8, 0.8))
+    domain: tuple = ()
+    # what the two above describe, checked: the domain box and the greedy schedule's boxes (set on construction)
+    box: Box = field(init=False, repr=False)
+    greedy_boxes: tuple[Box, ...] = field(init=False, repr=False)
 
     kind = "abstract"
 
@@ -58,20 +67,37 @@ class ProblemBase:
             if value and len(value) != self.n:
                 raise ConfigError(f"problem {self.name!r}: {label} must have n = {self.n} coordinates, got {value}")
         object.__setattr__(self, "A", _as_matrix(self.name, "A", self.A, self.n))
-        if not self.domain_lower < 0:
-            raise ConfigError(
-                f"problem {self.name!r}: domain_lower must be negative (the domain is [a, 0]^n), "
-                f"got {self.domain_lower}"
-            )
-        if self.greedy_schedule and not np.isclose(self.greedy_schedule[-1], self.domain_lower):
-            raise ConfigError(
-                f"problem {self.name!r}: greedy_schedule must end at the domain's a = {self.domain_lower}, "
-                f"ends at {self.greedy_schedule[-1]}"
-            )
+        object.__setattr__(self, "box", self._domain_box())
+        try:
+            stages = schedule_boxes(self.box, tuple(self.greedy_schedule), "greedy_schedule")
+        except ConfigError as error:
+            raise ConfigError(f"problem {self.name!r}: {error}") from None
+        object.__setattr__(self, "greedy_boxes", stages)
 
-    @property
-    def domain(self) -> tuple[float, float]:
-        return (self.domain_lower, 0.0)
+    def _domain_box(self) -> Box:
+        given = {"domain": bool(self.domain), "domain_lower": self.domain_lower is not None}
+        if not any(given.values()):
+            raise ConfigError(
+                f"problem {self.name!r}: give its domain, as domain=((lo_1, hi_1), ...) (a box containing the "
+                "origin) or as domain_lower=a for [a, 0]^n"
+            )
+        if all(given.values()):
+            raise ConfigError(
+                f"problem {self.name!r}: give domain or domain_lower, not both (domain_lower=a is the shorthand for "
+                "domain=((a, 0),) * n)"
+            )
+        if self.domain:
+            return Box.of(self.domain, self.n, f"problem {self.name!r}: domain")
+        try:
+            lower = float(self.domain_lower)
+        except (TypeError, ValueError):
+            lower = float("nan")
+        if not lower < 0:
+            raise ConfigError(
+                f"problem {self.name!r}: domain_lower must be negative (it is the shorthand for the domain "
+                f"[a, 0]^n), got {self.domain_lower!r}; give domain=((lo, hi), ...) for any other box"
+            )
+        return Box.corner(lower, self.n)
 
     # The numpy-level interface every solver, the observer and the metrics use.
     def step(self, x: np.ndarray) -> np.ndarray:
@@ -115,7 +141,7 @@ class ProblemBase:
                     raise NonFiniteMapError(
                         f"problem {self.name!r}: {label} is not finite at x = {tuple(float(v) for v in point)} "
                         f"({int(bad.sum())} of {len(points)} points of {where}); shrink the domain "
-                        f"(domain_lower = {self.domain_lower}) so that it stays where {label} is defined"
+                        f"({self.box.text()}) so that it stays where {label} is defined"
                     )
 
     def _raw_step(self, x: np.ndarray) -> np.ndarray:
@@ -227,6 +253,7 @@ def as_black_box(problem: ModelProblem, *, name: str, description: str) -> Black
         n=problem.n,
         A=problem.A,
         domain_lower=problem.domain_lower,
+        domain=problem.domain,
         greedy_schedule=problem.greedy_schedule,
         notes=problem.notes,
         observer_initial_state=problem.observer_initial_state,

@@ -1,4 +1,7 @@
-"""Pluggable solvers of T(Phi(x)) = A T(x) + b(h(x)); each module lists its classes in ``SOLVERS``."""
+"""Pluggable solvers of T(Phi(x)) = A T(x) + b(h(x)); each module lists its classes in ``SOLVERS``.
+
+Solvers from outside the package (plug-in files, folders, entry points) join them: see suite.core.registry.
+"""
 
 from __future__ import annotations
 
@@ -8,16 +11,32 @@ from typing import Any
 
 from solvers.base import Solution, Solver, Status
 from suite.core import config
-from suite.core.registry import Registry, load_registry
+from suite.core.registry import Kind, PluginSources, Registry, build_registry
 
 __all__ = ["Solution", "Solver", "Status", "build_solver", "solver_registry"]
 
 
+def _not_a_solver(item: object) -> str | None:
+    if not (isinstance(item, type) and issubclass(item, Solver)):
+        return "not a solver class (a frozen dataclass subclassing solvers.base.Solver)"
+    if not isinstance(getattr(item, "name", None), str) or not item.name:
+        return "a solver class needs its name: name: ClassVar[str] = 'my-method'"
+    return None
+
+
+SOLVER_KIND = Kind("solver", "solvers", "SOLVERS", lambda cls: cls.name, _not_a_solver)
+
+
+def solver_registry(sources: PluginSources | None = None) -> Registry[type[Solver]]:
+    """Every solver: the built-in ones and the plug-ins of ``sources`` (default: $OBSBENCH_PLUGINS)."""
+    return _registry(sources or PluginSources.from_environment())
+
+
 @cache
-def solver_registry() -> Registry[type[Solver]]:
-    return load_registry("solver", "solvers", "SOLVERS", lambda cls: cls.name)
+def _registry(sources: PluginSources) -> Registry[type[Solver]]:
+    return build_registry(SOLVER_KIND, sources)
 
 
-def build_solver(name: str, overrides: Mapping[str, Any] | None = None) -> Solver:
+def build_solver(name: str, overrides: Mapping[str, Any] | None = None, sources: PluginSources | None = None) -> Solver:
     """The named solver with its settings overridden; unknown names, keys or bad values raise first."""
-    return config.build(solver_registry()[name], dict(overrides or {}))
+    return config.build(solver_registry(sources)[name], dict(overrides or {}))

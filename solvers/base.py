@@ -4,8 +4,9 @@ from __future__ import annotations
 
 import enum
 from abc import ABC, abstractmethod
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field
+from types import MappingProxyType
 from typing import Any, ClassVar, Protocol, runtime_checkable
 
 import numpy as np
@@ -71,6 +72,9 @@ class Solver(ABC):
     accepts: ClassVar[tuple[str, ...]] = ("model",)
     # repeats the runner hands one solve() at most (a deterministic solver solves once for all repeats)
     batch_size: ClassVar[int] = 16
+    # the cheapest settings it runs with (--set text), for the contract checks' smoke solves (`obsbench check`):
+    # they check behaviour, not accuracy
+    smoke_settings: ClassVar[Mapping[str, str]] = MappingProxyType({})
 
     @classmethod
     def display_title(cls) -> str:

@@ -18,8 +18,9 @@ import os
 import sys
 import time
 from abc import abstractmethod
-from collections.abc import Sequence
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
+from types import MappingProxyType
 from typing import ClassVar
 
 import numpy as np
@@ -32,6 +33,7 @@ from solvers.base import Solution, Solver, Status
 from solvers.levenberg_marquardt import LMOptions, LMResult, StopReason, from_jacobian, levenberg_marquardt
 from solvers.network import INITIALIZATIONS, INVARIANT_BLOCK, Architecture, as_numpy_map, small_matmul
 from solvers.pinn_kernel import CHUNK, GRAM_PRODUCTS, PinnLossKernel, network_outputs
+from suite.core.box import Box, schedule_boxes
 from suite.core.errors import ConfigError, require_integer
 from suite.core.grids import TRAINING_GRIDS, training_grid
 from suite.core.linearization import linearize, sylvester_solution
@@ -44,7 +46,7 @@ FD_PARAMETER_STEP = 1e-5
 class Stage:
     """One domain of the schedule with everything the residual needs, precomputed."""
 
-    lower: float
+    box: Box
     inputs: torch.Tensor  # grid points, their images Phi(x_i), the origin (+ padding), anchor points (+ padding)
     forcing: torch.Tensor  # (M, n): b(h(x_i))
     points: int
@@ -93,6 +95,8 @@ class PinnSolver(Solver):
     # convergence decides many missed seeds (benchmarks/greedy_candidates.py)
     stage_iterations: tuple[int, ...] = ()
     batch_size: int = 64
+    # the nested domains, overriding the solver's default: scales in (0, 1] of the domain, or for a domain
+    # [a, 0]^n the lower corners a_k (suite.core.box.schedule_boxes)
     schedule: tuple[float, ...] = ()
     # the J^T J product's rows ([J r]^T: P + 1) padded with zero rows to a multiple of this (1: none). Its BLAS
     # kernel runs edge code on other row counts: on AMD EPYC (znver3, znver5) the paper's network's 58 rows cost
@@ -103,6 +107,10 @@ class PinnSolver(Solver):
     gram_product: str = "bmm"
 
     stochastic: ClassVar[bool] = True
+    # two iterations of a 2x3 network on a 6^n grid, over the domain's half and then the domain
+    smoke_settings: ClassVar[Mapping[str, str]] = MappingProxyType(
+        {"max_iterations": "2", "train_points": "6", "widths": "3", "schedule": "0.5,1"}
+    )
 
     def __post_init__(self) -> None:
         Architecture(2, self.widths, self.activation)  # validates widths and activation
@@ -142,25 +150,19 @@ class PinnSolver(Solver):
 
     # -- schedule -------------------------------------------------------------------------------
     @abstractmethod
-    def default_schedule(self, problem: ProblemBase) -> tuple[float, ...]:
-        """The nested domains' lower corners a_1 > ... > a_K = the domain's, when ``schedule`` is not given:
-        what tells the registered PINN solvers apart (each a final subclass)."""
+    def default_schedule(self, problem: ProblemBase) -> tuple[Box, ...]:
+        """The nested domains, growing to the problem's, when ``schedule`` is not given: what tells the
+        registered PINN solvers apart (each a final subclass)."""
 
-    def stages_for(self, problem: ProblemBase) -> tuple[float, ...]:
-        schedule = tuple(self.schedule) or self.default_schedule(problem)
+    def stages_for(self, problem: ProblemBase) -> tuple[Box, ...]:
+        schedule = schedule_boxes(problem.box, self.schedule) if self.schedule else self.default_schedule(problem)
         if not schedule:
+            corner = problem.box.corner_lower
+            example = f"a1,a2,...,{corner:g}" if corner is not None else "0.25,0.5,0.75,1"
             raise ConfigError(
                 f"schedule is empty and problem {problem.name!r} declares no greedy schedule: give one with "
-                f"--set schedule=a1,a2,...,{problem.domain_lower} (nested, ending at the domain), or train on the "
+                f"--set schedule={example} (nested, ending at the domain {problem.box.text()}), or train on the "
                 "whole domain with pinn-single"
-            )
-        if any(a >= 0 for a in schedule):
-            raise ConfigError(f"schedule entries are the lower corners a of [a, 0]^n and must be < 0; got {schedule}")
-        if any(later >= earlier for earlier, later in zip(schedule, schedule[1:])):
-            raise ConfigError(f"schedule must be nested (strictly decreasing a), got {schedule}")
-        if not np.isclose(schedule[-1], problem.domain_lower):
-            raise ConfigError(
-                f"schedule must end at the problem's domain a = {problem.domain_lower}; it ends at {schedule[-1]}"
             )
         return schedule
 
@@ -201,18 +203,18 @@ class PinnSolver(Solver):
                 f"choose_after={self.choose_after} but the schedule has {len(stages)} stage(s): choose the "
                 f"candidate after one of stages 1..{len(stages)}"
             )
-        for lower in stages:
+        for box in stages:
             problem.require_finite(
-                training_grid(lower, problem.n, self.train_points, self.train_grid), where=f"the grid on a={lower}"
+                training_grid(box, self.train_points, self.train_grid), where=f"the grid on {box.text()}"
             )
 
     # -- residuals ------------------------------------------------------------------------------
     def target_jacobian(self, problem: ProblemBase) -> np.ndarray:
         return sylvester_solution(linearize(problem), problem.A)
 
-    def build_stage(self, problem: ProblemBase, lower: float, anchor_lower: float | None = None) -> Stage:
-        """The stage on [lower, 0]^n; with ``anchor_lower`` also the previous stage's grid as anchor points."""
-        grid = training_grid(lower, problem.n, self.train_points, self.train_grid)
+    def build_stage(self, problem: ProblemBase, box: Box, anchor_box: Box | None = None) -> Stage:
+        """The stage on ``box``; with ``anchor_box`` also the previous stage's grid as anchor points."""
+        grid = training_grid(box, self.train_points, self.train_grid)
         images = problem.step(grid)
         forcing = problem.injection(problem.output(grid))
         points = grid
@@ -221,7 +223,7 @@ class PinnSolver(Solver):
             # at those within image_radius of the origin whose own images are too
             keep = np.zeros(len(images), dtype=bool)
             if self.extra_image_points:
-                keep |= np.all((images >= lower) & (images <= 0), axis=1)
+                keep |= box.contains(images)
             if self.image_radius > 0:
                 near = np.all(np.abs(images) <= self.image_radius, axis=1)
                 keep[near] |= np.all(np.abs(problem.step(images[near])) <= self.image_radius, axis=1)
@@ -235,12 +237,12 @@ class PinnSolver(Solver):
         blocks = [points, images, np.zeros((1 + padding, problem.n))]
         anchor_start = sum(len(b) for b in blocks)
         anchor_count = 0
-        if anchor_lower is not None:
-            anchors = training_grid(anchor_lower, problem.n, self.train_points, self.train_grid)
+        if anchor_box is not None:
+            anchors = training_grid(anchor_box, self.train_points, self.train_grid)
             anchor_count = len(anchors)
             blocks += [anchors, np.zeros(((-anchor_count) % INVARIANT_BLOCK, problem.n))]
         inputs = np.vstack(blocks)
-        return Stage(lower, torch.as_tensor(inputs), torch.as_tensor(forcing), len(points), anchor_start, anchor_count)
+        return Stage(box, torch.as_tensor(inputs), torch.as_tensor(forcing), len(points), anchor_start, anchor_count)
 
     def residual_function(
         self,
@@ -362,9 +364,9 @@ class PinnSolver(Solver):
             leave=False,
         )
         previous = None
-        for index, lower in enumerate(bar, start=1):
+        for index, box in enumerate(bar, start=1):
             anchored = self.anchor_weight > 0 and previous is not None
-            stage = self.build_stage(problem, lower, anchor_lower=previous if anchored else None)
+            stage = self.build_stage(problem, box, anchor_box=previous if anchored else None)
             anchor = None
             if anchored:
                 # continuation with memory: keep T_hat near the previous stage's T_hat on the previous grid
@@ -372,11 +374,11 @@ class PinnSolver(Solver):
                 anchor = Anchor(network_outputs(architecture, theta, points))
             result = self.for_stage(index).minimise(theta, problem, stage, architecture, dT0, anchor)
             theta = torch.as_tensor(result.theta)
-            previous = lower
+            previous = box
             for s, record in enumerate(stats):
                 record["stages"].append(
                     {
-                        "a": lower,
+                        "box": box.as_pairs(),
                         "loss": float(result.loss[s]),
                         "iterations": int(result.iterations[s]),
                         "reason": result.reasons[s].value,

@@ -21,6 +21,7 @@ from problems.base import ProblemBase
 from solvers.levenberg_marquardt import LMResult, StopReason
 from solvers.network import Architecture
 from solvers.pinn import Anchor, PinnSolver, Stage
+from suite.core.box import Box
 from suite.core.errors import ConfigError
 
 SCHEDULES = ("greedy", "single")
@@ -52,8 +53,8 @@ class PinnAdam(PinnSolver):
         if self.finite_difference_jacobian():
             raise ConfigError("pinn-adam takes exact gradients only")
 
-    def default_schedule(self, problem: ProblemBase) -> tuple[float, ...]:
-        return problem.greedy_schedule if self.schedule_of == "greedy" else (problem.domain_lower,)
+    def default_schedule(self, problem: ProblemBase) -> tuple[Box, ...]:
+        return problem.greedy_boxes if self.schedule_of == "greedy" else (problem.box,)
 
     def minimise(
         self,

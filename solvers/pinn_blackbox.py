@@ -13,6 +13,7 @@ from typing import ClassVar
 
 from problems.base import ProblemBase
 from solvers.pinn import PinnSolver
+from suite.core.box import Box
 from suite.core.errors import ConfigError
 
 JACOBIANS = ("finite-difference", "exact")
@@ -44,8 +45,8 @@ class PinnBlackBox(PinnSolver):
     def finite_difference_jacobian(self) -> bool:
         return self.jacobian == "finite-difference"
 
-    def default_schedule(self, problem: ProblemBase) -> tuple[float, ...]:
-        return problem.greedy_schedule if self.greedy else (problem.domain_lower,)
+    def default_schedule(self, problem: ProblemBase) -> tuple[Box, ...]:
+        return problem.greedy_boxes if self.greedy else (problem.box,)
 
 
 SOLVERS = (PinnBlackBox,)

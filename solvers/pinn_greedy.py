@@ -1,7 +1,8 @@
-"""PINN trained greedy-wise over nested growing domains [a_k, 0]^n, each stage warm-started from the last.
+"""PINN trained greedy-wise over nested growing domains (the paper's [a_k, 0]^n), each stage warm-started from
+the last.
 
-The default schedule is the problem's own (the paper's for bp1 and bp2); ``schedule=a1,a2,...``
-overrides it and must be strictly decreasing and end at the problem's domain.
+The default schedule is the problem's own (the paper's for bp1 and bp2); ``schedule=s1,s2,...`` overrides it:
+scales in (0, 1] of the domain, or for a domain [a, 0]^n the lower corners a_k, nested and ending at the domain.
 """
 
 from dataclasses import dataclass
@@ -9,6 +10,7 @@ from typing import ClassVar
 
 from problems.base import ProblemBase
 from solvers.pinn import PinnSolver
+from suite.core.box import Box
 
 
 @dataclass(frozen=True)
@@ -17,8 +19,8 @@ class PinnGreedy(PinnSolver):
     title: ClassVar[str] = "PINN greedy"
     paper_column: ClassVar[str | None] = "pinn_greedy"
 
-    def default_schedule(self, problem: ProblemBase) -> tuple[float, ...]:
-        return problem.greedy_schedule
+    def default_schedule(self, problem: ProblemBase) -> tuple[Box, ...]:
+        return problem.greedy_boxes
 
 
 SOLVERS = (PinnGreedy,)

@@ -5,6 +5,7 @@ from typing import ClassVar
 
 from problems.base import ProblemBase
 from solvers.pinn import PinnSolver
+from suite.core.box import Box
 
 
 @dataclass(frozen=True)
@@ -13,8 +14,8 @@ class PinnSingle(PinnSolver):
     title: ClassVar[str] = "PINN entire domain"
     paper_column: ClassVar[str | None] = "pinn_single"
 
-    def default_schedule(self, problem: ProblemBase) -> tuple[float, ...]:
-        return (problem.domain_lower,)
+    def default_schedule(self, problem: ProblemBase) -> tuple[Box, ...]:
+        return (problem.box,)
 
 
 SOLVERS = (PinnSingle,)

@@ -14,8 +14,9 @@ from __future__ import annotations
 
 import math
 import warnings
-from collections.abc import Sequence
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
+from types import MappingProxyType
 from typing import ClassVar
 
 import mpmath
@@ -159,6 +160,7 @@ class PowerSeriesSolver(Solver):
     name: ClassVar[str] = "power-series"
     title: ClassVar[str] = "power series"
     paper_column: ClassVar[str | None] = "power_series_6"
+    smoke_settings: ClassVar[Mapping[str, str]] = MappingProxyType({"order": "3"})
 
     def __post_init__(self) -> None:
         require_integer("order", self.order, maximum=60, hint=" (the Taylor tables grow as order^(2n))")

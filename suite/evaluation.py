@@ -18,7 +18,7 @@ def score(problem: ProblemBase, solution: Solution, *, grid_size: int = TEST_POI
     names = metric_names(problem.n)
     if not solution.status.usable or solution.T_hat is None or not problem.has_reference:
         return dict.fromkeys(names, float("nan"))
-    points = evaluation_grid(problem.domain_lower, problem.n, grid_size)
+    points = evaluation_grid(problem.box, grid_size)
     estimate = np.asarray(solution.T_hat(points), dtype=np.float64)
     if not np.all(np.isfinite(estimate)):
         return dict.fromkeys(names, float("nan"))

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import hashlib
 import json
 import re
@@ -16,6 +17,7 @@ from solvers import Solver, build_solver
 from suite.core import config
 from suite.core.errors import require_integer
 from suite.core.linearization import check_assumptions
+from suite.core.registry import PluginSources
 from suite.core.seeds import repeat_seed
 from suite.run_options import MAX_REPEATS
 
@@ -34,6 +36,9 @@ class Experiment:
     root_seed: int = DEFAULT_ROOT_SEED
     settings: tuple[tuple[str, str], ...] = field(default=())
     code_version: str = ""  # a digest of the numerical code, set by the pipeline so stale results are not reused
+    # the plug-in paths its problem and solver may come from (default: $OBSBENCH_PLUGINS where it is built): they
+    # travel with the experiment to worker processes, a Dask cluster's included; not part of its identity
+    plugins: tuple[str, ...] = field(default=(), compare=False)
 
     @classmethod
     def create(
@@ -44,8 +49,10 @@ class Experiment:
         root_seed: int = DEFAULT_ROOT_SEED,
         settings: Mapping[str, Any] | None = None,
         code_version: str = "",
+        plugins: tuple[str, ...] | None = None,
     ) -> Experiment:
-        """Validate everything a run needs before any work: names, settings, repeats, the problem's checks."""
+        """Validate everything a run needs before any work: names, settings, repeats, the problem's checks.
+        ``plugins``: default the plug-ins active now ($OBSBENCH_PLUGINS)."""
         require_integer("repeats", repeats, maximum=MAX_REPEATS, hint=" (split a larger study over root seeds)")
         require_integer("the root seed", root_seed, minimum=0, maximum=MAX_ROOT_SEED, hint=" (stored as int64)")
         experiment = cls(
@@ -55,6 +62,7 @@ class Experiment:
             root_seed,
             tuple(sorted((k, config.as_text(v)) for k, v in (settings or {}).items())),
             code_version,
+            PluginSources.from_environment().paths if plugins is None else PluginSources.of(plugins).paths,
         )
         built_problem, built_solver = experiment.build()
         built_solver.check_problem(built_problem)
@@ -62,16 +70,30 @@ class Experiment:
         built_solver.validate(built_problem)
         return experiment
 
+    def __getstate__(self) -> dict:
+        # the fields only: a plug-in's solver object (cached below) pickles by a module name that a worker process
+        # knows only once it has loaded the plug-ins, which it does when it builds the experiment
+        return {f.name: getattr(self, f.name) for f in dataclasses.fields(self)}
+
+    def __setstate__(self, state: dict) -> None:
+        for key, value in state.items():
+            object.__setattr__(self, key, value)
+
+    @property
+    def sources(self) -> PluginSources:
+        """Where its problem and solver are looked up: its plug-ins, else those active now."""
+        return PluginSources(self.plugins) if self.plugins else PluginSources.from_environment()
+
     @cached_property
     def solver_object(self) -> Solver:
         """The solver, built once from the settings' text (parsed here, at the edge, and nowhere else)."""
-        return build_solver(self.solver, dict(self.settings))
+        return build_solver(self.solver, dict(self.settings), self.sources)
 
     def build(self) -> tuple[ProblemBase, Solver]:
-        return get_problem(self.problem), self.solver_object
+        return get_problem(self.problem, self.sources), self.solver_object
 
     def with_repeats(self, repeats: int) -> Experiment:
-        return Experiment(self.problem, self.solver, repeats, self.root_seed, self.settings, self.code_version)
+        return dataclasses.replace(self, repeats=repeats)
 
     @cached_property
     def resolved_settings(self) -> dict[str, str]:

@@ -6,7 +6,7 @@ trains or reads the store.
 
 from __future__ import annotations
 
-from collections.abc import Mapping
+from collections.abc import Mapping, Sequence
 from pathlib import Path
 
 import matplotlib
@@ -43,16 +43,16 @@ def save(figure, stem: Path) -> list[Path]:
     return paths
 
 
-def surfaces(axis: np.ndarray, values: np.ndarray, title: str, stem: Path) -> list[Path]:
-    """values (K*K, n) on the tensor grid axis x axis (first coordinate slowest)."""
+def surfaces(grid_axes: Sequence[np.ndarray], values: np.ndarray, title: str, stem: Path) -> list[Path]:
+    """values (K1*K2, n) on the tensor grid grid_axes[0] x grid_axes[1] (first coordinate slowest)."""
     n = values.shape[1]
-    K = len(axis)
+    first, second = grid_axes
     figure, axes = plt.subplots(1, n, figsize=(5.0 * n, 4.0), squeeze=False, layout="constrained")
     for j in range(n):
         ax = axes[0, j]
-        grid = values[:, j].reshape(K, K).T  # rows: x2, columns: x1
-        mesh = ax.pcolormesh(axis, axis, grid, shading="auto", cmap="viridis", rasterized=True)
-        ax.contour(axis, axis, grid, colors="white", linewidths=0.5, levels=10)
+        grid = values[:, j].reshape(len(first), len(second)).T  # rows: x2, columns: x1
+        mesh = ax.pcolormesh(first, second, grid, shading="auto", cmap="viridis", rasterized=True)
+        ax.contour(first, second, grid, colors="white", linewidths=0.5, levels=10)
         figure.colorbar(mesh, ax=ax, label=f"$T_{j + 1}(x_1, x_2)$")
         ax.set_xlabel("$x_1$")
         ax.set_ylabel("$x_2$")
@@ -72,8 +72,15 @@ def grid_image(points: np.ndarray, values: np.ndarray) -> tuple[np.ndarray, np.n
     return x1, x2, image
 
 
-def error_maps(points: np.ndarray, errors: Mapping[str, np.ndarray], title: str, stem: Path) -> list[Path]:
-    """|T_hat - T| on a 2-d tensor grid (points in any order), one row per solver, one column per component."""
+def error_maps(
+    points: np.ndarray,
+    errors: Mapping[str, np.ndarray],
+    title: str,
+    stem: Path,
+    quantity: str = r"|\hat T_{j} - T_{j}|",
+) -> list[Path]:
+    """|T_hat - T| (or another ``quantity`` of component j, a LaTeX template) on a 2-d tensor grid (points in any
+    order), one row per solver, one column per component."""
     rows = list(errors)
     n = next(iter(errors.values())).shape[1]
     figure, axes = plt.subplots(len(rows), n, figsize=(4.4 * n, 3.4 * len(rows)), squeeze=False)
@@ -86,7 +93,7 @@ def error_maps(points: np.ndarray, errors: Mapping[str, np.ndarray], title: str,
             ax = axes[r, j]
             x1, x2, shown = grid_image(points, np.clip(np.abs(errors[name][:, j]), norm.vmin, None))
             mesh = ax.pcolormesh(x1, x2, shown, norm=norm, cmap="magma", shading="nearest", rasterized=True)
-            ax.set_title(f"{name}: $|\\hat T_{j + 1} - T_{j + 1}|$", fontsize=9)
+            ax.set_title(f"{name}: ${quantity.format(j=j + 1)}$", fontsize=9)
             ax.set_xlabel("$x_1$")
             ax.set_ylabel("$x_2$")
             figure.colorbar(mesh, ax=ax)

@@ -231,7 +231,7 @@ def filter_study(
 ) -> ConvergenceSummary:
     """``suite.observer.convergence_study`` for a filter: from every point of the same grid over the domain,
     initial estimate the origin, which predictions settle below ``threshold`` (no inverse: no Newton counts)."""
-    states = equispaced_grid(problem.domain_lower, 0.0, points_per_axis, problem.n)
+    states = equispaced_grid(problem.box, points_per_axis)
     run = run_filter(problem, kind, states, horizon, options=options)
     error = estimation_error(run.x_hat, run.x)
     return ConvergenceSummary(

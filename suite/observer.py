@@ -31,6 +31,7 @@ import torch
 
 from problems.base import ModelProblem, ProblemBase
 from solvers.base import DifferentiableMap
+from suite.core.box import Box
 from suite.core.errors import ConfigError, require_integer
 from suite.core.grids import equispaced_grid
 
@@ -113,13 +114,12 @@ class NewtonOptions:
             return "Newton"
         return f"Newton + restarts ({self.restarts_per_axis} per axis)"
 
-    def restart_points(self, lower: float, upper: float, n: int) -> np.ndarray | None:
-        """The restart grid (K, n) for a domain [lower, upper]^n, or None without restarts."""
+    def restart_points(self, domain: Box) -> np.ndarray | None:
+        """The restart grid (K^n, n) over the domain widened by restart_margin of its width on each side, or
+        None without restarts."""
         if not self.restarts_per_axis:
             return None
-        width = upper - lower
-        low, high = lower - self.restart_margin * width, upper + self.restart_margin * width
-        return equispaced_grid(low, high, self.restarts_per_axis, n)
+        return equispaced_grid(domain.widened(self.restart_margin), self.restarts_per_axis)
 
 
 @dataclass(frozen=True)
@@ -307,10 +307,7 @@ def initial_state_array(problem: ProblemBase, initial_states: np.ndarray) -> np.
 def leaves_domain(problem: ProblemBase, x: np.ndarray) -> np.ndarray:
     """Per trajectory of states x (steps, P, n): whether it goes further out of the domain box than
     OUTSIDE_SLACK of its width (trajectories that only graze the box's edge stay in)."""
-    slack = OUTSIDE_SLACK * abs(problem.domain_lower)
-    with np.errstate(invalid="ignore"):
-        inside = (x >= problem.domain_lower - slack) & (x <= slack)
-    return ~np.all(inside, axis=(0, 2))
+    return ~np.all(problem.box.contains(x, slack=OUTSIDE_SLACK), axis=0)
 
 
 def step_system(problem: ProblemBase, x: np.ndarray) -> np.ndarray:
@@ -426,7 +423,7 @@ def run_observer(
         z_analytic = exact(np.array(start, dtype=np.float64))
     guess = np.full((P, n), options.initial_guess)
     guess_exact = guess.copy()
-    restarts = options.restart_points(problem.domain_lower, 0.0, n)
+    restarts = options.restart_points(problem.box)
     futile = np.zeros(P, dtype=np.int64)  # consecutive restart sets that did not converge, per trajectory
     futile_exact = futile.copy()
 
@@ -545,7 +542,7 @@ def convergence_study(
 
     A true trajectory that reaches a point where Phi is not finite (bp1: 1 + x1 + x2 = 0) is counted apart,
     in ``system_non_finite``, and left out of the fractions."""
-    states = equispaced_grid(problem.domain_lower, 0.0, points_per_axis, problem.n)
+    states = equispaced_grid(problem.box, points_per_axis)
     run = run_observer(problem, T_hat, states, horizon, options=options, exact_reference=exact_reference)
     return ConvergenceSummary(
         initial_states=states,

@@ -1,52 +1,148 @@
-"""Which code made a stored result: a digest of the numerical code, stamped into every experiment that the
-runner stores (``obsbench run`` and the pipeline alike), so results of other code are never reused; and on which
-numeric platform each repeat was computed (``numeric_platform``, stored per row)."""
+"""Which code made a stored result: a digest of the code its numbers depend on, stamped into every experiment that
+the runner stores (``obsbench run`` and the pipeline alike), so results of other code are never reused; and on
+which numeric platform each repeat was computed (``numeric_platform``, stored per row).
+
+The digest of an experiment covers the shared numerical core (``SHARED_CORE``: the bottom layer and the scoring),
+the module that declares its problem and the one that declares its solver, and every module of the project those
+import, followed through their imports (read from the source, not executed). So adding a problem or a solver, or
+editing one that an experiment does not use, leaves its stored results current; editing the LM, which every PINN
+imports, makes the PINNs' results stale and not the power series'. A plug-in from outside the project counts by
+its file's content (not its path) and the project modules it imports.
+"""
 
 from __future__ import annotations
 
+import ast
 import functools
 import hashlib
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
-# the code a repeat's numbers depend on (also the experiment stages' deps in dvc.yaml)
+# every file a digest may cover (dvc.yaml's experiment stages depend on all of it)
 NUMERICAL_CODE = (
     "solvers",
     "problems",
     "suite/core",
     "suite/evaluation.py",
 )
+# what every experiment's numbers depend on, whatever its problem and solver (with what these import)
+SHARED_CORE = ("suite/core", "suite/evaluation.py")
+PROJECT_PACKAGES = ("suite", "solvers", "problems")
 
 
-# of problems/, what every problem's numbers depend on; each problem adds its own module
-PROBLEM_CORE = ("problems/__init__.py", "problems/base.py")
+def _project_file(module: str, root: Path) -> Path | None:
+    """The file of a project module (``solvers.pinn`` -> root/solvers/pinn.py, a package -> its __init__.py)."""
+    if module.split(".")[0] not in PROJECT_PACKAGES:
+        return None
+    base = root.joinpath(*module.split("."))
+    for candidate in (base.with_suffix(".py"), base / "__init__.py"):
+        if candidate.is_file():
+            return candidate
+    return None
+
+
+def _module_of(file: Path, root: Path) -> str | None:
+    try:
+        parts = list(file.relative_to(root).with_suffix("").parts)
+    except ValueError:
+        return None  # a plug-in outside the project
+    return ".".join(parts[:-1] if parts[-1] == "__init__" else parts)
+
+
+def _imports(file: Path, module: str | None) -> set[str]:
+    """The modules a file imports anywhere in it (functions' lazy imports too), as dotted names; ``from a import b``
+    also yields ``a.b`` (b may be a submodule)."""
+    tree = ast.parse(file.read_bytes(), filename=str(file))
+    package = (module or "").split(".")
+    if file.name != "__init__.py":
+        package = package[:-1]
+    names: set[str] = set()
+    for node in ast.walk(tree):
+        if isinstance(node, ast.Import):
+            names.update(alias.name for alias in node.names)
+        elif isinstance(node, ast.ImportFrom):
+            if node.level:
+                if not module:
+                    continue  # a relative import of a plug-in outside the project: not project code
+                anchor = package[: len(package) - node.level + 1]
+                base = ".".join([*anchor, node.module] if node.module else anchor)
+            else:
+                base = node.module or ""
+            names.add(base)
+            names.update(f"{base}.{alias.name}" for alias in node.names if alias.name != "*")
+    return names
+
+
+def code_files(entry_files: list[Path], root: Path = ROOT) -> list[Path]:
+    """``entry_files`` and every project file they import, transitively, with the packages' __init__.py files that
+    importing them runs."""
+    seen: set[Path] = set()
+    pending = [Path(file) for file in entry_files]
+    while pending:
+        file = pending.pop()
+        if file in seen:
+            continue
+        seen.add(file)
+        module = _module_of(file, root)
+        wanted = set(_imports(file, module))
+        if module:
+            parts = module.split(".")
+            wanted.update(".".join(parts[:i]) for i in range(1, len(parts)))  # its packages' __init__.py
+        for name in wanted:
+            parts = name.split(".")
+            for i in range(1, len(parts) + 1):  # importing a.b.c runs a/__init__.py and a/b/__init__.py first
+                found = _project_file(".".join(parts[:i]), root)
+                if found is not None and found not in seen:
+                    pending.append(found)
+    return sorted(seen)
+
+
+def _shared_core_files(root: Path) -> list[Path]:
+    files: list[Path] = []
+    for entry in SHARED_CORE:
+        path = root / entry
+        files += sorted(path.rglob("*.py")) if path.is_dir() else [path]
+    return files
+
+
+def _origin_file(origin, root: Path) -> Path:
+    """The source file of a registered plug-in: a built-in's under ``root`` (a copy of the project counts its own
+    files), a plug-in's where it lies."""
+    if origin.builtin:
+        return root / (origin.module.replace(".", "/") + ".py")
+    return Path(origin.file)
+
+
+def code_digest(problem: str, solver: str, root: Path = ROOT, sources=None) -> str:
+    """sha256 over the code an experiment of ``problem`` and ``solver`` depends on, 12 hex digits (see the module's
+    docstring); ``sources``: the plug-ins (default: $OBSBENCH_PLUGINS)."""
+    from problems import problem_registry
+    from solvers import solver_registry
+    from suite.core.registry import PluginSources
+
+    sources = sources or PluginSources.from_environment()
+    problem_origin = problem_registry(sources).origin(problem)
+    solver_origin = solver_registry(sources).origin(solver)
+    return _digest(_origin_file(problem_origin, root), _origin_file(solver_origin, root), Path(root))
 
 
 @functools.cache
-def code_digest(problem: str | None = None, root: Path = ROOT) -> str:
-    """sha256 over the numerical code's Python files, 12 hex digits (read once per process).
-
-    With ``problem``, problems/ counts only with its shared files and the module that declares that problem,
-    so adding or editing another problem's file leaves this problem's stored results current.
-    """
-    files: list[Path] = []
-    for entry in NUMERICAL_CODE:
-        if entry == "problems" and problem is not None:
-            files += [root / name for name in (*PROBLEM_CORE, problem_module_path(problem))]
-            continue
-        path = root / entry
-        files += sorted(path.rglob("*.py")) if path.is_dir() else [path]
+def _digest(problem_file: Path, solver_file: Path, root: Path) -> str:
+    """Read once per process: a digest is asked for per experiment, and the files do not change under a run."""
+    files = code_files([*_shared_core_files(root), problem_file, solver_file], root)
     digest = hashlib.sha256()
-    for file in sorted(set(files)):
-        digest.update(file.relative_to(root).as_posix().encode() + b"\0" + file.read_bytes())
+    for file in files:
+        try:
+            name = file.relative_to(root).as_posix()
+        except ValueError:
+            name = f"plug-in {file.name}"  # a plug-in counts by its content, wherever it lies
+        digest.update(name.encode() + b"\0" + file.read_bytes())
     return digest.hexdigest()[:12]
 
 
-def problem_module_path(problem: str) -> str:
-    """The file, relative to the project, of the module that declares ``problem`` (e.g. problems/bp1.py)."""
-    from problems import problem_registry
-
-    return problem_registry().origin(problem).replace(".", "/") + ".py"
+def clear_cache() -> None:
+    """Forget the digests read so far (a test that edits the code in a copy of the project)."""
+    _digest.cache_clear()
 
 
 @functools.cache

@@ -52,7 +52,10 @@ from suite.experiment import Experiment
 from suite.provenance import code_digest
 from suite.runner import run_chunk
 job = json.loads(sys.argv[1])
-digest = code_digest(job["problem"])
+import inspect
+# the old code's digest, by its own definition (per problem before per-experiment digests, per problem and solver since)
+per_solver = "solver" in inspect.signature(code_digest).parameters
+digest = code_digest(job["problem"], job["solver"]) if per_solver else code_digest(job["problem"])
 if digest != job["code_version"]:
     print(json.dumps({"digest": digest}))
     sys.exit(3)
@@ -202,7 +205,7 @@ def restamp_file(path: Path, check: int = 1, dry_run: bool = False, against: Pat
         stored.repeats,
         stored.root_seed,
         dict(stored.settings),
-        code_digest(stored.problem),
+        code_digest(stored.problem, stored.solver),
     )
     if set(frame["fingerprint"].astype(str)) == {current.fingerprint}:
         return RestampReport(path, current.label, len(frame), (), "current")

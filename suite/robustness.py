@@ -32,11 +32,9 @@ def initial_states(problem: ProblemBase, points_per_axis: int, outside_margin: f
     require_integer("points_per_axis", points_per_axis)
     if not (math.isfinite(outside_margin) and outside_margin > 0):
         raise ConfigError(f"outside_margin must be a finite number > 0 (domain widths), got {outside_margin!r}")
-    lower = problem.domain_lower
-    width = -lower
-    inside = equispaced_grid(lower, 0.0, points_per_axis, problem.n)
-    wide = equispaced_grid(lower - outside_margin * width, outside_margin * width, points_per_axis, problem.n)
-    out = wide[~np.all((wide >= lower) & (wide <= 0.0), axis=1)]
+    inside = equispaced_grid(problem.box, points_per_axis)
+    wide = equispaced_grid(problem.box.widened(outside_margin), points_per_axis)
+    out = wide[~problem.box.contains(wide)]
     return dict(zip(STARTS, (inside, out)))
 
 

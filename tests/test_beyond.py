@@ -11,6 +11,7 @@ from test_committed_results import assert_same_files  # pytest puts tests/ (no _
 
 from problems import get_problem
 from solvers import build_solver
+from suite.core.box import Box
 from suite.core.grids import evaluation_grid
 from suite.evaluation import equation_residual, residual_norms, residual_system
 from suite.pipeline import experiment_for, load_profile, store_for
@@ -30,7 +31,7 @@ def test_the_exact_T_leaves_only_rounding_in_the_residual(name):
     # T(Phi(x)) = A T(x) + b(h(x)) is an identity: what is left is float64 rounding of each term, 1e-12 of the
     # size of T (|T| <= ~3 on these domains)
     problem = get_problem(name)
-    points = evaluation_grid(problem.domain_lower, problem.n, 9)
+    points = evaluation_grid(problem.box, 9)
     norms = residual_norms(problem, _torch_map(problem.T), points)
     assert max(norms[f"R{j + 1}_Linf"] for j in range(problem.n)) < 1e-12 * 10
 
@@ -39,7 +40,7 @@ def test_the_residual_of_a_perturbed_T_is_the_perturbation_pushed_through_the_eq
     # T + eps * L with L linear: the residual is eps * (L(Phi(x)) - A L(x)) exactly (to rounding), a
     # closed-form oracle for the residual's bookkeeping (which side Phi, which side A)
     problem = get_problem("bp1")
-    points = evaluation_grid(problem.domain_lower, problem.n, 7)
+    points = evaluation_grid(problem.box, 7)
     L = np.array([[0.3, -0.2], [0.1, 0.4]])
     eps = 1e-3
     exact = _torch_map(problem.T)
@@ -55,7 +56,7 @@ def test_the_sampled_duffing_model_integrates_what_its_simulator_integrates():
     # the torch model (10 RK4 substeps of 0.01) against scipy's DOP853 at rtol 1e-12: RK4's global error over
     # one period is ~(0.01)^4 * 0.1 * |x^(5)| ~ 1e-10 here; the declared tolerance is 1e-8
     model, box = get_problem("duffing"), get_problem("duffing-bb")
-    x = evaluation_grid(model.domain_lower, model.n, 15)
+    x = evaluation_grid(model.box, 15)
     gap = np.max(np.abs(model.step(x) - box.step(x)))
     assert gap < box.model_form_tolerance == 1e-8 and gap > 0  # two integrators, not one function twice
     assert residual_system("duffing") is box and residual_system("tri3").name == "tri3-bb"
@@ -65,7 +66,7 @@ def test_the_power_series_of_the_sampled_system_converges_near_the_origin():
     # no closed-form T, but the Taylor polynomial of order N leaves a residual of degree N + 1 near 0: on a box of
     # half-width 0.05, raising the order from 2 to 6 must shrink it by orders of magnitude
     problem, box = get_problem("duffing"), get_problem("duffing-bb")
-    points = evaluation_grid(-0.05, 2, 9)
+    points = evaluation_grid(Box((-0.05, -0.05), (0.0, 0.0)), 9)
     linf = {}
     for order in (2, 4, 6):
         (solution,) = build_solver("power-series", {"order": str(order)}).solve(problem, [0])
@@ -75,14 +76,21 @@ def test_the_power_series_of_the_sampled_system_converges_near_the_origin():
 
 
 def test_the_beyond_profile_runs_in_its_dvc_stage_and_its_stores_are_complete_and_current():
-    stage = yaml.safe_load((ROOT / "dvc.yaml").read_text())["stages"]["experiments-beyond"]
-    assert stage["cmd"] == f"bash scripts/pipeline-stage experiment --profile {BEYOND.name}"
-    assert [list(out) for out in stage["outs"]] == [[str(BEYOND.results.relative_to(ROOT))]]
+    # every study (params.yaml's studies) runs in the study stages, its plug-in folder a dependency
+    stages = yaml.safe_load((ROOT / "dvc.yaml").read_text())["stages"]
+    experiments, tables = stages["study-experiments"], stages["study"]
+    assert experiments["foreach"] == tables["foreach"] == "${studies}"
+    assert experiments["do"]["cmd"] == "bash scripts/pipeline-stage experiment --profile ${key}"
+    assert tables["do"]["cmd"] == "bash scripts/pipeline-stage beyond --profile ${key}"
+    assert "${item}" in experiments["do"]["deps"] and "${item}" in tables["do"]["deps"]
+    assert [list(out) for out in experiments["do"]["outs"]] == [["results/${key}"]]
+    studies = yaml.safe_load((ROOT / "params.yaml").read_text())["studies"]
+    assert studies["beyond"] == "problems" and BEYOND.plugins == ()  # built-in problems: no plug-ins
     for problem in BEYOND.problems:
         for solver in BEYOND.solvers:
             experiment = experiment_for(BEYOND, problem, solver)
             path = store_for(BEYOND.name, problem, solver).path(experiment)
-            assert path.exists(), f"{path}: missing; `dvc repro experiments-beyond` makes it"
+            assert path.exists(), f"{path}: missing; `dvc repro study-experiments@beyond` makes it"
             frame = ResultStore.read_file(path)
             assert set(frame["fingerprint"]) == {experiment.fingerprint}, path
             assert sorted(frame["repeat"].astype(int)) == list(range(experiment.repeats)), path

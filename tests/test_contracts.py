@@ -40,8 +40,7 @@ TINY_PINN = {"max_iterations": "2", "train_points": "6", "widths": "3"}
 def tiny_settings(solver: str, problem_name: str) -> dict[str, str]:
     settings = dict(TINY.get(solver, TINY_PINN))
     if "schedule" in config.field_names(SOLVERS[solver]):
-        lower = PROBLEMS[problem_name].domain_lower
-        settings["schedule"] = f"{lower / 2},{lower}"
+        settings["schedule"] = "0.5,1"  # the domain's half, then the domain
     return settings
 
 
@@ -55,7 +54,7 @@ def test_every_problem_is_admitted_and_finite_on_its_domain(name):
     report = check_assumptions(problem)
     report.require()  # raises with the failed check if not admitted
     assert np.max(np.abs(np.linalg.eigvals(problem.A))) < 1  # A Schur stable: z - T(x) decays as A^t
-    grid = evaluation_grid(problem.domain_lower, problem.n, 9)
+    grid = evaluation_grid(problem.box, 9)
     problem.require_finite(grid, where="the contract grid")
     assert problem.step(grid).shape == grid.shape
     assert np.allclose(problem.step(np.zeros((1, problem.n))), 0, atol=1e-14)  # the origin is an equilibrium
@@ -65,7 +64,7 @@ def test_every_problem_is_admitted_and_finite_on_its_domain(name):
 def test_every_closed_form_T_solves_the_functional_equation_on_the_domain(name):
     # an identity in exact arithmetic: 1e-12 relative to the size of T allows float64 rounding of each term
     problem = PROBLEMS[name]
-    x = torch.as_tensor(evaluation_grid(problem.domain_lower, problem.n, 11))
+    x = torch.as_tensor(evaluation_grid(problem.box, 11))
     lhs = problem.T(problem.phi(x))
     rhs = problem.T(x) @ torch.as_tensor(problem.A).T + problem.b(problem.h(x))
     size = scale(np.concatenate([lhs.numpy().ravel(), rhs.numpy().ravel()]))
@@ -77,7 +76,7 @@ def test_every_closed_form_T_solves_the_functional_equation_on_the_domain(name):
 def test_every_closed_form_inverse_inverts_T_on_the_domain(name):
     # T_inverse(T(x)) = x up to rounding: 1e-12 relative to the domain's size
     problem = PROBLEMS[name]
-    x = torch.as_tensor(evaluation_grid(problem.domain_lower, problem.n, 11))
+    x = torch.as_tensor(evaluation_grid(problem.box, 11))
     assert float(torch.max(torch.abs(problem.T_inverse(problem.T(x)) - x))) < 1e-12 * scale(x.numpy())
 
 
@@ -85,9 +84,9 @@ def test_every_closed_form_inverse_inverts_T_on_the_domain(name):
 def test_every_black_box_twin_agrees_with_its_model_form(name):
     box = PROBLEMS[name]
     model = PROBLEMS[box.model_form]
-    assert model.kind == "model" and box.n == model.n and box.domain_lower == model.domain_lower
-    assert np.array_equal(box.A, model.A) and box.greedy_schedule == model.greedy_schedule
-    x = evaluation_grid(model.domain_lower, model.n, 7)
+    assert model.kind == "model" and box.n == model.n and box.box == model.box
+    assert np.array_equal(box.A, model.A) and box.greedy_boxes == model.greedy_boxes
+    x = evaluation_grid(model.box, 7)
     # the same function (tolerance 0), or a model that discretises what the simulator integrates, to its stated
     # integration error
     assert np.max(np.abs(box.step(x) - model.step(x))) <= box.model_form_tolerance
@@ -159,7 +158,7 @@ def test_every_solver_loads_the_map_it_stored_back_bit_for_bit(solver, problem_n
     (row,) = ResultStore(tmp_path).load(experiment).to_dict("records")
     (solution,) = experiment.solver_object.solve(problem, [int(row["seed"])])
     loaded = experiment.solver_object.load_map(problem, np.asarray(row[PARAMETERS]))
-    grid = evaluation_grid(problem.domain_lower, problem.n, 5)
+    grid = evaluation_grid(problem.box, 5)
     assert np.array_equal(loaded(grid), solution.T_hat(grid))
     # the torch evaluation (the observer's Newton steps use it) is the same map; its kernels may sum in another
     # order than numpy's, by CPU (on an AVX2 machine the power series differs by 1-2 ulp of max|T|, on the
@@ -180,7 +179,7 @@ def test_every_solver_gives_a_seed_the_same_numbers_in_any_batch(solver, problem
     alone = build_solver(solver, settings).solve(problem, [12])
     assert all(isinstance(s, Solution) and isinstance(s.status, Status) for s in together + alone)
     if together[1].parameters is None:
-        grid = evaluation_grid(problem.domain_lower, problem.n, 5)
+        grid = evaluation_grid(problem.box, 5)
         assert np.array_equal(together[1].T_hat(grid), alone[0].T_hat(grid))
     else:
         assert np.array_equal(together[1].parameters, alone[0].parameters)

@@ -1,13 +1,14 @@
 import numpy as np
 import pytest
 
+from suite.core.box import Box
 from suite.core.errors import ConfigError
 from suite.core.grids import chebyshev_nodes, evaluation_grid, training_grid
 from suite.core.metrics import error_norms, metric_names
 
 
 def test_training_grid_is_15_by_15_equispaced_on_the_box():
-    grid = training_grid(-0.495, 2)
+    grid = training_grid(Box.corner(-0.495, 2))
     assert grid.shape == (225, 2)
     assert set(np.round(grid[:, 0], 12)) == set(np.round(np.linspace(-0.495, 0, 15), 12))
     assert grid.min() == -0.495 and grid.max() == 0.0
@@ -19,12 +20,13 @@ def test_chebyshev_nodes_follow_the_paper_formula():
     k = np.arange(1, K + 1)
     assert np.allclose(nodes, (a + b) / 2 - (a - b) / 2 * np.cos((2 * k - 1) / (2 * K) * np.pi), atol=0, rtol=0)
     assert np.all((nodes > a) & (nodes < b)) and np.all(np.diff(nodes) < 0)  # k = 1 lies next to b
-    assert evaluation_grid(a, 2).shape == (400, 2) and evaluation_grid(a, 3, 5).shape == (125, 3)
+    assert evaluation_grid(Box.corner(a, 2)).shape == (400, 2)
+    assert evaluation_grid(Box.corner(a, 3), 5).shape == (125, 3)
 
 
 def test_grid_size_below_minimum_is_refused():
     with pytest.raises(ConfigError, match="grid size must be an integer >= 2"):
-        training_grid(-0.4, 2, 1)
+        training_grid(Box.corner(-0.4, 2), 1)
 
 
 def test_norms_are_unnormalised_sums_per_component():

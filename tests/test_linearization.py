@@ -89,7 +89,7 @@ def test_a_domain_where_phi_is_not_finite_is_refused_for_every_solver(monkeypatc
     assert report.domain_failure.startswith("problem 'beyond': Phi is not finite at x = (")
     assert "verdict: REFUSED: domain: problem 'beyond': Phi is not finite" in report.text()
     assert check_assumptions(bp1).domain_failure == ""
-    monkeypatch.setattr("suite.experiment.get_problem", lambda name: beyond)
+    monkeypatch.setattr("suite.experiment.get_problem", lambda name, sources=None: beyond)
     solvers = [name for name, cls in solver_registry().items() if "model" in cls.accepts]
     assert "power-series" in solvers
     for solver in solvers:

@@ -11,6 +11,7 @@ from problems import get_problem
 from solvers import build_solver
 from solvers.network import Architecture, as_numpy_map, save_networks
 from suite.cli import main
+from suite.core.box import Box
 from suite.core.errors import ConfigError
 from suite.core.grids import evaluation_grid
 from suite.observer import (
@@ -34,7 +35,7 @@ def test_exact_T_observer_error_in_z_decays_as_A_power_t(name):
     # trajectory passes within 2e-9 of T's singular set 1 + x1 + x2 = 0, where T(x(t)) itself loses ~1e-8.
     problem = get_problem(name)
     T = ClosedForm(problem.T)
-    states = evaluation_grid(problem.domain_lower / 2, problem.n, 4)
+    states = evaluation_grid(problem.box.scaled(0.5), 4)
     run = run_observer(problem, T, states, 30)
     error = run.z - np.stack([T(run.x[t]) for t in range(run.steps)])
     expected = np.stack([(-T(states)) @ np.linalg.matrix_power(problem.A, t).T for t in range(run.steps)])
@@ -46,7 +47,7 @@ def test_newton_on_exact_T_recovers_x_inside_the_domain(name):
     # With residual tolerance 1e-12 and |dT^-1/dz| <= ~1e2 on these domains, |x - x_true| <= ~1e-10 < 1e-8.
     problem = get_problem(name)
     T = ClosedForm(problem.T)
-    points = evaluation_grid(problem.domain_lower, problem.n, 10)
+    points = evaluation_grid(problem.box, 10)
     options = NewtonOptions(abs_tol=1e-12, rel_tol=1e-12)
     result = newton_inverse(T, T(points), np.full_like(points, 0.1), options)
     assert result.converged.all()
@@ -56,7 +57,7 @@ def test_newton_on_exact_T_recovers_x_inside_the_domain(name):
 def test_newton_at_the_papers_tolerance_is_within_its_tolerance_times_the_inverse_slope():
     problem = get_problem("bp1")
     T = ClosedForm(problem.T)
-    points = evaluation_grid(problem.domain_lower, 2, 10)
+    points = evaluation_grid(problem.box, 10)
     result = newton_inverse(T, T(points), np.full_like(points, 0.1))
     assert result.converged.all()
     assert result.residual.max() <= 1e-6 + 1e-6 * np.abs(T(points)).max()
@@ -91,7 +92,7 @@ def test_an_observer_with_a_degenerate_T_hat_records_every_failed_step():
 def test_autograd_and_central_difference_jacobians_agree():
     problem = get_problem("bp2")
     T = ClosedForm(problem.T)
-    points = evaluation_grid(problem.domain_lower, 2, 5)
+    points = evaluation_grid(problem.box, 5)
     _, exact = values_and_jacobian(T, points)
     _, approximate = values_and_jacobian(lambda x: T(x), points)  # a plain function: no torch form
     # central differences with step eps^(1/3) have error ~ eps^(2/3) |T'''| ~ 1e-10 |T'''|; |T'''| <= ~1e3 here
@@ -100,7 +101,7 @@ def test_autograd_and_central_difference_jacobians_agree():
 
 def test_solver_maps_offer_a_torch_form_equal_to_their_numpy_form():
     problem = get_problem("bp1")
-    points = evaluation_grid(problem.domain_lower, 2, 6)
+    points = evaluation_grid(problem.box, 6)
     (series,) = build_solver("power-series").solve(problem, [0])
     architecture = Architecture(2)
     network = as_numpy_map(architecture, architecture.initial_parameters(3))
@@ -249,7 +250,7 @@ def test_the_restart_set_keeps_the_converged_solution_nearest_the_warm_start():
 
     z, warm = np.array([[2.0, 0.3]]), np.array([[0.1, 0.1]])
     assert not newton_inverse(ClosedForm(pole), z, warm).converged[0]  # cannot cross the pole from x1 = 0.1
-    restarts = NewtonOptions(restarts_per_axis=3).restart_points(-1.0, 0.0, 2)  # a grid over [-2, 1]^2
+    restarts = NewtonOptions(restarts_per_axis=3).restart_points(Box.corner(-1.0, 2))  # a grid over [-2, 1]^2
     result = newton_inverse(ClosedForm(pole), z, warm, restarts=restarts)
     assert result.converged[0] and result.restarted[0]
     assert np.allclose(result.x[0], [-2.0, 0.3], atol=1e-5)
@@ -268,5 +269,5 @@ def test_restart_options_are_checked():
         NewtonOptions(restarts_per_axis=-2)
     with pytest.raises(ConfigError, match="restart_margin must be finite"):
         NewtonOptions(restart_margin=float("inf"))
-    assert NewtonOptions().restart_points(-1.0, 0.0, 2) is None
-    assert NewtonOptions(restarts_per_axis=4).restart_points(-1.0, 0.0, 2).shape == (16, 2)
+    assert NewtonOptions().restart_points(Box.corner(-1.0, 2)) is None
+    assert NewtonOptions(restarts_per_axis=4).restart_points(Box.corner(-1.0, 2)).shape == (16, 2)

@@ -10,6 +10,7 @@ from problems import get_problem
 from solvers import build_solver
 from solvers.levenberg_marquardt import LMOptions, from_jacobian, levenberg_marquardt
 from solvers.network import Architecture, as_numpy_map, load_networks, save_networks
+from suite.core.box import Box
 from suite.core.errors import ConfigError
 from suite.core.seeds import repeat_seeds
 from suite.evaluation import score
@@ -19,7 +20,7 @@ def stage_functions(problem_name: str, solver_name: str = "pinn-single", **setti
     problem = get_problem(problem_name)
     solver = build_solver(solver_name, {k: str(v) for k, v in settings.items()})
     architecture = solver.architecture(problem)
-    stage = solver.build_stage(problem, problem.domain_lower)
+    stage = solver.build_stage(problem, problem.box)
     dT0 = torch.as_tensor(solver.target_jacobian(problem))
     residual = solver.residual_function(problem, stage, architecture, dT0)
     jacobian = solver.jacobian_function(problem, stage, architecture, dT0)
@@ -289,18 +290,21 @@ def test_single_domain_uses_one_stage_and_greedy_the_paper_schedule():
     problem = get_problem("bp1")
     single = build_solver("pinn-single", {"max_iterations": "2"})
     greedy = build_solver("pinn-greedy", {"max_iterations": "2"})
-    assert single.stages_for(problem) == (-0.495,)
-    assert greedy.stages_for(problem) == problem.greedy_schedule and len(problem.greedy_schedule) == 18
+    assert single.stages_for(problem) == (Box.corner(-0.495, 2),)
+    corners = [Box.corner(a, 2) for a in problem.greedy_schedule]
+    assert list(greedy.stages_for(problem)) == corners and len(problem.greedy_schedule) == 18
     solution = greedy.solve(problem, [1])[0]
-    assert [stage["a"] for stage in solution.stats["stages"]] == list(problem.greedy_schedule)
+    assert [stage["box"] for stage in solution.stats["stages"]] == [box.as_pairs() for box in corners]
 
 
 @pytest.mark.parametrize(
     "schedule, message",
     [
-        ("-0.1,-0.3", "must end at the problem's domain a = -0.495"),
+        ("-0.1,-0.3", r"must end at the domain \[-0.495, 0\]\^2; it ends at \[-0.3, 0\]\^2"),
         ("-0.3,-0.1,-0.495", "must be nested"),
-        ("0.1,-0.495", "must be < 0"),
+        ("0.5,0.25,1", "must be nested"),
+        ("1.5,1", r"a scale of the domain must lie in \(0, 1\]"),
+        ("0,1", r"a scale of the domain must lie in \(0, 1\]"),
     ],
 )
 def test_bad_schedules_are_refused_before_training(schedule, message):
@@ -369,8 +373,9 @@ def test_training_grids_are_named_and_checked():
     nodes = lobatto_nodes(-0.5, 0.0, 5)
     assert nodes[0] == -0.5 and nodes[-1] == 0.0 and np.allclose(nodes + nodes[::-1], -0.5)  # symmetric, ends in
     assert np.allclose(nodes[1], -0.25 - 0.25 * np.cos(np.pi / 4))
-    assert np.array_equal(training_grid(-0.3, 2, 4, "chebyshev")[:, 1], np.tile(chebyshev_nodes(-0.3, 0, 4), 4))
-    assert np.array_equal(training_grid(-0.3, 2, 4), training_grid(-0.3, 2, 4, "equispaced"))
+    box = Box.corner(-0.3, 2)
+    assert np.array_equal(training_grid(box, 4, "chebyshev")[:, 1], np.tile(chebyshev_nodes(-0.3, 0, 4), 4))
+    assert np.array_equal(training_grid(box, 4), training_grid(box, 4, "equispaced"))
     with pytest.raises(ConfigError, match="train_grid must be one of equispaced, chebyshev, lobatto"):
         build_solver("pinn-greedy", {"train_grid": "random"})
 
@@ -396,7 +401,7 @@ def test_anchored_stage_jacobian_is_exact_and_anchor_rows_measure_drift():
     problem = get_problem("bp1")
     solver = build_solver("pinn-greedy", {"anchor_weight": "4"})
     architecture = solver.architecture(problem)
-    stage = solver.build_stage(problem, -0.3, anchor_lower=-0.2)
+    stage = solver.build_stage(problem, Box.corner(-0.3, 2), anchor_box=Box.corner(-0.2, 2))
     assert stage.anchor_count == 225
     dT0 = torch.as_tensor(solver.target_jacobian(problem))
     theta = torch.as_tensor(np.stack([architecture.initial_parameters(s, "normal") for s in range(3)]))
@@ -483,7 +488,7 @@ def test_every_image_of_bp1s_box_leaves_it_so_the_equation_alone_does_not_pin_T_
     # Phi_1(x) = exp(0.2 x2 / (1 + x2)) sqrt(s) - 1 - 0.4 x2 - 0.5 ln s (s = 1 + x1 + x2) is > 0 on the box
     # x <= 0, x != 0: the equation at x_i ties T_hat(x_i) only to T_hat at a point outside the box
     problem = get_problem("bp1")
-    grid = build_solver("pinn-single", {}).build_stage(problem, problem.domain_lower).inputs[:225].numpy()
+    grid = build_solver("pinn-single", {}).build_stage(problem, problem.box).inputs[:225].numpy()
     images = problem.step(grid)
     away = np.any(grid != 0, axis=1)
     assert np.all(images[away, 0] > 0)
@@ -492,9 +497,9 @@ def test_every_image_of_bp1s_box_leaves_it_so_the_equation_alone_does_not_pin_T_
 @pytest.mark.parametrize("radius", [0.5, 2.0])
 def test_image_radius_collocates_at_the_images_that_stay_within_it(radius):
     problem = get_problem("bp1")
-    plain = build_solver("pinn-single", {}).build_stage(problem, problem.domain_lower)
+    plain = build_solver("pinn-single", {}).build_stage(problem, problem.box)
     solver = build_solver("pinn-single", {"image_radius": str(radius)})
-    stage = solver.build_stage(problem, problem.domain_lower)
+    stage = solver.build_stage(problem, problem.box)
     grid = plain.inputs[: plain.points].numpy()
     images = problem.step(grid)
     near = np.all(np.abs(images) <= radius, axis=1) & np.all(np.abs(problem.step(images)) <= radius, axis=1)
@@ -531,7 +536,7 @@ def _normal_equations_under(reference_settings: dict, settings: dict, networks: 
     problem = get_problem("bp1")
     reference_solver = build_solver("pinn-greedy", reference_settings)
     architecture = reference_solver.architecture(problem)
-    stage = reference_solver.build_stage(problem, problem.domain_lower)
+    stage = reference_solver.build_stage(problem, problem.box)
     dT0 = torch.as_tensor(reference_solver.target_jacobian(problem))
     theta = torch.as_tensor(np.stack([architecture.initial_parameters(s, "normal") for s in range(networks)]))
     rows = torch.arange(networks)

@@ -47,7 +47,7 @@ def test_the_gradient_is_the_loss_gradient():
     problem = get_problem("bp2")
     solver = build_solver("pinn-adam", SETTINGS)
     architecture = solver.architecture(problem)
-    stage = solver.build_stage(problem, problem.domain_lower)
+    stage = solver.build_stage(problem, problem.box)
     dT0 = torch.as_tensor(solver.target_jacobian(problem))
     kernel = solver.loss_kernel(problem, stage, architecture, dT0)
     theta = torch.as_tensor(np.stack([architecture.initial_parameters(s) for s in (1, 2)]))

@@ -6,9 +6,9 @@ import torch
 
 from problems import get_problem, problem_registry
 from problems.base import ModelProblem
-from suite.core.errors import ConfigError, NonFiniteMapError, RegistryCollisionError, UnknownNameError
+from suite.core.errors import ConfigError, NonFiniteMapError, UnknownNameError
 from suite.core.grids import evaluation_grid, training_grid
-from suite.core.registry import collect
+from suite.core.registry import Origin, collect
 
 
 def test_registry_lists_paper_problems_and_black_box_forms(problems):
@@ -22,16 +22,21 @@ def test_unknown_problem_lists_known_names():
         get_problem("nope")
 
 
-def test_name_collision_is_an_error():
-    with pytest.raises(RegistryCollisionError, match="'x' is declared twice"):
-        collect("problem", [("x", 1, "problems.a"), ("x", 2, "problems.b")])
+def test_a_name_declared_twice_keeps_the_first_and_refuses_the_second_naming_both():
+    first, second = (Origin(f"problems/{name}.py", f"problems.{name}", "") for name in ("a", "b"))
+    registry = collect("problem", [("x", 1, first), ("x", 2, second), ("y", 3, second)])
+    assert registry["x"] == 1 and registry["y"] == 3  # the second file's other entries stay
+    assert registry.broken == {
+        "problems/b.py": "problem name 'x' is declared twice: in problems/a.py and in problems/b.py; rename one "
+        "(the one in problems/a.py is kept)"
+    }
 
 
 @pytest.mark.parametrize("name", ["bp1", "bp2", "tri3"])
 def test_closed_form_T_solves_the_functional_equation(name):
     # Exact identity in exact arithmetic; 1e-12 allows float64 rounding of O(1) values near the corner.
     problem = problem_registry()[name]
-    x = torch.as_tensor(training_grid(problem.domain_lower, problem.n, 9))
+    x = torch.as_tensor(training_grid(problem.box, 9))
     lhs = problem.T(problem.phi(x))
     rhs = problem.T(x) @ torch.as_tensor(problem.A).T + problem.b(problem.h(x))
     assert torch.max(torch.abs(lhs - rhs)) < 1e-12
@@ -41,14 +46,14 @@ def test_closed_form_T_solves_the_functional_equation(name):
 @pytest.mark.parametrize("name", ["bp1", "bp2", "tri3"])
 def test_closed_form_inverse_inverts_T(name):
     problem = problem_registry()[name]
-    x = torch.as_tensor(evaluation_grid(problem.domain_lower, problem.n, 7))
+    x = torch.as_tensor(evaluation_grid(problem.box, 7))
     assert torch.max(torch.abs(problem.T_inverse(problem.T(x)) - x)) < 1e-12
 
 
 @pytest.mark.parametrize("name", ["bp1", "bp2"])
 def test_black_box_simulator_wraps_the_same_map(name):
     model, box = get_problem(name), get_problem(f"{name}-bb")
-    x = evaluation_grid(model.domain_lower, 2, 6)
+    x = evaluation_grid(model.box, 6)
     assert np.array_equal(box.step(x), model.step(x))
     assert np.array_equal(box.output(x), model.output(x))
     assert np.array_equal(box.reference_T(x), model.reference_T(x))
@@ -59,7 +64,7 @@ def test_bp1_refuses_a_point_where_phi_is_not_finite():
     bp1 = get_problem("bp1")
     with pytest.raises(NonFiniteMapError, match=r"Phi is not finite at x = \(-0.6, -0.6\)"):
         bp1.step(np.array([[-0.1, -0.1], [-0.6, -0.6]]))
-    bp1.require_finite(training_grid(bp1.domain_lower, 2))  # the paper's domain itself is fine
+    bp1.require_finite(training_grid(bp1.box))  # the paper's domain itself is fine
 
 
 def test_black_box_refuses_non_finite_points_too():
@@ -99,8 +104,9 @@ def test_a_broken_problem_file_is_named_and_the_others_keep_working(tmp_path, mo
     # one problem file whose A has the wrong shape used to break every command, for every problem, with
     # "problem matrix A must be 2x2": now the registry sets it aside with its file, problem and reason
     import problems as package
+    from problems import PROBLEM_KIND
     from suite import cli
-    from suite.core.registry import load_registry
+    from suite.core.registry import PluginSources, build_registry
 
     (tmp_path / "zz_broken.py").write_text(
         "import numpy as np\nfrom problems.base import ModelProblem\nfrom problems.bp1 import b, h, phi\n"
@@ -108,7 +114,7 @@ def test_a_broken_problem_file_is_named_and_the_others_keep_working(tmp_path, mo
         "domain_lower=-0.1, phi=phi, h=h, b=b),)\n"
     )
     monkeypatch.setattr(package, "__path__", [*package.__path__, str(tmp_path)])
-    registry = load_registry("problem", "problems", "PROBLEMS", lambda p: p.name)
+    registry = build_registry(PROBLEM_KIND, PluginSources(entry_points=False))
     assert {"bp1", "bp2", "tri3"} <= set(registry) and "broken" not in registry
     ((file, why),) = registry.broken.items()
     assert file.endswith("zz_broken.py")

@@ -41,7 +41,7 @@ def environment() -> dict:
 def experiment(repeats: int) -> Experiment:
     """What ``obsbench run`` (RUN) stores: stamped with the numerical code's digest."""
     return Experiment.create(
-        "bp1", "pinn-greedy", repeats, settings={"max_iterations": "30"}, code_version=code_digest("bp1")
+        "bp1", "pinn-greedy", repeats, settings={"max_iterations": "30"}, code_version=code_digest("bp1", "pinn-greedy")
     )
 
 
@@ -170,7 +170,7 @@ def test_two_concurrent_runs_of_one_experiment_leave_one_clean_record_per_repeat
             "widths='5,x': every comma-separated entry must be a valid int",
         ),
         (["--problem", "bp1", "--solver", "pinn-greedy", "--set", "schedule=-0.2,-0.1,-0.495"], "must be nested"),
-        (["--problem", "bp1", "--solver", "pinn-greedy", "--set", "schedule=-0.1,-0.3"], "must end at the problem's"),
+        (["--problem", "bp1", "--solver", "pinn-greedy", "--set", "schedule=-0.1,-0.3"], "must end at the domain"),
         (["--problem", "bp1", "--solver", "pinn-greedy", "--set", "train_points=3"], "use train_points >= 6"),
         (
             ["--problem", "bp1", "--solver", "pinn-greedy", "--set", "max_iteration=3"],
@@ -220,7 +220,7 @@ def _variant(**changes) -> ModelProblem:
     ],
 )
 def test_problems_that_fail_a_check_are_refused_before_any_work(monkeypatch, problem, error, message):
-    monkeypatch.setattr("suite.experiment.get_problem", lambda name: problem)
+    monkeypatch.setattr("suite.experiment.get_problem", lambda name, sources=None: problem)
     with pytest.raises(error, match=message):
         Experiment.create("variant", "pinn-single", 2)
 
@@ -319,7 +319,7 @@ def test_a_cli_run_into_the_pipeline_store_is_what_the_pipeline_reads_and_other_
     assert cli.main(arguments) == 0
     frame = pipeline.ProfileResults(profile).frame("bp1", "pinn-single")
     assert frame is not None and frame["repeat"].tolist() == [0, 1]
-    assert set(frame["code_version"]) == {code_digest("bp1")}
+    assert set(frame["code_version"]) == {code_digest("bp1", "pinn-greedy")}
     capsys.readouterr()
     monkeypatch.setattr(cli_run, "code_digest", lambda *args, **kwargs: "other-code")
     assert cli.main(arguments) == 2  # resuming under changed numerical code would mix two codes' numbers
@@ -343,7 +343,7 @@ def test_restamp_recomputes_a_sample_and_stamps_matching_results_as_the_current_
     report = restamp_file(path, check=2)
     assert report.outcome == "restamped" and report.checked == (0, 2)
     after = store.load(experiment(4))  # no longer refused: stamped with the current digest
-    assert set(after["code_version"]) == {code_digest("bp1")}
+    assert set(after["code_version"]) == {code_digest("bp1", "pinn-greedy")}
     assert same_numbers(before.drop(columns=["fingerprint", "code_version"]),
                         after.drop(columns=["fingerprint", "code_version"]))  # fmt: skip
     assert restamp_file(path).outcome == "current"
@@ -394,14 +394,14 @@ def foreign_store(tmp_path: Path, code_version: str) -> Path:
 def test_restamp_against_the_old_code_compares_both_codes_here_for_results_made_on_another_cpu(tmp_path):
     # the old code differs from the current one by a comment: another digest, the same numbers
     tree = old_code_copy(tmp_path / "old", ("solvers/base.py", '"""', '"""Before the change. '))
-    old_digest = code_digest("bp1", root=tree)
-    assert old_digest != code_digest("bp1")
+    old_digest = code_digest("bp1", "pinn-greedy", root=tree)
+    assert old_digest != code_digest("bp1", "pinn-greedy")
     path = foreign_store(tmp_path, old_digest)
     before = ResultStore.read_file(path)
     report = restamp_file(path, check=2, against=tree)
     assert report.outcome == "restamped" and report.checked == (0, 1)
     after = ResultStore.read_file(path)
-    assert set(after["code_version"]) == {code_digest("bp1")}
+    assert set(after["code_version"]) == {code_digest("bp1", "pinn-greedy")}
     assert same_numbers(before.drop(columns=["fingerprint", "code_version"]),
                         after.drop(columns=["fingerprint", "code_version"]))  # fmt: skip
     assert set(after[PLATFORM]) == {"x86_64 other-cpu AVX512 torch-0"}  # still where its numbers were made
@@ -410,7 +410,7 @@ def test_restamp_against_the_old_code_compares_both_codes_here_for_results_made_
 def test_restamp_against_old_code_that_computes_other_numbers_or_did_not_make_the_results_refuses(tmp_path):
     # the old code's bp1 weights the origin term 2 instead of 1: other numbers from the same seeds
     tree = old_code_copy(tmp_path / "old", ("solvers/pinn.py", "w_origin: float = 1.0", "w_origin: float = 2.0"))
-    path = foreign_store(tmp_path, code_digest("bp1", root=tree))
+    path = foreign_store(tmp_path, code_digest("bp1", "pinn-greedy", root=tree))
     untouched = path.read_bytes()
     report = restamp_file(path, check=1, against=tree)
     assert report.outcome == "mismatch" and "repeat 0" in report.detail and f"code in {tree}" in report.detail
@@ -669,7 +669,11 @@ def test_a_dask_scheduler_killed_mid_run_is_one_line_and_keeps_every_finished_ch
     assert "Traceback" not in err and err.count("\n") <= 2, err[-3000:]
     kept = ResultStore.read_file(next(store.rglob("*.parquet")))
     done = Experiment.create(
-        "bp1", "pinn-greedy", repeats, settings={"max_iterations": "150"}, code_version=code_digest("bp1")
+        "bp1",
+        "pinn-greedy",
+        repeats,
+        settings={"max_iterations": "150"},
+        code_version=code_digest("bp1", "pinn-greedy"),
     )
     if run.returncode == 0:  # every chunk came back before the connection went: at most the one-line warning
         assert len(kept) == repeats

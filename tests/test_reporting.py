@@ -107,7 +107,7 @@ def test_unknown_profiles_are_refused_with_the_defined_ones(tmp_path):
     params.write_text((ROOT / "params.yaml").read_text())
     assert load_profile(params).name == "fast"
     assert load_profile(params, "quick").solvers["pinn-greedy"].repeats >= 1
-    with pytest.raises(ConfigError, match="defined: fast, paper, beyond, quick"):
+    with pytest.raises(ConfigError, match="defined: fast, paper, beyond, examples, quick"):
         load_profile(params, "fastest")
     params.write_text((ROOT / "params.yaml").read_text().replace("best_of: 4", "best_of: 0", 1))
     with pytest.raises(ConfigError, match="best_of must be a positive integer"):
@@ -153,7 +153,7 @@ def test_the_error_map_draws_each_value_at_its_own_point():
     from problems import get_problem
     from suite.core.grids import evaluation_grid
 
-    points = evaluation_grid(get_problem("bp1").domain_lower, 2)
+    points = evaluation_grid(get_problem("bp1").box)
     assert points[0, 0] > points[-1, 0]  # descending: the case that was mirrored
     error = np.abs(points).sum(axis=1) + 0.1 * points[:, 0] ** 2
     x1, x2, image = figures.grid_image(points, error)
@@ -186,7 +186,7 @@ def test_heatmaps_are_images_in_the_pdf_so_no_viewer_draws_seams_between_their_c
     monkeypatch.setattr(figures, "save", lambda figure, stem: captured.append(figure) or [])
     axis = np.linspace(-0.5, 0, 5)
     grid = np.stack(np.meshgrid(axis, axis, indexing="ij"), -1).reshape(-1, 2)
-    figures.surfaces(axis, grid**2, "surfaces", tmp_path / "a")
+    figures.surfaces([axis, axis], grid**2, "surfaces", tmp_path / "a")
     figures.error_maps(grid, {"x": grid * 1e-3}, "maps", tmp_path / "b")
     meshes = [c for figure in captured for ax in figure.axes for c in ax.collections if isinstance(c, QuadMesh)]
     assert len(meshes) == 8 and all(mesh.get_rasterized() for mesh in meshes)  # 4 maps and their colorbars
@@ -196,7 +196,7 @@ def test_every_figure_writes_a_png_and_a_pdf(tmp_path):
     axis = np.linspace(-0.5, 0, 5)
     grid = np.stack(np.meshgrid(axis, axis, indexing="ij"), -1).reshape(-1, 2)
     written = [
-        *figures.surfaces(axis, grid**2, "surfaces", tmp_path / "a"),
+        *figures.surfaces([axis, axis], grid**2, "surfaces", tmp_path / "a"),
         *figures.error_maps(grid, {"x": grid * 1e-3, "zero": 0 * grid}, "maps", tmp_path / "b"),
         *figures.error_bands(
             axis, {"x": np.abs(np.stack([grid[:5], grid[:5] * 2, grid[:5] * 3]))}, "bands", tmp_path / "c"
@@ -320,8 +320,8 @@ def test_dvc_repro_of_the_quick_profile_in_a_fresh_copy(tmp_path):
     assert first.returncode == 0, first.stdout[-4000:] + first.stderr[-4000:]
     assert "Running stage 'experiments@quick'" in first.stdout  # all 8 experiments in one stage
     assert "experiments@fast" not in first.stdout  # only the profiles of pipeline_profiles run
-    # the stages of no profile (beyond) stay locked: their committed inputs are unchanged, so they do not run
-    assert "Running stage 'experiments-beyond'" not in first.stdout and "Running stage 'beyond'" not in first.stdout
+    # the stages of no profile (the studies) stay locked: their committed inputs are unchanged, so they do not run
+    assert "Running stage 'study-experiments@" not in first.stdout and "Running stage 'study@" not in first.stdout
     assert "Running stage 'lm-vs-adam'" not in first.stdout
     reports = repository / "reports" / "quick"
     assert (reports / "report.pdf").read_bytes().startswith(b"%PDF-")

@@ -20,7 +20,7 @@ def test_initial_state_sets_lie_inside_and_outside_the_domain():
     sets = initial_states(problem, 3, 0.5)
     inside, outside = sets[STARTS[0]], sets[STARTS[1]]
     assert inside.shape == (9, 2) and outside.shape == (8, 2)  # the widened 3x3 grid less its centre
-    a = problem.domain_lower
+    a = problem.box.corner_lower
     assert np.all((inside >= a) & (inside <= 0))
     assert np.all(np.any((outside < a) | (outside > 0), axis=1))
     assert np.isclose(outside.min(), a - 0.5 * abs(a)) and np.isclose(outside.max(), 0.5 * abs(a))

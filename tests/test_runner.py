@@ -390,39 +390,62 @@ def test_the_experiment_stages_depend_on_exactly_the_code_the_digest_covers():
 
     stages = yaml.safe_load((ROOT / "dvc.yaml").read_text())["stages"]
     runner_code = {"suite/provenance.py", "suite/experiment.py", "suite/runner.py", "suite/store.py"}
-    for name in ("experiments", "experiments-beyond"):  # not foreach stages: no "do"
-        assert set(stages[name]["deps"]) == set(NUMERICAL_CODE) | runner_code, name
+    assert set(stages["experiments"]["deps"]) == set(NUMERICAL_CODE) | runner_code
+    # a study's stage also depends on its plug-ins (${item}: params.yaml's studies.<name>)
+    assert set(stages["study-experiments"]["do"]["deps"]) == set(NUMERICAL_CODE) | runner_code | {"${item}"}
     assert all((ROOT / entry).exists() for entry in NUMERICAL_CODE)
 
 
-def test_a_problems_digest_ignores_its_neighbours_files(tmp_path):
-    # adding a problem file used to make every stored result stale (the digest hashed all of problems/)
+def _project_copy(folder: Path) -> Path:
     import shutil
 
-    from suite.provenance import NUMERICAL_CODE, ROOT, code_digest
+    from suite.provenance import NUMERICAL_CODE, ROOT
 
     for entry in NUMERICAL_CODE:
         source = ROOT / entry
         if source.is_dir():
-            shutil.copytree(source, tmp_path / entry, ignore=shutil.ignore_patterns("__pycache__"))
+            shutil.copytree(source, folder / entry, ignore=shutil.ignore_patterns("__pycache__"))
         else:
-            (tmp_path / entry).parent.mkdir(parents=True, exist_ok=True)
-            shutil.copy(source, tmp_path / entry)
-    before = {name: code_digest(name, tmp_path) for name in ("bp1", "bp1-bb", "bp2")}
-    whole = code_digest(None, tmp_path)
-    assert before["bp1"] == before["bp1-bb"] != before["bp2"]  # bp1-bb is declared in bp1's module
-    (tmp_path / "problems" / "zz_new.py").write_text("PROBLEMS = ()\n")
-    code_digest.cache_clear()
-    assert {name: code_digest(name, tmp_path) for name in before} == before
-    assert code_digest(None, tmp_path) != whole
-    with (tmp_path / "problems" / "bp2.py").open("a") as file:
-        file.write("\n# an edit\n")
-    code_digest.cache_clear()
-    assert code_digest("bp1", tmp_path) == before["bp1"] and code_digest("bp2", tmp_path) != before["bp2"]
-    with (tmp_path / "solvers" / "base.py").open("a") as file:
-        file.write("\n# an edit\n")
-    code_digest.cache_clear()
-    assert code_digest("bp1", tmp_path) != before["bp1"]  # the solvers' code counts for every problem
+            (folder / entry).parent.mkdir(parents=True, exist_ok=True)
+            shutil.copy(source, folder / entry)
+    return folder
+
+
+def _append(file: Path, text: str = "\n# an edit\n") -> None:
+    from suite.provenance import clear_cache
+
+    with file.open("a") as handle:
+        handle.write(text)
+    clear_cache()
+
+
+def test_an_experiments_digest_covers_its_problem_its_solver_and_their_imports_only(tmp_path):
+    # adding a problem or solver file, or editing one an experiment does not use, once made every stored result
+    # stale (the digest hashed all of solvers/ and suite/core); now an experiment's digest follows its imports
+    from suite.provenance import code_digest, code_files
+
+    tree = _project_copy(tmp_path)
+    pairs = [("bp1", "pinn-greedy"), ("bp1-bb", "pinn-blackbox"), ("bp2", "pinn-greedy"), ("bp1", "power-series")]
+    before = {pair: code_digest(*pair, root=tree) for pair in pairs}
+    assert len(set(before.values())) == len(pairs)
+    files = {file.relative_to(tree).as_posix() for file in code_files([tree / "solvers" / "pinn_greedy.py"], tree)}
+    assert {"solvers/pinn.py", "solvers/levenberg_marquardt.py", "solvers/pinn_kernel.py", "problems/base.py",
+            "solvers/__init__.py", "suite/core/grids.py"} <= files  # fmt: skip
+    assert "solvers/pinn_adam.py" not in files and "solvers/power_series.py" not in files
+    (tree / "problems" / "zz_new.py").write_text("PROBLEMS = ()\n")
+    (tree / "solvers" / "zz_new.py").write_text("SOLVERS = ()\n")
+    _append(tree / "solvers" / "pinn_adam.py")  # a solver none of them uses
+    _append(tree / "problems" / "tri3.py")  # a problem none of them uses
+    assert {pair: code_digest(*pair, root=tree) for pair in pairs} == before
+    _append(tree / "problems" / "bp2.py")
+    assert code_digest("bp2", "pinn-greedy", root=tree) != before[("bp2", "pinn-greedy")]
+    assert code_digest("bp1", "pinn-greedy", root=tree) == before[("bp1", "pinn-greedy")]
+    _append(tree / "solvers" / "levenberg_marquardt.py")  # the LM every PINN imports; the power series does not
+    assert code_digest("bp1", "pinn-greedy", root=tree) != before[("bp1", "pinn-greedy")]
+    assert code_digest("bp1-bb", "pinn-blackbox", root=tree) != before[("bp1-bb", "pinn-blackbox")]
+    assert code_digest("bp1", "power-series", root=tree) == before[("bp1", "power-series")]
+    _append(tree / "suite" / "core" / "metrics.py")  # the shared core counts for every experiment
+    assert code_digest("bp1", "power-series", root=tree) != before[("bp1", "power-series")]
 
 
 def test_a_repeat_that_used_its_budget_is_labelled_budget_and_old_stores_read_the_same(tmp_path):
@@ -589,7 +612,7 @@ def test_solve_with_track_logs_what_run_logs_through_the_same_session(tmp_path, 
     children = runs[runs["tags.mlflow.parentRunId"].notna()]
     assert len(parents) == 1 and len(children) == 3  # solve's 2 repeats are run's repeats 0 and 1
     stored = ResultStore(tmp_path / "results").load(
-        Experiment.create("bp1", "pinn-greedy", 3, 0, {"max_iterations": 3}, code_digest("bp1"))
+        Experiment.create("bp1", "pinn-greedy", 3, 0, {"max_iterations": 3}, code_digest("bp1", "pinn-greedy"))
     )
     by_repeat = children.set_index(children["tags.obsbench.repeat"].astype(int)).sort_index()
     np.testing.assert_array_equal(by_repeat["metrics.T1_Linf"].to_numpy(), stored["T1_Linf"].to_numpy())

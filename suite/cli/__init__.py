@@ -12,11 +12,13 @@ from collections.abc import Sequence
 
 from suite.cli.parser import _join_negative_values, build_parser
 from suite.core.errors import ObsbenchError
+from suite.core.registry import active_plugins, require_plugin_paths
 
 # command -> (module under suite.cli, function)
 COMMANDS = {
     "problems": ("catalog", "command_problems"),
     "solvers": ("catalog", "command_solvers"),
+    "check": ("check", "command_check"),
     "solve": ("solve", "command_solve"),
     "observe": ("observe", "command_observe"),
     "run": ("run", "command_run"),
@@ -35,8 +37,11 @@ def main(argv: Sequence[str] | None = None) -> int:
     torch.set_num_threads(1)
     module, function = COMMANDS[args.command]
     command = getattr(importlib.import_module(f"suite.cli.{module}"), function)
+    plugins = [*(args.plugin or []), *getattr(args, "paths", [])]
     try:
-        return command(args)
+        require_plugin_paths(plugins)
+        with active_plugins(plugins):  # this process and its workers load them (they inherit the environment)
+            return command(args)
     except ObsbenchError as error:  # a tracking failure (TrackingUnavailable) is one too
         print(f"obsbench: error: {error}", file=sys.stderr)
         return 2

@@ -13,10 +13,7 @@ from suite.core.linearization import check_assumptions
 def command_problems(args: argparse.Namespace) -> int:
     registry = problem_registry()
     for name, problem in registry.items():
-        print(
-            f"{name} [{problem.kind}] n={problem.n} domain=[{problem.domain_lower}, 0]^{problem.n}: "
-            f"{problem.description}"
-        )
+        print(f"{name} [{problem.kind}] n={problem.n} domain={problem.box.text()}: {problem.description}")
         print(check_assumptions(problem, order=args.order).text())
         print()
     for file, why in registry.broken.items():

@@ -73,10 +73,9 @@ def command_observe(args: argparse.Namespace) -> int:
     problem = get_problem(args.problem)
     if args.initial_state:
         start = _parse_state(args.initial_state, problem.n)
-        lower = problem.domain_lower
-        if not args.outside_domain and not np.all((start >= lower) & (start <= 0.0)):
+        if not args.outside_domain and not problem.box.contains(start):
             raise ConfigError(
-                f"--initial-state {_format_state(start)} lies outside the domain [{lower:g}, 0]^{problem.n}, where "
+                f"--initial-state {_format_state(start)} lies outside the domain {problem.box.text()}, where "
                 "the maps are fitted and the observer's guarantees hold; give a state inside it, or add "
                 "--outside-domain to run from it anyway"
             )

@@ -65,8 +65,17 @@ def build_parser() -> argparse.ArgumentParser:
     add_parser = commands.add_parser
 
     def command(name: str, **kwargs) -> argparse.ArgumentParser:
-        """A subcommand whose help page describes it (its one-line help) and shows every default."""
-        return add_parser(name, description=kwargs.get("help"), formatter_class=_DefaultsShown, **kwargs)
+        """A subcommand whose help page describes it (its one-line help) and shows every default; every one takes
+        plug-ins (problems and solvers from outside the package)."""
+        sub = add_parser(name, description=kwargs.get("help"), formatter_class=_DefaultsShown, **kwargs)
+        sub.add_argument(
+            "--plugin",
+            action="append",
+            metavar="PATH",
+            help="a .py file or a folder of them declaring PROBLEMS and/or SOLVERS, loaded beside the built-in ones "
+            "(repeatable; also $OBSBENCH_PLUGINS, paths separated by ':')",
+        )
+        return sub
 
     commands.add_parser = command
 
@@ -74,6 +83,18 @@ def build_parser() -> argparse.ArgumentParser:
     listing.add_argument("--order", type=_check_order, default=10, help="non-resonance check order (default 10)")
 
     commands.add_parser("solvers", help="list registered solvers and their options")
+
+    check = commands.add_parser(
+        "check",
+        help="check plug-ins before running them: each problem's contract and each solver's, with a 2-repeat "
+        "smoke solve; one line per check, exit 1 if any fails",
+    )
+    check.add_argument(
+        "paths", nargs="*", metavar="PLUGIN", help="plug-in files or folders (default: every registered plug-in)"
+    )
+    check.add_argument(
+        "--builtin", action="store_true", help="also check the built-in problems and solvers (slow: minutes)"
+    )
 
     solve = commands.add_parser("solve", help="solve one problem with one solver and print the error table")
     solve.add_argument("--problem", required=True, help="problem name (see `obsbench problems`)")

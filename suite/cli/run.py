@@ -43,7 +43,7 @@ def command_run(args: argparse.Namespace) -> int:
         args.repeats,
         args.seed,
         config.parse_assignments(args.set),
-        code_digest(args.problem),
+        code_digest(args.problem, args.solver),
     )
     options = RunOptions(
         n_jobs=args.n_jobs,

@@ -47,7 +47,7 @@ def command_solve(args: argparse.Namespace) -> int:
         overrides["order"] = str(args.order)
     # the same validation and the same seeds as `obsbench run` (repeat i of root seed --seed)
     experiment = Experiment.create(
-        args.problem, args.solver, args.repeats, args.seed, overrides, code_digest(args.problem)
+        args.problem, args.solver, args.repeats, args.seed, overrides, code_digest(args.problem, args.solver)
     )
     problem, solver = experiment.build()
     seeds = [experiment.seed(i) for i in range(experiment.repeats)]
@@ -66,7 +66,7 @@ def command_solve(args: argparse.Namespace) -> int:
     # the functional equation's residual from calls of the system's Phi (its simulator where it has one): the
     # score of a problem without a closed-form T, and a check of any map
     system = residual_system(problem.model_form or problem.name)
-    points = evaluation_grid(problem.domain_lower, problem.n, args.grid_size)
+    points = evaluation_grid(problem.box, args.grid_size)
     images = system.step(points)
     records = []
     for solution in solutions:

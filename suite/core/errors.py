@@ -12,10 +12,6 @@ class UnknownNameError(ObsbenchError, KeyError):
         return str(self.args[0])
 
 
-class RegistryCollisionError(ObsbenchError):
-    """Two plug-ins registered under one name."""
-
-
 class ConfigError(ObsbenchError, ValueError):
     """A configuration value is out of range, of the wrong type, or unknown."""
 

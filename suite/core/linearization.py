@@ -245,9 +245,7 @@ def check_assumptions(problem: ProblemBase, *, order: int = DEFAULT_CHECK_ORDER)
         dT0 = np.full((n, n), np.nan)
     # every solver is scored on the Chebyshev test grid and the PINNs train on grids that include the
     # domain's corners: the maps must be finite on both (the power series would otherwise be scored on NaN)
-    grid = np.vstack(
-        [evaluation_grid(problem.domain_lower, n), training_grid(problem.domain_lower, n, TRAIN_POINTS_PER_AXIS)]
-    )
+    grid = np.vstack([evaluation_grid(problem.box), training_grid(problem.box, TRAIN_POINTS_PER_AXIS)])
     try:
         problem.require_finite(grid, where="the domain's test and training grids")
         domain_failure = ""

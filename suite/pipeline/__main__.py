@@ -9,6 +9,7 @@ import time
 from pathlib import Path
 
 from suite.core.errors import ConfigError, ObsbenchError
+from suite.core.registry import active_plugins
 from suite.pipeline import __doc__ as pipeline_doc
 from suite.pipeline.profiles import ROOT, compare_with_committed, load_profile
 
@@ -33,54 +34,63 @@ def main(argv: list[str] | None = None) -> int:
     started = time.perf_counter()
     try:
         profile = load_profile(args.params, args.profile)
-        reports = profile.reports
-        if args.stage == "experiment":
-            if args.n_jobs is not None:
-                profile = dataclasses.replace(profile, n_jobs=args.n_jobs)
-            from suite.pipeline.experiment_stage import stage_experiments
-
-            stage_experiments(
-                profile,
-                (args.problem,) if args.problem else None,
-                (args.solver,) if args.solver else None,
-                args.repeats,
-            )
-        elif args.stage == "observer":
-            from suite.pipeline.observer_stage import stage_observer
-
-            stage_observer(profile, reports / "observer")
-        elif args.stage == "tables":
-            from suite.pipeline.tables_stage import stage_tables
-
-            beside = load_profile(args.params, profile.beside) if profile.beside else None
-            stage_tables(profile, reports / "tables", reports / "metrics", reports / "observer", beside)
-        elif args.stage == "figures":
-            from suite.pipeline.figures_stage import stage_figures
-
-            stage_figures(profile, reports / "figures", reports / "plots", reports / "observer")
-        elif args.stage == "beyond":
-            from suite.pipeline.beyond_stage import stage_beyond
-
-            stage_beyond(profile, reports)
-        elif args.stage == "report":
-            from suite.pipeline.report_stage import stage_report
-
-            stage_report(ROOT / "reports" / "report.tex", reports)
-        elif args.stage == "plots-page":
-            from suite.pipeline.plots_page import stage_plots_page
-
-            stage_plots_page(ROOT / "reports")
-        else:
-            if args.fresh is None:
-                raise ConfigError("compare needs --fresh, the retrained copy's results/<profile>/ folder")
-            lines, differing = compare_with_committed(profile, args.fresh)
-            print("\n".join(lines))
-            if differing:
-                return 1
+        with active_plugins(profile.plugins):  # this process and its workers load the profile's plug-ins
+            outcome = _run_stage(args, profile)
+        if outcome:
+            return outcome
     except ObsbenchError as error:
         print(f"obsbench pipeline: error: {error}", file=sys.stderr)
         return 2
     print(f"stage {args.stage} took {time.perf_counter() - started:.1f} s")
+    return 0
+
+
+def _run_stage(args: argparse.Namespace, profile) -> int:
+    """The stage ``args.stage`` of ``profile``; a non-zero exit status where the stage says so (compare)."""
+    reports = profile.reports
+    if args.stage == "experiment":
+        if args.n_jobs is not None:
+            profile = dataclasses.replace(profile, n_jobs=args.n_jobs)
+        from suite.pipeline.experiment_stage import stage_experiments
+
+        stage_experiments(
+            profile,
+            (args.problem,) if args.problem else None,
+            (args.solver,) if args.solver else None,
+            args.repeats,
+        )
+    elif args.stage == "observer":
+        from suite.pipeline.observer_stage import stage_observer
+
+        stage_observer(profile, reports / "observer")
+    elif args.stage == "tables":
+        from suite.pipeline.tables_stage import stage_tables
+
+        beside = load_profile(args.params, profile.beside) if profile.beside else None
+        stage_tables(profile, reports / "tables", reports / "metrics", reports / "observer", beside)
+    elif args.stage == "figures":
+        from suite.pipeline.figures_stage import stage_figures
+
+        stage_figures(profile, reports / "figures", reports / "plots", reports / "observer")
+    elif args.stage == "beyond":
+        from suite.pipeline.beyond_stage import stage_beyond
+
+        stage_beyond(profile, reports)
+    elif args.stage == "report":
+        from suite.pipeline.report_stage import stage_report
+
+        stage_report(ROOT / "reports" / "report.tex", reports)
+    elif args.stage == "plots-page":
+        from suite.pipeline.plots_page import stage_plots_page
+
+        stage_plots_page(ROOT / "reports")
+    else:
+        if args.fresh is None:
+            raise ConfigError("compare needs --fresh, the retrained copy's results/<profile>/ folder")
+        lines, differing = compare_with_committed(profile, args.fresh)
+        print("\n".join(lines))
+        if differing:
+            return 1
     return 0
 
 

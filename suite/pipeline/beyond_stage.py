@@ -16,7 +16,7 @@ from solvers.pinn import single_threaded
 from suite import figures, reporting
 from suite.core.grids import evaluation_grid
 from suite.core.metrics import Summary
-from suite.evaluation import residual_norms, residual_system
+from suite.evaluation import equation_residual, residual_norms, residual_system
 from suite.observer import NewtonOptions, convergence_study
 from suite.pipeline.figures_stage import write_caption
 from suite.pipeline.profiles import Profile, ProfileResults
@@ -35,7 +35,7 @@ def beyond_rows(profile: Profile) -> pd.DataFrame:
     for problem_name in profile.problems:
         model = get_problem(problem_name)
         system = residual_system(problem_name)
-        points = evaluation_grid(model.domain_lower, model.n, residual_points(model.n))
+        points = evaluation_grid(model.box, residual_points(model.n))
         images = system.step(points)  # the simulator's calls, once per problem
         for solver in profile.solvers:
             frame = results.frame(problem_name, solver)
@@ -93,6 +93,38 @@ def _cell(values: np.ndarray, stochastic: bool) -> str:
     return reporting.format_cell(stats, deterministic=not stochastic)
 
 
+def _residual_maps(profile: Profile, problem_name: str, out: Path) -> None:
+    """For a 2-d problem: |residual| of each solver's first stored map on the 20 x 20 Chebyshev grid over its
+    domain box (Phi from its simulator), one row per solver, one column per component."""
+    model = get_problem(problem_name)
+    if model.n != 2:
+        return
+    system = residual_system(problem_name)
+    results = ProfileResults(profile)
+    points = evaluation_grid(model.box)
+    images = system.step(points)
+    residuals, first = {}, []
+    for solver in profile.solvers:
+        stored = results.maps(problem_name, solver, 1)
+        if stored:
+            (repeat, mapping), title = stored[0], reporting.solver_title(solver)
+            residuals[title] = equation_residual(system, mapping, points, images)
+            first.append(f"{title} repeat {repeat}")
+    if not residuals:
+        return
+    name = f"{problem_name}_residual_maps"
+    figures.error_maps(
+        points, residuals, f"{problem_name}: the residual on ${model.box.latex()}$", out / name, quantity="|R_{j}|"
+    )
+    write_caption(
+        out,
+        name,
+        f"{problem_name}: $|R| = |\\hat T(\\Phi(x)) - A \\hat T(x) - b(h(x))|$ per component on the 20 $\\times$ 20 "
+        f"Chebyshev grid over the domain ${model.box.latex()}$, $\\Phi$ from {system.name}, for the first usable "
+        f"stored map of each solver ({', '.join(first)}; profile {profile.name}).",
+    )
+
+
 def stage_beyond(profile: Profile, out: Path) -> None:
     tables, figure_folder = out / "tables", out / "figures"
     tables.mkdir(parents=True, exist_ok=True)
@@ -123,6 +155,8 @@ def stage_beyond(profile: Profile, out: Path) -> None:
         residual=rows[residual_columns].max(axis=1), solver=rows["solver"].map(reporting.solver_title)
     )
     figures.residual_strips(plotted, figure_folder / "beyond_residuals")
+    for problem_name in profile.problems:
+        _residual_maps(profile, problem_name, figure_folder)
     write_caption(
         figure_folder,
         "beyond_residuals",

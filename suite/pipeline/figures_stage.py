@@ -12,7 +12,7 @@ from problems import get_problem
 from solvers.network import NetworkMap
 from solvers.pinn import single_threaded
 from suite import figures, reporting
-from suite.core.grids import evaluation_grid, training_grid
+from suite.core.grids import evaluation_grid, tensor_grid, training_grid
 from suite.observer import STEADY_TAIL, NewtonOptions
 from suite.pipeline.observer_stage import ANALYTIC_CURVE, EXACT_NEWTON_CURVE, evaluate_networks
 from suite.pipeline.profiles import Profile, ProfileResults
@@ -66,19 +66,19 @@ def _problem_figures(
     """One problem's figures; returns its power-series order curve."""
     results = ProfileResults(profile)
     problem = get_problem(problem_name)
-    a = problem.domain_lower
-    axis = np.linspace(a, 0.0, 81)
-    fine = np.stack(np.meshgrid(axis, axis, indexing="ij"), axis=-1).reshape(-1, 2)
+    box = problem.box
+    axes = [np.linspace(low, high, 81) for low, high in zip(box.lower, box.upper)]
+    fine = tensor_grid(axes)
     figures.surfaces(
-        axis,
+        axes,
         problem.reference_T(fine),
-        f"{problem_name}: closed-form $T$ on $[{a}, 0]^2$",
+        f"{problem_name}: closed-form $T$ on ${box.latex()}$",
         out / f"{problem_name}_T_surfaces",
     )
     write_caption(
         out,
         f"{problem_name}_T_surfaces",
-        f"{problem_name}: the closed-form $T_1$ and $T_2$ on the domain $[{a}, 0]^2$ (81 $\\times$ 81 points).",
+        f"{problem_name}: the closed-form $T_1$ and $T_2$ on the domain ${box.latex()}$ (81 $\\times$ 81 points).",
     )
     first_repeats = []
     seeded = profile.network_solvers()
@@ -96,7 +96,7 @@ def _problem_figures(
         maps[f"{reporting.solver_title(solver)} (repeat {repeats[0]})"] = NetworkMap(architecture, theta[0])
         first_repeats.append(f"{reporting.solver_title(solver)} repeat {repeats[0]}")
         band_sources[reporting.solver_title(solver)] = (theta, architecture)
-    for grid_name, points in (("test", evaluation_grid(a, 2)), ("train", training_grid(a, 2))):
+    for grid_name, points in (("test", evaluation_grid(box)), ("train", training_grid(box))):
         reference = problem.reference_T(points)
         errors = {name: mapping(points) - reference for name, mapping in maps.items()}
         figures.error_maps(
@@ -112,8 +112,9 @@ def _problem_figures(
             f"{problem_name}: $|\\hat T - T|$ on the {grid_text}, for the power series of order 6 and one "
             f"network of each PINN ({', '.join(first_repeats) or 'none stored'}; the first usable stored repeat).",
         )
-    s = np.linspace(a, 0.0, 60)
-    diagonal = np.stack([s, s], axis=-1)
+    # the diagonal from the lower corner to the upper one (x1 = x2 = s on the paper's [a, 0]^2); s is its x1
+    diagonal = np.stack([np.linspace(low, high, 60) for low, high in zip(box.lower, box.upper)], axis=-1)
+    s = diagonal[:, 0]
     reference = problem.reference_T(diagonal)
     bands, table = {}, {"s": s}
     for name, (theta, architecture) in band_sources.items():

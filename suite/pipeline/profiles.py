@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import os
 import re
 import shutil
 import subprocess
@@ -15,6 +16,7 @@ from problems import problem_registry
 from solvers import solver_registry
 from suite import reporting
 from suite.core.errors import ConfigError, require_integer
+from suite.core.registry import PluginSources, require_plugin_paths
 from suite.experiment import Experiment
 from suite.kalman import FILTERS
 from suite.provenance import code_digest
@@ -72,6 +74,14 @@ class Profile:
     uncertainty_counts: tuple[int, ...] = (100, 200, 300, 400)
     best_of: int | None = None  # also report the PINNs with k restarts per repeat, selected by training loss
     beside: str | None = None  # another profile whose results the report tabulates beside this one's
+    # the plug-in paths its problems and solvers may come from besides the built-in ones (a study's, params.yaml's
+    # ``studies``), absolute
+    plugins: tuple[str, ...] = ()
+
+    @property
+    def sources(self) -> PluginSources:
+        """The registries' sources of its experiments: its plug-ins and those of $OBSBENCH_PLUGINS."""
+        return PluginSources.from_environment(self.plugins)
 
     @property
     def results(self) -> Path:
@@ -87,13 +97,13 @@ class Profile:
 
     def model_solvers(self) -> list[str]:
         """The profile's solvers that run on the model form of a problem, in its order."""
-        registry = solver_registry()
+        registry = solver_registry(self.sources)
         return [solver for solver in self.solvers if "model" in registry[solver].accepts]
 
     def network_solvers(self, *, model_only: bool = False) -> list[str]:
         """The profile's seeded (network-training) solvers, in its order; ``model_only``: those that run on the
         model form of a problem."""
-        registry = solver_registry()
+        registry = solver_registry(self.sources)
         return [
             solver
             for solver in self.solvers
@@ -126,6 +136,28 @@ def pipeline_profiles(path: Path = ROOT / "params.yaml") -> tuple[str, ...]:
     return tuple(names)
 
 
+def study_plugins(path: Path, name: str) -> tuple[str, ...]:
+    """The plug-in path params.yaml's ``studies`` gives the profile ``name`` (relative to params.yaml's folder,
+    made absolute; none where it names the built-in problems or solvers folder, or where it is not a study)."""
+    params = yaml.safe_load(Path(path).read_text())
+    studies = params.get("studies") or {}
+    if not isinstance(studies, dict):
+        raise ConfigError(f"{path}: studies must map each study's profile name to its plug-in folder or file")
+    entry = studies.get(name)
+    if entry is None:
+        return ()
+    if not isinstance(entry, str) or not entry.strip():
+        raise ConfigError(
+            f"{path}: studies.{name} must be one path, a plug-in folder or file (dvc.yaml makes it a dependency of "
+            f"the study's stages; several plug-ins go in one folder), got {entry!r}"
+        )
+    located = (Path(path).parent / os.path.expanduser(entry)).resolve()
+    if located in (ROOT / "problems", ROOT / "solvers"):
+        return ()  # the built-in ones
+    require_plugin_paths([located], f"params.yaml studies.{name}:")
+    return (str(located),)
+
+
 def load_profile(path: Path = ROOT / "params.yaml", name: str | None = None) -> Profile:
     """The profile ``name`` of params.yaml; without a name, the default (the first of ``pipeline_profiles``)."""
     params = yaml.safe_load(Path(path).read_text())
@@ -134,15 +166,25 @@ def load_profile(path: Path = ROOT / "params.yaml", name: str | None = None) -> 
     if name not in profiles:
         raise ConfigError(f"params.yaml: profile {name!r} is not defined; defined: {', '.join(profiles)}")
     spec = profiles[name]
+    plugins = study_plugins(path, name)
+    sources = PluginSources.from_environment(plugins)
     beside = spec.get("beside")
     if beside is not None and (beside not in profiles or beside == name):
         raise ConfigError(
             f"params.yaml profile {name!r}: beside must name another defined profile ({', '.join(profiles)}), "
             f"not {beside!r}"
         )
-    unknown = set(spec.get("solvers", {})) - set(solver_registry())
-    if unknown:
-        raise ConfigError(f"params.yaml profile {name!r}: unknown solver(s) {', '.join(sorted(unknown))}")
+    for kind, registry, asked in (
+        ("solver", solver_registry(sources), spec.get("solvers", {})),
+        ("problem", problem_registry(sources), spec.get("problems", ())),
+    ):
+        unknown = sorted(set(asked) - set(registry))
+        if unknown:
+            unloaded = "".join(f"; not loaded: {file} ({why})" for file, why in registry.broken.items())
+            raise ConfigError(
+                f"params.yaml profile {name!r}: unknown {kind}(s) {', '.join(unknown)} (known: "
+                f"{', '.join(registry)}){unloaded}"
+            )
     best_of = spec.get("best_of")
     if best_of is not None:
         require_integer(f"params.yaml profile {name!r}: best_of", best_of, hint=" or absent")
@@ -169,6 +211,7 @@ def load_profile(path: Path = ROOT / "params.yaml", name: str | None = None) -> 
         uncertainty_counts=tuple(spec.get("uncertainty_counts", (100, 200, 300, 400))),
         best_of=best_of,
         beside=beside,
+        plugins=plugins,
     )
 
 
@@ -180,11 +223,11 @@ def _text_values(settings: dict | None) -> dict[str, str]:
     return text
 
 
-def problem_for(problem: str, solver: str) -> str:
+def problem_for(problem: str, solver: str, sources: PluginSources | None = None) -> str:
     """The registered problem ``solver`` runs for the profile's ``problem``: the problem itself if the solver
     accepts its form, else its registered twin of a form the solver accepts (bp1 -> bp1-bb for pinn-blackbox)."""
-    accepts = solver_registry()[solver].accepts
-    registry = problem_registry()
+    accepts = solver_registry(sources)[solver].accepts
+    registry = problem_registry(sources)
     if registry[problem].kind in accepts:
         return problem
     twins = [name for name, p in registry.items() if p.model_form == problem and p.kind in accepts]
@@ -198,9 +241,15 @@ def problem_for(problem: str, solver: str) -> str:
 
 def experiment_for(profile: Profile, problem: str, solver: str) -> Experiment:
     spec = profile.solvers[solver]
-    name = problem_for(problem, solver)
+    sources = profile.sources
+    name = problem_for(problem, solver, sources)
     return Experiment.create(
-        name, solver, spec.repeats, settings=spec.settings_for(problem), code_version=code_digest(name)
+        name,
+        solver,
+        spec.repeats,
+        settings=spec.settings_for(problem),
+        code_version=code_digest(name, solver, sources=sources),
+        plugins=sources.paths,
     )
 
 

@@ -26,7 +26,7 @@ TABLE_ORDERS = (2, 4, 6, 8, 10, 12)  # the orders of the power-series table
 
 def power_series_norms(problem, orders) -> dict[int, dict[str, float]]:
     """The power series' error norms on the test grid, per order: each order solved once for the stage."""
-    points = evaluation_grid(problem.domain_lower, problem.n)
+    points = evaluation_grid(problem.box)
     norms = {}
     for order in orders:
         (solution,) = build_solver("power-series", {"order": str(order)}).solve(problem, [0])
