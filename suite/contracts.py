@@ -301,17 +301,42 @@ def check_smoke_solve(solver: str, problem_name: str, sources: PluginSources | N
         raise ContractViolation("a usable repeat's Solution carries no T_hat")
     if not np.array_equal(solutions[1].T_hat(grid), alone[0].T_hat(grid)):
         raise ContractViolation("a seed's map depends on the batch it is solved in (seeds must be independent)")
+    if type(built_solver).stochastic and np.array_equal(solutions[0].T_hat(grid), solutions[1].T_hat(grid)):
+        raise ContractViolation("two seeds give the same map, yet the solver declares itself stochastic")
     loaded_note = "it stores no map to load back"
     row = stored.iloc[0]
     if row[PARAMETERS] is not None:
-        try:
-            loaded = built_solver.load_map(built_problem, np.asarray(row[PARAMETERS]))
-        except ObsbenchError as error:
-            raise ContractViolation(f"load_map refuses its own stored parameters: {error}") from None
-        if not np.array_equal(loaded(grid), solutions[0].T_hat(grid)):
-            raise ContractViolation("load_map(stored parameters) does not evaluate as the solved map")
-        loaded_note = "the stored map loads back bit for bit"
+        loaded_note = _check_loaded_map(built_solver, built_problem, np.asarray(row[PARAMETERS]), solutions[0], grid)
     return f"{SMOKE_REPEATS} repeats finite and stored, batch-invariant, {loaded_note}"
+
+
+def _check_loaded_map(solver: Solver, problem: ProblemBase, parameters: np.ndarray, solution, grid) -> str:
+    """The pipeline's observer and figures read maps from the stores (Solver.load_map) instead of solving again:
+    the loaded map evaluates exactly as the solved one; its torch evaluation (the observer's Newton steps) agrees
+    to 16 ulp of the map's scale (torch's kernels may sum in another order than numpy's, by CPU); parameters of
+    the wrong length (a store of other settings) are refused."""
+    import torch
+
+    try:
+        loaded = solver.load_map(problem, parameters)
+    except ObsbenchError as error:
+        raise ContractViolation(f"load_map refuses its own stored parameters: {error}") from None
+    expected = solution.T_hat(grid)
+    if not np.array_equal(loaded(grid), expected):
+        raise ContractViolation("load_map(stored parameters) does not evaluate as the solved map")
+    if hasattr(loaded, "torch"):
+        scale = float(np.max(np.abs(expected))) if expected.size else 0.0
+        gap = float(np.max(np.abs(loaded.torch(torch.as_tensor(grid)).detach().numpy() - expected)))
+        if not gap <= 16 * np.finfo(float).eps * scale:
+            raise ContractViolation(f"the loaded map's torch evaluation differs from its numpy one by {gap:.3g}")
+    try:
+        solver.load_map(problem, np.ones(3))
+    except ConfigError:
+        pass
+    else:
+        if parameters.size != 3:
+            raise ContractViolation("load_map accepts 3 parameters, not its stored count: refuse the wrong length")
+    return "the stored map loads back bit for bit"
 
 
 def smoke_problems(cls: type[Solver], sources: PluginSources | None = None) -> list[str]:

@@ -12,6 +12,7 @@ import contextlib
 import json
 import logging
 import math
+import os
 import sys
 import time
 import traceback
@@ -33,7 +34,16 @@ from suite.provenance import numeric_platform
 from suite.run_options import BACKENDS, DEFAULT_CHUNK, RunOptions
 from suite.store import LOSS_CURVE, PARAMETERS, PLATFORM, ResultStore, encode_loss_curve
 
-__all__ = ["BACKENDS", "RunOptions", "RunReport", "loky_workers", "record_of", "run_chunk", "run_experiment"]
+__all__ = [
+    "BACKENDS",
+    "RunOptions",
+    "RunReport",
+    "loky_workers",
+    "record_of",
+    "run_chunk",
+    "run_experiment",
+    "stop_workers",
+]
 SCHEDULER_TIMEOUT_S = 10
 # How long loky's idle workers wait for work before they quit. joblib's default, 300 s, races with new work: a
 # worker timing out while a task is being submitted can leave the pool waiting forever (loky 3.6 in joblib 1.6;
@@ -41,13 +51,62 @@ SCHEDULER_TIMEOUT_S = 10
 # longer than any pause between the parallel calls of one process, so the timeout never fires while it works; the
 # workers end with the process (and with obsbench's interrupt handler).
 LOKY_IDLE_WORKER_TIMEOUT_S = 24 * 3600
+# how often a worker looks whether the process that started it is still there
+PARENT_POLL_S = 0.5
+
+
+def _worker_setup() -> None:
+    """Every loky worker of the suite runs this first (loky's ``initializer``):
+
+    * it exits within PARENT_POLL_S once the process that started it is gone (a parent killed with SIGKILL by a
+      scheduler or a notebook leaves no idle workers of 400 MB behind, whose day-long idle timeout never ends);
+    * tqdm's lock is a thread lock: tqdm makes a multiprocessing lock, a named semaphore, on its first bar (the
+      PINN's stage bar, even disabled), and a worker killed by Ctrl-C's shutdown never unlinks it, so the
+      resource tracker warned of leaked semaphores."""
+    import threading
+
+    from tqdm import tqdm as standard_tqdm
+
+    standard_tqdm.set_lock(threading.RLock())
+    parent = os.getppid()
+
+    def watch() -> None:
+        while os.getppid() == parent:
+            time.sleep(PARENT_POLL_S)
+        os._exit(3)  # the parent is gone: nobody will read this worker's results
+
+    threading.Thread(target=watch, name="obsbench-parent-watch", daemon=True).start()
 
 
 def loky_workers(**settings) -> contextlib.AbstractContextManager:
     """joblib's configuration for every loky pool of the suite (the runner's, the observer's, the figures'): loky's
-    reused pool, whose workers do not time out while the process runs (``LOKY_IDLE_WORKER_TIMEOUT_S``);
-    ``settings`` go on to ``joblib.parallel_config``."""
-    return joblib.parallel_config(backend="loky", idle_worker_timeout=LOKY_IDLE_WORKER_TIMEOUT_S, **settings)
+    reused pool, whose workers do not time out while the process runs (``LOKY_IDLE_WORKER_TIMEOUT_S``) and end
+    with it (``_worker_setup``), and which memory-maps no arguments (the tasks pass names and indices, the
+    results plain records: no temporary folders in /dev/shm); ``settings`` go on to ``joblib.parallel_config``."""
+    return joblib.parallel_config(
+        backend="loky",
+        idle_worker_timeout=LOKY_IDLE_WORKER_TIMEOUT_S,
+        initializer=_worker_setup,
+        max_nbytes=None,
+        **settings,
+    )
+
+
+def stop_workers(*, kill: bool = False) -> None:
+    """Shut the reused loky pool down, if this process started one: its workers exit and its semaphores and
+    temporary folders are released now, not reported as leaked at interpreter exit (``kill``: without waiting for
+    the running tasks, after Ctrl-C)."""
+    if "joblib" not in sys.modules:
+        return
+    from joblib.externals.loky import reusable_executor
+
+    executor = reusable_executor._executor  # None until a pool was started
+    if executor is None:
+        return
+    try:
+        executor.shutdown(wait=True, kill_workers=kill)
+    except Exception:  # already broken by the interrupt: nothing left to release
+        pass
 
 
 @dataclass(frozen=True)

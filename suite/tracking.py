@@ -27,7 +27,7 @@ import pandas as pd
 from filelock import FileLock, Timeout
 
 from solvers.base import USABLE_STATUSES
-from suite.core.errors import ObsbenchError
+from suite.core.errors import ConfigError, ObsbenchError
 from suite.core.metrics import Summary, metric_names
 from suite.experiment import Experiment
 from suite.store import LOSS_CURVE, PARAMETERS, PLATFORM, components, decode_loss_curve, export_networks
@@ -72,6 +72,31 @@ def _quiet_mlflow_store():
 
 def resolve_uri(uri: str | None = None) -> str:
     return uri or os.environ.get("MLFLOW_TRACKING_URI") or DEFAULT_URI
+
+
+def check_tracking_uri(uri: str | None = None) -> str:
+    """The tracking URI, refused (ConfigError, before any work) where a local store's path cannot be meant: a
+    ``sqlite:///`` database in a folder that does not exist (MLflow would create the folder without a word, so a
+    typo became a new database somewhere), or one that is a folder; a ``file:`` store that is a file, or whose
+    parent folder does not exist. What MLflow itself cannot use stays a warning at connect (``Tracker``)."""
+    resolved = resolve_uri(uri)
+    given = "--tracking-uri" if uri else "$MLFLOW_TRACKING_URI" if os.environ.get("MLFLOW_TRACKING_URI") else "URI"
+    local = _local_store_path(resolved)
+    if local is None:
+        return resolved
+    if resolved.startswith("sqlite:///"):
+        if not local.parent.is_dir():
+            raise ConfigError(
+                f"{given} {resolved}: the folder {local.parent} does not exist; create it, or give the database's "
+                "path in an existing folder (sqlite:///path/to/mlflow.db)"
+            )
+        if local.is_dir():
+            raise ConfigError(f"{given} {resolved}: {local} is a folder, not a database file; name a file in it")
+    elif local.exists() and not local.is_dir():
+        raise ConfigError(f"{given} {resolved}: {local} is a file; a file: store is a folder (as MLflow's mlruns/)")
+    elif not local.exists() and not local.parent.is_dir():
+        raise ConfigError(f"{given} {resolved}: the folder {local.parent} does not exist; create it, or correct it")
+    return resolved
 
 
 def _probe(uri: str, timeout: float) -> None:
@@ -158,7 +183,7 @@ class Tracker:
         # own settings of these variables win
         for variable, value in HTTP_LIMITS.items():
             os.environ.setdefault(variable, value)
-        tracker = cls(resolve_uri(uri))
+        tracker = cls(check_tracking_uri(uri))
         _probe(tracker.uri, tracker.probe_timeout)
         return tracker
 

@@ -573,6 +573,66 @@ def test_ctrl_c_is_one_line_that_says_what_was_kept_and_the_run_resumes(tmp_path
     assert resumed.returncode == 0 and f"(0 computed, {kept} reused from the store)" in resumed.stdout
 
 
+def _descendants(pid: int) -> set[int]:
+    """The processes whose parent is ``pid`` and theirs (Linux /proc), with loky's workers and resource tracker."""
+    children: dict[int, list[int]] = {}
+    for entry in Path("/proc").iterdir():
+        if entry.name.isdigit():
+            try:
+                parent = int((entry / "stat").read_text().rsplit(")", 1)[1].split()[1])
+            except (OSError, IndexError, ValueError):
+                continue
+            children.setdefault(parent, []).append(int(entry.name))
+    found, pending = set(), [pid]
+    while pending:
+        for child in children.get(pending.pop(), []):
+            found.add(child)
+            pending.append(child)
+    return found
+
+
+def _alive(pid: int) -> bool:
+    try:
+        state = (Path("/proc") / str(pid) / "stat").read_text().rsplit(")", 1)[1].split()[0]
+    except OSError:
+        return False
+    return state != "Z"  # a zombie has exited; only its parent's wait() is missing
+
+
+def _shared_memory_of(pid: int) -> list[str]:
+    """What a process (or its workers, named after it) left in /dev/shm: loky's semaphores, joblib's folders."""
+    shm = Path("/dev/shm")
+    return sorted(p.name for p in shm.iterdir() if f"-{pid}-" in p.name or f"_{pid}_" in p.name) if shm.is_dir() else []
+
+
+@pytest.mark.skipif(not Path("/proc/self/stat").exists(), reason="counts processes through Linux's /proc")
+@pytest.mark.parametrize("how", ["SIGKILL", "SIGINT", "end"])
+def test_a_two_worker_run_leaves_no_process_no_warning_and_nothing_in_shared_memory(tmp_path, how):
+    # a 2-worker run killed with SIGKILL left its 2 loky workers (about 440 MB each) and the resource tracker
+    # alive for good; Ctrl-C and a normal end printed "leaked semaphore" / "leaked folder" warnings
+    store = tmp_path / "r"
+    command = [*RUN, "--repeats", "12" if how == "end" else "40", "--n-jobs", "2", "--chunk-size", "2", "--set",
+               "max_iterations=100", "--store", str(store)]  # fmt: skip
+    process = subprocess.Popen(command, cwd=tmp_path, env=environment(), stdout=subprocess.PIPE, stderr=subprocess.PIPE,
+                               preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL))  # fmt: skip
+    deadline = time.time() + 180
+    while not list(store.rglob("*.parquet")) and time.time() < deadline and process.poll() is None:
+        time.sleep(0.1)
+    workers = _descendants(process.pid)
+    if how != "end":
+        assert len(workers) >= 2, "the workers had not started"
+        process.send_signal(getattr(signal, how))
+    _, stderr = process.communicate(timeout=180)
+    text = stderr.decode()
+    time.sleep(10)  # the workers poll for their parent twice a second
+    assert [pid for pid in workers if _alive(pid)] == [], f"left behind after {how}"
+    if how == "SIGKILL":
+        return  # nothing of the run's own is left to print; the resource tracker frees what the workers held
+    assert process.returncode == (130 if how == "SIGINT" else 0), text[-2000:]
+    assert "leaked" not in text and "Traceback" not in text, text[-2000:]
+    assert _shared_memory_of(process.pid) == []
+
+
 def _rewritten(path: Path, change) -> None:
     frame = pd.read_parquet(path)
     change(frame).to_parquet(path, index=False)
@@ -764,3 +824,56 @@ def test_a_yaml_list_in_a_profile_setting_is_the_comma_separated_text_the_solver
     )
     profile = pipeline.load_profile(params, "mine")
     assert dict(pipeline.experiment_for(profile, "bp1", "pinn-single").settings)["widths"] == "4,3,2"
+
+
+@pytest.mark.parametrize(
+    "uri, message",
+    [
+        ("sqlite:////nonexistent-obsbench/dir/x.db", "the folder /nonexistent-obsbench/dir does not exist"),
+        ("file:///nonexistent-obsbench/dir/mlruns", "the folder /nonexistent-obsbench/dir does not exist"),
+        ("file://{file}", "is a file; a file: store is a folder"),
+        ("sqlite:///{folder}", "is a folder, not a database file"),
+    ],
+)
+def test_a_tracking_uri_to_a_path_that_cannot_be_meant_is_refused_before_any_work(tmp_path, uri, message):
+    # `--tracking-uri sqlite:////nonexistent/dir/x.db` made /nonexistent/dir/ (as root) without a word
+    (tmp_path / "plain").write_text("not a store")
+    uri = uri.format(file=tmp_path / "plain", folder=tmp_path)
+    store = tmp_path / "r"
+    command = [sys.executable, "-m", "suite.cli", "run", "--problem", "bp1", "--solver", "power-series", "--store",
+               str(store), "--tracking-uri", uri]  # fmt: skip
+    result = subprocess.run(command, cwd=tmp_path, env=environment(), capture_output=True, text=True, timeout=300)
+    assert result.returncode == 2 and f"--tracking-uri {uri}: " in result.stderr and message in result.stderr
+    assert "Traceback" not in result.stderr
+    assert not Path("/nonexistent-obsbench").exists() and not store.exists()
+
+
+def test_a_folder_that_shadows_obsbench_packages_is_named_in_one_sentence(tmp_path):
+    # a `problems/` folder on PYTHONPATH made every command die with an ImportError traceback
+    (tmp_path / "problems").mkdir()
+    (tmp_path / "problems" / "__init__.py").write_text("")
+    result = subprocess.run([sys.executable, "-m", "suite.cli", "problems"], cwd=tmp_path,
+                            env={**os.environ, "PYTHONPATH": str(tmp_path)}, capture_output=True, text=True,
+                            timeout=300)  # fmt: skip
+    assert result.returncode == 2 and "Traceback" not in result.stderr
+    (line,) = result.stderr.strip().splitlines()
+    assert line.startswith(f"obsbench: error: {tmp_path / 'problems'} shadows obsbench's problems package (")
+
+
+def test_a_plugin_that_raises_keyboard_interrupt_is_contained_but_the_users_ctrl_c_is_not():
+    from suite.core.registry import PluginLoadError, _contained
+
+    def raises_itself():
+        raise KeyboardInterrupt("from the plug-in")
+
+    with pytest.raises(PluginLoadError, match="KeyboardInterrupt: from the plug-in"):
+        _contained(raises_itself)
+    with pytest.raises(PluginLoadError, match="SystemExit: 3"):
+        _contained(lambda: sys.exit(3))
+
+    def pressed_during_import():
+        os.kill(os.getpid(), signal.SIGINT)  # what Ctrl-C delivers, while the plug-in imports
+        time.sleep(5)
+
+    with pytest.raises(KeyboardInterrupt):
+        _contained(pressed_during_import)

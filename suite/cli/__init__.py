@@ -7,8 +7,10 @@ does not load MLflow, DVC or matplotlib).
 from __future__ import annotations
 
 import importlib
+import importlib.util
 import sys
 from collections.abc import Sequence
+from pathlib import Path
 
 from suite.cli.parser import _join_negative_values, build_parser
 from suite.core.errors import ObsbenchError
@@ -35,6 +37,10 @@ def main(argv: Sequence[str] | None = None) -> int:
     import torch
 
     torch.set_num_threads(1)
+    shadowed = _shadowing_folder()
+    if shadowed:
+        print(f"obsbench: error: {shadowed}", file=sys.stderr)
+        return 2
     module, function = COMMANDS[args.command]
     command = getattr(importlib.import_module(f"suite.cli.{module}"), function)
     plugins = [*(args.plugin or []), *getattr(args, "paths", [])]
@@ -46,25 +52,37 @@ def main(argv: Sequence[str] | None = None) -> int:
         print(f"obsbench: error: {error}", file=sys.stderr)
         return 2
     except KeyboardInterrupt:
-        _stop_workers()
+        _stop_workers(kill=True)
         message = "obsbench: interrupted"
         if args.command == "run":
             message += "; every finished chunk of repeats is in the results store; run the same command again to resume"
         print(message, file=sys.stderr)
         return 130
+    finally:
+        _stop_workers()  # its workers end with the command (after Ctrl-C: already stopped)
 
 
-def _stop_workers() -> None:
-    """Shut loky's worker pool down before exiting, so that its semaphores are released (otherwise
-    multiprocessing's resource tracker warns of leaked semaphores after an interrupted parallel run)."""
-    if "joblib" not in sys.modules:
-        return
-    from joblib.externals.loky import get_reusable_executor
+def _shadowing_folder() -> str | None:
+    """One sentence naming a ``problems`` or ``solvers`` package (or module) that Python would import instead of
+    obsbench's own (a folder of that name in the current folder or on PYTHONPATH), else None."""
+    project = Path(__file__).resolve().parents[2]
+    for name in ("problems", "solvers"):
+        spec = importlib.util.find_spec(name)
+        expected = project / name / "__init__.py"
+        found = Path(spec.origin).resolve() if spec is not None and spec.origin else None
+        if found != expected:
+            where = found.parent if found is not None and found.name == "__init__.py" else found
+            return (
+                f"{where} shadows obsbench's {name} package ({expected.parent}): Python imports the first {name} on "
+                f"its path; rename that {'folder' if found and found.name == '__init__.py' else 'module'}, or run "
+                "obsbench from another folder without it on PYTHONPATH (plug-ins go in files of their own: --plugin)"
+            )
+    return None
 
-    try:
-        get_reusable_executor().shutdown(wait=True, kill_workers=True)
-    except Exception:  # already broken by the interrupt: nothing left to release
-        pass
+
+def _stop_workers(*, kill: bool = False) -> None:
+    if "suite.runner" in sys.modules:  # only a command that ran a loky pool imported it
+        sys.modules["suite.runner"].stop_workers(kill=kill)
 
 
 __all__ = ["COMMANDS", "build_parser", "main"]

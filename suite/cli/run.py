@@ -18,7 +18,7 @@ from suite.reporting import count
 from suite.runner import RunOptions, RunReport
 from suite.store import ResultStore, experiment_of
 from suite.tracked import run_tracked
-from suite.tracking import Tracker
+from suite.tracking import Tracker, check_tracking_uri
 
 
 def _print_summary(report: RunReport, problem_n: int) -> None:
@@ -37,6 +37,8 @@ def _print_summary(report: RunReport, problem_n: int) -> None:
 
 
 def command_run(args: argparse.Namespace) -> int:
+    if not args.no_tracking:
+        check_tracking_uri(args.tracking_uri)  # a typo in a local store's path is refused before any work
     experiment = Experiment.create(
         args.problem,
         args.solver,

@@ -42,6 +42,10 @@ def _log(session, experiment: Experiment, problem, solutions, elapsed: float) ->
 
 
 def command_solve(args: argparse.Namespace) -> int:
+    if args.track:
+        from suite.tracking import check_tracking_uri
+
+        check_tracking_uri(args.tracking_uri)  # a typo in a local store's path is refused before any work
     overrides = config.parse_assignments(args.set)
     if args.order is not None:
         overrides["order"] = str(args.order)

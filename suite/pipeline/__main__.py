@@ -41,6 +41,9 @@ def main(argv: list[str] | None = None) -> int:
     except ObsbenchError as error:
         print(f"obsbench pipeline: error: {error}", file=sys.stderr)
         return 2
+    finally:
+        if "suite.runner" in sys.modules:
+            sys.modules["suite.runner"].stop_workers()  # the stage's workers end with it, releasing what they hold
     print(f"stage {args.stage} took {time.perf_counter() - started:.1f} s")
     return 0
 
