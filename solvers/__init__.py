@@ -11,6 +11,7 @@ from typing import Any
 
 from solvers.base import Solution, Solver, Status
 from suite.core import config
+from suite.core.errors import ConfigError
 from suite.core.registry import Kind, PluginSources, Registry, build_registry
 
 __all__ = ["Solution", "Solver", "Status", "build_solver", "solver_registry"]
@@ -38,5 +39,9 @@ def _registry(sources: PluginSources) -> Registry[type[Solver]]:
 
 
 def build_solver(name: str, overrides: Mapping[str, Any] | None = None, sources: PluginSources | None = None) -> Solver:
-    """The named solver with its settings overridden; unknown names, keys or bad values raise first."""
-    return config.build(solver_registry(sources)[name], dict(overrides or {}))
+    """The named solver with its settings overridden; unknown names, keys, bad values and settings it takes no
+    account of (``Solver.unused_settings``) raise first."""
+    cls = solver_registry(sources)[name]
+    for key in sorted(set(overrides or {}) & set(cls.unused_settings)):
+        raise ConfigError(f"{key} has no effect on {name} ({cls.unused_settings[key]}); leave it out")
+    return config.build(cls, dict(overrides or {}))

@@ -75,6 +75,12 @@ class Solver(ABC):
     # the cheapest settings it runs with (--set text), for the contract checks' smoke solves (`obsbench check`):
     # they check behaviour, not accuracy
     smoke_settings: ClassVar[Mapping[str, str]] = MappingProxyType({})
+    # a line per --set option saying what it does (`obsbench solvers` prints them), merged along the class's
+    # bases and its option groups (suite.core.config.describe)
+    option_help: ClassVar[Mapping[str, str]] = MappingProxyType({})
+    # settings it inherits but takes no account of, with why: `obsbench solvers` leaves them out and --set refuses
+    # them (set, they would change nothing but the experiment's identity)
+    unused_settings: ClassVar[Mapping[str, str]] = MappingProxyType({})
 
     @classmethod
     def display_title(cls) -> str:

@@ -26,8 +26,10 @@ from __future__ import annotations
 
 import enum
 import math
-from collections.abc import Callable
-from dataclasses import dataclass, field
+from collections.abc import Callable, Mapping
+from dataclasses import dataclass, field, fields
+from types import MappingProxyType
+from typing import ClassVar
 
 import numpy as np
 import torch
@@ -71,6 +73,22 @@ class LMOptions:
     damping_down: float = 10.0
     damping_max: float = 1e16
 
+    option_help: ClassVar[Mapping[str, str]] = MappingProxyType(
+        {
+            "max_iterations": "LM iterations per stage at most (a stage that ends there is status 'budget')",
+            "max_evaluations": "residual evaluations per stage at most (one per Jacobian, exact or not)",
+            "xtol": "stop when the step is below xtol (sqrt(eps) + |theta|), MATLAB's StepTolerance (0: off)",
+            "ftol": "stop on an accepted step whose relative loss decrease is below ftol (0: off)",
+            "gtol": "stop when |J^T r|_inf < gtol (0: off)",
+            "damping": "the damping matrix: identity (MATLAB's), marquardt (diag J^T J), minpack (its running max)",
+            "damping_strategy": "nielsen (gain ratio, Nielsen 1999) or multiplicative (MATLAB-like)",
+            "damping_initial": "the first damping lambda (nielsen: times max diag J^T J)",
+            "damping_up": "multiplicative only: lambda *= damping_up after a rejected step",
+            "damping_down": "multiplicative only: lambda /= damping_down after an accepted step",
+            "damping_max": "stop when lambda exceeds it (no descent left at working precision)",
+        }
+    )
+
     def __post_init__(self) -> None:
         for name in ("max_iterations", "max_evaluations"):
             require_integer(name, getattr(self, name))
@@ -86,6 +104,13 @@ class LMOptions:
             value = getattr(self, name)
             if not (math.isfinite(value) and value > low):
                 raise ConfigError(f"{name} must be a finite number > {low:g}, got {value!r}")
+        defaults = {f.name: f.default for f in fields(LMOptions)}
+        for name in ("damping_up", "damping_down"):  # nielsen grows lambda by its own factor, 2, 4, 8, ...
+            if self.damping_strategy == "nielsen" and getattr(self, name) != defaults[name]:
+                raise ConfigError(
+                    f"{name}={getattr(self, name)!r} has no effect with damping_strategy=nielsen (its damping "
+                    "follows the gain ratio): set damping_strategy=multiplicative, or leave it out"
+                )
         if not (math.isfinite(self.damping_max) and self.damping_max > self.damping_initial):
             raise ConfigError(
                 f"damping_max must be a finite number above damping_initial={self.damping_initial!r}, "

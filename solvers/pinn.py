@@ -107,6 +107,30 @@ class PinnSolver(Solver):
     gram_product: str = "bmm"
 
     stochastic: ClassVar[bool] = True
+    option_help: ClassVar[Mapping[str, str]] = MappingProxyType(
+        {
+            "widths": "hidden layer widths (5,5: the paper's 2x5 network)",
+            "activation": "the hidden layers' activation function",
+            "init": "the initial weights: glorot (uniform, Glorot) or normal",
+            "train_points": "collocation points per axis of each stage's grid",
+            "train_grid": "the grid's nodes per axis: equispaced (the paper's), chebyshev or lobatto (ends included)",
+            "extra_image_points": "also collocate at the images Phi(x_i) that fall inside the stage's box",
+            "image_radius": "also collocate at the images within this max-norm radius of 0 whose images are too "
+            "(0: off)",
+            "fixed_linear": "T_hat(x) = dT/dx(0) x + network(x): the linear part held at the Sylvester solution",
+            "w_equation": "weight of the functional equation's residuals in the loss",
+            "w_origin": "weight of T_hat(0) = 0 in the loss",
+            "w_jacobian": "weight of dT_hat/dx(0) = dT/dx(0) in the loss",
+            "anchor_weight": "weight keeping T_hat near the previous stage's on its grid (0: off)",
+            "candidates": "networks trained per repeat through the first choose_after stages (1: no restarts)",
+            "choose_after": "with candidates >= 2: the stage after which the lowest-loss candidate goes on alone",
+            "stage_iterations": "LM iterations of each of the first stages (the rest: max_iterations)",
+            "batch_size": "networks trained together (each one's numbers do not depend on it)",
+            "schedule": "the nested domains: scales in (0, 1] of the domain, or for [a, 0]^n the corners a_k",
+            "gram_row_multiple": "pad J^T J's rows with zeros to a multiple of this (a BLAS speed setting; 1: none)",
+            "gram_product": "how J^T J is computed: bmm (torch's batched product) or syrk (BLAS's symmetric one)",
+        }
+    )
     # two iterations of a 2x3 network on a 6^n grid, over the domain's half and then the domain
     smoke_settings: ClassVar[Mapping[str, str]] = MappingProxyType(
         {"max_iterations": "2", "train_points": "6", "widths": "3", "schedule": "0.5,1"}
@@ -125,6 +149,11 @@ class PinnSolver(Solver):
             raise ConfigError(f"gram_product must be one of {', '.join(GRAM_PRODUCTS)}; got {self.gram_product!r}")
         require_integer("candidates", self.candidates, hint=" (networks trained per repeat; 1: no restarts)")
         require_integer("choose_after", self.choose_after, hint=" (the stage after which one candidate goes on)")
+        if self.candidates == 1 and self.choose_after != 1:
+            raise ConfigError(
+                f"choose_after={self.choose_after} has no effect with candidates=1 (one network per repeat: nothing "
+                "to choose from); set candidates >= 2, or leave choose_after out"
+            )
         for budget in self.stage_iterations:
             require_integer("stage_iterations", budget, hint=" (LM iterations of each of the first stages)")
         for name in ("w_equation", "w_origin", "w_jacobian", "anchor_weight", "image_radius"):
@@ -207,6 +236,32 @@ class PinnSolver(Solver):
             problem.require_finite(
                 training_grid(box, self.train_points, self.train_grid), where=f"the grid on {box.text()}"
             )
+        self._require_image_points(problem, stages)
+
+    def _require_image_points(self, problem: ProblemBase, stages: tuple[Box, ...]) -> None:
+        """Refuse extra_image_points or image_radius where they add no collocation point on any stage: set, they
+        would change nothing but the experiment's identity."""
+        wanted = {"extra_image_points": self.extra_image_points, "image_radius": self.image_radius > 0}
+        if not any(wanted.values()):
+            return
+        added = {key: 0 for key, on in wanted.items() if on}
+        for box in stages:
+            grid = training_grid(box, self.train_points, self.train_grid)
+            images = problem.step(grid)
+            if "extra_image_points" in added:
+                added["extra_image_points"] += int(box.contains(images).sum())
+            near = np.all(np.abs(images) <= self.image_radius, axis=1)
+            if "image_radius" in added and near.any():
+                further = problem.step(images[near])
+                added["image_radius"] += int(np.all(np.abs(further) <= self.image_radius, axis=1).sum())
+        for key, count in added.items():
+            if count == 0:
+                value = getattr(self, key)
+                raise ConfigError(
+                    f"{key}={value} adds no collocation point on {problem.name!r} (no image Phi(x_i) of any stage's "
+                    "grid qualifies): it would change nothing; leave it out"
+                    + (", or raise it" if key == "image_radius" else "")
+                )
 
     # -- residuals ------------------------------------------------------------------------------
     def target_jacobian(self, problem: ProblemBase) -> np.ndarray:
@@ -224,8 +279,8 @@ class PinnSolver(Solver):
             keep = np.zeros(len(images), dtype=bool)
             if self.extra_image_points:
                 keep |= box.contains(images)
-            if self.image_radius > 0:
-                near = np.all(np.abs(images) <= self.image_radius, axis=1)
+            near = np.all(np.abs(images) <= self.image_radius, axis=1)
+            if self.image_radius > 0 and near.any():  # a stage with no image near the origin adds none
                 keep[near] |= np.all(np.abs(problem.step(images[near])) <= self.image_radius, axis=1)
             extra = images[keep]
             points = np.vstack([grid, extra])

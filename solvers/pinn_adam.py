@@ -11,7 +11,9 @@ network's iterates are independent of its batch. A network whose loss turns non-
 from __future__ import annotations
 
 import math
+from collections.abc import Mapping
 from dataclasses import dataclass
+from types import MappingProxyType
 from typing import ClassVar
 
 import numpy as np
@@ -31,6 +33,37 @@ SCHEDULES = ("greedy", "single")
 class PinnAdam(PinnSolver):
     name: ClassVar[str] = "pinn-adam"
     title: ClassVar[str] = "PINN Adam"
+    option_help: ClassVar[Mapping[str, str]] = MappingProxyType(
+        {
+            "max_iterations": "Adam steps per stage",
+            "learning_rate": "the first step's learning rate",
+            "learning_rate_final": "the last step's learning rate (an exponential decay between)",
+            "beta1": "Adam's first-moment decay",
+            "beta2": "Adam's second-moment decay",
+            "schedule_of": "greedy (the problem's nested domains) or single (the whole domain at once)",
+        }
+    )
+    # the LM's settings that Adam takes no account of (it runs max_iterations steps, forms no J^T J)
+    unused_settings: ClassVar[Mapping[str, str]] = MappingProxyType(
+        {
+            **dict.fromkeys(
+                (
+                    "max_evaluations",
+                    "xtol",
+                    "ftol",
+                    "gtol",
+                    "damping",
+                    "damping_strategy",
+                    "damping_initial",
+                    "damping_up",
+                    "damping_down",
+                    "damping_max",
+                ),
+                "Adam takes no LM damping, tolerance or evaluation budget: it runs max_iterations steps",
+            ),  # fmt: skip
+            **dict.fromkeys(("gram_product", "gram_row_multiple"), "Adam forms no J^T J"),
+        }
+    )
 
     learning_rate: float = 1e-2
     learning_rate_final: float = 1e-4

@@ -8,7 +8,9 @@ through the network, evaluated at the simulator's images Phi(x_i), which are con
 the exact Jacobian needs no derivative of the simulator (only dT/dx(0) does, by central differences).
 """
 
+from collections.abc import Mapping
 from dataclasses import dataclass
+from types import MappingProxyType
 from typing import ClassVar
 
 from problems.base import ProblemBase
@@ -27,6 +29,12 @@ class PinnBlackBox(PinnSolver):
     name: ClassVar[str] = "pinn-blackbox"
     title: ClassVar[str] = "PINN black-box (greedy)"
     accepts: ClassVar[tuple[str, ...]] = ("black-box",)
+    option_help: ClassVar[Mapping[str, str]] = MappingProxyType(
+        {
+            "greedy": "train over the problem's nested domains (false: on the whole domain at once)",
+            "jacobian": "finite-difference (the paper's MATLAB setting, step 1e-5) or exact (through the network)",
+        }
+    )
 
     def __post_init__(self) -> None:
         super().__post_init__()

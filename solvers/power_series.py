@@ -161,6 +161,13 @@ class PowerSeriesSolver(Solver):
     title: ClassVar[str] = "power series"
     paper_column: ClassVar[str | None] = "power_series_6"
     smoke_settings: ClassVar[Mapping[str, str]] = MappingProxyType({"order": "3"})
+    option_help: ClassVar[Mapping[str, str]] = MappingProxyType(
+        {
+            "order": "the total degree of the Taylor polynomial (the paper's: 6)",
+            "digits": "solve the recursion in mpmath with this many digits (none: float64)",
+            "warn_divisor": "warn when a divisor |lambda_A - lambda_F^alpha| is below it (0: never)",
+        }
+    )
 
     def __post_init__(self) -> None:
         require_integer("order", self.order, maximum=60, hint=" (the Taylor tables grow as order^(2n))")

@@ -73,9 +73,10 @@ def _imports(file: Path, module: str | None) -> set[str]:
     return names
 
 
-def code_files(entry_files: list[Path], root: Path = ROOT) -> list[Path]:
+def code_files(entry_files: list[Path], root: Path = ROOT, plugins: frozenset[Path] = frozenset()) -> list[Path]:
     """``entry_files`` and every project file they import, transitively, with the packages' __init__.py files that
-    importing them runs."""
+    importing them runs; ``plugins``: entry files that are plug-ins (loaded by path, not as project modules, even
+    when they lie inside the project folder, as examples/ does)."""
     seen: set[Path] = set()
     pending = [Path(file) for file in entry_files]
     while pending:
@@ -83,7 +84,7 @@ def code_files(entry_files: list[Path], root: Path = ROOT) -> list[Path]:
         if file in seen:
             continue
         seen.add(file)
-        module = _module_of(file, root)
+        module = None if file in plugins else _module_of(file, root)
         wanted = set(_imports(file, module))
         if module:
             parts = module.split(".")
@@ -121,21 +122,21 @@ def code_digest(problem: str, solver: str, root: Path = ROOT, sources=None) -> s
     from suite.core.registry import PluginSources
 
     sources = sources or PluginSources.from_environment()
-    problem_origin = problem_registry(sources).origin(problem)
-    solver_origin = solver_registry(sources).origin(solver)
-    return _digest(_origin_file(problem_origin, root), _origin_file(solver_origin, root), Path(root))
+    origins = (problem_registry(sources).origin(problem), solver_registry(sources).origin(solver))
+    plugins = frozenset(_origin_file(origin, root) for origin in origins if not origin.builtin)
+    return _digest(tuple(_origin_file(origin, root) for origin in origins), plugins, Path(root))
 
 
 @functools.cache
-def _digest(problem_file: Path, solver_file: Path, root: Path) -> str:
+def _digest(entry_files: tuple[Path, ...], plugins: frozenset[Path], root: Path) -> str:
     """Read once per process: a digest is asked for per experiment, and the files do not change under a run."""
-    files = code_files([*_shared_core_files(root), problem_file, solver_file], root)
+    files = code_files([*_shared_core_files(root), *entry_files], root, plugins)
     digest = hashlib.sha256()
     for file in files:
-        try:
-            name = file.relative_to(root).as_posix()
-        except ValueError:
+        if file in plugins:
             name = f"plug-in {file.name}"  # a plug-in counts by its content, wherever it lies
+        else:
+            name = file.relative_to(root).as_posix()
         digest.update(name.encode() + b"\0" + file.read_bytes())
     return digest.hexdigest()[:12]
 

@@ -11,7 +11,10 @@ from pathlib import Path
 
 from suite.core.errors import ConfigError, require_integer
 
-DEFAULT_STORE = Path("results")
+# the commands' own store: outside results/, which holds the pipeline's stores (its stages depend on them), so that a
+# user's `obsbench run` never makes the pipeline stale
+DEFAULT_STORE = Path("runs") / "results"
+PIPELINE_STORES = Path("results")
 MAX_REPEATS = 1_000_000  # repeats of one experiment (the store holds one row per repeat)
 BACKENDS = ("loky", "dask")
 DEFAULT_CHUNK = 16

@@ -24,6 +24,7 @@ import pandas as pd
 from filelock import FileLock
 
 from problems import problem_registry
+from solvers import solver_registry
 from solvers.base import LEGACY_STATUSES
 from suite.core.errors import ObsbenchError, StoreError, UnknownNameError
 from suite.core.metrics import metric_names
@@ -217,18 +218,29 @@ def _check_schema(frame: pd.DataFrame, path: Path, unreadable) -> None:
     problem = str(frame["problem"].iloc[0])
     try:
         n = problem_registry()[problem].n
-    except UnknownNameError as error:
-        raise unreadable(str(error)) from None
+    except UnknownNameError:
+        raise _unregistered(path, "problem", problem) from None
     absent = [name for name in metric_names(n) if name not in frame.columns]
     if absent:
         raise unreadable(f"it lacks the metric columns {', '.join(absent)}")
+    solver = str(frame["solver"].iloc[0])
+    if solver not in solver_registry():
+        raise _unregistered(path, "solver", solver)
     try:
         expected = Path(problem) / f"{experiment_of(frame).slug}.parquet"
-    except ObsbenchError as error:  # an unknown solver or option, a value out of range
+    except ObsbenchError as error:  # an unknown option, a value out of range
         raise unreadable(str(error)) from None
     if path.parent.name != expected.parent.name or path.name != expected.name:
         here = f"{path.parent.name}/{path.name}"
         raise unreadable(f"it holds {frame['label'].iloc[0]}, whose file is {expected}, not {here}")
+
+
+def _unregistered(path: Path, kind: str, name: str) -> StoreError:
+    """A store of a problem or solver this process does not know: a plug-in not loaded, most likely."""
+    return StoreError(
+        f"results file {path} holds the {kind} {name!r}, which is not registered here: if it comes from a plug-in, "
+        "load it (--plugin PATH, or the OBSBENCH_PLUGINS environment variable); the file was left untouched"
+    )
 
 
 def _rescue(experiment: Experiment, rows: pd.DataFrame) -> Path:

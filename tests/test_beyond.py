@@ -3,6 +3,8 @@ and the beyond profile's committed stores and tables."""
 
 from __future__ import annotations
 
+import subprocess
+
 import numpy as np
 import pytest
 import torch
@@ -13,6 +15,7 @@ from problems import get_problem
 from solvers import build_solver
 from suite.core.box import Box
 from suite.core.grids import evaluation_grid
+from suite.core.registry import active_plugins
 from suite.evaluation import equation_residual, residual_norms, residual_system
 from suite.pipeline import experiment_for, load_profile, store_for
 from suite.pipeline.beyond_stage import stage_beyond
@@ -75,8 +78,10 @@ def test_the_power_series_of_the_sampled_system_converges_near_the_origin():
     assert linf[6] < 1e-3 * linf[2] and linf[4] < linf[2]
 
 
-def test_the_beyond_profile_runs_in_its_dvc_stage_and_its_stores_are_complete_and_current():
-    # every study (params.yaml's studies) runs in the study stages, its plug-in folder a dependency
+STUDIES = yaml.safe_load((ROOT / "params.yaml").read_text())["studies"]
+
+
+def test_every_study_runs_in_the_study_stages_with_its_plugins_as_a_dependency():
     stages = yaml.safe_load((ROOT / "dvc.yaml").read_text())["stages"]
     experiments, tables = stages["study-experiments"], stages["study"]
     assert experiments["foreach"] == tables["foreach"] == "${studies}"
@@ -84,16 +89,26 @@ def test_the_beyond_profile_runs_in_its_dvc_stage_and_its_stores_are_complete_an
     assert tables["do"]["cmd"] == "bash scripts/pipeline-stage beyond --profile ${key}"
     assert "${item}" in experiments["do"]["deps"] and "${item}" in tables["do"]["deps"]
     assert [list(out) for out in experiments["do"]["outs"]] == [["results/${key}"]]
-    studies = yaml.safe_load((ROOT / "params.yaml").read_text())["studies"]
-    assert studies["beyond"] == "problems" and BEYOND.plugins == ()  # built-in problems: no plug-ins
-    for problem in BEYOND.problems:
-        for solver in BEYOND.solvers:
-            experiment = experiment_for(BEYOND, problem, solver)
-            path = store_for(BEYOND.name, problem, solver).path(experiment)
-            assert path.exists(), f"{path}: missing; `dvc repro study-experiments@beyond` makes it"
-            frame = ResultStore.read_file(path)
-            assert set(frame["fingerprint"]) == {experiment.fingerprint}, path
-            assert sorted(frame["repeat"].astype(int)) == list(range(experiment.repeats)), path
+    assert STUDIES["beyond"] == "problems" and BEYOND.plugins == ()  # built-in problems: no plug-ins
+    assert STUDIES["examples"] == "examples" and load_profile(name="examples").plugins == (str(ROOT / "examples"),)
+
+
+@pytest.mark.parametrize("name", list(STUDIES))
+def test_every_studys_committed_stores_are_complete_current_and_tracked(name):
+    study = load_profile(name=name)
+    with active_plugins(study.plugins):
+        listed = subprocess.run(["git", "ls-files", str(study.results)], cwd=ROOT, capture_output=True, text=True)
+        tracked = set(listed.stdout.split()) if listed.returncode == 0 else None
+        for problem in study.problems:
+            for solver in study.solvers:
+                experiment = experiment_for(study, problem, solver)
+                path = store_for(study.name, problem, solver).path(experiment)
+                assert path.exists(), f"{path}: missing; `dvc repro study-experiments@{name}` makes it"
+                frame = ResultStore.read_file(path)
+                assert set(frame["fingerprint"]) == {experiment.fingerprint}, path
+                assert sorted(frame["repeat"].astype(int)) == list(range(experiment.repeats)), path
+                if tracked is not None:
+                    assert str(path.relative_to(ROOT)) in tracked, f"{path} is not committed (git add it)"
 
 
 def test_the_committed_beyond_tables_are_what_the_code_makes(tmp_path):

@@ -114,8 +114,10 @@ def test_obsbench_solvers_lists_each_option_with_its_default_on_its_own_line(cap
 
     assert main(["solvers"]) == 0
     out = capsys.readouterr().out
+    blocks = {block.split(":")[0]: block for block in out.split("\n\n") if block.strip()}
     for name, cls in solver_registry().items():
-        assert f"{name}: {cls.display_title()}; accepts" in out
-        for key in config.field_names(cls):
-            assert any(line.split()[:2] == ["--set", key] for line in out.splitlines() if line.startswith("  --set"))
-    assert "  --set max_iterations      default 50000" in out
+        assert f"{name}: {cls.display_title()}; accepts" in blocks[name]
+        listed = [line.split()[1] for line in blocks[name].splitlines() if line.startswith("  --set")]
+        assert listed == [key for key in config.field_names(cls) if key not in cls.unused_settings]  # each once
+    (line,) = [line for line in blocks["pinn-greedy"].splitlines() if line.split()[:2] == ["--set", "max_iterations"]]
+    assert line.split()[2] == "50000" and "LM iterations per stage at most" in line

@@ -7,7 +7,7 @@ import pytest
 import torch
 
 from problems import get_problem
-from solvers import build_solver
+from solvers import build_solver, solver_registry
 from solvers.levenberg_marquardt import LMOptions, from_jacobian, levenberg_marquardt
 from solvers.network import Architecture, as_numpy_map, load_networks, save_networks
 from suite.core.box import Box
@@ -123,14 +123,16 @@ def test_lm_options_are_declared_once_and_set_by_their_flat_keys():
 
     from suite.core import config
 
-    solver = build_solver("pinn-greedy", {"max_iterations": "7", "damping_up": "4", "widths": "3,3"})
-    assert solver.lm == LMOptions(max_iterations=7, damping_up=4.0)
+    solver = build_solver("pinn-greedy", {"max_iterations": "7", "damping_strategy": "multiplicative",
+                                          "damping_up": "4", "widths": "3,3"})  # fmt: skip
+    assert solver.lm == LMOptions(max_iterations=7, damping_strategy="multiplicative", damping_up=4.0)
     assert solver.widths == (3, 3)
     lm_keys = [f.name for f in fields(LMOptions)]
     assert not set(lm_keys) & {f.name for f in fields(type(solver))}  # no copy of an LM option on the solver
     assert set(lm_keys) <= set(config.field_names(type(solver)))
-    assert config.differing_fields(solver) == {"max_iterations": 7, "damping_up": 4.0, "widths": (3, 3)}
-    assert config.settings(solver)["damping_strategy"] == LMOptions().damping_strategy
+    assert config.differing_fields(solver) == {
+        "max_iterations": 7, "damping_strategy": "multiplicative", "damping_up": 4.0, "widths": (3, 3)}  # fmt: skip
+    assert config.settings(solver)["damping"] == LMOptions().damping
     with pytest.raises(ConfigError, match="damping_up must be a finite number > 1"):
         build_solver("pinn-single", {"damping_up": "0.5"})
     with pytest.raises(ConfigError, match="valid options: .*max_iterations"):
@@ -595,3 +597,42 @@ def test_gram_product_must_be_a_known_one():
 def test_gram_row_multiple_must_be_a_small_positive_integer(value):
     with pytest.raises(ConfigError, match="gram_row_multiple"):
         build_solver("pinn-greedy", {"gram_row_multiple": value})
+
+
+@pytest.mark.parametrize(
+    "solver, settings, message",
+    [
+        ("pinn-greedy", {"choose_after": "99"}, "choose_after=99 has no effect with candidates=1"),
+        ("pinn-greedy", {"damping_up": "4"}, "damping_up=4.0 has no effect with damping_strategy=nielsen"),
+        ("pinn-single", {"damping_down": "3"}, "damping_down=3.0 has no effect with damping_strategy=nielsen"),
+        ("pinn-adam", {"damping_initial": "1e-2"}, r"damping_initial has no effect on pinn-adam \(Adam takes no LM"),
+        ("pinn-adam", {"gram_product": "syrk"}, r"gram_product has no effect on pinn-adam \(Adam forms no J\^T J\)"),
+    ],
+)
+def test_a_setting_that_cannot_take_effect_is_refused_by_name(solver, settings, message):
+    # `--set choose_after=99` with one candidate ran, changed nothing and was stored as another experiment
+    with pytest.raises(ConfigError, match=message):
+        build_solver(solver, settings)
+
+
+def test_an_image_setting_that_adds_no_collocation_point_is_refused_before_training():
+    # Chebyshev (Gauss) nodes leave out the origin: no image of bp1's grid lies within 1e-6 of it
+    solver = build_solver("pinn-greedy", {"image_radius": "1e-6", "train_grid": "chebyshev", "max_iterations": "1"})
+    with pytest.raises(ConfigError, match=r"image_radius=1e-06 adds no collocation point on 'bp1'"):
+        solver.validate(get_problem("bp1"))
+    build_solver("pinn-greedy", {"image_radius": "0.5"}).validate(get_problem("bp1"))  # the fast profile's: adds
+
+
+def test_the_solvers_listing_describes_every_option_and_leaves_out_the_unused(capsys):
+    from suite.cli import main
+    from suite.core import config
+
+    for name, cls in solver_registry().items():
+        undescribed = [key for key, text in config.describe(cls).items() if not text]
+        assert undescribed == [], f"{name}: options without a line in option_help: {undescribed}"
+    assert main(["solvers"]) == 0
+    out = capsys.readouterr().out
+    adam = out.split("pinn-adam:")[1].split("\n\n")[0]
+    assert "--set learning_rate " in adam and "--set damping_initial" not in adam and "Adam steps per stage" in adam
+    greedy = out.split("pinn-greedy:")[1].split("\n\n")[0]
+    assert "--set damping_initial" in greedy and "the first damping lambda" in greedy

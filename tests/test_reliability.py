@@ -319,7 +319,7 @@ def test_a_cli_run_into_the_pipeline_store_is_what_the_pipeline_reads_and_other_
     assert cli.main(arguments) == 0
     frame = pipeline.ProfileResults(profile).frame("bp1", "pinn-single")
     assert frame is not None and frame["repeat"].tolist() == [0, 1]
-    assert set(frame["code_version"]) == {code_digest("bp1", "pinn-greedy")}
+    assert set(frame["code_version"]) == {code_digest("bp1", "pinn-single")}
     capsys.readouterr()
     monkeypatch.setattr(cli_run, "code_digest", lambda *args, **kwargs: "other-code")
     assert cli.main(arguments) == 2  # resuming under changed numerical code would mix two codes' numbers

@@ -603,7 +603,7 @@ def test_solve_with_track_logs_what_run_logs_through_the_same_session(tmp_path, 
     uri = _sqlite_uri(tmp_path)
     arguments = ["--problem", "bp1", "--solver", "pinn-greedy", "--repeats", "2", "--set", "max_iterations=3"]
     assert main(["solve", *arguments, "--track", "--tracking-uri", uri]) == 0
-    assert "logged to MLflow" in capsys.readouterr().err and not (tmp_path / "results").exists()
+    assert "logged to MLflow" in capsys.readouterr().err and not (tmp_path / "runs" / "results").exists()
     assert main(["run", *arguments, "--repeats", "3", "--tracking-uri", uri]) == 0  # the same experiment
     capsys.readouterr()
     mlflow.set_tracking_uri(uri)
@@ -611,7 +611,7 @@ def test_solve_with_track_logs_what_run_logs_through_the_same_session(tmp_path, 
     parents = runs[runs["tags.mlflow.parentRunId"].isna()]
     children = runs[runs["tags.mlflow.parentRunId"].notna()]
     assert len(parents) == 1 and len(children) == 3  # solve's 2 repeats are run's repeats 0 and 1
-    stored = ResultStore(tmp_path / "results").load(
+    stored = ResultStore(tmp_path / "runs" / "results").load(
         Experiment.create("bp1", "pinn-greedy", 3, 0, {"max_iterations": 3}, code_digest("bp1", "pinn-greedy"))
     )
     by_repeat = children.set_index(children["tags.obsbench.repeat"].astype(int)).sort_index()

@@ -22,14 +22,17 @@ def command_problems(args: argparse.Namespace) -> int:
 
 
 def command_solvers(_: argparse.Namespace) -> int:
-    """One block per solver: what it is, then its --set options and their defaults, one per line."""
+    """One block per solver: what it is, then the --set options it uses, each with its default and meaning."""
     for name, cls in solver_registry().items():
         print(f"{name}: {cls.display_title()}; accepts {', '.join(cls.accepts)} problems; "
               f"{'seeded' if cls.stochastic else 'deterministic'}")  # fmt: skip
-        settings = config.settings(cls())
+        described = config.describe(cls)
+        settings = {key: value for key, value in config.settings(cls()).items() if key not in cls.unused_settings}
+        defaults = {key: config.as_text(value) or "(empty)" for key, value in settings.items()}
         width = max(map(len, settings), default=0)
-        for key, value in settings.items():
-            print(f"  --set {key:<{width}}  default {config.as_text(value) or '(empty)'}")
+        shown = max(map(len, defaults.values()), default=0)
+        for key in settings:
+            print(f"  --set {key:<{width}}  {defaults[key]:<{shown}}  {described[key]}".rstrip())
         print()
     for file, why in solver_registry().broken.items():
         print(f"{file}: REFUSED, the file does not load: {why}")

@@ -1,4 +1,8 @@
-"""The ``obsbench`` argument parser (built without importing what the commands need)."""
+"""obsbench: benchmark observer designs for x(t+1) = Phi(x), y = h(x): solve T(Phi(x)) = A T(x) + b(h(x)) with a power
+series or PINNs (or your own method), score the maps, and run the observer z(t+1) = A z + b(y), x_hat = T^-1(z).
+
+Start with `obsbench problems` and `obsbench solvers`; `obsbench COMMAND --help` says more. Your own problems and
+solvers load with --plugin PATH (see `obsbench check`)."""
 
 from __future__ import annotations
 
@@ -6,7 +10,7 @@ import argparse
 import math
 from collections.abc import Sequence
 
-from suite.run_options import BACKENDS, DEFAULT_STORE, MAX_REPEATS
+from suite.run_options import BACKENDS, DEFAULT_STORE, MAX_REPEATS, PIPELINE_STORES
 
 
 def _integer_at_least(minimum: int, maximum: int | None = None, why: str = ""):
@@ -45,8 +49,18 @@ def _noise(text: str) -> float:
 def _folder(text: str) -> str:
     """A folder path; an empty one (`--store ""`) once wrote into the current folder."""
     if not text.strip():
-        raise argparse.ArgumentTypeError("expected a folder path, got an empty string (the default is results/)")
+        raise argparse.ArgumentTypeError(f"expected a folder path, got an empty string (default: {DEFAULT_STORE}/)")
     return text
+
+
+def _set_option(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument(
+        "--set", action="append", metavar="KEY=VALUE", help="a solver option (repeatable; `obsbench solvers` lists all)"
+    )
+
+
+def _store_option(parser: argparse.ArgumentParser, default, what: str) -> None:
+    parser.add_argument("--store", default=str(default), type=_folder, help=what)
 
 
 class _DefaultsShown(argparse.HelpFormatter):
@@ -103,7 +117,7 @@ def build_parser() -> argparse.ArgumentParser:
     solve.add_argument("--repeats", type=_repeats, default=1, help="seeded repeats (default 1)")
     solve.add_argument("--seed", type=_nonnegative_int, default=0, help="root seed (default 0)")
     solve.add_argument("--grid-size", type=_positive_int, default=20, help="Chebyshev test points per axis")
-    solve.add_argument("--set", action="append", metavar="KEY=VALUE", help="solver option (repeatable)")
+    _set_option(solve)
     solve.add_argument(
         "--track",
         action="store_true",
@@ -127,22 +141,27 @@ def build_parser() -> argparse.ArgumentParser:
         "stored repeats are reused, so asking for more computes only the new ones",
     )
     run.add_argument("--seed", type=_nonnegative_int, default=0, help="root seed of the repeats (default 0)")
-    run.add_argument("--set", action="append", metavar="KEY=VALUE", help="solver option (repeatable)")
+    _set_option(run)
     run.add_argument(
         "--n-jobs",
         type=_positive_int,
         default=None,
-        help="parallel workers, one torch thread each (default: 1 with loky, use the core count; with dask, "
-        "the cluster's worker threads)",
+        help="worker processes for the repeats, one thread each: give the core count (default: 1; with "
+        "--backend dask, the cluster's worker threads)",
     )
-    run.add_argument("--backend", choices=BACKENDS, default="loky", help="joblib backend (default loky)")
-    run.add_argument("--scheduler", metavar="ADDRESS", help="Dask scheduler address for --backend dask")
+    run.add_argument(
+        "--backend",
+        choices=BACKENDS,
+        default="loky",
+        help="where the repeats run: loky (worker processes here) or dask (a cluster, at --scheduler)",
+    )
+    run.add_argument("--scheduler", metavar="ADDRESS", help="the Dask scheduler's address, for --backend dask")
     run.add_argument(
         "--chunk-size",
         type=_positive_int,
         help="repeats per task (default: at most 16, split into a multiple of --n-jobs chunks of sizes within one)",
     )
-    run.add_argument("--store", default=str(DEFAULT_STORE), type=_folder, help="results folder (default results/)")
+    _store_option(run, DEFAULT_STORE, "the results folder")
     run.add_argument("--tracking-uri", help="MLflow tracking URI (default $MLFLOW_TRACKING_URI or sqlite:///mlflow.db)")
     run.add_argument("--no-tracking", action="store_true", help="store the results without logging to MLflow")
     run.add_argument(
@@ -153,10 +172,10 @@ def build_parser() -> argparse.ArgumentParser:
     )
 
     runs = commands.add_parser("runs", help="list the experiments the results store holds")
-    runs.add_argument("--store", default=str(DEFAULT_STORE), type=_folder, help="results folder (default results/)")
+    _store_option(runs, DEFAULT_STORE, "the results folder")
 
     sync = commands.add_parser("sync", help="log every stored experiment to MLflow (what a failed tracking missed)")
-    sync.add_argument("--store", default=str(DEFAULT_STORE), type=_folder, help="results folder (default results/)")
+    _store_option(sync, DEFAULT_STORE, "the results folder")
     sync.add_argument(
         "--tracking-uri", help="MLflow tracking URI (default $MLFLOW_TRACKING_URI or sqlite:///mlflow.db)"
     )
@@ -166,7 +185,7 @@ def build_parser() -> argparse.ArgumentParser:
         help="after a code change that should not change numbers: recompute a sample of each stored experiment "
         "and, where all match bit for bit, stamp it as the current code's",
     )
-    restamp.add_argument("--store", default=str(DEFAULT_STORE), type=_folder, help="results folder (default results/)")
+    _store_option(restamp, PIPELINE_STORES, "the results folder (the pipeline's stores)")
     restamp.add_argument("--check", type=int, default=1, help="repeats recomputed per file (default 1)")
     restamp.add_argument("--dry-run", action="store_true", help="check only; write nothing")
     restamp.add_argument(
@@ -182,7 +201,7 @@ def build_parser() -> argparse.ArgumentParser:
     observe.add_argument("--problem", required=True, help="problem name (see `obsbench problems`)")
     observe.add_argument("--solver", help="solver that trains T_hat (see `obsbench solvers`); or give --load")
     observe.add_argument("--seed", type=_nonnegative_int, default=0, help="root seed; the first repeat's is used")
-    observe.add_argument("--set", action="append", metavar="KEY=VALUE", help="solver option (repeatable)")
+    _set_option(observe)
     observe.add_argument("--load", metavar="NPZ", help="networks saved by --save-networks (or the runner)")
     observe.add_argument("--index", type=_nonnegative_int, default=0, help="which network of --load (default 0)")
     observe.add_argument("--save-networks", metavar="NPZ", help="write the trained network here")

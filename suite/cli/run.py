@@ -6,11 +6,14 @@ import argparse
 import contextlib
 from pathlib import Path
 
+import numpy as np
+
 from problems import get_problem
 from solvers.base import USABLE_STATUSES
-from suite.cli.common import warn
+from suite.cli.common import aligned, budget_hint, relative_error, warn
 from suite.core import config
 from suite.core.errors import StoreError
+from suite.core.grids import evaluation_grid
 from suite.core.metrics import Summary, metric_names
 from suite.experiment import Experiment
 from suite.provenance import code_digest
@@ -22,6 +25,8 @@ from suite.tracking import Tracker, check_tracking_uri
 
 
 def _print_summary(report: RunReport, problem_n: int) -> None:
+    """The run's line, the median (p5, p95) of every norm, the failed repeats, and a hint where repeats stopped on
+    their budget far from the solution."""
     frame = report.frame
     usable = frame[frame["status"].isin(USABLE_STATUSES)]
     print(
@@ -34,6 +39,12 @@ def _print_summary(report: RunReport, problem_n: int) -> None:
             print(f"  {name:8} {summary.median:.3e} ({summary.p5:.3e}, {summary.p95:.3e})")
     for row in frame[~frame["status"].isin(USABLE_STATUSES)].itertuples():
         print(f"  repeat {row.repeat} (seed {row.seed}) {row.status}: {row.message}")
+    problem = get_problem(report.experiment.problem)
+    points = evaluation_grid(problem.box)
+    errors = [relative_error(problem, record, points) for record in frame.to_dict("records")]
+    hint = budget_hint(list(frame["status"]), errors)
+    if hint:
+        print(f"  note: {hint}")
 
 
 def command_run(args: argparse.Namespace) -> int:
@@ -76,13 +87,20 @@ def command_runs(args: argparse.Namespace) -> int:
             broken += 1
             continue
         usable = frame[frame["status"].isin(USABLE_STATUSES)]
+        error = usable["T1_Linf"].median() if len(usable) else float("nan")
         rows.append(
-            f"{frame['label'].iloc[0]:50} {len(frame):5d} repeats {len(frame) - len(usable):4d} failed   "
-            f"median Linf(T1) {usable['T1_Linf'].median():.3e}   {path}"
+            [
+                str(frame["label"].iloc[0]),
+                str(len(frame)),
+                str(len(frame) - len(usable)),
+                f"{error:.3e}" if np.isfinite(error) else "–",  # no closed-form T: no error to show
+                str(path),
+            ]
         )
     if not rows and not broken:
         print(f"no results in {args.store}/")
-    print("\n".join(rows))
+    elif rows:
+        print("\n".join(aligned([["experiment", "repeats", "failed", "median Linf(T1)", "file"], *rows], {1, 2, 3})))
     return 1 if broken else 0
 
 

@@ -7,7 +7,9 @@ import json
 import sys
 import time
 
-from suite.cli.common import finite_or_null, json_default, warn
+import numpy as np
+
+from suite.cli.common import budget_hint, finite_or_null, json_default, relative_error, warn
 from suite.core import config
 from suite.core.grids import evaluation_grid
 from suite.core.metrics import NORMS, metric_names
@@ -114,6 +116,12 @@ def command_solve(args: argparse.Namespace) -> int:
         for norm in NORMS:
             key = f"R{j + 1}_{norm}"
             print(f"R{j + 1:<3} {norm:5} {_format_cell(summary[key], deterministic)}")
+    forcing = float(np.max(np.abs(system.injection(system.output(points))))) or 1.0
+    residuals = [max(r.get(f"R{j + 1}_Linf", np.nan) for j in range(problem.n)) / forcing for r in records]
+    errors = [relative_error(problem, record, points) for record in records]
+    hint = budget_hint([s.status.value for s in solutions], errors, residuals)
+    if hint:
+        print(f"note: {hint}")
     if failures:
         print(f"{failures} of {len(solutions)} repeats failed:")
         for solution in solutions:

@@ -85,6 +85,17 @@ def field_names(cls: type) -> list[str]:
     return names
 
 
+def describe(cls: type) -> dict[str, str]:
+    """Each setting key of ``cls`` with its one-line meaning ("" where none is given): the ``option_help``
+    mappings of its option groups, then of its bases, the class's own last (the nearest one wins)."""
+    described: dict[str, str] = {}
+    for group in option_groups(cls).values():
+        described.update(getattr(group, "option_help", {}))
+    for klass in reversed(cls.__mro__):
+        described.update(vars(klass).get("option_help", {}))
+    return {key: described.get(key, "") for key in field_names(cls)}
+
+
 def settings(config: Any) -> dict[str, Any]:
     """Every setting of a built config by its flat key (option groups flattened), in declaration order."""
     groups = option_groups(type(config))

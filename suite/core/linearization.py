@@ -174,7 +174,15 @@ class AssumptionReport:
         ]
         lines += [f"  warning: {w}" for w in self.warnings]
         failures = self.failures()
-        lines.append("  verdict: " + ("admitted" if not failures else "REFUSED: " + "; ".join(failures)))
+        if failures:
+            verdict = "REFUSED: " + "; ".join(failures)
+        elif self.spectrum_condition != "Poincare":
+            verdict = f"admitted by the {self.spectrum_condition} condition (the Poincare condition fails)"
+        else:
+            verdict = "admitted"
+        if self.warnings and not failures:
+            verdict += f", with {len(self.warnings)} warning{'s' if len(self.warnings) > 1 else ''} above"
+        lines.append(f"  verdict: {verdict}")
         return "\n".join(lines)
 
 
