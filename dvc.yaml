@@ -159,24 +159,32 @@ stages:
     outs:
       - reports/plots_template.html:
           cache: false
-plots:
-  - bp1 error along the diagonal (median across repeats, profile fast):
+plots:  # drawn by `dvc plots show` with .dvc/plots/band.json: the median over repeats, its 5th-95th band, log scale
+  - bp1, profile fast, |T1_hat - T1| along the diagonal x1 = x2 = s:
+      template: band
       x: s
       y:
-        reports/fast/plots/bp1_error_band.csv: [PINN greedy T1 median, PINN entire domain T1 median]
-      y_label: "|T1_hat - T1|"
-  - bp2 error along the diagonal (median across repeats, profile fast):
+        reports/fast/plots/bp1_T1_band.csv: median
+      x_label: s
+      y_label: "|T1_hat - T1| (median, 5th-95th percentile over repeats)"
+  - bp2, profile fast, |T1_hat - T1| along the diagonal x1 = x2 = s:
+      template: band
       x: s
       y:
-        reports/fast/plots/bp2_error_band.csv: [PINN greedy T1 median, PINN entire domain T1 median]
-      y_label: "|T1_hat - T1|"
-  - bp1 error along the diagonal (median across repeats, profile paper):
+        reports/fast/plots/bp2_T1_band.csv: median
+      x_label: s
+      y_label: "|T1_hat - T1| (median, 5th-95th percentile over repeats)"
+  - bp1, profile paper, |T1_hat - T1| along the diagonal x1 = x2 = s:
+      template: band
       x: s
       y:
-        reports/paper/plots/bp1_error_band.csv: [PINN greedy T1 median, PINN entire domain T1 median]
-      y_label: "|T1_hat - T1|"
-  - bp2 error along the diagonal (median across repeats, profile paper):
+        reports/paper/plots/bp1_T1_band.csv: median
+      x_label: s
+      y_label: "|T1_hat - T1| (median, 5th-95th percentile over repeats)"
+  - bp2, profile paper, |T1_hat - T1| along the diagonal x1 = x2 = s:
+      template: band
       x: s
       y:
-        reports/paper/plots/bp2_error_band.csv: [PINN greedy T1 median, PINN entire domain T1 median]
-      y_label: "|T1_hat - T1|"
+        reports/paper/plots/bp2_T1_band.csv: median
+      x_label: s
+      y_label: "|T1_hat - T1| (median, 5th-95th percentile over repeats)"

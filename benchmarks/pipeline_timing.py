@@ -6,6 +6,10 @@ logging per experiment, then observer, tables, figures and the LaTeX report. ``-
 `dvc repro` in this working tree instead, on params.yaml's pipeline_profiles (so that its outputs are kept:
 remove results/<profile>/, mlflow.db and the __pycache__ folders first for a from-scratch time). Writes
 reports/benchmarks/pipeline_<profile>.json.
+
+A reference workload is timed just before and just after the run, in the same conditions: REFERENCE, a fixed LM
+training on one core (CPU seconds, the mean of the two). The run's time over it is a ratio that a slow phase of a
+shared machine changes less than the seconds themselves.
 """
 
 from __future__ import annotations
@@ -23,6 +27,9 @@ from pathlib import Path
 from suite.pipeline import ROOT, copy_working_tree, pipeline_profiles
 from suite.provenance import numeric_platform
 
+# the reference workload: bp1's greedy PINN, the fast profile's settings, 8 seeds, 100 LM iterations a stage, one core
+REFERENCE = {"fixed_linear": "true", "train_grid": "lobatto", "max_iterations": "100", "gram_product": "syrk",
+             "image_radius": "0.5", "train_points": "12"}  # fmt: skip
 STAGE = re.compile(r"^Running stage '([^']+)'")
 TRAINING = re.compile(r"\((\d+) computed\), (\d+) failed, ([0-9.]+) s$")
 MLFLOW = re.compile(r"MLflow: (\d+) repeat runs? logged in ([0-9.]+) s")
@@ -34,6 +41,7 @@ def main() -> None:
     parser.add_argument("--profile", default="quick")
     parser.add_argument("--in-place", action="store_true", help="run dvc repro here, keeping its outputs")
     args = parser.parse_args()
+    before = reference_seconds()
     environment = {k: v for k, v in os.environ.items() if not k.startswith("MLFLOW_")}
     environment["PATH"] = f"{Path(sys.executable).parent}{os.pathsep}{environment['PATH']}"
     if args.in_place:
@@ -44,7 +52,20 @@ def main() -> None:
         total = time.perf_counter() - started
     else:
         result, total = _in_a_copy(args.profile, environment)
-    _report(args.profile, result, total)
+    _report(args.profile, result, total, (before + reference_seconds()) / 2)
+
+
+def reference_seconds() -> float:
+    """CPU seconds of the reference workload (REFERENCE), in a fresh process (its kernel compiled once before)."""
+    script = (
+        "import json, sys, time\nfrom problems import get_problem\nfrom solvers import build_solver\n"
+        "solver = build_solver('pinn-greedy', json.loads(sys.argv[1]))\nproblem = get_problem('bp1')\n"
+        "solver.solve(problem, [0])\nstarted = time.process_time()\nsolver.solve(problem, list(range(8)))\n"
+        "print(time.process_time() - started)\n"
+    )
+    done = subprocess.run([sys.executable, "-c", script, json.dumps(REFERENCE)], capture_output=True, text=True,
+                          check=True, cwd=ROOT)  # fmt: skip
+    return float(done.stdout.strip().splitlines()[-1])
 
 
 def _in_a_copy(profile: str, environment: dict):
@@ -59,7 +80,7 @@ def _in_a_copy(profile: str, environment: dict):
     return result, total
 
 
-def _report(profile: str, result, total: float) -> None:
+def _report(profile: str, result, total: float, reference: float) -> None:
     if result.returncode != 0:
         sys.exit(result.stdout[-3000:] + result.stderr[-3000:])
     stages, current = {}, None
@@ -79,6 +100,8 @@ def _report(profile: str, result, total: float) -> None:
         "profile": profile,
         "machine": f"{os.cpu_count()} cores, {numeric_platform()}",
         "dvc_repro_s": round(total, 1),
+        "reference_cpu_s": round(reference, 2),
+        "dvc_repro_over_reference": round(total / reference, 1),
         "training_s": round(
             sum(e["training_s"] for s in stages.values() for e in s.get("experiments", {}).values()), 1
         ),

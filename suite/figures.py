@@ -256,7 +256,7 @@ def noise_robustness(
         ax.set_xticks(range(len(levels)), [f"{v:g}" for v in levels])
         _log_axes(ax, r"measurement noise $\sigma$", "", start, legend_size=7)
     below = f" (below {FLOOR:g}: drawn at it)" if floored else ""
-    axes[0, 0].set_ylabel("steady error, median over initial states" + below)
+    axes[0, 0].set_ylabel("steady error\n(median over initial states)" + (f"\n{below.strip()}" if below else ""))
     figure.suptitle(title)
     figure.tight_layout()
     return save(figure, stem)

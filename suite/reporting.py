@@ -8,6 +8,7 @@ solvers (the power series) have one value.
 from __future__ import annotations
 
 import json
+import re
 from collections.abc import Mapping
 from pathlib import Path
 
@@ -161,26 +162,150 @@ def to_latex(
     longtable: bool = False,
     fit_width: bool = False,
 ) -> str:
-    """booktabs LaTeX with every cell and header escaped; ``caption`` is escaped too. ``column_format``
-    defaults to one ``l`` per column (give ``p{4cm}`` for a column of long text); ``longtable`` breaks a long
-    table across pages (the document needs the longtable package); ``fit_width`` shrinks a table wider than
-    the text to its width (the document needs graphicx)."""
+    """booktabs LaTeX an author can ``\\input``: numbers in math (``$6.83\\times10^{-4}$``), a cell's percentiles on
+    a second line under its median, ``T1``/``Linf`` and the like as ``$T_1$``/``$L_\\infty$`` in cells, headers and
+    the caption (``latex_math_text``), everything else escaped. ``column_format`` defaults to one ``l`` per column
+    (give ``p{4cm}`` for a column of long text); ``longtable`` breaks a long table across pages (the document needs
+    the longtable package); ``fit_width`` lets a table of long text wrap: its text columns become ``X`` columns of
+    a ``tabularx`` at the text width (the document needs tabularx), so that nothing is cut or shrunk."""
     shown = table.drop(columns=[c for c in table.columns if str(c).startswith("_")]).reset_index()
-    styler = shown.style.hide(axis="index").format(escape="latex").format_index(escape="latex", axis=1)
+    shown.columns = [_header(str(c), _text_width(shown[c])) for c in shown.columns]
+    shown = shown.map(latex_cell)
+    styler = shown.style.hide(axis="index")
     placement = {"environment": "longtable"} if longtable else {"position": "htbp", "position_float": "centering"}
-    latex = styler.to_latex(
-        hrules=True,
-        caption=latex_text(caption),
-        label=label,
-        column_format=column_format or "l" * len(shown.columns),
-        **placement,
-    )
-    if fit_width and not longtable:
-        shrink = "\\resizebox{\\ifdim\\width>\\linewidth\\linewidth\\else\\width\\fi}{!}{"
-        latex = latex.replace("\\begin{tabular}", shrink + "\\begin{tabular}", 1).replace(
-            "\\end{tabular}", "\\end{tabular}}", 1
-        )
+    columns = column_format or "l" * len(shown.columns)
+    latex = styler.to_latex(hrules=True, caption=latex_math_text(caption), label=label, column_format=columns,
+                            **placement)  # fmt: skip
+    wide = "".join("X" if _is_text_column(shown[c]) else "l" for c in shown.columns)
+    if fit_width and not longtable and "X" in wide:
+        latex = latex.replace(f"\\begin{{tabular}}{{{columns}}}", f"\\begin{{tabularx}}{{\\linewidth}}{{{wide}}}", 1)
+        head, _, tail = latex.rpartition("\\end{tabular}")  # the table's own, after every cell's
+        latex = f"{head}\\end{{tabularx}}{tail}"
     return latex
+
+
+def _text_width(column: pd.Series) -> int:
+    """The widest line of a column's cells in characters (a "median (p5, p95)" cell is two lines)."""
+
+    def width(cell) -> int:
+        match = _CELL.match(str(cell))
+        return max(len(match.group(1)), len(match.group(0)) - len(match.group(1)) - 1) if match else len(str(cell))
+
+    return max((width(cell) for cell in column), default=0)
+
+
+def _header(text: str, width: int) -> str:
+    """A column's header as LaTeX, on as many lines of about the column's width as it needs (a header far wider
+    than its cells once pushed the table off the page), bottom-aligned."""
+    words, lines = text.split(), []
+    for word in words:
+        if lines and len(lines[-1]) + 1 + len(word) <= max(width, 10):
+            lines[-1] += f" {word}"
+        else:
+            lines.append(word)
+    if len(lines) <= 1:
+        return latex_math_text(text)
+    return "\\begin{tabular}[b]{@{}l@{}}" + "\\\\ ".join(latex_math_text(line) for line in lines) + "\\end{tabular}"
+
+
+def _is_text_column(column: pd.Series) -> bool:
+    """A column of text long enough to wrap (a setting, a solver's name); not one of numbers."""
+    return bool(column.map(lambda cell: "$" not in cell and "\\begin" not in cell and len(cell) > 16).any())
+
+
+_NUMBER = re.compile(r"^[-+]?(?:\d+\.?\d*|\.\d+)(?:e([-+]?\d+))?$")
+_CELL = re.compile(r"^(\S+) \((\S+), (\S+)\)$")  # "median (p5, p95)", format_cell's
+
+
+def latex_number(text: str) -> str | None:
+    """``6.83e-04`` as ``6.83\\times10^{-4}`` (math, without the dollars); None where ``text`` is no number."""
+    if not _NUMBER.match(text):
+        return None
+    mantissa, _, exponent = text.lower().partition("e")
+    if not exponent:
+        return mantissa
+    power = f"10^{{{int(exponent)}}}"
+    return power if mantissa in ("1", "1.0") else f"{mantissa}\\times{power}"
+
+
+def latex_cell(value) -> str:
+    """One table cell as LaTeX: a number in math; "median (p5, p95)" as the median over its percentiles on a second
+    line (a one-column tabular, so the cell stays one row of the table); anything else as ``latex_math_text``."""
+    text = str(value)
+    number = latex_number(text)
+    if number is not None:
+        return f"${number}$"
+    if text in ("inf", "-inf"):
+        return "$\\infty$" if text == "inf" else "$-\\infty$"
+    match = _CELL.match(text)
+    if match:
+        parts = [latex_number(part) for part in match.groups()]
+        if all(part is not None for part in parts):
+            median, p5, p95 = parts
+            return f"\\begin{{tabular}}[t]{{@{{}}l@{{}}}}${median}$\\\\ (${p5}$, ${p95}$)\\end{{tabular}}"
+    return latex_math_text(text)
+
+
+# ASCII math in the suite's captions and labels, and its LaTeX; the first match at a place wins
+_MATH = [
+    (r"T_hat\(Phi\(x\)\) - A T_hat\(x\) - b\(h\(x\)\)", r"\hat T(\Phi(x)) - A\hat T(x) - b(h(x))"),
+    (r"\|T1_hat - T1\|", r"|\hat T_1 - T_1|"),
+    (r"T_hat\^-1\(z\)", r"\hat T^{-1}(z)"),
+    (r"T_hat\^-1", r"\hat T^{-1}"),
+    (r"T\^-1", r"T^{-1}"),
+    (r"T_hat", r"\hat T"),
+    (r"\bPhi\b", r"\Phi"),
+    (r"y \+ sigma N\(0, 1\)", r"y + \sigma\,\mathcal{N}(0, 1)"),
+    (r"\bR = sigma\^2", r"R = \sigma^2"),
+    (r"\bsigma\^2\b", r"\sigma^2"),
+    (r"\bsigma\b", r"\sigma"),
+    (r"\bQ = 1e-6 I\b", r"Q = 10^{-6} I"),
+    (r"\bR = 1e-4 I\b", r"R = 10^{-4} I"),
+    (r"\bP\(0\) = 0\.1 I\b", r"P(0) = 0.1\,I"),
+    (r"\bz\(0\) = 0\b", r"z(0) = 0"),
+    (r"\b(\d+)x(\d+)\b", r"\1\times \2"),
+    (r"\b(\d+)\^(\w+)\b", r"\1^{\2}"),
+    (r"\b(\d(?:\.\d+)?)e([-+]?\d+)\b", None),  # 1e-3: a number
+    (r"\b([TR])(\d)_Linf\b", r"L_\infty(\1_\2)"),
+    (r"\b([TR])(\d)_L([12])\b", r"L_\3(\1_\2)"),
+    (r"\bLinf\(T(\d)\)", r"L_\infty(T_\1)"),
+    (r"\bLinf\b", r"L_\infty"),
+    (r"\bL([12])\(T(\d)\)", r"L_\1(T_\2)"),
+    (r"\bL([12])\b", r"L_\1"),
+    (r"\b([TRxz])(\d)\b", r"\1_\2"),
+]
+_MATH_PATTERN = re.compile("|".join(f"({pattern})" for pattern, _ in _MATH))
+
+
+def latex_math_text(text: str) -> str:
+    """Plain text as LaTeX, its ASCII math (``T_hat(Phi(x)) - A T_hat(x) - b(h(x))``, ``Linf``, ``T1``, ``20x20``,
+    ``5^3``, ``1e-3``, ``sigma``) set in math and the rest escaped (``latex_text``)."""
+    out, position = [], 0
+    for match in _MATH_PATTERN.finditer(text):
+        out.append(latex_text(text[position : match.start()]))
+        out.append(f"${_math_of(match)}$")
+        position = match.end()
+    out.append(latex_text(text[position:]))
+    return "".join(out)
+
+
+def _math_of(match: re.Match) -> str:
+    """The LaTeX of the first of _MATH's patterns that matched."""
+    offset = 1
+    for pattern, replacement in _MATH:
+        groups = re.compile(pattern).groups
+        if match.group(offset) is not None:
+            found = match.group(offset)
+            if replacement is None:
+                return latex_number(found) or latex_text(found)
+            return _expand(replacement, re.compile(pattern).fullmatch(found).groups())
+        offset += groups + 1
+    raise AssertionError("a match of no pattern")
+
+
+def _expand(template: str, groups: tuple[str, ...]) -> str:
+    """``template`` with \\1, \\2, ... replaced by ``groups``; every other backslash is LaTeX's."""
+    return re.sub(r"\\(\d)", lambda reference: groups[int(reference.group(1)) - 1], template)
 
 
 def latex_text(text: str) -> str:

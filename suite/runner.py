@@ -182,8 +182,19 @@ def run_chunk(experiment: Experiment, indices: list[int], threads: int) -> list[
         if len(indices) > 1:  # find the repeat that raises; the others are kept
             return [record for i in indices for record in run_chunk(experiment, [i], threads)]
         return [_failure(experiment, problem, indices[0], error, time.perf_counter() - started)]
-    seconds = (time.perf_counter() - started) / len(indices)
-    return [record_of(experiment, problem, i, s, seconds) for i, s in zip(indices, solutions)]
+    seconds = _apportioned(time.perf_counter() - started, solutions)
+    return [record_of(experiment, problem, i, s, t) for i, s, t in zip(indices, solutions, seconds)]
+
+
+def _apportioned(elapsed: float, solutions) -> list[float]:
+    """A batch's wall time shared among its repeats by the optimizer iterations each took (its candidates' too):
+    the repeats of a batch train together, so this is each one's own training time as far as it can be told;
+    evenly where no iterations are counted (the power series solves once for every repeat)."""
+    work = [float(s.stats.get("iterations", 0)) + float(s.stats.get("candidate_iterations", 0)) for s in solutions]
+    total = sum(work)
+    if not total > 0:
+        return [elapsed / len(solutions)] * len(solutions)
+    return [elapsed * share / total for share in work]
 
 
 def _chunks(experiment: Experiment, missing: list[int], options: RunOptions, n_jobs: int) -> list[list[int]]:

@@ -19,7 +19,7 @@ from suite.experiment import Experiment
 from suite.run_options import RunOptions
 from suite.runner import RunReport, run_experiment
 from suite.store import ResultStore
-from suite.tracking import Tracker, TrackingUnavailable
+from suite.tracking import OWN_PROFILE, Tracker, TrackingUnavailable
 
 
 @dataclass(frozen=True)
@@ -35,9 +35,17 @@ class TrackingSession:
     unusable tracking backend is known before any training), ``finish`` with the repeats' records after it.
     Every failure is one call of ``warn`` ending in ``later`` (what to do instead); none raises."""
 
-    def __init__(self, experiment: Experiment, uri: str | None, warn: Callable[[str], None], later: str) -> None:
+    def __init__(
+        self,
+        experiment: Experiment,
+        uri: str | None,
+        warn: Callable[[str], None],
+        later: str,
+        profile: str = OWN_PROFILE,
+    ) -> None:
         self.experiment = experiment
         self.uri = uri
+        self.profile = profile  # the pipeline profile the runs belong to (their MLflow tag), or `own`
         self.warn = warn
         self.later = later
         self.tracker: Tracker | None = None
@@ -48,7 +56,7 @@ class TrackingSession:
     def begin(self) -> None:
         try:
             tracker = Tracker.connect(self.uri)
-            self.parent = tracker.begin(self.experiment)
+            self.parent = tracker.begin(self.experiment, self.profile)
             self.tracker = tracker
         except TrackingUnavailable as error:
             self.warn(f"{error}; {self.later}")
@@ -61,7 +69,7 @@ class TrackingSession:
             return
         started = time.perf_counter()
         try:
-            self.chunk_children += self.tracker.log_children(self.experiment, rows, self.parent)
+            self.chunk_children += self.tracker.log_children(self.experiment, rows, self.parent, profile=self.profile)
         except TrackingUnavailable as error:
             self.warn(f"{error}; {self.later}")
             self.tracker = None
@@ -71,7 +79,7 @@ class TrackingSession:
         if self.tracker is None or self.parent is None:
             return TrackedRun(report)
         try:
-            timing = self.tracker.log(self.experiment, frame, self.parent)
+            timing = self.tracker.log(self.experiment, frame, self.parent, profile=self.profile)
         except TrackingUnavailable as error:
             self.warn(f"{error}; {self.later}")
             return TrackedRun(report)
@@ -87,10 +95,11 @@ def run_tracked(
     track: bool = True,
     uri: str | None = None,
     warn: Callable[[str], None] = print,
+    profile: str = OWN_PROFILE,
 ) -> TrackedRun:
-    """``run_experiment`` into ``store``, logged to MLflow unless ``track`` is false."""
+    """``run_experiment`` into ``store``, logged to MLflow (tagged with ``profile``) unless ``track`` is false."""
     later = f"the results are stored anyway, and `obsbench sync --store {store.root}` logs them later"
-    session = TrackingSession(experiment, uri, warn, later)
+    session = TrackingSession(experiment, uri, warn, later, profile)
     report = run_experiment(
         experiment,
         store,

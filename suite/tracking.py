@@ -1,16 +1,31 @@
-"""MLflow tracking: one MLflow experiment per problem, a parent run per obsbench experiment, a child per repeat.
+"""MLflow tracking: a parent run per obsbench experiment, a run per repeat in an experiment of their own.
 
-Only the parent process talks to MLflow, before the parallel work (to resolve the parent run) and after it.
-The embedded default is SQLite ``mlflow.db`` in the working directory; ``MLFLOW_TRACKING_URI`` or an
-explicit URI points at a server instead. Logging is idempotent: the parent run is found again by the
-experiment's fingerprint tag, and only repeats without a child run are logged, so a resumed or synced
-experiment updates its runs and never duplicates them. A tracking failure never loses results: the
-store has them, and ``obsbench sync`` logs them later.
+Layout, for each problem (a black-box twin's runs go under its model problem's, ``bp1-bb`` under ``bp1``):
+
+* ``obsbench/<problem>``: one **parent run** per (obsbench experiment, profile): named by what differs between
+  the parents of a problem (``fast · pinn-greedy · fixed_linear=True, ...``), tagged ``obsbench.profile`` (the
+  pipeline profile, or ``own`` for a command's run), its settings as parameters, each norm's median under the
+  norm's own name (``T1_Linf``: the column the repeats sort in too) with ``_p5`` and ``_p95`` beside it, and as
+  artifacts the per-repeat records, the trained networks, the loss curves of every repeat on a log scale and the
+  percentiles as JSON. The page lists the parents alone, at a glance.
+* ``obsbench/<problem> · repeats``: one **run per repeat**, ``#007 fast pinn-greedy``, tagged ``obsbench.parent``
+  with its parent's id (the parent's description gives the filter), with the seed, status, norms, loss,
+  iterations, its own training time as its duration, and one loss curve over the whole schedule
+  (``train_loss_log10``, step = cumulative LM iteration; ``train_stage`` marks where each stage starts).
+
+Values are logged to 4 significant digits (the store keeps every bit). Only the parent process talks to MLflow,
+before the parallel work (to find or create the parent) and as each chunk is stored. On a database store
+(``sqlite:///mlflow.db``, the default, or a database server) a chunk's repeats go in as one transaction of bulk
+inserts into MLflow's own tables (MLflow's ``log_batch`` costs a transaction and tens of ms of Python per call);
+on a tracking server, through MLflow's client. Logging is idempotent: the parent is found again by fingerprint
+and profile, and only repeats without a run are logged, so a resumed or synced experiment never duplicates them.
+A tracking failure never loses results: the store has them, and ``obsbench sync`` logs them later.
 """
 
 from __future__ import annotations
 
 import contextlib
+import json
 import logging
 import os
 import platform
@@ -19,6 +34,7 @@ import tempfile
 import time
 import urllib.error
 import urllib.request
+import uuid
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -34,13 +50,19 @@ from suite.store import LOSS_CURVE, PARAMETERS, PLATFORM, components, decode_los
 
 DEFAULT_URI = "sqlite:///mlflow.db"
 FINGERPRINT_TAG = "obsbench.fingerprint"
+PROFILE_TAG = "obsbench.profile"
+PARENT_TAG = "obsbench.parent"
 REPEAT_TAG = "obsbench.repeat"
-LOSS_CURVE_METRIC = "train_loss"
+OWN_PROFILE = "own"  # the profile tag of a run made by a command rather than the pipeline
+# the training loss's decimal logarithm: MLflow draws a run's metric on a linear axis, where a loss falling from 1e2
+# to 1e-9 is a line along the floor
+LOSS_CURVE_METRIC = "train_loss_log10"
+STAGE_METRIC = "train_stage"
+SIGNIFICANT_DIGITS = 4
+# the MLflow UI opens an experiment of this kind in its model-training view (not the GenAI one)
+EXPERIMENT_TAGS = {"mlflow.experimentKind": "custom_model_development"}
 MLFLOW_BATCH_ENTITIES = 1000  # the most metrics, params and tags one log_batch request takes
 LOCK_TIMEOUT_S = 600
-# how far back an incremental search of a parent's children looks before the previous search: none beside a
-# local store (a lock orders the writers, on one clock), five minutes for a server (other machines' clocks)
-CLOCK_SKEW_MS = {"local": 0, "server": 300_000}
 HTTP_LIMITS = {"MLFLOW_HTTP_REQUEST_MAX_RETRIES": "1", "MLFLOW_HTTP_REQUEST_TIMEOUT": "10"}
 
 
@@ -136,18 +158,26 @@ def _environment_tags() -> dict[str, str]:
     }
 
 
+def rounded(value: float) -> float:
+    """``value`` to SIGNIFICANT_DIGITS significant digits (what the UI shows; the store keeps every bit)."""
+    return float(f"{value:.{SIGNIFICANT_DIGITS}g}")
+
+
 def aggregate_metrics(frame: pd.DataFrame, n: int) -> dict[str, float]:
-    """median, p5, p95 of every norm and component over the usable repeats, and the repeat counts."""
+    """Over the usable repeats: each norm's median under its own name (``T1_Linf``, the repeats' column) with
+    ``_p5`` and ``_p95`` beside it, the median loss, iterations and training time, and the repeat counts."""
     usable = frame[frame["status"].isin(USABLE_STATUSES)]
-    out = {"repeats": float(len(frame)), "failures": float(len(frame) - len(usable))}
-    for name in metric_names(n):
+    out = {}
+    names = metric_names(n)
+    for name in ["T1_Linf", *(name for name in names if name != "T1_Linf")]:  # the headline first (see _begin)
         summary = Summary.of(usable[name].to_numpy(dtype=float))
         if summary.count:
-            out.update({f"{name}_median": summary.median, f"{name}_p5": summary.p5, f"{name}_p95": summary.p95})
-    for name in ("loss", "wall_time_s"):
+            out.update({name: summary.median, f"{name}_p5": summary.p5, f"{name}_p95": summary.p95})
+    out.update({"n_repeats": float(len(frame)), "n_failed": float(len(frame) - len(usable))})
+    for name in ("loss", "iterations", "wall_time_s"):
         values = usable[name].to_numpy(dtype=float)
         if len(values) and np.isfinite(values).any():
-            out[f"{name}_median"] = float(np.nanmedian(values))
+            out[name] = float(np.nanmedian(values))
     return {k: float(v) for k, v in out.items()}
 
 
@@ -164,6 +194,168 @@ def mlflow_experiment_name(problem: str) -> str:
     return f"obsbench/{model_form or problem}"
 
 
+def repeats_experiment_name(problem: str) -> str:
+    """Where the runs of the repeats of ``obsbench/<problem>``'s parents go."""
+    return f"{mlflow_experiment_name(problem)} · repeats"
+
+
+def parent_name(experiment: Experiment, profile: str) -> str:
+    """What tells a problem's parents apart, first: the profile, the solver, the settings that differ."""
+    settings = ", ".join(f"{k}={v}" for k, v in experiment.differing.items())
+    seed = f" · root_seed={experiment.root_seed}" if experiment.root_seed else ""
+    return f"{profile} · {experiment.solver}" + (f" · {settings}" if settings else "") + seed
+
+
+def curve_metrics(cell) -> tuple[list[tuple[int, float]], list[tuple[int, float]]]:
+    """A repeat's stored loss curve as one series over the whole schedule: (cumulative LM iteration, loss), and
+    where each stage starts: (cumulative iteration, stage number)."""
+    series, starts = [], []
+    offset, current, last = 0, None, 0
+    for stage, iterations, loss in decode_loss_curve(cell):
+        if stage != current:
+            offset += last
+            current, last = stage, 0
+            starts.append((offset, float(stage)))
+        last = max(last, iterations)
+        if np.isfinite(loss):
+            series.append((offset + iterations, float(loss)))
+    return series, starts
+
+
+@dataclass(frozen=True)
+class RepeatRun:
+    """One repeat's run, ready to write: everything MLflow holds of it."""
+
+    run_id: str
+    name: str
+    start_ms: int
+    end_ms: int
+    status: str  # MLflow's: FINISHED, FAILED
+    tags: dict[str, str]
+    params: dict[str, str]
+    metrics: list[tuple[str, float, int]]  # (key, value, step)
+
+
+def repeat_runs(experiment: Experiment, frame: pd.DataFrame, parent: str, profile: str, base_ms: int):
+    """The runs of ``frame``'s repeats: ordered by repeat (each starts ``repeat`` ms after ``base_ms``, so the UI's
+    order by start time is the repeats' order), each lasting its own training time."""
+    names = metric_names(components(frame))
+    runs = []
+    for values in frame.to_dict("records"):
+        repeat = int(values["repeat"])
+        seconds = float(values["wall_time_s"]) if np.isfinite(float(values["wall_time_s"])) else 0.0
+        start = base_ms + repeat
+        tags = {
+            PARENT_TAG: parent,
+            PROFILE_TAG: profile,
+            FINGERPRINT_TAG: experiment.fingerprint,
+            REPEAT_TAG: str(repeat),
+            "status": str(values["status"]),
+            "message": str(values["message"])[:5000],
+            "solver": experiment.solver,
+        }
+        if isinstance(values.get(PLATFORM), str):  # where its numbers were computed (older stores: not known)
+            tags["obsbench.platform"] = values[PLATFORM]
+        metrics = [
+            (key, rounded(float(values[key])), 0)
+            for key in (*names, "loss", "iterations", "wall_time_s")
+            if np.isfinite(float(values[key]))
+        ]
+        series, starts = curve_metrics(values.get(LOSS_CURVE))
+        metrics += [(LOSS_CURVE_METRIC, rounded(float(np.log10(loss))), step) for step, loss in series if loss > 0]
+        metrics += [(STAGE_METRIC, stage, step) for step, stage in starts]
+        metrics = list(dict.fromkeys(metrics))  # a stage's first point may repeat the last one's (as log_batch does)
+        usable = str(values["status"]) in USABLE_STATUSES
+        runs.append(
+            RepeatRun(
+                run_id=uuid.uuid4().hex,
+                name=f"#{repeat:03d} {profile} {experiment.solver}",
+                start_ms=start,
+                end_ms=start + int(round(1000 * seconds)),
+                status="FINISHED" if usable else "FAILED",
+                tags=tags,
+                params={"seed": str(values["seed"]), "repeat": str(repeat)},
+                metrics=metrics,
+            )
+        )
+    return runs
+
+
+def _write_in_one_transaction(store, experiment_id: str, runs: list[RepeatRun]) -> None:
+    """The runs, their tags, params, metrics and latest metrics as bulk inserts into MLflow's own tables (its
+    models' table definitions, so the columns are the installed MLflow's), in one transaction."""
+    from mlflow.store.tracking.dbmodels.models import SqlLatestMetric, SqlMetric, SqlParam, SqlRun, SqlTag
+    from sqlalchemy import insert
+
+    location = store.get_experiment(experiment_id).artifact_location
+    rows: dict[type, list[dict]] = {SqlRun: [], SqlTag: [], SqlParam: [], SqlMetric: [], SqlLatestMetric: []}
+    user = _user()
+    for run in runs:
+        artifacts = f"{location.rstrip('/')}/{run.run_id}/artifacts"
+        rows[SqlRun].append(
+            {
+                "run_uuid": run.run_id,
+                "name": run.name,
+                "artifact_uri": artifacts,
+                "experiment_id": int(experiment_id),
+                "source_type": "UNKNOWN",
+                "source_name": "",
+                "entry_point_name": "",
+                "user_id": user,
+                "status": run.status,
+                "start_time": run.start_ms,
+                "end_time": run.end_ms,
+                "deleted_time": None,
+                "source_version": "",
+                "lifecycle_stage": "active",
+            }
+        )
+        tags = {**run.tags, "mlflow.runName": run.name, "mlflow.user": user}
+        rows[SqlTag] += [{"key": k, "value": v, "run_uuid": run.run_id} for k, v in tags.items()]
+        rows[SqlParam] += [{"key": k, "value": v, "run_uuid": run.run_id} for k, v in run.params.items()]
+        latest: dict[str, tuple[int, float]] = {}
+        for key, value, step in run.metrics:
+            rows[SqlMetric].append(
+                {"run_uuid": run.run_id, "key": key, "value": value, "timestamp": run.end_ms, "step": step,
+                 "is_nan": False}
+            )  # fmt: skip
+            if key not in latest or (step, value) > latest[key]:
+                latest[key] = (step, value)
+        rows[SqlLatestMetric] += [
+            {"run_uuid": run.run_id, "key": key, "value": value, "timestamp": run.end_ms, "step": step, "is_nan": False}
+            for key, (step, value) in latest.items()
+        ]
+    with store.ManagedSessionMaker() as session:
+        for model, entries in rows.items():
+            if entries:
+                session.execute(insert(model.__table__), entries)
+
+
+def _logged_in_database(store, parent: str) -> set[int]:
+    """The repeat numbers of the runs tagged with ``parent`` as their parent, from MLflow's tags table."""
+    from mlflow.store.tracking.dbmodels.models import SqlTag
+    from sqlalchemy import and_, select
+    from sqlalchemy.orm import aliased
+
+    by_parent, by_repeat = aliased(SqlTag), aliased(SqlTag)
+    query = (
+        select(by_repeat.value)
+        .join(by_parent, by_parent.run_uuid == by_repeat.run_uuid)
+        .where(and_(by_parent.key == PARENT_TAG, by_parent.value == parent, by_repeat.key == REPEAT_TAG))
+    )
+    with store.ManagedSessionMaker() as session:
+        return {int(value) for (value,) in session.execute(query)}
+
+
+def _user() -> str:
+    try:
+        import getpass
+
+        return getpass.getuser()
+    except Exception:  # no user name in this environment (a container without a passwd entry)
+        return "unknown"
+
+
 @dataclass
 class Tracker:
     """Logs experiments to one MLflow backend; ``begin`` before the parallel work, ``log`` after it."""
@@ -174,8 +366,7 @@ class Tracker:
     def __post_init__(self) -> None:
         self._client = None
         self._lock = None
-        # per parent run: the repeats known to have a child, and when (ms) the search that found them began
-        self._known_children: dict[str, tuple[set[int], int]] = {}
+        self._experiment_ids: dict[str, str] = {}
 
     @classmethod
     def connect(cls, uri: str | None = None) -> Tracker:
@@ -203,10 +394,21 @@ class Tracker:
                 self._client = self._call("open the tracking store", build)
         return self._client
 
+    @property
+    def database(self):
+        """MLflow's database store behind the client (sqlite, a database server), or None (a tracking server)."""
+        try:
+            from mlflow.store.tracking.sqlalchemy_store import SqlAlchemyStore
+
+            store = self.client._tracking_client.store
+        except (ImportError, AttributeError):  # another MLflow layout: the client's own calls then
+            return None
+        return store if isinstance(store, SqlAlchemyStore) else None
+
     @contextlib.contextmanager
     def serialised(self):
         """Hold a lock beside a local store (``sqlite:///file`` or a folder) for a search-then-create, so that
-        concurrent runs of one experiment on this machine make one parent run and one child per repeat. A
+        concurrent runs of one experiment on this machine make one parent run and one run per repeat. A
         tracking server is shared with other machines, where no local lock reaches: there it is a no-op."""
         local = _local_store_path(self.uri)
         if local is None:
@@ -238,78 +440,83 @@ class Tracker:
             message = f"MLflow ({self.uri}) failed to {what}: {type(error).__name__}: {first}"
             raise TrackingUnavailable(message) from None
 
-    def _experiment_id(self, problem: str) -> str:
-        name = mlflow_experiment_name(problem)
-        found = self._call("look up an experiment", self.client.get_experiment_by_name, name)
-        if found is not None:
-            return found.experiment_id
-        return self._call("create an experiment", self.client.create_experiment, name)
+    def _experiment_id(self, name: str) -> str:
+        if name not in self._experiment_ids:
+            found = self._call("look up an experiment", self.client.get_experiment_by_name, name)
+            if found is None:
+                found_id = self._call("create an experiment", self.client.create_experiment, name, tags=EXPERIMENT_TAGS)
+            else:
+                found_id = found.experiment_id
+                for key, value in EXPERIMENT_TAGS.items():  # made by an earlier version: open it in the ML view
+                    if found.tags.get(key) != value:
+                        self._call("tag an experiment", self.client.set_experiment_tag, found_id, key, value)
+            self._experiment_ids[name] = found_id
+        return self._experiment_ids[name]
 
-    def begin(self, experiment: Experiment) -> str:
-        """The parent run of ``experiment`` (found by fingerprint, or created); returns its id."""
+    def begin(self, experiment: Experiment, profile: str = OWN_PROFILE) -> str:
+        """The parent run of ``experiment`` in ``profile`` (found by fingerprint and profile, or created)."""
         with self.serialised():
-            return self._begin(experiment)
+            return self._begin(experiment, profile)
 
-    def _begin(self, experiment: Experiment) -> str:
-        experiment_id = self._experiment_id(experiment.problem)
-        runs = self._call(
-            "search runs",
-            self.client.search_runs,
-            [experiment_id],
-            filter_string=f"tags.`{FINGERPRINT_TAG}` = '{experiment.fingerprint}'",
-            max_results=1,
-        )
+    def _begin(self, experiment: Experiment, profile: str) -> str:
+        experiment_id = self._experiment_id(mlflow_experiment_name(experiment.problem))
+        query = f"tags.`{FINGERPRINT_TAG}` = '{experiment.fingerprint}' and tags.`{PROFILE_TAG}` = '{profile}'"
+        runs = self._call("search runs", self.client.search_runs, [experiment_id], filter_string=query, max_results=1)
         if runs:
             return runs[0].info.run_id
         from mlflow.entities import Param, RunTag
 
+        repeats = repeats_experiment_name(experiment.problem)
         run = self._call(
             "create a run",
             self.client.create_run,
             experiment_id,
-            run_name=experiment.label,
+            run_name=parent_name(experiment, profile),
             tags={
                 FINGERPRINT_TAG: experiment.fingerprint,
+                PROFILE_TAG: profile,
                 "obsbench.label": experiment.label,
-                # the run's description in the MLflow UI
-                "mlflow.note.content": (
-                    f"{experiment.solver} on {experiment.problem}, {experiment.repeats} seeded repeats (root seed "
-                    f"{experiment.root_seed}); settings that differ from the defaults: "
-                    f"{', '.join(f'{k}={v}' for k, v in experiment.differing.items()) or 'none'}. One child run "
-                    "per repeat; aggregate metrics (median, p5, p95 over the usable repeats) on this run."
-                ),
             },
         )
-        params = {"problem": experiment.problem, "solver": experiment.solver, "root_seed": experiment.root_seed}
-        params.update({f"solver.{k}": v for k, v in experiment.resolved_settings.items()})
-        tags = _environment_tags()
+        parent = run.info.run_id
+        note = (
+            f"**{experiment.solver}** on **{experiment.problem}** (profile {profile}): {experiment.repeats} seeded "
+            f"repeats, root seed {experiment.root_seed}; settings that differ from the defaults: "
+            f"{', '.join(f'{k}={v}' for k, v in experiment.differing.items()) or 'none'}.\n\n"
+            "Metrics: each norm's median over the usable repeats under its own name (`T1_Linf`), with `_p5` and "
+            "`_p95`. Artifacts: the per-repeat records, the networks (`obsbench observe --load`), every repeat's "
+            "loss curve (`loss_curves.png`) and the percentiles (`percentiles.json`).\n\n"
+            f"Its repeats are runs of the experiment **{repeats}**: search there for "
+            f"`tags.obsbench.parent = '{parent}'`."
+        )
+        # what differs first: MLflow's compare view draws the first parameters (and the first metric: T1_Linf)
+        params = {f"solver.{k}": v for k, v in experiment.differing.items()}
+        params.update({"problem": experiment.problem, "solver": experiment.solver, "root_seed": experiment.root_seed})
+        rest = {k: v for k, v in experiment.resolved_settings.items() if k not in experiment.differing}
+        params.update({f"solver.{k}": v for k, v in rest.items()})
+        tags = {**_environment_tags(), "mlflow.note.content": note}
         self._call(
             "log the config",
             self.client.log_batch,
-            run.info.run_id,
+            parent,
             params=[Param(k, str(v)[:6000]) for k, v in params.items()],
             tags=[RunTag(k, v) for k, v in tags.items()],
         )
-        return run.info.run_id
+        return parent
 
     def logged_repeats(self, parent: str, experiment_id: str) -> set[int]:
-        """The repeats of ``parent`` that have a child run. The first call lists every child; later calls of
-        this tracker list only the children that ended since its previous search began (every child is closed
-        at its logger's ``now``, taken under the lock after that search), so logging in chunks costs linear,
-        not quadratic, time in the children, and children another process logged meanwhile are still seen."""
-        skew = CLOCK_SKEW_MS["local" if _local_store_path(self.uri) is not None else "server"]
-        searched = int(time.time() * 1000)
-        known, since = self._known_children.get(parent, (set(), None))
-        query = f"tags.mlflow.parentRunId = '{parent}'"
-        if since is not None:
-            query += f" and attributes.end_time >= {since - skew}"
-        repeats, token = set(known), None
+        """The repeats of ``parent`` that have a run, whoever logged them: on a database store one query of MLflow's
+        tags table, on a server a search of the repeats' experiment."""
+        database = self.database
+        if database is not None:
+            return self._call("list the repeats' runs", _logged_in_database, database, parent)
+        repeats, token = set(), None
         while True:
             page = self._call(
-                "list child runs",
+                "list the repeats' runs",
                 self.client.search_runs,
                 [experiment_id],
-                filter_string=query,
+                filter_string=f"tags.`{PARENT_TAG}` = '{parent}'",
                 max_results=1000,
                 page_token=token,
             )
@@ -317,17 +524,19 @@ class Tracker:
             token = page.token
             if not token:
                 break
-        self._known_children[parent] = (repeats, searched)
-        return set(repeats)
+        return repeats
 
-    def log_figures(self, experiment: Experiment, figures: list[Path]) -> None:
+    def log_figures(self, experiment: Experiment, figures: list[Path], profile: str = OWN_PROFILE) -> None:
         """Attach figures (made after the runs, by the pipeline) to the experiment's parent run."""
-        parent = self.begin(experiment)
+        parent = self.begin(experiment, profile)
         for figure in figures:
             self._call("upload a figure", self.client.log_artifact, parent, str(figure), "figures")
 
-    def log(self, experiment: Experiment, frame: pd.DataFrame, parent: str, figures: list[Path] = ()) -> dict:
-        """Aggregate metrics and artifacts on the parent; one child per repeat not logged yet. Returns timings."""
+    def log(
+        self, experiment: Experiment, frame: pd.DataFrame, parent: str, figures: list[Path] = (), *, profile: str = ""
+    ) -> dict:
+        """The parent's aggregates, artifacts and true duration (the repeats' training time); a run per repeat not
+        logged yet. Returns timings."""
         from mlflow.entities import Metric
 
         started = time.perf_counter()
@@ -337,85 +546,96 @@ class Tracker:
             "log aggregate metrics",
             self.client.log_batch,
             parent,
-            metrics=[Metric(k, v, now, 0) for k, v in aggregates.items() if np.isfinite(v)],
+            metrics=[Metric(k, rounded(v), now, 0) for k, v in aggregates.items() if np.isfinite(v)],
         )
-        logged = self.log_children(experiment, frame, parent)
+        logged = self.log_children(experiment, frame, parent, profile=profile)
         children = time.perf_counter() - started
         with tempfile.TemporaryDirectory() as folder:
-            records = Path(folder) / f"{experiment.slug}.records.csv"
+            folder = Path(folder)
+            records = folder / f"{experiment.slug}.records.csv"
             frame.drop(columns=[PARAMETERS, LOSS_CURVE], errors="ignore").to_csv(records, index=False)
-            self._call("upload the records", self.client.log_artifact, parent, str(records))
-            networks = export_networks(experiment, frame, Path(folder) / f"{experiment.slug}.networks.npz")
+            uploads = [(records, None)]
+            networks = export_networks(experiment, frame, folder / f"{experiment.slug}.networks.npz")
             if networks is not None:
-                self._call("upload the networks", self.client.log_artifact, parent, str(networks))
-            for figure in figures:
-                self._call("upload a figure", self.client.log_artifact, parent, str(figure), "figures")
-        self._call("close the parent run", self.client.set_terminated, parent)
+                uploads.append((networks, None))
+            percentiles = folder / "percentiles.json"
+            percentiles.write_text(json.dumps(aggregates, indent=2, sort_keys=True) + "\n")
+            uploads.append((percentiles, None))
+            curves = _loss_curves_figure(experiment, frame, folder / "loss_curves.png")
+            if curves is not None:
+                uploads.append((curves, None))
+            uploads += [(Path(figure), "figures") for figure in figures]
+            for path, where in uploads:
+                self._call("upload an artifact", self.client.log_artifact, parent, str(path), where)
+        start = self._call("read the parent run", self.client.get_run, parent).info.start_time
+        seconds = pd.to_numeric(frame["wall_time_s"], errors="coerce").fillna(0).sum()
+        # the parent lasts its repeats' training time (what sync logs later says the same)
+        self._call("close the parent run", self.client.set_terminated, parent, end_time=int(start + 1000 * seconds))
         return {"children_logged": logged, "seconds": time.perf_counter() - started, "children_s": children}
 
-    def log_children(self, experiment: Experiment, frame: pd.DataFrame, parent: str) -> int:
-        """One child run per repeat of ``frame`` that has none yet (also a chunk as it finishes, while the others
-        train: ``log`` then finds them logged); returns how many it logged."""
-        experiment_id = self._call("read the parent run", self.client.get_run, parent).info.experiment_id
+    def log_children(self, experiment: Experiment, frame: pd.DataFrame, parent: str, *, profile: str = "") -> int:
+        """A run per repeat of ``frame`` that has none yet (also a chunk as it finishes, while the others train:
+        ``log`` then finds them logged); returns how many it logged."""
+        parent_run = self._call("read the parent run", self.client.get_run, parent)
+        profile = profile or parent_run.data.tags.get(PROFILE_TAG, OWN_PROFILE)
+        experiment_id = self._experiment_id(repeats_experiment_name(experiment.problem))
         with self.serialised():  # another process logging the same repeats waits, then finds them logged
-            return len(self._log_children(experiment, frame, parent, experiment_id, int(time.time() * 1000)))
+            done = self.logged_repeats(parent, experiment_id)
+            pending = frame[~frame["repeat"].astype(int).isin(done)]
+            runs = repeat_runs(experiment, pending, parent, profile, parent_run.info.start_time)
+            if runs:
+                self._write(experiment_id, runs)
+        return len(runs)
 
-    def _log_children(self, experiment: Experiment, frame: pd.DataFrame, parent: str, experiment_id: str, now: int):
-        """One child run per repeat that has none yet; returns the repeats logged."""
+    def _write(self, experiment_id: str, runs: list[RepeatRun]) -> None:
+        database = self.database
+        if database is not None:
+            self._call("log the repeats", _write_in_one_transaction, database, experiment_id, runs)
+            return
         from mlflow.entities import Metric, Param
 
-        done = self.logged_repeats(parent, experiment_id)
-        pending = frame[~frame["repeat"].astype(int).isin(done)]
-        known = self._known_children[parent][0]  # what this call logs is added as it is closed
-        names = metric_names(components(frame))
-        for row in pending.itertuples(index=False):
-            values = row._asdict()
-            # the run's times are the training's (wall_time_s per repeat), not the few ms logging takes
-            seconds = float(values["wall_time_s"]) if np.isfinite(float(values["wall_time_s"])) else 0.0
-            # the tags go in with the run (one transaction fewer than in log_batch)
-            tags = {
-                "mlflow.parentRunId": parent,
-                REPEAT_TAG: str(values["repeat"]),
-                "status": str(values["status"]),
-                "message": str(values["message"])[:5000],
-            }
-            if isinstance(values.get(PLATFORM), str):  # where its numbers were computed (older stores: not known)
-                tags["obsbench.platform"] = values[PLATFORM]
-            child = self._call(
-                "create a child run",
-                self.client.create_run,
-                experiment_id,
-                start_time=now - int(1000 * seconds),
-                run_name=f"#{values['repeat']} seed {values['seed']} {values['status']}",
-                tags=tags,
-            )
-            metrics = [
-                Metric(k, float(values[k]), now, 0)
-                for k in (*names, "loss", "iterations", "wall_time_s")
-                if np.isfinite(float(values[k]))
-            ]
-            # the loss curve, a series per stage (train_loss/stage_01, ...: MLflow groups them in one section),
-            # stepped by the stage's iterations; older stores have none. One request (one transaction) per
-            # MLFLOW_BATCH_ENTITIES, the first with the params and tags
-            metrics += [
-                Metric(f"{LOSS_CURVE_METRIC}/stage_{stage:02d}", loss, now, iterations)
-                for stage, iterations, loss in decode_loss_curve(values.get(LOSS_CURVE))
-                if np.isfinite(loss)
-            ]
-            params = [Param("seed", str(values["seed"])), Param("repeat", str(values["repeat"]))]
+        for run in runs:  # a tracking server: its REST calls, a few per repeat
+            created = self._call(
+                "create a repeat's run", self.client.create_run, experiment_id, start_time=run.start_ms,
+                run_name=run.name, tags=run.tags,
+            )  # fmt: skip
+            metrics = [Metric(key, value, run.end_ms, step) for key, value, step in run.metrics]
+            params = [Param(k, v) for k, v in run.params.items()]
             room = MLFLOW_BATCH_ENTITIES - len(params)
             batches = [metrics[:room]] + [
-                metrics[start : start + MLFLOW_BATCH_ENTITIES]
-                for start in range(room, len(metrics), MLFLOW_BATCH_ENTITIES)
+                metrics[i : i + MLFLOW_BATCH_ENTITIES] for i in range(room, len(metrics), MLFLOW_BATCH_ENTITIES)
             ]
             for index, batch in enumerate(batches):
                 self._call(
-                    "log a repeat",
-                    self.client.log_batch,
-                    child.info.run_id,
-                    metrics=batch,
+                    "log a repeat", self.client.log_batch, created.info.run_id, metrics=batch,
                     params=params if index == 0 else [],
-                )
-            self._call("close a child run", self.client.set_terminated, child.info.run_id, end_time=now)
-            known.add(int(values["repeat"]))
-        return pending
+                )  # fmt: skip
+            self._call(
+                "close a repeat's run", self.client.set_terminated, created.info.run_id, status=run.status,
+                end_time=run.end_ms,
+            )  # fmt: skip
+
+
+def _loss_curves_figure(experiment: Experiment, frame: pd.DataFrame, path: Path) -> Path | None:
+    """Every repeat's loss over its whole schedule (cumulative LM iterations) on a log scale, the median bold."""
+    curves = [curve_metrics(cell)[0] for cell in frame.get(LOSS_CURVE, [])]
+    curves = [curve for curve in curves if curve]
+    if not curves:
+        return None
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    figure, ax = plt.subplots(figsize=(6.4, 4.0), layout="constrained")
+    for curve in curves:
+        steps, losses = zip(*curve)
+        ax.plot(steps, losses, color="C0", alpha=max(0.05, min(0.6, 8 / len(curves))), linewidth=0.8)
+    ax.set_yscale("log")
+    ax.set_xlabel("LM iterations, all stages")
+    ax.set_ylabel("training loss")
+    ax.set_title(f"{experiment.label}: {len(curves)} repeats", fontsize=9)
+    ax.grid(True, which="both", alpha=0.3)
+    figure.savefig(path, dpi=120)
+    plt.close(figure)
+    return path

@@ -50,10 +50,28 @@ def test_dvcs_specs_compile_with_the_bundled_vega_lite_and_print_a_real_minus(tm
     plots = json.loads(shown.stdout)["data"]
     assert set(plots) == set(_dvc_yaml_plots())
     spec = next(iter(plots.values()))[0]["content"]
-    assert spec["$schema"].endswith("vega-lite/v5.json")  # the major version the bundle carries
+    assert spec["$schema"].endswith(f"vega-lite/v{VEGA_LITE_VERSION.split('.')[0]}.json")  # the bundle's major
     svg = vl_convert.vegalite_to_svg(spec, vl_version=VEGA_LITE_VERSION)
     # the x axis runs over negative s: its labels carry U+2212, which the page's charset keeps readable
     assert "\u2212" in svg and "<path" in svg
+
+
+def test_every_plot_draws_the_median_over_its_5_to_95_percentile_band_on_a_log_scale_a_colour_per_solver():
+    # the default template drew medians only, on a linear axis, two series in one colour told apart by dashes,
+    # with a smoothing slider; and vega warned "Infinite extent for field 's'" in the browser's console
+    shown = subprocess.run([*DVC, "plots", "show", "--json"], cwd=ROOT, capture_output=True, text=True, timeout=300)
+    assert shown.returncode == 0, shown.stderr[-2000:]
+    for name, drawings in json.loads(shown.stdout)["data"].items():
+        spec = drawings[0]["content"]
+        band, median = spec["layer"]
+        assert band["mark"]["type"] == "area" and band["encoding"]["y2"]["field"] == "p95", name
+        assert median["mark"]["type"] == "line" and median["encoding"]["y"]["field"] == "median", name
+        assert band["encoding"]["y"]["scale"]["type"] == median["encoding"]["y"]["scale"]["type"] == "log"
+        assert spec["encoding"]["color"]["field"] == "solver" and "params" not in spec  # no smoothing slider
+        values = spec["data"]["values"]
+        assert len({row["solver"] for row in values}) >= 2
+        assert all(float(r["p5"]) > 0 and float(r["p95"]) >= float(r["median"]) >= float(r["p5"]) for r in values)
+        vl_convert.vegalite_to_svg(spec, vl_version=VEGA_LITE_VERSION)  # compiles with no error
 
 
 def _dvc_yaml_plots() -> list[str]:

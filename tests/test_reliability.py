@@ -501,9 +501,8 @@ def test_two_concurrent_runs_on_a_fresh_tracking_store_log_one_parent_and_one_ch
         _, stderr = process.communicate(timeout=300)
         assert process.returncode == 0 and b"warning" not in stderr, stderr.decode()[-3000:]
     mlflow.set_tracking_uri(uri)
-    runs = mlflow.search_runs(experiment_names=["obsbench/bp1"])
-    parents = runs[runs["tags.mlflow.parentRunId"].isna()]
-    children = runs[runs["tags.mlflow.parentRunId"].notna()]
+    parents = mlflow.search_runs(experiment_names=["obsbench/bp1"])
+    children = mlflow.search_runs(experiment_names=["obsbench/bp1 · repeats"])
     assert len(parents) == 1
     assert sorted(children["tags.obsbench.repeat"].astype(int)) == list(range(6))
 

@@ -87,10 +87,14 @@ def test_the_comparison_puts_the_paper_beside_ours_with_the_ratio_of_medians():
 
 def test_latex_is_escaped_and_uses_booktabs():
     table = reporting.error_table({"PINN_greedy & co": frame_of([1.0, 2.0])})
-    latex = reporting.to_latex(table, "errors of T_1 at 50% & more", "tab:x")
+    latex = reporting.to_latex(table, "errors of T_1 at 50% & more on the 20x20 grid, Linf(T1) below 1e-3", "tab:x")
     assert r"\toprule" in latex and r"\bottomrule" in latex and r"\label{tab:x}" in latex
-    assert r"PINN\_greedy \& co" in latex and r"T\_1 at 50\% \& more" in latex
+    assert r"PINN\_greedy" in latex and r"\& co" in latex and r"T\_1 at 50\% \& more" in latex
     assert "_ratio" not in latex
+    # paper-ready: numbers, norms and components in math, percentiles under the median, ASCII math in the caption
+    assert r"$20\times 20$" in latex and r"$L_\infty(T_1)$ below $10^{-3}$" in latex
+    assert r"$T_1$ & $L_\infty$" in latex
+    assert r"\begin{tabular}[t]{@{}l@{}}$1.5$\\ ($1.05$, $1.95$)\end{tabular}" in latex
 
 
 def test_the_report_says_which_profile_made_it():
@@ -98,7 +102,8 @@ def test_the_report_says_which_profile_made_it():
 
     text = profile_statement(load_profile(name="quick"))
     assert text.startswith("\\noindent Made by the profile quick of params.yaml")
-    assert "pinn-greedy: 6 repeats (max\\_iterations=10)" in text and "best of 2 by training loss" in text
+    assert "\\item pinn-greedy: 6 repeats; max\\_iterations=10" in text and "best of 2 by training loss" in text
+    assert "\\raggedright" in text  # a long setting never runs into the margin
     assert "_" not in text.replace("\\_", "")  # every underscore escaped for LaTeX
 
 
@@ -414,16 +419,19 @@ def test_dvc_plots_draws_only_the_intended_plots():
     assert titles and all(entry[title].get("y") for entry, title in zip(pipeline_file["plots"], titles))
 
 
-def test_wide_tables_shrink_to_the_text_width_and_angle_brackets_print_as_such(tmp_path):
-    # the beside and inverse tables ran off the page; "x2 <= -0.6" printed as "x2 ¡= -0.6" in the default font
+def test_wide_tables_wrap_to_the_text_width_and_angle_brackets_print_as_such(tmp_path):
+    # the beside and inverse tables ran off the page, then were shrunk below \small; "x2 <= -0.6" printed as
+    # "x2 ¡= -0.6" in the default font. A table of long text now wraps its text columns in a tabularx
     assert reporting.latex_text("a < b > c") == r"a \textless{} b \textgreater{} c"
-    table = reporting.error_table({"PINN greedy": frame_of([1.0, 2.0, 3.0])})
-    wide = reporting.to_latex(table, "x <= 1", "tab:w", fit_width=True)
-    assert wide.count(r"\resizebox{\ifdim\width>\linewidth\linewidth\else\width\fi}{!}{\begin{tabular}") == 1
-    assert r"\end{tabular}}" in wide and r"x \textless{}= 1" in wide
-    assert r"\resizebox" not in reporting.to_latex(table, "t", "tab:n")
+    frame = pd.DataFrame({"inverse": ["Newton + restarts (3 per axis)", "Newton"], "settled": ["100.0%", "57.1%"]})
+    wide = reporting.to_latex(frame.set_index("inverse"), "x <= 1", "tab:w", fit_width=True)
+    assert r"\begin{tabularx}{\linewidth}{Xl}" in wide and wide.count(r"\end{tabularx}") == 1
+    assert r"x \textless{}= 1" in wide and r"\resizebox" not in wide
+    numbers = reporting.to_latex(reporting.error_table({"PINN greedy": frame_of([1.0, 2.0, 3.0])}), "t", "tab:n",
+                                 fit_width=True)  # fmt: skip
+    assert "tabularx" not in numbers  # nothing to wrap: numbers keep their width
     _pdflatex_or_skip()
-    document = "\\documentclass{article}\\usepackage{booktabs}\\usepackage{graphicx}\\begin{document}\n"
+    document = "\\documentclass{article}\\usepackage{booktabs}\\usepackage{tabularx}\\begin{document}\n"
     (tmp_path / "w.tex").write_text(document + wide + "\n\\end{document}\n")
     _compiles(tmp_path, "w.tex")
 

@@ -221,6 +221,21 @@ def _sqlite_uri(folder: Path) -> str:
     return f"sqlite:///{folder / 'mlflow.db'}"
 
 
+def parents_and_repeats(uri: str, problem: str = "bp1"):
+    """The parent runs of obsbench/<problem> and the repeats' runs of obsbench/<problem> · repeats."""
+    mlflow.set_tracking_uri(uri)
+    parents = mlflow.search_runs(experiment_names=[f"obsbench/{problem}"])
+    repeats = mlflow.search_runs(experiment_names=[f"obsbench/{problem} · repeats"])
+    return parents, repeats
+
+
+def repeats_of(client, parent: str):
+    """The runs of ``parent``'s repeats, as MlflowClient Run objects."""
+    problem = client.get_run(parent).data.params["problem"]
+    experiment = client.get_experiment_by_name(f"obsbench/{problem.removesuffix('-bb')} · repeats")
+    return client.search_runs([experiment.experiment_id], f"tags.`obsbench.parent` = '{parent}'", max_results=1000)
+
+
 def test_tracking_logs_a_parent_and_one_child_per_repeat_and_resumes_without_duplicates(tmp_path, monkeypatch):
     monkeypatch.chdir(tmp_path)  # artifacts of the embedded store land in ./mlruns
     uri = _sqlite_uri(tmp_path)
@@ -231,17 +246,20 @@ def test_tracking_logs_a_parent_and_one_child_per_repeat_and_resumes_without_dup
         parent = tracker.begin(experiment)
         report = run_experiment(experiment, store)
         tracker.log(experiment, report.frame, parent)
-    mlflow.set_tracking_uri(uri)
-    runs = mlflow.search_runs(experiment_names=["obsbench/bp1"])
-    parents = runs[runs["tags.mlflow.parentRunId"].isna()]
-    children = runs[runs["tags.mlflow.parentRunId"].notna()]
-    assert len(parents) == 1 and len(children) == 3
+    parents, children = parents_and_repeats(uri)
+    assert len(parents) == 1 and len(children) == 3 and set(children["tags.obsbench.parent"]) == {parent}
     frame = store.load(fast_experiment(3))
-    assert parents["metrics.T1_Linf_median"].iloc[0] == pytest.approx(frame["T1_Linf"].median(), rel=1e-12)
+    # the parent's median sorts in the repeats' own column; values to 4 significant digits (the store keeps all)
+    assert parents["metrics.T1_Linf"].iloc[0] == pytest.approx(frame["T1_Linf"].median(), rel=5e-4)
+    assert {"metrics.T1_Linf_p5", "metrics.T1_Linf_p95", "metrics.n_repeats"} <= set(parents.columns)
     by_repeat = children.set_index(children["tags.obsbench.repeat"].astype(int)).sort_index()
-    np.testing.assert_allclose(by_repeat["metrics.T2_L2"].to_numpy(), frame["T2_L2"].to_numpy(), rtol=1e-12)
+    np.testing.assert_allclose(by_repeat["metrics.T2_L2"].to_numpy(), frame["T2_L2"].to_numpy(), rtol=5e-4)
+    assert set(parents["tags.obsbench.profile"]) == set(children["tags.obsbench.profile"]) == {"own"}
     artifacts = [a.path for a in mlflow.MlflowClient(uri).list_artifacts(parents["run_id"].iloc[0])]
     assert any(p.endswith(".records.csv") for p in artifacts) and any(p.endswith(".networks.npz") for p in artifacts)
+    assert {"loss_curves.png", "percentiles.json"} <= set(artifacts)
+    kinds = {e.name: e.tags.get("mlflow.experimentKind") for e in mlflow.MlflowClient(uri).search_experiments()}
+    assert kinds["obsbench/bp1"] == kinds["obsbench/bp1 · repeats"] == "custom_model_development"
 
 
 def _free_port() -> int:
@@ -287,14 +305,15 @@ def test_logging_to_a_real_tracking_server_reads_back_the_stored_numbers(tmp_pat
     parent = tracker.begin(experiment)
     report = run_experiment(experiment, store)
     tracker.log(experiment, report.frame, parent)
-    mlflow.set_tracking_uri(mlflow_server)
-    runs = mlflow.search_runs(experiment_names=["obsbench/bp1"])
-    children = runs[runs["tags.mlflow.parentRunId"] == parent]
-    assert len(children) == 2
+    runs, repeats = parents_and_repeats(mlflow_server)
+    children = repeats[repeats["tags.obsbench.parent"] == parent]
+    assert len(children) == 2  # through the server's REST calls (no database to write to from here)
     by_repeat = children.set_index(children["tags.obsbench.repeat"].astype(int)).sort_index()
     stored = store.load(experiment)
-    np.testing.assert_allclose(by_repeat["metrics.T1_Linf"].to_numpy(), stored["T1_Linf"].to_numpy(), rtol=1e-12)
+    np.testing.assert_allclose(by_repeat["metrics.T1_Linf"].to_numpy(), stored["T1_Linf"].to_numpy(), rtol=5e-4)
     assert runs.set_index("run_id").loc[parent, "params.solver.max_iterations"] == "5"
+    history = mlflow.MlflowClient(mlflow_server).get_metric_history(children["run_id"].iloc[0], "train_loss_log10")
+    assert len(history) > 1
 
 
 def test_an_unreachable_server_is_reported_fast():
@@ -319,8 +338,8 @@ def test_cli_run_with_tracking_down_stores_results_and_sync_logs_them_later(tmp_
     assert "2 newly logged" in capsys.readouterr().out
     assert main(["sync", "--tracking-uri", uri]) == 0
     assert "0 newly logged" in capsys.readouterr().out
-    mlflow.set_tracking_uri(uri)
-    assert len(mlflow.search_runs(experiment_names=["obsbench/bp1"])) == 3
+    parents, children = parents_and_repeats(uri)
+    assert len(parents) == 1 and len(children) == 2
 
 
 @pytest.mark.parametrize("store", ["garbage-db", "garbage", "foo://bar"])
@@ -505,22 +524,31 @@ def test_mlflow_child_runs_last_as_long_as_their_training_and_say_which_repeat(t
     uri, tracker, experiment, parent, report = _begun_and_run(tmp_path, monkeypatch, 2)
     tracker.log(experiment, report.frame, parent)
     client = mlflow.MlflowClient(uri)
-    note = client.get_run(parent).data.tags["mlflow.note.content"]
-    assert note.startswith("pinn-greedy on bp1, 2 seeded repeats") and "max_iterations=" in note
-    runs = client.search_runs([client.get_run(parent).info.experiment_id], f"tags.mlflow.parentRunId = '{parent}'")
+    parent_run = client.get_run(parent)
+    note = parent_run.data.tags["mlflow.note.content"]
+    assert note.startswith("**pinn-greedy** on **bp1** (profile own): 2 seeded repeats") and "max_iterations=" in note
+    assert f"tags.obsbench.parent = '{parent}'" in note  # where its repeats are
+    assert parent_run.info.run_name == "own · pinn-greedy · max_iterations=5"  # what differs, first
+    # the parent lasts its repeats' training time, not the logging's
+    parent_seconds = (parent_run.info.end_time - parent_run.info.start_time) / 1000
+    assert abs(parent_seconds - report.frame["wall_time_s"].sum()) < 0.002
+    runs = sorted(repeats_of(client, parent), key=lambda run: run.info.start_time)
+    assert [int(run.data.tags["obsbench.repeat"]) for run in runs] == [0, 1]  # in the repeats' order
     for run in runs:
         row = report.frame.set_index("repeat").loc[int(run.data.tags["obsbench.repeat"])]
-        assert run.info.run_name == f"#{int(run.data.tags['obsbench.repeat'])} seed {row['seed']} {row['status']}"
+        assert run.info.run_name == f"#{int(run.data.tags['obsbench.repeat']):03d} own pinn-greedy"
         duration = (run.info.end_time - run.info.start_time) / 1000
         assert abs(duration - row["wall_time_s"]) < 0.002  # milliseconds, as MLflow stores them
-        # the stored loss curve, a series per stage, stepped by the stage's iterations
+        # one loss series over the whole schedule (step: LM iterations so far), a marker where each stage starts
         stored = decode_loss_curve(row[LOSS_CURVE])
         stages = sorted({stage for stage, _, _ in stored})
         assert len(stages) == len(fast_experiment(1).build()[1].stages_for(get_problem("bp1"))) > 1
-        for stage in stages:
-            history = client.get_metric_history(run.info.run_id, f"train_loss/stage_{stage:02d}")
-            drawn = sorted((metric.step, metric.value) for metric in history)
-            assert drawn == [(done, loss) for s, done, loss in stored if s == stage] and drawn[0][0] == 0
+        drawn = sorted((m.step, m.value) for m in client.get_metric_history(run.info.run_id, "train_loss_log10"))
+        starts = sorted((m.step, m.value) for m in client.get_metric_history(run.info.run_id, "train_stage"))
+        assert [stage for _, stage in starts] == stages and starts[0][0] == 0
+        offsets = dict((int(stage), step) for step, stage in starts)
+        expected = sorted((offsets[s] + done, float(f"{np.log10(loss):.4g}")) for s, done, loss in stored)
+        assert drawn == expected
 
 
 def test_child_runs_are_logged_as_their_chunks_are_stored_not_all_after_the_run(tmp_path, monkeypatch):
@@ -533,20 +561,15 @@ def test_child_runs_are_logged_as_their_chunks_are_stored_not_all_after_the_run(
     seen_at_finish = []
     original = Tracker.log
 
-    def counting_log(self, experiment, frame, parent, figures=()):
-        client = mlflow.MlflowClient(uri)
-        ids = [client.get_run(parent).info.experiment_id]
-        seen_at_finish.append(len(client.search_runs(ids, f"tags.mlflow.parentRunId = '{parent}'")))
-        return original(self, experiment, frame, parent, figures)
+    def counting_log(self, experiment, frame, parent, figures=(), **options):
+        seen_at_finish.append(len(repeats_of(mlflow.MlflowClient(uri), parent)))
+        return original(self, experiment, frame, parent, figures, **options)
 
     monkeypatch.setattr(Tracker, "log", counting_log)
     run = run_tracked(fast_experiment(3), ResultStore(tmp_path / "results"), RunOptions(chunk_size=1), uri=uri)
     assert seen_at_finish == [3] and run.children_logged == 3  # every child was there before the final log
-    client = mlflow.MlflowClient(uri)
-    parent = client.search_runs(
-        [client.get_experiment_by_name("obsbench/bp1").experiment_id], "tags.mlflow.runName != ''"
-    )
-    assert len(parent) == 4  # one parent, three children, none twice
+    parents, children = parents_and_repeats(uri)
+    assert len(parents) == 1 and len(children) == 3  # none twice
 
 
 def test_a_loss_curve_longer_than_one_mlflow_request_is_logged_whole(tmp_path, monkeypatch):
@@ -558,10 +581,12 @@ def test_a_loss_curve_longer_than_one_mlflow_request_is_logged_whole(tmp_path, m
     frame = report.frame.assign(**{LOSS_CURVE: [json.dumps(long_curve)]})
     tracker.log(experiment, frame, parent)
     client = mlflow.MlflowClient(uri)
-    (child,) = client.search_runs([client.get_run(parent).info.experiment_id], f"tags.mlflow.parentRunId = '{parent}'")
-    for stage in (1, 2, 3):
-        history = client.get_metric_history(child.info.run_id, f"train_loss/stage_{stage:02d}")
-        assert sorted(metric.step for metric in history) == list(range(500))
+    (child,) = repeats_of(client, parent)
+    history = client.get_metric_history(child.info.run_id, "train_loss_log10")
+    # every point, at its step over the whole schedule (two points that round alike at one step are one)
+    expected = {(offset + k, float(f"{np.log10(1.0 / (1 + offset // 499 * 500 + k)):.4g}"))
+                for offset in (0, 499, 998) for k in range(500)}  # fmt: skip
+    assert sorted((metric.step, metric.value) for metric in history) == sorted(expected)
     assert child.data.params == {"seed": str(frame["seed"].iloc[0]), "repeat": "0"}
     assert np.isfinite(child.data.metrics["T1_Linf"])
 
@@ -569,9 +594,7 @@ def test_a_loss_curve_longer_than_one_mlflow_request_is_logged_whole(tmp_path, m
 def test_a_tracker_logging_in_chunks_sees_the_children_another_tracker_logged_between_its_searches(
     tmp_path, monkeypatch
 ):
-    # a tracker's later searches list only the children closed since its previous one began (the full list
-    # made chunked logging quadratic: 9.1 s of 35 s for 400 children); what another process logged meanwhile
-    # must still be found, or it would be logged twice
+    # what another process logged between a tracker's chunks must be found, or it would be logged twice
     uri, first, experiment, parent, report = _begun_and_run(tmp_path, monkeypatch, 6)
     frame = report.frame.sort_values("repeat").reset_index(drop=True)
     second = Tracker.connect(uri)
@@ -590,7 +613,7 @@ def test_a_tracker_logging_in_chunks_sees_the_children_another_tracker_logged_be
     assert first.log_children(experiment, frame, parent) == 1
     assert searches == [(True, []), (False, [0, 1]), (True, [0, 1, 2, 3]), (True, [0, 1, 2, 3, 4])]
     client = mlflow.MlflowClient(uri)
-    children = client.search_runs([client.get_run(parent).info.experiment_id], f"tags.mlflow.parentRunId = '{parent}'")
+    children = repeats_of(client, parent)
     assert sorted(int(run.data.tags["obsbench.repeat"]) for run in children) == list(range(6))
     assert all(run.data.tags["status"] == frame["status"].iloc[0] for run in children)  # tags set at creation
     assert all(run.info.status == "FINISHED" for run in children)
@@ -606,16 +629,14 @@ def test_solve_with_track_logs_what_run_logs_through_the_same_session(tmp_path, 
     assert "logged to MLflow" in capsys.readouterr().err and not (tmp_path / "runs" / "results").exists()
     assert main(["run", *arguments, "--repeats", "3", "--tracking-uri", uri]) == 0  # the same experiment
     capsys.readouterr()
-    mlflow.set_tracking_uri(uri)
-    runs = mlflow.search_runs(experiment_names=["obsbench/bp1"])
-    parents = runs[runs["tags.mlflow.parentRunId"].isna()]
-    children = runs[runs["tags.mlflow.parentRunId"].notna()]
+    parents, children = parents_and_repeats(uri)
     assert len(parents) == 1 and len(children) == 3  # solve's 2 repeats are run's repeats 0 and 1
     stored = ResultStore(tmp_path / "runs" / "results").load(
         Experiment.create("bp1", "pinn-greedy", 3, 0, {"max_iterations": 3}, code_digest("bp1", "pinn-greedy"))
     )
     by_repeat = children.set_index(children["tags.obsbench.repeat"].astype(int)).sort_index()
-    np.testing.assert_array_equal(by_repeat["metrics.T1_Linf"].to_numpy(), stored["T1_Linf"].to_numpy())
+    logged = [float(f"{value:.4g}") for value in stored["T1_Linf"]]  # 4 significant digits
+    np.testing.assert_array_equal(by_repeat["metrics.T1_Linf"].to_numpy(), logged)
 
 
 def test_solve_with_track_and_an_unusable_tracking_store_warns_once_and_solves(tmp_path, monkeypatch, capsys):
@@ -636,8 +657,98 @@ def test_black_box_runs_are_logged_beside_the_model_runs_they_are_compared_with(
     experiment = Experiment.create("bp1-bb", "pinn-blackbox", 1, settings={"max_iterations": "2"})
     report = run_experiment(experiment, ResultStore(tmp_path / "results"))
     tracker.log(experiment, report.frame, tracker.begin(experiment))
-    mlflow.set_tracking_uri(uri)
-    runs = mlflow.search_runs(experiment_names=["obsbench/bp1"])
-    parents = runs[runs["tags.mlflow.parentRunId"].isna()]
-    assert len(parents) == 1 and parents["params.problem"].iloc[0] == "bp1-bb"
+    parents, children = parents_and_repeats(uri)
+    assert len(parents) == 1 and parents["params.problem"].iloc[0] == "bp1-bb" and len(children) == 1
     assert mlflow.get_experiment_by_name("obsbench/bp1-bb") is None
+
+
+def test_the_database_writer_and_the_client_calls_log_the_same_runs(tmp_path, monkeypatch):
+    # a chunk's repeats go into a database store as one transaction of bulk inserts; what MLflow then reads back
+    # must be what its own client calls (the tracking-server path) write: runs, tags, params, every metric point
+    from suite.tracking import Tracker as Logger
+
+    monkeypatch.chdir(tmp_path)
+    report = run_experiment(fast_experiment(2), ResultStore(tmp_path / "results"))
+    logged = {}
+    for way in ("database", "client"):
+        (tmp_path / way).mkdir()
+        uri = _sqlite_uri(tmp_path / way)
+        tracker = Logger.connect(uri)
+        if way == "client":
+            monkeypatch.setattr(Logger, "database", property(lambda self: None))
+        parent = tracker.begin(fast_experiment(2))
+        assert tracker.log_children(fast_experiment(2), report.frame, parent) == 2
+        client = mlflow.MlflowClient(uri)
+        runs = sorted(repeats_of(client, parent), key=lambda run: run.data.tags["obsbench.repeat"])
+        logged[way] = [
+            (
+                run.info.run_name, run.info.status, run.info.end_time - run.info.start_time,
+                {k: v for k, v in run.data.tags.items() if k not in ("obsbench.parent", "mlflow.user")},
+                run.data.params, run.data.metrics,
+                {key: sorted((m.step, m.value) for m in client.get_metric_history(run.info.run_id, key))
+                 for key in ("train_loss_log10", "train_stage")},
+            )
+            for run in runs
+        ]  # fmt: skip
+        monkeypatch.undo()
+        monkeypatch.chdir(tmp_path)
+    assert logged["database"] == logged["client"] and len(logged["database"]) == 2
+
+
+def test_a_batchs_time_is_shared_by_the_iterations_each_repeat_took():
+    # every repeat of a batch was stored with the batch's average time (the same Duration for every MLflow run)
+    from solvers.base import Solution, Status
+    from suite.runner import _apportioned
+
+    solutions = [Solution(0, Status.OK, stats={"iterations": 30}), Solution(1, Status.OK, stats={"iterations": 10})]
+    assert _apportioned(4.0, solutions) == [3.0, 1.0]
+    with_candidates = [Solution(0, Status.OK, stats={"iterations": 10, "candidate_iterations": 30}), solutions[1]]
+    assert _apportioned(5.0, with_candidates) == [4.0, 1.0]
+    assert _apportioned(2.0, [Solution(0, Status.OK), Solution(1, Status.OK)]) == [1.0, 1.0]  # no iterations
+
+
+def test_the_pipelines_experiment_stage_sends_every_repeat_to_the_dask_scheduler_it_is_given(tmp_path, monkeypatch):
+    # $OBSBENCH_SCHEDULER (or a profile's `scheduler`) puts a whole profile's experiments on a cluster from
+    # `dvc repro`; the stores are the same bits as with the stage's own loky workers
+    import textwrap
+
+    from dask.distributed import Client, LocalCluster
+
+    from suite.pipeline import profiles
+    from suite.pipeline.experiment_stage import SCHEDULER_VARIABLE, stage_experiments
+
+    params = tmp_path / "params.yaml"
+    params.write_text(
+        textwrap.dedent("""
+        pipeline_profiles: [tiny]
+        profiles:
+          tiny:
+            problems: [bp1]
+            n_jobs: 2
+            solvers:
+              power-series: {repeats: 1, settings: {order: 4}}
+              pinn-greedy: {repeats: 4, settings: {max_iterations: 5}}
+    """)
+    )
+    profile = profiles.load_profile(params, "tiny")
+    monkeypatch.setenv("MLFLOW_TRACKING_URI", _sqlite_uri(tmp_path))
+    monkeypatch.chdir(tmp_path)
+    frames = {}
+    for where in ("loky", "dask"):
+        monkeypatch.setattr(profiles, "results_folder", lambda name, where=where: tmp_path / where / name)
+        if where == "dask":
+            with LocalCluster(n_workers=2, threads_per_worker=1, host="127.0.0.1", dashboard_address=None) as cluster:
+                monkeypatch.setenv(SCHEDULER_VARIABLE, cluster.scheduler_address)
+                stage_experiments(profile)
+                with Client(cluster.scheduler_address) as client:
+                    executed = sum(client.run(lambda dask_worker: dask_worker.state.executed_count).values())
+            assert executed >= 2  # the greedy repeats' chunks ran on the cluster's workers
+            monkeypatch.delenv(SCHEDULER_VARIABLE)
+        else:
+            stage_experiments(profile)
+        frames[where] = {
+            solver: ResultStore.read_file(next((tmp_path / where / "tiny" / f"bp1__{solver}").rglob("*.parquet")))
+            for solver in profile.solvers
+        }
+    for solver in profile.solvers:
+        assert_same_results(frames["dask"][solver], frames["loky"][solver])

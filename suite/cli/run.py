@@ -7,6 +7,7 @@ import contextlib
 from pathlib import Path
 
 import numpy as np
+from tqdm.auto import tqdm
 
 from problems import get_problem
 from solvers.base import USABLE_STATUSES
@@ -107,12 +108,28 @@ def command_runs(args: argparse.Namespace) -> int:
 def command_sync(args: argparse.Namespace) -> int:
     store = ResultStore(Path(args.store))
     tracker = Tracker.connect(args.tracking_uri)  # unreachable: TrackingUnavailable -> exit 2 below
-    for path in store.files():
+    files = list(store.files())
+    bar = tqdm(files, desc="sync", unit="experiment", disable=None)
+    for path in bar:
         frame = store.read_file(path)
         experiment = experiment_of(frame)
-        timing = tracker.log(experiment, frame, tracker.begin(experiment))
-        print(f"{experiment.label}: {count(len(frame), 'repeat')}, {timing['children_logged']} newly logged")
+        profile = _profile_of(path)
+        timing = tracker.log(experiment, frame, tracker.begin(experiment, profile), profile=profile)
+        logged = timing["children_logged"]
+        bar.write(f"{experiment.label} ({profile}): {count(len(frame), 'repeat')}, {logged} newly logged")
     return 0
+
+
+def _profile_of(path: Path) -> str:
+    """The pipeline profile a store file belongs to (results/<profile>/...), or `own` for a command's store."""
+    from suite.provenance import ROOT
+    from suite.tracking import OWN_PROFILE
+
+    try:
+        parts = Path(path).resolve().relative_to(ROOT / "results").parts
+    except ValueError:
+        return OWN_PROFILE
+    return parts[0] if len(parts) > 1 else OWN_PROFILE
 
 
 def command_restamp(args: argparse.Namespace) -> int:

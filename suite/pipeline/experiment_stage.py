@@ -8,6 +8,8 @@ its store: a complete, current store costs a read, so a changed setting recomput
 
 from __future__ import annotations
 
+import os
+
 from suite.core.errors import ConfigError
 from suite.experiment import Experiment
 from suite.pipeline import profiles
@@ -15,6 +17,19 @@ from suite.pipeline.profiles import Profile, experiment_for
 from suite.reporting import count
 from suite.run_options import RunOptions
 from suite.tracked import run_tracked
+
+# a Dask scheduler's address (tcp://HOST:PORT): every experiment's repeats of the stage go to that cluster instead of
+# the stage's own loky workers (the stores are the same bits on the same numeric platform)
+SCHEDULER_VARIABLE = "OBSBENCH_SCHEDULER"
+
+
+def run_options(profile: Profile) -> RunOptions:
+    """Where the stage's repeats run: on the cluster of $OBSBENCH_SCHEDULER, or of the profile's ``scheduler``, or
+    on the profile's ``n_jobs`` loky workers here."""
+    scheduler = os.environ.get(SCHEDULER_VARIABLE) or profile.scheduler
+    if scheduler:
+        return RunOptions(backend="dask", scheduler=scheduler)  # one chunk per worker thread of the cluster at once
+    return RunOptions(n_jobs=profile.n_jobs)
 
 
 def stage_experiments(
@@ -62,7 +77,13 @@ def _run_one(profile: Profile, problem: str, solver: str, experiment: Experiment
                 f"alters no number, stop here, move it back and run `obsbench restamp --store {store.root}`, which "
                 "checks that on a sample of repeats and keeps the results"
             )
-    run = run_tracked(experiment, store, RunOptions(n_jobs=profile.n_jobs), warn=lambda text: print(f"warning: {text}"))
+    run = run_tracked(
+        experiment,
+        store,
+        run_options(profile),
+        warn=lambda text: print(f"warning: {text}"),
+        profile=profile.name,
+    )
     report = run.report
     print(
         f"{experiment.label}: {count(len(report.frame), 'repeat')} ({report.computed} computed), "

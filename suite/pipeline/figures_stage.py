@@ -116,18 +116,25 @@ def _problem_figures(
     diagonal = np.stack([np.linspace(low, high, 60) for low, high in zip(box.lower, box.upper)], axis=-1)
     s = diagonal[:, 0]
     reference = problem.reference_T(diagonal)
-    bands, table = {}, {"s": s}
+    bands, rows = {}, []
     for name, (theta, architecture) in band_sources.items():
         error = np.abs(evaluate_networks(architecture, theta, diagonal) - reference)  # (R, 60, n)
         bands[f"{name}, {len(theta)} repeats"] = np.percentile(error, [5, 50, 95], axis=0)
-        for j in range(problem.n):
-            for label, q in (("p5", 5), ("median", 50), ("p95", 95)):
-                table[f"{name} T{j + 1} {label}"] = np.percentile(error[:, :, j], q, axis=0)
+        p5, median, p95 = np.clip(np.percentile(error, [5, 50, 95], axis=0), figures.FLOOR, None)  # a log axis
+        rows += [
+            {"component": f"T{j + 1}", "s": s[k], "solver": name, "median": median[k, j], "p5": p5[k, j],
+             "p95": p95[k, j]}
+            for j in range(problem.n)
+            for k in range(len(s))
+        ]  # fmt: skip
     if bands:
         figures.error_bands(
             s, bands, f"{problem_name}: error along the diagonal across repeats", out / f"{problem_name}_error_band"
         )
-        pd.DataFrame(table).to_csv(plots / f"{problem_name}_error_band.csv", index=False)
+        # the data of `dvc plots show` (dvc.yaml's plots, the band template): a file per component, long format
+        frame = pd.DataFrame(rows)
+        for component, part in frame.groupby("component", sort=True):
+            part.drop(columns="component").to_csv(plots / f"{problem_name}_{component}_band.csv", index=False)
         write_caption(
             out,
             f"{problem_name}_error_band",
@@ -248,6 +255,6 @@ def _attach_figures(results: ProfileResults, out: Path) -> None:
             pictures = sorted(out.glob(f"{problem_name}_*.png"))
             for solver in results.profile.solvers:
                 if results.frame(problem_name, solver) is not None:
-                    tracker.log_figures(results.experiment(problem_name, solver), pictures)
+                    tracker.log_figures(results.experiment(problem_name, solver), pictures, results.profile.name)
     except TrackingUnavailable as error:
         print(f"warning: figures not attached to MLflow: {error}")

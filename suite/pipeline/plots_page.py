@@ -14,14 +14,16 @@ from pathlib import Path
 from suite.core.errors import ConfigError
 
 TEMPLATE_NAME = "plots_template.html"
-# dvc-render's vega templates declare this vega-lite schema; the bundle's vega-lite must compile them.
-VEGA_LITE_VERSION = "5.21"
+# the plots' template (.dvc/plots/band.json) declares vega-lite 6; the bundle carries the vega-lite that compiles it
+# and the vega that its output is for (a v5 spec in a page of vega 6 made vega-embed warn in the console)
+VEGA_LITE_VERSION = "6.4"
 PLACEHOLDERS = ("{plot_divs}", "{scripts}", "{refresh_tag}")
 
 PAGE = """<!DOCTYPE html>
 <html lang="en">
 <head>
 <meta charset="utf-8">
+<link rel="icon" href="data:,">
 {refresh_tag}
 <title>obsbench: DVC plots</title>
 <script type="text/javascript">

@@ -77,6 +77,8 @@ class Profile:
     # the plug-in paths its problems and solvers may come from besides the built-in ones (a study's, params.yaml's
     # ``studies``), absolute
     plugins: tuple[str, ...] = ()
+    # a Dask scheduler's address: the experiment stage sends every repeat there (also $OBSBENCH_SCHEDULER)
+    scheduler: str | None = None
 
     @property
     def sources(self) -> PluginSources:
@@ -212,6 +214,7 @@ def load_profile(path: Path = ROOT / "params.yaml", name: str | None = None) -> 
         best_of=best_of,
         beside=beside,
         plugins=plugins,
+        scheduler=spec.get("scheduler"),
     )
 
 
@@ -400,13 +403,15 @@ def settings_text(spec: SolverSpec) -> str:
 
 
 def profile_statement(profile: Profile) -> str:
-    """One LaTeX paragraph for the report's first page: which profile made it, with every solver's settings."""
-    parts = [
-        f"{solver}: {reporting.count(spec.repeats, 'repeat')} ({settings_text(spec)})"
+    """The report's first paragraph: which profile made it, then each solver's repeats and settings as a short list
+    (ragged right: a setting such as ``gram_product=syrk`` never runs into the margin)."""
+    extra = f"; best of {profile.best_of} by training loss" if profile.best_of else ""
+    items = "".join(
+        f"\\item {reporting.latex_text(f'{solver}: ' + reporting.count(spec.repeats, 'repeat'))}; "
+        f"{reporting.latex_text(settings_text(spec))}\n"
         for solver, spec in profile.solvers.items()
-    ]
-    text = (
-        f"Made by the profile {profile.name} of params.yaml (problems {', '.join(profile.problems)}; "
-        f"{'; '.join(parts)}" + (f"; best of {profile.best_of} by training loss" if profile.best_of else "") + ")."
     )
-    return "\\noindent " + reporting.latex_text(text) + "\n"
+    head = reporting.latex_text(
+        f"Made by the profile {profile.name} of params.yaml (problems {', '.join(profile.problems)}{extra}):"
+    )
+    return f"\\noindent {head}\n{{\\raggedright\n\\begin{{itemize}}\\itemsep0pt\n{items}\\end{{itemize}}}}\n"

@@ -17,7 +17,7 @@ from suite import reporting
 from suite.core.grids import evaluation_grid
 from suite.core.metrics import error_norms
 from suite.observer import STEADY_TAIL
-from suite.pipeline.profiles import Profile, ProfileResults, profile_statement, settings_text
+from suite.pipeline.profiles import Profile, ProfileResults, profile_statement
 from suite.robustness import STARTS, summarize
 
 FINDING_ORDERS = range(2, 21)  # the orders the power-series finding compares with the paper
@@ -323,12 +323,12 @@ def _beside_table(results, other, problem_name, paper, out, markdown) -> None:
                 {
                     "solver": reporting.solver_title(solver),
                     "component": component,
-                    "in the paper": "n/a" if paper_median is None else reporting.format_number(paper_median),
-                    f"profile {results.profile.name}": reporting.format_cell(mine),
-                    f"profile {other.profile.name}": reporting.format_cell(best),
-                    f"{other.profile.name} / the paper": f"{ratio:.3g}" if np.isfinite(ratio) else "n/a",
-                    f"s/repeat {results.profile.name}": _seconds_per_repeat(ours),
-                    f"s/repeat {other.profile.name}": _seconds_per_repeat(theirs),
+                    "paper": "n/a" if paper_median is None else reporting.format_number(paper_median),
+                    results.profile.name: reporting.format_cell(mine),
+                    other.profile.name: reporting.format_cell(best),
+                    f"{other.profile.name} / paper": f"{ratio:.3g}" if np.isfinite(ratio) else "n/a",
+                    f"s ({results.profile.name})": _seconds_per_repeat(ours),
+                    f"s ({other.profile.name})": _seconds_per_repeat(theirs),
                 }
             )
     if not rows:
@@ -336,8 +336,8 @@ def _beside_table(results, other, problem_name, paper, out, markdown) -> None:
     table = pd.DataFrame(rows).set_index(["solver", "component"])
     caption = (
         f"Beyond the paper: {problem_name}, median Linf (5th, 95th percentile) over repeats of the profile "
-        f"{results.profile.name} (the paper's method) beside the profile {other.profile.name} "
-        f"({_settings_of(other.profile)}) and the paper's median; s/repeat is the median training time of one "
+        f"{results.profile.name} (the paper's method) beside the profile {other.profile.name} (its settings: "
+        f"params.yaml, and the first page of its report) and the paper's median; s is the median training time of one "
         "repeat on one worker thread."
     )
     name = f"{problem_name}_beside"
@@ -352,10 +352,6 @@ def _seconds_per_repeat(frame: pd.DataFrame) -> str:
     return reporting.format_number(float(seconds.median())) if len(seconds) else "n/a"
 
 
-def _settings_of(profile: Profile) -> str:
-    return "; ".join(f"{solver} {settings_text(profile.solvers[solver])}" for solver in profile.network_solvers())
-
-
 def _robustness_tables(frame: pd.DataFrame, profile: Profile, out: Path, markdown: list, metrics: dict) -> None:
     """Per problem: each estimator's steady error per set of initial states and noise level, median (5th,
     95th percentile) over noise seeds."""
@@ -367,13 +363,14 @@ def _robustness_tables(frame: pd.DataFrame, profile: Profile, out: Path, markdow
         for _, row in summary.iterrows():
             stats = (row["median"], row["p5"], row["p95"])
             cell = "inf" if row["median"] == np.inf else reporting.format_cell(stats, deterministic=row["seeds"] == 1)
-            column = f"{'inside' if row['start'] == STARTS[0] else 'outside'}, sigma {row['noise']:g}"
-            table.setdefault(row["estimator"], {})[column] = cell
+            states = "inside" if row["start"] == STARTS[0] else "outside"
+            table.setdefault((row["estimator"], states), {})[f"sigma = {row['noise']:g}"] = cell
             if row["start"] == STARTS[0] and row["noise"] == max(spec.noise_levels):
                 entry = metrics.setdefault(problem_name, {}).setdefault(_estimated_by(row["estimator"]), {})
                 entry["noisy_error"] = float(row["median"])
+        # a row per estimator and set of initial states, a column per noise level: within the text width
         shown = pd.DataFrame.from_dict(table, orient="index")
-        shown.index.name = "estimator"
+        shown.index = pd.MultiIndex.from_tuples(shown.index, names=["estimator", "initial states"])
         counts = frame[(frame["problem"] == problem_name) & (frame["seed"] == 0)].drop_duplicates("start")
         sizes = ", ".join(f"{row['trajectories']} {row['start']}" for _, row in counts.iterrows())
         caption = (
