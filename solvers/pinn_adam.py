@@ -99,35 +99,54 @@ class PinnAdam(PinnSolver):
         anchor: Anchor | None,
     ) -> LMResult:
         kernel = self.loss_kernel(problem, stage, architecture, dT0, anchor)
-        S = theta.shape[0]
-        rows = torch.arange(S)
-        steps = self.lm.max_iterations
-        parameters = theta.clone().requires_grad_(False)
-        parameters.grad = torch.zeros_like(parameters)
-        optimizer = torch.optim.Adam([parameters], lr=self.learning_rate, betas=(self.beta1, self.beta2), foreach=False)
-        decay = (self.learning_rate_final / self.learning_rate) ** (1.0 / max(steps - 1, 1))
-        scheduler = torch.optim.lr_scheduler.ExponentialLR(optimizer, gamma=decay)
-        stopped = np.zeros(S, dtype=bool)
-        iterations = np.zeros(S, dtype=np.int64)
-        for _ in range(steps):
-            r, gradient = kernel.residual_and_gradient(parameters.detach(), rows)
-            loss = (r * r).sum(-1).numpy()
-            stopped |= ~np.isfinite(loss)
-            running = torch.as_tensor(~stopped)
-            parameters.grad.copy_(torch.where(running[:, None], 2.0 * gradient, 0.0))
-            frozen = parameters.detach().clone()
-            optimizer.step()
-            scheduler.step()
-            with torch.no_grad():
-                parameters.copy_(torch.where(running[:, None], parameters, frozen))
-            iterations += ~stopped
-        r = kernel.residual(parameters.detach(), rows)
+        return adam(kernel, theta, self.lm.max_iterations, AdamOptions(*self.adam_settings()))
+
+    def adam_settings(self) -> tuple[float, float, float, float]:
+        return self.learning_rate, self.learning_rate_final, self.beta1, self.beta2
+
+
+@dataclass(frozen=True)
+class AdamOptions:
+    learning_rate: float = 1e-2
+    learning_rate_final: float = 1e-4
+    beta1: float = 0.9
+    beta2: float = 0.999
+
+
+def adam(kernel, theta: torch.Tensor, steps: int, options: AdamOptions) -> LMResult:
+    """``steps`` full-batch Adam steps on every network of ``theta`` (S, P) from fresh moments, the learning rate
+    decaying exponentially from ``learning_rate`` to ``learning_rate_final``; the kernel's residuals and exact
+    gradients (``residual_and_gradient``). A network whose loss turns non-finite stops there. As an LMResult."""
+    S = theta.shape[0]
+    rows = torch.arange(S)
+    parameters = theta.clone().requires_grad_(False)
+    parameters.grad = torch.zeros_like(parameters)
+    optimizer = torch.optim.Adam(
+        [parameters], lr=options.learning_rate, betas=(options.beta1, options.beta2), foreach=False
+    )
+    decay = (options.learning_rate_final / options.learning_rate) ** (1.0 / max(steps - 1, 1))
+    scheduler = torch.optim.lr_scheduler.ExponentialLR(optimizer, gamma=decay)
+    stopped = np.zeros(S, dtype=bool)
+    iterations = np.zeros(S, dtype=np.int64)
+    for _ in range(steps):
+        r, gradient = kernel.residual_and_gradient(parameters.detach(), rows)
         loss = (r * r).sum(-1).numpy()
-        reasons = [
-            StopReason.NON_FINITE if stop or not math.isfinite(value) else StopReason.MAX_ITERATIONS
-            for stop, value in zip(stopped, loss)
-        ]
-        return LMResult(parameters.detach().numpy().copy(), loss, iterations, iterations + 1, reasons)
+        stopped |= ~np.isfinite(loss)
+        running = torch.as_tensor(~stopped)
+        parameters.grad.copy_(torch.where(running[:, None], 2.0 * gradient, 0.0))
+        frozen = parameters.detach().clone()
+        optimizer.step()
+        scheduler.step()
+        with torch.no_grad():
+            parameters.copy_(torch.where(running[:, None], parameters, frozen))
+        iterations += ~stopped
+    r = kernel.residual(parameters.detach(), rows)
+    loss = (r * r).sum(-1).numpy()
+    reasons = [
+        StopReason.NON_FINITE if stop or not math.isfinite(value) else StopReason.MAX_ITERATIONS
+        for stop, value in zip(stopped, loss)
+    ]
+    return LMResult(parameters.detach().numpy().copy(), loss, iterations, iterations + 1, reasons)
 
 
 SOLVERS = (PinnAdam,)

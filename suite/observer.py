@@ -22,6 +22,7 @@ nearest the warm start is kept.
 from __future__ import annotations
 
 import dataclasses
+import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
 
@@ -331,6 +332,7 @@ class ObserverRun:
     newton_damped: np.ndarray
     x_exact_newton: np.ndarray | None = None  # Newton on the exact T, same z: the inversion's own error
     x_analytic: np.ndarray | None = None  # T^{-1} of the analytic observer's z, started at T(analytic_start)
+    inverse_seconds: float = 0.0  # CPU seconds spent inverting T_hat (Newton, or evaluating the decoder)
     extra: dict = field(default_factory=dict)
 
     @property
@@ -391,6 +393,19 @@ class ClosedForm:
             return self.function(torch.as_tensor(np.asarray(x, dtype=np.float64))).numpy()
 
 
+DECODER_INVERSE = "decoder (learned inverse)"  # how the reports name the learned inverse (suite.decoder)
+
+
+def decoded(T_hat: Callable, x: np.ndarray, z: np.ndarray) -> NewtonResult:
+    """A decoder's estimate x = decoder(z) as a NewtonResult: no iterations; 'converged' where it is finite; the
+    residual |T_hat(x) - z|_inf says how well the decoder inverts T_hat there."""
+    with np.errstate(all="ignore"):
+        residual = np.max(np.abs(np.asarray(T_hat(x), dtype=np.float64) - z), axis=1)
+    finite = np.all(np.isfinite(x), axis=1)
+    zeros = np.zeros(len(z), dtype=np.int64)
+    return NewtonResult(x, finite, zeros, np.where(finite, residual, np.inf), zeros)
+
+
 def run_observer(
     problem: ProblemBase,
     T_hat: Callable,
@@ -403,12 +418,14 @@ def run_observer(
     noise: float = 0.0,
     noise_seed: int = 0,
     exact_reference: bool = True,
+    decoder: Callable | None = None,
 ) -> ObserverRun:
     """Simulate P trajectories from ``initial_states`` (P, n) for ``steps`` steps; z(0) = z0 (default 0).
 
     ``noise``: the observer (and the analytic one) is fed y + noise * N(0, 1), seeded by ``noise_seed``; the
     system is not disturbed. ``exact_reference``: also invert each z with the exact T and run the analytic
-    observer (where the problem has them)."""
+    observer (where the problem has them). ``decoder``: estimate x_hat = decoder(z) (a learned inverse,
+    suite.decoder) instead of inverting T_hat by Newton's method."""
     require_integer("steps", steps)
     check_noise(noise)
     rng = np.random.default_rng(noise_seed)
@@ -433,10 +450,19 @@ def run_observer(
         return np.where(result.converged, 0, counter + result.restarted)
 
     record = {key: [] for key in ("x", "y", "z", "x_hat", "conv", "its", "res", "damped", "exact", "analytic")}
+    inverse_seconds = 0.0  # CPU time in T_hat's inverse (Newton, or the decoder's evaluation)
     for _ in range(steps):
         with np.errstate(all="ignore"):
             y = add_noise(problem._raw_output(x), noise, rng)
-        result = newton_inverse(T_hat, z, guess, options, restarts, futile < options.restart_patience)
+        started = time.process_time()
+        if decoder is None:
+            result = newton_inverse(T_hat, z, guess, options, restarts, futile < options.restart_patience)
+        else:
+            with np.errstate(all="ignore"):
+                estimate = np.asarray(decoder(z), dtype=np.float64)
+        inverse_seconds += time.process_time() - started
+        if decoder is not None:
+            result = decoded(T_hat, estimate, z)
         futile = count_futile(futile, result)
         record["x"].append(x)
         record["y"].append(y)
@@ -476,6 +502,7 @@ def run_observer(
         newton_damped=stacked["damped"],
         x_exact_newton=stacked["exact"],
         x_analytic=stacked["analytic"],
+        inverse_seconds=inverse_seconds,
     )
 
 
@@ -493,6 +520,7 @@ class ConvergenceSummary:
     inverse_iterations: float = float("nan")  # Newton iterations per (step, trajectory), restarts included
     leaves_domain: np.ndarray | None = None  # True where the true trajectory leaves the domain (OUTSIDE_SLACK)
     steady_error: np.ndarray | None = None  # per trajectory, the largest error over the last STEADY_TAIL steps
+    inverse_microseconds: float = float("nan")  # CPU time of the inverse per (step, trajectory)
 
     @property
     def median_steady_error(self) -> float:
@@ -522,6 +550,7 @@ class ConvergenceSummary:
             "newton_failures": self.newton_failures,
             "exact_T_converged_fraction": reference,
             "inverse_iterations": self.inverse_iterations,
+            "inverse_microseconds": self.inverse_microseconds,
         }
 
 
@@ -534,8 +563,10 @@ def convergence_study(
     threshold: float = SETTLE_THRESHOLD,
     options: NewtonOptions = NewtonOptions(),
     exact_reference: bool = True,
+    decoder: Callable | None = None,
 ) -> ConvergenceSummary:
-    """Run the observer from every point of an equispaced grid over the domain and count what settles.
+    """Run the observer from every point of an equispaced grid over the domain and count what settles
+    (``decoder``: inverting each z with that learned inverse instead of Newton, see ``run_observer``).
 
     ``exact_reference``: also with the exact T (where known); it does not depend on T_hat, so a caller that
     studies several maps of one problem on one grid needs it once.
@@ -543,7 +574,9 @@ def convergence_study(
     A true trajectory that reaches a point where Phi is not finite (bp1: 1 + x1 + x2 = 0) is counted apart,
     in ``system_non_finite``, and left out of the fractions."""
     states = equispaced_grid(problem.box, points_per_axis)
-    run = run_observer(problem, T_hat, states, horizon, options=options, exact_reference=exact_reference)
+    run = run_observer(
+        problem, T_hat, states, horizon, options=options, exact_reference=exact_reference, decoder=decoder
+    )
     return ConvergenceSummary(
         initial_states=states,
         settle_step=run.settle_step(threshold),
@@ -555,4 +588,5 @@ def convergence_study(
         inverse_iterations=float(run.newton_iterations.mean()),
         leaves_domain=leaves_domain(problem, run.x),
         steady_error=steady_errors(run.error),
+        inverse_microseconds=1e6 * run.inverse_seconds / max(run.newton_iterations.size, 1),
     )

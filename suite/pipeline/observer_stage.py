@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import dataclasses
+import time
 from pathlib import Path
 
 import joblib
@@ -13,8 +14,16 @@ import torch
 from problems import get_problem
 from solvers.pinn import single_threaded
 from suite import reporting
+from suite.decoder import fit_decoder
 from suite.kalman import FILTER_TITLES, filter_study
-from suite.observer import ConvergenceSummary, NewtonOptions, convergence_study, exact_map, run_observer
+from suite.observer import (
+    DECODER_INVERSE,
+    ConvergenceSummary,
+    NewtonOptions,
+    convergence_study,
+    exact_map,
+    run_observer,
+)
 from suite.pipeline.profiles import Profile, ProfileResults
 from suite.robustness import robustness_study, summarize
 from suite.runner import loky_workers
@@ -163,6 +172,7 @@ def _study_row(problem_name: str, name: str, inverse: str, study: ConvergenceSum
         "leaves_domain": int(study.leaves_domain.sum()),
         "trajectories": summary["trajectories"],
         "median_steady_error": study.median_steady_error,
+        "inverse_microseconds": summary["inverse_microseconds"],
     }
 
 
@@ -195,7 +205,7 @@ def compare_inverses(
         problem = get_problem(problem_name)
         exact = exact_map(problem)
         candidates = {**({"exact T": exact} if exact is not None else {}), **maps}
-        for inverse in inverses:
+        for inverse in inverses if spec.inverse != "decoder" else ():
             for name, mapping in candidates.items():
                 study = known.get((problem_name, name, inverse)) or convergence_study(
                     problem, mapping, points_per_axis=spec.grid, horizon=spec.horizon, options=inverse
@@ -218,4 +228,18 @@ def compare_inverses(
                             "system_finite": bool(finite),
                         }
                     )
+        if spec.inverse != "newton":
+            rows += [decoder_row(problem, name, mapping, spec) for name, mapping in candidates.items()]
     return pd.DataFrame(rows), pd.DataFrame(basin_rows)
+
+
+def decoder_row(problem, name: str, mapping, spec) -> dict:
+    """The convergence study of one map with its learned inverse (``suite.decoder``, fitted here on the map's
+    values over the domain), and the fit's CPU seconds."""
+    started = time.process_time()
+    decoder = fit_decoder(mapping, problem.box)
+    fitted = time.process_time() - started
+    study = convergence_study(
+        problem, mapping, points_per_axis=spec.grid, horizon=spec.horizon, exact_reference=False, decoder=decoder
+    )
+    return {**_study_row(problem.name, name, DECODER_INVERSE, study), "fit_cpu_seconds": fitted}

@@ -23,6 +23,7 @@ from suite.provenance import code_digest
 from suite.store import ResultStore, parameter_matrix, reproduction_differences
 
 ROOT = Path(__file__).resolve().parents[2]
+INVERSES = ("newton", "decoder", "both")  # the observer comparison's inverses (ObserverSpec.inverse)
 
 
 @dataclass(frozen=True)
@@ -51,11 +52,18 @@ class ObserverSpec:
     noise_seeds: int = 5
     noise_grid: int = 3
     outside_margin: float = 0.5
+    # the inverses of the comparison table: newton (the paper's, and with restarts), decoder (a learned inverse
+    # network per map, suite.decoder) or both
+    inverse: str = "both"
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "filters", tuple(self.filters))
         object.__setattr__(self, "noise_filters", tuple(self.noise_filters))
         object.__setattr__(self, "noise_levels", tuple(float(v) for v in self.noise_levels))
+        if self.inverse not in INVERSES:
+            raise ConfigError(
+                f"params.yaml observer.inverse must be one of {', '.join(INVERSES)}, got {self.inverse!r}"
+            )
         unknown = [kind for kind in (*self.filters, *self.noise_filters) if kind not in FILTERS]
         if unknown:
             raise ConfigError(

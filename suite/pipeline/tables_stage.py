@@ -16,7 +16,7 @@ from solvers import build_solver, solver_registry
 from suite import reporting
 from suite.core.grids import evaluation_grid
 from suite.core.metrics import error_norms
-from suite.observer import STEADY_TAIL
+from suite.observer import DECODER_INVERSE, STEADY_TAIL
 from suite.pipeline.profiles import Profile, ProfileResults, profile_statement
 from suite.robustness import STARTS, summarize
 
@@ -396,7 +396,8 @@ def _baselines_table(
     filters, on the same grid of initial states: settled fraction, median settle step, median steady error."""
     if inverses.empty or filters.empty or "median_steady_error" not in inverses:
         return
-    strongest = list(dict.fromkeys(inverses["inverse"]))[-1]
+    newton = [name for name in dict.fromkeys(inverses["inverse"]) if str(name).startswith("Newton")]
+    strongest = newton[-1] if newton else list(dict.fromkeys(inverses["inverse"]))[-1]
     registered = solver_registry()
     titles = {name: reporting.solver_title(name) if name in registered else name for name in inverses["map"]}
     kkl = inverses[inverses["inverse"] == strongest].assign(observer=lambda f: "KKL, " + f["map"].map(titles))
@@ -449,6 +450,9 @@ def _inverse_table(frame: pd.DataFrame, profile: Profile, out: Path, markdown: l
                 continue
             entry = entry.iloc[0]
             steps = entry["median_settle_step"]
+            is_decoder = not str(inverse).startswith("Newton")
+            cost = entry.get("inverse_microseconds", np.nan)
+            microseconds = "n/a" if not np.isfinite(cost) else f"{cost:.3g}"
             rows.append(
                 {
                     "problem": problem_name,
@@ -456,11 +460,12 @@ def _inverse_table(frame: pd.DataFrame, profile: Profile, out: Path, markdown: l
                     "inverse": inverse,
                     "settled": f"{100 * entry['settled_fraction']:.1f}%",
                     "median settle step": "n/a" if not np.isfinite(steps) else f"{steps:.0f}",
-                    "iterations per step": f"{entry['inverse_iterations']:.2g}",
+                    "iterations per step": "n/a" if is_decoder else f"{entry['inverse_iterations']:.2g}",
+                    "µs per step": microseconds,
                     "leave the domain": int(entry["leaves_domain"]),
                 }
             )
-            key = "settled_restarts" if inverse != order[0] else "settled"
+            key = "settled_decoder" if is_decoder else "settled_restarts" if inverse != order[0] else "settled"
             metrics.setdefault(problem_name, {}).setdefault(name, {})[key] = float(entry["settled_fraction"])
     table = pd.DataFrame(rows).set_index(["problem", "map", "inverse"])
     caption = (
@@ -472,6 +477,13 @@ def _inverse_table(frame: pd.DataFrame, profile: Profile, out: Path, markdown: l
         "the warm start is kept). On bp2 the true state crosses T's pole x1 = -1 from x2 <= -0.6 and settles at "
         "x1 = -2.6 to -11.9: Newton from the previous estimate cannot cross the pole, the restart set can. "
         "'leave the domain': trajectories whose true state leaves the domain box, where learned maps extrapolate."
+        + (
+            f" {DECODER_INVERSE}: a 10x10 sigmoid network z -> x fitted to each map's values on a 25^n "
+            "Chebyshev-Lobatto grid of the domain (suite/decoder.py), evaluated once per step. "
+            if any(not str(name).startswith("Newton") for name in order)
+            else " "
+        )
+        + "µs per step: CPU time of the inverse per step and trajectory, on the machine that ran the stage."
     )
     (out / "observer_inverses.tex").write_text(
         reporting.to_latex(table, caption, "ours:observer-inverses", fit_width=True)

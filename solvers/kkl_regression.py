@@ -1,0 +1,376 @@
+"""KKL maps learned from simulated trajectories: the method of the public KKL-learning code bases, in this harness.
+
+Data. Initial states are drawn (seeded by ``data_seed`` and the problem's name) uniformly from the domain widened
+by ``cover`` of its width on each side, so that states whose trajectories enter the domain are among them; each is
+simulated forward with the observer z(t+1) = A z(t) + b(h(x(t))) from z(0) = 0. After m steps z(t) = T(x(t)) +
+A^t (z(0) - T(x(0))), so the pairs (x(t), z(t)) for t >= m that lie in the domain are kept, ``horizon`` steps of
+each trajectory. The burn-in m (``burn_in``, 0: chosen) is the least m with ||A^m||_2 Z <= ``burn_in_tolerance``,
+where Z, the largest |z(t)|_2 met in the cover box by a pilot run of the same trajectories, estimates max |T| there
+(z(t) -> T(x(t))), so that ||A^m|| Z estimates the largest error |z - T(x)| = |A^m T(x(0))| of a pair
+(``stats["pair_error_bound"]``; an estimate, not a bound: T(x(0)) itself is never seen).
+Only Phi (the model's, or the simulator's), h and b are used: model and black-box problems alike.
+
+Coverage. The pairs lie where trajectories pass after m steps. Near 0 the states that reach the domain in m steps
+start from a box about ||F^-m||_2 times as wide (F = dPhi/dx(0); ``stats["reach"]``), so forward simulation from
+the cover box covers the domain only where that factor is moderate (a slow flow, or an A that forgets fast).
+Backward simulation (x(-k) = Phi^-k(x(0)) by Newton on Phi) meets the same factor from the other side: its states
+grow by ||F^-1|| per step and leave Phi's domain within the burn-in where that factor is large, so it is not
+used. Where coverage fails, ``burn_in`` trades it against the pairs' error bound. ``stats["coverage"]`` is the
+fraction of the 20^n cells of the domain that hold a pair (none of the closed form is used).
+
+Training. The network is the PINNs' (2x5 sigmoid by default, any ``widths``; ``fixed_linear`` adds the Sylvester
+solution as its linear part), trained on the regression residual T_hat(x_i) - z_i by the suite's batched
+Levenberg-Marquardt with the compiled kernel's exact Jacobian (``optimizer=lm``) or by Adam (``optimizer=adam``, as
+the public codes do), pinned at T_hat(0) = 0 (``w_origin``). With ``equation_weight`` > 0 the functional equation's
+residual on the PINN grid (``train_points``, ``train_grid``) is added to the loss with that weight: the
+regression and the PINN families, and their mix, on one axis. One dataset serves every repeat; the repeats differ by
+their networks' initialisation.
+"""
+
+from __future__ import annotations
+
+import functools
+import math
+import zlib
+from collections.abc import Mapping
+from dataclasses import dataclass
+from types import MappingProxyType
+from typing import ClassVar
+
+import numpy as np
+import torch
+
+from problems.base import ProblemBase
+from solvers.levenberg_marquardt import LMOptions, LMResult
+from solvers.network import INVARIANT_BLOCK, Architecture
+from solvers.pinn import Anchor, PinnSolver, Stage, _memory_bytes
+from solvers.pinn_adam import AdamOptions, PinnAdam, adam
+from solvers.pinn_kernel import CHUNK, PinnLossKernel
+from suite.core.box import Box
+from suite.core.errors import ConfigError, require_integer
+from suite.core.grids import training_grid
+from suite.core.linearization import linearize
+
+OPTIMIZERS = ("lm", "adam")
+COVERAGE_CELLS = 20  # cells per axis of the coverage count
+MAX_BURN_IN = 10_000
+ADAM_DEFAULTS = MappingProxyType({"learning_rate": 1e-2, "learning_rate_final": 1e-4, "beta1": 0.9, "beta2": 0.999})
+PINN_DEFAULTS = MappingProxyType({"gram_product": "syrk", "gram_row_multiple": 1})
+
+
+@dataclass(frozen=True)
+class Dataset:
+    """The regression pairs and how they were made."""
+
+    x: np.ndarray  # (N, n) states in the domain
+    z: np.ndarray  # (N, n) the observer's state there, after the burn-in
+    burn_in: int
+    error_bound: float  # ||A^m||_2 Z: the estimate of every pair's |z - T(x)|
+    coverage: float  # the fraction of the domain's cells holding a pair
+    reach: float  # ||F^-m||_2 (F = dPhi/dx(0)): how much wider than the domain the box is that reaches it in m steps
+
+
+@dataclass(frozen=True)
+class KKLRegression(PinnSolver):
+    samples: int = 1000
+    horizon: int = 2
+    burn_in: int = 0
+    burn_in_tolerance: float = 1e-8
+    cover: float = 0.5
+    data_seed: int = 0
+    equation_weight: float = 0.0
+    optimizer: str = "lm"
+    learning_rate: float = 1e-2
+    learning_rate_final: float = 1e-4
+    beta1: float = 0.9
+    beta2: float = 0.999
+    w_jacobian: float = 0.0
+    # J^T J per network by BLAS's symmetric product: torch's batched product rounds a small regression's J^T J
+    # (tens of rows) differently with the chunk's size, which would make a network depend on its batch
+    gram_product: str = "syrk"
+
+    name: ClassVar[str] = "kkl-regression"
+    title: ClassVar[str] = "KKL regression"
+    accepts: ClassVar[tuple[str, ...]] = ("model", "black-box")
+    smoke_settings: ClassVar[Mapping[str, str]] = MappingProxyType(
+        {"max_iterations": "2", "widths": "3", "samples": "400", "horizon": "2", "burn_in": "1", "cover": "1"}
+    )
+    option_help: ClassVar[Mapping[str, str]] = MappingProxyType(
+        {
+            "samples": "initial states drawn from the cover box (each a trajectory)",
+            "horizon": "steps of each trajectory kept after the burn-in (its states in the domain are pairs)",
+            "burn_in": "steps simulated before pairs are kept (0: the least m with ||A^m|| Z <= burn_in_tolerance)",
+            "burn_in_tolerance": "the bound on every pair's error |z - T(x)| that sets the burn-in",
+            "cover": "the box the initial states come from: the domain widened by this many widths on each side",
+            "data_seed": "the seed of the initial states (with the problem's name)",
+            "equation_weight": "weight of the functional equation's residual on the PINN grid (0: regression only)",
+            "optimizer": "lm (the suite's batched Levenberg-Marquardt, exact Jacobian) or adam",
+            "learning_rate": "adam only: the first step's learning rate",
+            "learning_rate_final": "adam only: the last step's (an exponential decay between)",
+            "beta1": "adam only: the first-moment decay",
+            "beta2": "adam only: the second-moment decay",
+            "max_iterations": "optimizer iterations (LM iterations, or Adam steps)",
+            "train_points": "with equation_weight > 0: the equation's grid points per axis",
+            "train_grid": "with equation_weight > 0: the equation grid's nodes per axis",
+            "w_origin": "weight of T_hat(0) = 0 in the loss",
+            "w_jacobian": "weight of dT_hat/dx(0) = dT/dx(0) in the loss (0: the data alone)",
+        }
+    )
+    unused_settings: ClassVar[Mapping[str, str]] = MappingProxyType(
+        {
+            **dict.fromkeys(
+                ("schedule", "candidates", "choose_after", "stage_iterations", "anchor_weight"),
+                "the regression trains on one dataset in one stage",
+            ),
+            **dict.fromkeys(("extra_image_points", "image_radius"), "the regression's points are its data"),
+            "w_equation": "the functional equation's weight is equation_weight",
+        }
+    )
+
+    def __post_init__(self) -> None:
+        super().__post_init__()
+        require_integer("samples", self.samples, maximum=1_000_000, hint=" (initial states)")
+        require_integer("horizon", self.horizon, maximum=10_000, hint=" (steps kept after the burn-in)")
+        require_integer("burn_in", self.burn_in, minimum=0, maximum=MAX_BURN_IN, hint=" (0: chosen from A)")
+        require_integer("data_seed", self.data_seed, minimum=0, hint=" (the initial states' seed)")
+        for label, low in (("burn_in_tolerance", 0.0), ("learning_rate", 0.0), ("learning_rate_final", 0.0)):
+            value = getattr(self, label)
+            if not (math.isfinite(value) and value > low):
+                raise ConfigError(f"{label} must be a finite number > {low:g}, got {value!r}")
+        for label in ("cover", "equation_weight"):
+            value = getattr(self, label)
+            if not (math.isfinite(value) and value >= 0):
+                raise ConfigError(f"{label} must be a finite number >= 0, got {value!r}")
+        for label in ("beta1", "beta2"):
+            if not (0 <= getattr(self, label) < 1):
+                raise ConfigError(f"{label} must be in [0, 1), got {getattr(self, label)!r}")
+        if self.optimizer not in OPTIMIZERS:
+            raise ConfigError(f"optimizer must be one of {', '.join(OPTIMIZERS)}, got {self.optimizer!r}")
+        if self.optimizer == "lm":
+            changed = [key for key, default in ADAM_DEFAULTS.items() if getattr(self, key) != default]
+        else:
+            lm_defaults = LMOptions()
+            changed = [
+                key
+                for key in PinnAdam.unused_settings
+                if hasattr(lm_defaults, key) and getattr(self.lm, key) != getattr(lm_defaults, key)
+            ] + [key for key in ("gram_product", "gram_row_multiple") if getattr(self, key) != PINN_DEFAULTS[key]]
+        if changed:
+            other = "adam" if self.optimizer == "lm" else "lm"
+            raise ConfigError(
+                f"{changed[0]} has no effect with optimizer={self.optimizer}: set optimizer={other}, or leave it out"
+            )
+
+    def default_schedule(self, problem: ProblemBase) -> tuple[Box, ...]:
+        return (problem.box,)
+
+    def validate(self, problem: ProblemBase) -> None:
+        self.check_problem(problem)
+        data = self.dataset(problem)
+        parameters = self.architecture(problem).parameter_count
+        cells = round(data.coverage * COVERAGE_CELLS**problem.n)
+        if cells * problem.n < parameters:
+            raise ConfigError(
+                f"{len(data.x)} pairs (samples={self.samples}, horizon={self.horizon}: the states in the domain after "
+                f"{data.burn_in} steps) lie in {cells} of the domain's {COVERAGE_CELLS**problem.n} cells, too few to "
+                f"determine the network's {parameters} parameters over it. Near 0 the states that reach the domain in "
+                f"{data.burn_in} steps start from a box ~{data.reach:.3g} times as wide (||F^-m||, F = dPhi/dx(0)); "
+                f"cover={self.cover:g} widens it {1 + 2 * self.cover:g} times: raise samples or cover, or lower "
+                "burn_in (each pair's error estimate ||A^m|| Z grows as m falls)"
+            )
+        if self.equation_weight > 0:
+            problem.require_finite(training_grid(problem.box, self.train_points, self.train_grid), where="the grid")
+        rows = problem.n * (len(data.x) + (self.train_points**problem.n if self.equation_weight > 0 else 0))
+        needed = 8 * (CHUNK * (parameters + 1) * rows + 2 * self.batch_size * (parameters + 1) ** 2)
+        if needed > _memory_bytes() // 2:
+            raise ConfigError(
+                f"{len(data.x)} pairs need about {needed / 2**30:.3g} GiB for the LM's normal equations, more than "
+                "half of this machine's memory: lower samples or horizon, or batch_size"
+            )
+
+    # -- data -------------------------------------------------------------------------------------------------
+    def chosen_burn_in(self, norms: np.ndarray, largest: float) -> tuple[int, float]:
+        """The burn-in m and the pairs' error estimate ||A^m||_2 Z, from the norms ||A^k||_2 and Z (see the
+        module's docstring)."""
+        if self.burn_in:
+            return self.burn_in, float(norms[min(self.burn_in, len(norms) - 1)] * largest)
+        below = np.flatnonzero(norms * largest <= self.burn_in_tolerance)
+        if not len(below):
+            raise ConfigError(
+                f"||A^m|| Z does not fall below burn_in_tolerance={self.burn_in_tolerance:g} within {MAX_BURN_IN} "
+                "steps (A's spectral radius near 1): raise burn_in_tolerance or give burn_in"
+            )
+        m = max(int(below[0]), 1)
+        return m, float(norms[m] * largest)
+
+    def dataset(self, problem: ProblemBase) -> Dataset:
+        """The pairs (x(t), z(t)), t in [m, m + horizon), of the trajectories from the seeded initial states (made
+        once per solver and problem object: the stage, the kernel and the statistics all read it)."""
+        return _dataset(self, problem)
+
+    def simulate(self, problem: ProblemBase) -> Dataset:
+        cover = problem.box.widened(self.cover)
+        seed = np.random.SeedSequence([self.data_seed, zlib.crc32(problem.name.encode())])
+        x0 = np.random.default_rng(seed).uniform(cover.lower, cover.upper, size=(self.samples, problem.n))
+        norms = _power_norms(np.asarray(problem.A, dtype=np.float64))
+        # a pilot run: z(t) -> T(x(t)), so the largest |z| met in the cover box estimates Z = max |T| there
+        pilot = self.burn_in or max(int(np.flatnonzero(norms <= self.burn_in_tolerance)[:1].sum()), 1)
+        largest = _trajectories(problem, x0, pilot + self.horizon, pilot, cover)[2]
+        burn_in, bound = self.chosen_burn_in(norms, largest)
+        xs, zs, _ = _trajectories(problem, x0, burn_in + self.horizon, burn_in, problem.box)
+        return Dataset(xs, zs, burn_in, bound, _coverage(problem.box, xs), _reach(problem, burn_in))
+
+    # -- training ---------------------------------------------------------------------------------------------
+    def build_stage(self, problem: ProblemBase, box: Box, anchor_box: Box | None = None) -> Stage:
+        """One stage: the regression pairs (as the kernel's points and images, with A = 0 and the pairs' z as the
+        forcing), or with equation_weight > 0 the PINN grid's stage with the pairs as anchor points."""
+        data = self.dataset(problem)
+        if self.equation_weight > 0:
+            grid = training_grid(problem.box, self.train_points, self.train_grid)
+            points, images = grid, problem.step(grid)
+            forcing = problem.injection(problem.output(grid))
+        else:
+            points, images, forcing = data.x, data.x, data.z
+        padding = (-(2 * len(points) + 1)) % INVARIANT_BLOCK
+        blocks = [points, images, np.zeros((1 + padding, problem.n))]
+        start = sum(len(block) for block in blocks)
+        count = len(data.x) if self.equation_weight > 0 else 0
+        if count:
+            blocks += [data.x, np.zeros(((-count) % INVARIANT_BLOCK, problem.n))]
+        inputs = torch.as_tensor(np.vstack(blocks))
+        return Stage(box, inputs, torch.as_tensor(forcing), len(points), start, count)
+
+    def loss_kernel(
+        self,
+        problem: ProblemBase,
+        stage: Stage,
+        architecture: Architecture,
+        dT0: torch.Tensor,
+        anchor: Anchor | None = None,
+    ) -> PinnLossKernel:
+        M = stage.points
+        mixed = self.equation_weight > 0
+        data = self.dataset(problem) if mixed else None
+        targets = None
+        if mixed:  # every network's anchors are the same pairs
+            networks = self.batch_size * self.candidates
+            shared = np.broadcast_to(data.z.T[None], (networks, *data.z.T.shape))
+            targets = torch.as_tensor(np.ascontiguousarray(shared))
+        return PinnLossKernel(
+            architecture,
+            stage.inputs[:M].numpy(),
+            stage.inputs[M : 2 * M].numpy(),
+            stage.forcing.numpy(),
+            np.asarray(problem.A if mixed else np.zeros((problem.n, problem.n)), dtype=np.float64),
+            dT0.numpy(),
+            (math.sqrt(self.equation_weight) if mixed else 1.0, math.sqrt(self.w_origin), math.sqrt(self.w_jacobian)),
+            anchor_points=stage.inputs[stage.anchor_start : stage.anchor_start + stage.anchor_count].numpy()
+            if mixed
+            else None,
+            anchor_targets=targets,
+            anchor_weight=1.0,
+            gram_row_multiple=self.gram_row_multiple,
+            gram_product=self.gram_product,
+        )
+
+    def minimise(self, theta, problem, stage, architecture, dT0, anchor) -> LMResult:
+        if self.optimizer == "adam":
+            kernel = self.loss_kernel(problem, stage, architecture, dT0, anchor)
+            options = AdamOptions(self.learning_rate, self.learning_rate_final, self.beta1, self.beta2)
+            return adam(kernel, theta, self.lm.max_iterations, options)
+        return super().minimise(theta, problem, stage, architecture, dT0, anchor)
+
+    def _solve(self, problem: ProblemBase, seeds):
+        solutions = super()._solve(problem, seeds)
+        data = self.dataset(problem)
+        for solution in solutions:
+            solution.stats.update(
+                {"pairs": len(data.x), "burn_in": data.burn_in, "pair_error_bound": data.error_bound,
+                 "coverage": data.coverage, "reach": data.reach}
+            )  # fmt: skip
+        return solutions
+
+
+def _power_norms(A: np.ndarray) -> np.ndarray:
+    """||A^k||_2 for k = 0 .. MAX_BURN_IN (cut where they underflow)."""
+    norms, power = [], np.eye(len(A))
+    for _ in range(MAX_BURN_IN + 1):
+        norms.append(float(np.linalg.norm(power, 2)))
+        if norms[-1] < 1e-300:
+            break
+        power = power @ A
+    return np.array(norms)
+
+
+def _trajectories(
+    problem: ProblemBase, x: np.ndarray, steps: int, burn_in: int, box: Box
+) -> tuple[np.ndarray, np.ndarray, float]:
+    """Simulate the system and the observer (z(0) = 0) from ``x`` for ``steps`` steps: the pairs (x(t), z(t)) with
+    t >= burn_in and x(t) in ``box``, and the largest finite |z(t)|_2 (t >= 1) with x(t) in ``box``."""
+    z = np.zeros_like(x)
+    A_t = np.asarray(problem.A, dtype=np.float64).T
+    kept_x, kept_z, largest = [], [], 0.0
+    with np.errstate(all="ignore"):
+        for t in range(steps):
+            inside = box.contains(x) & np.all(np.isfinite(z), axis=1)
+            if t >= 1 and inside.any():
+                largest = max(largest, float(np.max(np.linalg.norm(z[inside], axis=1))))
+            if t >= burn_in:
+                kept_x.append(x[inside])
+                kept_z.append(z[inside])
+            alive = np.all(np.isfinite(x), axis=1)
+            x, z = x[alive], z[alive]
+            if not len(x):
+                break
+            z = z @ A_t + problem._raw_injection(problem._raw_output(x))
+            x = problem._raw_step(x)
+    n = x.shape[1]
+    xs = np.vstack(kept_x) if kept_x else np.zeros((0, n))
+    zs = np.vstack(kept_z) if kept_z else np.zeros((0, n))
+    return xs, zs, largest
+
+
+@functools.lru_cache(maxsize=8)
+def _dataset(solver: KKLRegression, problem: ProblemBase) -> Dataset:
+    return solver.simulate(problem)
+
+
+def _reach(problem: ProblemBase, steps: int) -> float:
+    """||F^-steps||_2 for F = dPhi/dx(0) (inf where F is singular or the power overflows)."""
+    F = np.asarray(linearize(problem).F, dtype=np.float64)
+    with np.errstate(all="ignore"):
+        try:
+            inverse = np.linalg.inv(F)
+        except np.linalg.LinAlgError:
+            return math.inf
+        norm = float(np.linalg.norm(np.linalg.matrix_power(inverse, steps), 2))
+    return norm if math.isfinite(norm) else math.inf
+
+
+def _coverage(box: Box, points: np.ndarray) -> float:
+    """The fraction of the box's COVERAGE_CELLS^n cells that hold at least one of ``points``."""
+    if not len(points):
+        return 0.0
+    cells = np.floor((points - np.array(box.lower)) / box.widths * COVERAGE_CELLS).astype(np.int64)
+    cells = np.clip(cells, 0, COVERAGE_CELLS - 1)
+    return len({tuple(cell) for cell in cells}) / COVERAGE_CELLS**box.n
+
+
+@dataclass(frozen=True)
+class KKLRegressionAdam(KKLRegression):
+    """``kkl-regression`` with ``optimizer=adam``: registered apart so that a profile can list both optimizers."""
+
+    optimizer: str = "adam"
+
+    name: ClassVar[str] = "kkl-regression-adam"
+    title: ClassVar[str] = "KKL regression (Adam)"
+    unused_settings: ClassVar[Mapping[str, str]] = MappingProxyType(
+        {
+            **KKLRegression.unused_settings,
+            **PinnAdam.unused_settings,
+            "optimizer": "kkl-regression-adam is kkl-regression with optimizer=adam (use kkl-regression for lm)",
+        }
+    )
+
+
+SOLVERS = (KKLRegression, KKLRegressionAdam)

@@ -1,0 +1,144 @@
+"""KKL maps learned from simulated trajectories (solvers/kkl_regression.py) and the learned inverse
+(suite/decoder.py), checked against the closed-form T of bp2 and against independent computations."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import torch
+
+from problems import get_problem
+from solvers import build_solver
+from solvers.network import NetworkMap
+from suite.core.errors import ConfigError
+from suite.core.grids import evaluation_grid
+from suite.core.seeds import repeat_seeds
+from suite.decoder import DecoderOptions, fit_decoder
+from suite.observer import convergence_study, exact_map
+
+# bp2 with a burn-in of 8 steps: A's eigenvalues are 0 and 0.1, so ||A^8|| Z ~ 1e-5 (measured), and 20000
+# trajectories leave about 70 pairs in the domain
+BP2_DATA = {"samples": "20000", "burn_in": "8", "cover": "1", "horizon": "5"}
+
+
+def _pairs_error(problem, data) -> float:
+    return float(np.max(np.abs(problem.reference_T(data.x) - data.z)))
+
+
+def test_pairs_lie_in_the_domain_and_their_error_is_within_the_stated_bound():
+    problem = get_problem("bp2")
+    solver = build_solver("kkl-regression", BP2_DATA)
+    data = solver.dataset(problem)
+    assert len(data.x) >= 30 and problem.box.contains(data.x).all()
+    assert data.burn_in == 8
+    # z(m) - T(x(m)) = -A^m T(x(0)): the stated estimate ||A^m||_2 Z (Z the largest |z|_2 met in the cover box,
+    # estimating max |T|_2 there) holds with room at m = 8 (measured 2.3e-5 against 3.4e-4); at the chosen burn-in
+    # (m = 14 for tolerance 1e-8) it is an estimate that holds narrowly (measured 1.83e-9 against 1.85e-9)
+    assert _pairs_error(problem, data) <= data.error_bound < 1e-3
+    chosen = build_solver("kkl-regression", {**BP2_DATA, "burn_in": "0", "samples": "100000"}).dataset(problem)
+    assert chosen.burn_in > 8 and len(chosen.x) > 0
+    assert _pairs_error(problem, chosen) <= chosen.error_bound <= 1e-8
+    assert 0 < data.coverage < 1
+
+
+def test_the_dataset_is_seeded_by_data_seed_and_the_problem_alone():
+    problem = get_problem("bp2")
+    first = build_solver("kkl-regression", BP2_DATA).dataset(problem)
+    again = build_solver("kkl-regression", {**BP2_DATA, "max_iterations": "7"}).dataset(problem)
+    other = build_solver("kkl-regression", {**BP2_DATA, "data_seed": "1"}).dataset(problem)
+    np.testing.assert_array_equal(first.x, again.x)
+    np.testing.assert_array_equal(first.z, again.z)
+    assert first.x.shape != other.x.shape or not np.array_equal(first.x, other.x)
+
+
+def test_the_regression_kernel_is_the_residual_of_the_network_at_the_pairs():
+    """The kernel trick (points = images = x, A = 0, forcing = z): its residual rows are T_hat(x_i) - z_i,
+    component-major, then T_hat(0); checked against the network evaluated directly."""
+    problem = get_problem("bp2")
+    solver = build_solver("kkl-regression", BP2_DATA)
+    data = solver.dataset(problem)
+    stage = solver.build_stage(problem, problem.box)
+    architecture = solver.architecture(problem)
+    dT0 = torch.as_tensor(solver.target_jacobian(problem))
+    kernel = solver.loss_kernel(problem, stage, architecture, dT0)
+    theta = np.stack([architecture.initial_parameters(seed, "glorot") for seed in (1, 2)])
+    residual = kernel.residual(torch.as_tensor(theta), torch.arange(2)).numpy()
+    for row, parameters in zip(residual, theta):
+        T_hat = NetworkMap(architecture, parameters)
+        expected = (T_hat(data.x) - data.z).T.reshape(-1)  # (component, pair)
+        np.testing.assert_allclose(row[: expected.size], expected, rtol=0, atol=1e-12)
+        np.testing.assert_allclose(
+            row[expected.size : expected.size + problem.n], T_hat(np.zeros((1, 2)))[0], atol=1e-12
+        )
+
+
+@pytest.mark.parametrize("solver_name", ["kkl-regression", "kkl-regression-adam"])
+def test_training_fits_the_pairs_and_the_seeds_do_not_depend_on_the_batch(solver_name):
+    problem = get_problem("bp2")
+    budget = "300" if solver_name == "kkl-regression" else "3000"
+    solver = build_solver(solver_name, {**BP2_DATA, "max_iterations": budget})
+    seeds = repeat_seeds(0, "bp2", solver_name, 3)
+    batch = solver.solve(problem, seeds)
+    alone = solver.solve(problem, seeds[1:2])[0]
+    np.testing.assert_array_equal(batch[1].T_hat.params, alone.T_hat.params)
+    data = solver.dataset(problem)
+    scale = np.max(np.abs(data.z))  # 19.1: T2 of bp2 grows towards its pole
+    for solution in batch:
+        assert solution.stats["pairs"] == len(data.x) and solution.stats["burn_in"] == 8
+        fitted = np.abs(solution.T_hat(data.x) - data.z).max()
+        # LM's 300 iterations fit the 67 pairs to 1e-3 (measured 8e-5..3.5e-4); Adam's 3000 steps at learning rates
+        # 1e-2..1e-4 on the unscaled targets stay far from it (measured 1.6..5.8, a tenth to a third of the scale)
+        assert fitted < (1e-3 if solver_name == "kkl-regression" else 0.5 * scale)
+
+
+def test_black_box_problems_take_the_simulator_alone():
+    model = get_problem("bp2").reference_T
+    solver = build_solver("kkl-regression", {**BP2_DATA, "max_iterations": "5"})
+    data = solver.dataset(get_problem("bp2-bb"))
+    assert len(data.x) > 0
+    # the simulator's pairs are the model's up to the burn-in's error (measured 7.5e-5 against the estimate 2.6e-4)
+    np.testing.assert_allclose(data.z, model(data.x), rtol=0, atol=data.error_bound)
+
+
+def test_settings_that_cannot_take_effect_are_refused_by_name():
+    with pytest.raises(ConfigError, match="learning_rate has no effect with optimizer=lm"):
+        build_solver("kkl-regression", {"learning_rate": "0.1"})
+    with pytest.raises(ConfigError, match="damping_initial has no effect with optimizer=adam"):
+        build_solver("kkl-regression", {"optimizer": "adam", "damping_initial": "0.1"})
+    with pytest.raises(ConfigError, match="optimizer has no effect on kkl-regression-adam"):
+        build_solver("kkl-regression-adam", {"optimizer": "lm"})
+    with pytest.raises(ConfigError, match="candidates has no effect on kkl-regression"):
+        build_solver("kkl-regression", {"candidates": "2"})
+    with pytest.raises(ConfigError, match="optimizer must be one of lm, adam"):
+        build_solver("kkl-regression", {"optimizer": "sgd"})
+
+
+def test_a_domain_the_trajectories_do_not_reach_is_refused_before_training_with_the_reason():
+    """bp1's Phi contracts by 0.13 along one direction and the chosen burn-in is ~130 steps: the states that
+    reach the domain after it start ~1e116 times farther out, so the pairs left (those that converged to 0) lie in
+    one cell of the 400."""
+    problem = get_problem("bp1")
+    solver = build_solver("kkl-regression", {})
+    refusal = r"pairs .* lie in 1 of the domain's 400 cells.* times as\s+wide .* lower burn_in"
+    with pytest.raises(ConfigError, match=refusal):
+        solver.validate(problem)
+    assert solver.dataset(problem).reach > 1e50
+
+
+def test_the_decoder_inverts_the_exact_T_of_bp1_and_the_observer_settles_with_it():
+    problem = get_problem("bp1")
+    T = exact_map(problem)
+    decoder = fit_decoder(T, problem.box, DecoderOptions(iterations=200))
+    x = evaluation_grid(problem.box, 20)
+    # a 10x10 network for T^-1 on bp1's domain, where T is smooth (T1 = ln(1 + x1 + x2) with 1 + x1 + x2 >= 0.01):
+    # 200 LM iterations reach 1e-4 on the test grid (measured 3e-6 at 400)
+    assert np.max(np.abs(decoder(T(x)) - x)) < 1e-4
+    study = convergence_study(problem, T, points_per_axis=4, horizon=60, exact_reference=False, decoder=decoder)
+    newton = convergence_study(problem, T, points_per_axis=4, horizon=60, exact_reference=False)
+    assert study.fraction == newton.fraction == 1.0
+    assert study.inverse_iterations == 0 and study.inverse_microseconds > 0
+
+
+def test_the_decoder_refuses_a_map_with_a_singular_linear_part():
+    with pytest.raises(ConfigError, match="singular"):
+        fit_decoder(lambda x: np.stack([x[:, 0], 0 * x[:, 1]], axis=1), get_problem("bp1").box)
