@@ -271,3 +271,20 @@ def test_restart_options_are_checked():
         NewtonOptions(restart_margin=float("inf"))
     assert NewtonOptions().restart_points(Box.corner(-1.0, 2)) is None
     assert NewtonOptions(restarts_per_axis=4).restart_points(Box.corner(-1.0, 2)).shape == (16, 2)
+
+
+def test_cli_observe_runs_the_decoder_inverse_beside_newton(tmp_path, capsys):
+    """--inverse both: the same trajectory through Newton on T_hat and through a decoder fitted to T_hat's inverse;
+    on bp1's order-6 power series both settle at the same step (the decoder fits T_hat's inverse over the domain
+    to about 1e-5, far below the 1e-3 settle threshold)."""
+    out = tmp_path / "run.csv"
+    argv = ["observe", "--problem", "bp1", "--solver", "power-series", "--steps", "30", "--grid", "3"]
+    assert main([*argv, "--inverse", "both", "--out", str(out)]) == 0
+    text = capsys.readouterr().out
+    assert "decoder-T_hat (a learned inverse of T_hat)" in text and "us per step" in text
+    assert "newton inverse" in text and "decoder inverse" in text
+    records = pd.read_csv(out)
+    assert {"x_hat1", "x_decoder1", "x_decoder2", "error_decoder"} <= set(records)
+    settle = (records["error"] < 1e-3).idxmax(), (records["error_decoder"] < 1e-3).idxmax()
+    assert settle[0] == settle[1] and records["error"].iloc[-1] < 1e-3
+    np.testing.assert_allclose(records["x_decoder1"], records["x_hat1"], rtol=0, atol=1e-3)

@@ -14,6 +14,7 @@ from suite.core import config
 from suite.core.errors import ConfigError, ObsbenchError
 from suite.core.linearization import check_assumptions
 from suite.core.seeds import repeat_seeds
+from suite.decoder import fit_decoder
 from suite.experiment import Experiment
 from suite.kalman import FILTER_TITLES, filter_study, run_filter
 from suite.observer import NewtonOptions, convergence_study, estimation_error, run_observer, settle_steps
@@ -87,8 +88,15 @@ def command_observe(args: argparse.Namespace) -> int:
     T_hat, label = _observer_map(args, problem)
     analytic_start = np.array(problem.observer_analytic_start) if problem.observer_analytic_start else None
     noise = {"noise": args.noise, "noise_seed": args.noise_seed}
+    decoder = fit_decoder(T_hat, problem.box) if args.inverse != "newton" else None
     run = run_observer(problem, T_hat, start[None], args.steps, analytic_start=analytic_start, options=options, **noise)
     records = run.records()
+    decoded = None
+    if decoder is not None:
+        decoded = run_observer(problem, T_hat, start[None], args.steps, exact_reference=False, decoder=decoder, **noise)
+        for i in range(problem.n):
+            records[f"x_decoder{i + 1}"] = decoded.x_hat[:, 0, i]
+        records["error_decoder"] = decoded.error[:, 0]
     filters = {kind: run_filter(problem, kind, start[None], args.steps, **noise) for kind in args.filter or ()}
     for kind, filtered in filters.items():
         for i in range(problem.n):
@@ -97,14 +105,17 @@ def command_observe(args: argparse.Namespace) -> int:
     start_text = ",".join(f"{float(v):g}" for v in start)
     restarts = f"_restarts={args.restarts}" if args.restarts else ""
     noisy = f"_noise={args.noise:g}_seed={args.noise_seed}" if args.noise else ""
-    name = f"{problem.name}_{label}_x0={start_text}_steps={args.steps}{restarts}{noisy}.csv"
+    inverse = f"_inverse={args.inverse}" if args.inverse != "newton" else ""
+    name = f"{problem.name}_{label}_x0={start_text}_steps={args.steps}{restarts}{noisy}{inverse}.csv"
     out = Path(args.out) if args.out else DEFAULT_OUT / name
     out.parent.mkdir(parents=True, exist_ok=True)
     records.to_csv(out, index=False)
 
-    def settle(estimate=None) -> str:
-        step = int(run.settle_step(estimate=estimate)[0])
+    def settle(estimate=None, observed=run) -> str:
+        step = int(observed.settle_step(estimate=estimate)[0])
         return "never" if step < 0 else str(step)
+
+    steps_inverted = max(args.steps, 1)
 
     print(
         f"{problem.name} observer with {label} ({options.name}): x(0) = {_format_state(start)}, z(0) = 0, "
@@ -116,8 +127,16 @@ def command_observe(args: argparse.Namespace) -> int:
         f"  Newton-T_hat: final error {run.error[-1, 0]:.3e}, settles below 1e-3 after step {settle()}; "
         f"Newton iterations max {int(run.newton_iterations.max())}, "
         f"{int((~run.newton_converged).sum())} steps not converged "
-        f"(largest residual {float(run.newton_residual.max()):.2e})"
+        f"(largest residual {float(run.newton_residual.max()):.2e}); "
+        f"{1e6 * run.inverse_seconds / steps_inverted:.0f} us per step"
     )
+    if decoded is not None:
+        print(
+            f"  decoder-T_hat (a learned inverse of T_hat): final error {decoded.error[-1, 0]:.3e}, settles below "
+            f"1e-3 after step {settle(observed=decoded)}; largest |T_hat(x_hat) - z| "
+            f"{float(decoded.newton_residual.max()):.2e}; {1e6 * decoded.inverse_seconds / steps_inverted:.0f} us "
+            "per step"
+        )
     if run.x_exact_newton is not None:
         print(f"  Newton-exact-T (same z): settles after step {settle(run.x_exact_newton)}")
     if run.x_analytic is not None:
@@ -136,19 +155,22 @@ def command_observe(args: argparse.Namespace) -> int:
         for kind in filters:
             fraction = filter_study(problem, kind, points_per_axis=args.grid, horizon=args.horizon).fraction
             print(f"  {FILTER_TITLES[kind]} from the same grid: {fraction:.1%} settle below 1e-3")
-        study = convergence_study(
-            problem, T_hat, points_per_axis=args.grid, horizon=args.horizon, options=options
-        ).as_dict()
-        exact = study["exact_T_converged_fraction"]
-        print(
-            f"  from a {args.grid}^{problem.n} grid of initial states over the domain "
-            f"(z(0) = 0, {args.horizon} steps): "
-            f"{study['converged_fraction']:.1%} settle below 1e-3"
-            + ("" if exact is None else f" (exact T: {exact:.1%})")
-            + (
-                f"; {study['system_non_finite']} trajectories where the system itself leaves Phi's domain are left out"
-                if study["system_non_finite"]
-                else ""
+        inverses = {"newton": None, "decoder": decoder} if args.inverse == "both" else {args.inverse: decoder}
+        for inverse_name, inverse in inverses.items():
+            study = convergence_study(
+                problem, T_hat, points_per_axis=args.grid, horizon=args.horizon, options=options, decoder=inverse
+            ).as_dict()
+            exact = study["exact_T_converged_fraction"]
+            print(
+                f"  from a {args.grid}^{problem.n} grid of initial states over the domain "
+                f"(z(0) = 0, {args.horizon} steps, {inverse_name} inverse): "
+                f"{study['converged_fraction']:.1%} settle below 1e-3"
+                + ("" if exact is None else f" (exact T: {exact:.1%})")
+                + (
+                    f"; {study['system_non_finite']} trajectories where the system itself leaves Phi's domain are "
+                    "left out"
+                    if study["system_non_finite"]
+                    else ""
+                )
             )
-        )
     return 0

@@ -225,6 +225,14 @@ def build_parser() -> argparse.ArgumentParser:
         "over the domain widened by its width each side)",
     )
     observe.add_argument(
+        "--inverse",
+        choices=("newton", "decoder", "both"),
+        default="newton",
+        help="how x_hat = T_hat^-1(z) is computed: Newton's method on T_hat at every step (the paper's), a decoder "
+        "network fitted to T_hat's inverse over the domain (the KKL-learning codes'), or both side by side "
+        "(default newton)",
+    )
+    observe.add_argument(
         "--noise", type=_noise, default=0.0, help="standard deviation of the Gaussian noise added to y (0: none)"
     )
     observe.add_argument("--noise-seed", type=_nonnegative_int, default=0, help="seed of the measurement noise")
@@ -237,7 +245,7 @@ def build_parser() -> argparse.ArgumentParser:
     observe.add_argument(
         "--outside-domain",
         action="store_true",
-        help="accept an --initial-state outside the domain [a, 0]^n, where T_hat was not fitted (a robustness run)",
+        help="accept an --initial-state outside the problem's domain, where T_hat was not fitted (a robustness run)",
     )
     observe.add_argument(
         "--out",
