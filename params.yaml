@@ -5,36 +5,29 @@
 # runs/<profile>/ (any profile defined below, quick included) and compares its stores with the committed ones;
 # no tracked file of this tree changes.
 # fast (the default, the README's main job): every table with the paper's repeat counts in about 10 minutes on
-#   2 cores on the machine of 2026-12-15 (584-617 s from scratch), 1031 s on the slower AMD EPYC of 2026-12-18,
-#   452-576 s on the AMD EPYC znver5 of 2026-12-20 that made the committed stores (545 s there with the padded
-#   general product before gram_product=syrk, 1077 s unpadded; README, "The fast profile"). Greedy and black-box
-#   PINNs with a fixed
-#   linear part (the Sylvester solution) and Chebyshev-Lobatto training nodes, the paper's schedules, budgets
-#   read off benchmarks/time_to_accuracy.py
-#   (reports/benchmarks/time_to_accuracy.md): 400 LM iterations per stage on bp1, 200 on bp2; on bp1 the greedy
-#   PINN collocates also at the images within 0.5 of the origin, on 12 nodes per axis (image_radius, train_points:
-#   bp1's Phi maps the box out of itself; README, "The fast profile"); on bp2 each repeat
-#   trains 2 candidates through the first 5 stages and keeps the one with the lower stage losses (restarts by
-#   training loss: reports/benchmarks/greedy_candidates.md; 0 of 64 seeds above the paper's median against 5 of 64
-#   without, for 1.28-1.31x the CPU; on bp1 no setting measured there gets under 5%). Single-domain:
-#   the fixed linear part and Lobatto nodes at 1000 iterations; on bp1 also a 2x8x8x2 network and the equation
-#   collocated at the images within 2 of the origin (image_radius: bp1's Phi maps every point of the box out of
-#   it, so the equation at the grid alone does not determine T_hat there; README, "The fast profile").
+#   2 cores (README, "The fast profile"). Greedy and black-box PINNs with a fixed linear part (the Sylvester
+#   solution) and Chebyshev-Lobatto training nodes, the paper's schedules, budgets read off
+#   benchmarks/time_to_accuracy.py (reports/benchmarks/time_to_accuracy.md): 400 LM iterations per stage on bp1,
+#   200 on bp2; on bp1 the greedy PINN collocates also at the images within 0.5 of the origin, on 12 nodes per
+#   axis (image_radius, train_points: bp1's Phi maps the box out of itself); on bp2 each repeat trains 2
+#   candidates through the first 5 stages and keeps the one with the lower stage losses
+#   (reports/benchmarks/greedy_candidates.md). Single-domain: the fixed linear part and Lobatto nodes at 1000
+#   iterations; on bp1 also a 2x8x8x2 network and the equation collocated at the images within 2 of the origin.
 #   The black-box PINN with exact network Jacobians (jacobian=exact), on bp1 at the images like the greedy one.
 #   Every PINN computes J^T J with BLAS's symmetric product (gram_product: syrk, half the FLOPs of the general
-#   product; 1.16-1.34x faster whole training than the general product padded to 60 rows on the znver5:
-#   reports/benchmarks/gram_padding_znver5.md).
+#   product: reports/benchmarks/gram_padding_znver5.md).
+#   KKL regression (the trajectory-regression family, LM and Adam; README, "Two families"): pairs after a burn-in
+#   of 5 steps on bp2 (the chosen burn-in leaves pairs in too few cells), 1 on bp1 (none reach the domain later);
+#   budgets read off benchmarks/families.py (reports/benchmarks/families.md).
 # paper: the paper's repeat counts (400 greedy, 100 for the PINN others; the power series is deterministic).
 #   Iteration budgets per LM run are ours, not the paper's 50000: at 50000 per greedy stage one repeat takes
-#   ~20 min on 2 cores. (The paper's MATLAB runs could not reach 50000 either: with forward-difference
-#   Jacobians of 57 parameters an iteration costs ~58 of its 500000 function evaluations, so at most ~8600
-#   per stage; MATLAB's default FunctionTolerance 1e-6 and optimality tolerance 1e-10 never stopped a
-#   greedy stage here within 3000 iterations: benchmarks/matlab_tolerances.py, 2 seeds each on bp1 and bp2.) Greedy gets 2000 per stage on bp1 and 5000 on bp2: of the budgets tried (500, 2000,
-#   5000) the smallest at which it beats single-domain training by the paper's >= 10x on the median Linf(T1)
-#   (reports/pinn_accuracy.md).
-#   gram_product: syrk (J^T J by BLAS's symmetric product, the fast profile's; the paper's method unchanged, only
-#   J^T J's rounding differs): 1.37-1.56x less training CPU, interleaved (reports/benchmarks/gram_padding_znver5_paper.md).
-#   The black-box PINN takes J by finite differences and forms J^T J outside the kernel, so it keeps the default.
+#   ~20 min on 2 cores (the paper's MATLAB runs could not reach 50000 either: with forward-difference Jacobians
+#   of 57 parameters an iteration costs ~58 of its 500000 function evaluations; benchmarks/matlab_tolerances.py).
+#   Greedy gets 2000 per stage on bp1 and 5000 on bp2: of the budgets tried (500, 2000, 5000) the smallest at
+#   which it beats single-domain training by the paper's >= 10x on the median Linf(T1) (reports/pinn_accuracy.md).
+#   gram_product: syrk (the paper's method unchanged, only J^T J's rounding differs:
+#   reports/benchmarks/gram_padding_znver5_paper.md). The black-box PINN takes J by finite differences and forms
+#   J^T J outside the kernel, so it keeps the default.
 #   best_of: each repeat also reported as the lowest training loss of 4 (400 greedy repeats -> 100).
 #   beside: its report also tabulates the fast profile's results beside the paper's method and the paper.
 # quick: the same pipeline on a handful of cheap repeats, a few minutes on 2 cores (CI's test uses it).
@@ -61,6 +54,14 @@ profiles:
         repeats: 100
         settings: {jacobian: exact, fixed_linear: true, train_grid: lobatto, max_iterations: 200, gram_product: syrk}
         per_problem: {bp1: {image_radius: 0.5, train_points: 12}}
+      kkl-regression:
+        repeats: 100
+        settings: {max_iterations: 300, samples: 20000, cover: 1, horizon: 5, burn_in: 5}
+        per_problem: {bp1: {max_iterations: 100, samples: 5000, cover: 0.5, burn_in: 1}}
+      kkl-regression-adam:
+        repeats: 100
+        settings: {max_iterations: 1000, samples: 20000, cover: 1, horizon: 5, burn_in: 5}
+        per_problem: {bp1: {samples: 5000, cover: 0.5, burn_in: 1}}
     observer: {networks: 10, grid: 7, horizon: 60, steps: 50, restarts_per_axis: 3, basin_grid: 15, noise_levels: [0, 0.001, 0.01], noise_seeds: 5}
   paper:
     problems: [bp1, bp2]
@@ -96,6 +97,14 @@ profiles:
         repeats: 16
         settings: {jacobian: exact, fixed_linear: true, train_grid: lobatto, max_iterations: 200}
         per_problem: {tri3: {train_points: 8}}
+      kkl-regression:
+        repeats: 16
+        settings: {max_iterations: 300, samples: 4000, cover: 1, horizon: 5}
+        per_problem: {tri3: {samples: 20000, cover: 2, burn_in: 2}}
+      kkl-regression-adam:
+        repeats: 16
+        settings: {max_iterations: 1000, samples: 4000, cover: 1, horizon: 5}
+        per_problem: {tri3: {samples: 20000, cover: 2, burn_in: 2}}
     observer: {networks: 1, grid: 5, horizon: 60, steps: 50, restarts_per_axis: 3}
   # examples: a study of plug-ins from outside the package (examples/): a damped pendulum known only by its
   # simulator on the symmetric box [-0.8, 0.8]^2, and a least-squares polynomial solver, beside the black-box PINN

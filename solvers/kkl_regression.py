@@ -4,7 +4,9 @@ Data. Initial states are drawn (seeded by ``data_seed`` and the problem's name) 
 by ``cover`` of its width on each side, so that states whose trajectories enter the domain are among them; each is
 simulated forward with the observer z(t+1) = A z(t) + b(h(x(t))) from z(0) = 0. After m steps z(t) = T(x(t)) +
 A^t (z(0) - T(x(0))), so the pairs (x(t), z(t)) for t >= m that lie in the domain are kept, ``horizon`` steps of
-each trajectory. The burn-in m (``burn_in``, 0: chosen) is the least m with ||A^m||_2 Z <= ``burn_in_tolerance``,
+each trajectory. The burn-in m (``burn_in``, 0: chosen) is the least m with ||A^m||_2 Z <= ``burn_in_tolerance``
+(or, where that leaves pairs in fewer of the domain's cells than the network has parameters per component, the
+largest shorter m on a geometric ladder that does not: the pairs' error estimate then exceeds the tolerance),
 where Z, the largest |z(t)|_2 met in the cover box by a pilot run of the same trajectories, estimates max |T| there
 (z(t) -> T(x(t))), so that ||A^m|| Z estimates the largest error |z - T(x)| = |A^m T(x(0))| of a pair
 (``stats["pair_error_bound"]``; an estimate, not a bound: T(x(0)) itself is never seen).
@@ -32,6 +34,7 @@ from __future__ import annotations
 import functools
 import math
 import zlib
+from abc import abstractmethod
 from collections.abc import Mapping
 from dataclasses import dataclass
 from types import MappingProxyType
@@ -71,9 +74,11 @@ class Dataset:
 
 
 @dataclass(frozen=True)
-class KKLRegression(PinnSolver):
-    samples: int = 1000
-    horizon: int = 2
+class TrajectoryRegression(PinnSolver):
+    """The shared body of ``kkl-regression`` (LM, or Adam by ``optimizer``) and ``kkl-regression-adam``."""
+
+    samples: int = 5000
+    horizon: int = 5
     burn_in: int = 0
     burn_in_tolerance: float = 1e-8
     cover: float = 0.5
@@ -85,12 +90,11 @@ class KKLRegression(PinnSolver):
     beta1: float = 0.9
     beta2: float = 0.999
     w_jacobian: float = 0.0
+    lm: LMOptions = LMOptions(max_iterations=300)  # the regression's budget (benchmarks/families.py), not the PINNs'
     # J^T J per network by BLAS's symmetric product: torch's batched product rounds a small regression's J^T J
     # (tens of rows) differently with the chunk's size, which would make a network depend on its batch
     gram_product: str = "syrk"
 
-    name: ClassVar[str] = "kkl-regression"
-    title: ClassVar[str] = "KKL regression"
     accepts: ClassVar[tuple[str, ...]] = ("model", "black-box")
     smoke_settings: ClassVar[Mapping[str, str]] = MappingProxyType(
         {"max_iterations": "2", "widths": "3", "samples": "400", "horizon": "2", "burn_in": "1", "cover": "1"}
@@ -156,10 +160,11 @@ class KKLRegression(PinnSolver):
                 if hasattr(lm_defaults, key) and getattr(self.lm, key) != getattr(lm_defaults, key)
             ] + [key for key in ("gram_product", "gram_row_multiple") if getattr(self, key) != PINN_DEFAULTS[key]]
         if changed:
-            other = "adam" if self.optimizer == "lm" else "lm"
-            raise ConfigError(
-                f"{changed[0]} has no effect with optimizer={self.optimizer}: set optimizer={other}, or leave it out"
-            )
+            raise ConfigError(f"{changed[0]} has no effect {self.optimizer_text()}, or leave it out")
+
+    @abstractmethod
+    def optimizer_text(self) -> str:
+        """How a refusal names the optimizer in use and the way to the other one."""
 
     def default_schedule(self, problem: ProblemBase) -> tuple[Box, ...]:
         return (problem.box,)
@@ -218,6 +223,14 @@ class KKLRegression(PinnSolver):
         largest = _trajectories(problem, x0, pilot + self.horizon, pilot, cover)[2]
         burn_in, bound = self.chosen_burn_in(norms, largest)
         xs, zs, _ = _trajectories(problem, x0, burn_in + self.horizon, burn_in, problem.box)
+        if not self.burn_in:  # where the chosen burn-in leaves too few cells, the largest shorter one that does not
+            needed = math.ceil(self.architecture(problem).parameter_count / problem.n)
+            ladder = sorted({max(1, int(burn_in * 0.8**k)) for k in range(64)}, reverse=True)
+            for shorter in ladder[1:]:
+                if _cells(problem.box, xs) >= needed:
+                    break
+                burn_in, bound = shorter, float(norms[shorter] * largest)
+                xs, zs, _ = _trajectories(problem, x0, burn_in + self.horizon, burn_in, problem.box)
         return Dataset(xs, zs, burn_in, bound, _coverage(problem.box, xs), _reach(problem, burn_in))
 
     # -- training ---------------------------------------------------------------------------------------------
@@ -331,7 +344,7 @@ def _trajectories(
 
 
 @functools.lru_cache(maxsize=8)
-def _dataset(solver: KKLRegression, problem: ProblemBase) -> Dataset:
+def _dataset(solver: TrajectoryRegression, problem: ProblemBase) -> Dataset:
     return solver.simulate(problem)
 
 
@@ -347,26 +360,45 @@ def _reach(problem: ProblemBase, steps: int) -> float:
     return norm if math.isfinite(norm) else math.inf
 
 
+def _cells(box: Box, points: np.ndarray) -> int:
+    """How many of the box's COVERAGE_CELLS^n cells hold at least one of ``points``."""
+    if not len(points):
+        return 0
+    cells = np.floor((points - np.array(box.lower)) / box.widths * COVERAGE_CELLS).astype(np.int64)
+    return len(np.unique(np.clip(cells, 0, COVERAGE_CELLS - 1), axis=0))
+
+
 def _coverage(box: Box, points: np.ndarray) -> float:
     """The fraction of the box's COVERAGE_CELLS^n cells that hold at least one of ``points``."""
-    if not len(points):
-        return 0.0
-    cells = np.floor((points - np.array(box.lower)) / box.widths * COVERAGE_CELLS).astype(np.int64)
-    cells = np.clip(cells, 0, COVERAGE_CELLS - 1)
-    return len({tuple(cell) for cell in cells}) / COVERAGE_CELLS**box.n
+    return _cells(box, points) / COVERAGE_CELLS**box.n
 
 
 @dataclass(frozen=True)
-class KKLRegressionAdam(KKLRegression):
+class KKLRegression(TrajectoryRegression):
+    name: ClassVar[str] = "kkl-regression"
+    title: ClassVar[str] = "KKL regression"
+
+    def optimizer_text(self) -> str:
+        other = "adam" if self.optimizer == "lm" else "lm"
+        return f"with optimizer={self.optimizer}: set optimizer={other}"
+
+
+@dataclass(frozen=True)
+class KKLRegressionAdam(TrajectoryRegression):
     """``kkl-regression`` with ``optimizer=adam``: registered apart so that a profile can list both optimizers."""
 
     optimizer: str = "adam"
+    lm: LMOptions = LMOptions(max_iterations=1000)  # Adam steps (its other LM settings are refused)
 
     name: ClassVar[str] = "kkl-regression-adam"
     title: ClassVar[str] = "KKL regression (Adam)"
+
+    def optimizer_text(self) -> str:
+        return "with Adam: use kkl-regression for the LM"
+
     unused_settings: ClassVar[Mapping[str, str]] = MappingProxyType(
         {
-            **KKLRegression.unused_settings,
+            **TrajectoryRegression.unused_settings,
             **PinnAdam.unused_settings,
             "optimizer": "kkl-regression-adam is kkl-regression with optimizer=adam (use kkl-regression for lm)",
         }

@@ -31,9 +31,15 @@ from suite.core.grids import box_grid, lobatto_nodes
 @dataclass(frozen=True)
 class DecoderOptions:
     widths: tuple[int, ...] = (10, 10)
-    points_per_axis: int = 25
+    points_per_axis: int | None = None  # None: about TARGET_POINTS in all (25 per axis in 2-D, 9 in 3-D)
     iterations: int = 400
     seed: int = 0
+
+    def per_axis(self, n: int) -> int:
+        return self.points_per_axis or max(3, round(TARGET_POINTS ** (1 / n)))
+
+
+TARGET_POINTS = 625  # a decoder's LM costs ~ points x parameters^2 per iteration: the same budget in every dimension
 
 
 def _jacobian_at_zero(T_hat: Callable, n: int, step: float = 1e-6) -> np.ndarray:
@@ -55,7 +61,7 @@ def fit_decoder(
     """A decoder of ``T_hat`` on ``domain`` (or on ``pairs`` = (z, x)); see the module's docstring."""
     n = domain.n
     if pairs is None:
-        x = box_grid(domain, options.points_per_axis, lobatto_nodes)
+        x = box_grid(domain, options.per_axis(n), lobatto_nodes)
         z = np.asarray(T_hat(x), dtype=np.float64)
     else:
         z, x = (np.asarray(values, dtype=np.float64) for values in pairs)

@@ -291,3 +291,35 @@ def residual_strips(rows, stem: Path) -> list[Path]:
         ax.set_ylabel(r"functional-equation residual, $L_\infty$")
     figure.tight_layout()
     return save(figure, stem)
+
+
+def time_to_accuracy(rows, stem: Path, ylabel: str, title_of: Mapping[str, str] | None = None) -> list[Path]:
+    """rows: a frame with columns problem, solver (its title), seconds (one repeat's) and error (that repeat's
+    accuracy measure): one log-log panel per problem, each solver a point at its medians with bars from the 5th
+    to the 95th percentile on both axes (a deterministic solver's one repeat: a point)."""
+    problems = list(dict.fromkeys(rows["problem"]))
+    figure, axes = plt.subplots(1, len(problems), figsize=(4.6 * len(problems), 4.0), squeeze=False)
+    solvers = list(dict.fromkeys(rows["solver"]))  # one colour and marker per solver across the panels
+    markers = "osD^vP*Xh<>"
+    for ax, problem in zip(axes[0], problems):
+        part = rows[rows["problem"] == problem]
+        for index, solver in enumerate(solvers):
+            group = part[part["solver"] == solver]
+            seconds = group["seconds"].to_numpy(float)
+            error = group["error"].to_numpy(float)
+            keep = np.isfinite(seconds) & np.isfinite(error)
+            if not keep.any():
+                continue
+            seconds, error = np.clip(seconds[keep], 1e-4, None), np.clip(error[keep], FLOOR, None)
+            x, y = np.median(seconds), np.median(error)
+            x_band, y_band = np.percentile(seconds, [5, 95]), np.percentile(error, [5, 95])
+            ax.errorbar(
+                x, y, xerr=[[x - x_band[0]], [x_band[1] - x]], yerr=[[y - y_band[0]], [y_band[1] - y]],
+                fmt=markers[index % len(markers)], color=f"C{index}", capsize=3, markersize=6,
+                label=f"{solver} ({len(error)})",
+            )  # fmt: skip
+        ax.set_xscale("log")
+        title = (title_of or {}).get(problem, problem)
+        _log_axes(ax, "seconds per repeat (one thread)", ylabel, title, legend_size=7)
+    figure.tight_layout()
+    return save(figure, stem)

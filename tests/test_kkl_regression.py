@@ -35,9 +35,15 @@ def test_pairs_lie_in_the_domain_and_their_error_is_within_the_stated_bound():
     # estimating max |T|_2 there) holds with room at m = 8 (measured 2.3e-5 against 3.4e-4); at the chosen burn-in
     # (m = 14 for tolerance 1e-8) it is an estimate that holds narrowly (measured 1.83e-9 against 1.85e-9)
     assert _pairs_error(problem, data) <= data.error_bound < 1e-3
+    # the chosen burn-in: the least m meeting the tolerance 1e-8 is 14, whose pairs lie in 7 cells, fewer than the
+    # 29 that 57 parameters in 2 components need, so the ladder's largest shorter m that leaves enough is taken
+    # (measured m = 8: 398 pairs in 116 cells, error 6.7e-5 against the estimate 1.9e-3)
     chosen = build_solver("kkl-regression", {**BP2_DATA, "burn_in": "0", "samples": "100000"}).dataset(problem)
-    assert chosen.burn_in > 8 and len(chosen.x) > 0
-    assert _pairs_error(problem, chosen) <= chosen.error_bound <= 1e-8
+    assert 1 <= chosen.burn_in < 14 and round(chosen.coverage * 400) >= 29
+    assert _pairs_error(problem, chosen) <= chosen.error_bound
+    # where the flow is slow (duffing, F's eigenvalues ~0.975) the least m meeting the tolerance leaves enough
+    wide = build_solver("kkl-regression", {}).dataset(get_problem("duffing"))
+    assert wide.error_bound <= 1e-8 and round(wide.coverage * 400) >= 29
     assert 0 < data.coverage < 1
 
 
@@ -103,7 +109,7 @@ def test_black_box_problems_take_the_simulator_alone():
 def test_settings_that_cannot_take_effect_are_refused_by_name():
     with pytest.raises(ConfigError, match="learning_rate has no effect with optimizer=lm"):
         build_solver("kkl-regression", {"learning_rate": "0.1"})
-    with pytest.raises(ConfigError, match="damping_initial has no effect with optimizer=adam"):
+    with pytest.raises(ConfigError, match="damping_initial has no effect with optimizer=adam: set optimizer=lm"):
         build_solver("kkl-regression", {"optimizer": "adam", "damping_initial": "0.1"})
     with pytest.raises(ConfigError, match="optimizer has no effect on kkl-regression-adam"):
         build_solver("kkl-regression-adam", {"optimizer": "lm"})
@@ -114,15 +120,16 @@ def test_settings_that_cannot_take_effect_are_refused_by_name():
 
 
 def test_a_domain_the_trajectories_do_not_reach_is_refused_before_training_with_the_reason():
-    """bp1's Phi contracts by 0.13 along one direction and the chosen burn-in is ~130 steps: the states that
-    reach the domain after it start ~1e116 times farther out, so the pairs left (those that converged to 0) lie in
-    one cell of the 400."""
+    """bp1's Phi contracts by 0.13 along one direction: at the burn-in the tolerance asks (~130 steps) the states
+    that reach the domain start ~1e116 times farther out and the pairs left lie in one cell; the ladder falls to
+    m = 1, where 1000 trajectories of 2 steps still leave pairs in only 18 of the 400 cells (29 needed)."""
     problem = get_problem("bp1")
-    solver = build_solver("kkl-regression", {})
-    refusal = r"pairs .* lie in 1 of the domain's 400 cells.* times as\s+wide .* lower burn_in"
+    solver = build_solver("kkl-regression", {"samples": "1000", "horizon": "2"})
+    refusal = r"pairs .* lie in 18 of the domain's 400 cells.* times as\s+wide .* lower burn_in"
     with pytest.raises(ConfigError, match=refusal):
         solver.validate(problem)
-    assert solver.dataset(problem).reach > 1e50
+    assert solver.dataset(problem).burn_in == 1
+    build_solver("kkl-regression", {}).validate(problem)  # the defaults (5000 trajectories of 5 steps) suffice
 
 
 def test_the_decoder_inverts_the_exact_T_of_bp1_and_the_observer_settles_with_it():

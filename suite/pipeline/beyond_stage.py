@@ -16,6 +16,7 @@ from solvers.pinn import single_threaded
 from suite import figures, reporting
 from suite.core.grids import evaluation_grid
 from suite.core.metrics import Summary
+from suite.decoder import fit_decoder
 from suite.evaluation import equation_residual, residual_norms, residual_system
 from suite.observer import NewtonOptions, convergence_study
 from suite.pipeline.figures_stage import write_caption
@@ -48,6 +49,7 @@ def beyond_rows(profile: Profile) -> pd.DataFrame:
                 row.update(residual_norms(system, mapping, points, images))
                 for name in (f"T{j + 1}_Linf" for j in range(model.n)):
                     row[name] = float(metrics.loc[repeat, name])
+                row["seconds"] = float(metrics.loc[repeat, "wall_time_s"])
                 if index == 0:
                     study = convergence_study(
                         model, mapping, points_per_axis=profile.observer.grid, horizon=profile.observer.horizon,
@@ -57,6 +59,13 @@ def beyond_rows(profile: Profile) -> pd.DataFrame:
                     row["settled_fraction"] = study.fraction
                     settled = study.settle_step[study.system_finite & (study.settle_step >= 0)]
                     row["median_settle_step"] = float(np.median(settled)) if len(settled) else float("nan")
+                    decoded = convergence_study(
+                        model, mapping, points_per_axis=profile.observer.grid, horizon=profile.observer.horizon,
+                        exact_reference=False, decoder=fit_decoder(mapping, model.box),
+                    )  # fmt: skip
+                    row["settled_fraction_decoder"] = decoded.fraction
+                    settled = decoded.settle_step[decoded.system_finite & (decoded.settle_step >= 0)]
+                    row["median_settle_step_decoder"] = float(np.median(settled)) if len(settled) else float("nan")
                 rows.append(row)
     return pd.DataFrame(rows)
 
@@ -77,9 +86,11 @@ def beyond_table(rows: pd.DataFrame, problem_name: str) -> pd.DataFrame:
             error = group[[f"T{j + 1}_Linf" for j in range(model.n)]].max(axis=1)
             entry["Linf error of T (largest component)"] = _cell(error.to_numpy(), stochastic)
         first = group.iloc[0]
-        entry["observer settled (first map)"] = f"{100 * first['settled_fraction']:.1f}%"
-        step = first["median_settle_step"]
-        entry["median settle step"] = "-" if not np.isfinite(step) else f"{step:.0f}"
+        entry["seconds per repeat"] = _cell(group["seconds"].to_numpy(float), stochastic)
+        for inverse, suffix in (("Newton", ""), ("decoder", "_decoder")):
+            step = first[f"median_settle_step{suffix}"]
+            entry[f"settled, {inverse} (first map)"] = f"{100 * first[f'settled_fraction{suffix}']:.1f}%"
+            entry[f"median settle step, {inverse}"] = "-" if not np.isfinite(step) else f"{step:.0f}"
         table[title] = entry
     frame = pd.DataFrame(table).T
     frame.index.name = "solver"
@@ -143,8 +154,10 @@ def stage_beyond(profile: Profile, out: Path) -> None:
             f"T_hat(Phi(x)) - A T_hat(x) - b(h(x)) on the {residual_points(model.n)}^{model.n} Chebyshev test grid, "
             f"Phi from {against}; median (5th, 95th percentile) over the usable repeats"
             + ("; the error against the closed-form T" if model.has_reference else "; there is no closed-form T")
-            + f". Observer: from a {profile.observer.grid}^{model.n} grid of initial states, z(0) = 0, "
-            f"{profile.observer.horizon} steps, settled below 1e-3, Newton with restarts (profile {profile.name})."
+            + f"; seconds per repeat (its batch's time per repeat, one thread). Observer: from a "
+            f"{profile.observer.grid}^{model.n} grid of initial states, z(0) = 0, {profile.observer.horizon} steps, "
+            "settled below 1e-3, x_hat by Newton with restarts, or by a decoder network fitted to the map's inverse "
+            f"over the domain (profile {profile.name})."
         )
         latex = reporting.to_latex(table, caption, f"ours:{problem_name}-beyond", fit_width=True)
         (tables / f"{problem_name}_beyond.tex").write_text(latex)
@@ -155,6 +168,18 @@ def stage_beyond(profile: Profile, out: Path) -> None:
         residual=rows[residual_columns].max(axis=1), solver=rows["solver"].map(reporting.solver_title)
     )
     figures.residual_strips(plotted, figure_folder / "beyond_residuals")
+    figures.time_to_accuracy(
+        plotted.assign(error=plotted["residual"]), figure_folder / "beyond_time_to_accuracy",
+        r"functional-equation residual, $L_\infty$",
+    )  # fmt: skip
+    write_caption(
+        figure_folder,
+        "beyond_time_to_accuracy",
+        "Beyond the paper: accuracy against cost, every solver: the functional equation's residual $L_\\infty$ "
+        "(largest component, on the test grid, $\\Phi$ from each problem's simulator) against the seconds per "
+        "repeat; a marker at the medians, bars from the 5th to the 95th percentile on both axes "
+        f"(profile {profile.name}).",
+    )
     for problem_name in profile.problems:
         _residual_maps(profile, problem_name, figure_folder)
     write_caption(

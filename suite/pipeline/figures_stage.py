@@ -16,7 +16,7 @@ from suite.core.grids import evaluation_grid, tensor_grid, training_grid
 from suite.observer import STEADY_TAIL, NewtonOptions
 from suite.pipeline.observer_stage import ANALYTIC_CURVE, EXACT_NEWTON_CURVE, evaluate_networks
 from suite.pipeline.profiles import Profile, ProfileResults
-from suite.pipeline.tables_stage import power_series_norms
+from suite.pipeline.tables_stage import accuracy_rows, power_series_norms
 from suite.robustness import summarize
 from suite.runner import loky_workers
 from suite.tracking import Tracker, TrackingUnavailable
@@ -47,7 +47,19 @@ def stage_figures(profile: Profile, out: Path, plots: Path, observer_dir: Path) 
         "The power series (the Taylor polynomial of $T$, float64): $L_\\infty$ error of $T_1$ on the test grid "
         "against the order.",
     )
-    _attach_figures(ProfileResults(profile), out)
+    results = ProfileResults(profile)
+    rows = accuracy_rows(profile, results)
+    if rows["error"].notna().any():
+        figures.time_to_accuracy(rows, out / "time_to_accuracy", r"$L_\infty$ error of $\hat T$ (largest component)")
+        write_caption(
+            out,
+            "time_to_accuracy",
+            "Accuracy against cost, every solver of the profile: the largest component's $L_\\infty$ error of the "
+            "learned $T$ on the test grid against the seconds per repeat (its batch's time per repeat, one thread "
+            "per worker); a marker at the medians, bars from the 5th to the 95th percentile on both axes, the "
+            f"number of usable repeats in the legend (profile {profile.name}).",
+        )
+    _attach_figures(results, out)
 
 
 def _one_thread(function, *args):

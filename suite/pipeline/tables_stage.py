@@ -171,6 +171,7 @@ def stage_tables(
             )
             markdown.append(reporting.to_markdown(table, caption))
             metrics[problem_name]["pinn-blackbox"] = _linf_metrics(blackbox, problem.n) | _counts(blackbox)
+        _families_table(profile, results, problem_name, out, markdown, metrics)
     orders_table = power_series_orders_table(series_norms)
     caption = (
         "Beyond the paper: power-series errors on the test grid against the order (float64 recursion; the paper "
@@ -345,6 +346,67 @@ def _beside_table(results, other, problem_name, paper, out, markdown) -> None:
         reporting.to_latex(table, caption, f"ours:{name}-{other.profile.name}", fit_width=True)
     )
     markdown.append(reporting.to_markdown(table, caption))
+
+
+def accuracy_rows(profile: Profile, results: ProfileResults | None = None) -> pd.DataFrame:
+    """One row per (problem, solver, stored usable repeat) of every solver in the profile: the solver's title, the
+    repeat's seconds (its batch's time per repeat, one thread) and its error, Linf of the largest component of
+    T_hat - T on the test grid (NaN where the problem has no closed form)."""
+    results = results or ProfileResults(profile)
+    rows = []
+    for problem_name in profile.problems:
+        n = get_problem(problem_name).n
+        for solver in profile.solvers:
+            frame = results.frame(problem_name, solver)
+            if frame is None:
+                continue
+            usable = reporting.usable(frame)
+            errors = usable[[f"T{j + 1}_Linf" for j in range(n)]].apply(pd.to_numeric, errors="coerce").max(axis=1)
+            seconds = pd.to_numeric(usable["wall_time_s"], errors="coerce")
+            rows += [
+                {
+                    "problem": problem_name,
+                    "solver": reporting.solver_title(solver),
+                    "key": solver,
+                    "seconds": float(second),
+                    "error": float(error),
+                    "repeats": len(frame),
+                }  # fmt: skip
+                for second, error in zip(seconds, errors)
+            ]
+    return pd.DataFrame(rows, columns=["problem", "solver", "key", "seconds", "error", "repeats"])
+
+
+def _families_table(profile, results, problem_name, out, markdown, metrics) -> None:
+    """Every solver of the profile on one problem, the paper's and the others (the trajectory-regression family
+    among them): the largest component's Linf error of T, median (5th, 95th percentile), and seconds per repeat."""
+    rows = accuracy_rows(profile, results)
+    part = rows[rows["problem"] == problem_name]
+    if part.empty:
+        return
+    table = {}
+    for (title, key), group in part.groupby(["solver", "key"], sort=False):
+        stochastic = solver_registry()[key].stochastic
+        error, seconds = group["error"].to_numpy(float), group["seconds"].to_numpy(float)
+        stats = lambda v: (float(np.median(v)), float(np.percentile(v, 5)), float(np.percentile(v, 95)))  # noqa: E731
+        table[title] = {
+            "usable / repeats": f"{len(group)} / {int(group['repeats'].iloc[0])}",
+            "Linf error of T (largest component)": reporting.format_cell(stats(error), deterministic=not stochastic),
+            "seconds per repeat": reporting.format_cell(stats(seconds), deterministic=not stochastic),
+        }
+        metrics.setdefault(problem_name, {}).setdefault(key, {})["seconds_per_repeat"] = float(np.median(seconds))
+    frame = pd.DataFrame(table).T
+    frame.index.name = "solver"
+    caption = (
+        f"{problem_name}: every solver of profile {profile.name}, the paper's functional-equation methods and the "
+        "KKL regression on simulated trajectories: the largest component's Linf error of the learned T on the "
+        "20x20 Chebyshev test grid, median (5th, 95th percentile) over the usable repeats, and the seconds per "
+        "repeat (its batch's time per repeat, one thread per worker)."
+    )
+    (out / f"{problem_name}_families.tex").write_text(
+        reporting.to_latex(frame, caption, f"ours:{problem_name}-families", fit_width=True)
+    )
+    markdown.append(reporting.to_markdown(frame, caption))
 
 
 def _seconds_per_repeat(frame: pd.DataFrame) -> str:
