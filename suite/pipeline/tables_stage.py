@@ -394,7 +394,6 @@ def _families_table(profile, results, problem_name, out, markdown, metrics) -> N
             "Linf error of T (largest component)": reporting.format_cell(stats(error), deterministic=not stochastic),
             "seconds per repeat": reporting.format_cell(stats(seconds), deterministic=not stochastic),
         }
-        metrics.setdefault(problem_name, {}).setdefault(key, {})["seconds_per_repeat"] = float(np.median(seconds))
     frame = pd.DataFrame(table).T
     frame.index.name = "solver"
     caption = (
