@@ -293,6 +293,19 @@ class TrajectoryRegression(PinnSolver):
             return adam(kernel, theta, self.lm.max_iterations, options)
         return super().minimise(theta, problem, stage, architecture, dT0, anchor)
 
+    def diagnosis(self, problem: ProblemBase, solutions) -> str | None:
+        """What limits the maps: the data, where its pairs are inexact or miss much of the domain (shown by
+        ``obsbench solve`` in place of the iteration budget's hint)."""
+        data = self.dataset(problem)
+        if data.error_bound <= self.burn_in_tolerance and data.coverage >= 0.5:
+            return None
+        return (
+            f"the data limit these maps: {len(data.x)} pairs after a burn-in of {data.burn_in} steps, each "
+            f"exact to ~{data.error_bound:.2g} (||A^m|| Z), in {data.coverage:.0%} of the domain's cells; outside "
+            "them T_hat extrapolates (more iterations fit the pairs, not the domain): raise samples or cover, or "
+            "add the functional equation (--set equation_weight=1)"
+        )
+
     def _solve(self, problem: ProblemBase, seeds):
         solutions = super()._solve(problem, seeds)
         data = self.dataset(problem)

@@ -12,6 +12,7 @@ import numpy as np
 import pytest
 import yaml
 
+from suite import reporting
 from suite.pipeline import (
     ProfileResults,
     experiment_for,
@@ -220,3 +221,25 @@ def test_the_fast_profile_meets_the_accuracy_goal_in_every_cell_of_the_papers_ta
     assert accuracy_goal.SPEEDUP == 10
     misses = [row for row in rows if accuracy_goal.missed(row)]
     assert not misses, misses
+
+
+def test_the_beside_table_keeps_the_papers_median_apart_from_the_profile_named_paper(tmp_path):
+    """The paper profile's beside table: the paper's own median, the paper profile's cell and the fast profile's,
+    each in its own column (a profile named "paper" once overwrote the paper's column), and the solvers only the
+    fast profile ran (the trajectory regression) with n/a for the paper profile."""
+    from suite.pipeline.tables_stage import _beside_table
+
+    paper_profile, fast = load_profile(name="paper"), load_profile(name="fast")
+    markdown: list[str] = []
+    paper = reporting.load_paper()["problems"]
+    _beside_table(ProfileResults(paper_profile), ProfileResults(fast), "bp1", paper, tmp_path, markdown)
+    header, _, *rows = [line for line in markdown[0].splitlines() if line.startswith("|")]
+    columns = [cell.strip() for cell in header.strip("|").split("|")]
+    assert columns[2:5] == ["the paper's median", "profile paper", "profile fast"]
+    cells = {tuple(c.strip() for c in row.strip("|").split("|")[:2]): row.strip("|").split("|") for row in rows}
+    greedy = cells[("PINN greedy", "T1")]
+    expected = paper["bp1"][reporting.paper_column("pinn-greedy")]["T1"]["Linf"]
+    expected = expected[0] if isinstance(expected, list) else expected
+    assert greedy[2].strip() == reporting.format_number(expected)
+    regression = cells[("KKL regression", "T1")]
+    assert regression[2].strip() == "n/a" and regression[3].strip() == "n/a" and regression[4].strip() != "n/a"

@@ -149,3 +149,14 @@ def test_the_decoder_inverts_the_exact_T_of_bp1_and_the_observer_settles_with_it
 def test_the_decoder_refuses_a_map_with_a_singular_linear_part():
     with pytest.raises(ConfigError, match="singular"):
         fit_decoder(lambda x: np.stack([x[:, 0], 0 * x[:, 1]], axis=1), get_problem("bp1").box)
+
+
+def test_solve_names_the_data_as_what_limits_the_maps(capsys):
+    """In place of "raise max_iterations": bp2's pairs at m = 8 cover 8% of the domain's cells."""
+    from suite.cli import main
+
+    argv = ["solve", "--problem", "bp2", "--solver", "kkl-regression", "--repeats", "2"]
+    assert main([*argv, *[f"--set={k}={v}" for k, v in {**BP2_DATA, "max_iterations": "20"}.items()]]) == 0
+    note = capsys.readouterr().out.split("note: ")[-1]
+    assert note.startswith("the data limit these maps: 67 pairs after a burn-in of 8 steps") and "8% of" in note
+    assert "raise max_iterations" not in note

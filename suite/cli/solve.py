@@ -119,7 +119,11 @@ def command_solve(args: argparse.Namespace) -> int:
     forcing = float(np.max(np.abs(system.injection(system.output(points))))) or 1.0
     residuals = [max(r.get(f"R{j + 1}_Linf", np.nan) for j in range(problem.n)) / forcing for r in records]
     errors = [relative_error(problem, record, points) for record in records]
-    hint = budget_hint([s.status.value for s in solutions], errors, residuals)
+    # a solver may say what limits its maps better than the iteration budget does (``diagnosis``, optional)
+    diagnosis = getattr(solver, "diagnosis", None)
+    hint = (diagnosis(problem, solutions) if diagnosis else None) or budget_hint(
+        [s.status.value for s in solutions], errors, residuals
+    )
     if hint:
         print(f"note: {hint}")
     if failures:

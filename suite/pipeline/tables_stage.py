@@ -306,29 +306,32 @@ def _beside_table(results, other, problem_name, paper, out, markdown) -> None:
     repeat (median wall seconds of one repeat on one worker thread, as the store records it)."""
     n = get_problem(problem_name).n
     rows = []
-    for solver in results.profile.network_solvers():
+    # the network solvers both ran, then those only the other ran (the trajectory regression): n/a in ours
+    for solver in dict.fromkeys([*results.profile.network_solvers(), *other.profile.network_solvers()]):
         if solver not in other.profile.solvers:
             continue
-        ours, theirs = results.frame(problem_name, solver), other.frame(problem_name, solver)
-        if ours is None or theirs is None:
+        theirs = other.frame(problem_name, solver)
+        ours = results.frame(problem_name, solver) if solver in results.profile.solvers else None
+        if theirs is None or (ours is None and solver in results.profile.solvers):
             continue
         column = reporting.paper_column(solver)
         cells = paper.get(problem_name, {}).get(column, {}) if column else {}
         for component in [f"T{j + 1}" for j in range(n)]:
             paper_value = cells.get(component, {}).get("Linf")
             paper_median = paper_value[0] if isinstance(paper_value, list) else paper_value
-            mine = reporting.statistics(ours, f"{component}_Linf")
+            mine = reporting.statistics(ours, f"{component}_Linf") if ours is not None else None
             best = reporting.statistics(theirs, f"{component}_Linf")
             ratio = best[0] / paper_median if best is not None and paper_median else float("nan")
             rows.append(
                 {
                     "solver": reporting.solver_title(solver),
                     "component": component,
-                    "paper": "n/a" if paper_median is None else reporting.format_number(paper_median),
-                    results.profile.name: reporting.format_cell(mine),
-                    other.profile.name: reporting.format_cell(best),
-                    f"{other.profile.name} / paper": f"{ratio:.3g}" if np.isfinite(ratio) else "n/a",
-                    f"s ({results.profile.name})": _seconds_per_repeat(ours),
+                    # the paper's column and the profiles' by different names, also for a profile named "paper"
+                    "the paper's median": "n/a" if paper_median is None else reporting.format_number(paper_median),
+                    f"profile {results.profile.name}": reporting.format_cell(mine),
+                    f"profile {other.profile.name}": reporting.format_cell(best),
+                    f"{other.profile.name} / the paper": f"{ratio:.3g}" if np.isfinite(ratio) else "n/a",
+                    f"s ({results.profile.name})": _seconds_per_repeat(ours) if ours is not None else "n/a",
                     f"s ({other.profile.name})": _seconds_per_repeat(theirs),
                 }
             )
@@ -338,8 +341,9 @@ def _beside_table(results, other, problem_name, paper, out, markdown) -> None:
     caption = (
         f"Beyond the paper: {problem_name}, median Linf (5th, 95th percentile) over repeats of the profile "
         f"{results.profile.name} (the paper's method) beside the profile {other.profile.name} (its settings: "
-        f"params.yaml, and the first page of its report) and the paper's median; s is the median training time of one "
-        "repeat on one worker thread."
+        f"params.yaml, and the first page of its report) and the paper's median (n/a: a solver the paper or the "
+        f"profile {results.profile.name} did not run); s is the median training time of one repeat on one worker "
+        "thread."
     )
     name = f"{problem_name}_beside"
     (out / f"{name}.tex").write_text(
