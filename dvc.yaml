@@ -64,9 +64,16 @@ stages:
             cache: false
   lm-vs-adam:  # the optimizer baseline (issue 18): a benchmark of CPU time, so its timings differ run to run
     cmd: bash scripts/pipeline-stage benchmarks/lm_vs_adam.py
-    deps:
+    deps:  # the solvers it trains and what they import (a new solver file does not rerun it)
       - benchmarks/lm_vs_adam.py
-      - solvers
+      - solvers/__init__.py
+      - solvers/base.py
+      - solvers/levenberg_marquardt.py
+      - solvers/network.py
+      - solvers/pinn.py
+      - solvers/pinn_kernel.py
+      - solvers/pinn_greedy.py
+      - solvers/pinn_adam.py
       - problems/base.py
       - problems/bp1.py
       - problems/bp2.py

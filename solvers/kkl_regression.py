@@ -104,7 +104,7 @@ class TrajectoryRegression(PinnSolver):
             "samples": "initial states drawn from the cover box (each a trajectory)",
             "horizon": "steps of each trajectory kept after the burn-in (its states in the domain are pairs)",
             "burn_in": "steps simulated before pairs are kept (0: the least m with ||A^m|| Z <= burn_in_tolerance)",
-            "burn_in_tolerance": "the bound on every pair's error |z - T(x)| that sets the burn-in",
+            "burn_in_tolerance": "the pairs' error estimate ||A^m|| Z (of |z - T(x)|) that sets the burn-in",
             "cover": "the box the initial states come from: the domain widened by this many widths on each side",
             "data_seed": "the seed of the initial states (with the problem's name)",
             "equation_weight": "weight of the functional equation's residual on the PINN grid (0: regression only)",

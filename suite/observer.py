@@ -394,6 +394,7 @@ class ClosedForm:
 
 
 DECODER_INVERSE = "decoder (learned inverse)"  # how the reports name the learned inverse (suite.decoder)
+PAIRS_DECODER_INVERSE = "decoder on the pairs (z, x)"  # a trajectory regression's decoder, fitted on its own data
 
 
 def decoded(T_hat: Callable, x: np.ndarray, z: np.ndarray) -> NewtonResult:

@@ -18,6 +18,7 @@ PIPELINE_STORES = Path("results")
 MAX_REPEATS = 1_000_000  # repeats of one experiment (the store holds one row per repeat)
 BACKENDS = ("loky", "dask")
 DEFAULT_CHUNK = 16
+PROGRESS_STEPS = 4  # with --progress: chunks per worker at least, so that the bar moves (smaller batches)
 
 
 @dataclass(frozen=True)

@@ -31,7 +31,7 @@ from suite.core.metrics import metric_names
 from suite.evaluation import score
 from suite.experiment import Experiment
 from suite.provenance import numeric_platform
-from suite.run_options import BACKENDS, DEFAULT_CHUNK, RunOptions
+from suite.run_options import BACKENDS, DEFAULT_CHUNK, PROGRESS_STEPS, RunOptions
 from suite.store import LOSS_CURVE, PARAMETERS, PLATFORM, ResultStore, encode_loss_curve
 
 __all__ = [
@@ -210,6 +210,8 @@ def _chunks(experiment: Experiment, missing: list[int], options: RunOptions, n_j
     # 25 of 16, whose last one ran alone); a repeat's numbers do not depend on its chunk
     size = max(1, min(DEFAULT_CHUNK, solver.batch_size))
     count = math.ceil(len(missing) / size)
+    if options.progress:  # an explicit --progress: PROGRESS_STEPS chunks a worker at least, so that the bar moves
+        count = max(count, PROGRESS_STEPS * n_jobs)
     count = min(len(missing), math.ceil(count / n_jobs) * n_jobs)
     return [part.tolist() for part in np.array_split(np.asarray(missing, dtype=np.int64), count)]
 

@@ -160,3 +160,24 @@ def test_solve_names_the_data_as_what_limits_the_maps(capsys):
     note = capsys.readouterr().out.split("note: ")[-1]
     assert note.startswith("the data limit these maps: 67 pairs after a burn-in of 8 steps") and "8% of" in note
     assert "raise max_iterations" not in note
+
+
+def test_a_regression_decoder_fitted_on_its_own_pairs_inverts_them():
+    """For kkl-regression the decoder can be fitted on the data (z, x) directly (the observer stage's
+    "decoder on the pairs" row). On duffing's pairs (1000 trajectories: 1109 pairs after 39 steps, each z
+    within ~1e-8 of T(x)) 200 LM iterations map z back to x on the pairs to 2e-3 (measured 6.5e-4); its linear part
+    is the inverse of the map's Jacobian at 0. Too few pairs for its parameters are refused."""
+    problem = get_problem("bp2")
+    with pytest.raises(ConfigError, match="67 pairs are too few for a decoder of 162 parameters"):
+        few = build_solver("kkl-regression", BP2_DATA).dataset(problem)
+        fit_decoder(exact_map(problem), problem.box, pairs=(few.z, few.x))
+    duffing = get_problem("duffing")
+    solver = build_solver("kkl-regression", {"samples": "1000", "max_iterations": "50"})
+    data = solver.dataset(duffing)
+    (solution,) = solver.solve(duffing, [1])
+    decoder = fit_decoder(solution.T_hat, duffing.box, DecoderOptions(iterations=200), pairs=(data.z, data.x))
+    measured = float(np.max(np.abs(decoder(data.z) - data.x)))
+    assert len(data.x) > 1000 and measured < 2e-3, measured
+    step = 1e-6 * np.eye(2)
+    jacobian = (solution.T_hat(step) - solution.T_hat(-step)) / 2e-6  # row i: dT_hat/dx_i
+    np.testing.assert_allclose(decoder.architecture.linear, np.linalg.inv(jacobian.T), rtol=1e-5, atol=1e-8)

@@ -157,6 +157,15 @@ def test_default_chunks_are_balanced_over_the_workers(missing, n_jobs, expected)
     assert len(chunks) == expected
 
 
+@pytest.mark.parametrize(("missing", "n_jobs", "expected"), [(16, 1, 4), (16, 2, 8), (400, 2, 26), (3, 2, 3)])
+def test_an_explicit_progress_bar_gets_chunks_small_enough_to_move(missing, n_jobs, expected):
+    """16 repeats on one worker were one chunk, a bar from 0/16 to 16/16: with --progress at least 4 a worker."""
+    repeats = list(range(missing))
+    chunks = _chunks(fast_experiment(1), repeats, RunOptions(n_jobs=n_jobs, progress=True), n_jobs)
+    assert [i for chunk in chunks for i in chunk] == repeats and len(chunks) == expected
+    assert len(_chunks(fast_experiment(1), repeats, RunOptions(n_jobs=n_jobs, progress=None), n_jobs)) <= expected
+
+
 def test_no_missing_repeats_make_no_chunks():
     assert _chunks(fast_experiment(1), [], RunOptions(n_jobs=2), 2) == []
 

@@ -168,7 +168,9 @@ def build_parser() -> argparse.ArgumentParser:
         "--progress",
         action=argparse.BooleanOptionalAction,
         default=None,
-        help="progress bar (default: only on a terminal)",
+        help="progress bar (default: only on a terminal); --progress also splits the repeats into at least 4 "
+        "chunks per worker so that the bar moves (the numbers do not depend on the chunks; smaller batches cost "
+        "some CPU)",
     )
 
     runs = commands.add_parser("runs", help="list the experiments the results store holds")

@@ -12,12 +12,16 @@ import pandas as pd
 import torch
 
 from problems import get_problem
+from solvers import build_solver
 from solvers.pinn import single_threaded
 from suite import reporting
+from suite.core import config
+from suite.core.errors import ConfigError
 from suite.decoder import fit_decoder
 from suite.kalman import FILTER_TITLES, filter_study
 from suite.observer import (
     DECODER_INVERSE,
+    PAIRS_DECODER_INVERSE,
     ConvergenceSummary,
     NewtonOptions,
     convergence_study,
@@ -229,17 +233,43 @@ def compare_inverses(
                         }
                     )
         if spec.inverse != "newton":
-            rows += [decoder_row(problem, name, mapping, spec) for name, mapping in candidates.items()]
+            for name, mapping in candidates.items():
+                try:
+                    rows.append(decoder_row(problem, name, mapping, spec))
+                except ConfigError as error:  # a map with a singular Jacobian at 0 has no decoder
+                    print(f"{problem_name}, {name}: no {DECODER_INVERSE} row: {error}")
+            for name, mapping in maps.items():  # a trajectory regression's decoder also on its own pairs
+                pairs = _regression_pairs(profile, problem, name)
+                if pairs is None:
+                    continue
+                try:
+                    rows.append(decoder_row(problem, name, mapping, spec, pairs))
+                except ConfigError as error:  # too few pairs for the decoder: the table has no row, the log a line
+                    print(f"{problem_name}, {name}: no {PAIRS_DECODER_INVERSE} row: {error}")
     return pd.DataFrame(rows), pd.DataFrame(basin_rows)
 
 
-def decoder_row(problem, name: str, mapping, spec) -> dict:
+def _regression_pairs(profile: Profile, problem, solver_name: str) -> tuple[np.ndarray, np.ndarray] | None:
+    """(z, x): the pairs a trajectory-regression solver (one with a ``dataset``) trained on; None for others."""
+    spec = profile.solvers.get(solver_name)
+    if spec is None:
+        return None
+    solver = build_solver(solver_name, {k: config.as_text(v) for k, v in spec.settings_for(problem.name).items()})
+    dataset = getattr(solver, "dataset", None)
+    if dataset is None:
+        return None
+    data = dataset(problem)
+    return data.z, data.x
+
+
+def decoder_row(problem, name: str, mapping, spec, pairs: tuple[np.ndarray, np.ndarray] | None = None) -> dict:
     """The convergence study of one map with its learned inverse (``suite.decoder``, fitted here on the map's
-    values over the domain), and the fit's CPU seconds."""
+    values over the domain, or on ``pairs`` (z, x)), and the fit's CPU seconds."""
     started = time.process_time()
-    decoder = fit_decoder(mapping, problem.box)
+    decoder = fit_decoder(mapping, problem.box, pairs=pairs)
     fitted = time.process_time() - started
     study = convergence_study(
         problem, mapping, points_per_axis=spec.grid, horizon=spec.horizon, exact_reference=False, decoder=decoder
     )
-    return {**_study_row(problem.name, name, DECODER_INVERSE, study), "fit_cpu_seconds": fitted}
+    inverse = DECODER_INVERSE if pairs is None else PAIRS_DECODER_INVERSE
+    return {**_study_row(problem.name, name, inverse, study), "fit_cpu_seconds": fitted}

@@ -16,7 +16,7 @@ from solvers import build_solver, solver_registry
 from suite import reporting
 from suite.core.grids import evaluation_grid
 from suite.core.metrics import error_norms
-from suite.observer import DECODER_INVERSE, STEADY_TAIL
+from suite.observer import DECODER_INVERSE, PAIRS_DECODER_INVERSE, STEADY_TAIL
 from suite.pipeline.profiles import Profile, ProfileResults, profile_statement
 from suite.robustness import STARTS, summarize
 
@@ -507,6 +507,7 @@ def _inverse_table(frame: pd.DataFrame, profile: Profile, out: Path, markdown: l
     if frame.empty:
         return
     order = list(dict.fromkeys(frame["inverse"]))
+    newtons = [inverse for inverse in order if str(inverse).startswith("Newton")] or order
     rows = []
     for (problem_name, name), group in frame.groupby(["problem", "map"], sort=False):
         for inverse in order:
@@ -530,6 +531,8 @@ def _inverse_table(frame: pd.DataFrame, profile: Profile, out: Path, markdown: l
                     "leave the domain": int(entry["leaves_domain"]),
                 }
             )
+            if inverse == PAIRS_DECODER_INVERSE:
+                continue  # in the table only: the metrics keep one decoder column
             key = "settled_decoder" if is_decoder else "settled_restarts" if inverse != order[0] else "settled"
             metrics.setdefault(problem_name, {}).setdefault(name, {})[key] = float(entry["settled_fraction"])
     table = pd.DataFrame(rows).set_index(["problem", "map", "inverse"])
@@ -537,14 +540,19 @@ def _inverse_table(frame: pd.DataFrame, profile: Profile, out: Path, markdown: l
         f"Beyond the paper: the observer's inverse. From a {profile.observer.grid}x{profile.observer.grid} grid "
         f"of initial states (z(0) = 0, {profile.observer.horizon} steps), the fraction whose estimate settles below "
         "1e-3, the median step it settles at, and the Newton iterations per step (restarts included), with the "
-        f"paper's Newton (warm-started at the previous estimate) and with {order[-1]} (a grid over the domain "
+        f"paper's Newton (warm-started at the previous estimate) and with {newtons[-1]} (a grid over the domain "
         "widened by its width on each side, tried where the warm start fails; the converged solution nearest "
         "the warm start is kept). On bp2 the true state crosses T's pole x1 = -1 from x2 <= -0.6 and settles at "
         "x1 = -2.6 to -11.9: Newton from the previous estimate cannot cross the pole, the restart set can. "
         "'leave the domain': trajectories whose true state leaves the domain box, where learned maps extrapolate."
         + (
             f" {DECODER_INVERSE}: a 10x10 sigmoid network z -> x fitted to each map's values on a 25^n "
-            "Chebyshev-Lobatto grid of the domain (suite/decoder.py), evaluated once per step. "
+            "Chebyshev-Lobatto grid of the domain (suite/decoder.py), evaluated once per step"
+            + (
+                f"; {PAIRS_DECODER_INVERSE}: the same network fitted on a trajectory regression's own pairs. "
+                if PAIRS_DECODER_INVERSE in order
+                else ". "
+            )
             if any(not str(name).startswith("Newton") for name in order)
             else " "
         )
