@@ -108,6 +108,7 @@ profiles:
     observer: {networks: 1, grid: 5, horizon: 60, steps: 50, restarts_per_axis: 3}
   # examples: a study of plug-ins from outside the package (examples/): a damped pendulum known only by its
   # simulator on the symmetric box [-0.8, 0.8]^2, and a least-squares polynomial solver, beside the black-box PINN
+  # and the KKL regression (both optimizers, their defaults)
   examples:
     problems: [pendulum]
     n_jobs: 2
@@ -116,6 +117,8 @@ profiles:
       pinn-blackbox:
         repeats: 16
         settings: {jacobian: exact, fixed_linear: true, train_grid: lobatto, max_iterations: 200}
+      kkl-regression: {repeats: 16}
+      kkl-regression-adam: {repeats: 16}
     observer: {networks: 1, grid: 7, horizon: 60, steps: 50, restarts_per_axis: 3}
   quick:
     problems: [bp1, bp2]
