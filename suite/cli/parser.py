@@ -169,8 +169,7 @@ def build_parser() -> argparse.ArgumentParser:
         action=argparse.BooleanOptionalAction,
         default=None,
         help="progress bar (default: only on a terminal); --progress also splits the repeats into at least 4 "
-        "chunks per worker so that the bar moves (the numbers do not depend on the chunks; smaller batches cost "
-        "some CPU)",
+        "chunks per worker so that the bar moves (the numbers do not depend on the chunks)",
     )
 
     runs = commands.add_parser("runs", help="list the experiments the results store holds")
