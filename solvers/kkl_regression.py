@@ -31,7 +31,6 @@ their networks' initialisation.
 
 from __future__ import annotations
 
-import functools
 import math
 import zlib
 from abc import abstractmethod
@@ -133,6 +132,8 @@ class TrajectoryRegression(PinnSolver):
 
     def __post_init__(self) -> None:
         super().__post_init__()
+        # the datasets this solver simulated, per problem (not a field: no setting, not compared, not hashed)
+        object.__setattr__(self, "_datasets", {})
         require_integer("samples", self.samples, maximum=1_000_000, hint=" (initial states)")
         require_integer("horizon", self.horizon, maximum=10_000, hint=" (steps kept after the burn-in)")
         require_integer("burn_in", self.burn_in, minimum=0, maximum=MAX_BURN_IN, hint=" (0: chosen from A)")
@@ -211,7 +212,9 @@ class TrajectoryRegression(PinnSolver):
     def dataset(self, problem: ProblemBase) -> Dataset:
         """The pairs (x(t), z(t)), t in [m, m + horizon), of the trajectories from the seeded initial states (made
         once per solver and problem object: the stage, the kernel and the statistics all read it)."""
-        return _dataset(self, problem)
+        if problem not in self._datasets:
+            self._datasets[problem] = self.simulate(problem)
+        return self._datasets[problem]
 
     def simulate(self, problem: ProblemBase) -> Dataset:
         cover = problem.box.widened(self.cover)
@@ -354,11 +357,6 @@ def _trajectories(
     xs = np.vstack(kept_x) if kept_x else np.zeros((0, n))
     zs = np.vstack(kept_z) if kept_z else np.zeros((0, n))
     return xs, zs, largest
-
-
-@functools.lru_cache(maxsize=8)
-def _dataset(solver: TrajectoryRegression, problem: ProblemBase) -> Dataset:
-    return solver.simulate(problem)
 
 
 def _reach(problem: ProblemBase, steps: int) -> float:
