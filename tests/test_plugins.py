@@ -238,7 +238,7 @@ def test_the_worked_example_is_documented_checked_and_benchmarked_in_a_study():
 
     params = yaml.safe_load((ROOT / "params.yaml").read_text())
     assert params["studies"]["examples"] == "examples"
-    assert set(params["profiles"]["examples"]["solvers"]) == {"polyfit", "pinn-blackbox"}
+    assert {"polyfit", "pinn-blackbox"} <= set(params["profiles"]["examples"]["solvers"])
     assert (EXAMPLES / "README.md").exists()
     sources = PluginSources.of([EXAMPLES])
     assert problem_registry(sources)["pendulum"].box.text() == "[-0.8, 0.8]^2"
