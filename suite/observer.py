@@ -536,8 +536,13 @@ class ConvergenceSummary:
         kept = self.settle_step[self.system_finite]
         return float(np.mean(kept >= 0)) if len(kept) else float("nan")
 
-    def as_dict(self) -> dict:
+    @property
+    def median_settle_step(self) -> float:
+        """The median step at which the settling trajectories (the system finite along them) settle; NaN if none."""
         settled = self.settle_step[self.system_finite & (self.settle_step >= 0)]
+        return float(np.median(settled)) if len(settled) else float("nan")
+
+    def as_dict(self) -> dict:
         reference = None
         if self.reference_settle_step is not None and self.system_finite.any():
             reference = float(np.mean(self.reference_settle_step[self.system_finite] >= 0))
@@ -545,7 +550,7 @@ class ConvergenceSummary:
             "trajectories": int(len(self.settle_step)),
             "system_non_finite": int((~self.system_finite).sum()),
             "converged_fraction": self.fraction,
-            "median_settle_step": float(np.median(settled)) if len(settled) else float("nan"),
+            "median_settle_step": self.median_settle_step,
             "horizon": self.horizon,
             "threshold": self.threshold,
             "newton_failures": self.newton_failures,

@@ -90,6 +90,14 @@ def format_cell(stats: tuple[float, float, float] | None, deterministic: bool = 
     return f"{format_number(median)} ({format_number(p5)}, {format_number(p95)})"
 
 
+def values_cell(values, stochastic: bool = True) -> str:
+    """median (5th, 95th percentile) of ``values`` in the tables' one format (``format_cell``); a deterministic
+    solver's one value alone."""
+    summary = Summary.of(np.asarray(values, dtype=np.float64))
+    stats = (summary.median, summary.p5, summary.p95) if summary.count else None
+    return format_cell(stats, deterministic=not stochastic)
+
+
 def _rows(n: int) -> list[tuple[str, str]]:
     return [(f"T{j + 1}", norm) for j in range(n) for norm in NORMS]
 

@@ -15,7 +15,6 @@ from solvers import solver_registry
 from solvers.pinn import single_threaded
 from suite import figures, reporting
 from suite.core.grids import evaluation_grid
-from suite.core.metrics import Summary
 from suite.decoder import fit_decoder
 from suite.evaluation import equation_residual, residual_norms, residual_system
 from suite.observer import NewtonOptions, convergence_study
@@ -57,15 +56,13 @@ def beyond_rows(profile: Profile) -> pd.DataFrame:
                         exact_reference=False,
                     )  # fmt: skip
                     row["settled_fraction"] = study.fraction
-                    settled = study.settle_step[study.system_finite & (study.settle_step >= 0)]
-                    row["median_settle_step"] = float(np.median(settled)) if len(settled) else float("nan")
+                    row["median_settle_step"] = study.median_settle_step
                     decoded = convergence_study(
                         model, mapping, points_per_axis=profile.observer.grid, horizon=profile.observer.horizon,
                         exact_reference=False, decoder=fit_decoder(mapping, model.box),
                     )  # fmt: skip
                     row["settled_fraction_decoder"] = decoded.fraction
-                    settled = decoded.settle_step[decoded.system_finite & (decoded.settle_step >= 0)]
-                    row["median_settle_step_decoder"] = float(np.median(settled)) if len(settled) else float("nan")
+                    row["median_settle_step_decoder"] = decoded.median_settle_step
                 rows.append(row)
     return pd.DataFrame(rows)
 
@@ -81,12 +78,12 @@ def beyond_table(rows: pd.DataFrame, problem_name: str) -> pd.DataFrame:
         title = reporting.solver_title(solver)
         residual = group[[c for c in group.columns if c.startswith("R") and c.endswith("_Linf")]].max(axis=1)
         entry = {"usable / repeats": f"{int(group['usable'].iloc[0])} / {int(group['repeats'].iloc[0])}"}
-        entry["residual Linf (largest component)"] = _cell(residual.to_numpy(), stochastic)
+        entry["residual Linf (largest component)"] = reporting.values_cell(residual.to_numpy(), stochastic)
         if model.has_reference:
             error = group[[f"T{j + 1}_Linf" for j in range(model.n)]].max(axis=1)
-            entry["Linf error of T (largest component)"] = _cell(error.to_numpy(), stochastic)
+            entry["Linf error of T (largest component)"] = reporting.values_cell(error.to_numpy(), stochastic)
         first = group.iloc[0]
-        entry["seconds per repeat"] = _cell(group["seconds"].to_numpy(float), stochastic)
+        entry["seconds per repeat"] = reporting.values_cell(group["seconds"].to_numpy(float), stochastic)
         for inverse, suffix in (("Newton", ""), ("decoder", "_decoder")):
             step = first[f"median_settle_step{suffix}"]
             entry[f"settled, {inverse} (first map)"] = f"{100 * first[f'settled_fraction{suffix}']:.1f}%"
@@ -95,13 +92,6 @@ def beyond_table(rows: pd.DataFrame, problem_name: str) -> pd.DataFrame:
     frame = pd.DataFrame(table).T
     frame.index.name = "solver"
     return frame
-
-
-def _cell(values: np.ndarray, stochastic: bool) -> str:
-    """median (5th, 95th percentile) in the tables' one format (``reporting.format_cell``)."""
-    summary = Summary.of(values)
-    stats = (summary.median, summary.p5, summary.p95) if summary.count else None
-    return reporting.format_cell(stats, deterministic=not stochastic)
 
 
 def _residual_maps(profile: Profile, problem_name: str, out: Path) -> None:

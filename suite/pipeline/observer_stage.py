@@ -12,10 +12,8 @@ import pandas as pd
 import torch
 
 from problems import get_problem
-from solvers import build_solver
 from solvers.pinn import single_threaded
 from suite import reporting
-from suite.core import config
 from suite.core.errors import ConfigError
 from suite.decoder import fit_decoder
 from suite.kalman import FILTER_TITLES, filter_study
@@ -28,7 +26,7 @@ from suite.observer import (
     exact_map,
     run_observer,
 )
-from suite.pipeline.profiles import Profile, ProfileResults
+from suite.pipeline.profiles import Profile, ProfileResults, experiment_for
 from suite.robustness import robustness_study, summarize
 from suite.runner import loky_workers
 
@@ -251,10 +249,9 @@ def compare_inverses(
 
 def _regression_pairs(profile: Profile, problem, solver_name: str) -> tuple[np.ndarray, np.ndarray] | None:
     """(z, x): the pairs a trajectory-regression solver (one with a ``dataset``) trained on; None for others."""
-    spec = profile.solvers.get(solver_name)
-    if spec is None:
+    if solver_name not in profile.solvers:
         return None
-    solver = build_solver(solver_name, {k: config.as_text(v) for k, v in spec.settings_for(problem.name).items()})
+    _, solver = experiment_for(profile, problem.name, solver_name).build()  # the solver that made the stored maps
     dataset = getattr(solver, "dataset", None)
     if dataset is None:
         return None

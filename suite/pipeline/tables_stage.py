@@ -100,6 +100,7 @@ def stage_tables(
     results = ProfileResults(profile)
     orders = sorted({*FINDING_ORDERS, *TABLE_ORDERS})
     series_norms = {name: power_series_norms(get_problem(name), orders) for name in profile.problems}
+    accuracy = accuracy_rows(profile, results)
     for problem_name in profile.problems:
         problem = get_problem(problem_name)
         frames = {
@@ -171,7 +172,7 @@ def stage_tables(
             )
             markdown.append(reporting.to_markdown(table, caption))
             metrics[problem_name]["pinn-blackbox"] = _linf_metrics(blackbox, problem.n) | _counts(blackbox)
-        _families_table(profile, results, problem_name, out, markdown, metrics)
+        _families_table(profile, accuracy, problem_name, out, markdown)
     orders_table = power_series_orders_table(series_norms)
     caption = (
         "Beyond the paper: power-series errors on the test grid against the order (float64 recursion; the paper "
@@ -381,22 +382,20 @@ def accuracy_rows(profile: Profile, results: ProfileResults | None = None) -> pd
     return pd.DataFrame(rows, columns=["problem", "solver", "key", "seconds", "error", "repeats"])
 
 
-def _families_table(profile, results, problem_name, out, markdown, metrics) -> None:
-    """Every solver of the profile on one problem, the paper's and the others (the trajectory-regression family
-    among them): the largest component's Linf error of T, median (5th, 95th percentile), and seconds per repeat."""
-    rows = accuracy_rows(profile, results)
+def _families_table(profile, rows: pd.DataFrame, problem_name, out, markdown) -> None:
+    """Every solver of the profile on one problem (``rows``: ``accuracy_rows``), the paper's and the others (the
+    trajectory-regression family among them): the largest component's Linf error of T, median (5th, 95th
+    percentile), and seconds per repeat."""
     part = rows[rows["problem"] == problem_name]
     if part.empty:
         return
     table = {}
     for (title, key), group in part.groupby(["solver", "key"], sort=False):
         stochastic = solver_registry()[key].stochastic
-        error, seconds = group["error"].to_numpy(float), group["seconds"].to_numpy(float)
-        stats = lambda v: (float(np.median(v)), float(np.percentile(v, 5)), float(np.percentile(v, 95)))  # noqa: E731
         table[title] = {
             "usable / repeats": f"{len(group)} / {int(group['repeats'].iloc[0])}",
-            "Linf error of T (largest component)": reporting.format_cell(stats(error), deterministic=not stochastic),
-            "seconds per repeat": reporting.format_cell(stats(seconds), deterministic=not stochastic),
+            "Linf error of T (largest component)": reporting.values_cell(group["error"], stochastic),
+            "seconds per repeat": reporting.values_cell(group["seconds"], stochastic),
         }
     frame = pd.DataFrame(table).T
     frame.index.name = "solver"
