@@ -54,6 +54,7 @@ stages:
         - suite/evaluation.py
         - suite/observer.py
         - suite/figures.py
+        - suite/reporting.py
         - suite/pipeline/profiles.py
         - suite/pipeline/beyond_stage.py
         - ${item}

@@ -184,6 +184,8 @@ def to_latex(
     columns = column_format or "l" * len(shown.columns)
     latex = styler.to_latex(hrules=True, caption=latex_math_text(caption), label=label, column_format=columns,
                             **placement)  # fmt: skip
+    if longtable:  # the head repeated on every later page says "(continued)", not the whole caption again
+        latex = latex.replace(f"\\caption[]{{{latex_math_text(caption)}}}", "\\caption[]{(continued)}", 1)
     wide = "".join("X" if _is_text_column(shown[c]) else "l" for c in shown.columns)
     if fit_width and not longtable and "X" in wide:
         latex = latex.replace(f"\\begin{{tabular}}{{{columns}}}", f"\\begin{{tabularx}}{{\\linewidth}}{{{wide}}}", 1)
@@ -271,6 +273,7 @@ _MATH = [
     (r"\bR = 1e-4 I\b", r"R = 10^{-4} I"),
     (r"\bP\(0\) = 0\.1 I\b", r"P(0) = 0.1\,I"),
     (r"\bz\(0\) = 0\b", r"z(0) = 0"),
+    (r"\bx_hat\b", r"\hat x"),
     (r"\b(\d+)x(\d+)\b", r"\1\times \2"),
     (r"\b(\d+)\^(\w+)\b", r"\1^{\2}"),
     (r"\b(\d(?:\.\d+)?)e([-+]?\d+)\b", None),  # 1e-3: a number

@@ -124,3 +124,28 @@ def test_obsbench_solve_scores_a_problem_without_closed_form_by_its_residual(cap
     rows = {tuple(line.split()[:2]): line.split()[2] for line in out.splitlines() if line[:1] in "TR" and "  " in line}
     assert rows[("T1", "Linf")] == "n/a" and "Phi from duffing-bb (black-box)" in out
     assert 0 < float(rows[("R1", "Linf")]) < 1e-2 and 0 < float(rows[("R2", "Linf")]) < 1e-2
+
+
+def test_a_map_whose_decoder_is_refused_leaves_a_dash_not_a_stopped_stage(monkeypatch, capsys):
+    # fit_decoder refuses a map whose Jacobian at 0 is singular (ConfigError); the beyond stage records NaN,
+    # prints why, and the table shows "-" for that inverse while Newton's columns keep their numbers
+    import pandas as pd
+
+    from suite.core.errors import ConfigError
+    from suite.pipeline import beyond_stage
+
+    def refuse(mapping, box):
+        raise ConfigError("the map's Jacobian at 0 is singular")
+
+    monkeypatch.setattr(beyond_stage, "fit_decoder", refuse)
+    problem = get_problem("bp1")
+    settling = beyond_stage._decoder_settling(BEYOND, problem, _torch_map(problem.T), "bp1/exact")
+    assert np.isnan(settling["settled_fraction_decoder"]) and np.isnan(settling["median_settle_step_decoder"])
+    assert "bp1/exact: no decoder row (the map's Jacobian at 0 is singular)" in capsys.readouterr().out
+    row = {"problem": "bp1", "solver": "power-series", "repeat": 0, "repeats": 1, "usable": 1, "R1_Linf": 1e-3,
+           "R2_Linf": 2e-3, "T1_Linf": 0.1, "T2_Linf": 0.2, "seconds": 0.5, "settled_fraction": 0.5,
+           "median_settle_step": 7.0, **settling}  # fmt: skip
+    table = beyond_stage.beyond_table(pd.DataFrame([row]), "bp1")
+    entry = table.iloc[0]
+    assert entry["settled, decoder (first map)"] == "-" and entry["median settle step, decoder"] == "-"
+    assert entry["settled, Newton (first map)"] == "50.0%" and entry["median settle step, Newton"] == "7"

@@ -453,3 +453,37 @@ def test_the_error_band_legend_sits_below_the_panels_not_over_the_bands(monkeypa
     legend_top = legend.get_window_extent(renderer).y1
     assert all(legend_top <= ax.get_window_extent(renderer).y0 for ax in figure.axes)
     assert len(legend.get_texts()) == 4
+
+
+def test_layout_overflows_reads_what_does_not_fit_from_a_pdflatex_log():
+    from suite.pipeline.report_stage import layout_overflows
+
+    log = "\n".join([
+        "Overfull \\hbox (17.909pt too wide) in alignment at lines 1--6",
+        "Overfull \\hbox (0.91913pt too wide) in paragraph at lines 16--16",  # TeX's rounding: within 2 pt
+        "Overfull \\vbox (294.15971pt too high) has occurred while \\output is active []",
+        "LaTeX Warning: Float too large for page by 130.42432pt on input line 51.",
+        "Underfull \\hbox (badness 10000) in paragraph at lines 26--26",
+    ])  # fmt: skip
+    found = layout_overflows(log)
+    assert found == [log.splitlines()[0], log.splitlines()[2], log.splitlines()[3]]
+    assert layout_overflows(log, tolerance_pt=0.5)[1].startswith("Overfull \\hbox (0.91913pt")
+
+
+@pytest.mark.parametrize("profile", ["fast", "paper"])
+def test_every_page_of_the_committed_reports_fits_the_page(profile, tmp_path):
+    # the error-map figures ran 294 pt past the page's foot, a beyond table's solver column collapsed to a letter,
+    # the observer's inverse table was 130 pt taller than a page: pdflatex's log names each; none may be left
+    from suite.pipeline.report_stage import layout_overflows, stage_report
+
+    _pdflatex_or_skip()
+    log = stage_report(ROOT / "reports" / "report.tex", ROOT / "reports" / profile, output=tmp_path, passes=1)
+    assert layout_overflows(log.read_text(errors="replace")) == []
+
+
+def test_a_long_table_repeats_its_head_on_later_pages_with_a_short_caption():
+    frame = pd.DataFrame({"problem": ["bp1", "bp2"], "settled": ["100.0%", "57.1%"]}).set_index("problem")
+    latex = reporting.to_latex(frame, "the observer's T1 inverse", "tab:l", longtable=True)
+    first, _, later = latex.partition("\\endfirsthead")
+    assert "\\caption{the observer's $T_1$ inverse}" in first and "\\caption[]{(continued)}" in later
+    assert "inverse" not in later.partition("\\endhead")[0]  # not the whole caption a second time

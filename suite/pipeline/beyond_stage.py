@@ -14,6 +14,7 @@ from problems import get_problem
 from solvers import solver_registry
 from solvers.pinn import single_threaded
 from suite import figures, reporting
+from suite.core.errors import ConfigError
 from suite.core.grids import evaluation_grid
 from suite.decoder import fit_decoder
 from suite.evaluation import equation_residual, residual_norms, residual_system
@@ -57,14 +58,24 @@ def beyond_rows(profile: Profile) -> pd.DataFrame:
                     )  # fmt: skip
                     row["settled_fraction"] = study.fraction
                     row["median_settle_step"] = study.median_settle_step
-                    decoded = convergence_study(
-                        model, mapping, points_per_axis=profile.observer.grid, horizon=profile.observer.horizon,
-                        exact_reference=False, decoder=fit_decoder(mapping, model.box),
-                    )  # fmt: skip
-                    row["settled_fraction_decoder"] = decoded.fraction
-                    row["median_settle_step_decoder"] = decoded.median_settle_step
+                    row.update(_decoder_settling(profile, model, mapping, f"{problem_name}/{solver}"))
                 rows.append(row)
     return pd.DataFrame(rows)
+
+
+def _decoder_settling(profile: Profile, model, mapping, name: str) -> dict[str, float]:
+    """The observer's settle fraction and median settle step with a decoder fitted to ``mapping``'s inverse; NaN
+    (a "-" in the table, a printed line) where the decoder is refused (a singular Jacobian at 0)."""
+    try:
+        decoder = fit_decoder(mapping, model.box)
+    except ConfigError as error:
+        print(f"beyond: {name}: no decoder row ({error})")
+        return {"settled_fraction_decoder": np.nan, "median_settle_step_decoder": np.nan}
+    decoded = convergence_study(
+        model, mapping, points_per_axis=profile.observer.grid, horizon=profile.observer.horizon,
+        exact_reference=False, decoder=decoder,
+    )  # fmt: skip
+    return {"settled_fraction_decoder": decoded.fraction, "median_settle_step_decoder": decoded.median_settle_step}
 
 
 def beyond_table(rows: pd.DataFrame, problem_name: str) -> pd.DataFrame:
@@ -86,7 +97,8 @@ def beyond_table(rows: pd.DataFrame, problem_name: str) -> pd.DataFrame:
         entry["seconds per repeat"] = reporting.values_cell(group["seconds"].to_numpy(float), stochastic)
         for inverse, suffix in (("Newton", ""), ("decoder", "_decoder")):
             step = first[f"median_settle_step{suffix}"]
-            entry[f"settled, {inverse} (first map)"] = f"{100 * first[f'settled_fraction{suffix}']:.1f}%"
+            fraction = first[f"settled_fraction{suffix}"]
+            entry[f"settled, {inverse} (first map)"] = "-" if not np.isfinite(fraction) else f"{100 * fraction:.1f}%"
             entry[f"median settle step, {inverse}"] = "-" if not np.isfinite(step) else f"{step:.0f}"
         table[title] = entry
     frame = pd.DataFrame(table).T
