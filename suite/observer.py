@@ -31,7 +31,10 @@ import pandas as pd
 import torch
 
 from problems.base import ModelProblem, ProblemBase
+from scipy.special import expit
+
 from solvers.base import DifferentiableMap
+from solvers.network import NetworkMap
 from suite.core.box import Box
 from suite.core.errors import ConfigError, require_integer
 from suite.core.grids import equispaced_grid
@@ -135,8 +138,71 @@ class NewtonResult:
     restarted: np.ndarray | None = None  # rows that ran the restart set (None: no restart set given)
 
 
+@dataclass(frozen=True, eq=False)
+class DenseNetwork:
+    """A trained network (``solvers.network.NetworkMap``) evaluated with numpy, and its Jacobian by the chain
+    rule, for the observer's many small calls (a Newton step on 49 points). The same function as the network's
+    torch forward to rounding (a few ulps: BLAS products in place of the training's batch-invariant sums); it
+    spares autograd's graph and per-operation dispatch, which cost ~1 ms a call."""
+
+    layers: tuple[tuple[np.ndarray, np.ndarray], ...]  # (W (out, in), bias (out,)) per layer
+    activation: str
+    linear: np.ndarray | None  # the fixed linear part (n, n), or None
+
+    @classmethod
+    def of(cls, network: NetworkMap) -> DenseNetwork:
+        architecture = network.architecture
+        theta = torch.as_tensor(np.asarray(network.params, dtype=np.float64))
+        layers = tuple((W.numpy().copy(), c.numpy().copy()) for W, c in architecture.unflatten(theta))
+        linear = None if architecture.linear is None else np.asarray(architecture.linear, dtype=np.float64)
+        return cls(layers, architecture.activation, linear)
+
+    def _hidden(self, a: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """sigma(a) and sigma'(a)."""
+        if self.activation == "sigmoid":
+            s = expit(a)
+            return s, s * (1 - s)
+        if self.activation == "tanh":
+            t = np.tanh(a)
+            return t, 1 - t * t
+        raise ConfigError(f"no numpy form of the activation {self.activation!r}")
+
+    def __call__(self, x: np.ndarray) -> np.ndarray:
+        x = np.asarray(x, dtype=np.float64)
+        h = x
+        for index, (W, c) in enumerate(self.layers):
+            h = h @ W.T + c
+            if index < len(self.layers) - 1:
+                h = self._hidden(h)[0]
+        return h if self.linear is None else h + x @ self.linear.T
+
+    def values_and_jacobian(self, x: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Values (P, n) and J[p, i, j] = dT_i/dx_j (x_p) (P, n, n): J = W_L D_{L-1} W_{L-1} ... D_1 W_1 (+ the
+        linear part), D_k = diag(sigma'(a_k)) at each point's pre-activations a_k."""
+        x = np.asarray(x, dtype=np.float64)
+        h, jacobian = x, None
+        for index, (W, c) in enumerate(self.layers):
+            a = h @ W.T + c
+            jacobian = np.broadcast_to(W, (len(x), *W.shape)) if jacobian is None else W @ jacobian
+            if index < len(self.layers) - 1:
+                h, slope = self._hidden(a)
+                jacobian = slope[:, :, None] * jacobian
+            else:
+                h = a
+        if self.linear is not None:
+            h, jacobian = h + x @ self.linear.T, jacobian + self.linear
+        return h, np.array(jacobian)
+
+
+def dense(T: Callable) -> Callable:
+    """``T`` as the observer evaluates it: a trained network as a DenseNetwork, anything else as it is."""
+    return DenseNetwork.of(T) if isinstance(T, NetworkMap) else T
+
+
 def _values(T: Callable, x: np.ndarray) -> np.ndarray:
     with np.errstate(all="ignore"):
+        if isinstance(T, DenseNetwork):
+            return T(x)
         if isinstance(T, DifferentiableMap):
             with torch.no_grad():
                 return T.torch(torch.as_tensor(x, dtype=torch.float64)).numpy()
@@ -146,6 +212,9 @@ def _values(T: Callable, x: np.ndarray) -> np.ndarray:
 def values_and_jacobian(T: Callable, x: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """T at points (P, n) and its Jacobian (P, n, n), J[p, i, j] = dT_i/dx_j (x_p)."""
     P, n = x.shape
+    if isinstance(T, DenseNetwork):
+        with np.errstate(all="ignore"):
+            return T.values_and_jacobian(x)
     if isinstance(T, DifferentiableMap):
         point = torch.as_tensor(x, dtype=torch.float64).clone().requires_grad_(True)
         values = T.torch(point)
@@ -202,6 +271,7 @@ def newton_inverse(
     ``restarts`` (K, n) are given, from each restart point too (all failed rows x K restarts in one batch;
     only rows where ``may_restart`` (P,) is true, if given), keeping the converged solution nearest x0.
     Iterations count every run a row needed."""
+    T = dense(T)
     result = _newton_from(T, z, x0, options)
     if restarts is None or not len(restarts):
         return result
@@ -429,6 +499,7 @@ def run_observer(
     suite.decoder) instead of inverting T_hat by Newton's method."""
     require_integer("steps", steps)
     check_noise(noise)
+    T_hat, decoder = dense(T_hat), None if decoder is None else dense(decoder)
     rng = np.random.default_rng(noise_seed)
     x = initial_state_array(problem, initial_states)
     P, n = x.shape

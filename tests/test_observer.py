@@ -288,3 +288,25 @@ def test_cli_observe_runs_the_decoder_inverse_beside_newton(tmp_path, capsys):
     settle = (records["error"] < 1e-3).idxmax(), (records["error_decoder"] < 1e-3).idxmax()
     assert settle[0] == settle[1] and records["error"].iloc[-1] < 1e-3
     np.testing.assert_allclose(records["x_decoder1"], records["x_hat1"], rtol=0, atol=1e-3)
+
+
+@pytest.mark.parametrize("activation", ["sigmoid", "tanh"])
+@pytest.mark.parametrize("linear", [None, ((0.5, 0.1), (0.2, -0.3))])
+def test_the_numpy_network_is_the_trained_network_and_its_jacobian_is_autograds(activation, linear):
+    # the observer evaluates a NetworkMap with numpy (DenseNetwork): against the network's own torch forward and
+    # torch autograd's Jacobian, on random normal parameters (pre-activations of O(1-10)); both are the same
+    # arithmetic to rounding: values within 1e-14 (|T| ~ 1-10, a few ulps of products of ~10 terms), Jacobian
+    # within 1e-13 (tanh' = 1 - t^2 cancels to ~1e-15 absolute)
+    from solvers.network import Architecture, NetworkMap
+    from suite.observer import DenseNetwork, values_and_jacobian
+
+    architecture = Architecture(2, (5, 4), activation, linear)
+    network = NetworkMap(architecture, architecture.initial_parameters(3, "normal"))
+    dense = DenseNetwork.of(network)
+    x = np.random.default_rng(0).uniform(-1.5, 1.5, (49, 2))
+    values, jacobian = values_and_jacobian(network, x)  # the torch path: autograd
+    dense_values, dense_jacobian = dense.values_and_jacobian(x)
+    np.testing.assert_allclose(dense_values, values, rtol=0, atol=1e-14)
+    np.testing.assert_allclose(dense(x), network(x), rtol=0, atol=1e-14)
+    np.testing.assert_allclose(dense_jacobian, jacobian, rtol=0, atol=1e-13)
+    assert dense_jacobian.shape == (49, 2, 2) and not np.allclose(dense_jacobian, 0)
