@@ -36,6 +36,9 @@ def save(figure, stem: Path) -> list[Path]:
     stem.parent.mkdir(parents=True, exist_ok=True)
     paths = [stem.with_suffix(".png"), stem.with_suffix(".pdf")]
     figure.savefig(paths[0], dpi=140, bbox_inches="tight")
+    if figure.get_layout_engine() is not None:
+        # the layout the PNG's draw computed holds at any dpi: the PDF reuses it instead of solving it again
+        figure.set_layout_engine("none")
     # the same bytes every run (no creation date); the heatmaps are drawn as images at 300 dpi (rasterized=True):
     # as vector quads every PDF viewer's anti-aliasing draws light seams between the cells
     figure.savefig(paths[1], dpi=300, bbox_inches="tight", metadata={"CreationDate": None})
@@ -83,7 +86,10 @@ def error_maps(
     order), one row per solver, one column per component."""
     rows = list(errors)
     n = next(iter(errors.values())).shape[1]
-    figure, axes = plt.subplots(len(rows), n, figsize=(4.4 * n, 3.4 * len(rows)), squeeze=False)
+    figure, axes = plt.subplots(
+        len(rows), n, figsize=(4.0 * n + 0.8, 3.0 * len(rows)), squeeze=False, layout="constrained", sharex=True,
+        sharey=True,
+    )  # fmt: skip
     stacked = np.concatenate([np.abs(e).ravel() for e in errors.values()])
     finite = stacked[np.isfinite(stacked)]
     top = max(float(finite.max()) if len(finite) else 1.0, FLOOR * 10)
@@ -96,9 +102,11 @@ def error_maps(
             ax.set_title(f"{name}: ${quantity.format(j=j + 1)}$", fontsize=9)
             ax.set_xlabel("$x_1$")
             ax.set_ylabel("$x_2$")
-            figure.colorbar(mesh, ax=ax)
+            ax.label_outer()  # the axes are shared: labels on the bottom row and the left column only
+    # every panel shares one colour scale (the norm above), so one colour bar reads them all and the panels
+    # compare at a glance (a bar per panel drew the same scale 12 times and cost most of the figure's time)
+    figure.colorbar(mesh, ax=axes.ravel().tolist(), label=f"${quantity.format(j='j')}$", shrink=min(1.0, 3 / len(rows)))
     figure.suptitle(title)
-    figure.tight_layout()
     return save(figure, stem)
 
 

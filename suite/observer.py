@@ -29,10 +29,9 @@ from dataclasses import dataclass, field
 import numpy as np
 import pandas as pd
 import torch
-
-from problems.base import ModelProblem, ProblemBase
 from scipy.special import expit
 
+from problems.base import ModelProblem, ProblemBase
 from solvers.base import DifferentiableMap
 from solvers.network import NetworkMap
 from suite.core.box import Box

@@ -194,7 +194,10 @@ def test_heatmaps_are_images_in_the_pdf_so_no_viewer_draws_seams_between_their_c
     figures.surfaces([axis, axis], grid**2, "surfaces", tmp_path / "a")
     figures.error_maps(grid, {"x": grid * 1e-3}, "maps", tmp_path / "b")
     meshes = [c for figure in captured for ax in figure.axes for c in ax.collections if isinstance(c, QuadMesh)]
-    assert len(meshes) == 8 and all(mesh.get_rasterized() for mesh in meshes)  # 4 maps and their colorbars
+    # the surfaces' 2 maps and their 2 colour bars; the error maps' 2 maps and the one bar they share
+    assert len(meshes) == 7 and all(mesh.get_rasterized() for mesh in meshes)
+    maps = captured[1]
+    assert sum(ax.get_label() == "<colorbar>" for ax in maps.axes) == 1
 
 
 def test_every_figure_writes_a_png_and_a_pdf(tmp_path):
