@@ -47,7 +47,9 @@ def stage_observer(profile: Profile, out: Path) -> None:
     runs, the convergence studies and the inverse comparison; and the filters and the noise study. Each task's
     rows come back in a fixed order, so the files do not depend on the worker count."""
     out.mkdir(parents=True, exist_ok=True)
-    tasks = [(task, name) for name in profile.problems for task in (_observe_with_maps, _observe_baselines)]
+    # the map studies (the longer tasks) first, so that a worker's last task is a short one; each file's rows come
+    # from one kind of task, in the problems' order, whatever the order of the tasks
+    tasks = [(task, name) for task in (_observe_with_maps, _observe_baselines) for name in profile.problems]
     workers = max(1, min(profile.n_jobs, len(tasks)))
     with loky_workers():
         parts = joblib.Parallel(n_jobs=workers)(joblib.delayed(task)(profile, name, out) for task, name in tasks)
