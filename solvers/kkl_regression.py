@@ -31,6 +31,7 @@ their networks' initialisation.
 
 from __future__ import annotations
 
+import dataclasses
 import math
 import zlib
 from abc import abstractmethod
@@ -44,7 +45,7 @@ import torch
 
 from problems.base import ProblemBase
 from solvers.levenberg_marquardt import LMOptions, LMResult
-from solvers.network import INVARIANT_BLOCK, Architecture
+from solvers.network import INVARIANT_BLOCK, Architecture, as_numpy_map
 from solvers.pinn import Anchor, PinnSolver, Stage, _memory_bytes
 from solvers.pinn_adam import AdamOptions, PinnAdam, adam
 from solvers.pinn_kernel import CHUNK, PinnLossKernel
@@ -83,6 +84,7 @@ class TrajectoryRegression(PinnSolver):
     cover: float = 0.5
     data_seed: int = 0
     equation_weight: float = 0.0
+    scale_targets: bool = False
     optimizer: str = "lm"
     learning_rate: float = 1e-2
     learning_rate_final: float = 1e-4
@@ -107,6 +109,8 @@ class TrajectoryRegression(PinnSolver):
             "cover": "the box the initial states come from: the domain widened by this many widths on each side",
             "data_seed": "the seed of the initial states (with the problem's name)",
             "equation_weight": "weight of the functional equation's residual on the PINN grid (0: regression only)",
+            "scale_targets": "fit the network to z / s (s: each component's RMS over the pairs), then scale its output "
+            "layer by s: the public codes' target normalisation (regression only)",
             "optimizer": "lm (the suite's batched Levenberg-Marquardt, exact Jacobian) or adam",
             "learning_rate": "adam only: the first step's learning rate",
             "learning_rate_final": "adam only: the last step's (an exponential decay between)",
@@ -149,6 +153,11 @@ class TrajectoryRegression(PinnSolver):
         for label in ("beta1", "beta2"):
             if not (0 <= getattr(self, label) < 1):
                 raise ConfigError(f"{label} must be in [0, 1), got {getattr(self, label)!r}")
+        if self.scale_targets and self.equation_weight > 0:
+            raise ConfigError(
+                "scale_targets rescales the regression's targets only (the mix's functional equation would need A "
+                "rescaled too): leave out scale_targets or equation_weight"
+            )
         if self.optimizer not in OPTIMIZERS:
             raise ConfigError(f"optimizer must be one of {', '.join(OPTIMIZERS)}, got {self.optimizer!r}")
         if self.optimizer == "lm":
@@ -236,6 +245,26 @@ class TrajectoryRegression(PinnSolver):
                 xs, zs, _ = _trajectories(problem, x0, burn_in + self.horizon, burn_in, problem.box)
         return Dataset(xs, zs, burn_in, bound, _coverage(problem.box, xs), _reach(problem, burn_in))
 
+    # -- target scaling ---------------------------------------------------------------------------------------
+    def target_scale(self, problem: ProblemBase) -> np.ndarray:
+        """s (n,): each component's RMS of z over the pairs (1 where that is 0), the targets' scale with
+        ``scale_targets``; ones without it."""
+        z = self.dataset(problem).z if self.scale_targets else np.zeros((0, problem.n))
+        rms = np.sqrt(np.mean(z**2, axis=0)) if len(z) else np.ones(problem.n)
+        return np.where(rms > 0, rms, 1.0)
+
+    def target_jacobian(self, problem: ProblemBase) -> np.ndarray:
+        """dT/dx(0) of what the network is trained to: T's, or T / s row by row with ``scale_targets``."""
+        return super().target_jacobian(problem) / self.target_scale(problem)[:, None]
+
+    def network_architecture(self, problem: ProblemBase) -> Architecture:
+        """The network each repeat stores: the trained one (``architecture``), or with ``scale_targets`` the one
+        whose output is s times it (its fixed linear part, if any, T's own)."""
+        if not self.scale_targets:
+            return self.architecture(problem)
+        linear = tuple(map(tuple, super().target_jacobian(problem))) if self.fixed_linear else None
+        return Architecture(problem.n, self.widths, self.activation, linear)
+
     # -- training ---------------------------------------------------------------------------------------------
     def build_stage(self, problem: ProblemBase, box: Box, anchor_box: Box | None = None) -> Stage:
         """One stage: the regression pairs (as the kernel's points and images, with A = 0 and the pairs' z as the
@@ -246,7 +275,7 @@ class TrajectoryRegression(PinnSolver):
             points, images = grid, problem.step(grid)
             forcing = problem.injection(problem.output(grid))
         else:
-            points, images, forcing = data.x, data.x, data.z
+            points, images, forcing = data.x, data.x, data.z / self.target_scale(problem)
         padding = (-(2 * len(points) + 1)) % INVARIANT_BLOCK
         blocks = [points, images, np.zeros((1 + padding, problem.n))]
         start = sum(len(block) for block in blocks)
@@ -311,6 +340,18 @@ class TrajectoryRegression(PinnSolver):
 
     def _solve(self, problem: ProblemBase, seeds):
         solutions = super()._solve(problem, seeds)
+        if self.scale_targets:  # the trained networks fit z / s: each one's output layer times s fits z
+            stored, scale = self.network_architecture(problem), self.target_scale(problem)
+            solutions = [
+                dataclasses.replace(
+                    solution,
+                    parameters=output_scaled(stored, solution.parameters, scale),
+                    T_hat=as_numpy_map(stored, output_scaled(stored, solution.parameters, scale)),
+                )
+                if solution.T_hat is not None
+                else solution
+                for solution in solutions
+            ]
         data = self.dataset(problem)
         for solution in solutions:
             solution.stats.update(
@@ -318,6 +359,17 @@ class TrajectoryRegression(PinnSolver):
                  "coverage": data.coverage, "reach": data.reach}
             )  # fmt: skip
         return solutions
+
+
+def output_scaled(architecture: Architecture, theta: np.ndarray, scale: np.ndarray) -> np.ndarray:
+    """``theta`` with its last layer's rows (weights and bias) times ``scale``: the network s * N(x) (its fixed
+    linear part, which is not a parameter, apart)."""
+    theta = np.array(theta, dtype=np.float64)
+    n, width = architecture.n, architecture.widths[-1]
+    start = architecture.parameter_count - n * (width + 1)
+    weights = theta[start : start + n * width].reshape(n, width) * scale[:, None]
+    theta[start:] = np.concatenate([weights.ravel(), theta[start + n * width :] * scale])
+    return theta
 
 
 def _power_norms(A: np.ndarray) -> np.ndarray:

@@ -196,7 +196,9 @@ def levenberg_marquardt(
     reason = np.full(S, RUNNING, dtype=np.int64)
     r, g, N = linearise(torch.as_tensor(theta), torch.arange(S))
     r, gradient, normal = r.numpy(), np.array(g.numpy()), np.array(N.numpy())
-    loss = np.einsum("sr,sr->s", r, r)
+    # row by row: numpy's einsum over a batch (S, R) sums a row in another order than over that row alone once R
+    # exceeds its 8192-element buffer, which made a network depend on its batch (a regression of ~14000 rows)
+    loss = np.array([np.einsum("r,r->", row, row) for row in r])
     scale = np.maximum(np.diagonal(normal, axis1=1, axis2=2), EPS).copy()
     nielsen = options.damping_strategy == "nielsen"
     damping = options.damping_initial * (scale.max(axis=1) if nielsen else np.ones(S))

@@ -181,3 +181,56 @@ def test_a_regression_decoder_fitted_on_its_own_pairs_inverts_them():
     step = 1e-6 * np.eye(2)
     jacobian = (solution.T_hat(step) - solution.T_hat(-step)) / 2e-6  # row i: dT_hat/dx_i
     np.testing.assert_allclose(decoder.architecture.linear, np.linalg.inv(jacobian.T), rtol=1e-5, atol=1e-8)
+
+
+@pytest.mark.parametrize("fixed_linear", ["false", "true"])
+def test_scaled_targets_train_on_z_over_s_and_store_the_network_that_fits_z(fixed_linear):
+    # scale_targets: the network is trained on z / s (s: each component's RMS over the pairs), its fixed linear
+    # part (if any) dT/dx(0) / s; the stored network is the trained one with its output rows times s, so it is
+    # s * (trained map) exactly (to rounding of one product per weight: 1e-14 of |T| ~ 1-20 here)
+    problem = get_problem("bp2")
+    settings = {**BP2_DATA, "scale_targets": "true", "fixed_linear": fixed_linear, "max_iterations": "20"}
+    solver = build_solver("kkl-regression", settings)
+    data = solver.dataset(problem)
+    scale = solver.target_scale(problem)
+    np.testing.assert_allclose(scale, np.sqrt(np.mean(data.z**2, axis=0)), rtol=1e-15)
+    assert scale.max() > 2 * scale.min()  # bp2's two components differ in size: the scaling does something
+    stage = solver.build_stage(problem, problem.box)
+    np.testing.assert_array_equal(stage.forcing.numpy(), data.z / scale)
+    (solution,) = solver.solve(problem, [7])
+    trained = solver.architecture(problem)
+    raw = np.array(solution.parameters)
+    from solvers.kkl_regression import output_scaled
+
+    inverse = output_scaled(trained, raw, 1 / scale)  # the network as trained, before its output was scaled
+    trained_map = NetworkMap(trained, inverse)
+    np.testing.assert_allclose(solution.T_hat(data.x), scale * trained_map(data.x), rtol=0, atol=1e-13)
+    # what the store gives back is that map (load_map rebuilds network_architecture from the parameters)
+    np.testing.assert_array_equal(solver.load_map(problem, solution.parameters)(data.x), solution.T_hat(data.x))
+    if fixed_linear == "true":
+        stored = solver.network_architecture(problem)
+        np.testing.assert_allclose(np.array(stored.linear), np.array(trained.linear) * scale[:, None], rtol=1e-15)
+
+
+def test_scaled_targets_leave_an_unscaled_regression_bit_for_bit_as_it_was():
+    problem = get_problem("bp2")
+    plain = build_solver("kkl-regression", {**BP2_DATA, "max_iterations": "10"})
+    np.testing.assert_array_equal(plain.target_scale(problem), np.ones(2))
+    assert plain.network_architecture(problem) == plain.architecture(problem)
+    with pytest.raises(ConfigError, match="scale_targets rescales the regression's targets only"):
+        build_solver("kkl-regression", {**BP2_DATA, "scale_targets": "true", "equation_weight": "1"})
+
+
+def test_a_regression_of_more_rows_than_numpys_buffer_does_not_depend_on_its_batch():
+    # duffing's pairs give ~14000 residual rows; numpy's einsum over a batch (S, R) summed a row in another order
+    # than over that row alone past its 8192-element buffer, so the LM's first loss, and from there a network's
+    # last bits, depended on the batch (seen: 7 of 12 seeds differed by up to 3e-9 in their parameters)
+    problem = get_problem("duffing")
+    solver = build_solver("kkl-regression", {"samples": "4000", "cover": "1", "max_iterations": "15"})
+    rows = problem.n * len(solver.dataset(problem).x)
+    assert rows > 8192
+    seeds = repeat_seeds(0, "duffing", "kkl-regression", 6)
+    together = solver.solve(problem, seeds)
+    for seed, solution in zip(seeds, together):
+        (alone,) = solver.solve(problem, [seed])
+        np.testing.assert_array_equal(alone.parameters, solution.parameters)

@@ -318,7 +318,7 @@ class ProfileResults:
         if not len(repeats):
             return None
         built_problem, built_solver = self.experiment(problem, solver).build()
-        return repeats, theta, built_solver.architecture(built_problem)
+        return repeats, theta, built_solver.network_architecture(built_problem)
 
 
 def compare_with_committed(profile: Profile, fresh_results: Path) -> tuple[list[str], int]:
