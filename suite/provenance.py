@@ -131,13 +131,16 @@ def code_digest(problem: str, solver: str, root: Path = ROOT, sources=None) -> s
 def _digest(entry_files: tuple[Path, ...], plugins: frozenset[Path], root: Path) -> str:
     """Read once per process: a digest is asked for per experiment, and the files do not change under a run."""
     files = code_files([*_shared_core_files(root), *entry_files], root, plugins)
+    # a plug-in counts by its content, wherever it lies: by its file's name, in the order of the names, not of the
+    # absolute paths (which put a plug-in before or after the project's files by where the project lies, so that
+    # `restamp --against` in an extracted copy saw another digest); a project file by its path in the project, in
+    # the order its parts sort (the order of the digests made so far)
+    named = sorted(
+        ((f"plug-in {file.name}",) if file in plugins else file.relative_to(root).parts, file) for file in files
+    )
     digest = hashlib.sha256()
-    for file in files:
-        if file in plugins:
-            name = f"plug-in {file.name}"  # a plug-in counts by its content, wherever it lies
-        else:
-            name = file.relative_to(root).as_posix()
-        digest.update(name.encode() + b"\0" + file.read_bytes())
+    for parts, file in named:
+        digest.update("/".join(parts).encode() + b"\0" + file.read_bytes())
     return digest.hexdigest()[:12]
 
 

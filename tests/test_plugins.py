@@ -311,3 +311,30 @@ def test_a_study_of_plugins_outside_the_checkout_runs_through_the_pipeline_with_
     assert (reports / "figures" / "beyond_residuals.png").exists()
     caption = (reports / "figures" / "pendulum_residual_maps.tex").read_text()
     assert "[-0.8, 0.8]^2" in caption
+
+
+def test_a_plug_in_experiments_digest_does_not_depend_on_where_the_project_lies(tmp_path):
+    # `restamp --against REV` recomputes under the old code extracted to a temporary folder; the digest ordered its
+    # files by absolute path, so a plug-in in examples/ came first here and last there, and no plug-in store could
+    # be checked that way. Ordered by the names it hashes, the copy's digest is the project's
+    import json
+
+    copy = tmp_path / "copy"
+    for folder in ("solvers", "problems", "suite"):
+        shutil.copytree(ROOT / folder, copy / folder, ignore=shutil.ignore_patterns("__pycache__"))
+    script = (
+        "import json; from suite.provenance import code_digest; "
+        "print(json.dumps([code_digest('pendulum', 'pinn-blackbox'), code_digest('bp1', 'pinn-greedy')]))"
+    )
+
+    def digests(root: Path) -> list[str]:
+        environment = {**os.environ, "PYTHONPATH": str(root), ENVIRONMENT_VARIABLE: str(ROOT / "examples")}
+        done = subprocess.run([sys.executable, "-c", script], cwd=root, env=environment, capture_output=True,
+                              text=True, timeout=300)  # fmt: skip
+        assert done.returncode == 0, done.stderr[-2000:]
+        return json.loads(done.stdout.strip().splitlines()[-1])
+
+    here = digests(ROOT)
+    assert digests(copy) == here
+    stored = pd.read_parquet(next((ROOT / "results" / "examples" / "pendulum__pinn-blackbox").rglob("*.parquet")))
+    assert set(stored["code_version"]) == {here[0]}  # the committed store carries the digest as it always was
