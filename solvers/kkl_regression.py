@@ -343,13 +343,9 @@ class TrajectoryRegression(PinnSolver):
         if self.scale_targets:  # the trained networks fit z / s: each one's output layer times s fits z
             stored, scale = self.network_architecture(problem), self.target_scale(problem)
             solutions = [
-                dataclasses.replace(
-                    solution,
-                    parameters=output_scaled(stored, solution.parameters, scale),
-                    T_hat=as_numpy_map(stored, output_scaled(stored, solution.parameters, scale)),
-                )
-                if solution.T_hat is not None
-                else solution
+                solution
+                if solution.T_hat is None
+                else _with_parameters(solution, stored, output_scaled(stored, solution.parameters, scale))
                 for solution in solutions
             ]
         data = self.dataset(problem)
@@ -359,6 +355,11 @@ class TrajectoryRegression(PinnSolver):
                  "coverage": data.coverage, "reach": data.reach}
             )  # fmt: skip
         return solutions
+
+
+def _with_parameters(solution, architecture: Architecture, theta: np.ndarray):
+    """``solution`` holding the network ``theta`` of ``architecture`` (its map and its stored parameters)."""
+    return dataclasses.replace(solution, parameters=theta, T_hat=as_numpy_map(architecture, theta))
 
 
 def output_scaled(architecture: Architecture, theta: np.ndarray, scale: np.ndarray) -> np.ndarray:
