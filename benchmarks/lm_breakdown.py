@@ -11,8 +11,11 @@ R = 456, the protocol of ``benchmarks/lm_throughput.py``), S seeds per batch, ``
     buffer's copies) and ``_update`` (acceptance and state copy);
   * the kernel's parts, each in a compiled loop over one network: forward pass, pinning derivative,
     back-propagation, Jacobian fill;
-  * the floor: 2 P^2 R + 2 P R + P^3 / 3 + 2 P^2 FLOPs at the round's best ``torch.bmm`` rate over the row
-    counts of ``lm_throughput.RATE_ROWS`` (lm_throughput's floor);
+  * the floor: 2 P^2 R + 2 P R + P^3 / 3 + 2 P^2 FLOPs at the round's best product rate
+    (``lm_throughput.product_rates``: torch.bmm and numpy's matmul over 57-64 rows, the tiled symmetric product
+    at its own FLOPs; lm_throughput's floor), and the same with J^T J at the symmetric P (P + 1) R FLOPs;
+  * with ``--gram-product tiled`` the product runs inside the compiled kernel, each network's right after its
+    Jacobian: its share is ``gram_tiled`` timed on one network alone, and the kernel's the rest of the call;
   * the fair peer of ``lm_throughput.py`` (scipy's MINPACK ``lm`` with the exact Jacobian, ``--peer-seeds``
     seeds looped), in the same rounds: the budget per seed-iteration that being 10x faster than it leaves,
     set against what the iteration spends outside the J^T J product.
@@ -43,13 +46,14 @@ import solvers.pinn_kernel as pk  # noqa: E402
 from suite.provenance import numeric_platform  # noqa: E402
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from lm_throughput import RATE_ROWS, matmul_rate, run_peer, stage_kernel  # noqa: E402
+from lm_throughput import product_rates, run_peer, stage_kernel  # noqa: E402
 
 ROOT = Path(__file__).resolve().parents[1]
 REPEATS = 2000  # kernel-part calls per timing
 PEER = "scipy-lm-exact"
 SPEED_UP_GOAL = 10  # issue 15's goal 2: at least 10x the fair peer at S >= 16
 PRODUCT_PART = "J^T J product and copies"
+TILED_PART = "J^T J tiled product"  # with --gram-product tiled, timed alone (it runs inside the kernel's call)
 
 
 @njit
@@ -68,6 +72,12 @@ def _time_pinning(reps, theta, sizes, offsets, code, D, dD, buffers):
 def _time_backpropagation(reps, theta, sizes, offsets, slopes, G):
     for _ in range(reps):
         pk._backpropagate(theta, sizes, offsets, slopes, G)
+
+
+@njit
+def _time_gram(reps, jt, gram):
+    for _ in range(reps):
+        pk.gram_tiled(jt, gram)
 
 
 @njit
@@ -95,6 +105,9 @@ def kernel_parts(kernel, theta: np.ndarray) -> dict[str, float]:
         "back-propagation": (_time_backpropagation, (theta, k.sizes, k.offsets, slopes, G)),
         "Jacobian fill": (_time_fill, (k.sizes, k.offsets, k.A, G, GA, hs, dD, k.weights, k.M, k.K, jt)),
     }
+    if k.gram_product == "tiled":
+        rows = np.random.default_rng(0).standard_normal((P + 1, k.R))
+        cases[TILED_PART] = (_time_gram, (rows, np.empty((P + 1, P + 1))))
     result = {}
     for name, (loop, arguments) in cases.items():
         loop(1, *arguments)
@@ -150,7 +163,7 @@ def main() -> None:
     parser.add_argument("--rounds", type=int, default=3, help="interleaved rounds (medians are reported)")
     parser.add_argument(
         "--gram-product",
-        choices=("syrk", "bmm"),
+        choices=pk.GRAM_PRODUCTS,
         default="syrk",
         help="the suite's J^T J product (the profiles' is syrk)",
     )
@@ -167,14 +180,20 @@ def main() -> None:
     whole_lm(kernel, options, theta0, 2)  # compile and warm up
     rounds = []
     for _ in range(args.rounds):
-        rate = max(matmul_rate(rows) for rows in RATE_ROWS)  # lm_throughput's floor: the best row count
+        rate = max(product_rates().values())  # lm_throughput's floor: the best product
         lm_parts = whole_lm(kernel, options, theta0, args.iterations)
-        rounds.append({"bmm_gflops": rate, **lm_parts})
-        rounds[-1].update(kernel_parts(kernel, theta0[0]))
+        parts = kernel_parts(kernel, theta0[0])
+        if args.gram_product == "tiled":  # the product ran inside the kernel's call: move its share
+            tiled = parts.pop(f"kernel part, one network alone: {TILED_PART}")
+            lm_parts["kernel (residuals and J)"] -= tiled
+            lm_parts[PRODUCT_PART] += tiled
+        rounds.append({"gflops": rate, **lm_parts, **parts})
         rounds[-1][f"peer: {PEER}"] = 1e6 * run_peer(kernel, PEER, theta0[: args.peer_seeds], args.iterations)[0]
     medians = {key: float(np.median([row[key] for row in rounds])) for key in rounds[0]}
     flops = 2 * P * P * R + 2 * P * R + P**3 / 3 + 2 * P * P
-    floor_us = flops / (medians["bmm_gflops"] * 1e9) * 1e6
+    floor_us = flops / (medians["gflops"] * 1e9) * 1e6
+    symmetric_flops = P * (P + 1) * R + 2 * P * R + P**3 / 3 + 2 * P * P
+    symmetric_floor_us = symmetric_flops / (medians["gflops"] * 1e9) * 1e6
     report = {
         "machine": f"{os.cpu_count()} cores, {numeric_platform()}; one core, CPU time",
         "protocol": f"bp1 last greedy stage, P = {P}, R = {R}, S = {args.seeds}, {args.iterations} iterations, "
@@ -182,6 +201,7 @@ def main() -> None:
         f"{args.rounds} interleaved rounds (medians)",
         "gram_product": args.gram_product,
         "floor_us_per_seed_iteration": floor_us,
+        "symmetric_floor_us_per_seed_iteration": symmetric_floor_us,
         "medians_us": medians,
         "rounds": rounds,
     }
@@ -202,24 +222,28 @@ def main() -> None:
         "",
         f"Machine: {report['machine']}. Protocol: {report['protocol']}.",
         "",
-        f"FLOP floor: {flops / 1e6:.2f} MFLOP per iteration at {medians['bmm_gflops']:.1f} GFLOP/s (torch.bmm) = "
+        f"FLOP floor: {flops / 1e6:.2f} MFLOP per iteration at {medians['gflops']:.1f} GFLOP/s (the best product) = "
         f"**{floor_us:.1f} us per seed-iteration**.",
         "",
         "| part | us per seed-iteration | x floor |",
         "|---|---|---|",
     ]
     for key, value in medians.items():
-        if key != "bmm_gflops":
+        if key != "gflops":
             lines.append(f"| {key} | {value:.1f} | {value / floor_us:.2f} |")
-    symmetric_us = P * (P + 1) * R / (medians["bmm_gflops"] * 1e9) * 1e6
+    symmetric_us = P * (P + 1) * R / (medians["gflops"] * 1e9) * 1e6
     lines += [
         "",
         f"**Against the fair peer** ({PEER}, in the same rounds): {peer_us:.1f} us per seed-iteration, "
         f"{peer_us / medians['whole LM']:.1f}x the suite's whole LM. Being {SPEED_UP_GOAL}x faster than it leaves "
         f"{budget_us:.1f} us per seed-iteration. Outside the J^T J product the iteration spends {outside_us:.1f} us "
         f"(kernel, Cholesky solve, acceptance, Python), so {budget_us - outside_us:.1f} us would be left for the "
-        f"product, whose symmetric FLOPs (P (P + 1) R) take {symmetric_us:.1f} us at the floor's bmm rate (the "
+        f"product, whose symmetric FLOPs (P (P + 1) R) take {symmetric_us:.1f} us at the floor's rate (the "
         "rounds' median).",
+        "",
+        f"**Against the symmetric floor** ({symmetric_flops / 1e6:.2f} MFLOP per iteration, J^T J at P (P + 1) R, at "
+        f"the same rate: {symmetric_floor_us:.1f} us): the whole LM is {medians['whole LM'] / symmetric_floor_us:.2f}x "
+        "it.",
     ]
     (args.out / "lm_breakdown.md").write_text("\n".join(lines) + "\n")
     print("\n".join(lines))

@@ -47,6 +47,7 @@ import torch  # noqa: E402
 from problems import get_problem  # noqa: E402
 from solvers import build_solver  # noqa: E402
 from solvers.levenberg_marquardt import levenberg_marquardt  # noqa: E402
+from solvers.pinn_kernel import gram_tiled  # noqa: E402
 from suite.core.seeds import repeat_seeds  # noqa: E402
 from suite.provenance import numeric_platform  # noqa: E402
 
@@ -79,6 +80,34 @@ def matmul_rate(rows: int = 57, reps: int = 30) -> float:
         torch.bmm(Jt, Jt.transpose(1, 2), out=out)
         best = min(best, time.process_time() - started)
     return 2 * 64 * rows * rows * 456 / best / 1e9
+
+
+def product_rates(reps: int = 30) -> dict[str, float]:
+    """GFLOP/s of every one-thread product of [J r]^T with itself we have, on 64 networks of (rows, 456): torch.bmm
+    and numpy's matmul (MKL and OpenBLAS, general, at 2 m^2 R FLOPs) at each of ``RATE_ROWS``, and the compiled
+    ``gram_tiled`` at the paper's 58 rows counted at the symmetric product's m (m + 1) R FLOPs. The floor takes the
+    best: a faster product is a faster floor."""
+    rates = {f"torch.bmm, {rows} rows": matmul_rate(rows, reps) for rows in RATE_ROWS}
+    for rows in RATE_ROWS:
+        Jt = np.random.default_rng(0).standard_normal((64, rows, 456))
+        out = np.empty((64, rows, rows))
+        best = np.inf
+        for _ in range(reps):
+            started = time.process_time()
+            np.matmul(Jt, Jt.transpose(0, 2, 1), out=out)
+            best = min(best, time.process_time() - started)
+        rates[f"numpy matmul, {rows} rows"] = 2 * 64 * rows * rows * 456 / best / 1e9
+    Jt = np.random.default_rng(0).standard_normal((64, 58, 456))
+    out = np.empty((58, 58))
+    gram_tiled(Jt[0], out)  # compiled before timing
+    best = np.inf
+    for _ in range(reps):
+        started = time.process_time()
+        for network in Jt:
+            gram_tiled(network, out)
+        best = min(best, time.process_time() - started)
+    rates["gram_tiled (symmetric), 58 rows"] = 64 * 58 * 59 * 456 / best / 1e9
+    return rates
 
 
 def run_suite(kernel, options, theta0: np.ndarray, iterations: int) -> tuple[float, np.ndarray]:
@@ -191,12 +220,13 @@ def main() -> None:
         run_suite(variant_kernel, options, theta_all[:2], 2)  # compile and warm up
     run_peer(kernel, "scipy-lm-exact", theta_all[:1], 2)
     suite_keys = [(variant, S) for variant in variants for S in SUITE_BATCHES]
-    times = {key: [] for key in suite_keys} | {peer: [] for peer in PEERS} | {f"rate-{m}": [] for m in RATE_ROWS}
+    times = {key: [] for key in suite_keys} | {peer: [] for peer in PEERS}
+    product_rounds: dict[str, list[float]] = {}
     losses: dict = {}
     peer_trials: dict[str, float] = {}
     for round_index in range(args.rounds):
-        for rows in RATE_ROWS:
-            times[f"rate-{rows}"].append(matmul_rate(rows))
+        for source, value in product_rates().items():
+            product_rounds.setdefault(source, []).append(value)
         for variant, S in suite_keys:
             cost, loss = run_suite(kernels[variant][1], options, theta_all[:S], args.iterations)
             times[(variant, S)].append(cost)
@@ -210,9 +240,9 @@ def main() -> None:
     flops = 2 * P * P * R + 2 * P * R + P**3 / 3 + 2 * P * P
     # the same with the symmetric product's FLOPs for J^T J (one triangle: P (P + 1) R)
     symmetric_flops = P * (P + 1) * R + 2 * P * R + P**3 / 3 + 2 * P * P
-    rates = {rows: float(np.median(times[f"rate-{rows}"])) for rows in RATE_ROWS}
-    rate_rows = max(rates, key=rates.get)
-    rate = rates[rate_rows]
+    rates = {source: float(np.median(values)) for source, values in product_rounds.items()}
+    rate_source = max(rates, key=rates.get)
+    rate = rates[rate_source]
     floor_ms = flops / (rate * 1e9) * 1e3
     symmetric_floor_ms = symmetric_flops / (rate * 1e9) * 1e3
     suite = []
@@ -260,10 +290,10 @@ def main() -> None:
         "floor": {
             "flops_per_iteration": flops,
             "symmetric_flops_per_iteration": symmetric_flops,
-            "bmm_gflops": rate,
-            "bmm_gflops_rows": rate_rows,
-            "bmm_gflops_by_rows": {str(rows): value for rows, value in rates.items()},
-            "bmm_gflops_rounds": {str(rows): times[f"rate-{rows}"] for rows in RATE_ROWS},
+            "gflops": rate,
+            "gflops_source": rate_source,
+            "gflops_by_source": rates,
+            "gflops_rounds": product_rounds,
             "ms_per_seed_iteration": floor_ms,
             "symmetric_ms_per_seed_iteration": symmetric_floor_ms,
         },
@@ -277,10 +307,11 @@ def main() -> None:
         "",
         f"Machine: {report['machine']}. Protocol: {report['protocol']}.",
         "",
-        f"FLOP floor: {flops / 1e6:.2f} MFLOP per iteration at {rate:.1f} GFLOP/s (torch.bmm at {rate_rows} rows, the "
-        f"best of {', '.join(f'{rows} rows {value:.1f}' for rows, value in rates.items())}; measured in each "
-        f"round) = **{floor_ms:.4f} ms per seed-iteration**; counting J^T J at the symmetric product's P (P + 1) R "
-        f"FLOPs, {symmetric_flops / 1e6:.2f} MFLOP = {symmetric_floor_ms:.4f} ms.",
+        f"FLOP floor: {flops / 1e6:.2f} MFLOP per iteration at {rate:.1f} GFLOP/s ({rate_source}, the best "
+        f"one-thread product of [J r]^T with itself measured in each round: "
+        f"{', '.join(f'{source} {value:.1f}' for source, value in rates.items())}) = **{floor_ms:.4f} ms per "
+        f"seed-iteration**; counting J^T J at the symmetric product's P (P + 1) R FLOPs, {symmetric_flops / 1e6:.2f} "
+        f"MFLOP = {symmetric_floor_ms:.4f} ms.",
         "",
         "| trainer | seeds | ms per seed-iteration | x floor | x symmetric floor | median final loss |",
         "|---|---|---|---|---|---|",

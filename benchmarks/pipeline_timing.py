@@ -18,6 +18,7 @@ import argparse
 import json
 import os
 import re
+import shutil
 import subprocess
 import sys
 import tempfile
@@ -40,6 +41,9 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__)
     parser.add_argument("--profile", default="quick")
     parser.add_argument("--in-place", action="store_true", help="run dvc repro here, keeping its outputs")
+    parser.add_argument(
+        "--keep-results", type=Path, help="copy the copy's results/<profile> to this folder before it is deleted"
+    )
     args = parser.parse_args()
     before = reference_seconds()
     environment = {k: v for k, v in os.environ.items() if not k.startswith("MLFLOW_")}
@@ -51,7 +55,7 @@ def main() -> None:
                                 capture_output=True, text=True)  # fmt: skip
         total = time.perf_counter() - started
     else:
-        result, total = _in_a_copy(args.profile, environment)
+        result, total = _in_a_copy(args.profile, environment, args.keep_results)
     _report(args.profile, result, total, (before + reference_seconds()) / 2)
 
 
@@ -68,7 +72,7 @@ def reference_seconds() -> float:
     return float(done.stdout.strip().splitlines()[-1])
 
 
-def _in_a_copy(profile: str, environment: dict):
+def _in_a_copy(profile: str, environment: dict, keep: Path | None = None):
     with tempfile.TemporaryDirectory() as folder:
         repository = Path(folder)
         copy_working_tree(repository, (profile,))
@@ -77,6 +81,8 @@ def _in_a_copy(profile: str, environment: dict):
         result = subprocess.run([sys.executable, "-m", "dvc", "repro"], cwd=repository, env=environment,
                                 capture_output=True, text=True)  # fmt: skip
         total = time.perf_counter() - started
+        if keep is not None and result.returncode == 0:
+            shutil.copytree(repository / "results" / profile, keep, dirs_exist_ok=True)
     return result, total
 
 

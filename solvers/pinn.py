@@ -103,7 +103,8 @@ class PinnSolver(Solver):
     # 1.29x 60 (benchmarks/gram_padding.py). The value of J^T J is the same, its rounding is not
     gram_row_multiple: int = 1
     # how J^T J is computed (solvers/pinn_kernel.py, GRAM_PRODUCTS): "bmm" torch's general batched product, "syrk"
-    # BLAS's symmetric product per network (half the FLOPs). The value of J^T J is the same, its rounding is not
+    # BLAS's symmetric product per network (half the FLOPs), "tiled" the compiled symmetric product in the kernel's
+    # loop (half the FLOPs, no BLAS call). The value of J^T J is the same, its rounding is not
     gram_product: str = "bmm"
 
     stochastic: ClassVar[bool] = True
@@ -128,7 +129,8 @@ class PinnSolver(Solver):
             "batch_size": "networks trained together (each one's numbers do not depend on it)",
             "schedule": "the nested domains: scales in (0, 1] of the domain, or for [a, 0]^n the corners a_k",
             "gram_row_multiple": "pad J^T J's rows with zeros to a multiple of this (a BLAS speed setting; 1: none)",
-            "gram_product": "how J^T J is computed: bmm (torch's batched product) or syrk (BLAS's symmetric one)",
+            "gram_product": "how J^T J is computed: bmm (torch's batched product), syrk (BLAS's symmetric one) or "
+            "tiled (the compiled symmetric one, the fastest)",
         }
     )
     # two iterations of a 2x3 network on a 6^n grid, over the domain's half and then the domain

@@ -30,10 +30,12 @@ from solvers.network import Architecture
 
 ACTIVATION_CODES = {"sigmoid": 0, "tanh": 1}
 _NO_JACOBIAN = np.zeros((1, 1, 1))
+_NO_GRAM = np.zeros((1, 1, 1))
 # how J^T J (with J^T r) is computed from [J r]^T: "bmm", torch's general batched product (MKL), every network of a
 # chunk in one call; "syrk", numpy's symmetric rank-k update (its BLAS, OpenBLAS in the wheels) one network at a
-# time, half the FLOPs (benchmarks/gram_padding.py)
-GRAM_PRODUCTS = ("bmm", "syrk")
+# time, half the FLOPs (benchmarks/gram_padding.py); "tiled", the compiled loop ``gram_tiled``, half the FLOPs in
+# 4 x 4 register tiles (no BLAS call: faster than both at the PINNs' shapes, benchmarks/lm_throughput.py)
+GRAM_PRODUCTS = ("bmm", "syrk", "tiled")
 CHUNK = 16  # networks per pass through one reused buffer (3.4 MB for the paper's network); 4 to 32 cost the same here
 # with "syrk" the product reads each network's rows right after the loop wrote them: 4 networks (0.85 MB for the
 # paper's network) stay in a 1 MB L2 cache; on the AMD EPYC znver5 0.098 ms per seed-iteration against 0.110 at 16
@@ -411,8 +413,12 @@ def _evaluate(
     r_out,
     jt_out,
     want_jacobian,
+    gram_out,
+    want_gram,
 ):
     """Residuals r_out (S, R) and, if asked, transposed Jacobians jt_out (S, P, R), one network after another.
+    With want_gram, jt_out (1, P + 1 + padding, R) is one network's [J r]^T, reused, and gram_out[s] receives
+    its product with itself (``gram_tiled``) while it is still in the cache.
 
     X (Q, n) are the points, their images, the origin and the anchor points, in this order (Q = 2M + 1 + K);
     target = dT/dx(0) - linear; linear (n, n) the fixed linear part (zero if none)."""
@@ -454,9 +460,73 @@ def _evaluate(
                 r[base_rows + k * K + t] = w_a * (out[k, first_anchor + t] - anchor_targets[rows[s], k, t])
         if not want_jacobian:
             continue
-        jt = jt_out[s]
+        jt = jt_out[0] if want_gram else jt_out[s]
         _backpropagate(theta, sizes, offsets, slopes, G)
         _fill_jacobian(sizes, offsets, A, G, GA, hs, dD, weights, M, K, jt)
+        if want_gram:
+            jt[P] = r
+            gram_tiled(jt, gram_out[s])
+
+
+@njit(cache=True, fastmath={"reassoc", "contract", "nsz"}, error_model="numpy")
+def gram_tiled(a, out):
+    """out <- a a^T for a (m, R), both triangles: the lower one's entries in 4 x 4 tiles of rows (16 sums kept
+    in registers while the R columns stream past, each a vectorised dot product), mirrored. Each entry is
+    summed by the same code whatever the batch (reassociation picks one order per compiled loop)."""
+    m, R = a.shape
+    whole = m - m % 4
+    for i0 in range(0, whole, 4):
+        x0, x1, x2, x3 = a[i0], a[i0 + 1], a[i0 + 2], a[i0 + 3]
+        for j0 in range(0, i0 + 1, 4):
+            y0, y1, y2, y3 = a[j0], a[j0 + 1], a[j0 + 2], a[j0 + 3]
+            s00 = s01 = s02 = s03 = s10 = s11 = s12 = s13 = 0.0
+            s20 = s21 = s22 = s23 = s30 = s31 = s32 = s33 = 0.0
+            for c in range(R):
+                u0, u1, u2, u3 = x0[c], x1[c], x2[c], x3[c]
+                v0, v1, v2, v3 = y0[c], y1[c], y2[c], y3[c]
+                s00 += u0 * v0
+                s01 += u0 * v1
+                s02 += u0 * v2
+                s03 += u0 * v3
+                s10 += u1 * v0
+                s11 += u1 * v1
+                s12 += u1 * v2
+                s13 += u1 * v3
+                s20 += u2 * v0
+                s21 += u2 * v1
+                s22 += u2 * v2
+                s23 += u2 * v3
+                s30 += u3 * v0
+                s31 += u3 * v1
+                s32 += u3 * v2
+                s33 += u3 * v3
+            tile = ((s00, s01, s02, s03), (s10, s11, s12, s13), (s20, s21, s22, s23), (s30, s31, s32, s33))
+            for i in range(4):
+                for j in range(4):
+                    out[i0 + i, j0 + j] = tile[i][j]
+                    out[j0 + j, i0 + i] = tile[i][j]
+    for i in range(whole, m):  # the last m % 4 rows: against 4 rows at a time, then one at a time
+        x = a[i]
+        for j0 in range(0, whole, 4):
+            y0, y1, y2, y3 = a[j0], a[j0 + 1], a[j0 + 2], a[j0 + 3]
+            s0 = s1 = s2 = s3 = 0.0
+            for c in range(R):
+                u = x[c]
+                s0 += u * y0[c]
+                s1 += u * y1[c]
+                s2 += u * y2[c]
+                s3 += u * y3[c]
+            row = (s0, s1, s2, s3)
+            for j in range(4):
+                out[i, j0 + j] = row[j]
+                out[j0 + j, i] = row[j]
+        for j in range(whole, i + 1):
+            y = a[j]
+            total = 0.0
+            for c in range(R):
+                total += x[c] * y[c]
+            out[i, j] = total
+            out[j, i] = total
 
 
 def _layout(architecture: Architecture):
@@ -526,7 +596,7 @@ class PinnLossKernel:
         if gram_product not in GRAM_PRODUCTS:
             raise ValueError(f"gram_product must be one of {', '.join(GRAM_PRODUCTS)}; got {gram_product!r}")
         self.gram_product = gram_product
-        self.chunk = SYRK_CHUNK if gram_product == "syrk" else CHUNK  # networks per pass through the buffer
+        self.chunk = CHUNK if gram_product == "bmm" else SYRK_CHUNK  # networks per pass through the buffer
         self._buffer: torch.Tensor | None = None  # (chunk, gram_rows, R), reused by every call
 
     def _run(self, theta: torch.Tensor, rows: torch.Tensor, want_jacobian: bool):
@@ -547,7 +617,7 @@ class PinnLossKernel:
         )
         return r, jt
 
-    def _call(self, theta, rows, r, jt, want_jacobian):
+    def _call(self, theta, rows, r, jt, want_jacobian, gram=None):
         _evaluate(
             theta,
             rows,
@@ -566,6 +636,8 @@ class PinnLossKernel:
             r,
             jt,
             want_jacobian,
+            _NO_GRAM if gram is None else gram,
+            gram is not None,
         )
 
     def residual(self, theta: torch.Tensor, rows: torch.Tensor) -> torch.Tensor:
@@ -614,6 +686,9 @@ class PinnLossKernel:
         buffer = self._chunk_buffer()
         theta_np = np.ascontiguousarray(theta.numpy())
         rows_np = np.ascontiguousarray(rows.numpy(), dtype=np.int64)
+        if self.gram_product == "tiled":  # one compiled call: each network's product right after its Jacobian
+            self._call(theta_np, rows_np, r.numpy(), buffer[:1].numpy(), True, gram_np)
+            return r, gram[:, :P, P], gram[:, :P, :P]
         for start in range(0, S, self.chunk):
             stop = min(start + self.chunk, S)
             jt = buffer[: stop - start]

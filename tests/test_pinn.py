@@ -153,7 +153,7 @@ def test_an_option_key_declared_in_two_groups_is_refused():
         config.field_names(Clash)
 
 
-@pytest.mark.parametrize("threads, gram_product", [(1, "bmm"), (2, "bmm"), (2, "syrk")])
+@pytest.mark.parametrize("threads, gram_product", [(1, "bmm"), (2, "bmm"), (2, "syrk"), (2, "tiled")])
 def test_seed_result_does_not_depend_on_its_batch(threads, gram_product):
     # the issue asks for 1e-12; the trainer is built to give bit-identical parameters, so test equality. With
     # "syrk" the kernel passes 4 networks at a time, so 20 seeds cross five chunks
@@ -573,14 +573,15 @@ def test_padded_normal_equations_are_the_unpadded_ones_to_rounding_and_the_paddi
     assert torch.allclose(gradient, plain[1], rtol=0, atol=1e-12 * float(plain[1].abs().max()))
 
 
+@pytest.mark.parametrize("product", ["syrk", "tiled"])
 @pytest.mark.parametrize("multiple", [1, 12])
-def test_symmetric_normal_equations_are_the_general_products_to_rounding(multiple):
-    # syrk computes one triangle of the same sums as bmm, in its own order, and numpy mirrors it
+def test_symmetric_normal_equations_are_the_general_products_to_rounding(multiple, product):
+    # syrk and the tiled loop compute one triangle of the same sums as bmm, each in its own order, and mirror it
     settings = {"fixed_linear": "true", "train_grid": "lobatto", "gram_row_multiple": str(multiple)}
     theta, rows, kernel, general, symmetric = _normal_equations_under(
-        settings, {**settings, "gram_product": "syrk"}, 10
+        settings, {**settings, "gram_product": product}, 10
     )
-    assert kernel.chunk < 10  # the batch crosses chunks
+    assert kernel.chunk < 10  # syrk's batch crosses chunks (the tiled product runs the batch in one call)
     _assert_equal_to_rounding(symmetric, general)
     assert torch.equal(symmetric[2], symmetric[2].transpose(1, 2))
     one = kernel.residual_and_normal_equations(theta[7:8], rows[7:8])
@@ -588,8 +589,24 @@ def test_symmetric_normal_equations_are_the_general_products_to_rounding(multipl
         assert torch.equal(value[7:8], alone)  # a network's numbers do not depend on its chunk
 
 
+@pytest.mark.parametrize("rows", [1, 3, 4, 5, 6, 7, 8, 58])
+@pytest.mark.parametrize("columns", [0, 1, 37, 456])
+def test_the_tiled_product_is_the_matrix_times_its_transpose_to_rounding(rows, columns):
+    # every row count modulo 4 (whole tiles, then the last 1-3 rows) and empty or short rows. Each entry is a sum of
+    # `columns` products in another order than numpy's, so it is within 2 columns eps sum_c |a_ic a_jc| of it (the
+    # standard bound on a reordered dot product, doubled); both triangles are written, mirrored exactly
+    from solvers.pinn_kernel import gram_tiled
+
+    a = np.random.default_rng(rows * 1000 + columns).standard_normal((rows, columns))
+    out = np.full((rows, rows), np.nan)
+    gram_tiled(a, out)
+    bound = 2 * max(columns, 1) * np.finfo(np.float64).eps * (np.abs(a) @ np.abs(a).T)
+    assert np.all(np.abs(out - a @ a.T) <= bound)
+    assert np.array_equal(out, out.T)
+
+
 def test_gram_product_must_be_a_known_one():
-    with pytest.raises(ConfigError, match="gram_product must be one of bmm, syrk"):
+    with pytest.raises(ConfigError, match="gram_product must be one of bmm, syrk, tiled"):
         build_solver("pinn-greedy", {"gram_product": "gemm"})
 
 
