@@ -14,8 +14,9 @@
 #   (reports/benchmarks/greedy_candidates.md). Single-domain: the fixed linear part and Lobatto nodes at 1000
 #   iterations; on bp1 also a 2x8x8x2 network and the equation collocated at the images within 2 of the origin.
 #   The black-box PINN with exact network Jacobians (jacobian=exact), on bp1 at the images like the greedy one.
-#   Every PINN computes J^T J with BLAS's symmetric product (gram_product: syrk, half the FLOPs of the general
-#   product: reports/benchmarks/gram_padding_znver5.md).
+#   Every PINN (and the KKL regression's LM) computes J^T J with the compiled symmetric product inside the
+#   kernel's loop (gram_product: tiled, half the FLOPs of the general product and faster than BLAS's syrk at
+#   these shapes: reports/benchmarks/gram_padding_tiled.md).
 #   KKL regression (the trajectory-regression family, LM and Adam; README, "Two families"): pairs after a burn-in
 #   of 5 steps on bp2 (the chosen burn-in leaves pairs in too few cells), 1 on bp1 (none reach the domain later);
 #   budgets read off benchmarks/families.py (reports/benchmarks/families.md).
@@ -42,21 +43,21 @@ profiles:
       power-series: {repeats: 1, settings: {order: 6}}
       pinn-single:
         repeats: 100
-        settings: {fixed_linear: true, train_grid: lobatto, max_iterations: 1000, gram_product: syrk}
+        settings: {fixed_linear: true, train_grid: lobatto, max_iterations: 1000, gram_product: tiled}
         per_problem: {bp1: {widths: [8, 8], image_radius: 2}}
       pinn-greedy:
         repeats: 400
-        settings: {fixed_linear: true, train_grid: lobatto, max_iterations: 400, gram_product: syrk}
+        settings: {fixed_linear: true, train_grid: lobatto, max_iterations: 400, gram_product: tiled}
         per_problem:
           bp1: {image_radius: 0.5, train_points: 12}
           bp2: {max_iterations: 200, candidates: 2, choose_after: 5}
       pinn-blackbox:
         repeats: 100
-        settings: {jacobian: exact, fixed_linear: true, train_grid: lobatto, max_iterations: 200, gram_product: syrk}
+        settings: {jacobian: exact, fixed_linear: true, train_grid: lobatto, max_iterations: 200, gram_product: tiled}
         per_problem: {bp1: {image_radius: 0.5, train_points: 12}}
       kkl-regression:
         repeats: 100
-        settings: {max_iterations: 300, samples: 20000, cover: 1, horizon: 5, burn_in: 5}
+        settings: {max_iterations: 300, samples: 20000, cover: 1, horizon: 5, burn_in: 5, gram_product: tiled}
         per_problem: {bp1: {max_iterations: 100, samples: 5000, cover: 0.5, burn_in: 1}}
       kkl-regression-adam:
         repeats: 100
