@@ -2,7 +2,8 @@
 
 Runs each command as a whole process, interleaved over rounds, and reads its CPU time (user + system, from
 ``getrusage`` of the finished child) beside the interpreter alone and the imports it cannot avoid: torch (every
-problem is written in torch, so a command that builds a problem imports it) and numpy with scipy.linalg. Each
+problem is written in torch, so a command that builds a problem imports it), numba, pandas and numpy with
+scipy.linalg. Every sub-command's ``--help`` is timed too. Each
 command also reports which of the heavy packages it imported. Writes reports/benchmarks/startup.{json,md}.
 """
 
@@ -25,11 +26,22 @@ FLOORS = {
     "python (interpreter alone)": "pass",
     "import numpy, scipy.linalg": "import numpy, scipy.linalg",
     "import torch": "import torch",
+    "import numba": "import numba",
+    "import pandas": "import pandas",
 }
+SUBCOMMANDS = ("problems", "solvers", "check", "solve", "run", "runs", "sync", "restamp", "observe")
+GOAL_S = 0.5  # issue 38's goal 3: a command that trains nothing starts in at most this much CPU
 # name -> the command line's arguments
 COMMANDS = {
     f"obsbench {line}": line.split()
-    for line in ("--help", "solvers", "problems", "solve --problem bp1 --solver power-series --order 6")
+    for line in (
+        "--help",
+        *(f"{command} --help" for command in SUBCOMMANDS),
+        "solvers",
+        "problems",
+        "runs",
+        "solve --problem bp1 --solver power-series --order 6",
+    )
 }
 
 
@@ -94,6 +106,11 @@ def main() -> None:
     for name, values in times.items():
         packages = ", ".join(imported[name]) or "none" if name in imported else ""
         lines.append(f"| `{name}` | {report['cpu_s'][name]:.2f} ({min(values):.2f}-{max(values):.2f}) | {packages} |")
+    over = [name for name in COMMANDS if report["cpu_s"][name] > GOAL_S]
+    lines += [
+        "",
+        f"Commands over the goal of {GOAL_S} s: " + (", ".join(f"`{name}`" for name in over) or "none") + ".",
+    ]
     (args.out / "startup.md").write_text("\n".join(lines) + "\n")
     print("\n".join(lines))
 
