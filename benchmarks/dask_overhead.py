@@ -12,13 +12,12 @@ from __future__ import annotations
 
 import argparse
 import json
-import os
 import tempfile
 import time
 from pathlib import Path
 
 from suite.pipeline import experiment_for, load_profile
-from suite.provenance import numeric_platform
+from suite.provenance import machine_description
 from suite.run_options import RunOptions
 from suite.runner import run_experiment, stop_workers
 from suite.store import ResultStore, computed_differences
@@ -67,7 +66,7 @@ def main() -> None:
             print(json.dumps(pair), flush=True)
     stop_workers()
     result = {
-        "machine": f"{os.cpu_count()} cores, {numeric_platform()}",
+        "machine": machine_description(),
         "repeats_each": args.repeats,
         "experiments": len(experiments),
         "rounds": rounds,

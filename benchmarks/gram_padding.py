@@ -42,7 +42,7 @@ from suite.core.errors import ConfigError  # noqa: E402
 from suite.evaluation import score  # noqa: E402
 from suite.experiment import Experiment  # noqa: E402
 from suite.pipeline import experiment_for, load_profile  # noqa: E402
-from suite.provenance import numeric_platform  # noqa: E402
+from suite.provenance import machine_description  # noqa: E402
 
 ROOT = Path(__file__).resolve().parents[1]
 EXTRA_ROWS = range(13)
@@ -207,7 +207,7 @@ def main() -> None:
         print(f"{rows} x {residuals}: fastest at {rows + best} rows, {medians[0] / medians[best]:.2f}x", flush=True)
     training = compare_training(profile, variants, args.train_seeds, args.train_rounds) if args.train_seeds else []
     report = {
-        "machine": f"{os.cpu_count()} cores, {numeric_platform()}",
+        "machine": machine_description(),
         "profile": args.profile,
         "shapes": rows_out,
         "training": training,

@@ -43,7 +43,7 @@ from numba import njit  # noqa: E402
 
 import solvers.levenberg_marquardt as lm  # noqa: E402
 import solvers.pinn_kernel as pk  # noqa: E402
-from suite.provenance import numeric_platform  # noqa: E402
+from suite.provenance import machine_description  # noqa: E402
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 from lm_throughput import product_rates, run_peer, stage_kernel  # noqa: E402
@@ -195,7 +195,7 @@ def main() -> None:
     symmetric_flops = P * (P + 1) * R + 2 * P * R + P**3 / 3 + 2 * P * P
     symmetric_floor_us = symmetric_flops / (medians["gflops"] * 1e9) * 1e6
     report = {
-        "machine": f"{os.cpu_count()} cores, {numeric_platform()}; one core, CPU time",
+        "machine": f"{machine_description()}; one core, CPU time",
         "protocol": f"bp1 last greedy stage, P = {P}, R = {R}, S = {args.seeds}, {args.iterations} iterations, "
         f"J^T J by {args.gram_product}; the peer {PEER} on {min(args.peer_seeds, args.seeds)} seeds, "
         f"{args.rounds} interleaved rounds (medians)",

@@ -49,7 +49,7 @@ from solvers import build_solver  # noqa: E402
 from solvers.levenberg_marquardt import levenberg_marquardt  # noqa: E402
 from solvers.pinn_kernel import gram_tiled  # noqa: E402
 from suite.core.seeds import repeat_seeds  # noqa: E402
-from suite.provenance import numeric_platform  # noqa: E402
+from suite.provenance import machine_description  # noqa: E402
 
 ROOT = Path(__file__).resolve().parents[1]
 SUITE_BATCHES = (1, 16, 64, 256)
@@ -281,8 +281,7 @@ def main() -> None:
             "speedup_by_batch": {str(row["seeds"]): ms / row["ms_per_seed_iteration"] for row in headline},
         }
     report = {
-        "machine": f"{os.cpu_count()} cores, {numeric_platform()}, scipy {scipy.__version__}, numpy "
-        f"{np.__version__}; one core, CPU time",
+        "machine": f"{machine_description()}, scipy {scipy.__version__}, numpy {np.__version__}; one core, CPU time",
         "protocol": f"bp1 last greedy stage [-0.495, 0]^2, 15x15 grid, P = {P}, R = {R}, {args.iterations} LM "
         f"iterations per seed, {args.rounds} interleaved rounds (medians); the suite's J^T J product: "
         + "; ".join(f"{labels[v]} ({kernels[v][1].gram_rows} rows)" for v in variants)

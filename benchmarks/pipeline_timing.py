@@ -26,7 +26,7 @@ import time
 from pathlib import Path
 
 from suite.pipeline import ROOT, copy_working_tree, pipeline_profiles
-from suite.provenance import numeric_platform
+from suite.provenance import machine_description
 
 # the reference workload: bp1's greedy PINN, the fast profile's settings, 8 seeds, 100 LM iterations a stage, one core
 REFERENCE = {"fixed_linear": "true", "train_grid": "lobatto", "max_iterations": "100", "gram_product": "syrk",
@@ -104,7 +104,7 @@ def _report(profile: str, result, total: float, reference: float) -> None:
             stages[current]["stage_s"] = float(match.group(1))
     summary = {
         "profile": profile,
-        "machine": f"{os.cpu_count()} cores, {numeric_platform()}",
+        "machine": machine_description(),
         "dvc_repro_s": round(total, 1),
         "reference_cpu_s": round(reference, 2),
         "dvc_repro_over_reference": round(total / reference, 1),

@@ -11,7 +11,6 @@ from __future__ import annotations
 
 import argparse
 import json
-import os
 import resource
 import subprocess
 import sys
@@ -83,10 +82,10 @@ def main() -> None:
             times[name].append(seconds)
             if name in COMMANDS:
                 imported[name] = printed.splitlines()[-1].split(",") if printed else []
-    from suite.provenance import numeric_platform
+    from suite.provenance import machine_description
 
     report = {
-        "machine": f"{os.cpu_count()} cores, {numeric_platform()}",
+        "machine": machine_description(),
         "rounds": args.rounds,
         "cpu_s": {name: float(np.median(values)) for name, values in times.items()},
         "cpu_s_all": times,

@@ -20,7 +20,7 @@ import time
 from pathlib import Path
 
 from suite.pipeline import experiment_for, load_profile
-from suite.provenance import numeric_platform
+from suite.provenance import machine_description
 from suite.runner import RunOptions, stop_workers
 from suite.store import ResultStore
 from suite.tracked import run_tracked
@@ -83,7 +83,7 @@ def main() -> None:
         os.chdir(here)
         stop_workers()
     result = {
-        "machine": f"{os.cpu_count()} cores, {numeric_platform()}",
+        "machine": machine_description(),
         "experiments": [experiment.label for experiment in experiments],
         "repeats_each": args.repeats,
         "rounds": rounds,

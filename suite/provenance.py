@@ -166,6 +166,13 @@ def numeric_platform() -> str:
     return f"{platform.machine()} {cpu} {torch.backends.cpu.get_cpu_capability()} torch-{torch.__version__}"
 
 
+def machine_description() -> str:
+    """The machine as the benchmarks' records name it: its cores and its numeric platform."""
+    import os
+
+    return f"{os.cpu_count()} cores, {numeric_platform()}"
+
+
 def _host_cpu_name() -> str:
     from llvmlite import binding
 
