@@ -46,7 +46,7 @@ import solvers.pinn_kernel as pk  # noqa: E402
 from suite.provenance import machine_description  # noqa: E402
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from lm_throughput import product_rates, run_peer, stage_kernel  # noqa: E402
+from lm_throughput import iteration_flops, product_rates, run_peer, stage_kernel  # noqa: E402
 
 ROOT = Path(__file__).resolve().parents[1]
 REPEATS = 2000  # kernel-part calls per timing
@@ -165,7 +165,7 @@ def main() -> None:
         "--gram-product",
         choices=pk.GRAM_PRODUCTS,
         default="syrk",
-        help="the suite's J^T J product (the profiles' is syrk)",
+        help="the suite's J^T J product (the fast profile's is tiled, the paper profile's syrk)",
     )
     parser.add_argument("--peer-seeds", type=int, default=6, help="seeds the peer (scipy lm, exact J) runs each round")
     parser.add_argument("--out", type=Path, default=ROOT / "reports" / "benchmarks")
@@ -190,9 +190,8 @@ def main() -> None:
         rounds.append({"gflops": rate, **lm_parts, **parts})
         rounds[-1][f"peer: {PEER}"] = 1e6 * run_peer(kernel, PEER, theta0[: args.peer_seeds], args.iterations)[0]
     medians = {key: float(np.median([row[key] for row in rounds])) for key in rounds[0]}
-    flops = 2 * P * P * R + 2 * P * R + P**3 / 3 + 2 * P * P
+    flops, symmetric_flops = iteration_flops(P, R), iteration_flops(P, R, symmetric=True)
     floor_us = flops / (medians["gflops"] * 1e9) * 1e6
-    symmetric_flops = P * (P + 1) * R + 2 * P * R + P**3 / 3 + 2 * P * P
     symmetric_floor_us = symmetric_flops / (medians["gflops"] * 1e9) * 1e6
     report = {
         "machine": f"{machine_description()}; one core, CPU time",

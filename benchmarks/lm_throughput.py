@@ -17,13 +17,15 @@ every trainer, ``--iterations`` LM iterations (trial points) per seed and no oth
   * scipy-lm-fd (secondary, labelled for what it is): MINPACK's own forward-difference Jacobian of the same
     compiled residual, the paper's MATLAB setting.
   * floor: the FLOPs of one accepted iteration, 2 P^2 R (J^T J) + 2 P R (J^T r) + P^3 / 3 (Cholesky) + 2 P^2
-    (triangular solves), at this machine's best batched float64 matmul rate measured in the same round
-    (``torch.bmm`` on (64, m, 456) x (64, 456, m), each at its own m^2 FLOPs, for m = 57, 58, 60 and 64: BLAS
-    kernels run edge code on some row counts, so the rate at 57 alone flatters a suite that pads its rows).
+    (triangular solves), at this machine's best one-thread product rate measured in the same round
+    (``product_rates``: ``torch.bmm`` and numpy's matmul on (64, m, 456) x (64, 456, m), each at its own m^2
+    FLOPs, for m = 57, 58, 60 and 64 (BLAS kernels run edge code on some row counts, so the rate at 57 alone
+    flatters a suite that pads its rows), and the compiled ``gram_tiled`` at its symmetric FLOPs); beside it the
+    same floor with J^T J at the symmetric product's P (P + 1) R FLOPs.
 
-Writes reports/benchmarks/lm_throughput[_<suffix>].json, .md and .png. ``--variants syrk:1,bmm:12,bmm:1`` times the
+Writes reports/benchmarks/lm_throughput[_<suffix>].json, .md and .png. ``--variants tiled:1,syrk:1,bmm:1`` times the
 suite with each J^T J product in the same rounds (``gram_product:gram_row_multiple``; the first is compared with the
-peers): the fast profile's symmetric product, the padded general one, the paper profile's.
+peers): the fast profile's product, the paper profile's, the default.
 """
 
 from __future__ import annotations
@@ -70,15 +72,28 @@ def stage_kernel(gram_row_multiple: int = 1, gram_product: str = "bmm"):
 RATE_ROWS = (57, 58, 60, 64)
 
 
+def iteration_flops(P: int, R: int, symmetric: bool = False) -> float:
+    """FLOPs of one accepted LM iteration: J^T J (2 P^2 R, or the symmetric product's one triangle, P (P + 1) R),
+    J^T r (2 P R), the Cholesky factor (P^3 / 3) and its two triangular solves (2 P^2)."""
+    product = P * (P + 1) * R if symmetric else 2 * P * P * R
+    return product + 2 * P * R + P**3 / 3 + 2 * P * P
+
+
+def best_cpu_seconds(call, reps: int) -> float:
+    """The least CPU time (``time.process_time``) of ``reps`` calls of ``call()``."""
+    best = np.inf
+    for _ in range(reps):
+        started = time.process_time()
+        call()
+        best = min(best, time.process_time() - started)
+    return best
+
+
 def matmul_rate(rows: int = 57, reps: int = 30) -> float:
     """Best float64 GFLOP/s of torch.bmm on (64, rows, 456) x (64, 456, rows), counted at its own FLOPs."""
     Jt = torch.randn(64, rows, 456, dtype=torch.float64, generator=torch.Generator().manual_seed(0))
     out = torch.empty(64, rows, rows, dtype=torch.float64)
-    best = np.inf
-    for _ in range(reps):
-        started = time.process_time()
-        torch.bmm(Jt, Jt.transpose(1, 2), out=out)
-        best = min(best, time.process_time() - started)
+    best = best_cpu_seconds(lambda: torch.bmm(Jt, Jt.transpose(1, 2), out=out), reps)
     return 2 * 64 * rows * rows * 456 / best / 1e9
 
 
@@ -91,21 +106,12 @@ def product_rates(reps: int = 30) -> dict[str, float]:
     for rows in RATE_ROWS:
         Jt = np.random.default_rng(0).standard_normal((64, rows, 456))
         out = np.empty((64, rows, rows))
-        best = np.inf
-        for _ in range(reps):
-            started = time.process_time()
-            np.matmul(Jt, Jt.transpose(0, 2, 1), out=out)
-            best = min(best, time.process_time() - started)
+        best = best_cpu_seconds(lambda Jt=Jt, out=out: np.matmul(Jt, Jt.transpose(0, 2, 1), out=out), reps)
         rates[f"numpy matmul, {rows} rows"] = 2 * 64 * rows * rows * 456 / best / 1e9
     Jt = np.random.default_rng(0).standard_normal((64, 58, 456))
     out = np.empty((58, 58))
     gram_tiled(Jt[0], out)  # compiled before timing
-    best = np.inf
-    for _ in range(reps):
-        started = time.process_time()
-        for network in Jt:
-            gram_tiled(network, out)
-        best = min(best, time.process_time() - started)
+    best = best_cpu_seconds(lambda: [gram_tiled(network, out) for network in Jt], reps)
     rates["gram_tiled (symmetric), 58 rows"] = 64 * 58 * 59 * 456 / best / 1e9
     return rates
 
@@ -199,7 +205,7 @@ def main() -> None:
         "--variants",
         default="bmm:1",
         help="the suite's J^T J products, timed in the same rounds: comma-separated gram_product:gram_row_multiple "
-        "(default bmm:1; the fast profile's is syrk:1)",
+        "(default bmm:1; the fast profile's is tiled:1, the paper profile's syrk:1)",
     )
     args = parser.parse_args()
     name = f"lm_throughput_{args.suffix}" if args.suffix else "lm_throughput"
@@ -237,9 +243,7 @@ def main() -> None:
             losses[peer], peer_trials[peer] = loss, trials
         print(f"round {round_index + 1}/{args.rounds} done", flush=True)
     P, R = kernel.P, kernel.R
-    flops = 2 * P * P * R + 2 * P * R + P**3 / 3 + 2 * P * P
-    # the same with the symmetric product's FLOPs for J^T J (one triangle: P (P + 1) R)
-    symmetric_flops = P * (P + 1) * R + 2 * P * R + P**3 / 3 + 2 * P * P
+    flops, symmetric_flops = iteration_flops(P, R), iteration_flops(P, R, symmetric=True)
     rates = {source: float(np.median(values)) for source, values in product_rounds.items()}
     rate_source = max(rates, key=rates.get)
     rate = rates[rate_source]
