@@ -1,23 +1,30 @@
 """Problem contracts: a system x+ = Phi(x), y = h(x), and the observer design (A, b) for it.
 
-Conventions for the functions a problem declares (so that the power-series solver can expand them
-with :class:`suite.core.taylor.Jet`): states are arrays of shape (..., n) indexed as ``x[..., i]``;
-outputs y have shape (...); ``b`` maps shape (...) to (..., n) and is built with ``torch.stack(...,
-dim=-1)``. All torch arithmetic is float64.
+Conventions for the maps a model problem declares: they compute with the namespace of their argument,
+``xp = array_namespace(x)`` (the Python array API: ``xp.exp``, ``xp.log``, ``xp.sqrt``, ``xp.sin``, ``xp.stack(...,
+axis=-1)``, arithmetic), so that the same code gives the suite's numbers on float64 numpy arrays and the Taylor
+coefficients the power series and the linearization take on jets (suite.core.taylor), and the observer's
+autograd on torch tensors. States are arrays of shape (..., n) indexed as ``x[..., i]``; outputs y have shape
+(...); ``b`` maps shape (...) to (..., n). Maps written with torch functions are still taken with
+``torch_maps=True`` (they cost every command the torch import).
 """
 
 from __future__ import annotations
 
 from collections.abc import Callable
 from dataclasses import dataclass, field
+from typing import Any
 
 import numpy as np
-import torch
 
+from suite.core.arrays import array_namespace
 from suite.core.box import Box, schedule_boxes
 from suite.core.errors import ConfigError, NonFiniteMapError
 
-TorchMap = Callable[[torch.Tensor], torch.Tensor]
+__all__ = ["Array", "ArrayMap", "BlackBoxProblem", "ModelProblem", "ProblemBase", "array_namespace", "as_black_box"]
+
+# what a model problem's map receives and returns: a numpy array, a Taylor jet or a torch tensor of one shape
+Array = Any
 ArrayMap = Callable[[np.ndarray], np.ndarray]
 
 
@@ -156,13 +163,16 @@ class ProblemBase:
 
 @dataclass(frozen=True, eq=False)
 class ModelProblem(ProblemBase):
-    """A problem whose equations are known: Phi, h, b as differentiable torch functions (float64)."""
+    """A problem whose equations are known: Phi, h, b (and T, T^-1 where known) as maps on the array namespace."""
 
-    phi: TorchMap = field(default=None, repr=False)
-    h: TorchMap = field(default=None, repr=False)
-    b: TorchMap = field(default=None, repr=False)
-    T: TorchMap | None = field(default=None, repr=False)
-    T_inverse: TorchMap | None = field(default=None, repr=False)
+    phi: Callable[[Array], Array] = field(default=None, repr=False)
+    h: Callable[[Array], Array] = field(default=None, repr=False)
+    b: Callable[[Array], Array] = field(default=None, repr=False)
+    T: Callable[[Array], Array] | None = field(default=None, repr=False)
+    T_inverse: Callable[[Array], Array] | None = field(default=None, repr=False)
+    # True for maps written with torch functions (torch.exp, torch.stack(..., dim=-1)): the numbers are then
+    # computed on float64 tensors, and every command that builds the problem imports torch
+    torch_maps: bool = False
 
     kind = "model"
 
@@ -171,24 +181,43 @@ class ModelProblem(ProblemBase):
         for label in ("phi", "h", "b"):
             if not callable(getattr(self, label)):
                 raise ConfigError(f"model problem {self.name!r} needs a callable {label}")
+        if not isinstance(self.torch_maps, bool):
+            raise ConfigError(f"model problem {self.name!r}: torch_maps must be True or False, got {self.torch_maps!r}")
+
+    def evaluate(self, label: str, values: np.ndarray) -> np.ndarray:
+        """The map ``label`` (phi, h, b, T or T_inverse) at float64 values, as a float64 numpy array."""
+        function = getattr(self, label)
+        values = np.asarray(values, dtype=np.float64)
+        if self.torch_maps:
+            import torch
+
+            with torch.no_grad():
+                return function(torch.as_tensor(values, dtype=torch.float64)).numpy()
+        try:
+            return np.asarray(function(values), dtype=np.float64)
+        except TypeError as error:
+            if "Tensor" not in str(error):
+                raise
+            raise ConfigError(
+                f"problem {self.name!r}: its {label} calls torch functions ({error}); write it on the array "
+                "namespace (xp = array_namespace(x); xp.exp, xp.stack(..., axis=-1)) or declare torch_maps=True"
+            ) from None
 
     def _raw_step(self, x: np.ndarray) -> np.ndarray:
-        return self.phi(torch.as_tensor(x, dtype=torch.float64)).numpy()
+        return self.evaluate("phi", x)
 
     def _raw_output(self, x: np.ndarray) -> np.ndarray:
-        return self.h(torch.as_tensor(x, dtype=torch.float64)).numpy()
+        return self.evaluate("h", x)
 
     def _raw_injection(self, y: np.ndarray) -> np.ndarray:
-        return self.b(torch.as_tensor(y, dtype=torch.float64)).numpy()
+        return self.evaluate("b", y)
 
     @property
     def has_reference(self) -> bool:
         return self.T is not None
 
     def reference_T(self, x: np.ndarray) -> np.ndarray | None:
-        if self.T is None:
-            return None
-        return self.T(torch.as_tensor(x, dtype=torch.float64)).numpy()
+        return None if self.T is None else self.evaluate("T", x)
 
 
 @dataclass(frozen=True, eq=False)
@@ -236,16 +265,13 @@ def as_black_box(problem: ModelProblem, *, name: str, description: str) -> Black
     """The same maps behind a numpy simulator interface (no derivatives, no closed forms to solvers)."""
 
     def simulate(x: np.ndarray) -> np.ndarray:
-        with torch.no_grad():
-            return problem.phi(torch.as_tensor(x, dtype=torch.float64)).numpy()
+        return problem.evaluate("phi", x)
 
     def measure(x: np.ndarray) -> np.ndarray:
-        with torch.no_grad():
-            return problem.h(torch.as_tensor(x, dtype=torch.float64)).numpy()
+        return problem.evaluate("h", x)
 
     def b_numpy(y: np.ndarray) -> np.ndarray:
-        with torch.no_grad():
-            return problem.b(torch.as_tensor(y, dtype=torch.float64)).numpy()
+        return problem.evaluate("b", y)
 
     return BlackBoxProblem(
         name=name,

@@ -4,37 +4,40 @@ Singular at x1 + x2 = -1; the domain [-0.495, 0]^2 stops just short of the corne
 """
 
 import numpy as np
-import torch
 
-from problems.base import ModelProblem, as_black_box
+from problems.base import Array, ModelProblem, array_namespace, as_black_box
 
 
-def phi(x: torch.Tensor) -> torch.Tensor:
+def phi(x: Array) -> Array:
+    xp = array_namespace(x)
     x1, x2 = x[..., 0], x[..., 1]
     s = 1 + x1 + x2
-    return torch.stack(
+    return xp.stack(
         [
-            torch.exp(0.2 * x2 / (1 + x2)) * torch.sqrt(s) - 1 - 0.4 * x2 - 0.5 * torch.log(s),
-            0.5 * torch.log(s) + 0.4 * x2,
+            xp.exp(0.2 * x2 / (1 + x2)) * xp.sqrt(s) - 1 - 0.4 * x2 - 0.5 * xp.log(s),
+            0.5 * xp.log(s) + 0.4 * x2,
         ],
-        dim=-1,
+        axis=-1,
     )
 
 
-def h(x: torch.Tensor) -> torch.Tensor:
+def h(x: Array) -> Array:
     return x[..., 1]
 
 
-def b(y: torch.Tensor) -> torch.Tensor:
-    return torch.stack([0.2 * y / (1 + y) - 0.3 * y, 0 * y], dim=-1)
+def b(y: Array) -> Array:
+    xp = array_namespace(y)
+    return xp.stack([0.2 * y / (1 + y) - 0.3 * y, 0 * y], axis=-1)
 
 
-def T(x: torch.Tensor) -> torch.Tensor:
-    return torch.stack([torch.log(1 + x[..., 0] + x[..., 1]), x[..., 1]], dim=-1)
+def T(x: Array) -> Array:
+    xp = array_namespace(x)
+    return xp.stack([xp.log(1 + x[..., 0] + x[..., 1]), x[..., 1]], axis=-1)
 
 
-def T_inverse(z: torch.Tensor) -> torch.Tensor:
-    return torch.stack([torch.exp(z[..., 0]) - z[..., 1] - 1, z[..., 1]], dim=-1)
+def T_inverse(z: Array) -> Array:
+    xp = array_namespace(z)
+    return xp.stack([xp.exp(z[..., 0]) - z[..., 1] - 1, z[..., 1]], axis=-1)
 
 
 SCHEDULE = tuple(

@@ -5,34 +5,37 @@ the Siegel-type condition, not the Poincare one. T1 = s + 0.9 x2, T2 = 2.5 (s + 
 """
 
 import numpy as np
-import torch
 
-from problems.base import ModelProblem, as_black_box
+from problems.base import Array, ModelProblem, array_namespace, as_black_box
 
 
-def phi(x: torch.Tensor) -> torch.Tensor:
+def phi(x: Array) -> Array:
+    xp = array_namespace(x)
     x1, x2 = x[..., 0], x[..., 1]
     q = 0.5 * x1 / (1 + x1)
-    return torch.stack([(q - 0.9 * x2) / (1 - q + 0.9 * x2), x2 + 0 * x1], dim=-1)
+    return xp.stack([(q - 0.9 * x2) / (1 - q + 0.9 * x2), x2 + 0 * x1], axis=-1)
 
 
-def h(x: torch.Tensor) -> torch.Tensor:
+def h(x: Array) -> Array:
     return x[..., 0]
 
 
-def b(y: torch.Tensor) -> torch.Tensor:
+def b(y: Array) -> Array:
+    xp = array_namespace(y)
     s = y / (1 + y)
-    return torch.stack([0.5 * s, s], dim=-1)
+    return xp.stack([0.5 * s, s], axis=-1)
 
 
-def T(x: torch.Tensor) -> torch.Tensor:
+def T(x: Array) -> Array:
+    xp = array_namespace(x)
     s = x[..., 0] / (1 + x[..., 0])
-    return torch.stack([s + 0.9 * x[..., 1], 2.5 * (s + x[..., 1])], dim=-1)
+    return xp.stack([s + 0.9 * x[..., 1], 2.5 * (s + x[..., 1])], axis=-1)
 
 
-def T_inverse(z: torch.Tensor) -> torch.Tensor:
+def T_inverse(z: Array) -> Array:
+    xp = array_namespace(z)
     s = 10 * z[..., 0] - 3.6 * z[..., 1]
-    return torch.stack([s / (1 - s), 4 * z[..., 1] - 10 * z[..., 0]], dim=-1)
+    return xp.stack([s / (1 - s), 4 * z[..., 1] - 10 * z[..., 0]], axis=-1)
 
 
 SCHEDULE = tuple([round(-0.1 * k, 10) for k in range(1, 9)] + [round(-0.8 - 0.01 * k, 10) for k in range(1, 12)])

@@ -1,4 +1,4 @@
-"""A sampled continuous-time system: the damped Duffing oscillator, known as a simulator and as a torch model.
+"""A sampled continuous-time system: the damped Duffing oscillator, known as a simulator and as a model.
 
     dx1/dt = x2,    dx2/dt = -x1 - c x2 - x1^3        (c = 0.5: damped, hardening; the origin is stable)
 
@@ -7,18 +7,17 @@ sampled every DELTA = 0.1 time units, measured y = x1. There is no closed-form T
 * ``duffing-bb``, the black-box form, is what a user with only a simulator has: scipy's ``solve_ivp``
   (DOP853, rtol 1e-12, atol 1e-14) over one sampling period, for all points at once.
 * ``duffing``, the model form, is the same flow map by ``SUBSTEPS`` classical Runge-Kutta steps of DELTA /
-  SUBSTEPS, written in torch: polynomial arithmetic only, so the PINNs differentiate it and the power series
-  expands it. Its one-period error against the flow is about 1e-10 (RK4's local error (DELTA/SUBSTEPS)^5 per
-  substep); the contract tests hold the two forms together to 1e-8.
+  SUBSTEPS, written on the array namespace: polynomial arithmetic only, so the power series expands it. Its
+  one-period error against the flow is about 1e-10 (RK4's local error (DELTA/SUBSTEPS)^5 per substep); the
+  contract tests hold the two forms together to 1e-8.
 
 The observer: A = diag(0.5, 0.6) (A's eigenvalues are far from those of dPhi(0), exp(DELTA * (-0.25 +- 0.968i)),
 |.| = 0.975, and from their products), b(y) = (y, y).
 """
 
 import numpy as np
-import torch
 
-from problems.base import BlackBoxProblem, ModelProblem
+from problems.base import Array, BlackBoxProblem, ModelProblem, array_namespace
 
 DAMPING = 0.5
 DELTA = 0.1
@@ -28,12 +27,13 @@ DOMAIN_LOWER = -1.0
 SCHEDULE = (-0.25, -0.5, -0.75, -1.0)
 
 
-def vector_field(x: torch.Tensor) -> torch.Tensor:
+def vector_field(x: Array) -> Array:
+    xp = array_namespace(x)
     x1, x2 = x[..., 0], x[..., 1]
-    return torch.stack([x2, -x1 - DAMPING * x2 - x1 * x1 * x1], dim=-1)
+    return xp.stack([x2, -x1 - DAMPING * x2 - x1 * x1 * x1], axis=-1)
 
 
-def phi(x: torch.Tensor) -> torch.Tensor:
+def phi(x: Array) -> Array:
     """SUBSTEPS classical RK4 steps over one sampling period."""
     step = DELTA / SUBSTEPS
     for _ in range(SUBSTEPS):
@@ -45,12 +45,13 @@ def phi(x: torch.Tensor) -> torch.Tensor:
     return x
 
 
-def h(x: torch.Tensor) -> torch.Tensor:
+def h(x: Array) -> Array:
     return x[..., 0]
 
 
-def b(y: torch.Tensor) -> torch.Tensor:
-    return torch.stack([y, y], dim=-1)
+def b(y: Array) -> Array:
+    xp = array_namespace(y)
+    return xp.stack([y, y], axis=-1)
 
 
 def _field_numpy(_t: float, flat: np.ndarray) -> np.ndarray:
@@ -101,7 +102,7 @@ COMMON = {
 PROBLEMS = (
     ModelProblem(
         name="duffing",
-        description="damped Duffing oscillator sampled every 0.1 (10 RK4 substeps, torch); no closed-form T",
+        description="damped Duffing oscillator sampled every 0.1 (10 RK4 substeps); no closed-form T",
         phi=phi,
         h=h,
         b=b,

@@ -6,38 +6,41 @@ T is singular on x2 + x3 = -1; the domain [-0.45, 0]^3 keeps 1 + x2 + x3 >= 0.1.
 """
 
 import numpy as np
-import torch
 
-from problems.base import ModelProblem, as_black_box
+from problems.base import Array, ModelProblem, array_namespace, as_black_box
 
 A = np.array([[0.6, 0.5, 0.0], [0.0, 0.45, 0.5], [0.0, 0.0, 0.2]])
 
 
-def T(x: torch.Tensor) -> torch.Tensor:
+def T(x: Array) -> Array:
+    xp = array_namespace(x)
     x1, x2, x3 = x[..., 0], x[..., 1], x[..., 2]
-    return torch.stack([x1, x2 + 0.5 * x1 * x1, torch.log(1 + x2 + x3)], dim=-1)
+    return xp.stack([x1, x2 + 0.5 * x1 * x1, xp.log(1 + x2 + x3)], axis=-1)
 
 
-def T_inverse(z: torch.Tensor) -> torch.Tensor:
+def T_inverse(z: Array) -> Array:
+    xp = array_namespace(z)
     z1, z2, z3 = z[..., 0], z[..., 1], z[..., 2]
     x2 = z2 - 0.5 * z1 * z1
-    return torch.stack([z1, x2, torch.exp(z3) - 1 - x2], dim=-1)
+    return xp.stack([z1, x2, xp.exp(z3) - 1 - x2], axis=-1)
 
 
-def h(x: torch.Tensor) -> torch.Tensor:
+def h(x: Array) -> Array:
     return x[..., 0]
 
 
-def b(y: torch.Tensor) -> torch.Tensor:
-    return torch.stack([-0.3 * y, 0.2 * torch.sin(y), 0.1 * y / (1 + y)], dim=-1)
+def b(y: Array) -> Array:
+    xp = array_namespace(y)
+    return xp.stack([-0.3 * y, 0.2 * xp.sin(y), 0.1 * y / (1 + y)], axis=-1)
 
 
-def phi(x: torch.Tensor) -> torch.Tensor:
+def phi(x: Array) -> Array:
+    xp = array_namespace(x)
     z = T(x)
     a = [[float(v) for v in row] for row in A]
     injected = b(h(x))
     z_next = [sum(a[i][j] * z[..., j] for j in range(3)) + injected[..., i] for i in range(3)]
-    return T_inverse(torch.stack(z_next, dim=-1))
+    return T_inverse(xp.stack(z_next, axis=-1))
 
 
 TRI3 = ModelProblem(

@@ -17,18 +17,19 @@ import warnings
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 from types import MappingProxyType
-from typing import ClassVar
+from typing import TYPE_CHECKING, ClassVar
 
 import mpmath
 import numpy as np
-import scipy.linalg
-import torch
 
 from problems.base import ModelProblem, ProblemBase
 from solvers.base import Solution, Solver, Status
 from suite.core.errors import ConfigError, require_integer
 from suite.core.linearization import RESONANCE_WARN
 from suite.core.taylor import Jet, MonomialBasis, basis, to_multiprecision
+
+if TYPE_CHECKING:
+    import torch
 
 
 class IllConditionedDegreeWarning(UserWarning):
@@ -56,6 +57,8 @@ class PowerSeries:
 
     def torch(self, x: torch.Tensor) -> torch.Tensor:
         """The same polynomial on torch tensors (P, n) -> (P, n), differentiable (used by the observer's Newton)."""
+        import torch
+
         exponents = torch.as_tensor(self.monomials.exponents, dtype=torch.float64)
         powers = torch.prod(x.unsqueeze(-2) ** exponents, dim=-1)  # (P, M)
         return powers @ torch.as_tensor(self.coefficients, dtype=torch.float64).T
@@ -78,13 +81,13 @@ def _monomial_powers(phi: Jet, monomials: MonomialBasis) -> np.ndarray:
 
 
 def _solve_refined(operator, operator_float: np.ndarray, rhs, digits: int | None):
-    """Solve operator @ v = rhs: LU in float64, refined with residuals in the working precision.
+    """Solve operator @ v = rhs: LU in float64 (numpy's LAPACK gesv), refined with residuals in the working
+    precision.
 
     Each refinement step shrinks the error by about cond * eps (2.6e5 * 1.1e-16 for bp1's worst
     degree), so a handful of steps reach ``digits`` digits.
     """
-    lu = scipy.linalg.lu_factor(operator_float)
-    solution = scipy.linalg.lu_solve(lu, np.asarray(rhs, dtype=np.float64))
+    solution = np.linalg.solve(operator_float, np.asarray(rhs, dtype=np.float64))
     if digits is None:
         return solution
     solution = to_multiprecision(solution)
@@ -94,7 +97,7 @@ def _solve_refined(operator, operator_float: np.ndarray, rhs, digits: int | None
         size = max(abs(v) for v in residual) if len(residual) else 0
         if size <= target * max(1, max(abs(v) for v in rhs)):
             break
-        solution = solution + to_multiprecision(scipy.linalg.lu_solve(lu, residual.astype(np.float64)))
+        solution = solution + to_multiprecision(np.linalg.solve(operator_float, residual.astype(np.float64)))
     return solution
 
 

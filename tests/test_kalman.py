@@ -30,6 +30,7 @@ def linear_problem() -> ModelProblem:
         phi=lambda x: x @ F.T,
         h=lambda x: (x @ H.T)[..., 0],
         b=lambda y: torch.stack([y, y], dim=-1),
+        torch_maps=True,  # maps written with torch functions: the legacy form, still taken
     )
 
 

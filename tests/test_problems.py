@@ -129,3 +129,41 @@ def test_a_broken_problem_file_is_named_and_the_others_keep_working(tmp_path, mo
     assert (
         "bp1 [model]" in out and "zz_broken.py: REFUSED, the file does not load: ConfigError: problem 'broken'" in out
     )
+
+
+@pytest.mark.parametrize("name", ["bp1", "bp2", "tri3", "duffing"])
+def test_maps_on_the_array_namespace_give_numpy_and_torch_the_same_numbers_to_rounding(name):
+    problem = get_problem(name)
+    points = training_grid(problem.box, 9)
+    tensors = torch.as_tensor(points)
+    pairs = [("phi", points, tensors)]
+    outputs = problem.output(points)
+    pairs.append(("b", outputs, torch.as_tensor(outputs)))
+    if problem.has_reference:
+        pairs.append(("T", points, tensors))
+    for label, values, tensor in pairs:
+        on_numpy = problem.evaluate(label, values)
+        on_torch = getattr(problem, label)(tensor).numpy()
+        # numpy's and torch's exp, log, sqrt and sin differ by at most an ulp or two (measured: up to 2.2e-16 on
+        # values of order 1); a map chains a dozen such operations on values of order 1, so 1e-14 holds them
+        assert on_numpy.shape == on_torch.shape
+        np.testing.assert_allclose(on_numpy, on_torch, rtol=0, atol=1e-14, err_msg=label)
+
+
+def test_maps_written_with_torch_are_refused_with_the_fix_unless_declared():
+    def phi(x):
+        return torch.stack([0.5 * torch.sin(x[..., 0]), 0.25 * x[..., 1]], dim=-1)
+
+    def b(y):
+        return torch.stack([y, y], dim=-1)
+
+    fields = dict(description="", n=2, A=np.diag([0.3, 0.2]), domain_lower=-0.5, phi=phi, h=lambda x: x[..., 0], b=b)
+    undeclared = ModelProblem(name="torch-maps", **fields)
+    with pytest.raises(ConfigError, match=r"'torch-maps': its phi calls torch functions.*torch_maps=True"):
+        undeclared.step(np.zeros((1, 2)))
+    declared = ModelProblem(name="torch-maps", torch_maps=True, **fields)
+    points = training_grid(declared.box, 5)
+    expected = np.stack([0.5 * np.sin(points[:, 0]), 0.25 * points[:, 1]], axis=-1)
+    np.testing.assert_allclose(declared.step(points), expected, rtol=0, atol=1e-16)  # sin: an ulp apart at most
+    with pytest.raises(ConfigError, match="torch_maps must be True or False"):
+        ModelProblem(name="x", torch_maps="yes", **fields)

@@ -53,3 +53,26 @@ def test_elementary_series_match_known_expansions():
 def test_unsupported_torch_function_is_named():
     with pytest.raises(TypeError, match="does not support torch.tanh"):
         torch.tanh(Jet.variables(2, 3)[0])
+
+
+def test_the_jet_namespace_and_torch_functions_expand_alike():
+    from suite.core.arrays import array_namespace
+
+    x = Jet.variables(2, 6)
+    xp = array_namespace(x)
+    by_namespace = xp.stack([xp.exp(x[0]) * xp.sqrt(1 + x[1]), xp.sin(x[0] - x[1]) / (2 + xp.cos(x[1]))], axis=-1)
+    by_torch = torch.stack([torch.exp(x[0]) * torch.sqrt(1 + x[1]), torch.sin(x[0] - x[1]) / (2 + torch.cos(x[1]))])
+    assert np.array_equal(by_namespace.coeffs, by_torch.coeffs)  # the same jet arithmetic behind both
+    # numpy scalars defer to the jet (a numpy scalar times a jet is a jet, not an object array of jets)
+    assert isinstance(np.float64(2.0) * x[0], Jet) and isinstance(x[0] * np.float64(2.0), Jet)
+    assert array_namespace(np.zeros(2)) is np and array_namespace(1.0, np.zeros(1)) is np
+
+
+def test_an_unsupported_namespace_function_is_named_with_the_supported_ones():
+    from suite.core.arrays import array_namespace
+
+    x = Jet.variables(2, 3)
+    with pytest.raises(AttributeError, match=r"does not support xp.tanh; write the problem with: .*exp.*sqrt"):
+        array_namespace(x).tanh(x[0])
+    with pytest.raises(TypeError, match="not an array"):
+        array_namespace("x")

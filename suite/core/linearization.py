@@ -1,6 +1,7 @@
 """Linearization at the origin and the existence theorem's assumptions, as a readable report.
 
-F = dPhi/dx(0), H = dh/dx(0), B = b'(0): by autodiff for model problems; by central differences
+F = dPhi/dx(0), H = dh/dx(0), B = b'(0): for model problems the first-order coefficients of their maps'
+Taylor jets (suite.core.taylor: exact derivatives in float64 arithmetic); by central differences
 for black-box ones, with step s = eps^(1/3) ~ 6e-6, whose error is O(s^2 |f'''|/6 + eps |f| / s),
 about 1e-10 for the paper's maps (|f'''| = O(1) near 0).
 
@@ -19,11 +20,10 @@ from dataclasses import dataclass, field
 from typing import TYPE_CHECKING
 
 import numpy as np
-import scipy.linalg
-import torch
 
 from suite.core.errors import AssumptionError, NonFiniteMapError
 from suite.core.grids import TRAIN_POINTS_PER_AXIS, evaluation_grid, training_grid
+from suite.core.taylor import Jet
 
 if TYPE_CHECKING:  # for the annotations only: the bottom layer imports nothing above it at run time
     from problems.base import ProblemBase
@@ -52,17 +52,24 @@ def _central_difference(function, x0: np.ndarray, step: float = FD_STEP) -> np.n
     return np.stack(columns, axis=-1)
 
 
+def _first_order(value: object, variables: int, shape: tuple[int, ...]) -> np.ndarray:
+    """d value / d variables at 0 from a map's jet, shape (*shape, variables); zero where the map returned a
+    constant that is not a jet."""
+    if isinstance(value, Jet):
+        return np.asarray(value.coeffs[..., value.basis.degree_slice(1)], dtype=np.float64).reshape(*shape, variables)
+    return np.zeros((*shape, variables))
+
+
 def linearize(problem: ProblemBase) -> Linearization:
     n = problem.n
-    # by the problem's declared kind (problems/base.py): the Jacobians of its torch maps, or of its simulator
+    # by the problem's declared kind (problems/base.py): the jets of its maps, or differences of its simulator
     if problem.kind == "model":
-        zero = torch.zeros(n, dtype=torch.float64)
-        # torch.autograd.functional, not torch.func: the first torch.func call loads torch._dynamo (0.9 s)
-        jacobian = torch.autograd.functional.jacobian
-        F = jacobian(lambda v: problem.phi(v[None])[0], zero).numpy()
-        H = jacobian(lambda v: problem.h(v[None])[0], zero).numpy().reshape(1, n)
-        B = jacobian(lambda y: problem.b(y[None])[0], torch.zeros(1, dtype=torch.float64))
-        return Linearization(F=F, H=H, B=B.numpy().reshape(n, 1), method="autodiff")
+        x = Jet.variables(n, 1)
+        y = Jet.variables(1, 1)[0]
+        F = _first_order(problem.phi(x), n, (n,))
+        H = _first_order(problem.h(x), n, ()).reshape(1, n)
+        B = _first_order(problem.b(y), 1, (n,))
+        return Linearization(F=F, H=H, B=B, method="Taylor jets (exact first-order coefficients)")
     if problem.kind == "black-box":
         F = _central_difference(lambda v: problem.simulate(v[None])[0], np.zeros(n))
         H = _central_difference(lambda v: problem.measure(v[None]).reshape(-1), np.zeros(n)).reshape(1, n)
@@ -72,8 +79,19 @@ def linearize(problem: ProblemBase) -> Linearization:
 
 
 def sylvester_solution(linear: Linearization, A: np.ndarray) -> np.ndarray:
-    """dT/dx(0) = X solving X F - A X = B H (the paper's eq. ``pinning``)."""
+    """dT/dx(0) = X solving X F - A X = B H (the paper's eq. ``pinning``), by Bartels-Stewart (scipy)."""
+    import scipy.linalg  # here: the assumption report (every command that lists problems) does without it
+
     return scipy.linalg.solve_sylvester(-A, linear.F, linear.B @ linear.H)
+
+
+def sylvester_by_kronecker(linear: Linearization, A: np.ndarray) -> np.ndarray:
+    """The same X from the n^2 x n^2 system (F^T kron I - I kron A) vec(X) = vec(B H) (column-major vec), with
+    numpy alone: the assumption report's, which must not cost scipy's import; it differs from
+    sylvester_solution's in rounding only (the solvers' linear part is sylvester_solution's)."""
+    n = len(A)
+    operator = np.kron(linear.F.T, np.eye(n)) - np.kron(np.eye(n), A)
+    return np.linalg.solve(operator, (linear.B @ linear.H).reshape(-1, order="F")).reshape(n, n, order="F")
 
 
 @dataclass(frozen=True)
@@ -248,8 +266,8 @@ def check_assumptions(problem: ProblemBase, *, order: int = DEFAULT_CHECK_ORDER)
         warnings.append("F has an eigenvalue on the unit circle: Poincare condition fails")
 
     try:
-        dT0 = sylvester_solution(linear, A)
-    except (np.linalg.LinAlgError, scipy.linalg.LinAlgError):
+        dT0 = sylvester_by_kronecker(linear, A)
+    except np.linalg.LinAlgError:
         dT0 = np.full((n, n), np.nan)
     # every solver is scored on the Chebyshev test grid and the PINNs train on grids that include the
     # domain's corners: the maps must be finite on both (the power series would otherwise be scored on NaN)

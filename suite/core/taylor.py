@@ -1,9 +1,11 @@
-"""Truncated multivariate Taylor arithmetic that problem functions written in torch run on unchanged.
+"""Truncated multivariate Taylor arithmetic that a problem's maps run on unchanged.
 
 A :class:`Jet` holds the Taylor coefficients, up to total degree ``order``, of an array of analytic
-functions of ``n`` variables around the origin. It answers torch's ``__torch_function__`` protocol,
-so ``problem.phi(Jet.variables(n, order))`` expands Phi with the very code that evaluates it on
-tensors: no series is derived by hand per problem.
+functions of ``n`` variables around the origin. It is an array of the Python array API: a map written on
+the namespace of its argument (``xp = array_namespace(x)``, problems.base) gets :data:`JET_NAMESPACE` for a
+jet, so ``problem.phi(Jet.variables(n, order))`` expands Phi with the very code that evaluates it on numpy
+arrays: no series is derived by hand per problem. Maps written with torch functions expand too: a Jet
+answers torch's ``__torch_function__`` protocol (torch is imported only by the maps that call it).
 
 Univariate functions act through their Taylor series at the constant term c:
 f(c + g) = sum_k f^(k)(c)/k! g^k, with g having no constant term, so g^k starts at degree k and the
@@ -19,8 +21,6 @@ from functools import cache, cached_property
 
 import mpmath
 import numpy as np
-import scipy.sparse
-import torch
 
 
 @dataclass(frozen=True)
@@ -53,8 +53,8 @@ class MonomialBasis:
         return {tuple(int(e) for e in alpha): i for i, alpha in enumerate(self.exponents)}
 
     @cached_property
-    def product_table(self) -> tuple[np.ndarray, np.ndarray, scipy.sparse.csr_matrix]:
-        """Pairs (i, j) with deg_i + deg_j <= order, and the sparse scatter onto the index of x^(a_i + a_j)."""
+    def product_table(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Pairs (i, j) with deg_i + deg_j <= order, and the index of x^(a_i + a_j) each pair's product adds to."""
         left, right, target = [], [], []
         index = self.index
         for i, a in enumerate(self.exponents):
@@ -63,10 +63,7 @@ class MonomialBasis:
                     left.append(i)
                     right.append(j)
                     target.append(index[tuple(int(e) for e in a + b)])
-        scatter = scipy.sparse.csr_matrix(
-            (np.ones(len(target)), (np.arange(len(target)), np.array(target))), shape=(len(target), self.size)
-        )
-        return np.array(left), np.array(right), scatter
+        return np.array(left), np.array(right), np.array(target)
 
     def evaluate(self, x: np.ndarray) -> np.ndarray:
         """Monomial values at points x of shape (P, n): returns (P, M)."""
@@ -137,16 +134,17 @@ def _series_expm1(c, order: int) -> list:
     return coefficients
 
 
-UNIVARIATE_SERIES: dict[Callable, Callable[[float, int], list[float]]] = {
-    torch.exp: _series_exp,
-    torch.log: _series_log,
-    torch.sqrt: _series_power(0.5),
-    torch.rsqrt: _series_power(-0.5),
-    torch.reciprocal: _series_power(-1.0),
-    torch.sin: _series_sin,
-    torch.cos: _series_cos,
-    torch.log1p: _series_log1p,
-    torch.expm1: _series_expm1,
+# the analytic functions of one variable a jet takes, by their array-API (and torch) names
+UNIVARIATE_SERIES: dict[str, Callable[[float, int], list[float]]] = {
+    "exp": _series_exp,
+    "log": _series_log,
+    "sqrt": _series_power(0.5),
+    "rsqrt": _series_power(-0.5),
+    "reciprocal": _series_power(-1.0),
+    "sin": _series_sin,
+    "cos": _series_cos,
+    "log1p": _series_log1p,
+    "expm1": _series_expm1,
 }
 
 
@@ -154,6 +152,8 @@ class Jet:
     """Truncated Taylor coefficients: ``coeffs`` has shape (*shape, M) over ``basis(n, order)``."""
 
     __slots__ = ("coeffs", "basis")
+    # numpy's operators and ufuncs defer to the jet's own (0.5 * jet, np.float64(2) * jet are jets)
+    __array_ufunc__ = None
 
     def __init__(self, coeffs: np.ndarray, monomials: MonomialBasis):
         coeffs = np.asarray(coeffs)
@@ -186,7 +186,7 @@ class Jet:
     def _lift(self, other: object) -> Jet:
         if isinstance(other, Jet):
             return other
-        if isinstance(other, torch.Tensor):
+        if _is_tensor(other):
             value = other.detach().cpu().numpy()
         else:
             value = np.asarray(other, dtype=object if self.multiprecision else np.float64)
@@ -218,21 +218,27 @@ class Jet:
     def __rsub__(self, other) -> Jet:
         return self._lift(other) - self
 
+    def __array_namespace__(self, api_version: str | None = None) -> JetNamespace:
+        return JET_NAMESPACE
+
     def __mul__(self, other) -> Jet:
-        if not isinstance(other, Jet | torch.Tensor | np.ndarray):
+        if not (isinstance(other, Jet | np.ndarray) or _is_tensor(other)):
             return Jet(self.coeffs * self._scalar(other), self.basis)
         other = self._lift(other)
-        left, right, scatter = self.basis.product_table
+        left, right, target = self.basis.product_table
         a, b = np.broadcast_arrays(self.coeffs, other.coeffs)
         flat_a = a.reshape(-1, self.basis.size)
         flat_b = b.reshape(-1, self.basis.size)
         terms = flat_a[:, left] * flat_b[:, right]
-        if a.dtype == object or b.dtype == object:
+        # each coefficient sums its pairs' products in the table's order, from 0 (bincount adds its weights in turn)
+        if terms.dtype == object:
             product = to_multiprecision(np.zeros(flat_a.shape))
-            np.add.at(product, (slice(None), scatter.indices), terms)
+            np.add.at(product, (slice(None), target), terms)
         else:
-            product = terms @ scatter
-        return Jet(np.asarray(product).reshape(a.shape), self.basis)
+            rows, size = flat_a.shape
+            slots = (target[None, :] + size * np.arange(rows)[:, None]).ravel()
+            product = np.bincount(slots, weights=terms.ravel(), minlength=rows * size).reshape(rows, size)
+        return Jet(product.reshape(a.shape), self.basis)
 
     def _scalar(self, value):
         return mpmath.mpf(float(value)) if self.multiprecision else float(value)
@@ -240,7 +246,7 @@ class Jet:
     __rmul__ = __mul__
 
     def __truediv__(self, other) -> Jet:
-        if not isinstance(other, Jet | torch.Tensor | np.ndarray):
+        if not (isinstance(other, Jet | np.ndarray) or _is_tensor(other)):
             return Jet(self.coeffs / self._scalar(other), self.basis)
         return self * self._lift(other).apply(_series_power(-1.0))
 
@@ -272,17 +278,17 @@ class Jet:
 
     @classmethod
     def __torch_function__(cls, func, types, args=(), kwargs=None):
-        kwargs = kwargs or {}
-        if func in UNIVARIATE_SERIES:
-            return args[0].apply(UNIVARIATE_SERIES[func])
-        handler = _TORCH_HANDLERS.get(func)
-        if handler is None:
-            supported = sorted(f.__name__ for f in (*UNIVARIATE_SERIES, *_TORCH_HANDLERS))
+        """torch.exp(jet), torch.stack([...], dim=-1), ...: maps written with torch functions expand too."""
+        kwargs = dict(kwargs or {})
+        name = _torch_names().get(func)
+        if name is None:
             raise TypeError(
                 f"Taylor expansion does not support torch.{getattr(func, '__name__', func)}; "
-                f"write the problem with: {', '.join(supported)} and arithmetic"
+                f"write the problem with: {', '.join(JetNamespace.supported())} and arithmetic"
             )
-        return handler(*args, **kwargs)
+        if "dim" in kwargs:
+            kwargs["axis"] = kwargs.pop("dim")
+        return getattr(JET_NAMESPACE, name)(*args, **kwargs)
 
     def __repr__(self) -> str:
         return f"Jet(shape={self.shape}, n={self.basis.n}, order={self.basis.order})"
@@ -296,46 +302,88 @@ def to_multiprecision(values: np.ndarray) -> np.ndarray:
     return out
 
 
-def _stack(jets: Sequence[Jet], dim: int = 0) -> Jet:
-    reference = next(j for j in jets if isinstance(j, Jet))
-    lifted = [reference._lift(j) for j in jets]
-    ndim = len(np.broadcast_shapes(*(j.shape for j in lifted))) + 1
-    axis = dim if dim >= 0 else ndim + dim
-    shape = np.broadcast_shapes(*(j.shape for j in lifted))
-    coeffs = [np.broadcast_to(j.coeffs, shape + (reference.basis.size,)) for j in lifted]
-    return Jet(np.stack(coeffs, axis=axis), reference.basis)
+def _is_tensor(value: object) -> bool:
+    """A torch tensor, known without importing torch (a jet meets one only in maps written with torch)."""
+    return type(value).__module__.startswith("torch") and hasattr(value, "detach")
 
 
-def _zeros_like(jet: Jet, **_: object) -> Jet:
-    return Jet(np.zeros_like(jet.coeffs), jet.basis)
+@cache
+def _torch_names() -> dict[Callable, str]:
+    """torch's functions by the jet namespace's names (imported here: only a map that calls torch gets here)."""
+    import torch
+
+    names = {name: name for name in JetNamespace.supported()} | {"div": "divide", "mul": "multiply", "sub": "subtract"}
+    return {getattr(torch, alias): name for alias, name in names.items() if hasattr(torch, alias)}
 
 
-def _ones_like(jet: Jet, **_: object) -> Jet:
-    return jet._lift(np.ones(jet.shape))
+class JetNamespace:
+    """The array-API functions a jet supports: the univariate analytic ones, arithmetic, stack, *_like."""
+
+    __name__ = "suite.core.taylor.JET_NAMESPACE"
+
+    def __getattr__(self, name: str):
+        if name in UNIVARIATE_SERIES:
+            return lambda x: _as_jet(x, name).apply(UNIVARIATE_SERIES[name])
+        raise AttributeError(
+            f"Taylor expansion does not support xp.{name}; write the problem with: "
+            f"{', '.join(self.supported())} and arithmetic"
+        )
+
+    @staticmethod
+    def supported() -> list[str]:
+        functions = ("stack", "zeros_like", "ones_like", "pow", "divide", "multiply", "add", "subtract", "square")
+        return sorted((*UNIVARIATE_SERIES, *functions, "negative"))
+
+    @staticmethod
+    def stack(jets: Sequence[Jet], axis: int = 0) -> Jet:
+        reference = next(j for j in jets if isinstance(j, Jet))
+        lifted = [reference._lift(j) for j in jets]
+        shape = np.broadcast_shapes(*(j.shape for j in lifted))
+        position = axis if axis >= 0 else len(shape) + 1 + axis
+        coeffs = [np.broadcast_to(j.coeffs, shape + (reference.basis.size,)) for j in lifted]
+        return Jet(np.stack(coeffs, axis=position), reference.basis)
+
+    @staticmethod
+    def zeros_like(jet: Jet, **_: object) -> Jet:
+        return Jet(np.zeros_like(jet.coeffs), jet.basis)
+
+    @staticmethod
+    def ones_like(jet: Jet, **_: object) -> Jet:
+        return jet._lift(np.ones(jet.shape))
+
+    @staticmethod
+    def pow(base, exponent) -> Jet:
+        return base**exponent
+
+    @staticmethod
+    def divide(a, b) -> Jet:
+        return a / b if isinstance(a, Jet) else Jet.__rtruediv__(b, a)
+
+    @staticmethod
+    def multiply(a, b) -> Jet:
+        return a * b if isinstance(a, Jet) else b * a
+
+    @staticmethod
+    def add(a, b) -> Jet:
+        return a + b if isinstance(a, Jet) else b + a
+
+    @staticmethod
+    def subtract(a, b) -> Jet:
+        return a - b if isinstance(a, Jet) else Jet.__rsub__(b, a)
+
+    @staticmethod
+    def negative(a: Jet) -> Jet:
+        return -a
+
+    @staticmethod
+    def square(a: Jet) -> Jet:
+        return a * a
 
 
-def _pow(base, exponent) -> Jet:
-    return base**exponent
+def _as_jet(value: object, name: str) -> Jet:
+    if not isinstance(value, Jet):
+        raise TypeError(f"xp.{name} of the jet namespace takes a jet, got {type(value).__name__}")
+    return value
 
 
-def _divide(a, b) -> Jet:
-    return a / b if isinstance(a, Jet) else Jet.__rtruediv__(b, a)
-
-
-def _multiply(a, b) -> Jet:
-    return a * b if isinstance(a, Jet) else b * a
-
-
-def _square(a: Jet) -> Jet:
-    return a * a
-
-
-_TORCH_HANDLERS: dict[Callable, Callable] = {
-    torch.stack: _stack,
-    torch.zeros_like: _zeros_like,
-    torch.ones_like: _ones_like,
-    torch.pow: _pow,
-    torch.div: _divide,
-    torch.mul: _multiply,
-    torch.square: _square,
-}
+JET_NAMESPACE = JetNamespace()
