@@ -7,14 +7,16 @@ from abc import ABC, abstractmethod
 from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field
 from types import MappingProxyType
-from typing import Any, ClassVar, Protocol, runtime_checkable
+from typing import TYPE_CHECKING, Any, ClassVar, Protocol, runtime_checkable
 
 import numpy as np
-import torch
 
 from problems.base import ProblemBase
 from solvers.network import NetworkMap
 from suite.core.errors import ConfigError
+
+if TYPE_CHECKING:
+    import torch
 
 ArrayMap = Callable[[np.ndarray], np.ndarray]
 

@@ -38,21 +38,25 @@ from abc import abstractmethod
 from collections.abc import Mapping
 from dataclasses import dataclass
 from types import MappingProxyType
-from typing import ClassVar
+from typing import TYPE_CHECKING, ClassVar
 
 import numpy as np
-import torch
 
 from problems.base import ProblemBase
-from solvers.levenberg_marquardt import LMOptions, LMResult
-from solvers.network import INVARIANT_BLOCK, Architecture, as_numpy_map
+from solvers.lm_options import LMOptions, LMResult
+from solvers.network import CHUNK, INVARIANT_BLOCK, Architecture, as_numpy_map
 from solvers.pinn import Anchor, PinnSolver, Stage, _memory_bytes
 from solvers.pinn_adam import AdamOptions, PinnAdam, adam
-from solvers.pinn_kernel import CHUNK, PinnLossKernel
 from suite.core.box import Box
 from suite.core.errors import ConfigError, require_integer
 from suite.core.grids import training_grid
+from suite.core.lazy import lazy_module
 from suite.core.linearization import linearize
+
+if TYPE_CHECKING:
+    from solvers.pinn_kernel import PinnLossKernel
+
+torch = lazy_module("torch")  # imported by the first training
 
 OPTIMIZERS = ("lm", "adam")
 COVERAGE_CELLS = 20  # cells per axis of the coverage count
@@ -293,6 +297,8 @@ class TrajectoryRegression(PinnSolver):
         dT0: torch.Tensor,
         anchor: Anchor | None = None,
     ) -> PinnLossKernel:
+        from solvers.pinn_kernel import PinnLossKernel
+
         M = stage.points
         mixed = self.equation_weight > 0
         data = self.dataset(problem) if mixed else None

@@ -9,13 +9,20 @@ from __future__ import annotations
 import math
 from collections.abc import Callable
 from dataclasses import dataclass
+from functools import cache
 
 import numpy as np
-import torch
 
 from suite.core.errors import ConfigError, require_integer
+from suite.core.lazy import lazy_module
+
+torch = lazy_module("torch")  # imported by the first computation: reading a solver's settings does without it
 
 INVARIANT_BLOCK = 32
+# the compiled kernel's (solvers/pinn_kernel.py) products for J^T J and its networks per pass through one reused
+# buffer (3.4 MB for the paper's network; 4 to 32 cost the same): here, so that settings validate without numba
+GRAM_PRODUCTS = ("bmm", "syrk", "tiled")
+CHUNK = 16
 
 
 def batch_invariant(function: Callable[[torch.Tensor], torch.Tensor]) -> Callable[[torch.Tensor], torch.Tensor]:
@@ -37,14 +44,18 @@ def batch_invariant(function: Callable[[torch.Tensor], torch.Tensor]) -> Callabl
     return invariant
 
 
-_sigmoid = batch_invariant(torch.sigmoid)
-_tanh = batch_invariant(torch.tanh)
+ACTIVATIONS = ("sigmoid", "tanh")
 
-ACTIVATIONS: dict[str, tuple[Callable[[torch.Tensor], torch.Tensor], Callable[[torch.Tensor], torch.Tensor]]] = {
-    # name: (sigma, sigma') with sigma' written in terms of the pre-activation
-    "sigmoid": (_sigmoid, lambda a: _sigmoid(a) * (1 - _sigmoid(a))),
-    "tanh": (_tanh, lambda a: 1 - _tanh(a) ** 2),
-}
+
+@cache
+def activation(name: str) -> tuple[Callable[[torch.Tensor], torch.Tensor], Callable[[torch.Tensor], torch.Tensor]]:
+    """(sigma, sigma') of an activation, sigma' written in terms of the pre-activation."""
+    sigma = batch_invariant(getattr(torch, name))
+    if name == "sigmoid":
+        return sigma, lambda a: sigma(a) * (1 - sigma(a))
+    return sigma, lambda a: 1 - sigma(a) ** 2
+
+
 INITIALIZATIONS = ("glorot", "normal")
 
 
@@ -84,8 +95,8 @@ class Architecture:
                 raise ConfigError(f"linear must be a finite {self.n}x{self.n} matrix; got {self.linear!r}")
             object.__setattr__(self, "linear", tuple(tuple(float(v) for v in row) for row in matrix))
 
-    def linear_matrix(self, dtype=torch.float64) -> torch.Tensor | None:
-        return None if self.linear is None else torch.tensor(self.linear, dtype=dtype)
+    def linear_matrix(self, dtype=None) -> torch.Tensor | None:
+        return None if self.linear is None else torch.tensor(self.linear, dtype=dtype or torch.float64)
 
     @property
     def layer_sizes(self) -> list[tuple[int, int]]:
@@ -124,7 +135,7 @@ class Architecture:
 
     def forward(self, params: torch.Tensor, x: torch.Tensor) -> torch.Tensor:
         """params (S, P), x (S, M, n) or (M, n) -> (S, M, n)."""
-        sigma = ACTIVATIONS[self.activation][0]
+        sigma = activation(self.activation)[0]
         layers = self.unflatten(params)
         h = x if x.dim() == 3 else x.expand(params.shape[0], *x.shape)
         inputs = h
@@ -138,7 +149,7 @@ class Architecture:
 
     def jacobian_at_zero(self, params: torch.Tensor) -> torch.Tensor:
         """dT_hat/dx(0) for every network: (S, n, n), by the chain rule through the layers."""
-        sigma, derivative = ACTIVATIONS[self.activation]
+        sigma, derivative = activation(self.activation)
         layers = self.unflatten(params)
         batch = params.shape[0]
         h = torch.zeros(batch, self.n, dtype=params.dtype, device=params.device)

@@ -21,23 +21,36 @@ from abc import abstractmethod
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 from types import MappingProxyType
-from typing import ClassVar
+from typing import TYPE_CHECKING, ClassVar
 
 import numpy as np
-import torch
 from threadpoolctl import threadpool_limits
 from tqdm.auto import tqdm
 
 from problems.base import ProblemBase
 from solvers.base import Solution, Solver, Status
-from solvers.levenberg_marquardt import LMOptions, LMResult, StopReason, from_jacobian, levenberg_marquardt
-from solvers.network import INITIALIZATIONS, INVARIANT_BLOCK, Architecture, as_numpy_map, small_matmul
-from solvers.pinn_kernel import CHUNK, GRAM_PRODUCTS, PinnLossKernel, network_outputs
+from solvers.lm_options import LMOptions, LMResult, StopReason
+from solvers.network import (
+    CHUNK,
+    GRAM_PRODUCTS,
+    INITIALIZATIONS,
+    INVARIANT_BLOCK,
+    Architecture,
+    as_numpy_map,
+    small_matmul,
+)
 from suite.core.box import Box, schedule_boxes
 from suite.core.errors import ConfigError, require_integer
 from suite.core.grids import TRAINING_GRIDS, training_grid
+from suite.core.lazy import lazy_module
 from suite.core.linearization import linearize, sylvester_solution
 from suite.core.seeds import candidate_seed
+
+if TYPE_CHECKING:
+    from solvers.pinn_kernel import PinnLossKernel
+
+# torch and the compiled kernels (numba) are imported by the first training, not by reading the settings
+torch = lazy_module("torch")
 
 FD_PARAMETER_STEP = 1e-5
 
@@ -358,6 +371,8 @@ class PinnSolver(Solver):
         """(theta, rows) -> (r, J^T r, J^T J) for the LM: the compiled kernel and one batched product, or
         forward differences of the compiled residual (black-box)."""
         if self.finite_difference_jacobian():
+            from solvers.levenberg_marquardt import from_jacobian
+
             return from_jacobian(self.jacobian_function(problem, stage, architecture, dT0, anchor))
         return self.loss_kernel(problem, stage, architecture, dT0, anchor).residual_and_normal_equations
 
@@ -369,6 +384,8 @@ class PinnSolver(Solver):
         dT0: torch.Tensor,
         anchor: Anchor | None = None,
     ) -> PinnLossKernel:
+        from solvers.pinn_kernel import PinnLossKernel
+
         M = stage.points
         anchored = anchor is not None and stage.anchor_count > 0
         start, count = stage.anchor_start, stage.anchor_count
@@ -398,6 +415,8 @@ class PinnSolver(Solver):
         anchor: Anchor | None,
     ) -> LMResult:
         """One stage's training of every network from theta (S, P): Levenberg-Marquardt on the stage's loss."""
+        from solvers.levenberg_marquardt import levenberg_marquardt
+
         return levenberg_marquardt(theta, self.linearise_function(problem, stage, architecture, dT0, anchor), self.lm)
 
     def train(self, problem: ProblemBase, seeds: Sequence[int]) -> tuple[np.ndarray, list[dict]]:
@@ -406,6 +425,8 @@ class PinnSolver(Solver):
         With ``candidates`` k > 1, k networks per seed train through the first ``choose_after`` stages and
         the one with the lowest geometric-mean stage loss goes on (its stats say which, and every candidate's).
         """
+        from solvers.pinn_kernel import network_outputs
+
         architecture = self.architecture(problem)
         dT0 = torch.as_tensor(self.target_jacobian(problem))
         k = self.candidates

@@ -17,14 +17,16 @@ from types import MappingProxyType
 from typing import ClassVar
 
 import numpy as np
-import torch
 
 from problems.base import ProblemBase
-from solvers.levenberg_marquardt import LMResult, StopReason
+from solvers.lm_options import LMResult, StopReason
 from solvers.network import Architecture
 from solvers.pinn import Anchor, PinnSolver, Stage
 from suite.core.box import Box
 from suite.core.errors import ConfigError
+from suite.core.lazy import lazy_module
+
+torch = lazy_module("torch")  # imported by the first training
 
 SCHEDULES = ("greedy", "single")
 

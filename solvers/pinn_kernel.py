@@ -26,17 +26,17 @@ import numpy as np
 import torch
 from numba import njit
 
-from solvers.network import Architecture
+from solvers.network import CHUNK, GRAM_PRODUCTS, Architecture
 
 ACTIVATION_CODES = {"sigmoid": 0, "tanh": 1}
 _NO_JACOBIAN = np.zeros((1, 1, 1))
 _NO_GRAM = np.zeros((1, 1, 1))
-# how J^T J (with J^T r) is computed from [J r]^T: "bmm", torch's general batched product (MKL), every network of a
-# chunk in one call; "syrk", numpy's symmetric rank-k update (its BLAS, OpenBLAS in the wheels) one network at a
-# time, half the FLOPs (benchmarks/gram_padding.py); "tiled", the compiled loop ``gram_tiled``, half the FLOPs in
-# 4 x 4 register tiles (no BLAS call: faster than both at the PINNs' shapes, benchmarks/lm_throughput.py)
-GRAM_PRODUCTS = ("bmm", "syrk", "tiled")
-CHUNK = 16  # networks per pass through one reused buffer (3.4 MB for the paper's network); 4 to 32 cost the same here
+# how J^T J (with J^T r) is computed from [J r]^T (GRAM_PRODUCTS): "bmm", torch's general batched product (MKL),
+# every network of a CHUNK in one call; "syrk", numpy's symmetric rank-k update (its BLAS, OpenBLAS in the wheels)
+# one network at a time, half the FLOPs (benchmarks/gram_padding.py); "tiled", the compiled loop ``gram_tiled``,
+# half the FLOPs in 4 x 4 register tiles (no BLAS call: faster than both at the PINNs' shapes,
+# benchmarks/lm_throughput.py)
+__all__ = ["CHUNK", "GRAM_PRODUCTS", "PinnLossKernel", "gram_tiled", "network_outputs"]
 # with "syrk" the product reads each network's rows right after the loop wrote them: 4 networks (0.85 MB for the
 # paper's network) stay in a 1 MB L2 cache; on the AMD EPYC znver5 0.098 ms per seed-iteration against 0.110 at 16
 SYRK_CHUNK = 4

@@ -142,11 +142,9 @@ def check_reference_solves_the_equation(problem: ProblemBase) -> str:
 
 
 def check_inverse_inverts(problem: ProblemBase) -> str:
-    import torch
-
-    points = torch.as_tensor(evaluation_grid(problem.box, grid_size(problem.n)))
-    gap = float(torch.max(torch.abs(problem.T_inverse(problem.T(points)) - points)))
-    tolerance = 1e-12 * _scale(points.numpy())
+    points = evaluation_grid(problem.box, grid_size(problem.n))
+    gap = float(np.max(np.abs(problem.evaluate("T_inverse", problem.evaluate("T", points)) - points)))
+    tolerance = 1e-12 * _scale(points)
     if not gap <= tolerance:
         raise ContractViolation(f"|T_inverse(T(x)) - x| reaches {gap:.3g} (tolerance {tolerance:.3g})")
     return f"max |T_inverse(T(x)) - x| = {gap:.2g}"

@@ -72,17 +72,24 @@ def test_the_layer_check_sees_an_upward_import(tmp_path):
 
 
 HEAVY = ("mlflow", "matplotlib", "dvc", "seaborn")
+# what a command that trains nothing does without (issue 38's start-up goal): the problems' maps compute on numpy,
+# the solvers' settings are read without torch and their compiled kernels
+NUMERICAL = ("torch", "numba", "pandas")
 
 
 @pytest.mark.parametrize(
     ("code", "absent"),
     [
-        # the quick look: `obsbench solve` loads none of the tracking, pipeline or plotting libraries
+        # the quick look: `obsbench solve` with the power series loads no tracking, plotting, torch, numba or scipy
         (
             "from suite.cli import main; main(['solve', '--problem', 'bp1', '--solver', 'power-series', "
             "'--order', '2'])",
-            HEAVY,
+            (*HEAVY, *NUMERICAL, "scipy"),
         ),
+        # the catalogues: every solver's settings, every problem's assumption report (duffing-bb's simulator is
+        # scipy's solve_ivp, so scipy may load)
+        ("from suite.cli import main; main(['solvers'])", (*HEAVY, *NUMERICAL, "scipy")),
+        ("from suite.cli import main; main(['problems'])", (*HEAVY, *NUMERICAL)),
         # a pipeline stage process loads only its own stage: the experiment stages do not load matplotlib
         ("import suite.pipeline.__main__, suite.pipeline.experiment_stage", ("matplotlib", "seaborn", "dvc")),
     ],
@@ -91,5 +98,5 @@ def test_entry_points_import_only_what_they_need(code, absent):
     script = f"import sys\n{code}\nprint(sorted({{m.split('.')[0] for m in sys.modules}}))"
     result = subprocess.run([sys.executable, "-c", script], cwd=ROOT, capture_output=True, text=True, check=True)
     loaded = set(ast.literal_eval(result.stdout.strip().splitlines()[-1]))
-    assert "torch" in loaded  # the check sees the modules that were imported
+    assert {"numpy", "suite"} <= loaded  # the check sees the modules that were imported
     assert not loaded & set(absent), f"{code!r} imported {sorted(loaded & set(absent))}"

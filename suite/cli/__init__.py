@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import importlib
 import importlib.util
+import os
 import sys
 from collections.abc import Sequence
 from pathlib import Path
@@ -33,10 +34,12 @@ COMMANDS = {
 def main(argv: Sequence[str] | None = None) -> int:
     args = build_parser().parse_args(_join_negative_values(sys.argv[1:] if argv is None else argv))
     # one torch thread per process for every command (parallelism is --n-jobs worker processes): on 2 cores
-    # 8 seeds x 300 iterations took 84 s with torch's default threads on a loaded machine, 3.6 s with one
-    import torch
-
-    torch.set_num_threads(1)
+    # 8 seeds x 300 iterations took 84 s with torch's default threads on a loaded machine, 3.6 s with one. torch
+    # sizes its pool from OMP_NUM_THREADS when it is imported, which a command that trains nothing never does
+    if "torch" in sys.modules:
+        sys.modules["torch"].set_num_threads(1)
+    else:
+        os.environ["OMP_NUM_THREADS"] = "1"
     shadowed = _shadowing_folder()
     if shadowed:
         print(f"obsbench: error: {shadowed}", file=sys.stderr)

@@ -265,6 +265,14 @@ class Kind:
     problem_with: Callable[[object], str | None]
 
 
+def _may_declare(file: Path, attribute: str) -> bool:
+    """Whether a built-in module's source names ``attribute`` at all (a package or an unreadable file: assume so)."""
+    try:
+        return attribute in file.read_text(encoding="utf-8")
+    except (OSError, UnicodeDecodeError):
+        return True
+
+
 def build_registry(kind: Kind, sources: PluginSources) -> Registry:
     """The registry of ``kind`` from the built-in package, the plug-in paths and the entry points of ``sources``."""
     found: list[tuple[str, object, Origin]] = []
@@ -291,6 +299,8 @@ def build_registry(kind: Kind, sources: PluginSources) -> Registry:
             continue
         file = str(Path(info.module_finder.path) / f"{info.name}.py")
         dotted = f"{kind.package}.{info.name}"
+        if not _may_declare(Path(file), kind.attribute):
+            continue  # a helper module (a kernel, a base class): importing it would only cost its imports
         try:
             module = _contained(lambda dotted=dotted: importlib.import_module(dotted))
         except PluginLoadError as error:  # a plug-in's own bug: reported with its file, never fatal to the others
