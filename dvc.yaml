@@ -70,6 +70,7 @@ stages:
       - solvers/__init__.py
       - solvers/base.py
       - solvers/levenberg_marquardt.py
+      - solvers/lm_options.py
       - solvers/network.py
       - solvers/pinn.py
       - solvers/pinn_kernel.py

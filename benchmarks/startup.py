@@ -1,10 +1,11 @@
 """Start-up cost of the command line: ``python benchmarks/startup.py [--rounds 5]``.
 
 Runs each command as a whole process, interleaved over rounds, and reads its CPU time (user + system, from
-``getrusage`` of the finished child) beside the interpreter alone and the imports it cannot avoid: torch (every
-problem is written in torch, so a command that builds a problem imports it), numba, pandas and numpy with
-scipy.linalg. Every sub-command's ``--help`` is timed too. Each
-command also reports which of the heavy packages it imported. Writes reports/benchmarks/startup.{json,md}.
+``getrusage`` of the finished child) beside the interpreter alone and the imports a command may need: numpy (every
+command), pyarrow's parquet reader (``runs``), scipy.integrate (duffing-bb's simulator, which ``problems``
+linearizes), and the heavy ones a command that trains nothing should not load: torch, numba, pandas. Every
+sub-command's ``--help`` is timed too, and each command reports which of the heavy packages it imported. Writes
+reports/benchmarks/startup.{json,md}.
 """
 
 from __future__ import annotations
@@ -19,10 +20,13 @@ from pathlib import Path
 import numpy as np
 
 ROOT = Path(__file__).resolve().parents[1]
-HEAVY = ("torch", "numba", "scipy", "pandas", "mlflow", "dvc", "matplotlib", "seaborn", "joblib")
+HEAVY = ("torch", "numba", "scipy", "pandas", "pyarrow", "mlflow", "dvc", "matplotlib", "seaborn", "joblib")
 # name -> the Python statement the process runs
 FLOORS = {
     "python (interpreter alone)": "pass",
+    "import numpy": "import numpy",
+    "import numpy, pyarrow.parquet": "import numpy, pyarrow.parquet",
+    "import numpy, scipy.integrate": "import numpy, scipy.integrate",
     "import numpy, scipy.linalg": "import numpy, scipy.linalg",
     "import torch": "import torch",
     "import numba": "import numba",
@@ -38,7 +42,7 @@ COMMANDS = {
         *(f"{command} --help" for command in SUBCOMMANDS),
         "solvers",
         "problems",
-        "runs",
+        "runs --store results/fast",
         "solve --problem bp1 --solver power-series --order 6",
     )
 }

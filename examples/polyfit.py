@@ -21,7 +21,6 @@ from types import MappingProxyType
 from typing import ClassVar
 
 import numpy as np
-import torch
 
 from problems.base import ProblemBase
 from solvers.base import Solution, Solver, Status
@@ -53,6 +52,8 @@ class PolynomialMap:
         return self.monomials(x) @ self.coefficients.T
 
     def torch(self, x: torch.Tensor) -> torch.Tensor:
+        import torch  # here: loading the plug-in (obsbench solvers, runs) then costs no torch import
+
         powers = torch.as_tensor(self.powers, dtype=x.dtype)
         monomials = torch.prod(x[..., None, :] ** powers, dim=-1)
         return monomials @ torch.as_tensor(self.coefficients, dtype=x.dtype).T

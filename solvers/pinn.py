@@ -25,7 +25,6 @@ from typing import TYPE_CHECKING, ClassVar
 
 import numpy as np
 from threadpoolctl import threadpool_limits
-from tqdm.auto import tqdm
 
 from problems.base import ProblemBase
 from solvers.base import Solution, Solver, Status
@@ -434,6 +433,8 @@ class PinnSolver(Solver):
         theta = torch.as_tensor(np.stack([architecture.initial_parameters(start, self.init) for start in starts]))
         stats = [{"stages": [], "iterations": 0, "evaluations": 0} for _ in starts]
         schedule = self.stages_for(problem)
+        from tqdm.auto import tqdm  # here: it imports asyncio, 70 ms of every command's start-up
+
         bar = tqdm(
             schedule,
             desc=f"{self.name} {problem.name} ({len(seeds)} seeds)",

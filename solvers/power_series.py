@@ -19,17 +19,19 @@ from dataclasses import dataclass
 from types import MappingProxyType
 from typing import TYPE_CHECKING, ClassVar
 
-import mpmath
 import numpy as np
 
 from problems.base import ModelProblem, ProblemBase
 from solvers.base import Solution, Solver, Status
 from suite.core.errors import ConfigError, require_integer
+from suite.core.lazy import lazy_module
 from suite.core.linearization import RESONANCE_WARN
 from suite.core.taylor import Jet, MonomialBasis, basis, to_multiprecision
 
 if TYPE_CHECKING:
     import torch
+
+mpmath = lazy_module("mpmath")  # imported by a multiprecision solve (digits=...)
 
 
 class IllConditionedDegreeWarning(UserWarning):

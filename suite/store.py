@@ -20,16 +20,18 @@ from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
-import pandas as pd
 from filelock import FileLock
 
 from problems import problem_registry
 from solvers import solver_registry
-from solvers.base import LEGACY_STATUSES
+from solvers.base import LEGACY_STATUSES, USABLE_STATUSES
 from suite.core.errors import ObsbenchError, StoreError, UnknownNameError
+from suite.core.lazy import lazy_module
 from suite.core.metrics import metric_names
 from suite.experiment import Experiment
 from suite.run_options import DEFAULT_STORE
+
+pd = lazy_module("pandas")  # a store's summary (obsbench runs) is read with pyarrow alone
 
 RECORD_KEYS = (
     "problem",
@@ -84,23 +86,7 @@ class ResultStore:
     @staticmethod
     def read_file(path: Path) -> pd.DataFrame:
         """A store file, or StoreError naming it and the way out."""
-
-        def unreadable(reason: str) -> StoreError:
-            return StoreError(
-                f"results file {path} is unreadable ({reason}). It was left untouched. "
-                f"To recompute its repeats, move it aside (mv '{path}' '{path}.bad') and run again; "
-                f"if it is tracked by DVC, `dvc checkout` restores the last committed version"
-            )
-
-        # one open() of one inode: pyarrow opens a path more than once, and a writer's rename between
-        # those opens would pair the old file's footer with the new file's pages
-        try:
-            data = Path(path).read_bytes()
-        except OSError as error:  # a directory named *.parquet, a file without read permission
-            raise unreadable(f"{type(error).__name__}: {error.strerror or error}") from None
-        if len(data) < 12 or data[:4] != PARQUET_MAGIC or data[-4:] != PARQUET_MAGIC:
-            # a cheap check with a plain reason, before pyarrow parses a footer that is not there
-            raise unreadable("not a whole parquet file: it does not begin and end with PAR1")
+        data, unreadable = _file_bytes(Path(path))
         failure = None
         try:
             # decoded in this thread (use_threads=False, pre_buffer=False): a failed read then leaves no task of
@@ -116,9 +102,43 @@ class ResultStore:
             # a reader that lives into interpreter shutdown aborts the process (apache/arrow#34314)
             gc.collect()
             raise unreadable(failure)
-        _check_schema(frame, Path(path), unreadable)
+        _check_schema(_Header.of_frame(frame), Path(path), unreadable)
         frame["status"] = frame["status"].replace(LEGACY_STATUSES)  # e.g. not_converged, now budget
         return frame
+
+    @staticmethod
+    def read_summary(path: Path) -> StoreSummary:
+        """What ``obsbench runs`` lists of a store file, read with pyarrow alone (no pandas) and checked as
+        :meth:`read_file` checks the whole file; StoreError likewise."""
+        import pyarrow.parquet as pq
+
+        data, unreadable = _file_bytes(Path(path))
+        failure = None
+        try:
+            # ParquetFile.read, not pq.read_table: the dataset reader behind read_table imports pandas; every
+            # column is read, so that every page's checksum is verified as read_file verifies it
+            parquet = pq.ParquetFile(io.BytesIO(data), page_checksum_verification=True, pre_buffer=False)
+            table = parquet.read(use_threads=False)
+            names = table.schema.names
+            wanted = [key for key in (*RECORD_KEYS, "T1_Linf") if key in names]
+            columns = {name: table.column(name).to_pylist() for name in wanted}
+            repeat_type = str(table.schema.field("repeat").type) if "repeat" in names else ""
+        except Exception as error:  # pyarrow raises several types for damaged files
+            failure = f"{type(error).__name__}: {error}"
+        if failure is not None:
+            gc.collect()  # as in read_file
+            raise unreadable(failure)
+        rows = table.num_rows
+        header = _Header(
+            tuple(names), rows, repeat_type.startswith(("int", "uint")), {key: columns[key] for key in wanted}
+        )
+        _check_schema(header, Path(path), unreadable)
+        statuses = [LEGACY_STATUSES.get(status, status) for status in columns["status"]]
+        usable = [i for i, status in enumerate(statuses) if status in USABLE_STATUSES]
+        errors = np.array([columns["T1_Linf"][i] for i in usable], dtype=np.float64)  # None (null) -> NaN
+        errors = errors[~np.isnan(errors)]  # as pandas' median: NaN (no closed-form T) skipped
+        median = float(np.median(errors)) if errors.size else float("nan")
+        return StoreSummary(str(columns["label"][0]), rows, rows - len(usable), median)
 
     def load(self, experiment: Experiment) -> pd.DataFrame:
         """The experiment's stored repeats (all of them, also beyond experiment.repeats), sorted by repeat."""
@@ -195,44 +215,94 @@ class ResultStore:
             yield from sorted(root.rglob("*.parquet"))  # also the pipeline's per-experiment stores below results/
 
 
-def _check_schema(frame: pd.DataFrame, path: Path, unreadable) -> None:
+def _file_bytes(path: Path):
+    """A store file's bytes, checked to be a whole parquet file, and the error that names it and the way out."""
+
+    def unreadable(reason: str) -> StoreError:
+        return StoreError(
+            f"results file {path} is unreadable ({reason}). It was left untouched. "
+            f"To recompute its repeats, move it aside (mv '{path}' '{path}.bad') and run again; "
+            f"if it is tracked by DVC, `dvc checkout` restores the last committed version"
+        )
+
+    # one open() of one inode: pyarrow opens a path more than once, and a writer's rename between
+    # those opens would pair the old file's footer with the new file's pages
+    try:
+        data = path.read_bytes()
+    except OSError as error:  # a directory named *.parquet, a file without read permission
+        raise unreadable(f"{type(error).__name__}: {error.strerror or error}") from None
+    if len(data) < 12 or data[:4] != PARQUET_MAGIC or data[-4:] != PARQUET_MAGIC:
+        # a cheap check with a plain reason, before pyarrow parses a footer that is not there
+        raise unreadable("not a whole parquet file: it does not begin and end with PAR1")
+    return data, unreadable
+
+
+@dataclass(frozen=True)
+class StoreSummary:
+    """One store file as ``obsbench runs`` lists it."""
+
+    label: str
+    repeats: int
+    failed: int
+    median_T1_Linf: float  # over the usable repeats; NaN without a closed-form T or without usable repeats
+
+
+@dataclass(frozen=True)
+class _Header:
+    """What the schema check reads of a store file: its column names, row count, whether repeats are integers,
+    and the values of the record columns (from a pandas frame or a pyarrow table alike)."""
+
+    columns: tuple[str, ...]
+    rows: int
+    integer_repeats: bool
+    values: dict[str, list]
+
+    @classmethod
+    def of_frame(cls, frame: pd.DataFrame) -> _Header:
+        keys = [key for key in RECORD_KEYS if key in frame.columns]
+        integer = "repeat" in frame.columns and pd.api.types.is_integer_dtype(frame["repeat"])
+        return cls(tuple(frame.columns), len(frame), integer, {key: frame[key].tolist() for key in keys})
+
+
+def _check_schema(header: _Header, path: Path, unreadable) -> None:
     """What every reader relies on, checked once here: the record columns, at least one row, integer repeats,
     one experiment whose settings parse, the metric columns of its problem, and that the file is the one its
     name says (a copied or renamed file would be read as another experiment's)."""
-    missing = [key for key in RECORD_KEYS if key not in frame.columns]
+    missing = [key for key in RECORD_KEYS if key not in header.columns]
     if missing:
         raise unreadable(f"it lacks the columns {', '.join(missing)}")
-    if frame.empty:
+    if header.rows == 0:
         raise unreadable("it holds no repeats")
-    if not pd.api.types.is_integer_dtype(frame["repeat"]):
-        raise unreadable(f"its repeat column holds {frame['repeat'].dtype}, not integers")
+    if not header.integer_repeats:
+        raise unreadable("its repeat column does not hold integers")
     for key in ("problem", "solver", "config", "root_seed"):
-        if frame[key].nunique(dropna=False) != 1:
+        if len({repr(value) for value in header.values[key]}) != 1:
             raise unreadable(f"its rows belong to more than one experiment (several values of {key})")
+    first = {key: values[0] for key, values in header.values.items()}
     try:
-        settings = json.loads(frame["config"].iloc[0])
+        settings = json.loads(first["config"])
         if not isinstance(settings, dict):
             raise ValueError("not a JSON object")
     except ValueError as error:
         raise unreadable(f"its config is not the JSON of the settings ({error})") from None
-    problem = str(frame["problem"].iloc[0])
+    problem = str(first["problem"])
     try:
         n = problem_registry()[problem].n
     except UnknownNameError:
         raise _unregistered(path, "problem", problem) from None
-    absent = [name for name in metric_names(n) if name not in frame.columns]
+    absent = [name for name in metric_names(n) if name not in header.columns]
     if absent:
         raise unreadable(f"it lacks the metric columns {', '.join(absent)}")
-    solver = str(frame["solver"].iloc[0])
+    solver = str(first["solver"])
     if solver not in solver_registry():
         raise _unregistered(path, "solver", solver)
     try:
-        expected = Path(problem) / f"{experiment_of(frame).slug}.parquet"
+        expected = Path(problem) / f"{_experiment_of_row(first, header.rows).slug}.parquet"
     except ObsbenchError as error:  # an unknown option, a value out of range
         raise unreadable(str(error)) from None
     if path.parent.name != expected.parent.name or path.name != expected.name:
         here = f"{path.parent.name}/{path.name}"
-        raise unreadable(f"it holds {frame['label'].iloc[0]}, whose file is {expected}, not {here}")
+        raise unreadable(f"it holds {first['label']}, whose file is {expected}, not {here}")
 
 
 def _unregistered(path: Path, kind: str, name: str) -> StoreError:
@@ -275,12 +345,15 @@ def parameter_matrix(frame: pd.DataFrame) -> tuple[np.ndarray, np.ndarray]:
 
 def experiment_of(frame: pd.DataFrame) -> Experiment:
     """The experiment a store file's rows belong to (repeats = how many rows it holds)."""
-    first = frame.iloc[0]
+    return _experiment_of_row(frame.iloc[0], len(frame))
+
+
+def _experiment_of_row(first, rows: int) -> Experiment:
     settings = tuple(sorted(json.loads(first["config"]).items()))
     return Experiment(
         str(first["problem"]),
         str(first["solver"]),
-        len(frame),
+        rows,
         int(first["root_seed"]),
         settings,
         str(first["code_version"] or ""),

@@ -90,6 +90,8 @@ NUMERICAL = ("torch", "numba", "pandas")
         # scipy's solve_ivp, so scipy may load)
         ("from suite.cli import main; main(['solvers'])", (*HEAVY, *NUMERICAL, "scipy")),
         ("from suite.cli import main; main(['problems'])", (*HEAVY, *NUMERICAL)),
+        # the store's listing reads parquet with pyarrow alone
+        ("from suite.cli import main; main(['runs', '--store', 'results/fast'])", (*HEAVY, *NUMERICAL, "scipy")),
         # a pipeline stage process loads only its own stage: the experiment stages do not load matplotlib
         ("import suite.pipeline.__main__, suite.pipeline.experiment_stage", ("matplotlib", "seaborn", "dvc")),
     ],

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import contextlib
 import io
+import math
 import os
 import shutil
 import signal
@@ -876,3 +877,34 @@ def test_a_plugin_that_raises_keyboard_interrupt_is_contained_but_the_users_ctrl
 
     with pytest.raises(KeyboardInterrupt):
         _contained(pressed_during_import)
+
+
+def test_the_pyarrow_summary_lists_every_committed_store_as_the_pandas_reader_does(monkeypatch):
+    # obsbench runs reads each file with pyarrow alone (no pandas: start-up); it must agree with read_file, the
+    # reader every other command uses, on what it shows: label, repeats, failed repeats, median Linf(T1)
+    from solvers.base import USABLE_STATUSES
+
+    monkeypatch.setenv("OBSBENCH_PLUGINS", str(ROOT / "examples"))
+    paths = sorted((ROOT / "results").rglob("*.parquet"))
+    assert len(paths) >= 30  # every profile and study (36 files when written)
+    for path in paths:
+        frame = ResultStore.read_file(path)
+        summary = ResultStore.read_summary(path)
+        usable = frame[frame["status"].isin(USABLE_STATUSES)]
+        expected = usable["T1_Linf"].median() if len(usable) else float("nan")
+        assert (summary.label, summary.repeats, summary.failed) == (frame["label"].iloc[0], len(frame),
+                                                                    len(frame) - len(usable)), path  # fmt: skip
+        assert summary.median_T1_Linf == expected or (math.isnan(expected) and math.isnan(summary.median_T1_Linf))
+
+
+@pytest.mark.parametrize("damage", ["truncate", "garble", "inside"])
+def test_the_summary_refuses_a_damaged_file_as_read_file_does(tmp_path, damage):
+    store = ResultStore(tmp_path / "results")
+    run_experiment(experiment(2), store)
+    path = store.path(experiment(2))
+    path.write_bytes(damaged_copy(path.read_bytes(), damage))
+    with pytest.raises(StoreError) as by_frame:
+        ResultStore.read_file(path)
+    with pytest.raises(StoreError) as by_summary:
+        ResultStore.read_summary(path)
+    assert str(by_summary.value) == str(by_frame.value) and "move it aside" in str(by_summary.value)

@@ -25,7 +25,7 @@ COMMANDS = {
     "solve": ("solve", "command_solve"),
     "observe": ("observe", "command_observe"),
     "run": ("run", "command_run"),
-    "runs": ("run", "command_runs"),
+    "runs": ("runs", "command_runs"),
     "sync": ("run", "command_sync"),
     "restamp": ("run", "command_restamp"),
 }
@@ -61,6 +61,9 @@ def main(argv: Sequence[str] | None = None) -> int:
             message += "; every finished chunk of repeats is in the results store; run the same command again to resume"
         print(message, file=sys.stderr)
         return 130
+    except BrokenPipeError:  # the reader left (obsbench runs | head): nothing more to say, and no traceback
+        sys.stdout = open(os.devnull, "w")  # noqa: SIM115 - Python flushes stdout again at exit
+        return 0
     finally:
         _stop_workers()  # its workers end with the command (after Ctrl-C: already stopped)
 

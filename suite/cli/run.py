@@ -6,14 +6,12 @@ import argparse
 import contextlib
 from pathlib import Path
 
-import numpy as np
 from tqdm.auto import tqdm
 
 from problems import get_problem
 from solvers.base import USABLE_STATUSES
-from suite.cli.common import aligned, budget_hint, relative_error, warn
+from suite.cli.common import budget_hint, relative_error, warn
 from suite.core import config
-from suite.core.errors import StoreError
 from suite.core.grids import evaluation_grid
 from suite.core.metrics import Summary, metric_names
 from suite.experiment import Experiment
@@ -74,35 +72,6 @@ def command_run(args: argparse.Namespace) -> int:
     if run.uri is not None:
         print(f"  logged to MLflow ({run.uri}): {run.children_logged} new repeat runs, {run.logging_seconds:.1f} s")
     return 0
-
-
-def command_runs(args: argparse.Namespace) -> int:
-    store = ResultStore(Path(args.store))
-    broken = 0
-    rows = []
-    for path in store.files():
-        try:
-            frame = store.read_file(path)
-        except StoreError as error:
-            warn(str(error))
-            broken += 1
-            continue
-        usable = frame[frame["status"].isin(USABLE_STATUSES)]
-        error = usable["T1_Linf"].median() if len(usable) else float("nan")
-        rows.append(
-            [
-                str(frame["label"].iloc[0]),
-                str(len(frame)),
-                str(len(frame) - len(usable)),
-                f"{error:.3e}" if np.isfinite(error) else "–",  # no closed-form T: no error to show
-                str(path),
-            ]
-        )
-    if not rows and not broken:
-        print(f"no results in {args.store}/")
-    elif rows:
-        print("\n".join(aligned([["experiment", "repeats", "failed", "median Linf(T1)", "file"], *rows], {1, 2, 3})))
-    return 1 if broken else 0
 
 
 def command_sync(args: argparse.Namespace) -> int:

@@ -51,10 +51,10 @@ def command_solve(args: argparse.Namespace) -> int:
     overrides = config.parse_assignments(args.set)
     if args.order is not None:
         overrides["order"] = str(args.order)
-    # the same validation and the same seeds as `obsbench run` (repeat i of root seed --seed)
-    experiment = Experiment.create(
-        args.problem, args.solver, args.repeats, args.seed, overrides, code_digest(args.problem, args.solver)
-    )
+    # the same validation and the same seeds as `obsbench run` (repeat i of root seed --seed); the code's digest
+    # (parsing every file the experiment imports) only where MLflow gets the repeats
+    digest = code_digest(args.problem, args.solver) if args.track else ""
+    experiment = Experiment.create(args.problem, args.solver, args.repeats, args.seed, overrides, digest)
     problem, solver = experiment.build()
     seeds = [experiment.seed(i) for i in range(experiment.repeats)]
     session = None

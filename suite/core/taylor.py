@@ -19,8 +19,11 @@ from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from functools import cache, cached_property
 
-import mpmath
 import numpy as np
+
+from suite.core.lazy import lazy_module
+
+mpmath = lazy_module("mpmath")  # imported by the first multiprecision jet (digits=...), not by float64 ones
 
 
 @dataclass(frozen=True)
@@ -82,9 +85,14 @@ def basis(n: int, order: int) -> MonomialBasis:
     return MonomialBasis(n, order)
 
 
+def _is_multiprecision(value: object) -> bool:
+    """An mpmath number, known without importing mpmath (a float64 jet never meets one)."""
+    return type(value).__module__.startswith("mpmath")
+
+
 def _lib(c):
     """math for floats, mpmath for multiprecision constants."""
-    return mpmath if isinstance(c, mpmath.mpf) else math
+    return mpmath if _is_multiprecision(c) else math
 
 
 def _series_exp(c, order: int) -> list:
@@ -102,7 +110,7 @@ def _series_power(p: float) -> Callable:
     def coefficients(c, order: int) -> list:
         if c == 0:
             raise ValueError(f"power {p} of a series whose constant term is 0 is not analytic there")
-        exponent = mpmath.mpf(p) if isinstance(c, mpmath.mpf) else p
+        exponent = mpmath.mpf(p) if _is_multiprecision(c) else p
         out, binom = [], 1
         for k in range(order + 1):
             out.append(binom * c ** (exponent - k))
