@@ -167,3 +167,23 @@ def test_maps_written_with_torch_are_refused_with_the_fix_unless_declared():
     np.testing.assert_allclose(declared.step(points), expected, rtol=0, atol=1e-16)  # sin: an ulp apart at most
     with pytest.raises(ConfigError, match="torch_maps must be True or False"):
         ModelProblem(name="x", torch_maps="yes", **fields)
+
+
+def test_maps_written_with_numpy_functions_are_refused_with_the_fix_and_the_listing_goes_on(capsys, monkeypatch):
+    from suite import cli
+    from suite.cli import catalog
+    from suite.core.linearization import check_assumptions
+
+    def phi(x):
+        return np.stack([0.5 * np.sin(x[..., 0]), 0.25 * x[..., 1]], axis=-1)  # numpy's own sin: no jets
+
+    numpy_maps = ModelProblem(name="numpy-maps", description="", n=2, A=np.diag([0.3, 0.2]), domain_lower=-0.5,
+                              phi=phi, h=lambda x: x[..., 0], b=lambda y: np.stack([y, y], axis=-1))  # fmt: skip
+    assert np.allclose(numpy_maps.step(np.zeros((1, 2))), 0)  # the numbers themselves come out
+    with pytest.raises(ConfigError, match=r"'numpy-maps': its maps do not run on Taylor jets .*array_namespace"):
+        check_assumptions(numpy_maps)
+    registry = {"numpy-maps": numpy_maps, "bp2": get_problem("bp2")}
+    monkeypatch.setattr(catalog, "problem_registry", lambda: type("R", (dict,), {"broken": {}})(registry))
+    assert catalog.command_problems(cli.build_parser().parse_args(["problems"])) == 0
+    out = capsys.readouterr().out
+    assert "REFUSED: problem 'numpy-maps': its maps do not run on Taylor jets" in out and "bp2 [model]" in out

@@ -7,6 +7,7 @@ import argparse
 from problems import problem_registry
 from solvers import solver_registry
 from suite.core import config
+from suite.core.errors import ObsbenchError
 from suite.core.linearization import check_assumptions
 
 
@@ -14,7 +15,10 @@ def command_problems(args: argparse.Namespace) -> int:
     registry = problem_registry()
     for name, problem in registry.items():
         print(f"{name} [{problem.kind}] n={problem.n} domain={problem.box.text()}: {problem.description}")
-        print(check_assumptions(problem, order=args.order).text())
+        try:
+            print(check_assumptions(problem, order=args.order).text())
+        except ObsbenchError as error:  # one problem's fault (maps that do not expand): the others are listed
+            print(f"  REFUSED: {error}")
         print()
     for file, why in registry.broken.items():
         print(f"{file}: REFUSED, the file does not load: {why}\n")

@@ -21,9 +21,9 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
-from suite.core.errors import AssumptionError, NonFiniteMapError
+from suite.core.errors import AssumptionError, ConfigError, NonFiniteMapError
 from suite.core.grids import TRAIN_POINTS_PER_AXIS, evaluation_grid, training_grid
-from suite.core.taylor import Jet
+from suite.core.taylor import Jet, JetNamespace
 
 if TYPE_CHECKING:  # for the annotations only: the bottom layer imports nothing above it at run time
     from problems.base import ProblemBase
@@ -66,9 +66,16 @@ def linearize(problem: ProblemBase) -> Linearization:
     if problem.kind == "model":
         x = Jet.variables(n, 1)
         y = Jet.variables(1, 1)[0]
-        F = _first_order(problem.phi(x), n, (n,))
-        H = _first_order(problem.h(x), n, ()).reshape(1, n)
-        B = _first_order(problem.b(y), 1, (n,))
+        try:
+            F = _first_order(problem.phi(x), n, (n,))
+            H = _first_order(problem.h(x), n, ()).reshape(1, n)
+            B = _first_order(problem.b(y), 1, (n,))
+        except (TypeError, AttributeError) as error:  # e.g. np.exp(jet): a map written with numpy's functions
+            raise ConfigError(
+                f"problem {problem.name!r}: its maps do not run on Taylor jets ({type(error).__name__}: {error}); "
+                "write them with the namespace of their argument, xp = array_namespace(x) (problems.base), not "
+                f"with numpy's own functions, and with what a jet supports: {', '.join(JetNamespace.supported())}"
+            ) from None
         return Linearization(F=F, H=H, B=B, method="Taylor jets (exact first-order coefficients)")
     if problem.kind == "black-box":
         F = _central_difference(lambda v: problem.simulate(v[None])[0], np.zeros(n))
