@@ -130,7 +130,11 @@ class ResultStore:
             raise unreadable(failure)
         rows = table.num_rows
         header = _Header(
-            tuple(names), rows, repeat_type.startswith(("int", "uint")), {key: columns[key] for key in wanted}
+            tuple(names),
+            rows,
+            repeat_type,
+            repeat_type.startswith(("int", "uint")),
+            {key: columns[key] for key in wanted},
         )
         _check_schema(header, Path(path), unreadable)
         statuses = [LEGACY_STATUSES.get(status, status) for status in columns["status"]]
@@ -254,14 +258,17 @@ class _Header:
 
     columns: tuple[str, ...]
     rows: int
+    repeat_type: str  # the repeat column's type, as its reader names it ("" without such a column)
     integer_repeats: bool
     values: dict[str, list]
 
     @classmethod
     def of_frame(cls, frame: pd.DataFrame) -> _Header:
         keys = [key for key in RECORD_KEYS if key in frame.columns]
-        integer = "repeat" in frame.columns and pd.api.types.is_integer_dtype(frame["repeat"])
-        return cls(tuple(frame.columns), len(frame), integer, {key: frame[key].tolist() for key in keys})
+        present = "repeat" in frame.columns
+        integer = present and pd.api.types.is_integer_dtype(frame["repeat"])
+        kind = str(frame["repeat"].dtype) if present else ""
+        return cls(tuple(frame.columns), len(frame), kind, integer, {key: frame[key].tolist() for key in keys})
 
 
 def _check_schema(header: _Header, path: Path, unreadable) -> None:
@@ -274,7 +281,7 @@ def _check_schema(header: _Header, path: Path, unreadable) -> None:
     if header.rows == 0:
         raise unreadable("it holds no repeats")
     if not header.integer_repeats:
-        raise unreadable("its repeat column does not hold integers")
+        raise unreadable(f"its repeat column holds {header.repeat_type}, not integers")
     for key in ("problem", "solver", "config", "root_seed"):
         if len({repr(value) for value in header.values[key]}) != 1:
             raise unreadable(f"its rows belong to more than one experiment (several values of {key})")

@@ -656,8 +656,9 @@ def test_every_store_reader_refuses_a_damaged_or_foreign_file_by_name(tmp_path, 
     (path,) = (tmp_path / "r").rglob("*.parquet")
     damage(path)
     (target,) = (tmp_path / "r").rglob("*.parquet")
-    with pytest.raises(StoreError, match=reason):
-        ResultStore.read_file(target)
+    for reader in (ResultStore.read_file, ResultStore.read_summary):  # the pandas reader and runs' pyarrow one
+        with pytest.raises(StoreError, match=reason):
+            reader(target)
     for command in (["runs"], ["sync", "--tracking-uri", f"sqlite:///{tmp_path / 'm.db'}"], ["restamp"]):
         arguments = [sys.executable, "-m", "suite.cli", *command, "--store", str(tmp_path / "r")]
         result = subprocess.run(arguments, cwd=tmp_path, env=environment(), capture_output=True, text=True, timeout=120)
