@@ -120,7 +120,7 @@ class ResultStore:
             parquet = pq.ParquetFile(io.BytesIO(data), page_checksum_verification=True, pre_buffer=False)
             table = parquet.read(use_threads=False)
             names = table.schema.names
-            wanted = [key for key in (*RECORD_KEYS, "T1_Linf") if key in names]
+            wanted = [key for key in (*_IDENTITY_KEYS, "status", "T1_Linf") if key in names]
             columns = {name: table.column(name).to_pylist() for name in wanted}
             repeat_type = str(table.schema.field("repeat").type) if "repeat" in names else ""
         except Exception as error:  # pyarrow raises several types for damaged files
@@ -129,13 +129,7 @@ class ResultStore:
             gc.collect()  # as in read_file
             raise unreadable(failure)
         rows = table.num_rows
-        header = _Header(
-            tuple(names),
-            rows,
-            repeat_type,
-            repeat_type.startswith(("int", "uint")),
-            {key: columns[key] for key in wanted},
-        )
+        header = _Header(tuple(names), rows, repeat_type, repeat_type.startswith(("int", "uint")), columns)
         _check_schema(header, Path(path), unreadable)
         statuses = [LEGACY_STATUSES.get(status, status) for status in columns["status"]]
         usable = [i for i, status in enumerate(statuses) if status in USABLE_STATUSES]
@@ -251,10 +245,14 @@ class StoreSummary:
     median_T1_Linf: float  # over the usable repeats; NaN without a closed-form T or without usable repeats
 
 
+# the columns whose values the schema check reads: they name the experiment a file holds
+_IDENTITY_KEYS = ("problem", "solver", "label", "config", "code_version", "root_seed")
+
+
 @dataclass(frozen=True)
 class _Header:
     """What the schema check reads of a store file: its column names, row count, whether repeats are integers,
-    and the values of the record columns (from a pandas frame or a pyarrow table alike)."""
+    and the values of the columns that name its experiment (from a pandas frame or a pyarrow table alike)."""
 
     columns: tuple[str, ...]
     rows: int
@@ -264,7 +262,7 @@ class _Header:
 
     @classmethod
     def of_frame(cls, frame: pd.DataFrame) -> _Header:
-        keys = [key for key in RECORD_KEYS if key in frame.columns]
+        keys = [key for key in _IDENTITY_KEYS if key in frame.columns]
         present = "repeat" in frame.columns
         integer = present and pd.api.types.is_integer_dtype(frame["repeat"])
         kind = str(frame["repeat"].dtype) if present else ""
