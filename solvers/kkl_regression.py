@@ -372,10 +372,9 @@ def output_scaled(architecture: Architecture, theta: np.ndarray, scale: np.ndarr
     """``theta`` with its last layer's rows (weights and bias) times ``scale``: the network s * N(x) (its fixed
     linear part, which is not a parameter, apart)."""
     theta = np.array(theta, dtype=np.float64)
-    n, width = architecture.n, architecture.widths[-1]
-    start = architecture.parameter_count - n * (width + 1)
-    weights = theta[start : start + n * width].reshape(n, width) * scale[:, None]
-    theta[start:] = np.concatenate([weights.ravel(), theta[start + n * width :] * scale])
+    weights, bias = architecture.unflatten(theta)[-1]  # views into theta
+    weights *= scale[:, None]
+    bias *= scale
     return theta
 
 

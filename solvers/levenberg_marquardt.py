@@ -170,21 +170,43 @@ def _dot(a, b, n):
     return total
 
 
+@njit(cache=True, fastmath={"reassoc", "contract", "nsz"}, error_model="numpy")
+def _dot4(L, i, j, sums):
+    """sums[k] = sum_q L[i + k, q] L[j, q], q < j, k < 4: four of ``_dot``'s products that share L[j], each
+    vectorised as ``_dot`` vectorises one (the same bits, measured; more rows at once do not keep them)."""
+    a0 = a1 = a2 = a3 = 0.0
+    for q in range(j):
+        v = L[j, q]
+        a0 += L[i, q] * v
+        a1 += L[i + 1, q] * v
+        a2 += L[i + 2, q] * v
+        a3 += L[i + 3, q] * v
+    sums[0], sums[1], sums[2], sums[3] = a0, a1, a2, a3
+
+
 @njit(cache=True, fastmath=False, error_model="numpy")
-def _cholesky_solve(normal, gradient, shift, L, y, step) -> bool:
-    """step = -(normal + diag(shift))^-1 gradient by Cholesky L L^T (left-looking: row dot products);
+def _cholesky_solve(normal, gradient, shift, L, y, step, sums) -> bool:
+    """step = -(normal + diag(shift))^-1 gradient by Cholesky L L^T (left-looking: row dot products, four rows
+    at a time against each earlier row, which loads it once for four; about 1.7x faster at P = 57);
     False where the matrix is not numerically positive definite."""
     P = gradient.shape[0]
-    for i in range(P):
-        for j in range(i + 1):
-            value = normal[i, j] - _dot(L[i], L[j], j)
-            if i == j:
-                value += shift[i]
-                if not value > 0.0:
-                    return False
-                L[i, i] = np.sqrt(value)
-            else:
-                L[i, j] = value / L[j, j]
+    for i0 in range(0, P, 4):
+        block = min(4, P - i0)
+        if block == 4:
+            for j in range(i0):
+                _dot4(L, i0, j, sums)
+                for k in range(4):
+                    L[i0 + k, j] = (normal[i0 + k, j] - sums[k]) / L[j, j]
+        for i in range(i0, i0 + block):
+            for j in range(i0 if block == 4 else 0, i + 1):
+                value = normal[i, j] - _dot(L[i], L[j], j)
+                if i == j:
+                    value += shift[i]
+                    if not value > 0.0:
+                        return False
+                    L[i, i] = np.sqrt(value)
+                else:
+                    L[i, j] = value / L[j, j]
     for i in range(P):
         y[i] = (-gradient[i] - _dot(L[i], y, i)) / L[i, i]
     for i in range(P):
@@ -221,6 +243,7 @@ def _propose(
     U = np.empty((P, P))
     y = np.empty(P)
     shift = np.empty(P)
+    sums = np.empty(4)
     count = 0
     for s in range(S):
         if reason[s] != RUNNING:
@@ -235,7 +258,7 @@ def _propose(
         while True:
             for p in range(P):
                 shift[p] = damping[s] * (1.0 if scaling == 0 else scale[s, p])
-            if _cholesky_solve(normal[s], gradient[s], shift, U, y, step[count]):
+            if _cholesky_solve(normal[s], gradient[s], shift, U, y, step[count], sums):
                 break
             if nielsen:
                 damping[s] *= growth[s]

@@ -29,8 +29,7 @@ from numba import njit
 from solvers.network import CHUNK, GRAM_PRODUCTS, Architecture
 
 ACTIVATION_CODES = {"sigmoid": 0, "tanh": 1}
-_NO_JACOBIAN = np.zeros((1, 1, 1))
-_NO_GRAM = np.zeros((1, 1, 1))
+_NO_ARRAY = np.zeros((1, 1, 1))  # the compiled loop's placeholder for a Jacobian or J^T J not asked for
 # how J^T J (with J^T r) is computed from [J r]^T (GRAM_PRODUCTS): "bmm", torch's general batched product (MKL),
 # every network of a CHUNK in one call; "syrk", numpy's symmetric rank-k update (its BLAS, OpenBLAS in the wheels)
 # one network at a time, half the FLOPs (benchmarks/gram_padding.py); "tiled", the compiled loop ``gram_tiled``,
@@ -612,7 +611,7 @@ class PinnLossKernel:
             np.ascontiguousarray(theta.numpy()),
             np.ascontiguousarray(rows.numpy(), dtype=np.int64),
             r.numpy(),
-            jt.numpy() if want_jacobian else _NO_JACOBIAN,
+            jt.numpy() if want_jacobian else _NO_ARRAY,
             want_jacobian,
         )
         return r, jt
@@ -636,7 +635,7 @@ class PinnLossKernel:
             r,
             jt,
             want_jacobian,
-            _NO_GRAM if gram is None else gram,
+            _NO_ARRAY if gram is None else gram,
             gram is not None,
         )
 

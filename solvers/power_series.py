@@ -25,7 +25,7 @@ from problems.base import ModelProblem, ProblemBase
 from solvers.base import Solution, Solver, Status
 from suite.core.errors import ConfigError, require_integer
 from suite.core.lazy import lazy_module
-from suite.core.linearization import RESONANCE_WARN
+from suite.core.linearization import RESONANCE_WARN, sylvester_operator
 from suite.core.taylor import Jet, MonomialBasis, basis, to_multiprecision
 
 if TYPE_CHECKING:
@@ -137,8 +137,7 @@ def _solve(problem: ModelProblem, order: int, digits: int | None, warn_below: fl
         P = Q[block, block]
         rhs = forcing.coeffs[:, block] - coefficients[:, : block.start] @ Q[: block.start, block]
         size = P.shape[0]
-        # vec(C P - A C) = (P^T kron I - I kron A) vec(C), column-major vec
-        operator = np.kron(P.T, np.eye(n)) - np.kron(np.eye(size), A)
+        operator = sylvester_operator(P, A)
         operator_float = operator.astype(float)
         solution = _solve_refined(operator, operator_float, rhs.reshape(-1, order="F"), digits)
         coefficients[:, block] = solution.reshape(n, size, order="F")

@@ -84,6 +84,26 @@ def test_batched_lm_solves_rosenbrock_from_every_start():
     assert result.iterations[3] <= result.iterations[0]  # the start at the minimum stops at once
 
 
+@pytest.mark.parametrize("P", [1, 3, 4, 5, 8, 57, 114])
+def test_the_damped_cholesky_solve_agrees_with_lapack_and_refuses_an_indefinite_matrix(P):
+    from solvers.levenberg_marquardt import _cholesky_solve
+
+    rng = np.random.default_rng(P)
+    J = rng.standard_normal((2 * P, P)) * np.exp(rng.uniform(-3, 3, P))
+    normal, gradient, shift = J.T @ J, rng.standard_normal(P), np.full(P, 1e-3)
+    L, y, step, sums = np.zeros((P, P)), np.empty(P), np.empty(P), np.empty(4)
+    assert _cholesky_solve(normal, gradient, shift, L, y, step, sums)
+    expected = np.linalg.solve(normal + np.diag(shift), -gradient)
+    # backward stable: the error is ~ eps times the condition number (at most ~1e9 here) relative to the step
+    condition = np.linalg.cond(normal + np.diag(shift))
+    assert np.max(np.abs(step - expected)) <= 1e-14 * condition * np.max(np.abs(expected))
+    factor = np.tril(L)
+    assert np.allclose(factor @ factor.T, normal + np.diag(shift), rtol=1e-12, atol=1e-12 * np.abs(normal).max())
+    indefinite = normal.copy()
+    indefinite[P - 1, P - 1] = -1.0  # the last pivot is negative
+    assert not _cholesky_solve(indefinite, gradient, np.zeros(P), L, y, step, sums)
+
+
 @pytest.mark.parametrize(
     "key, value, message",
     [

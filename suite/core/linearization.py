@@ -97,8 +97,14 @@ def sylvester_by_kronecker(linear: Linearization, A: np.ndarray) -> np.ndarray:
     numpy alone: the assumption report's, which must not cost scipy's import; it differs from
     sylvester_solution's in rounding only (the solvers' linear part is sylvester_solution's)."""
     n = len(A)
-    operator = np.kron(linear.F.T, np.eye(n)) - np.kron(np.eye(n), A)
+    operator = sylvester_operator(linear.F, A)
     return np.linalg.solve(operator, (linear.B @ linear.H).reshape(-1, order="F")).reshape(n, n, order="F")
+
+
+def sylvester_operator(P: np.ndarray, A: np.ndarray) -> np.ndarray:
+    """The matrix of C -> C P - A C (C with A's rows and P's columns) on column-major vec(C):
+    P^T kron I - I kron A. Object arrays (mpmath entries) stay object arrays."""
+    return np.kron(P.T, np.eye(len(A))) - np.kron(np.eye(len(P)), A)
 
 
 @dataclass(frozen=True)
