@@ -51,12 +51,9 @@ stages:
       cmd: bash scripts/pipeline-stage beyond --profile ${key}
       deps:
         - results/${key}
-        - suite/evaluation.py
-        - suite/observer.py
-        - suite/figures.py
-        - suite/reporting.py
-        - suite/pipeline/profiles.py
-        - suite/pipeline/beyond_stage.py
+        - solvers  # the code it runs: the numerical code and the whole engine (tests/test_pipeline_dependencies.py)
+        - problems
+        - suite
         - ${item}
       params:
         - profiles.${key}
@@ -76,11 +73,14 @@ stages:
       - solvers/pinn_kernel.py
       - solvers/pinn_greedy.py
       - solvers/pinn_adam.py
+      - problems/__init__.py
       - problems/base.py
       - problems/bp1.py
       - problems/bp2.py
+      - suite/__init__.py
       - suite/core
       - suite/evaluation.py
+      - suite/reporting.py
     outs:
       - reports/benchmarks/lm_vs_adam.json:
           cache: false
@@ -98,9 +98,9 @@ stages:
       cmd: bash scripts/pipeline-stage observer --profile ${item}
       deps:
         - results/${item}
-        - suite/observer.py
-        - suite/pipeline/profiles.py
-        - suite/pipeline/observer_stage.py
+        - solvers  # the code it runs: the numerical code and the whole engine (tests/test_pipeline_dependencies.py)
+        - problems
+        - suite
       params:
         - profiles.${item}.observer
       outs:
@@ -114,9 +114,9 @@ stages:
         - results  # a profile's `beside` table reads another profile's stores
         - reports/${item}/observer
         - reference/paper_tables.json
-        - suite/reporting.py
-        - suite/pipeline/profiles.py
-        - suite/pipeline/tables_stage.py
+        - solvers  # the code it runs: the numerical code and the whole engine (tests/test_pipeline_dependencies.py)
+        - problems
+        - suite
       params:
         - profiles.${item}
       outs:
@@ -132,10 +132,9 @@ stages:
       deps:
         - results/${item}
         - reports/${item}/observer
-        - suite/figures.py
-        - suite/pipeline/profiles.py
-        - suite/pipeline/figures_stage.py
-        - suite/pipeline/tables_stage.py  # the power-series orders curve
+        - solvers  # the code it runs: the numerical code and the whole engine (tests/test_pipeline_dependencies.py)
+        - problems
+        - suite
       params:
         - profiles.${item}
       outs:
@@ -158,13 +157,18 @@ stages:
         - reports/benchmarks/lm_vs_adam.tex
         - reports/benchmarks/lm_vs_adam.pdf
         - reports/beyond
+        - solvers  # the code it runs: the numerical code and the whole engine (tests/test_pipeline_dependencies.py)
+        - problems
+        - suite
       outs:
         - reports/${item}/report.pdf:
             cache: false
   plots-page:  # the offline HTML template of `dvc plots show` (.dvc/config's plots.html_template)
     cmd: bash scripts/pipeline-stage plots-page
     deps:
-      - suite/pipeline/plots_page.py
+      - solvers  # the code it runs (tests/test_pipeline_dependencies.py)
+      - problems
+      - suite
     outs:
       - reports/plots_template.html:
           cache: false

@@ -44,7 +44,7 @@ import numpy as np
 
 from problems.base import ProblemBase
 from solvers.lm_options import LMOptions, LMResult
-from solvers.network import CHUNK, INVARIANT_BLOCK, Architecture, as_numpy_map
+from solvers.network import CHUNK, Architecture, as_numpy_map
 from solvers.pinn import Anchor, PinnSolver, Stage, _memory_bytes
 from solvers.pinn_adam import AdamOptions, PinnAdam, adam
 from suite.core.box import Box
@@ -280,14 +280,7 @@ class TrajectoryRegression(PinnSolver):
             forcing = problem.injection(problem.output(grid))
         else:
             points, images, forcing = data.x, data.x, data.z / self.target_scale(problem)
-        padding = (-(2 * len(points) + 1)) % INVARIANT_BLOCK
-        blocks = [points, images, np.zeros((1 + padding, problem.n))]
-        start = sum(len(block) for block in blocks)
-        count = len(data.x) if self.equation_weight > 0 else 0
-        if count:
-            blocks += [data.x, np.zeros(((-count) % INVARIANT_BLOCK, problem.n))]
-        inputs = torch.as_tensor(np.vstack(blocks))
-        return Stage(box, inputs, torch.as_tensor(forcing), len(points), start, count)
+        return Stage.of(box, points, images, forcing, data.x if self.equation_weight > 0 else None)
 
     def loss_kernel(
         self,

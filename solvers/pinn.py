@@ -65,6 +65,19 @@ class Stage:
     anchor_start: int = 0
     anchor_count: int = 0
 
+    @classmethod
+    def of(cls, box: Box, points, images, forcing, anchors=None) -> Stage:
+        """The stage's inputs in one array: the points, their images and the origin, padded with further copies
+        of the origin to a multiple of INVARIANT_BLOCK rows (so that activations vectorise identically for every
+        batch size), then the anchor points (if any), padded likewise."""
+        n = points.shape[1]
+        blocks = [points, images, np.zeros((1 + (-(2 * len(points) + 1)) % INVARIANT_BLOCK, n))]
+        start = sum(len(block) for block in blocks)
+        count = 0 if anchors is None else len(anchors)
+        if count:
+            blocks += [anchors, np.zeros(((-count) % INVARIANT_BLOCK, n))]
+        return cls(box, torch.as_tensor(np.vstack(blocks)), torch.as_tensor(forcing), len(points), start, count)
+
 
 @dataclass(frozen=True)
 class Anchor:
@@ -300,18 +313,8 @@ class PinnSolver(Solver):
             points = np.vstack([grid, extra])
             images = np.vstack([images, problem.step(extra)])
             forcing = np.vstack([forcing, problem.injection(problem.output(extra))])
-        # points, their images, the origin; padded with further copies of the origin to a multiple of
-        # INVARIANT_BLOCK rows so that activations vectorise identically for every batch size
-        padding = (-(2 * len(points) + 1)) % INVARIANT_BLOCK
-        blocks = [points, images, np.zeros((1 + padding, problem.n))]
-        anchor_start = sum(len(b) for b in blocks)
-        anchor_count = 0
-        if anchor_box is not None:
-            anchors = training_grid(anchor_box, self.train_points, self.train_grid)
-            anchor_count = len(anchors)
-            blocks += [anchors, np.zeros(((-anchor_count) % INVARIANT_BLOCK, problem.n))]
-        inputs = np.vstack(blocks)
-        return Stage(box, torch.as_tensor(inputs), torch.as_tensor(forcing), len(points), anchor_start, anchor_count)
+        anchors = None if anchor_box is None else training_grid(anchor_box, self.train_points, self.train_grid)
+        return Stage.of(box, points, images, forcing, anchors)
 
     def residual_function(
         self,

@@ -20,7 +20,7 @@ import numpy as np
 import torch
 
 from solvers.levenberg_marquardt import LMOptions, levenberg_marquardt
-from solvers.network import INVARIANT_BLOCK, Architecture, NetworkMap
+from solvers.network import Architecture, NetworkMap
 from solvers.pinn import single_threaded
 from solvers.pinn_kernel import PinnLossKernel
 from suite.core.box import Box
@@ -75,12 +75,10 @@ def fit_decoder(
     architecture = Architecture(n, options.widths, "sigmoid", tuple(map(tuple, linear)))
     if len(z) * n < architecture.parameter_count:
         raise ConfigError(f"{len(z)} pairs are too few for a decoder of {architecture.parameter_count} parameters")
-    padding = (-(2 * len(z) + 1)) % INVARIANT_BLOCK
-    inputs = np.vstack([z, z, np.zeros((1 + padding, n))])
     kernel = PinnLossKernel(
         architecture,
-        inputs[: len(z)],
-        inputs[len(z) : 2 * len(z)],
+        z,
+        z,
         x,
         np.zeros((n, n)),
         linear,
