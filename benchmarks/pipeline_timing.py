@@ -7,9 +7,11 @@ logging per experiment, then observer, tables, figures and the LaTeX report. ``-
 remove results/<profile>/, mlflow.db and the __pycache__ folders first for a from-scratch time). Writes
 reports/benchmarks/pipeline_<profile>.json.
 
-A reference workload is timed just before and just after the run, in the same conditions: REFERENCE, a fixed LM
-training on one core (CPU seconds, the mean of the two). The run's time over it is a ratio that a slow phase of a
-shared machine changes less than the seconds themselves.
+Two reference workloads are timed just before and just after the run, in the same conditions (CPU seconds, the mean
+of the two): REFERENCE, a fixed LM training on one core, and BLAS_REFERENCE, a fixed amount of numpy matmul (the
+LM floor's product) at its best one-thread rate. The run's time over each is a ratio that a slow phase of a shared
+machine changes less than the seconds themselves. The first trains with the suite's own LM, so a faster LM lowers
+it too; the second does not depend on the suite's code, so its ratio also compares runs of different code.
 """
 
 from __future__ import annotations
@@ -31,6 +33,15 @@ from suite.provenance import machine_description
 # the reference workload: bp1's greedy PINN, the fast profile's settings, 8 seeds, 100 LM iterations a stage, one core
 REFERENCE = {"fixed_linear": "true", "train_grid": "lobatto", "max_iterations": "100", "gram_product": "syrk",
              "image_radius": "0.5", "train_points": "12"}  # fmt: skip
+# the BLAS reference: this many GFLOP of numpy's matmul (64, 64, 456) x (64, 456, 64), at its best-of-30 rate
+BLAS_REFERENCE_GFLOP = 100
+BLAS_SCRIPT = (
+    "import os\nfor v in ('OMP_NUM_THREADS', 'MKL_NUM_THREADS', 'OPENBLAS_NUM_THREADS'):\n    os.environ[v] = '1'\n"
+    "import sys, time\nimport numpy as np\njt = np.random.default_rng(0).standard_normal((64, 64, 456))\n"
+    "out = np.empty((64, 64, 64))\nbest = float('inf')\nfor _ in range(30):\n    started = time.process_time()\n"
+    "    np.matmul(jt, jt.transpose(0, 2, 1), out=out)\n    best = min(best, time.process_time() - started)\n"
+    "print(float(sys.argv[1]) * 1e9 * best / (2 * 64 * 64 * 64 * 456))\n"
+)
 STAGE = re.compile(r"^Running stage '([^']+)'")
 TRAINING = re.compile(r"\((\d+) computed\), (\d+) failed, ([0-9.]+) s$")
 MLFLOW = re.compile(r"MLflow: (\d+) repeat runs? logged in ([0-9.]+) s")
@@ -45,7 +56,7 @@ def main() -> None:
         "--keep-results", type=Path, help="copy the copy's results/<profile> to this folder before it is deleted"
     )
     args = parser.parse_args()
-    before = reference_seconds()
+    before, blas_before = reference_seconds(), blas_reference_seconds()
     environment = {k: v for k, v in os.environ.items() if not k.startswith("MLFLOW_")}
     environment["PATH"] = f"{Path(sys.executable).parent}{os.pathsep}{environment['PATH']}"
     if args.in_place:
@@ -56,7 +67,9 @@ def main() -> None:
         total = time.perf_counter() - started
     else:
         result, total = _in_a_copy(args.profile, environment, args.keep_results)
-    _report(args.profile, result, total, (before + reference_seconds()) / 2)
+    _report(
+        args.profile, result, total, (before + reference_seconds()) / 2, (blas_before + blas_reference_seconds()) / 2
+    )
 
 
 def reference_seconds() -> float:
@@ -69,6 +82,13 @@ def reference_seconds() -> float:
     )
     done = subprocess.run([sys.executable, "-c", script, json.dumps(REFERENCE)], capture_output=True, text=True,
                           check=True, cwd=ROOT)  # fmt: skip
+    return float(done.stdout.strip().splitlines()[-1])
+
+
+def blas_reference_seconds() -> float:
+    """CPU seconds of BLAS_REFERENCE_GFLOP of numpy's matmul at its best one-thread rate, in a fresh process."""
+    done = subprocess.run([sys.executable, "-c", BLAS_SCRIPT, str(BLAS_REFERENCE_GFLOP)], capture_output=True,
+                          text=True, check=True)  # fmt: skip
     return float(done.stdout.strip().splitlines()[-1])
 
 
@@ -86,7 +106,7 @@ def _in_a_copy(profile: str, environment: dict, keep: Path | None = None):
     return result, total
 
 
-def _report(profile: str, result, total: float, reference: float) -> None:
+def _report(profile: str, result, total: float, reference: float, blas_reference: float) -> None:
     if result.returncode != 0:
         sys.exit(result.stdout[-3000:] + result.stderr[-3000:])
     stages, current = {}, None
@@ -108,6 +128,8 @@ def _report(profile: str, result, total: float, reference: float) -> None:
         "dvc_repro_s": round(total, 1),
         "reference_cpu_s": round(reference, 2),
         "dvc_repro_over_reference": round(total / reference, 1),
+        "blas_reference_cpu_s": round(blas_reference, 2),
+        "dvc_repro_over_blas_reference": round(total / blas_reference, 1),
         "training_s": round(
             sum(e["training_s"] for s in stages.values() for e in s.get("experiments", {}).values()), 1
         ),
