@@ -59,7 +59,7 @@ def row_by_row(normal, gradient, shift, L, y, step, sums) -> bool:
                 L[i, i] = np.sqrt(value)
             else:
                 L[i, j] = value / L[j, j]
-    _substitute(L, gradient, y, step)
+    lm.triangular_solves(L, gradient, y, step)
     return True
 
 
@@ -70,22 +70,8 @@ def lapack(normal, gradient, shift, L, y, step, sums) -> bool:
     for i in range(gradient.shape[0]):
         damped[i, i] += shift[i]
     L[:, :] = np.linalg.cholesky(damped)
-    _substitute(L, gradient, y, step)
+    lm.triangular_solves(L, gradient, y, step)
     return True
-
-
-@njit(cache=True, fastmath=False, error_model="numpy")
-def _substitute(L, gradient, y, step):
-    P = gradient.shape[0]
-    for i in range(P):
-        y[i] = (-gradient[i] - lm._dot(L[i], y, i)) / L[i, i]
-    for i in range(P):
-        step[i] = y[i]
-    for i in range(P - 1, -1, -1):
-        step[i] /= L[i, i]
-        value = step[i]
-        for q in range(i):
-            step[q] -= L[i, q] * value
 
 
 @njit(cache=True)

@@ -207,6 +207,14 @@ def _cholesky_solve(normal, gradient, shift, L, y, step, sums) -> bool:
                     L[i, i] = np.sqrt(value)
                 else:
                     L[i, j] = value / L[j, j]
+    triangular_solves(L, gradient, y, step)
+    return True
+
+
+@njit(cache=True, fastmath=False, error_model="numpy")
+def triangular_solves(L, gradient, y, step) -> None:
+    """step = -(L L^T)^-1 gradient: L y = -gradient forward (row dot products), then L^T step = y backward."""
+    P = gradient.shape[0]
     for i in range(P):
         y[i] = (-gradient[i] - _dot(L[i], y, i)) / L[i, i]
     for i in range(P):
@@ -216,7 +224,6 @@ def _cholesky_solve(normal, gradient, shift, L, y, step, sums) -> bool:
         value = step[i]
         for q in range(i):
             step[q] -= L[i, q] * value
-    return True
 
 
 @njit(cache=True, fastmath=False, error_model="numpy")
