@@ -187,8 +187,8 @@ def _dot4(L, i, j, sums):
 @njit(cache=True, fastmath=False, error_model="numpy")
 def _cholesky_solve(normal, gradient, shift, L, y, step, sums) -> bool:
     """step = -(normal + diag(shift))^-1 gradient by Cholesky L L^T (left-looking: row dot products, four rows
-    at a time against each earlier row, which loads it once for four; about 1.7x faster at P = 57);
-    False where the matrix is not numerically positive definite."""
+    at a time against each earlier row, which loads it once for four: benchmarks/cholesky.py); False where the
+    matrix is not numerically positive definite."""
     P = gradient.shape[0]
     for i0 in range(0, P, 4):
         block = min(4, P - i0)

@@ -95,3 +95,16 @@ def test_a_domain_where_phi_is_not_finite_is_refused_for_every_solver(monkeypatc
     for solver in solvers:
         with pytest.raises(ObsbenchError, match=r"Phi is not finite at x = \("):
             Experiment.create("beyond", solver, 1)
+
+
+@pytest.mark.parametrize("n, m", [(2, 2), (2, 3), (3, 6)])
+def test_the_sylvester_operator_maps_vec_c_to_vec_of_c_p_minus_a_c(n, m):
+    # the power series solves each degree's block with it (C of n rows and m columns): column-major vec
+    from suite.core.linearization import sylvester_operator
+
+    rng = np.random.default_rng(n * 10 + m)
+    P, A, C = rng.standard_normal((m, m)), rng.standard_normal((n, n)), rng.standard_normal((n, m))
+    operator = sylvester_operator(P, A)
+    assert operator.shape == (n * m, n * m)
+    expected = (C @ P - A @ C).reshape(-1, order="F")
+    assert np.allclose(operator @ C.reshape(-1, order="F"), expected, rtol=1e-13, atol=1e-13)
