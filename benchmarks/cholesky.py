@@ -29,7 +29,6 @@ for _variable in ("OMP_NUM_THREADS", "MKL_NUM_THREADS", "OPENBLAS_NUM_THREADS"):
 import argparse  # noqa: E402
 import json  # noqa: E402
 import sys  # noqa: E402
-import time  # noqa: E402
 from pathlib import Path  # noqa: E402
 
 import numpy as np  # noqa: E402
@@ -39,7 +38,7 @@ import solvers.levenberg_marquardt as lm  # noqa: E402
 from suite.provenance import machine_description  # noqa: E402
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from lm_throughput import product_rates  # noqa: E402
+from lm_throughput import best_cpu_seconds, product_rates  # noqa: E402
 
 ROOT = Path(__file__).resolve().parents[1]
 SIZES = (57, 114)
@@ -98,12 +97,7 @@ def microseconds(solve, arrays, calls: int) -> float:
     P = len(arrays[1])
     buffers = (np.zeros((P, P)), np.empty(P), np.empty(P), np.empty(4))
     _loop(solve, 1, *arrays, *buffers)
-    best = np.inf
-    for _ in range(5):
-        started = time.process_time()
-        _loop(solve, calls, *arrays, *buffers)
-        best = min(best, time.process_time() - started)
-    return best / calls * 1e6
+    return best_cpu_seconds(lambda: _loop(solve, calls, *arrays, *buffers), 5) / calls * 1e6
 
 
 def same_bits(systems: int, seed: int = 1) -> tuple[int, int]:

@@ -46,7 +46,7 @@ import solvers.pinn_kernel as pk  # noqa: E402
 from suite.provenance import machine_description  # noqa: E402
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from lm_throughput import iteration_flops, product_rates, run_peer, stage_kernel  # noqa: E402
+from lm_throughput import best_cpu_seconds, iteration_flops, product_rates, run_peer, stage_kernel  # noqa: E402
 
 ROOT = Path(__file__).resolve().parents[1]
 REPEATS = 2000  # kernel-part calls per timing
@@ -111,11 +111,7 @@ def kernel_parts(kernel, theta: np.ndarray) -> dict[str, float]:
     result = {}
     for name, (loop, arguments) in cases.items():
         loop(1, *arguments)
-        best = np.inf
-        for _ in range(5):
-            started = time.process_time()
-            loop(REPEATS, *arguments)
-            best = min(best, time.process_time() - started)
+        best = best_cpu_seconds(lambda loop=loop, arguments=arguments: loop(REPEATS, *arguments), 5)
         result[f"kernel part, one network alone: {name}"] = best / REPEATS * 1e6
     return result
 

@@ -97,17 +97,21 @@ def matmul_rate(rows: int = 57, reps: int = 30) -> float:
     return 2 * 64 * rows * rows * 456 / best / 1e9
 
 
+def numpy_matmul_rate(rows: int = 64, reps: int = 30) -> float:
+    """Best float64 GFLOP/s of numpy's matmul (its BLAS) on (64, rows, 456) x (64, 456, rows), at its own FLOPs."""
+    Jt = np.random.default_rng(0).standard_normal((64, rows, 456))
+    out = np.empty((64, rows, rows))
+    best = best_cpu_seconds(lambda: np.matmul(Jt, Jt.transpose(0, 2, 1), out=out), reps)
+    return 2 * 64 * rows * rows * 456 / best / 1e9
+
+
 def product_rates(reps: int = 30) -> dict[str, float]:
     """GFLOP/s of every one-thread product of [J r]^T with itself we have, on 64 networks of (rows, 456): torch.bmm
     and numpy's matmul (MKL and OpenBLAS, general, at 2 m^2 R FLOPs) at each of ``RATE_ROWS``, and the compiled
     ``gram_tiled`` at the paper's 58 rows counted at the symmetric product's m (m + 1) R FLOPs. The floor takes the
     best: a faster product is a faster floor."""
     rates = {f"torch.bmm, {rows} rows": matmul_rate(rows, reps) for rows in RATE_ROWS}
-    for rows in RATE_ROWS:
-        Jt = np.random.default_rng(0).standard_normal((64, rows, 456))
-        out = np.empty((64, rows, rows))
-        best = best_cpu_seconds(lambda Jt=Jt, out=out: np.matmul(Jt, Jt.transpose(0, 2, 1), out=out), reps)
-        rates[f"numpy matmul, {rows} rows"] = 2 * 64 * rows * rows * 456 / best / 1e9
+    rates |= {f"numpy matmul, {rows} rows": numpy_matmul_rate(rows, reps) for rows in RATE_ROWS}
     Jt = np.random.default_rng(0).standard_normal((64, 58, 456))
     out = np.empty((58, 58))
     gram_tiled(Jt[0], out)  # compiled before timing

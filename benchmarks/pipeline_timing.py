@@ -34,14 +34,8 @@ from suite.provenance import machine_description
 REFERENCE = {"fixed_linear": "true", "train_grid": "lobatto", "max_iterations": "100", "gram_product": "syrk",
              "image_radius": "0.5", "train_points": "12"}  # fmt: skip
 # the BLAS reference: this many GFLOP of numpy's matmul (64, 64, 456) x (64, 456, 64), at its best-of-30 rate
+# (lm_throughput.numpy_matmul_rate, which runs on one thread)
 BLAS_REFERENCE_GFLOP = 100
-BLAS_SCRIPT = (
-    "import os\nfor v in ('OMP_NUM_THREADS', 'MKL_NUM_THREADS', 'OPENBLAS_NUM_THREADS'):\n    os.environ[v] = '1'\n"
-    "import sys, time\nimport numpy as np\njt = np.random.default_rng(0).standard_normal((64, 64, 456))\n"
-    "out = np.empty((64, 64, 64))\nbest = float('inf')\nfor _ in range(30):\n    started = time.process_time()\n"
-    "    np.matmul(jt, jt.transpose(0, 2, 1), out=out)\n    best = min(best, time.process_time() - started)\n"
-    "print(float(sys.argv[1]) * 1e9 * best / (2 * 64 * 64 * 64 * 456))\n"
-)
 STAGE = re.compile(r"^Running stage '([^']+)'")
 TRAINING = re.compile(r"\((\d+) computed\), (\d+) failed, ([0-9.]+) s$")
 MLFLOW = re.compile(r"MLflow: (\d+) repeat runs? logged in ([0-9.]+) s")
@@ -80,15 +74,22 @@ def reference_seconds() -> float:
         "solver.solve(problem, [0])\nstarted = time.process_time()\nsolver.solve(problem, list(range(8)))\n"
         "print(time.process_time() - started)\n"
     )
-    done = subprocess.run([sys.executable, "-c", script, json.dumps(REFERENCE)], capture_output=True, text=True,
-                          check=True, cwd=ROOT)  # fmt: skip
-    return float(done.stdout.strip().splitlines()[-1])
+    return _seconds_in_a_fresh_process(script, json.dumps(REFERENCE))
 
 
 def blas_reference_seconds() -> float:
     """CPU seconds of BLAS_REFERENCE_GFLOP of numpy's matmul at its best one-thread rate, in a fresh process."""
-    done = subprocess.run([sys.executable, "-c", BLAS_SCRIPT, str(BLAS_REFERENCE_GFLOP)], capture_output=True,
-                          text=True, check=True)  # fmt: skip
+    script = (
+        "import sys\nsys.path.insert(0, 'benchmarks')\nfrom lm_throughput import numpy_matmul_rate\n"
+        "print(float(sys.argv[1]) / numpy_matmul_rate(64))\n"
+    )
+    return _seconds_in_a_fresh_process(script, str(BLAS_REFERENCE_GFLOP))
+
+
+def _seconds_in_a_fresh_process(script: str, argument: str) -> float:
+    """The number ``script`` (run with ``argument`` in the project's root) prints last."""
+    done = subprocess.run([sys.executable, "-c", script, argument], capture_output=True, text=True, check=True,
+                          cwd=ROOT)  # fmt: skip
     return float(done.stdout.strip().splitlines()[-1])
 
 
