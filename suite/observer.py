@@ -4,11 +4,12 @@ Everything is batched over P trajectories at once (arrays (P, n)), so the paper'
 convergence study over a grid of initial states are the same code. Time is indexed from 0 here: the
 paper's z(1) = 0 is our z(0) = 0.
 
-Newton solves T_hat(x) = z for x; the Jacobian of T_hat comes from autograd when the map offers a torch
-form (``map.torch``: power series, networks, closed forms) and from central differences otherwise. A
-step that does not lower the residual is halved (backtracking); where no halving helps, a
-steepest-descent step on |T_hat(x) - z|^2 is tried; a point that still does not converge is recorded
-with its residual, never raised.
+Newton solves T_hat(x) = z for x. A trained network or a power series runs the whole iteration in compiled
+loops (``suite.newton_kernel``, its Jacobian by the chain rule); any other map runs it here, batched, its
+Jacobian from autograd when the map offers a torch form (``map.torch``: closed forms) and from central
+differences otherwise. A step that does not lower the residual is halved (backtracking); where no halving
+helps, a steepest-descent step on |T_hat(x) - z|^2 is tried; a point that still does not converge is
+recorded with its residual, never raised.
 
 Newton from the previous estimate (the paper's observer) cannot reach a state across a pole of T: the
 residual is infinite there, so no safeguarded step crosses it. bp2's T has the pole x1 = -1, and its true
@@ -29,14 +30,15 @@ from dataclasses import dataclass, field
 import numpy as np
 import pandas as pd
 import torch
-from scipy.special import expit
 
 from problems.base import ModelProblem, ProblemBase
 from solvers.base import DifferentiableMap
 from solvers.network import NetworkMap
+from solvers.power_series import PowerSeries
 from suite.core.box import Box
 from suite.core.errors import ConfigError, require_integer
 from suite.core.grids import equispaced_grid
+from suite.newton_kernel import CompiledMap
 
 SETTLE_THRESHOLD = 1e-3
 OUTSIDE_SLACK = 0.1  # a trajectory leaves the domain when it goes further out than this fraction of its width
@@ -137,70 +139,19 @@ class NewtonResult:
     restarted: np.ndarray | None = None  # rows that ran the restart set (None: no restart set given)
 
 
-@dataclass(frozen=True, eq=False)
-class DenseNetwork:
-    """A trained network (``solvers.network.NetworkMap``) evaluated with numpy, and its Jacobian by the chain
-    rule, for the observer's many small calls (a Newton step on 49 points). The same function as the network's
-    torch forward to rounding (a few ulps: BLAS products in place of the training's batch-invariant sums); it
-    spares autograd's graph and per-operation dispatch, which cost ~1 ms a call."""
-
-    layers: tuple[tuple[np.ndarray, np.ndarray], ...]  # (W (out, in), bias (out,)) per layer
-    activation: str
-    linear: np.ndarray | None  # the fixed linear part (n, n), or None
-
-    @classmethod
-    def of(cls, network: NetworkMap) -> DenseNetwork:
-        architecture = network.architecture
-        theta = torch.as_tensor(np.asarray(network.params, dtype=np.float64))
-        layers = tuple((W.numpy().copy(), c.numpy().copy()) for W, c in architecture.unflatten(theta))
-        linear = None if architecture.linear is None else np.asarray(architecture.linear, dtype=np.float64)
-        return cls(layers, architecture.activation, linear)
-
-    def _hidden(self, a: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """sigma(a) and sigma'(a)."""
-        if self.activation == "sigmoid":
-            s = expit(a)
-            return s, s * (1 - s)
-        if self.activation == "tanh":
-            t = np.tanh(a)
-            return t, 1 - t * t
-        raise ConfigError(f"no numpy form of the activation {self.activation!r}")
-
-    def __call__(self, x: np.ndarray) -> np.ndarray:
-        x = np.asarray(x, dtype=np.float64)
-        h = x
-        for index, (W, c) in enumerate(self.layers):
-            h = h @ W.T + c
-            if index < len(self.layers) - 1:
-                h = self._hidden(h)[0]
-        return h if self.linear is None else h + x @ self.linear.T
-
-    def values_and_jacobian(self, x: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """Values (P, n) and J[p, i, j] = dT_i/dx_j (x_p) (P, n, n): J = W_L D_{L-1} W_{L-1} ... D_1 W_1 (+ the
-        linear part), D_k = diag(sigma'(a_k)) at each point's pre-activations a_k."""
-        x = np.asarray(x, dtype=np.float64)
-        h, jacobian = x, None
-        for index, (W, c) in enumerate(self.layers):
-            a = h @ W.T + c
-            jacobian = np.broadcast_to(W, (len(x), *W.shape)) if jacobian is None else W @ jacobian
-            if index < len(self.layers) - 1:
-                h, slope = self._hidden(a)
-                jacobian = slope[:, :, None] * jacobian
-            else:
-                h = a
-        if self.linear is not None:
-            h, jacobian = h + x @ self.linear.T, jacobian + self.linear
-        return h, np.array(jacobian)
-
-
 def dense(T: Callable) -> Callable:
-    """``T`` as the observer evaluates it: a trained network as a DenseNetwork, anything else as it is."""
-    return DenseNetwork.of(T) if isinstance(T, NetworkMap) else T
+    """``T`` as the observer evaluates it: a trained network or a power series as a ``CompiledMap`` (values,
+    Jacobian and Newton in compiled loops), anything else as it is."""
+    if isinstance(T, NetworkMap):
+        return CompiledMap.of_network(T.architecture, T.params)
+    if isinstance(T, PowerSeries):
+        return CompiledMap.of_polynomial(np.asarray(T.coefficients, dtype=np.float64), T.monomials.exponents)
+    return T
 
 
 def _values(T: Callable, x: np.ndarray) -> np.ndarray:
     with np.errstate(all="ignore"):
-        if isinstance(T, DenseNetwork):
+        if isinstance(T, CompiledMap):
             return T(x)
         if isinstance(T, DifferentiableMap):
             with torch.no_grad():
@@ -211,7 +162,7 @@ def _values(T: Callable, x: np.ndarray) -> np.ndarray:
 def values_and_jacobian(T: Callable, x: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """T at points (P, n) and its Jacobian (P, n, n), J[p, i, j] = dT_i/dx_j (x_p)."""
     P, n = x.shape
-    if isinstance(T, DenseNetwork):
+    if isinstance(T, CompiledMap):
         with np.errstate(all="ignore"):
             return T.values_and_jacobian(x)
     if isinstance(T, DifferentiableMap):
@@ -303,8 +254,13 @@ def newton_inverse(
 
 
 def _newton_from(T: Callable, z: np.ndarray, x0: np.ndarray, options: NewtonOptions) -> NewtonResult:
-    """Safeguarded Newton from x0 (P, n) for every row of z (P, n)."""
+    """Safeguarded Newton from x0 (P, n) for every row of z (P, n) (a ``CompiledMap``'s in its compiled loop,
+    the same iteration point by point)."""
     z = np.atleast_2d(np.asarray(z, dtype=np.float64))
+    if isinstance(T, CompiledMap):
+        with np.errstate(all="ignore"):
+            solved = T.newton(z, x0, options.abs_tol, options.rel_tol, options.max_iterations, options.max_halvings)
+        return NewtonResult(*solved)
     x = np.array(np.broadcast_to(np.asarray(x0, dtype=np.float64), z.shape))
     P = len(z)
     tolerance = options.abs_tol + options.rel_tol * np.max(np.abs(z), axis=1)

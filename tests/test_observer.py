@@ -292,21 +292,98 @@ def test_cli_observe_runs_the_decoder_inverse_beside_newton(tmp_path, capsys):
 
 @pytest.mark.parametrize("activation", ["sigmoid", "tanh"])
 @pytest.mark.parametrize("linear", [None, ((0.5, 0.1), (0.2, -0.3))])
-def test_the_numpy_network_is_the_trained_network_and_its_jacobian_is_autograds(activation, linear):
-    # the observer evaluates a NetworkMap with numpy (DenseNetwork): against the network's own torch forward and
-    # torch autograd's Jacobian, on random normal parameters (pre-activations of O(1-10)); both are the same
-    # arithmetic to rounding: values within 1e-14 (|T| ~ 1-10, a few ulps of products of ~10 terms), Jacobian
+def test_the_compiled_network_is_the_trained_network_and_its_jacobian_is_autograds(activation, linear):
+    # the observer evaluates a NetworkMap in compiled loops (suite.newton_kernel): against the network's own torch
+    # forward and torch autograd's Jacobian, on random normal parameters (pre-activations of O(1-10)); both are the
+    # same arithmetic to rounding: values within 1e-14 (|T| ~ 1-10, a few ulps of sums of ~10 products), Jacobian
     # within 1e-13 (tanh' = 1 - t^2 cancels to ~1e-15 absolute)
-    from solvers.network import Architecture, NetworkMap
-    from suite.observer import DenseNetwork, values_and_jacobian
+    from solvers.network import NetworkMap
+    from suite.newton_kernel import CompiledMap
+    from suite.observer import dense
 
     architecture = Architecture(2, (5, 4), activation, linear)
     network = NetworkMap(architecture, architecture.initial_parameters(3, "normal"))
-    dense = DenseNetwork.of(network)
+    compiled = dense(network)
+    assert isinstance(compiled, CompiledMap)
     x = np.random.default_rng(0).uniform(-1.5, 1.5, (49, 2))
     values, jacobian = values_and_jacobian(network, x)  # the torch path: autograd
-    dense_values, dense_jacobian = dense.values_and_jacobian(x)
-    np.testing.assert_allclose(dense_values, values, rtol=0, atol=1e-14)
-    np.testing.assert_allclose(dense(x), network(x), rtol=0, atol=1e-14)
-    np.testing.assert_allclose(dense_jacobian, jacobian, rtol=0, atol=1e-13)
-    assert dense_jacobian.shape == (49, 2, 2) and not np.allclose(dense_jacobian, 0)
+    compiled_values, compiled_jacobian = compiled.values_and_jacobian(x)
+    np.testing.assert_allclose(compiled_values, values, rtol=0, atol=1e-14)
+    np.testing.assert_allclose(compiled(x), network(x), rtol=0, atol=1e-14)
+    np.testing.assert_allclose(compiled_jacobian, jacobian, rtol=0, atol=1e-13)
+    assert compiled_jacobian.shape == (49, 2, 2) and not np.allclose(compiled_jacobian, 0)
+
+
+def test_the_compiled_power_series_is_the_polynomial_and_its_jacobian_is_autograds():
+    # bp1's order-6 series and tri3's (n = 3) order 4 at points up to 1.5 (|x^e| <= 11, coefficients <= ~10):
+    # products of <= 6 factors against torch's pow, within 1e-12 absolute
+    from solvers.power_series import solve_power_series
+    from suite.newton_kernel import CompiledMap
+    from suite.observer import dense
+
+    for name, order in (("bp1", 6), ("tri3", 4)):
+        problem = get_problem(name)
+        series = solve_power_series(problem, order, warn_below=0.0)  # bp1 degree 4 is ill-conditioned: known
+        compiled = dense(series)
+        assert isinstance(compiled, CompiledMap)
+        x = np.random.default_rng(1).uniform(-1.5, 1.5, (40, problem.n))
+        values, jacobian = values_and_jacobian(ClosedForm(series.torch), x)
+        compiled_values, compiled_jacobian = compiled.values_and_jacobian(x)
+        np.testing.assert_allclose(compiled_values, values, rtol=0, atol=1e-12)
+        np.testing.assert_allclose(compiled_values, series(x), rtol=0, atol=1e-12)
+        np.testing.assert_allclose(compiled_jacobian, jacobian, rtol=0, atol=1e-12)
+
+
+def _cubic_series():
+    """T(x) = (x1^3 - 2 x1 + x2, x2 + x1 x2) as a PowerSeries: Newton from 0.1 meets the cubic's turning points,
+    so that halved and steepest-descent steps are taken."""
+    from solvers.power_series import PowerSeries
+    from suite.core.taylor import basis
+
+    monomials = basis(2, 3)
+    coefficients = np.zeros((2, monomials.size))
+    for component, alpha, value in ((0, (3, 0), 1.0), (0, (1, 0), -2.0), (0, (0, 1), 1.0), (1, (0, 1), 1.0),
+                                    (1, (1, 1), 1.0)):  # fmt: skip
+        coefficients[component, monomials.index[alpha]] = value
+    return PowerSeries(coefficients, monomials, ())
+
+
+def test_compiled_newton_takes_the_python_newtons_steps():
+    # the compiled Newton (suite.newton_kernel) is the batched numpy iteration point by point: on the same
+    # polynomial (the numpy loop through its torch form) the same convergence, iterations and damped
+    # iterations at every point, and the same solutions to rounding (1e-12: the two evaluate the polynomial in
+    # other orders, and Newton's last step is below 1e-6 where the inverse's slope is <= ~10)
+    from suite.observer import _newton_from, dense
+
+    series = _cubic_series()
+    grid = np.stack(np.meshgrid(np.linspace(-2, 2, 9), np.linspace(-0.8, 0.8, 7)), axis=-1).reshape(-1, 2)
+    z = series(grid)
+    options = NewtonOptions(max_iterations=30, max_halvings=20)
+    start = np.full_like(grid, 0.1)
+    compiled = _newton_from(dense(series), z, start, options)
+    reference = _newton_from(ClosedForm(series.torch), z, start, options)
+    assert compiled.damped.sum() > 0 and not compiled.converged.all()  # the safeguards are exercised
+    np.testing.assert_array_equal(compiled.converged, reference.converged)
+    np.testing.assert_array_equal(compiled.iterations, reference.iterations)
+    np.testing.assert_array_equal(compiled.damped, reference.damped)
+    kept = compiled.converged
+    np.testing.assert_allclose(compiled.x[kept], reference.x[kept], rtol=0, atol=1e-12)
+    assert compiled.residual[kept].max() <= 1e-6 + 1e-6 * np.abs(z).max()
+
+
+def test_compiled_newton_steps_through_a_singular_jacobian_and_records_non_finite_targets():
+    # T = (x1^2, x2) from x1 = 0: J is singular there (a zero pivot), the pseudo-inverse step moves x2 only and
+    # the iteration stalls at x1 = 0 instead of raising; a NaN target never converges; an inf one is met at once
+    # (its tolerance is inf, as in the numpy loop)
+    from solvers.power_series import PowerSeries
+    from suite.core.taylor import basis
+    from suite.observer import dense
+
+    monomials = basis(2, 2)
+    coefficients = np.zeros((2, monomials.size))
+    coefficients[0, monomials.index[(2, 0)]] = coefficients[1, monomials.index[(0, 1)]] = 1.0
+    square = dense(PowerSeries(coefficients, monomials, ()))
+    z = np.array([[4.0, 3.0], [np.nan, 1.0], [np.inf, 0.0]])
+    result = newton_inverse(square, z, np.array([[0.0, 0.0], [0.5, 0.5], [0.5, 0.5]]))
+    assert not result.converged[0] and abs(result.x[0, 1] - 3.0) < 1e-9 and result.x[0, 0] == 0.0
+    assert not result.converged[1] and result.converged[2] and result.iterations[2] == 0
