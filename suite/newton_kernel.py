@@ -11,8 +11,9 @@ non-finite step, by the pseudo-inverse (numpy's rcond 1e-15) if J is finite. The
 replaces spent ~1 ms of Python per call and iteration; here a point's whole solve costs microseconds.
 
 A network's layout is the training kernel's (``solvers.pinn_kernel``): per layer W (out x in, row-major),
-then the bias. Its values are the trained network's to rounding (libm's exp and a fixed summation order, not
-the training kernel's vectorised exponential), which the observer's tolerances (1e-6) do not see.
+then the bias. Called on points, a network runs the training kernel's forward pass over all of them at once (its
+vectorised exponential); inside Newton, where each point takes its own steps, it is evaluated point by point
+with libm's exp, the same function to rounding, which the observer's tolerances (1e-6) do not see.
 """
 
 from __future__ import annotations
@@ -21,6 +22,8 @@ from dataclasses import dataclass
 
 import numpy as np
 from numba import njit
+
+from solvers.pinn_kernel import ACTIVATION_CODES, _layout, _outputs
 
 NETWORK, POLYNOMIAL = 0, 1
 
@@ -314,8 +317,6 @@ class CompiledMap:
 
     @classmethod
     def of_network(cls, architecture, params: np.ndarray) -> CompiledMap:
-        from solvers.pinn_kernel import ACTIVATION_CODES, _layout
-
         sizes, offsets, code, linear = _layout(architecture)
         layout = np.zeros((2, len(sizes)), dtype=np.int64)
         layout[0], layout[1, : len(offsets)] = sizes, offsets
@@ -333,6 +334,12 @@ class CompiledMap:
             raise ValueError("a polynomial needs coefficients (n, M) over M rows of exponents >= 0")
         return cls(POLYNOMIAL, 0, np.zeros(1), coefficients, exponents, coefficients.shape[0])
 
+    def __post_init__(self) -> None:
+        # load (or compile) the loops now, not inside a caller's timing of its first inverse
+        origin = np.zeros((1, self.n))
+        self(origin)
+        self.newton(origin, origin, 1.0, 1.0, 1, 1)
+
     @property
     def _form(self):
         return self.kind, self.code, self.reals, self.matrix, self.integers
@@ -345,6 +352,11 @@ class CompiledMap:
 
     def __call__(self, x: np.ndarray) -> np.ndarray:
         x = self._points(x)
+        if self.kind == NETWORK:  # all points at once, layer by layer: the training kernel's vectorised forward
+            layout = self.integers
+            values = np.empty((1, self.n, len(x)))
+            _outputs(self.reals[None], x, layout[0], layout[1, :-1], self.code, self.matrix, values)
+            return values[0].T.copy()
         values = np.empty_like(x)
         _evaluate(self._form, x, values, np.zeros((1, 1, 1)), False)
         return values
