@@ -5,7 +5,9 @@ figures removed; no compiled-kernel cache) and reads each stage's own timing lin
 logging per experiment, then observer, tables, figures and the LaTeX report. ``--in-place`` runs
 `dvc repro` in this working tree instead, on params.yaml's pipeline_profiles (so that its outputs are kept:
 remove results/<profile>/, mlflow.db and the __pycache__ folders first for a from-scratch time). Writes
-reports/benchmarks/pipeline_<profile>.json.
+reports/benchmarks/pipeline_<profile>.json: the latest run in full, and under "runs" the headline numbers of
+every run of the same profile on the same machine and code revision (a run appends to them), so that a
+verdict can cite all of them and not the luckiest.
 
 Two reference workloads are timed just before and just after the run, in the same conditions (CPU seconds, the mean
 of the two): REFERENCE, a fixed LM training on one core, and BLAS_REFERENCE, a fixed amount of numpy matmul (the
@@ -139,9 +141,33 @@ def _report(profile: str, result, total: float, reference: float, blas_reference
         ),
         "stages": stages,
     }
+    summary["code_revision"] = code_revision()
     out = ROOT / "reports" / "benchmarks" / f"pipeline_{profile}.json"
+    previous = json.loads(out.read_text()) if out.exists() else None
+    summary = with_earlier_runs(summary, previous)
     out.write_text(json.dumps(summary, indent=2) + "\n")
     print(json.dumps(summary, indent=2))
+
+
+RUN_FIELDS = ("dvc_repro_s", "reference_cpu_s", "dvc_repro_over_reference", "blas_reference_cpu_s",
+              "dvc_repro_over_blas_reference", "training_s")  # fmt: skip
+
+
+def code_revision() -> str:
+    """The working tree's commit, with "+changes" where tracked files differ from it."""
+    head = subprocess.run(["git", "rev-parse", "--short", "HEAD"], cwd=ROOT, capture_output=True, text=True)
+    changed = subprocess.run(["git", "diff", "--quiet", "HEAD"], cwd=ROOT).returncode != 0
+    return head.stdout.strip() + ("+changes" if changed else "")
+
+
+def with_earlier_runs(summary: dict, previous: dict | None) -> dict:
+    """summary with "runs": the previous record's runs (or the previous record as one) where it measured the
+    same profile on the same machine and code revision, then this run's headline numbers."""
+    runs = []
+    same = ("profile", "machine", "code_revision")
+    if previous is not None and all(previous.get(key) == summary[key] for key in same):
+        runs = previous.get("runs") or [{field: previous[field] for field in RUN_FIELDS}]
+    return {**summary, "runs": [*runs, {field: summary[field] for field in RUN_FIELDS}]}
 
 
 if __name__ == "__main__":

@@ -208,14 +208,20 @@ def test_a_store_of_another_platform_is_compared_on_what_holds_across_platforms(
     assert reproduction_differences(moved, series.assign(**{PLATFORM: "elsewhere"}))[0] == ["error norms of repeat 0"]
 
 
+def _benchmark(name: str):
+    """A script of benchmarks/ as a module."""
+    import importlib.util
+
+    spec = importlib.util.spec_from_file_location(name, ROOT / "benchmarks" / f"{name}.py")
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    return module
+
+
 def test_the_fast_profile_meets_the_accuracy_goal_in_every_cell_of_the_papers_tables():
     # issue 15's goal 3, from the committed stores: every median >= 10x below the paper's and every 95th
     # percentile below the paper's median, in each PINN cell (entire domain, greedy, greedy uncertainty)
-    import importlib.util
-
-    spec = importlib.util.spec_from_file_location("accuracy_goal", ROOT / "benchmarks" / "accuracy_goal.py")
-    accuracy_goal = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(accuracy_goal)
+    accuracy_goal = _benchmark("accuracy_goal")
     rows = accuracy_goal.cells("fast")
     assert len(rows) == 72  # 2 problems x (6 entire-domain + 6 greedy + 4 x 6 uncertainty) cells
     assert accuracy_goal.SPEEDUP == 10
@@ -243,3 +249,19 @@ def test_the_beside_table_keeps_the_papers_median_apart_from_the_profile_named_p
     assert greedy[2].strip() == reporting.format_number(expected)
     regression = cells[("KKL regression", "T1")]
     assert regression[2].strip() == "n/a" and regression[3].strip() == "n/a" and regression[4].strip() != "n/a"
+
+
+def test_a_pipeline_timing_keeps_the_earlier_runs_of_the_same_code_and_machine_only():
+    pipeline_timing = _benchmark("pipeline_timing")
+    fields = dict.fromkeys(pipeline_timing.RUN_FIELDS, 1.0)
+    first = {"profile": "fast", "machine": "m", "code_revision": "abc", "stages": {}, **fields}
+    second = {**first, "dvc_repro_s": 2.0}
+    merged = pipeline_timing.with_earlier_runs(second, pipeline_timing.with_earlier_runs(first, None))
+    assert [run["dvc_repro_s"] for run in merged["runs"]] == [1.0, 2.0] and merged["dvc_repro_s"] == 2.0
+    for key in ("profile", "machine", "code_revision"):  # another profile, machine or revision starts anew
+        other = pipeline_timing.with_earlier_runs({**second, key: "other"}, merged)
+        assert [run["dvc_repro_s"] for run in other["runs"]] == [2.0]
+    assert len(pipeline_timing.with_earlier_runs(second, first)["runs"]) == 2  # a record without runs is one run
+    # the committed record's headline is its last run
+    record = json.loads((ROOT / "reports" / "benchmarks" / "pipeline_fast.json").read_text())
+    assert {field: record[field] for field in pipeline_timing.RUN_FIELDS} == record["runs"][-1]
