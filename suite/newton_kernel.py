@@ -215,6 +215,21 @@ def _newton_step(jacobian, r, step, lu, rhs) -> None:
 
 
 @njit(cache=True, fastmath=False, error_model="numpy")
+def _backtrack(form, x, direction, first, last, target, current, trial, value, jacobian, scratch):
+    """The first of x + 2^-k direction, k = first .. last, whose |T - z|_2 is below current, into trial: (found,
+    its |T - z|_inf, its |T - z|_2)."""
+    n = x.shape[0]
+    for k in range(first, last + 1):
+        scale = 0.5**k
+        for i in range(n):
+            trial[i] = x[i] + scale * direction[i]
+        worst, merit = _norms(form, trial, target, value, jacobian, scratch)
+        if merit < current:
+            return True, worst, merit
+    return False, np.inf, np.inf
+
+
+@njit(cache=True, fastmath=False, error_model="numpy")
 def _newton(
     form, z, x0, abs_tol, rel_tol, max_iterations, max_halvings,
     x_out, converged, iterations, residual, damped,
@@ -228,7 +243,6 @@ def _newton(
     r = np.empty(n)
     step = np.empty(n)
     trial = np.empty(n)
-    candidate = np.empty(n)
     direction = np.empty(n)
     lu = np.empty((n, n))
     rhs = np.empty(n)
@@ -257,40 +271,26 @@ def _newton(
                 trial[i] = x[i] + step[i]
             trial_worst, trial_merit = _norms(form, trial, target, value, jacobian, scratch)
             accepted = trial_merit < current
-            if not accepted:  # halved Newton steps, 1/2 .. 1/2^max_halvings
-                for k in range(1, max_halvings + 1):
-                    scale = 0.5**k
-                    for i in range(n):
-                        candidate[i] = x[i] + scale * step[i]
-                    w, m = _norms(form, candidate, target, value, jacobian, scratch)
-                    if m < current:
-                        accepted = True
-                        trial[:] = candidate
-                        trial_worst, trial_merit = w, m
-                        halved += 1
-                        break
-            if not accepted:  # steepest descent on |T(x) - z|^2 / 2 with a backtracked length
-                size = 0.0
-                for j in range(n):
-                    g = 0.0
-                    for i in range(n):
-                        g += jacobian[i, j] * r[i]
-                    direction[j] = g
-                    size += g * g
-                length = current / max(np.sqrt(size), 1e-300)
-                for j in range(n):
-                    direction[j] = -length * direction[j]
-                for k in range(max_halvings):
-                    scale = 0.5**k
-                    for i in range(n):
-                        candidate[i] = x[i] + scale * direction[i]
-                    w, m = _norms(form, candidate, target, value, jacobian, scratch)
-                    if m < current:
-                        accepted = True
-                        trial[:] = candidate
-                        trial_worst, trial_merit = w, m
-                        halved += 1
-                        break
+            if not accepted:  # the halved Newton steps 1/2 .. 1/2^max_halvings, then steepest descent
+                accepted, trial_worst, trial_merit = _backtrack(
+                    form, x, step, 1, max_halvings, target, current, trial, value, jacobian, scratch
+                )
+                if not accepted:  # on |T(x) - z|^2 / 2, from length |r|_2 / |J^T r|_2, halved likewise
+                    size = 0.0
+                    for j in range(n):
+                        g = 0.0
+                        for i in range(n):
+                            g += jacobian[i, j] * r[i]
+                        direction[j] = g
+                        size += g * g
+                    length = current / max(np.sqrt(size), 1e-300)
+                    for j in range(n):
+                        direction[j] = -length * direction[j]
+                    accepted, trial_worst, trial_merit = _backtrack(
+                        form, x, direction, 0, max_halvings - 1, target, current, trial, value, jacobian, scratch
+                    )
+                if accepted:
+                    halved += 1
             count += 1
             if not accepted:
                 break  # stalled: no step lowers the residual
