@@ -23,7 +23,7 @@ from dataclasses import dataclass
 import numpy as np
 from numba import njit
 
-from solvers.pinn_kernel import ACTIVATION_CODES, _layout, _outputs
+from solvers.pinn_kernel import _layout, _outputs
 
 NETWORK, POLYNOMIAL = 0, 1
 
@@ -323,7 +323,6 @@ class CompiledMap:
         theta = np.ascontiguousarray(params, dtype=np.float64).ravel()
         if len(theta) != architecture.parameter_count:
             raise ValueError(f"a network of {architecture.parameter_count} parameters got {len(theta)}")
-        assert code in ACTIVATION_CODES.values()
         return cls(NETWORK, int(code), theta, np.ascontiguousarray(linear, dtype=np.float64), layout, architecture.n)
 
     @classmethod
