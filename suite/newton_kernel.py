@@ -249,14 +249,8 @@ def _newton(
     for p in range(P):
         x = x_out[p]
         target = z[p]
-        biggest, undefined = 0.0, False
-        for i in range(n):
-            x[i] = x0[p, i]
-            biggest = max(biggest, abs(target[i]))
-            undefined = undefined or np.isnan(target[i])
-        if undefined:
-            biggest = np.nan
-        tolerance = abs_tol + rel_tol * biggest
+        x[:] = x0[p]
+        tolerance = abs_tol + rel_tol * np.max(np.abs(target))  # NaN where z is: never met, as in the numpy loop
         worst, merit = _norms(form, x, target, value, jacobian, scratch)
         count, halved = 0, 0
         for _ in range(max_iterations):

@@ -151,8 +151,6 @@ def dense(T: Callable) -> Callable:
 
 def _values(T: Callable, x: np.ndarray) -> np.ndarray:
     with np.errstate(all="ignore"):
-        if isinstance(T, CompiledMap):
-            return T(x)
         if isinstance(T, DifferentiableMap):
             with torch.no_grad():
                 return T.torch(torch.as_tensor(x, dtype=torch.float64)).numpy()
