@@ -153,11 +153,11 @@ RUN_FIELDS = ("dvc_repro_s", "reference_cpu_s", "dvc_repro_over_reference", "bla
               "dvc_repro_over_blas_reference", "training_s")  # fmt: skip
 
 
-def code_revision() -> str:
-    """The working tree's commit, with "+changes" where tracked files outside reports/ (what the pipeline and
+def code_revision(tree: Path = ROOT) -> str:
+    """A working tree's commit, with "+changes" where tracked files outside reports/ (what the pipeline and
     the benchmarks write, this record included) differ from it."""
-    head = subprocess.run(["git", "rev-parse", "--short", "HEAD"], cwd=ROOT, capture_output=True, text=True)
-    changed = subprocess.run(["git", "diff", "--quiet", "HEAD", "--", ".", ":!reports"], cwd=ROOT).returncode != 0
+    head = subprocess.run(["git", "rev-parse", "--short", "HEAD"], cwd=tree, capture_output=True, text=True)
+    changed = subprocess.run(["git", "diff", "--quiet", "HEAD", "--", ".", ":!reports"], cwd=tree).returncode != 0
     return head.stdout.strip() + ("+changes" if changed else "")
 
 

@@ -291,7 +291,8 @@ def _forward(theta, sizes, offsets, code, linear, hs, slopes, out, bits, poly):
         for i in range(out_width):
             a = target_rows[i]
             c = theta[base + out_width * in_width + i]
-            _weighted_sum(a, c, theta, base + i * in_width, 1, hs[l], in_width, a, False, Q)
+            # np.int64 and np.bool_, not the literals 1 and False: one compiled variant serves both callers
+            _weighted_sum(a, c, theta, base + i * in_width, np.int64(1), hs[l], in_width, a, np.bool_(False), Q)
             if l < L - 1:
                 _activate(a, slopes[l, i], code, bits, poly)
             else:
@@ -340,7 +341,7 @@ def _backpropagate(theta, sizes, offsets, slopes, G):
         for k in range(n):
             for i in range(in_next):
                 _weighted_sum(
-                    G[l, k, i], 0.0, theta, base_next + i, in_next, G[l + 1, k], out_next, slopes[l, i], True, Q
+                    G[l, k, i], 0.0, theta, base_next + i, in_next, G[l + 1, k], out_next, slopes[l, i], np.bool_(True), Q
                 )
 
 
@@ -463,7 +464,8 @@ def _evaluate(
         _backpropagate(theta, sizes, offsets, slopes, G)
         _fill_jacobian(sizes, offsets, A, G, GA, hs, dD, weights, M, K, jt)
         if want_gram:
-            jt[P] = r
+            for i in range(r.shape[0]):  # a loop, not jt[P] = r: numba's broadcast check compiles its error text
+                jt[P, i] = r[i]
             gram_tiled(jt, gram_out[s])
 
 

@@ -249,7 +249,8 @@ def _newton(
     for p in range(P):
         x = x_out[p]
         target = z[p]
-        x[:] = x0[p]
+        for i in range(n):  # loops, not slice copies: numba's broadcast check compiles its error text
+            x[i] = x0[p, i]
         tolerance = abs_tol + rel_tol * np.max(np.abs(target))  # NaN where z is: never met, as in the numpy loop
         worst, merit = _norms(form, x, target, value, jacobian, scratch)
         count, halved = 0, 0
@@ -288,7 +289,8 @@ def _newton(
             count += 1
             if not accepted:
                 break  # stalled: no step lowers the residual
-            x[:] = trial
+            for i in range(n):
+                x[i] = trial[i]
             worst, merit = trial_worst, trial_merit
         converged[p] = worst <= tolerance
         iterations[p] = count
