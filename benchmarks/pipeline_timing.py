@@ -14,6 +14,13 @@ of the two): REFERENCE, a fixed LM training on one core, and BLAS_REFERENCE, a f
 LM floor's product) at its best one-thread rate. The run's time over each is a ratio that a slow phase of a shared
 machine changes less than the seconds themselves. The first trains with the suite's own LM, so a faster LM lowers
 it too; the second does not depend on the suite's code, so its ratio also compares runs of different code.
+
+A phase of a shared VM can start or end in the middle of a run, which workloads timed before and after it do not
+see. So a probe also samples the machine through the run: a process that every PROBE_INTERVAL_S seconds times
+PROBE_PRODUCTS one-thread numpy matmuls of the LM floor's shape (CPU seconds, about 0.1 s a sample: under 1% of
+a core), beside the pipeline's processes. The median sample is the run's probe time; the same workload timed
+PROBE_IDLE_SAMPLES times on the idle machine just before the run gives the idle one. "dvc_repro_over_probe" is
+the run's seconds in units of its probe time.
 """
 
 from __future__ import annotations
@@ -23,6 +30,7 @@ import json
 import os
 import re
 import shutil
+import statistics
 import subprocess
 import sys
 import tempfile
@@ -38,6 +46,28 @@ REFERENCE = {"fixed_linear": "true", "train_grid": "lobatto", "max_iterations": 
 # the BLAS reference: this many GFLOP of numpy's matmul (64, 64, 456) x (64, 456, 64), at its best-of-30 rate
 # (lm_throughput.numpy_matmul_rate, which runs on one thread)
 BLAS_REFERENCE_GFLOP = 100
+PROBE_INTERVAL_S = 15.0
+PROBE_PRODUCTS = 1000
+PROBE_IDLE_SAMPLES = 5
+# the probe's process: PROBE_PRODUCTS products (64, 456) x (456, 64) per sample, every interval (0 or less: at once,
+# for the given number of samples), each sample's CPU seconds printed as it is taken
+PROBE = """
+import sys, time
+import numpy as np
+interval, products, samples = float(sys.argv[1]), int(sys.argv[2]), int(sys.argv[3])
+a = np.random.default_rng(0).standard_normal((64, 456))
+b, out = a.T.copy(), np.empty((64, 64))
+np.matmul(a, b, out=out)
+taken = 0
+while samples <= 0 or taken < samples:
+    if interval > 0:
+        time.sleep(interval)
+    started = time.process_time()
+    for _ in range(products):
+        np.matmul(a, b, out=out)
+    print(time.process_time() - started, flush=True)
+    taken += 1
+"""
 STAGE = re.compile(r"^Running stage '([^']+)'")
 TRAINING = re.compile(r"\((\d+) computed\), (\d+) failed, ([0-9.]+) s$")
 MLFLOW = re.compile(r"MLflow: (\d+) repeat runs? logged in ([0-9.]+) s")
@@ -53,19 +83,45 @@ def main() -> None:
     )
     args = parser.parse_args()
     before, blas_before = reference_seconds(), blas_reference_seconds()
+    idle = _probe(0.0, PROBE_IDLE_SAMPLES).communicate()[0]
     environment = {k: v for k, v in os.environ.items() if not k.startswith("MLFLOW_")}
     environment["PATH"] = f"{Path(sys.executable).parent}{os.pathsep}{environment['PATH']}"
-    if args.in_place:
-        args.profile = "+".join(pipeline_profiles())
-        started = time.perf_counter()
-        result = subprocess.run([sys.executable, "-m", "dvc", "repro"], cwd=ROOT, env=environment,
-                                capture_output=True, text=True)  # fmt: skip
-        total = time.perf_counter() - started
-    else:
-        result, total = _in_a_copy(args.profile, environment, args.keep_results)
+    probe = _probe(PROBE_INTERVAL_S, 0)
+    try:
+        if args.in_place:
+            args.profile = "+".join(pipeline_profiles())
+            started = time.perf_counter()
+            result = subprocess.run([sys.executable, "-m", "dvc", "repro"], cwd=ROOT, env=environment,
+                                    capture_output=True, text=True)  # fmt: skip
+            total = time.perf_counter() - started
+        else:
+            result, total = _in_a_copy(args.profile, environment, args.keep_results)
+    finally:
+        probe.terminate()
+    samples = {"idle": _samples(idle), "run": _samples(probe.communicate()[0])}
     _report(
-        args.profile, result, total, (before + reference_seconds()) / 2, (blas_before + blas_reference_seconds()) / 2
+        args.profile,
+        result,
+        total,
+        (before + reference_seconds()) / 2,
+        (blas_before + blas_reference_seconds()) / 2,
+        samples,
     )
+
+
+def _probe(interval: float, samples: int) -> subprocess.Popen:
+    """The probe's process (PROBE), on one BLAS thread, its samples on its standard output."""
+    threads = {name: "1" for name in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS")}
+    return subprocess.Popen(
+        [sys.executable, "-c", PROBE, str(interval), str(PROBE_PRODUCTS), str(samples)],
+        stdout=subprocess.PIPE,
+        text=True,
+        env={**os.environ, **threads},
+    )
+
+
+def _samples(printed: str) -> list[float]:
+    return [round(float(line), 4) for line in printed.split()]
 
 
 def reference_seconds() -> float:
@@ -109,7 +165,9 @@ def _in_a_copy(profile: str, environment: dict, keep: Path | None = None):
     return result, total
 
 
-def _report(profile: str, result, total: float, reference: float, blas_reference: float) -> None:
+def _report(
+    profile: str, result, total: float, reference: float, blas_reference: float, probe: dict[str, list[float]]
+) -> None:
     if result.returncode != 0:
         sys.exit(result.stdout[-3000:] + result.stderr[-3000:])
     stages, current = {}, None
@@ -133,6 +191,16 @@ def _report(profile: str, result, total: float, reference: float, blas_reference
         "dvc_repro_over_reference": round(total / reference, 1),
         "blas_reference_cpu_s": round(blas_reference, 2),
         "dvc_repro_over_blas_reference": round(total / blas_reference, 1),
+        "probe_idle_cpu_s": round(statistics.median(probe["idle"]), 4),
+        "probe_run_cpu_s": round(statistics.median(probe["run"]), 4),
+        "dvc_repro_over_probe": round(total / statistics.median(probe["run"]), 0),
+        "probe": {
+            "interval_s": PROBE_INTERVAL_S,
+            "products": PROBE_PRODUCTS,
+            "shape": "(64, 456) x (456, 64)",
+            "idle_samples_cpu_s": probe["idle"],
+            "run_samples_cpu_s": probe["run"],
+        },
         "training_s": round(
             sum(e["training_s"] for s in stages.values() for e in s.get("experiments", {}).values()), 1
         ),
@@ -150,7 +218,8 @@ def _report(profile: str, result, total: float, reference: float, blas_reference
 
 
 RUN_FIELDS = ("dvc_repro_s", "reference_cpu_s", "dvc_repro_over_reference", "blas_reference_cpu_s",
-              "dvc_repro_over_blas_reference", "training_s")  # fmt: skip
+              "dvc_repro_over_blas_reference", "probe_idle_cpu_s", "probe_run_cpu_s", "dvc_repro_over_probe",
+              "training_s")  # fmt: skip
 
 
 def code_revision(tree: Path = ROOT) -> str:
@@ -167,7 +236,7 @@ def with_earlier_runs(summary: dict, previous: dict | None) -> dict:
     runs = []
     same = ("profile", "machine", "code_revision")
     if previous is not None and all(previous.get(key) == summary[key] for key in same):
-        runs = previous.get("runs") or [{field: previous[field] for field in RUN_FIELDS}]
+        runs = previous.get("runs") or [{field: previous.get(field) for field in RUN_FIELDS}]
     return {**summary, "runs": [*runs, {field: summary[field] for field in RUN_FIELDS}]}
 
 
