@@ -336,12 +336,13 @@ def _backpropagate(theta, sizes, offsets, slopes, G):
     L = len(sizes) - 1
     n = sizes[0]
     Q = G.shape[3]
+    use_factor = np.bool_(True)  # typed, not the literal True (see _forward)
     for l in range(L - 2, -1, -1):
         out_next, in_next, base_next = sizes[l + 2], sizes[l + 1], offsets[l + 1]
         for k in range(n):
             for i in range(in_next):
                 _weighted_sum(
-                    G[l, k, i], 0.0, theta, base_next + i, in_next, G[l + 1, k], out_next, slopes[l, i], np.bool_(True), Q
+                    G[l, k, i], 0.0, theta, base_next + i, in_next, G[l + 1, k], out_next, slopes[l, i], use_factor, Q
                 )
 
 
