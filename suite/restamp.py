@@ -75,6 +75,9 @@ class RestampReport:
     checked: tuple[int, ...]
     outcome: str  # "current", "restamped", "mismatch", "would restamp"
     detail: str = ""
+    problem: str = ""
+    previous: frozenset[str] = frozenset()  # the rows' fingerprints before a restamp
+    fingerprint: str = ""  # the current code's
 
 
 def sample_repeats(frame: pd.DataFrame, check: int) -> list[int]:
@@ -235,5 +238,8 @@ def restamp_file(path: Path, check: int = 1, dry_run: bool = False, against: Pat
             )
     if dry_run:
         return RestampReport(path, current.label, len(frame), tuple(checked), "would restamp")
+    previous = frozenset(frame["fingerprint"].astype(str))
     ResultStore(path.parent.parent).restamp(path, current)
-    return RestampReport(path, current.label, len(frame), tuple(checked), "restamped")
+    return RestampReport(
+        path, current.label, len(frame), tuple(checked), "restamped", "", stored.problem, previous, current.fingerprint
+    )

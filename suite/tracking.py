@@ -18,7 +18,8 @@ before the parallel work (to find or create the parent) and as each chunk is sto
 (``sqlite:///mlflow.db``, the default, or a database server) a chunk's repeats go in as one transaction of bulk
 inserts into MLflow's own tables (MLflow's ``log_batch`` costs a transaction and tens of ms of Python per call);
 on a tracking server, through MLflow's client. Logging is idempotent: the parent is found again by fingerprint
-and profile, and only repeats without a run are logged, so a resumed or synced experiment never duplicates them.
+and profile, and only repeats without a run are logged, so a resumed or synced experiment never duplicates them;
+``obsbench restamp`` carries a parent to new code that it proved computes the same numbers (``carry_parents``).
 A tracking failure never loses results: the store has them, and ``obsbench sync`` logs them later.
 """
 
@@ -53,6 +54,7 @@ FINGERPRINT_TAG = "obsbench.fingerprint"
 PROFILE_TAG = "obsbench.profile"
 PARENT_TAG = "obsbench.parent"
 REPEAT_TAG = "obsbench.repeat"
+RESTAMPED_TAG = "obsbench.restamped_from"  # a parent carried to new code by `obsbench restamp`: the old fingerprint
 OWN_PROFILE = "own"  # the profile tag of a run made by a command rather than the pipeline
 # the training loss's decimal logarithm: MLflow draws a run's metric on a linear axis, where a loss falling from 1e2
 # to 1e-9 is a line along the floor
@@ -119,6 +121,13 @@ def check_tracking_uri(uri: str | None = None) -> str:
     elif not local.exists() and not local.parent.is_dir():
         raise ConfigError(f"{given} {resolved}: the folder {local.parent} does not exist; create it, or correct it")
     return resolved
+
+
+def store_exists(uri: str | None = None) -> bool:
+    """False for a local store (a ``sqlite:///`` file, a ``file:`` folder) that is not there yet (connecting
+    would create it), True otherwise."""
+    local = _local_store_path(resolve_uri(uri))
+    return local is None or local.exists()
 
 
 def _probe(uri: str, timeout: float) -> None:
@@ -503,6 +512,36 @@ class Tracker:
             tags=[RunTag(k, v) for k, v in tags.items()],
         )
         return parent
+
+    def carry_parents(self, problem: str, previous: set[str], fingerprint: str) -> int:
+        """After ``obsbench restamp`` proved an experiment's stored repeats the same under new code: re-tag its
+        parent runs of the fingerprints ``previous`` with ``fingerprint`` (the old one kept in RESTAMPED_TAG), so
+        that the next run finds its parent and children instead of logging them all again. A profile that has a
+        parent of ``fingerprint`` already keeps both. The children keep the fingerprint they were logged with (they
+        are found by their parent's id). Returns how many parents were carried."""
+        with self.serialised():
+            found = self._call("look up an experiment", self.client.get_experiment_by_name,
+                               mlflow_experiment_name(problem))  # fmt: skip
+            if found is None:
+                return 0
+
+            def parents(value: str):
+                query = f"tags.`{FINGERPRINT_TAG}` = '{value}'"
+                return self._call("search runs", self.client.search_runs, [found.experiment_id],
+                                  filter_string=query, max_results=1000)  # fmt: skip
+
+            taken = {run.data.tags.get(PROFILE_TAG) for run in parents(fingerprint)}
+            carried = 0
+            for old in sorted(previous - {fingerprint}):
+                for run in parents(old):
+                    profile = run.data.tags.get(PROFILE_TAG)
+                    if profile in taken:
+                        continue
+                    self._call("re-tag a parent", self.client.set_tag, run.info.run_id, RESTAMPED_TAG, old)
+                    self._call("re-tag a parent", self.client.set_tag, run.info.run_id, FINGERPRINT_TAG, fingerprint)
+                    taken.add(profile)
+                    carried += 1
+            return carried
 
     def logged_repeats(self, parent: str, experiment_id: str) -> set[int]:
         """The repeats of ``parent`` that have a run, whoever logged them: on a database store one query of MLflow's

@@ -442,11 +442,54 @@ def test_cli_restamp_dry_run_writes_nothing_and_a_real_run_makes_the_store_curre
     untouched = path.read_bytes()
     assert cli.main(["restamp", "--store", str(tmp_path), "--dry-run"]) == 0
     assert "would restamp" in capsys.readouterr().out and path.read_bytes() == untouched
-    assert cli.main(["restamp", "--store", str(tmp_path), "--check", "2"]) == 0
+    assert cli.main(["restamp", "--store", str(tmp_path), "--check", "2", "--no-tracking"]) == 0
     assert "restamped, checked repeats 0, 1" in capsys.readouterr().out
     assert len(store.load(experiment(2))) == 2
     assert cli.main(["restamp", "--store", str(tmp_path), "--check", "0"]) == 2
     assert "check must be a positive integer" in capsys.readouterr().err
+
+
+def test_cli_restamp_carries_the_mlflow_parent_so_the_next_run_logs_nothing_again(tmp_path, monkeypatch, capsys):
+    from mlflow.tracking import MlflowClient
+
+    from suite import cli
+    from suite.store import experiment_of
+    from suite.tracking import FINGERPRINT_TAG, RESTAMPED_TAG, Tracker
+
+    monkeypatch.chdir(tmp_path)  # the embedded store's artifacts land in ./mlruns
+    uri = f"sqlite:///{tmp_path / 'mlflow.db'}"
+    store, path = stale_store(tmp_path / "results", repeats=2)
+    stale = experiment_of(store.read_file(path))
+    tracker = Tracker.connect(uri)
+    parent = tracker.begin(stale, "fast")
+    tracker.log(stale, store.read_file(path), parent, profile="fast")
+    assert cli.main(["restamp", "--store", str(tmp_path / "results"), "--tracking-uri", uri]) == 0
+    assert "1 parent run carried to the current code" in capsys.readouterr().out
+    current = experiment(2)
+    assert current.fingerprint != stale.fingerprint
+    assert Tracker.connect(uri).begin(current, "fast") == parent  # found again: its 2 children are not logged anew
+    tags = MlflowClient(uri).get_run(parent).data.tags
+    assert tags[FINGERPRINT_TAG] == current.fingerprint and tags[RESTAMPED_TAG] == stale.fingerprint
+    # a profile that has a parent of the current code keeps it, and the old one stays where it was
+    own = tracker.begin(stale, "own")
+    newer = tracker.begin(current, "paper")
+    other = tracker.begin(stale, "paper")
+    assert tracker.carry_parents(stale.problem, {stale.fingerprint}, current.fingerprint) == 1  # "own" only
+    assert tracker.begin(current, "own") == own and tracker.begin(current, "paper") == newer
+    assert MlflowClient(uri).get_run(other).data.tags[FINGERPRINT_TAG] == stale.fingerprint
+
+
+def test_cli_restamp_without_a_tracking_store_creates_none(tmp_path, monkeypatch, capsys):
+    from suite import cli
+
+    monkeypatch.chdir(tmp_path)
+    monkeypatch.delenv("MLFLOW_TRACKING_URI", raising=False)
+    stale_store(tmp_path / "results", repeats=2)
+    assert cli.main(["restamp", "--store", str(tmp_path / "results")]) == 0
+    assert "restamped" in capsys.readouterr().out
+    assert not (tmp_path / "mlflow.db").exists()  # the default store is not made just to find no parents
+    assert cli.main(["restamp", "--store", str(tmp_path / "results"), "--tracking-uri", "sqlite:///no/such/x.db"]) == 2
+    assert "--tracking-uri" in capsys.readouterr().err  # refused before any work, as `run` refuses it
 
 
 def test_a_store_that_cannot_take_the_results_is_refused_before_training(tmp_path, monkeypatch):

@@ -195,6 +195,12 @@ def build_parser() -> argparse.ArgumentParser:
         help="the git revision (or folder) of the code that made the results: compare the current code with it "
         "on this machine instead of with the stored numbers (results made on another CPU)",
     )
+    restamp.add_argument(
+        "--tracking-uri",
+        help="MLflow tracking URI whose parent runs of the restamped experiments are carried to the current code, "
+        "so that the next run does not log them again (default $MLFLOW_TRACKING_URI or sqlite:///mlflow.db)",
+    )
+    restamp.add_argument("--no-tracking", action="store_true", help="restamp the stores only; leave MLflow alone")
 
     observe = commands.add_parser(
         "observe", help="simulate the observer z+ = A z + b(y), x_hat = T_hat^-1(z) with a trained or loaded T_hat"

@@ -20,7 +20,7 @@ from suite.reporting import count
 from suite.runner import RunOptions, RunReport
 from suite.store import ResultStore, experiment_of
 from suite.tracked import run_tracked
-from suite.tracking import Tracker, check_tracking_uri
+from suite.tracking import Tracker, TrackingUnavailable, check_tracking_uri, store_exists
 
 
 def _print_summary(report: RunReport, problem_n: int) -> None:
@@ -106,11 +106,14 @@ def command_restamp(args: argparse.Namespace) -> int:
     from suite.restamp import CHECK_HINT, old_code, restamp_file
 
     require_integer("check", args.check, hint=CHECK_HINT)  # before the old code is extracted
+    if not args.no_tracking:
+        check_tracking_uri(args.tracking_uri)
     store = ResultStore(Path(args.store))
     mismatched = 0
     files = list(store.files())
     if not files:
         print(f"no results in {args.store}/")
+    restamped = []
     with old_code(args.against) if args.against else contextlib.nullcontext() as tree:
         for path in files:
             report = restamp_file(path, check=args.check, dry_run=args.dry_run, against=tree)
@@ -119,4 +122,21 @@ def command_restamp(args: argparse.Namespace) -> int:
             if report.outcome == "mismatch":
                 mismatched += 1
                 warn(report.detail)
+            elif report.outcome == "restamped":
+                restamped.append(report)
+    if restamped and not args.no_tracking and store_exists(args.tracking_uri):  # no store: no parents to carry
+        _carry_parents(restamped, args.tracking_uri)
     return 1 if mismatched else 0
+
+
+def _carry_parents(reports, uri: str | None) -> None:
+    """Re-tag the MLflow parents of the restamped experiments with the current code's fingerprint; a tracking
+    failure is a warning (the stores are restamped either way, and the next run logs the parents anew)."""
+    try:
+        tracker = Tracker.connect(uri)
+        carried = sum(tracker.carry_parents(report.problem, set(report.previous), report.fingerprint)
+                      for report in reports)  # fmt: skip
+    except TrackingUnavailable as error:
+        warn(f"the stores are restamped, but their MLflow parent runs were not carried to the current code: {error}")
+        return
+    print(f"MLflow ({tracker.uri}): {count(carried, 'parent run')} carried to the current code")
