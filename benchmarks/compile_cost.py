@@ -23,13 +23,12 @@ from __future__ import annotations
 import argparse
 import json
 import os
-import resource
 import subprocess
-import sys
 import tempfile
 from pathlib import Path
 
 import numpy as np
+import startup
 from pipeline_timing import code_revision
 
 from suite.provenance import machine_description
@@ -73,17 +72,13 @@ atexit.register(lambda: print("COMPILE " + json.dumps(own)))
 
 
 def cpu_seconds(statement: str, tree: Path, cache: Path) -> tuple[float, str]:
-    """CPU seconds (user + system) of a fresh interpreter running ``statement`` in ``tree`` on the numba cache
-    ``cache``, and what it printed."""
+    """``startup.cpu_seconds`` of ``statement`` run in ``tree`` (first on the import path) on the numba cache
+    ``cache``; a failing workload stops the benchmark with its error."""
     environment = {**os.environ, "NUMBA_CACHE_DIR": str(cache), "PYTHONPATH": str(tree)}
-    before = resource.getrusage(resource.RUSAGE_CHILDREN)
-    done = subprocess.run(
-        [sys.executable, "-c", statement], capture_output=True, text=True, cwd=tree, env=environment, check=False
-    )
-    after = resource.getrusage(resource.RUSAGE_CHILDREN)
-    if done.returncode != 0:
-        raise SystemExit(f"a workload failed in {tree}:\n{done.stderr[-2000:]}")
-    return (after.ru_utime - before.ru_utime) + (after.ru_stime - before.ru_stime), done.stdout
+    try:
+        return startup.cpu_seconds(statement, cwd=tree, env=environment)
+    except subprocess.CalledProcessError as error:
+        raise SystemExit(f"a workload failed in {tree}:\n{error.stderr[-2000:]}") from None
 
 
 def main() -> None:

@@ -62,10 +62,13 @@ def command_statement(arguments: list[str]) -> str:
     )
 
 
-def cpu_seconds(statement: str) -> tuple[float, str]:
-    """CPU seconds (user + system) of a fresh interpreter running ``statement``, and what it printed."""
+def cpu_seconds(statement: str, cwd: Path = ROOT, env: dict[str, str] | None = None) -> tuple[float, str]:
+    """CPU seconds (user + system) of a fresh interpreter running ``statement`` in ``cwd`` (with ``env``, default
+    this process's environment), and what it printed."""
     before = resource.getrusage(resource.RUSAGE_CHILDREN)
-    done = subprocess.run([sys.executable, "-c", statement], capture_output=True, text=True, cwd=ROOT, check=True)
+    done = subprocess.run(
+        [sys.executable, "-c", statement], capture_output=True, text=True, cwd=cwd, env=env, check=True
+    )
     after = resource.getrusage(resource.RUSAGE_CHILDREN)
     return (after.ru_utime - before.ru_utime) + (after.ru_stime - before.ru_stime), done.stdout.strip()
 
