@@ -241,5 +241,12 @@ def restamp_file(path: Path, check: int = 1, dry_run: bool = False, against: Pat
     previous = frozenset(frame["fingerprint"].astype(str))
     ResultStore(path.parent.parent).restamp(path, current)
     return RestampReport(
-        path, current.label, len(frame), tuple(checked), "restamped", "", stored.problem, previous, current.fingerprint
+        path,
+        current.label,
+        len(frame),
+        tuple(checked),
+        "restamped",
+        problem=stored.problem,
+        previous=previous,
+        fingerprint=current.fingerprint,
     )

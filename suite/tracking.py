@@ -513,12 +513,14 @@ class Tracker:
         )
         return parent
 
-    def carry_parents(self, problem: str, previous: set[str], fingerprint: str) -> int:
+    def carry_parents(self, problem: str, previous: frozenset[str], fingerprint: str) -> int:
         """After ``obsbench restamp`` proved an experiment's stored repeats the same under new code: re-tag its
         parent runs of the fingerprints ``previous`` with ``fingerprint`` (the old one kept in RESTAMPED_TAG), so
         that the next run finds its parent and children instead of logging them all again. A profile that has a
         parent of ``fingerprint`` already keeps both. The children keep the fingerprint they were logged with (they
         are found by their parent's id). Returns how many parents were carried."""
+        from mlflow.entities import RunTag
+
         with self.serialised():
             found = self._call("look up an experiment", self.client.get_experiment_by_name,
                                mlflow_experiment_name(problem))  # fmt: skip
@@ -537,8 +539,8 @@ class Tracker:
                     profile = run.data.tags.get(PROFILE_TAG)
                     if profile in taken:
                         continue
-                    self._call("re-tag a parent", self.client.set_tag, run.info.run_id, RESTAMPED_TAG, old)
-                    self._call("re-tag a parent", self.client.set_tag, run.info.run_id, FINGERPRINT_TAG, fingerprint)
+                    retagged = [RunTag(RESTAMPED_TAG, old), RunTag(FINGERPRINT_TAG, fingerprint)]
+                    self._call("re-tag a parent", self.client.log_batch, run.info.run_id, tags=retagged)  # both or none
                     taken.add(profile)
                     carried += 1
             return carried

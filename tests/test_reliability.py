@@ -474,7 +474,7 @@ def test_cli_restamp_carries_the_mlflow_parent_so_the_next_run_logs_nothing_agai
     own = tracker.begin(stale, "own")
     newer = tracker.begin(current, "paper")
     other = tracker.begin(stale, "paper")
-    assert tracker.carry_parents(stale.problem, {stale.fingerprint}, current.fingerprint) == 1  # "own" only
+    assert tracker.carry_parents(stale.problem, frozenset({stale.fingerprint}), current.fingerprint) == 1  # "own" only
     assert tracker.begin(current, "own") == own and tracker.begin(current, "paper") == newer
     assert MlflowClient(uri).get_run(other).data.tags[FINGERPRINT_TAG] == stale.fingerprint
 

@@ -134,8 +134,7 @@ def _carry_parents(reports, uri: str | None) -> None:
     failure is a warning (the stores are restamped either way, and the next run logs the parents anew)."""
     try:
         tracker = Tracker.connect(uri)
-        carried = sum(tracker.carry_parents(report.problem, set(report.previous), report.fingerprint)
-                      for report in reports)  # fmt: skip
+        carried = sum(tracker.carry_parents(report.problem, report.previous, report.fingerprint) for report in reports)
     except TrackingUnavailable as error:
         warn(f"the stores are restamped, but their MLflow parent runs were not carried to the current code: {error}")
         return
