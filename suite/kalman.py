@@ -23,6 +23,7 @@ import torch
 from problems.base import ModelProblem, ProblemBase
 from suite.core.errors import ConfigError, require_integer
 from suite.core.grids import equispaced_grid
+from suite.filter_kinds import FILTERS
 from suite.observer import (
     SETTLE_THRESHOLD,
     ConvergenceSummary,
@@ -36,8 +37,6 @@ from suite.observer import (
     step_system,
 )
 
-FILTERS = ("ekf", "ukf")
-FILTER_TITLES = {"ekf": "extended Kalman filter", "ukf": "unscented Kalman filter"}
 FD_STEP = 1e-6  # central differences of a simulator: relative step, error O(step^2) against rounding O(eps/step)
 
 

@@ -21,7 +21,8 @@ import pandas as pd
 from problems.base import ProblemBase
 from suite.core.errors import ConfigError, require_integer
 from suite.core.grids import equispaced_grid
-from suite.kalman import FILTER_TITLES, KalmanOptions, run_filter
+from suite.filter_kinds import FILTER_TITLES
+from suite.kalman import KalmanOptions, run_filter
 from suite.observer import NewtonOptions, check_noise, estimation_error, run_observer, steady_errors
 
 STARTS = ("inside the domain", "outside the domain")

@@ -92,7 +92,9 @@ NUMERICAL = ("torch", "numba", "pandas")
         ("from suite.cli import main; main(['problems'])", (*HEAVY, *NUMERICAL)),
         # the store's listing reads parquet with pyarrow alone
         ("from suite.cli import main; main(['runs', '--store', 'results/fast'])", (*HEAVY, *NUMERICAL, "scipy")),
-        # a pipeline stage process loads only its own stage: the experiment stages do not load matplotlib
+        # a pipeline stage process loads only its own stage: reading the profile loads no numerics (every stage
+        # starts with it), and the experiment stages do not load matplotlib
+        ("import suite.pipeline.__main__", (*HEAVY, "torch", "numba", "scipy")),
         ("import suite.pipeline.__main__, suite.pipeline.experiment_stage", ("matplotlib", "seaborn", "dvc")),
     ],
 )

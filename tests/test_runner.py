@@ -716,6 +716,64 @@ def test_a_batchs_time_is_shared_by_the_iterations_each_repeat_took():
     assert _apportioned(2.0, [Solution(0, Status.OK), Solution(1, Status.OK)]) == [1.0, 1.0]  # no iterations
 
 
+def test_the_experiment_stage_compiles_ahead_only_for_pinn_repeats_on_two_loky_workers_and_stores_nothing_of_it(
+    tmp_path, monkeypatch, capsys
+):
+    # on an empty numba cache the stage's workers would each compile the PINN loops at once: one short repeat of
+    # the first PINN experiment with repeats to train compiles them (beside the observer's loops) first; it must
+    # leave the stores as they would be without it, and a failure of it is a warning, never a lost result
+    import textwrap
+
+    from suite.pipeline import experiment_stage, profiles
+
+    params = tmp_path / "params.yaml"
+    params.write_text(
+        textwrap.dedent("""
+        pipeline_profiles: [tiny]
+        profiles:
+          tiny:
+            problems: [bp1]
+            n_jobs: 2
+            solvers:
+              power-series: {repeats: 1, settings: {order: 4}}
+              pinn-single: {repeats: 2, settings: {max_iterations: 5}}
+    """)
+    )
+    profile = profiles.load_profile(params, "tiny")
+    monkeypatch.setattr(Tracker, "connect", classmethod(lambda cls, uri=None: (_ for _ in ()).throw(
+        TrackingUnavailable("tracking off in this test"))))  # fmt: skip
+    monkeypatch.delenv(experiment_stage.SCHEDULER_VARIABLE, raising=False)
+    experiments = [(problem, solver, profiles.experiment_for(profile, problem, solver)) for problem, solver in
+                   [("bp1", "power-series"), ("bp1", "pinn-single")]]  # fmt: skip
+    frames = {}
+    for where in ("one", "two", "failing"):
+        monkeypatch.setattr(profiles, "results_folder", lambda name, where=where: tmp_path / where / name)
+        workers = dataclasses.replace(profile, n_jobs=1 if where == "one" else 2)
+        short = experiment_stage.compile_ahead_experiment(workers, experiments)
+        if where == "one":
+            assert short is None
+        else:
+            pinn = experiments[1][2]
+            assert short.solver == "pinn-single" and short.repeats == pinn.repeats and short.seed(0) == pinn.seed(0)
+            assert dict(short.settings) == {**dict(pinn.settings), "max_iterations": "2"}
+            assert experiment_stage.compile_ahead_experiment(workers, experiments[:1]) is None  # no PINN
+            monkeypatch.setenv(experiment_stage.SCHEDULER_VARIABLE, "tcp://127.0.0.1:1")
+            assert experiment_stage.compile_ahead_experiment(workers, experiments) is None  # a cluster's own caches
+            monkeypatch.delenv(experiment_stage.SCHEDULER_VARIABLE)
+        if where == "failing":  # the short repeat's build fails in the worker
+            monkeypatch.setattr(experiment_stage, "COMPILE_ITERATIONS", -1)
+        capsys.readouterr()
+        experiment_stage.stage_experiments(workers)
+        warned = "warning: compiling ahead failed" in capsys.readouterr().out
+        assert warned == (where == "failing")
+        monkeypatch.setattr(experiment_stage, "COMPILE_ITERATIONS", 2)
+        assert experiment_stage.compile_ahead_experiment(workers, experiments) is None  # nothing left to train
+        frames[where] = ResultStore.read_file(next((tmp_path / where / "tiny" / "bp1__pinn-single").rglob("*.parquet")))
+        assert sorted(frames[where]["repeat"]) == [0, 1]
+    assert_same_results(frames["two"], frames["one"])
+    assert_same_results(frames["failing"], frames["one"])
+
+
 def test_the_pipelines_experiment_stage_sends_every_repeat_to_the_dask_scheduler_it_is_given(tmp_path, monkeypatch):
     # $OBSBENCH_SCHEDULER (or a profile's `scheduler`) puts a whole profile's experiments on a cluster from
     # `dvc repro`; the stores are the same bits as with the stage's own loky workers

@@ -16,7 +16,8 @@ from suite.core.linearization import check_assumptions
 from suite.core.seeds import repeat_seeds
 from suite.decoder import fit_decoder
 from suite.experiment import Experiment
-from suite.kalman import FILTER_TITLES, filter_study, run_filter
+from suite.filter_kinds import FILTER_TITLES
+from suite.kalman import filter_study, run_filter
 from suite.observer import NewtonOptions, convergence_study, estimation_error, run_observer, settle_steps
 
 

@@ -8,9 +8,10 @@ its store: a complete, current store costs a read, so a changed setting recomput
 
 from __future__ import annotations
 
+import dataclasses
 import os
 
-from suite.core.errors import ConfigError
+from suite.core.errors import ConfigError, StoreError
 from suite.experiment import Experiment
 from suite.pipeline import profiles
 from suite.pipeline.profiles import Profile, experiment_for
@@ -21,6 +22,8 @@ from suite.tracked import run_tracked
 # a Dask scheduler's address (tcp://HOST:PORT): every experiment's repeats of the stage go to that cluster instead of
 # the stage's own loky workers (the stores are the same bits on the same numeric platform)
 SCHEDULER_VARIABLE = "OBSBENCH_SCHEDULER"
+# LM iterations of the repeat that compiles the PINN loops ahead of the experiments (_compile_ahead)
+COMPILE_ITERATIONS = 2
 
 
 def run_options(profile: Profile) -> RunOptions:
@@ -55,8 +58,66 @@ def stage_experiments(
             if repeats is not None:
                 experiment = experiment.with_repeats(min(repeats, experiment.repeats))
             experiments.append((problem, solver, experiment))
+    _compile_ahead(profile, experiments)
     for problem, solver, experiment in experiments:
         _run_one(profile, problem, solver, experiment)
+
+
+def _compile_ahead(profile: Profile, experiments: list[tuple[str, str, Experiment]]) -> None:
+    """Before the first training on two or more loky workers: one worker compiles (or loads) the PINN loops, by
+    running :func:`compile_ahead_experiment`'s one repeat as a chunk (not stored), while another compiles the
+    observer's Newton loops. On an empty numba cache (a fresh clone) both workers would otherwise compile the PINN
+    loops at the same time, and the observer stage's two workers then the Newton loops (about 20 s of a core
+    each): this way each is compiled once, and the later processes load it. A failure here is a warning: the
+    loops then compile where they are first called, as without this step."""
+    short = compile_ahead_experiment(profile, experiments)
+    if short is None:
+        return
+    import joblib
+
+    from suite.runner import loky_workers, run_chunk
+
+    tasks = [joblib.delayed(run_chunk)(short, [0], 1), joblib.delayed(_compile_observer)()]
+    try:
+        with loky_workers(inner_max_num_threads=1):  # the runner's own pool, which the experiments then reuse
+            joblib.Parallel(n_jobs=2)(tasks)
+    except Exception as error:
+        print(f"warning: compiling ahead failed ({type(error).__name__}: {error}); the loops compile on first use")
+
+
+def compile_ahead_experiment(profile: Profile, experiments: list[tuple[str, str, Experiment]]) -> Experiment | None:
+    """The first experiment of a PINN solver with repeats still to train, cut to COMPILE_ITERATIONS iterations;
+    None where nothing would gain: one worker, a Dask cluster (its workers keep their own caches), or no PINN
+    repeat left to train."""
+    from solvers.pinn import PinnSolver
+
+    if run_options(profile).backend != "loky" or profile.n_jobs < 2:
+        return None
+    for problem, solver, experiment in experiments:
+        if isinstance(experiment.build()[1], PinnSolver) and _has_work(profile, problem, solver, experiment):
+            settings = {**dict(experiment.settings), "max_iterations": str(COMPILE_ITERATIONS)}
+            return dataclasses.replace(experiment, settings=tuple(sorted(settings.items())))
+    return None
+
+
+def _has_work(profile: Profile, problem: str, solver: str, experiment: Experiment) -> bool:
+    try:
+        return bool(profiles.store_for(profile.name, problem, solver).missing(experiment))
+    except StoreError:  # made by other code or settings: _run_one moves it aside and recomputes
+        return True
+
+
+def _compile_observer() -> None:
+    """The observer's compiled maps of a network and of a polynomial: their constructors load or compile every
+    loop the observer stage calls (values, Jacobians, Newton)."""
+    import numpy as np
+
+    from solvers.network import Architecture
+    from suite.newton_kernel import CompiledMap
+
+    architecture = Architecture(2, (5, 5))
+    CompiledMap.of_network(architecture, np.linspace(-1, 1, architecture.parameter_count))
+    CompiledMap.of_polynomial(np.ones((2, 3)), np.array([[1, 0], [0, 1], [1, 1]]))
 
 
 def stage_experiment(profile: Profile, problem: str, solver: str, repeats: int | None = None) -> None:

@@ -16,7 +16,8 @@ from solvers.pinn import single_threaded
 from suite import reporting
 from suite.core.errors import ConfigError
 from suite.decoder import fit_decoder
-from suite.kalman import FILTER_TITLES, filter_study
+from suite.filter_kinds import FILTER_TITLES
+from suite.kalman import filter_study
 from suite.observer import (
     DECODER_INVERSE,
     PAIRS_DECODER_INVERSE,
@@ -43,17 +44,21 @@ def evaluate_networks(architecture, theta: np.ndarray, points: np.ndarray) -> np
 
 
 def stage_observer(profile: Profile, out: Path) -> None:
-    """Per problem, two independent tasks run in parallel over the profile's n_jobs (joblib, loky): the paper's
-    runs, the convergence studies and the inverse comparison; and the filters and the noise study. Each task's
-    rows come back in a fixed order, so the files do not depend on the worker count."""
+    """Per problem, three independent tasks run in parallel over the profile's n_jobs (joblib, loky): the paper's
+    runs, the convergence studies and the Newton inverses' comparison; the learned inverses (decoders); and the
+    filters and the noise study. Each file's rows are gathered per problem in that order of tasks, so the files
+    do not depend on the worker count or on the order the tasks ran in."""
     out.mkdir(parents=True, exist_ok=True)
-    # the map studies (the longer tasks) first, so that a worker's last task is a short one; each file's rows come
-    # from one kind of task, in the problems' order, whatever the order of the tasks
-    tasks = [(task, name) for task in (_observe_with_maps, _observe_baselines) for name in profile.problems]
-    workers = max(1, min(profile.n_jobs, len(tasks)))
+    kinds = {"maps": _observe_with_maps, "decoders": _observe_decoders, "baselines": _observe_baselines}
+    workers = max(1, min(profile.n_jobs, len(kinds) * len(profile.problems)))
+    order = [(kind, name) for kind in kinds for name in profile.problems]  # the longer tasks first
     with loky_workers():
-        parts = joblib.Parallel(n_jobs=workers)(joblib.delayed(task)(profile, name, out) for task, name in tasks)
-    frames = {key: pd.DataFrame([row for part in parts for row in part.get(key, [])]) for key in OBSERVER_FILES}
+        parts = joblib.Parallel(n_jobs=workers)(joblib.delayed(kinds[kind])(profile, name, out) for kind, name in order)
+    done = dict(zip(order, parts))
+    frames = {
+        key: pd.DataFrame([row for name in profile.problems for kind in kinds for row in done[kind, name].get(key, [])])
+        for key in OBSERVER_FILES
+    }
     for key, frame in frames.items():
         frame.to_csv(out / f"{key}.csv", index=False)
     print(frames["paper_runs"].to_string(index=False))
@@ -132,6 +137,13 @@ def _observe_with_maps(profile: Profile, problem_name: str, out: Path) -> dict[s
     }
 
 
+def _observe_decoders(profile: Profile, problem_name: str, out: Path) -> dict[str, list]:
+    """The learned inverses' rows of the inverse comparison (``decoder_rows``), after the Newton ones."""
+    with single_threaded():
+        first_maps = {solver: entries[0][1] for solver, entries in _maps(profile, problem_name).items()}
+        return {"inverses": decoder_rows(profile, get_problem(problem_name), first_maps)}
+
+
 def _observe_baselines(profile: Profile, problem_name: str, out: Path) -> dict[str, list]:
     """The Kalman filters from the convergence study's grid, and the noise study of every first map."""
     with single_threaded():
@@ -199,7 +211,7 @@ def compare_inverses(
     inverses: tuple[NewtonOptions, ...],
     known: dict[tuple, ConvergenceSummary] | None = None,
 ) -> tuple[pd.DataFrame, pd.DataFrame]:
-    """Per problem and inverse: the convergence study of the exact T (where known) and of each solver's first
+    """Per problem and Newton inverse: the convergence study of the exact T (where known) and of each solver's first
     map on the profile's grid (settled fraction, median settle step, Newton iterations per step), and the
     exact T's basin map on a finer grid (each initial state's settle step, and whether the true trajectory
     leaves the domain). ``known[(problem, map, inverse)]``: studies already made on the same grid."""
@@ -232,21 +244,31 @@ def compare_inverses(
                             "system_finite": bool(finite),
                         }
                     )
-        if spec.inverse != "newton":
-            for name, mapping in candidates.items():
-                try:
-                    rows.append(decoder_row(problem, name, mapping, spec))
-                except ConfigError as error:  # a map with a singular Jacobian at 0 has no decoder
-                    print(f"{problem_name}, {name}: no {DECODER_INVERSE} row: {error}")
-            for name, mapping in maps.items():  # a trajectory regression's decoder also on its own pairs
-                pairs = _regression_pairs(profile, problem, name)
-                if pairs is None:
-                    continue
-                try:
-                    rows.append(decoder_row(problem, name, mapping, spec, pairs))
-                except ConfigError as error:  # too few pairs for the decoder: the table has no row, the log a line
-                    print(f"{problem_name}, {name}: no {PAIRS_DECODER_INVERSE} row: {error}")
     return pd.DataFrame(rows), pd.DataFrame(basin_rows)
+
+
+def decoder_rows(profile: Profile, problem, maps: dict) -> list[dict]:
+    """The inverse comparison's learned-inverse rows of one problem (none where the profile's observer inverts by
+    Newton only): a decoder of the exact T (where known) and of each solver's first map, fitted on the domain, and
+    a trajectory regression's also on its own pairs."""
+    spec, rows = profile.observer, []
+    if spec.inverse == "newton":
+        return rows
+    exact = exact_map(problem)
+    for name, mapping in {**({"exact T": exact} if exact is not None else {}), **maps}.items():
+        try:
+            rows.append(decoder_row(problem, name, mapping, spec))
+        except ConfigError as error:  # a map with a singular Jacobian at 0 has no decoder
+            print(f"{problem.name}, {name}: no {DECODER_INVERSE} row: {error}")
+    for name, mapping in maps.items():
+        pairs = _regression_pairs(profile, problem, name)
+        if pairs is None:
+            continue
+        try:
+            rows.append(decoder_row(problem, name, mapping, spec, pairs))
+        except ConfigError as error:  # too few pairs for the decoder: the table has no row, the log a line
+            print(f"{problem.name}, {name}: no {PAIRS_DECODER_INVERSE} row: {error}")
+    return rows
 
 
 def _regression_pairs(profile: Profile, problem, solver_name: str) -> tuple[np.ndarray, np.ndarray] | None:

@@ -18,7 +18,7 @@ from suite import reporting
 from suite.core.errors import ConfigError, require_integer
 from suite.core.registry import PluginSources, require_plugin_paths
 from suite.experiment import Experiment
-from suite.kalman import FILTERS
+from suite.filter_kinds import FILTERS
 from suite.provenance import code_digest
 from suite.store import ResultStore, parameter_matrix, reproduction_differences
 
