@@ -716,30 +716,28 @@ def test_a_batchs_time_is_shared_by_the_iterations_each_repeat_took():
     assert _apportioned(2.0, [Solution(0, Status.OK), Solution(1, Status.OK)]) == [1.0, 1.0]  # no iterations
 
 
+def _tiny_profile(folder: Path, pinn: str):
+    """A one-problem profile on 2 workers (params.yaml in ``folder``): bp1's power series and the solver line
+    ``pinn`` (``name: {repeats: N, settings: {...}}``)."""
+    from suite.pipeline import profiles
+
+    params = folder / "params.yaml"
+    params.write_text(
+        "pipeline_profiles: [tiny]\nprofiles:\n  tiny:\n    problems: [bp1]\n    n_jobs: 2\n    solvers:\n"
+        f"      power-series: {{repeats: 1, settings: {{order: 4}}}}\n      {pinn}\n"
+    )
+    return profiles.load_profile(params, "tiny")
+
+
 def test_the_experiment_stage_compiles_ahead_only_for_pinn_repeats_on_two_loky_workers_and_stores_nothing_of_it(
     tmp_path, monkeypatch, capsys
 ):
     # on an empty numba cache the stage's workers would each compile the PINN loops at once: one short repeat of
     # the first PINN experiment with repeats to train compiles them (beside the observer's loops) first; it must
     # leave the stores as they would be without it, and a failure of it is a warning, never a lost result
-    import textwrap
-
     from suite.pipeline import experiment_stage, profiles
 
-    params = tmp_path / "params.yaml"
-    params.write_text(
-        textwrap.dedent("""
-        pipeline_profiles: [tiny]
-        profiles:
-          tiny:
-            problems: [bp1]
-            n_jobs: 2
-            solvers:
-              power-series: {repeats: 1, settings: {order: 4}}
-              pinn-single: {repeats: 2, settings: {max_iterations: 5}}
-    """)
-    )
-    profile = profiles.load_profile(params, "tiny")
+    profile = _tiny_profile(tmp_path, "pinn-single: {repeats: 2, settings: {max_iterations: 5}}")
     monkeypatch.setattr(Tracker, "connect", classmethod(lambda cls, uri=None: (_ for _ in ()).throw(
         TrackingUnavailable("tracking off in this test"))))  # fmt: skip
     monkeypatch.delenv(experiment_stage.SCHEDULER_VARIABLE, raising=False)
@@ -777,27 +775,12 @@ def test_the_experiment_stage_compiles_ahead_only_for_pinn_repeats_on_two_loky_w
 def test_the_pipelines_experiment_stage_sends_every_repeat_to_the_dask_scheduler_it_is_given(tmp_path, monkeypatch):
     # $OBSBENCH_SCHEDULER (or a profile's `scheduler`) puts a whole profile's experiments on a cluster from
     # `dvc repro`; the stores are the same bits as with the stage's own loky workers
-    import textwrap
-
     from dask.distributed import Client, LocalCluster
 
     from suite.pipeline import profiles
     from suite.pipeline.experiment_stage import SCHEDULER_VARIABLE, stage_experiments
 
-    params = tmp_path / "params.yaml"
-    params.write_text(
-        textwrap.dedent("""
-        pipeline_profiles: [tiny]
-        profiles:
-          tiny:
-            problems: [bp1]
-            n_jobs: 2
-            solvers:
-              power-series: {repeats: 1, settings: {order: 4}}
-              pinn-greedy: {repeats: 4, settings: {max_iterations: 5}}
-    """)
-    )
-    profile = profiles.load_profile(params, "tiny")
+    profile = _tiny_profile(tmp_path, "pinn-greedy: {repeats: 4, settings: {max_iterations: 5}}")
     monkeypatch.setenv("MLFLOW_TRACKING_URI", _sqlite_uri(tmp_path))
     monkeypatch.chdir(tmp_path)
     frames = {}
