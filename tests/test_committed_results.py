@@ -13,6 +13,7 @@ import pytest
 import yaml
 
 from suite import reporting
+from suite.core.errors import ConfigError
 from suite.pipeline import (
     ProfileResults,
     experiment_for,
@@ -21,6 +22,7 @@ from suite.pipeline import (
     stage_tables,
     store_for,
 )
+from suite.pipeline.profiles import results_folder
 from suite.provenance import numeric_platform
 from suite.run_options import RunOptions
 from suite.runner import run_experiment
@@ -227,6 +229,31 @@ def test_the_fast_profile_meets_the_accuracy_goal_in_every_cell_of_the_papers_ta
     assert accuracy_goal.SPEEDUP == 10
     misses = [row for row in rows if accuracy_goal.missed(row)]
     assert not misses, misses
+
+
+def test_an_accuracy_goal_trial_judges_its_own_repeats_and_leaves_the_profiles_stores_alone(tmp_path):
+    # `accuracy_goal.py --trial PROBLEM/SOLVER KEY=VALUE`: would a cheaper setting still meet the goal? The trial's
+    # repeats (the profile's seeds) go to a scratch store and replace the stored ones in that experiment's cells
+    accuracy_goal = _benchmark("accuracy_goal")
+    with pytest.raises(ConfigError, match=r"--trial 'bp9/pinn-single': not an experiment of profile 'quick'"):
+        accuracy_goal.trial_experiment("quick", "bp9/pinn-single", ["max_iterations=3"])
+    with pytest.raises(ConfigError, match=r"--trial 'bp1/pinn-single': give the changed settings as KEY=VALUE"):
+        accuracy_goal.trial_experiment("quick", "bp1/pinn-single", ["max_iterations"])
+    problem, experiment = accuracy_goal.trial_experiment("quick", "bp1/pinn-single", ["max_iterations=3"])
+    profile_experiment = experiment_for(load_profile(name="quick"), "bp1", "pinn-single")
+    assert dict(experiment.settings) == {**dict(profile_experiment.settings), "max_iterations": "3"}
+    assert [experiment.seed(i) for i in range(4)] == [profile_experiment.seed(i) for i in range(4)]
+    before = sorted(results_folder("quick").rglob("*")) if results_folder("quick").exists() else []
+    frame_of, lines = accuracy_goal.run_trial("quick", problem, experiment, tmp_path)
+    trial = frame_of("bp1", "pinn-single")
+    assert len(trial) == experiment.repeats and (trial["iterations"] <= 3).all()
+    assert "max_iterations=3: 4 repeats (4 trained now" in lines[0]
+    rows = accuracy_goal.cells("quick", frame_of)
+    judged = [row for row in rows if row["solver"] == "pinn-single" and row["problem"] == "bp1"]
+    assert len(judged) == 6 and all(row["repeats"] <= experiment.repeats for row in judged)
+    assert judged[0]["median"] == pytest.approx(np.median(trial["T1_L1"]), rel=1e-12)  # the trial's own median
+    after = sorted(results_folder("quick").rglob("*")) if results_folder("quick").exists() else []
+    assert after == before  # nothing written to the profile's stores
 
 
 def test_the_beside_table_keeps_the_papers_median_apart_from_the_profile_named_paper(tmp_path):
