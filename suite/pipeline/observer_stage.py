@@ -153,15 +153,19 @@ def _observe_baselines(profile: Profile, problem_name: str, out: Path) -> dict[s
     return {"filters": filters.to_dict("records"), "robustness": robustness.to_dict("records")}
 
 
+def with_exact_map(exact, maps: dict) -> dict:
+    """The maps an observer study compares: the exact T first (where the problem has one), then ``maps``."""
+    return {**({"exact T": exact} if exact is not None else {}), **maps}
+
+
 def robustness_of(profile: Profile, problem_name: str, maps: dict, inverse: NewtonOptions) -> pd.DataFrame:
     """The robustness study (``suite.robustness``) of one problem: the exact T (where known), the power series
     and each solver's first network, inverted with ``inverse`` capped at ROBUSTNESS_NEWTON (the paper's 50
     iterations and 30 halvings per step cost 25x more where a map has no inverse, as bp2's power series, and
     change nothing where it has one), beside the profile's noise filters."""
     problem = get_problem(problem_name)
-    exact = exact_map(problem)
-    named = {**({"exact T": exact} if exact is not None else {})}
-    named |= {reporting.solver_title(solver): mapping for solver, mapping in maps.items()}
+    titled = {reporting.solver_title(solver): mapping for solver, mapping in maps.items()}
+    named = with_exact_map(exact_map(problem), titled)
     spec = profile.observer
     return robustness_study(
         problem,
@@ -220,7 +224,7 @@ def compare_inverses(
     for problem_name, maps in first_maps.items():
         problem = get_problem(problem_name)
         exact = exact_map(problem)
-        candidates = {**({"exact T": exact} if exact is not None else {}), **maps}
+        candidates = with_exact_map(exact, maps)
         for inverse in inverses if spec.inverse != "decoder" else ():
             for name, mapping in candidates.items():
                 study = known.get((problem_name, name, inverse)) or convergence_study(
@@ -254,8 +258,7 @@ def decoder_rows(profile: Profile, problem, maps: dict) -> list[dict]:
     spec, rows = profile.observer, []
     if spec.inverse == "newton":
         return rows
-    exact = exact_map(problem)
-    for name, mapping in {**({"exact T": exact} if exact is not None else {}), **maps}.items():
+    for name, mapping in with_exact_map(exact_map(problem), maps).items():
         try:
             rows.append(decoder_row(problem, name, mapping, spec))
         except ConfigError as error:  # a map with a singular Jacobian at 0 has no decoder
