@@ -17,9 +17,10 @@
 #   Every PINN (and the KKL regression's LM) computes J^T J with the compiled symmetric product inside the
 #   kernel's loop (gram_product: tiled, half the FLOPs of the general product and faster than BLAS's syrk at
 #   these shapes: reports/benchmarks/gram_padding_tiled.md).
-#   KKL regression (the trajectory-regression family, LM and Adam; README, "Two families"): pairs after a burn-in
-#   of 5 steps on bp2 (the chosen burn-in leaves pairs in too few cells), 1 on bp1 (none reach the domain later);
-#   budgets read off benchmarks/families.py (reports/benchmarks/families.md).
+#   KKL regression (the trajectory-regression family, LM and Adam; README, "Method families"): the field's data
+#   recipe (2000 states in the domain taken back through Phi^-1 until 90% of the pairs are exact to 1e-8, then
+#   simulated forward from z = 0) and the PINNs' fixed linear part; on bp1 the family is not applicable (the pairs'
+#   linearised error r ||A^m S F^-m|| is >= 1.02 for every m), so it gets the small LM budget.
 # paper: the paper's repeat counts (400 greedy, 100 for the PINN others; the power series is deterministic).
 #   Iteration budgets per LM run are ours, not the paper's 50000: at 50000 per greedy stage one repeat takes
 #   ~20 min on 2 cores (the paper's MATLAB runs could not reach 50000 either: with forward-difference Jacobians
@@ -57,12 +58,11 @@ profiles:
         per_problem: {bp1: {image_radius: 0.5, train_points: 12}}
       kkl-regression:
         repeats: 100
-        settings: {max_iterations: 300, samples: 20000, cover: 1, horizon: 5, burn_in: 5, gram_product: tiled}
-        per_problem: {bp1: {max_iterations: 100, samples: 5000, cover: 0.5, burn_in: 1}}
+        settings: {max_iterations: 600, samples: 2000, horizon: 1, fixed_linear: true, gram_product: tiled}
+        per_problem: {bp1: {max_iterations: 100}}
       kkl-regression-adam:
         repeats: 100
-        settings: {max_iterations: 1000, samples: 20000, cover: 1, horizon: 5, burn_in: 5}
-        per_problem: {bp1: {samples: 5000, cover: 0.5, burn_in: 1}}
+        settings: {samples: 2000, horizon: 1, fixed_linear: true}
     observer: {networks: 10, grid: 7, horizon: 60, steps: 50, restarts_per_axis: 3, basin_grid: 15, noise_levels: [0, 0.001, 0.01], noise_seeds: 5}
   paper:
     problems: [bp1, bp2]
@@ -104,7 +104,7 @@ profiles:
         per_problem: {tri3: {samples: 20000, cover: 2, burn_in: 2}}
       kkl-regression-adam:
         repeats: 16
-        settings: {max_iterations: 1000, samples: 4000, cover: 1, horizon: 5}
+        settings: {samples: 4000, cover: 1, horizon: 5}
         per_problem: {tri3: {samples: 20000, cover: 2, burn_in: 2}}
     observer: {networks: 1, grid: 5, horizon: 60, steps: 50, restarts_per_axis: 3}
   # examples: a study of plug-ins from outside the package (examples/): a damped pendulum known only by its

@@ -26,6 +26,10 @@ __all__ = ["Array", "ArrayMap", "BlackBoxProblem", "ModelProblem", "ProblemBase"
 # what a model problem's map receives and returns: a numpy array, a Taylor jet or a torch tensor of one shape
 Array = Any
 ArrayMap = Callable[[np.ndarray], np.ndarray]
+# a preimage x of y counts as found where |Phi(x) - y| <= this times (1 + |y|) (max-norms): 2^-40, well above the
+# rounding of one Phi evaluation and far below the accuracy any solver reaches
+BACKWARD_TOLERANCE = 2.0**-40
+NEWTON_ITERATIONS = 60
 
 
 def _as_matrix(problem: str, name: str, value, n: int) -> np.ndarray:
@@ -154,6 +158,30 @@ class ProblemBase:
     def _raw_step(self, x: np.ndarray) -> np.ndarray:
         raise NotImplementedError
 
+    @property
+    def can_step_back(self) -> bool:
+        """Whether :meth:`step_back` can invert Phi: a declared inverse, or (model problems) Newton on Phi."""
+        return False
+
+    def step_back(self, x: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Phi^-1 at points (P, n): (the preimages, a mask of the points where the inverse was found, finite and
+        verified: |Phi(preimage) - x| <= BACKWARD_TOLERANCE (1 + |x|), max-norm). Refused where the problem gives
+        no way back."""
+        raise ConfigError(
+            f"problem {self.name!r} declares no inverse of Phi (phi_inverse for a model problem, simulate_backward "
+            "for a simulator): simulate it forward only"
+        )
+
+    def _verified(self, x: np.ndarray, preimages: np.ndarray) -> np.ndarray:
+        """The mask of preimages that are finite and that Phi maps back onto x."""
+        with np.errstate(all="ignore"):
+            finite = np.all(np.isfinite(preimages), axis=1)
+            images = np.full_like(x, np.nan)
+            if finite.any():
+                images[finite] = self._raw_step(preimages[finite])
+            gap = np.max(np.abs(images - x), axis=1)
+            return finite & (gap <= BACKWARD_TOLERANCE * (1 + np.max(np.abs(x), axis=1)))
+
     def _raw_output(self, x: np.ndarray) -> np.ndarray:
         raise NotImplementedError
 
@@ -170,6 +198,9 @@ class ModelProblem(ProblemBase):
     b: Callable[[Array], Array] = field(default=None, repr=False)
     T: Callable[[Array], Array] | None = field(default=None, repr=False)
     T_inverse: Callable[[Array], Array] | None = field(default=None, repr=False)
+    # Phi^-1 in closed form, where known (the trajectory regression's backward data); without it Phi is inverted
+    # by Newton's method on its autograd Jacobian
+    phi_inverse: Callable[[Array], Array] | None = field(default=None, repr=False)
     # True for maps written with torch functions (torch.exp, torch.stack(..., dim=-1)): the numbers are then
     # computed on float64 tensors, and every command that builds the problem imports torch
     torch_maps: bool = False
@@ -181,6 +212,8 @@ class ModelProblem(ProblemBase):
         for label in ("phi", "h", "b"):
             if not callable(getattr(self, label)):
                 raise ConfigError(f"model problem {self.name!r} needs a callable {label}")
+        if self.phi_inverse is not None and not callable(self.phi_inverse):
+            raise ConfigError(f"model problem {self.name!r}: phi_inverse must be a callable (or left out)")
         if not isinstance(self.torch_maps, bool):
             raise ConfigError(f"model problem {self.name!r}: torch_maps must be True or False, got {self.torch_maps!r}")
 
@@ -205,6 +238,56 @@ class ModelProblem(ProblemBase):
 
     def _raw_step(self, x: np.ndarray) -> np.ndarray:
         return self.evaluate("phi", x)
+
+    @property
+    def can_step_back(self) -> bool:
+        return True
+
+    def step_back(self, x: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        x = np.asarray(x, dtype=np.float64)
+        with np.errstate(all="ignore"):
+            preimages = self.evaluate("phi_inverse", x) if self.phi_inverse is not None else self._newton_back(x)
+        return preimages, self._verified(x, preimages)
+
+    def phi_jacobian(self, x: np.ndarray) -> np.ndarray:
+        """dPhi/dx at points (P, n) -> (P, n, n), by autograd through the model's maps on torch tensors (every
+        point's rows are independent, so one backward pass per component gives all points' rows)."""
+        import torch
+
+        with torch.enable_grad():
+            points = torch.as_tensor(np.asarray(x, dtype=np.float64)).clone().requires_grad_(True)
+            images = self.phi(points)
+            rows = [
+                torch.autograd.grad(images[:, i].sum(), points, retain_graph=i < self.n - 1)[0] for i in range(self.n)
+            ]
+        return torch.stack(rows, dim=1).numpy()
+
+    def _newton_back(self, y: np.ndarray) -> np.ndarray:
+        """Phi^-1(y) by Newton's method from x = y, each step halved until |Phi(x) - y| falls (at most 30 times);
+        points where it fails keep their last iterate (``step_back``'s check then drops them)."""
+        x = y.copy()
+        gap = self._raw_step(x) - y
+        for _ in range(NEWTON_ITERATIONS):
+            size = np.max(np.abs(gap), axis=1)
+            active = np.isfinite(size) & (size > BACKWARD_TOLERANCE * 2.0**-8 * (1 + np.max(np.abs(y), axis=1)))
+            if not active.any():
+                break
+            jacobian = self.phi_jacobian(x[active])
+            solvable = np.isfinite(jacobian).all(axis=(1, 2)) & (np.abs(np.linalg.det(jacobian)) > 0)
+            index = np.flatnonzero(active)[solvable]
+            if not len(index):
+                break
+            step = np.linalg.solve(jacobian[solvable], gap[index][..., None])[..., 0]
+            length = np.ones(len(index))
+            for _ in range(30):
+                trial = x[index] - length[:, None] * step
+                trial_gap = self._raw_step(trial) - y[index]
+                better = np.max(np.abs(trial_gap), axis=1) < size[index]
+                if better.all():
+                    break
+                length = np.where(better, length, length / 2)
+            x[index], gap[index] = trial, trial_gap
+        return x
 
     def _raw_output(self, x: np.ndarray) -> np.ndarray:
         return self.evaluate("h", x)
@@ -231,6 +314,9 @@ class BlackBoxProblem(ProblemBase):
     measure: ArrayMap = field(default=None, repr=False)
     b_numpy: ArrayMap = field(default=None, repr=False)
     reference: ArrayMap | None = field(default=None, repr=False)
+    # the simulator run backwards, where it can be (numpy: (..., n) -> (..., n), Phi^-1): the trajectory
+    # regression's backward data; without it that family simulates forward only
+    simulate_backward: ArrayMap | None = field(default=None, repr=False)
     # how far its simulator's Phi may be from its model form's (the registered ``model_form``), in max |.|
     # over the domain: 0 where both are one function (as_black_box), the integration error of the model's
     # discretisation where the simulator integrates a continuous-time system (problems/duffing.py)
@@ -246,6 +332,18 @@ class BlackBoxProblem(ProblemBase):
 
     def _raw_step(self, x: np.ndarray) -> np.ndarray:
         return np.asarray(self.simulate(np.asarray(x, dtype=np.float64)), dtype=np.float64)
+
+    @property
+    def can_step_back(self) -> bool:
+        return self.simulate_backward is not None
+
+    def step_back(self, x: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        if self.simulate_backward is None:
+            return super().step_back(x)
+        x = np.asarray(x, dtype=np.float64)
+        with np.errstate(all="ignore"):
+            preimages = np.asarray(self.simulate_backward(x), dtype=np.float64)
+        return preimages, self._verified(x, preimages)
 
     def _raw_output(self, x: np.ndarray) -> np.ndarray:
         return np.asarray(self.measure(np.asarray(x, dtype=np.float64)), dtype=np.float64)
@@ -273,6 +371,9 @@ def as_black_box(problem: ModelProblem, *, name: str, description: str) -> Black
     def b_numpy(y: np.ndarray) -> np.ndarray:
         return problem.evaluate("b", y)
 
+    def simulate_backward(x: np.ndarray) -> np.ndarray:
+        return problem.evaluate("phi_inverse", x)
+
     return BlackBoxProblem(
         name=name,
         description=description,
@@ -288,5 +389,6 @@ def as_black_box(problem: ModelProblem, *, name: str, description: str) -> Black
         measure=measure,
         b_numpy=b_numpy,
         reference=problem.reference_T if problem.T is not None else None,
+        simulate_backward=simulate_backward if problem.phi_inverse is not None else None,
         model_form=problem.name,
     )

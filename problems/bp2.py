@@ -16,6 +16,14 @@ def phi(x: Array) -> Array:
     return xp.stack([(q - 0.9 * x2) / (1 - q + 0.9 * x2), x2 + 0 * x1], axis=-1)
 
 
+def phi_inverse(x: Array) -> Array:
+    """Phi^-1: with u = Phi_1 and c = 0.9 x2, q = c + u / (1 + u) and x1 = 2q / (1 - 2q) (x2 is kept)."""
+    xp = array_namespace(x)
+    u, x2 = x[..., 0], x[..., 1]
+    q = 0.9 * x2 + u / (1 + u)
+    return xp.stack([2 * q / (1 - 2 * q), x2 + 0 * u], axis=-1)
+
+
 def h(x: Array) -> Array:
     return x[..., 0]
 
@@ -58,6 +66,7 @@ BP2 = ModelProblem(
     b=b,
     T=T,
     T_inverse=T_inverse,
+    phi_inverse=phi_inverse,
 )
 
 PROBLEMS = (

@@ -83,6 +83,8 @@ class Solver(ABC):
     # settings it inherits but takes no account of, with why: `obsbench solvers` leaves them out and --set refuses
     # them (set, they would change nothing but the experiment's identity)
     unused_settings: ClassVar[Mapping[str, str]] = MappingProxyType({})
+    # the settings `obsbench tune` searches and their ranges (suite.core.search.Tunable), beside the options
+    search_space: ClassVar[Mapping[str, Any]] = MappingProxyType({})
 
     @classmethod
     def display_title(cls) -> str:

@@ -46,12 +46,13 @@ from problems.base import ProblemBase
 from solvers.lm_options import LMOptions, LMResult
 from solvers.network import CHUNK, Architecture, as_numpy_map
 from solvers.pinn import Anchor, PinnSolver, Stage, _memory_bytes
-from solvers.pinn_adam import AdamOptions, PinnAdam, adam
+from solvers.pinn_adam import LR_SCHEDULES, AdamOptions, EpochOptions, PinnAdam, adam, minibatch_adam
 from suite.core.box import Box
 from suite.core.errors import ConfigError, require_integer
 from suite.core.grids import training_grid
 from suite.core.lazy import lazy_module
-from suite.core.linearization import linearize
+from suite.core.linearization import linearize, sylvester_solution
+from suite.core.search import Tunable
 
 if TYPE_CHECKING:
     from solvers.pinn_kernel import PinnLossKernel
@@ -59,9 +60,16 @@ if TYPE_CHECKING:
 torch = lazy_module("torch")  # imported by the first training
 
 OPTIMIZERS = ("lm", "adam")
+DATA_RECIPES = ("auto", "backward", "forward")
+SAMPLINGS = ("uniform", "lhs")
+MAX_BACKWARD = 64  # steps back at most, for the chosen burn-in and the applicability figure
+BACKWARD_KEPT = 0.9  # the chosen backward burn-in: the least m at which this fraction of the orbits is exact enough
 COVERAGE_CELLS = 20  # cells per axis of the coverage count
 MAX_BURN_IN = 10_000
-ADAM_DEFAULTS = MappingProxyType({"learning_rate": 1e-2, "learning_rate_final": 1e-4, "beta1": 0.9, "beta2": 0.999})
+ADAM_DEFAULTS = MappingProxyType(
+    {"learning_rate": 1e-2, "learning_rate_final": 1e-4, "beta1": 0.9, "beta2": 0.999, "epochs": 200, "minibatch": 64,
+     "lr_schedule": "cosine", "patience": 20, "validation_fraction": 0.1}
+)  # fmt: skip
 PINN_DEFAULTS = MappingProxyType({"gram_product": "syrk", "gram_row_multiple": 1})
 
 
@@ -72,9 +80,12 @@ class Dataset:
     x: np.ndarray  # (N, n) states in the domain
     z: np.ndarray  # (N, n) the observer's state there, after the burn-in
     burn_in: int
-    error_bound: float  # ||A^m||_2 Z: the estimate of every pair's |z - T(x)|
+    error_bound: float  # the estimate of every pair's |z - T(x)| (see the module's docstring)
     coverage: float  # the fraction of the domain's cells holding a pair
     reach: float  # ||F^-m||_2 (F = dPhi/dx(0)): how much wider than the domain the box is that reaches it in m steps
+    recipe: str = "forward"  # backward (Phi^-1 from states in the domain, then forward) or forward (from the cover box)
+    dropped: int = 0  # backward: initial states whose orbit could not be taken back m steps (Phi^-1 failed)
+    growth: float = math.inf  # min over m of r ||A^m S F^-m||_2: the applicability figure (``applicability``)
 
 
 @dataclass(frozen=True)
@@ -86,6 +97,9 @@ class TrajectoryRegression(PinnSolver):
     burn_in: int = 0
     burn_in_tolerance: float = 1e-8
     cover: float = 0.5
+    data: str = "auto"
+    sampling: str = "uniform"
+    applicability_tolerance: float = 1e-3
     data_seed: int = 0
     equation_weight: float = 0.0
     scale_targets: bool = False
@@ -94,6 +108,11 @@ class TrajectoryRegression(PinnSolver):
     learning_rate_final: float = 1e-4
     beta1: float = 0.9
     beta2: float = 0.999
+    epochs: int = 200
+    minibatch: int = 64
+    lr_schedule: str = "cosine"
+    patience: int = 20
+    validation_fraction: float = 0.1
     w_jacobian: float = 0.0
     lm: LMOptions = LMOptions(max_iterations=300)  # the regression's budget (benchmarks/families.py), not the PINNs'
     # J^T J per network by BLAS's symmetric product: torch's batched product rounds a small regression's J^T J
@@ -104,13 +123,31 @@ class TrajectoryRegression(PinnSolver):
     smoke_settings: ClassVar[Mapping[str, str]] = MappingProxyType(
         {"max_iterations": "2", "widths": "3", "samples": "400", "horizon": "2", "burn_in": "1", "cover": "1"}
     )
+    search_space: ClassVar[Mapping[str, Tunable]] = MappingProxyType(
+        {
+            "samples": Tunable(300, 6000, log=True, integer=True),
+            "horizon": Tunable(1, 5, integer=True),
+            "max_iterations": Tunable(50, 1500, log=True, integer=True),
+            "widths": Tunable(choices=("5,5", "8,8", "12,12")),
+            "fixed_linear": Tunable(choices=("true", "false")),
+            "data": Tunable(choices=("auto", "forward")),
+        }
+    )
     option_help: ClassVar[Mapping[str, str]] = MappingProxyType(
         {
-            "samples": "initial states drawn from the cover box (each a trajectory)",
+            "samples": "initial states (each a trajectory): in the domain (backward data) or the cover box (forward)",
             "horizon": "steps of each trajectory kept after the burn-in (its states in the domain are pairs)",
-            "burn_in": "steps simulated before pairs are kept (0: the least m with ||A^m|| Z <= burn_in_tolerance)",
-            "burn_in_tolerance": "the pairs' error estimate ||A^m|| Z (of |z - T(x)|) that sets the burn-in",
-            "cover": "the box the initial states come from: the domain widened by this many widths on each side",
+            "burn_in": "steps simulated before pairs are kept (backward data: steps taken back through Phi^-1); 0: "
+            "the least m whose pairs' error estimate is <= burn_in_tolerance",
+            "burn_in_tolerance": "the pairs' error estimate (of |z - T(x)|) that sets the burn-in",
+            "cover": "forward data: the box the initial states come from, the domain widened by this many widths "
+            "on each side",
+            "data": "backward (states in the domain taken back m steps through Phi^-1, then simulated forward from "
+            "z = 0: the field's recipe), forward (from the cover box), or auto (backward where the problem can be "
+            "inverted: a declared Phi^-1, or Newton on a model's Phi)",
+            "sampling": "the initial states: uniform, or lhs (a Latin hypercube)",
+            "applicability_tolerance": "the family is reported not applicable where min_m r ||A^m S F^-m|| (the "
+            "linearised error of a pair after m steps from z = 0, r the domain's radius) exceeds this",
             "data_seed": "the seed of the initial states (with the problem's name)",
             "equation_weight": "weight of the functional equation's residual on the PINN grid (0: regression only)",
             "scale_targets": "fit the network to z / s (s: each component's RMS over the pairs), then scale its output "
@@ -120,6 +157,12 @@ class TrajectoryRegression(PinnSolver):
             "learning_rate_final": "adam only: the last step's (an exponential decay between)",
             "beta1": "adam only: the first-moment decay",
             "beta2": "adam only: the second-moment decay",
+            "epochs": "adam only: passes over the training split (mini-batches; early stopping on the validation one)",
+            "minibatch": "adam only: pairs per mini-batch",
+            "lr_schedule": "adam only: cosine (learning_rate to learning_rate_final over the epochs) or plateau "
+            "(halved after patience // 2 epochs without a better validation loss)",
+            "patience": "adam only: epochs without a better validation loss before a network stops (its best kept)",
+            "validation_fraction": "adam only: the pairs held out for early stopping",
             "max_iterations": "optimizer iterations (LM iterations, or Adam steps)",
             "train_points": "with equation_weight > 0: the equation's grid points per axis",
             "train_grid": "with equation_weight > 0: the equation grid's nodes per axis",
@@ -162,6 +205,21 @@ class TrajectoryRegression(PinnSolver):
                 "scale_targets rescales the regression's targets only (the mix's functional equation would need A "
                 "rescaled too): leave out scale_targets or equation_weight"
             )
+        require_integer("epochs", self.epochs, maximum=100_000, hint=" (passes over the training pairs)")
+        require_integer("minibatch", self.minibatch, maximum=1_000_000, hint=" (pairs per Adam step)")
+        require_integer("patience", self.patience, hint=" (epochs without a better validation loss)")
+        if self.lr_schedule not in LR_SCHEDULES:
+            raise ConfigError(f"lr_schedule must be one of {', '.join(LR_SCHEDULES)}, got {self.lr_schedule!r}")
+        if not (0 < self.validation_fraction < 1):
+            raise ConfigError(f"validation_fraction must be in (0, 1), got {self.validation_fraction!r}")
+        if self.data not in DATA_RECIPES:
+            raise ConfigError(f"data must be one of {', '.join(DATA_RECIPES)}, got {self.data!r}")
+        if self.sampling not in SAMPLINGS:
+            raise ConfigError(f"sampling must be one of {', '.join(SAMPLINGS)}, got {self.sampling!r}")
+        if not (math.isfinite(self.applicability_tolerance) and self.applicability_tolerance > 0):
+            raise ConfigError(
+                f"applicability_tolerance must be a finite number > 0, got {self.applicability_tolerance!r}"
+            )
         if self.optimizer not in OPTIMIZERS:
             raise ConfigError(f"optimizer must be one of {', '.join(OPTIMIZERS)}, got {self.optimizer!r}")
         if self.optimizer == "lm":
@@ -188,14 +246,23 @@ class TrajectoryRegression(PinnSolver):
         data = self.dataset(problem)
         parameters = self.architecture(problem).parameter_count
         cells = round(data.coverage * COVERAGE_CELLS**problem.n)
-        if cells * problem.n < parameters:
+        if self.optimizer == "lm" and cells * problem.n < parameters:
+            if data.recipe == "backward":
+                why = (
+                    f"{data.dropped} of the {self.samples} orbits could not be taken back {data.burn_in} steps "
+                    "through Phi^-1: raise samples, or lower burn_in"
+                )
+            else:
+                why = (
+                    f"near 0 the states that reach the domain in {data.burn_in} steps start from a box "
+                    f"~{data.reach:.3g} times as wide (||F^-m||, F = dPhi/dx(0)); cover={self.cover:g} widens it "
+                    f"{1 + 2 * self.cover:g} times: raise samples or cover, or lower burn_in (each pair's error "
+                    "estimate ||A^m|| Z grows as m falls)"
+                )
             raise ConfigError(
-                f"{len(data.x)} pairs (samples={self.samples}, horizon={self.horizon}: the states in the domain after "
-                f"{data.burn_in} steps) lie in {cells} of the domain's {COVERAGE_CELLS**problem.n} cells, too few to "
-                f"determine the network's {parameters} parameters over it. Near 0 the states that reach the domain in "
-                f"{data.burn_in} steps start from a box ~{data.reach:.3g} times as wide (||F^-m||, F = dPhi/dx(0)); "
-                f"cover={self.cover:g} widens it {1 + 2 * self.cover:g} times: raise samples or cover, or lower "
-                "burn_in (each pair's error estimate ||A^m|| Z grows as m falls)"
+                f"{len(data.x)} pairs (samples={self.samples}, horizon={self.horizon}, {data.recipe} data: the states "
+                f"in the domain after {data.burn_in} steps) lie in {cells} of the domain's {COVERAGE_CELLS**problem.n} "
+                f"cells, too few to determine the network's {parameters} parameters over it by least squares: {why}"
             )
         if self.equation_weight > 0:
             problem.require_finite(training_grid(problem.box, self.train_points, self.train_grid), where="the grid")
@@ -229,10 +296,102 @@ class TrajectoryRegression(PinnSolver):
             self._datasets[problem] = self.simulate(problem)
         return self._datasets[problem]
 
-    def simulate(self, problem: ProblemBase) -> Dataset:
-        cover = problem.box.widened(self.cover)
+    def recipe(self, problem: ProblemBase) -> str:
+        """The data recipe this solver uses on ``problem``: ``data``, with auto resolved."""
+        if self.data == "auto":
+            return "backward" if problem.can_step_back else "forward"
+        return self.data
+
+    def initial_states(self, problem: ProblemBase, box: Box) -> np.ndarray:
+        """``samples`` states in ``box``, uniform or a Latin hypercube, seeded by data_seed and the problem's name."""
         seed = np.random.SeedSequence([self.data_seed, zlib.crc32(problem.name.encode())])
-        x0 = np.random.default_rng(seed).uniform(cover.lower, cover.upper, size=(self.samples, problem.n))
+        if self.sampling == "lhs":
+            from scipy.stats import qmc
+
+            unit = qmc.LatinHypercube(d=problem.n, rng=np.random.default_rng(seed)).random(self.samples)
+            return np.asarray(box.lower) + unit * box.widths
+        return np.random.default_rng(seed).uniform(box.lower, box.upper, size=(self.samples, problem.n))
+
+    def simulate(self, problem: ProblemBase) -> Dataset:
+        if self.recipe(problem) == "backward":
+            return self.simulate_backward(problem)
+        return self.simulate_forward(problem)
+
+    def simulate_backward(self, problem: ProblemBase) -> Dataset:
+        """The field's recipe: states x0 in the domain, taken back m steps through Phi^-1 (orbits that cannot be
+        inverted dropped and counted), then x and z (from z(-m) = 0) simulated forward. Then z(0) is the series
+        T(x0) = sum_k A^(k-1) b(h(x(-k))) cut after its m-th term, and each pair's error is estimated by that last
+        term, |A^(m-1) b(h(x(-m)))| (the tail's first term where the series converges geometrically; no T is
+        used). The burn-in m (``burn_in``, 0: chosen) is the least m <= MAX_BACKWARD at which at least
+        BACKWARD_KEPT of the initial states have an estimate <= burn_in_tolerance (else the m with the most); the
+        largest estimate is the data's error bound (every orbit that went back is kept: dropping the inexact
+        ones would empty the region they come from, near a pole of T, say)."""
+        if not problem.can_step_back:
+            problem.step_back(np.zeros((1, problem.n)))  # raises: the problem's own sentence
+        x0 = self.initial_states(problem, problem.box)
+        A = np.asarray(problem.A, dtype=np.float64)
+        alive = np.ones(len(x0), dtype=bool)
+        orbit, power = x0.copy(), np.eye(problem.n)
+        snapshots: list[tuple[np.ndarray, np.ndarray, np.ndarray]] = []  # per m: alive, x(-m), the estimates
+        with np.errstate(all="ignore"):
+            for _ in range(self.burn_in or MAX_BACKWARD):
+                index = np.flatnonzero(alive)
+                back, ok = problem.step_back(orbit[index])
+                alive[index[~ok]] = False
+                orbit[index[ok]] = back[ok]
+                estimate = np.full(len(x0), np.inf)
+                terms = problem._raw_injection(problem._raw_output(orbit[alive])) @ power.T
+                estimate[alive] = np.linalg.norm(terms, axis=1)
+                estimate[~np.isfinite(estimate)] = np.inf
+                snapshots.append((alive.copy(), orbit.copy(), estimate))
+                power = A @ power
+                exact = np.count_nonzero(estimate <= self.burn_in_tolerance)
+                if not alive.any() or (not self.burn_in and exact >= BACKWARD_KEPT * len(x0)):
+                    break
+        if self.burn_in:
+            m = len(snapshots)
+        else:
+            counts = [np.count_nonzero(e <= self.burn_in_tolerance) for _, _, e in snapshots]
+            m = next((k for k, c in enumerate(counts, 1) if c >= BACKWARD_KEPT * len(x0)), int(np.argmax(counts)) + 1)
+        alive, start, estimate = snapshots[m - 1]
+        kept = alive  # an orbit whose estimate exceeds the tolerance stays: its states are often where no other is
+        bound = float(np.max(estimate[kept])) if kept.any() else math.inf
+        xs, zs, _ = _trajectories(problem, start[kept], m + self.horizon, m, problem.box)
+        return Dataset(
+            xs, zs, m, bound, _coverage(problem.box, xs), _reach(problem, m), "backward", int((~kept).sum()),
+            self.growth(problem),
+        )  # fmt: skip
+
+    def growth(self, problem: ProblemBase) -> float:
+        """The applicability figure: min over 1 <= m <= MAX_BACKWARD of r ||A^m S F^-m||_2, the linearised error
+        |A^m S x(-m)| of a pair whose state x(0) = F^m x(-m) lies at the domain's radius r (the largest |x|_2 of
+        its corners), whichever way the data are made: trajectory regression from z = 0 cannot make pairs more
+        accurate than this near the origin (inf where F is singular)."""
+        A = np.asarray(problem.A, dtype=np.float64)
+        F = np.asarray(linearize(problem).F, dtype=np.float64)
+        try:
+            inverse = np.linalg.inv(F)
+        except np.linalg.LinAlgError:
+            return math.inf
+        S = sylvester_solution(linearize(problem), A)
+        radius = float(np.max(np.linalg.norm(np.array(np.meshgrid(*problem.box.as_pairs())).reshape(problem.n, -1).T,
+                                             axis=1)))  # fmt: skip
+        best, left, right = math.inf, np.eye(problem.n), np.eye(problem.n)
+        with np.errstate(all="ignore"):
+            for _ in range(MAX_BACKWARD):
+                left, right = A @ left, right @ inverse
+                value = float(np.linalg.norm(left @ S @ right, 2)) * radius
+                if not math.isfinite(value):
+                    break
+                best = min(best, value)
+        return best
+
+    def applicable(self, problem: ProblemBase) -> bool:
+        return self.growth(problem) <= self.applicability_tolerance
+
+    def simulate_forward(self, problem: ProblemBase) -> Dataset:
+        cover = problem.box.widened(self.cover)
+        x0 = self.initial_states(problem, cover)
         norms = _power_norms(np.asarray(problem.A, dtype=np.float64))
         # a pilot run: z(t) -> T(x(t)), so the largest |z| met in the cover box estimates Z = max |T| there
         pilot = self.burn_in or max(int(np.flatnonzero(norms <= self.burn_in_tolerance)[:1].sum()), 1)
@@ -247,7 +406,10 @@ class TrajectoryRegression(PinnSolver):
                     break
                 burn_in, bound = shorter, float(norms[shorter] * largest)
                 xs, zs, _ = _trajectories(problem, x0, burn_in + self.horizon, burn_in, problem.box)
-        return Dataset(xs, zs, burn_in, bound, _coverage(problem.box, xs), _reach(problem, burn_in))
+        return Dataset(
+            xs, zs, burn_in, bound, _coverage(problem.box, xs), _reach(problem, burn_in), "forward", 0,
+            self.growth(problem),
+        )  # fmt: skip
 
     # -- target scaling ---------------------------------------------------------------------------------------
     def target_scale(self, problem: ProblemBase) -> np.ndarray:
@@ -318,11 +480,41 @@ class TrajectoryRegression(PinnSolver):
         )
 
     def minimise(self, theta, problem, stage, architecture, dT0, anchor) -> LMResult:
-        if self.optimizer == "adam":
+        if self.optimizer == "adam" and self.equation_weight > 0:  # the mix: full-batch Adam on the whole loss
             kernel = self.loss_kernel(problem, stage, architecture, dT0, anchor)
             options = AdamOptions(self.learning_rate, self.learning_rate_final, self.beta1, self.beta2)
             return adam(kernel, theta, self.lm.max_iterations, options)
+        if self.optimizer == "adam":
+            return self.minibatch_minimise(theta, problem, stage, architecture, dT0)
         return super().minimise(theta, problem, stage, architecture, dT0, anchor)
+
+    def minibatch_minimise(self, theta, problem, stage, architecture, dT0) -> LMResult:
+        """The public codes' recipe (learn_observe_KKL's and metakkl's: scaled inputs and targets, mini-batches,
+        epochs, a schedule, early stopping on a held-out split; ``EpochOptions``): the network is trained on x / s_x
+        (s_x: each coordinate's RMS over the pairs, about the origin so that T_hat(0) = 0 stays the pin at 0), its
+        targets z / s_z with ``scale_targets``; its first layer is then divided by s_x (the same map of x)."""
+        from solvers.pinn_kernel import PinnLossKernel
+
+        M = stage.points
+        points, forcing = stage.inputs[:M].numpy(), stage.forcing.numpy()
+        scale = np.sqrt(np.mean(points**2, axis=0)) if M else np.ones(problem.n)
+        scale = np.where(scale > 0, scale, 1.0)
+        scaled_points = points / scale
+        linear = None if architecture.linear is None else tuple(map(tuple, np.array(architecture.linear) * scale))
+        scaled = Architecture(problem.n, architecture.widths, architecture.activation, linear)
+        weights = (1.0, math.sqrt(self.w_origin), math.sqrt(self.w_jacobian))
+        target = dT0.numpy() * scale[None, :]
+        zeros = np.zeros((problem.n, problem.n))
+
+        def kernel_of(rows: np.ndarray) -> PinnLossKernel:
+            at = scaled_points[rows]
+            return PinnLossKernel(scaled, at, at, forcing[rows], zeros, target, weights, gram_product="bmm")
+
+        epochs = EpochOptions(self.epochs, self.minibatch, self.lr_schedule, self.patience, self.validation_fraction)
+        options = AdamOptions(self.learning_rate, self.learning_rate_final, self.beta1, self.beta2)
+        result = minibatch_adam(kernel_of, M, _first_layer_scaled(architecture, theta.numpy(), scale), options,
+                                epochs, self.data_seed)  # fmt: skip
+        return dataclasses.replace(result, theta=_first_layer_scaled(architecture, result.theta, 1 / scale))
 
     def diagnosis(self, problem: ProblemBase, solutions) -> str | None:
         """What limits the maps: the data, where its pairs are inexact or miss much of the domain (shown by
@@ -351,7 +543,8 @@ class TrajectoryRegression(PinnSolver):
         for solution in solutions:
             solution.stats.update(
                 {"pairs": len(data.x), "burn_in": data.burn_in, "pair_error_bound": data.error_bound,
-                 "coverage": data.coverage, "reach": data.reach}
+                 "coverage": data.coverage, "reach": data.reach, "data": data.recipe, "dropped_orbits": data.dropped,
+                 "growth": data.growth, "applicable": bool(data.growth <= self.applicability_tolerance)}
             )  # fmt: skip
         return solutions
 
@@ -368,6 +561,16 @@ def output_scaled(architecture: Architecture, theta: np.ndarray, scale: np.ndarr
     weights, bias = architecture.unflatten(theta)[-1]  # views into theta
     weights *= scale[:, None]
     bias *= scale
+    return theta
+
+
+def _first_layer_scaled(architecture: Architecture, theta: np.ndarray, scale: np.ndarray) -> np.ndarray:
+    """Networks ``theta`` (S, P) with their first layer's weights times ``scale`` per input: N(x) -> N(x / scale)
+    for scale's inverse, the network of x / s from the network of x and back."""
+    theta = np.array(theta, dtype=np.float64)
+    width, n = architecture.layer_sizes[0]
+    block = theta[:, : width * n].reshape(len(theta), width, n) * scale  # the first layer's W, (S, width, n)
+    theta[:, : width * n] = block.reshape(len(theta), width * n)
     return theta
 
 
@@ -450,10 +653,24 @@ class KKLRegressionAdam(TrajectoryRegression):
     """``kkl-regression`` with ``optimizer=adam``: registered apart so that a profile can list both optimizers."""
 
     optimizer: str = "adam"
-    lm: LMOptions = LMOptions(max_iterations=1000)  # Adam steps (its other LM settings are refused)
+    scale_targets: bool = True  # the public codes' recipe: scaled targets
 
     name: ClassVar[str] = "kkl-regression-adam"
     title: ClassVar[str] = "KKL regression (Adam)"
+    smoke_settings: ClassVar[Mapping[str, str]] = MappingProxyType(
+        {"epochs": "2", "widths": "3", "samples": "400", "horizon": "2", "burn_in": "1", "cover": "1"}
+    )
+    search_space: ClassVar[Mapping[str, Tunable]] = MappingProxyType(
+        {
+            "samples": Tunable(300, 6000, log=True, integer=True),
+            "learning_rate": Tunable(1e-4, 3e-2, log=True),
+            "epochs": Tunable(30, 400, log=True, integer=True),
+            "minibatch": Tunable(choices=("16", "32", "64", "128")),
+            "widths": Tunable(choices=("5,5", "16,16", "32,32")),
+            "activation": Tunable(choices=("sigmoid", "tanh")),
+            "fixed_linear": Tunable(choices=("true", "false")),
+        }
+    )
 
     def optimizer_text(self) -> str:
         return "with Adam: use kkl-regression for the LM"
@@ -462,6 +679,7 @@ class KKLRegressionAdam(TrajectoryRegression):
         {
             **TrajectoryRegression.unused_settings,
             **PinnAdam.unused_settings,
+            "max_iterations": "kkl-regression-adam runs epochs over mini-batches (epochs, minibatch, patience)",
             "optimizer": "kkl-regression-adam is kkl-regression with optimizer=adam (use kkl-regression for lm)",
         }
     )

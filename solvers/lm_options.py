@@ -22,12 +22,18 @@ class StopReason(enum.Enum):
     MAX_ITERATIONS = "iteration budget"
     MAX_EVALUATIONS = "function-evaluation budget"
     DAMPING_LIMIT = "damping limit"
+    EARLY_STOPPING = "early stopping on the validation split"
     NON_FINITE = "non-finite residual"
     RUNNING = "running"
 
     @property
     def converged(self) -> bool:
-        return self in (StopReason.STEP_TOLERANCE, StopReason.FUNCTION_TOLERANCE, StopReason.GRADIENT_TOLERANCE)
+        return self in (
+            StopReason.STEP_TOLERANCE,
+            StopReason.FUNCTION_TOLERANCE,
+            StopReason.GRADIENT_TOLERANCE,
+            StopReason.EARLY_STOPPING,
+        )
 
 
 @dataclass(frozen=True)

@@ -43,6 +43,7 @@ from suite.core.errors import ConfigError, require_integer
 from suite.core.grids import TRAINING_GRIDS, training_grid
 from suite.core.lazy import lazy_module
 from suite.core.linearization import linearize, sylvester_solution
+from suite.core.search import Tunable
 from suite.core.seeds import candidate_seed
 
 if TYPE_CHECKING:
@@ -156,6 +157,15 @@ class PinnSolver(Solver):
             "gram_row_multiple": "pad J^T J's rows with zeros to a multiple of this (a BLAS speed setting; 1: none)",
             "gram_product": "how J^T J is computed: bmm (torch's batched product), syrk (BLAS's symmetric one) or "
             "tiled (the compiled symmetric one, the fastest)",
+        }
+    )
+    search_space: ClassVar[Mapping[str, Tunable]] = MappingProxyType(
+        {
+            "max_iterations": Tunable(50, 2000, log=True, integer=True),
+            "train_points": Tunable(8, 20, integer=True),
+            "widths": Tunable(choices=("5,5", "8,8", "12,12", "5,5,5")),
+            "train_grid": Tunable(choices=("equispaced", "lobatto")),
+            "fixed_linear": Tunable(choices=("true", "false")),
         }
     )
     # two iterations of a 2x3 network on a 6^n grid, over the domain's half and then the domain

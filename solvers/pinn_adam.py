@@ -115,6 +115,95 @@ class AdamOptions:
     beta2: float = 0.999
 
 
+LR_SCHEDULES = ("cosine", "plateau")
+ADAM_EPSILON = 1e-8  # torch.optim.Adam's
+
+
+@dataclass(frozen=True)
+class EpochOptions:
+    """The mini-batch recipe of the public KKL codes: ``epochs`` passes over the training split in mini-batches
+    of ``minibatch`` rows, the learning rate on a cosine from learning_rate to learning_rate_final over the
+    epochs (or halved after patience // 2 epochs without a better validation loss, ``plateau``), and early
+    stopping after ``patience`` epochs without one, keeping the best validation iterate."""
+
+    epochs: int = 200
+    minibatch: int = 64
+    lr_schedule: str = "cosine"
+    patience: int = 20
+    validation_fraction: float = 0.1
+
+
+def minibatch_adam(kernel_of, rows: int, theta: np.ndarray, adam_options: AdamOptions, epochs: EpochOptions,
+                   seed: int) -> LMResult:  # fmt: skip
+    """Adam over mini-batches of ``rows`` data rows (``kernel_of(indices)``: the loss kernel on those rows), for
+    every network of ``theta`` (S, P) at once; each network's learning rate, moments and stopping are its own
+    (Adam written out element-wise, so a network's iterates do not depend on its batch). The split and the
+    epochs' orders come from ``seed`` alone: the same for every network. Returns the best validation iterate
+    of each network, its training loss, and the validation loss per epoch as the loss curve."""
+    S, P = theta.shape
+    order = np.random.default_rng(seed).permutation(rows)
+    held = max(1, int(round(epochs.validation_fraction * rows))) if rows > 1 else 0
+    validation, train = order[:held], order[held:]
+    if not len(train):
+        train, validation = order, order
+    validate, network_rows = kernel_of(validation), torch.arange(S)
+    params = np.array(theta, dtype=np.float64)
+    first, second = np.zeros((S, P)), np.zeros((S, P))
+    rate = np.full(S, adam_options.learning_rate)
+    best, best_loss, since = params.copy(), np.full(S, np.inf), np.zeros(S, dtype=np.int64)
+    stopped, steps = np.zeros(S, dtype=bool), np.zeros(S, dtype=np.int64)
+    curve_rows, curve_steps, curve_losses = [], [], []
+    shuffle = np.random.default_rng([seed, 1])
+    for epoch in range(epochs.epochs):
+        if epochs.lr_schedule == "cosine":
+            cosine = 0.5 * (1 + math.cos(math.pi * epoch / max(epochs.epochs - 1, 1)))
+            low, high = adam_options.learning_rate_final, adam_options.learning_rate
+            rate[:] = low + (high - low) * cosine
+        batches = shuffle.permutation(train)
+        for start in range(0, len(batches), epochs.minibatch):
+            batch = batches[start : start + epochs.minibatch]
+            r, gradient = kernel_of(batch).residual_and_gradient(torch.as_tensor(params), network_rows)
+            g = 2.0 * gradient.numpy() / len(batch)
+            running = ~stopped & np.all(np.isfinite(g), axis=1)
+            steps += running
+            # the bias corrections as Python floats per network (numpy's vectorised power may round by position)
+            bias1 = np.array([1 - adam_options.beta1 ** int(k) if k else 1.0 for k in steps])[:, None]
+            bias2 = np.array([1 - adam_options.beta2 ** int(k) if k else 1.0 for k in steps])[:, None]
+            b1, b2 = adam_options.beta1, adam_options.beta2
+            first = np.where(running[:, None], b1 * first + (1 - b1) * g, first)
+            second = np.where(running[:, None], b2 * second + (1 - b2) * g * g, second)
+            corrected = (first / bias1) / (np.sqrt(second / bias2) + ADAM_EPSILON)
+            params = np.where(running[:, None], params - rate[:, None] * corrected, params)
+        held_r = validate.residual(torch.as_tensor(params), network_rows).numpy()
+        loss = np.sum(held_r * held_r, axis=1) / len(validation)
+        improved = ~stopped & np.isfinite(loss) & (loss < best_loss)
+        best[improved], best_loss[improved] = params[improved], loss[improved]
+        since = np.where(improved, 0, since + 1)
+        for row in np.flatnonzero(~stopped):
+            curve_rows.append(row), curve_steps.append(int(steps[row])), curve_losses.append(float(loss[row]))
+        if epochs.lr_schedule == "plateau":
+            halve = ~stopped & (since > 0) & (since % max(epochs.patience // 2, 1) == 0)
+            rate = np.where(halve, np.maximum(rate / 2, adam_options.learning_rate_final), rate)
+        stopped |= since >= epochs.patience
+        stopped |= ~np.isfinite(loss) & ~np.isfinite(best_loss)
+        if stopped.all():
+            break
+    r = kernel_of(train).residual(torch.as_tensor(best), network_rows).numpy()
+    train_loss = np.sum(r * r, axis=1)
+    reasons = [
+        StopReason.NON_FINITE
+        if not (math.isfinite(value) and np.isfinite(best_loss[row]))
+        else StopReason.EARLY_STOPPING
+        if since[row] >= epochs.patience
+        else StopReason.MAX_ITERATIONS
+        for row, value in enumerate(train_loss)
+    ]
+    return LMResult(
+        best, train_loss, steps.copy(), steps + len(curve_losses), reasons,
+        np.array(curve_rows, dtype=np.int64), np.array(curve_steps, dtype=np.int64), np.array(curve_losses),
+    )  # fmt: skip
+
+
 def adam(kernel, theta: torch.Tensor, steps: int, options: AdamOptions) -> LMResult:
     """``steps`` full-batch Adam steps on every network of ``theta`` (S, P) from fresh moments, the learning rate
     decaying exponentially from ``learning_rate`` to ``learning_rate_final``; the kernel's residuals and exact

@@ -26,6 +26,7 @@ from solvers.base import Solution, Solver, Status
 from suite.core.errors import ConfigError, require_integer
 from suite.core.lazy import lazy_module
 from suite.core.linearization import RESONANCE_WARN, sylvester_operator
+from suite.core.search import Tunable
 from suite.core.taylor import Jet, MonomialBasis, basis, to_multiprecision
 
 if TYPE_CHECKING:
@@ -165,6 +166,7 @@ class PowerSeriesSolver(Solver):
     title: ClassVar[str] = "power series"
     paper_column: ClassVar[str | None] = "power_series_6"
     smoke_settings: ClassVar[Mapping[str, str]] = MappingProxyType({"order": "3"})
+    search_space: ClassVar[Mapping[str, Tunable]] = MappingProxyType({"order": Tunable(2, 12, integer=True)})
     option_help: ClassVar[Mapping[str, str]] = MappingProxyType(
         {
             "order": "the total degree of the Taylor polynomial (the paper's: 6)",
