@@ -60,6 +60,57 @@ stages:
       outs:
         - reports/${key}:
             cache: false
+  tune-verdict:  # every family tuned on every problem of the verdict profile, the same CPU budget each (resumable)
+    cmd: bash scripts/pipeline-stage tune --profile verdict
+    deps:
+      - solvers
+      - problems
+      - suite/core
+      - suite/evaluation.py
+      - suite/tuning.py
+      - examples
+    params:
+      - profiles.verdict.problems
+      - profiles.verdict.solvers
+      - profiles.verdict.tune
+    outs:
+      - results/tuning/verdict:
+          cache: false
+          persist: true  # an interrupted tuning resumes from its finished trials
+  verdict-experiments:  # the verdict profile's repeats at its settings and at the tuned ones
+    cmd: bash scripts/pipeline-stage experiment --profile verdict
+    deps:
+      - results/tuning/verdict/tuned.json
+      - solvers
+      - problems
+      - suite/core
+      - suite/evaluation.py
+      - suite/provenance.py
+      - suite/experiment.py
+      - suite/runner.py
+      - suite/store.py
+      - examples
+    params:
+      - profiles.verdict.problems
+      - profiles.verdict.solvers
+    outs:
+      - results/verdict:
+          cache: false
+          persist: true
+  verdict:  # the verdict tables: every family at its settings and tuned, the winner of each criterion marked
+    cmd: bash scripts/pipeline-stage verdict --profile verdict
+    deps:
+      - results/verdict
+      - results/tuning/verdict/tuned.json
+      - solvers
+      - problems
+      - suite
+      - examples
+    params:
+      - profiles.verdict
+    outs:
+      - reports/verdict:
+          cache: false
   lm-vs-adam:  # the optimizer baseline (issue 18): a benchmark of CPU time, so its timings differ run to run
     cmd: bash scripts/pipeline-stage benchmarks/lm_vs_adam.py
     deps:  # the solvers it trains and what they import (a new solver file does not rerun it)
@@ -111,7 +162,8 @@ stages:
     do:
       cmd: bash scripts/pipeline-stage tables --profile ${item}
       deps:
-        - results  # a profile's `beside` table reads another profile's stores
+        - results/${item}
+        - results/fast  # the paper profile's `beside` table reads the fast profile's stores
         - reports/${item}/observer
         - reference/paper_tables.json
         - solvers  # the code it runs: the numerical code and the whole engine (tests/test_pipeline_dependencies.py)
@@ -157,6 +209,7 @@ stages:
         - reports/benchmarks/lm_vs_adam.tex
         - reports/benchmarks/lm_vs_adam.pdf
         - reports/beyond
+        - reports/verdict
         - solvers  # the code it runs: the numerical code and the whole engine (tests/test_pipeline_dependencies.py)
         - problems
         - suite

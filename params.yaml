@@ -121,6 +121,39 @@ profiles:
       kkl-regression: {repeats: 16}
       kkl-regression-adam: {repeats: 16}
     observer: {networks: 1, grid: 7, horizon: 60, steps: 50, restarts_per_axis: 3}
+  # verdict: every method family on five problems, at the settings below and tuned (tune: Optuna's seeded TPE over
+  # each solver's declared search space, the same CPU budget of trials for every family and problem, scored on a
+  # validation grid disjoint from the test grid; suite/pipeline/verdict_stage.py). `dvc repro verdict` runs the
+  # tuning (results/tuning/verdict/), the repeats at both settings (results/verdict/) and the verdict tables
+  # (reports/verdict/tables/); the fast profile's report includes them.
+  verdict:
+    problems: [bp1, bp2, tri3, duffing, pendulum]
+    plugins: examples
+    n_jobs: 2
+    tune: {budget: 20, trial_repeats: 2}
+    solvers:
+      power-series: {repeats: 1, settings: {order: 6}}
+      pinn-single:
+        repeats: 8
+        settings: {fixed_linear: true, train_grid: lobatto, max_iterations: 300, gram_product: tiled}
+        per_problem: {tri3: {train_points: 8}}
+      pinn-greedy:
+        repeats: 8
+        settings: {fixed_linear: true, train_grid: lobatto, max_iterations: 100, gram_product: tiled}
+        per_problem: {tri3: {train_points: 8}}
+      pinn-blackbox:
+        repeats: 8
+        settings: {jacobian: exact, fixed_linear: true, train_grid: lobatto, max_iterations: 100, gram_product: tiled}
+        per_problem: {tri3: {train_points: 8}}
+      kkl-regression:
+        repeats: 8
+        settings: {samples: 2000, horizon: 1, fixed_linear: true, max_iterations: 300, gram_product: tiled}
+      kkl-regression-adam:
+        repeats: 8
+        settings: {samples: 2000, horizon: 1, fixed_linear: true}
+      collocation-poly: {repeats: 1}
+      collocation-rf: {repeats: 8}
+    observer: {networks: 1, grid: 5, horizon: 60, steps: 50, restarts_per_axis: 3}
   quick:
     problems: [bp1, bp2]
     n_jobs: 2

@@ -22,9 +22,10 @@ class StopReason(enum.Enum):
     MAX_ITERATIONS = "iteration budget"
     MAX_EVALUATIONS = "function-evaluation budget"
     DAMPING_LIMIT = "damping limit"
-    EARLY_STOPPING = "early stopping on the validation split"
     NON_FINITE = "non-finite residual"
     RUNNING = "running"
+    # last: the compiled LM loop (solvers/levenberg_marquardt.py) takes the members above by their positions
+    EARLY_STOPPING = "early stopping on the validation split"
 
     @property
     def converged(self) -> bool:

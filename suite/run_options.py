@@ -15,6 +15,7 @@ from suite.core.errors import ConfigError, require_integer
 # user's `obsbench run` never makes the pipeline stale
 DEFAULT_STORE = Path("runs") / "results"
 PIPELINE_STORES = Path("results")
+DEFAULT_TUNING_STORE = Path("runs") / "tuning"  # obsbench tune's studies (Optuna storage), outside the pipeline's
 MAX_REPEATS = 1_000_000  # repeats of one experiment (the store holds one row per repeat)
 BACKENDS = ("loky", "dask")
 DEFAULT_CHUNK = 16

@@ -28,6 +28,7 @@ COMMANDS = {
     "runs": ("runs", "command_runs"),
     "sync": ("run", "command_sync"),
     "restamp": ("run", "command_restamp"),
+    "tune": ("tune", "command_tune"),
 }
 
 
@@ -59,6 +60,8 @@ def main(argv: Sequence[str] | None = None) -> int:
         message = "obsbench: interrupted"
         if args.command == "run":
             message += "; every finished chunk of repeats is in the results store; run the same command again to resume"
+        elif args.command == "tune":
+            message += "; every finished trial is in the study's storage; run the same command again to resume"
         print(message, file=sys.stderr)
         return 130
     except BrokenPipeError:  # the reader left (obsbench runs | head): nothing more to say, and no traceback

@@ -10,7 +10,7 @@ import argparse
 import math
 from collections.abc import Sequence
 
-from suite.run_options import BACKENDS, DEFAULT_STORE, MAX_REPEATS, PIPELINE_STORES
+from suite.run_options import BACKENDS, DEFAULT_STORE, DEFAULT_TUNING_STORE, MAX_REPEATS, PIPELINE_STORES
 
 
 def _integer_at_least(minimum: int, maximum: int | None = None, why: str = ""):
@@ -43,6 +43,16 @@ def _noise(text: str) -> float:
         value = math.nan
     if not (math.isfinite(value) and value >= 0):
         raise argparse.ArgumentTypeError(f"expected a finite standard deviation >= 0, got {text!r}")
+    return value
+
+
+def _cpu_seconds(text: str) -> float:
+    try:
+        value = float(text)
+    except ValueError:
+        value = math.nan
+    if not (math.isfinite(value) and value > 0):
+        raise argparse.ArgumentTypeError(f"expected a positive number of CPU seconds, got {text!r}")
     return value
 
 
@@ -201,6 +211,23 @@ def build_parser() -> argparse.ArgumentParser:
         "so that the next run does not log them again (default $MLFLOW_TRACKING_URI or sqlite:///mlflow.db)",
     )
     restamp.add_argument("--no-tracking", action="store_true", help="restamp the stores only; leave MLflow alone")
+
+    tune = commands.add_parser(
+        "tune",
+        help="search a solver's declared settings (its search_space) with Optuna's seeded TPE within a CPU budget, "
+        "on a validation score that never reads the test grid; prints the best settings",
+    )
+    tune.add_argument("--problem", required=True, help="problem name (see `obsbench problems`)")
+    tune.add_argument("--solver", required=True, help="solver name (see `obsbench solvers`)")
+    tune.add_argument("--budget", type=_cpu_seconds, required=True, help="CPU seconds the trials may spend")
+    tune.add_argument("--seed", type=_nonnegative_int, default=0, help="root seed of the sampler and the repeats")
+    tune.add_argument("--trial-repeats", type=_positive_int, default=2, help="seeded repeats scored per trial")
+    _set_option(tune)
+    _store_option(tune, DEFAULT_TUNING_STORE, "the folder of the study's storage (tuning.db)")
+    tune.add_argument(
+        "--tracking-uri", help="MLflow tracking URI (default $MLFLOW_TRACKING_URI or sqlite:///mlflow.db)"
+    )
+    tune.add_argument("--no-tracking", action="store_true", help="store the study without logging to MLflow")
 
     observe = commands.add_parser(
         "observe", help="simulate the observer z+ = A z + b(y), x_hat = T_hat^-1(z) with a trained or loaded T_hat"

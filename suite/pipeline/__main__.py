@@ -19,7 +19,19 @@ def main(argv: list[str] | None = None) -> int:
         prog="python -m suite.pipeline", description=pipeline_doc, formatter_class=argparse.RawDescriptionHelpFormatter
     )
     parser.add_argument(
-        "stage", choices=("experiment", "observer", "tables", "figures", "beyond", "report", "plots-page", "compare")
+        "stage",
+        choices=(
+            "experiment",
+            "observer",
+            "tables",
+            "figures",
+            "beyond",
+            "tune",
+            "verdict",
+            "report",
+            "plots-page",
+            "compare",
+        ),
     )
     parser.add_argument("--problem", help="experiment stage: only this problem's experiments (default: every one)")
     parser.add_argument("--solver", help="experiment stage: only this solver's experiments (default: every one)")
@@ -79,6 +91,14 @@ def _run_stage(args: argparse.Namespace, profile) -> int:
         from suite.pipeline.beyond_stage import stage_beyond
 
         stage_beyond(profile, reports)
+    elif args.stage == "tune":
+        from suite.pipeline.verdict_stage import stage_tune
+
+        stage_tune(profile)
+    elif args.stage == "verdict":
+        from suite.pipeline.verdict_stage import stage_verdict
+
+        stage_verdict(profile, reports)
     elif args.stage == "report":
         from suite.pipeline.report_stage import stage_report
 

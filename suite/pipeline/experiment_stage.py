@@ -52,12 +52,21 @@ def stage_experiments(
                 f"its {what}s: {', '.join(known)}"
             )
     experiments = []
-    for problem in problems or profile.problems:
-        for solver in solvers or tuple(profile.solvers):
-            experiment = experiment_for(profile, problem, solver)
-            if repeats is not None:
-                experiment = experiment.with_repeats(min(repeats, experiment.repeats))
-            experiments.append((problem, solver, experiment))
+    if profile.tune_budget is not None:  # a verdict: every applicable pair at its settings and tuned
+        from suite.pipeline.verdict_stage import verdict_experiments
+
+        chosen = [item for item in verdict_experiments(profile)
+                  if (not problems or item[0] in problems) and (not solvers or item[1] in solvers)]  # fmt: skip
+    else:
+        chosen = [
+            (problem, solver, experiment_for(profile, problem, solver))
+            for problem in problems or profile.problems
+            for solver in solvers or tuple(profile.solvers)
+        ]
+    for problem, solver, experiment in chosen:
+        if repeats is not None:
+            experiment = experiment.with_repeats(min(repeats, experiment.repeats))
+        experiments.append((problem, solver, experiment))
     _compile_ahead(profile, experiments)
     for problem, solver, experiment in experiments:
         _run_one(profile, problem, solver, experiment)

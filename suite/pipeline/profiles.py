@@ -87,6 +87,10 @@ class Profile:
     plugins: tuple[str, ...] = ()
     # a Dask scheduler's address: the experiment stage sends every repeat there (also $OBSBENCH_SCHEDULER)
     scheduler: str | None = None
+    # ``tune: {budget: SECONDS, trial_repeats: K}``: every solver tuned on every problem with the same CPU budget
+    # (suite/pipeline/verdict_stage.py), its experiments run at the tuned settings beside the profile's
+    tune_budget: float | None = None
+    tune_repeats: int = 2
 
     @property
     def sources(self) -> PluginSources:
@@ -168,6 +172,17 @@ def study_plugins(path: Path, name: str) -> tuple[str, ...]:
     return (str(located),)
 
 
+def _profile_plugins(path: Path, name: str, entry) -> tuple[str, ...]:
+    """A profile's own ``plugins:`` path (a profile with stages of its own, such as the verdict), as a study's."""
+    if entry is None:
+        return ()
+    if not isinstance(entry, str) or not entry.strip():
+        raise ConfigError(f"{path}: profiles.{name}.plugins must be one path, a plug-in folder or file")
+    located = (Path(path).parent / os.path.expanduser(entry)).resolve()
+    require_plugin_paths([located], f"params.yaml profiles.{name}.plugins:")
+    return (str(located),)
+
+
 def load_profile(path: Path = ROOT / "params.yaml", name: str | None = None) -> Profile:
     """The profile ``name`` of params.yaml; without a name, the default (the first of ``pipeline_profiles``)."""
     params = yaml.safe_load(Path(path).read_text())
@@ -176,7 +191,7 @@ def load_profile(path: Path = ROOT / "params.yaml", name: str | None = None) -> 
     if name not in profiles:
         raise ConfigError(f"params.yaml: profile {name!r} is not defined; defined: {', '.join(profiles)}")
     spec = profiles[name]
-    plugins = study_plugins(path, name)
+    plugins = study_plugins(path, name) or _profile_plugins(path, name, spec.get("plugins"))
     sources = PluginSources.from_environment(plugins)
     beside = spec.get("beside")
     if beside is not None and (beside not in profiles or beside == name):
@@ -212,6 +227,16 @@ def load_profile(path: Path = ROOT / "params.yaml", name: str | None = None) -> 
             _text_values(entry.get("settings")),
             {problem: _text_values(values) for problem, values in per_problem.items()},
         )
+    tune = spec.get("tune")
+    budget, trial_repeats = None, 2
+    if tune is not None:
+        if not isinstance(tune, dict) or set(tune) - {"budget", "trial_repeats"}:
+            raise ConfigError(f"params.yaml profile {name!r}: tune must be {{budget: SECONDS, trial_repeats: K}}")
+        budget = tune.get("budget")
+        if not (isinstance(budget, int | float) and budget > 0):
+            raise ConfigError(f"params.yaml profile {name!r}: tune.budget must be a positive number of CPU seconds")
+        trial_repeats = tune.get("trial_repeats", 2)
+        require_integer(f"params.yaml profile {name!r}: tune.trial_repeats", trial_repeats)
     return Profile(
         name=name,
         problems=tuple(spec["problems"]),
@@ -223,6 +248,8 @@ def load_profile(path: Path = ROOT / "params.yaml", name: str | None = None) -> 
         beside=beside,
         plugins=plugins,
         scheduler=spec.get("scheduler"),
+        tune_budget=None if budget is None else float(budget),
+        tune_repeats=int(trial_repeats),
     )
 
 

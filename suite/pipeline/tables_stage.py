@@ -172,7 +172,7 @@ def stage_tables(
             )
             markdown.append(reporting.to_markdown(table, caption))
             metrics[problem_name]["pinn-blackbox"] = _linf_metrics(blackbox, problem.n) | _counts(blackbox)
-        _families_table(profile, accuracy, problem_name, out, markdown)
+        _families_table(profile, accuracy, problem_name, out, markdown, results)
     orders_table = power_series_orders_table(series_norms)
     caption = (
         "Beyond the paper: power-series errors on the test grid against the order (float64 recursion; the paper "
@@ -382,19 +382,24 @@ def accuracy_rows(profile: Profile, results: ProfileResults | None = None) -> pd
     return pd.DataFrame(rows, columns=["problem", "solver", "key", "seconds", "error", "repeats"])
 
 
-def _families_table(profile, rows: pd.DataFrame, problem_name, out, markdown) -> None:
+def _families_table(profile, rows: pd.DataFrame, problem_name, out, markdown, results=None) -> None:
     """Every solver of the profile on one problem (``rows``: ``accuracy_rows``), the paper's and the others (the
     trajectory-regression family among them): the largest component's Linf error of T, median (5th, 95th
-    percentile), and seconds per repeat."""
+    percentile), and seconds per repeat; a family that cannot make exact data on the problem (the trajectory
+    regression where min_m r ||A^m S F^-m|| exceeds its tolerance) is marked not applicable, with that figure."""
     part = rows[rows["problem"] == problem_name]
     if part.empty:
         return
     table = {}
     for (title, key), group in part.groupby(["solver", "key"], sort=False):
         stochastic = solver_registry()[key].stochastic
+        error = reporting.values_cell(group["error"], stochastic)
+        figure = _applicability(results, problem_name, key) if results is not None else None
+        if figure is not None:
+            error = f"not applicable (min r||A^m S F^-m|| = {figure:.3g}); measured {error}"
         table[title] = {
             "usable / repeats": f"{len(group)} / {int(group['repeats'].iloc[0])}",
-            "Linf error of T (largest component)": reporting.values_cell(group["error"], stochastic),
+            "Linf error of T (largest component)": error,
             "seconds per repeat": reporting.values_cell(group["seconds"], stochastic),
         }
     frame = pd.DataFrame(table).T
@@ -403,12 +408,24 @@ def _families_table(profile, rows: pd.DataFrame, problem_name, out, markdown) ->
         f"{problem_name}: every solver of profile {profile.name}, the paper's functional-equation methods and the "
         "KKL regression on simulated trajectories: the largest component's Linf error of the learned T on the "
         "20x20 Chebyshev test grid, median (5th, 95th percentile) over the usable repeats, and the seconds per "
-        "repeat (its batch's time per repeat, one thread per worker)."
+        "repeat (its batch's time per repeat, one thread per worker). Not applicable: the regression's pairs cannot "
+        "be exact there (their linearised error after m steps from z = 0, r ||A^m S F^-m||, exceeds 1e-3 for "
+        "every m)."
     )
     (out / f"{problem_name}_families.tex").write_text(
         reporting.to_latex(frame, caption, f"ours:{problem_name}-families", fit_width=True)
     )
     markdown.append(reporting.to_markdown(frame, caption))
+
+
+def _applicability(results, problem_name: str, solver: str) -> float | None:
+    """The trajectory regression's applicability figure where it says not applicable, else None."""
+    problem, built = results.experiment(problem_name, solver).build()
+    growth = getattr(built, "growth", None)
+    if growth is None:
+        return None
+    figure = growth(problem)
+    return figure if not figure <= built.applicability_tolerance else None
 
 
 def _seconds_per_repeat(frame: pd.DataFrame) -> str:

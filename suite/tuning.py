@@ -1,0 +1,352 @@
+"""``obsbench tune``: a solver's declared search space (``Solver.search_space``) searched by Optuna's seeded TPE
+within a budget of CPU seconds, on a validation score that never touches the test grid.
+
+The score of a trial: its settings' maps for ``trial_repeats`` seeded repeats (the same seeds for every trial),
+each scored by the largest component's Linf error of T on the validation grid where T is known in closed form,
+else by the largest component's Linf of the functional equation's residual there; the trial's value is their
+median (a failed or non-finite repeat scores inf). The validation grid (``validation_grid``) is equispaced in the
+cells' centres, so no point of it is a node of the 20^n Chebyshev test grid (checked on every call).
+
+The budget is CPU seconds of trials, the same for every family: each trial runs in a forked child whose CPU time is
+capped at what the budget has left (``capped_trial``), so no trial overshoots it; a trial stopped there scores inf.
+A proposal that repeats a finished trial's settings takes its value at no cost (after EXHAUSTED in a row, a small
+discrete space is searched and the study stops). Optuna's own bookkeeping is not counted.
+
+The study lives in Optuna's RDB storage (SQLite, ``<store>/tuning.db``), one study per problem, solver, base
+settings and seed: a run with the same arguments resumes it, counting the CPU seconds its finished trials spent
+against the budget, and never repeats one (a trial left running by an interrupted run is marked failed). Each
+trial's proposal depends only on the seed, its number and the trials before it (a TPE sampler seeded by both),
+so an interrupted and resumed study proposes what an uninterrupted one would have. Trials are logged to MLflow as
+nested runs of the study's parent (experiment ``obsbench/<problem> · tuning``); a tracking failure is a warning.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import math
+import os
+from collections.abc import Callable, Mapping
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from problems import get_problem
+from solvers import build_solver, solver_registry
+from suite.core import config
+from suite.core.errors import ConfigError, ObsbenchError
+from suite.core.grids import TEST_POINTS_PER_AXIS, evaluation_grid, tensor_grid
+from suite.core.search import Tunable, check_space
+from suite.core.seeds import repeat_seeds
+from suite.evaluation import equation_residual, residual_system
+
+VALIDATION_POINTS = 17  # per axis: odd, against the test grid's 20, so that no node is shared even by chance
+STARTUP_TRIALS = 8  # TPE's random trials before it models the history (Optuna's default is 10)
+EXHAUSTED = 20  # proposals in a row that repeat a finished trial's settings: the space is searched, stop
+
+
+def validation_grid(box, size: int = VALIDATION_POINTS) -> np.ndarray:
+    """The centres of a size^n cell partition of ``box``: disjoint from the test grid (refused otherwise)."""
+    axes = [low + (np.arange(size) + 0.5) / size * (high - low) for low, high in box.as_pairs()]
+    points = tensor_grid(axes)
+    test = evaluation_grid(box, TEST_POINTS_PER_AXIS)
+    shared = np.any(np.all(np.abs(points[:, None, :] - test[None, :, :]) < 1e-12, axis=2))
+    if shared:  # cannot happen for these sizes; a guard for a changed constant
+        raise ConfigError(f"the validation grid of {size}^n points shares a node with the test grid: use another size")
+    return points
+
+
+def validation_score(problem, T_hat, points: np.ndarray) -> float:
+    """The largest component's Linf error of T on ``points`` where T is known, else of the equation's residual
+    (inf where not finite)."""
+    with np.errstate(all="ignore"):
+        if problem.has_reference:
+            error = np.asarray(T_hat(points), dtype=np.float64) - problem.reference_T(points)
+        else:
+            system = residual_system(problem.model_form or problem.name)
+            error = equation_residual(system, T_hat, points)
+    value = float(np.max(np.abs(error))) if error.size else math.inf
+    return value if math.isfinite(value) else math.inf
+
+
+@dataclass(frozen=True)
+class TuneSpec:
+    """One tuning study: the solver's search space on one problem, on top of ``base`` settings."""
+
+    problem: str
+    solver: str
+    budget: float  # CPU seconds of trials
+    seed: int = 0
+    trial_repeats: int = 2
+    base: Mapping[str, str] = field(default_factory=dict)
+
+    def __post_init__(self) -> None:
+        if not (isinstance(self.budget, int | float) and math.isfinite(self.budget) and self.budget > 0):
+            raise ConfigError(f"--budget must be a positive number of CPU seconds, got {self.budget!r}")
+        if not isinstance(self.trial_repeats, int) or self.trial_repeats < 1:
+            raise ConfigError(f"--trial-repeats must be a positive integer, got {self.trial_repeats!r}")
+
+    @property
+    def study_name(self) -> str:
+        base = json.dumps(dict(sorted(self.base.items())), sort_keys=True)
+        digest = hashlib.sha256(f"{base}|{self.trial_repeats}".encode()).hexdigest()[:10]
+        return f"{self.problem}__{self.solver}__seed={self.seed}__{digest}"
+
+    def space(self) -> Mapping[str, Tunable]:
+        """The solver's search space, checked (a bad range refused by name); a trial's values override ``base``
+        (the settings it starts from: a profile's, or --set), which sets every other option."""
+        cls = solver_registry()[self.solver]
+        options = set(config.field_names(cls)) - set(cls.unused_settings)
+        check_space(self.solver, cls.search_space, options)
+        return dict(cls.search_space)
+
+
+@dataclass(frozen=True)
+class TuneResult:
+    spec: TuneSpec
+    best: dict[str, str]  # the best trial's sampled settings (--set text)
+    score: float
+    trials: int
+    cpu_seconds: float
+    storage: str
+
+    def set_line(self) -> str:
+        return " ".join(f"--set {key}={value}" for key, value in self.best.items())
+
+    def params_block(self) -> str:
+        settings = ", ".join(f"{key}: {value}" for key, value in {**self.spec.base, **self.best}.items())
+        return f"      {self.spec.solver}:\n        settings: {{{settings}}}"
+
+    def as_record(self) -> dict:
+        return {"settings": self.best, "score": self.score if math.isfinite(self.score) else None,
+                "trials": self.trials, "cpu_seconds": self.cpu_seconds, "budget": self.spec.budget}  # fmt: skip
+
+
+def _sampled(trial, space: Mapping[str, Tunable]) -> dict[str, str]:
+    """The trial's settings as --set text."""
+    values = {}
+    for key, tunable in space.items():
+        if tunable.choices:
+            values[key] = str(trial.suggest_categorical(key, [str(c) for c in tunable.choices]))
+        elif tunable.integer:
+            values[key] = str(trial.suggest_int(key, int(tunable.low), int(tunable.high), log=tunable.log))
+        else:
+            values[key] = repr(
+                float(trial.suggest_float(key, float(tunable.low), float(tunable.high), log=tunable.log))
+            )
+    return values
+
+
+def trial_value(spec: TuneSpec, settings: Mapping[str, str], problem_name: str) -> tuple[float, str]:
+    """(the trial's validation score, a note: empty, or why it failed) for ``settings`` on top of the base."""
+    from suite.pipeline.profiles import problem_for
+
+    problem = get_problem(problem_for(problem_name, spec.solver))
+    try:
+        solver = build_solver(spec.solver, {**spec.base, **settings})
+        # seeds of their own (not the experiments' repeats 0, 1, ...), so no reported repeat was seen by the tuning
+        seeds = repeat_seeds(spec.seed, problem.name, f"{spec.solver} (tuning)", spec.trial_repeats)
+        solutions = solver.solve(problem, seeds)
+    except ObsbenchError as error:
+        return math.inf, str(error)
+    points = validation_grid(problem.box)
+    scores = [
+        validation_score(problem, s.T_hat, points) if s.status.usable and s.T_hat is not None else math.inf
+        for s in solutions
+    ]
+    return float(np.median(scores)), ""
+
+
+def tune(
+    spec: TuneSpec,
+    store: Path,
+    *,
+    tracking_uri: str | None = None,
+    track: bool = True,
+    warn: Callable[[str], None] = print,
+    progress: Callable[[str], None] | None = None,
+) -> TuneResult:
+    """Run (or resume) the study of ``spec`` until its trials have spent the budget's CPU seconds."""
+    import optuna
+
+    optuna.logging.set_verbosity(optuna.logging.WARNING)
+    space = spec.space()
+    store.mkdir(parents=True, exist_ok=True)
+    storage = f"sqlite:///{(store / 'tuning.db').resolve()}"
+    study = optuna.create_study(study_name=spec.study_name, storage=storage, direction="minimize",
+                                load_if_exists=True)  # fmt: skip
+    for trial in study.get_trials(deepcopy=False, states=(optuna.trial.TrialState.RUNNING,)):
+        study._storage.set_trial_state_values(trial._trial_id, optuna.trial.TrialState.FAIL)  # interrupted
+    logger = _TrialLogger(spec, tracking_uri, warn) if track else None
+    used, repeated = _spent(study), 0
+    while used < spec.budget and repeated < EXHAUSTED:
+        number = len(study.get_trials(deepcopy=False))
+        sampler = optuna.samplers.TPESampler(seed=_trial_seed(spec.seed, number), n_startup_trials=STARTUP_TRIALS)
+        study = optuna.load_study(study_name=spec.study_name, storage=storage, sampler=sampler)
+        trial = study.ask()
+        settings = _sampled(trial, space)
+        earlier = _same_settings(study, settings)
+        if earlier is not None:  # proposed again (a small discrete space): its value, at no cost
+            value, failure, cpu = earlier.value, "", 0.0
+            trial.set_user_attr("duplicate_of", earlier.number)
+            repeated += 1
+        else:
+            value, failure, cpu = capped_trial(spec, settings, spec.budget - used)
+            repeated = 0
+        trial.set_user_attr("cpu_seconds", cpu)
+        trial.set_user_attr("settings", settings)
+        if failure:
+            trial.set_user_attr("failure", failure)
+        if math.isfinite(value):
+            study.tell(trial, value)
+        else:
+            study.tell(trial, state=optuna.trial.TrialState.FAIL)
+        used += cpu
+        if logger is not None and earlier is None:
+            logger.log(trial.number, settings, value, cpu, failure)
+        if progress is not None:
+            shown = f"{value:.3g}" if math.isfinite(value) else f"failed ({failure or 'non-finite'})"
+            progress(f"trial {trial.number}: {shown} in {cpu:.1f} s CPU ({used:.0f} of {spec.budget:g} s)")
+    complete = study.get_trials(deepcopy=False, states=(optuna.trial.TrialState.COMPLETE,))
+    if complete:
+        best_trial = min(complete, key=lambda t: (t.value, t.number))
+        best, score = dict(best_trial.user_attrs["settings"]), float(best_trial.value)
+    else:
+        best, score = {}, math.inf
+    if logger is not None:
+        logger.finish(best, score, used)
+    return TuneResult(spec, best, score, len(study.get_trials(deepcopy=False)), used, storage)
+
+
+def _same_settings(study, settings: dict):
+    import optuna
+
+    """The first finished trial with exactly these settings, or None."""
+    for trial in study.get_trials(deepcopy=False, states=(optuna.trial.TrialState.COMPLETE,)):
+        if trial.user_attrs.get("settings") == settings and "duplicate_of" not in trial.user_attrs:
+            return trial
+    return None
+
+
+def capped_trial(spec: TuneSpec, settings: Mapping[str, str], seconds: float) -> tuple[float, str, float]:
+    """(score, failure note, CPU seconds) of one trial, run in a forked child whose CPU time is capped at the
+    budget left (RLIMIT_CPU, whole seconds, at least 1): no trial spends more than the budget has, so every family
+    gets the same CPU. The child's CPU is read from its resource usage; a child stopped at the cap scores inf."""
+    import resource
+    import signal
+
+    limit = max(1, math.ceil(seconds))
+    reader, writer = os.pipe()
+    pid = os.fork()
+    if pid == 0:  # the child: the parent's imports and compiled kernels are inherited, nothing is loaded again
+        try:
+            os.close(reader)
+            resource.setrlimit(resource.RLIMIT_CPU, (limit, limit + 1))
+            value, failure = trial_value(spec, settings, spec.problem)
+            os.write(writer, json.dumps([value if math.isfinite(value) else None, failure]).encode())
+        except BaseException as error:  # noqa: BLE001 - reported to the parent as the trial's failure
+            os.write(writer, json.dumps([None, f"{type(error).__name__}: {error}"]).encode())
+        finally:
+            os._exit(0)
+    os.close(writer)
+    with os.fdopen(reader, "rb") as pipe:
+        payload = pipe.read()
+    _, status, usage = os.wait4(pid, 0)
+    cpu = usage.ru_utime + usage.ru_stime
+    if os.WIFSIGNALED(status):
+        stopped = os.WTERMSIG(status)
+        why = "the budget's CPU seconds ran out" if stopped in (signal.SIGXCPU, signal.SIGKILL) else "it died"
+        return math.inf, f"stopped by signal {signal.Signals(stopped).name} after {cpu:.1f} CPU s ({why})", cpu
+    try:
+        value, failure = json.loads(payload.decode())
+    except ValueError:
+        return (
+            math.inf,
+            f"the trial's process ended without a result (exit status {os.waitstatus_to_exitcode(status)})",
+            cpu,
+        )
+    return (math.inf if value is None else float(value)), failure, cpu
+
+
+def _spent(study) -> float:
+    return float(sum(t.user_attrs.get("cpu_seconds", 0.0) for t in study.get_trials(deepcopy=False)))
+
+
+def _trial_seed(seed: int, number: int) -> int:
+    return int(np.random.SeedSequence([seed, number, 0x7E5E]).generate_state(1)[0])
+
+
+class _TrialLogger:
+    """The study as an MLflow parent run with a nested run per trial; a failure is one warning, then silence."""
+
+    def __init__(self, spec: TuneSpec, tracking_uri: str | None, warn: Callable[[str], None]) -> None:
+        self.spec, self.warn, self.client, self.parent = spec, warn, None, None
+        try:
+            from mlflow.tracking import MlflowClient
+
+            from suite.tracking import _quiet_mlflow_store as quiet_mlflow
+            from suite.tracking import check_tracking_uri
+
+            with quiet_mlflow():
+                self.client = MlflowClient(tracking_uri=check_tracking_uri(tracking_uri))
+                name = f"obsbench/{spec.problem} · tuning"
+                found = self.client.get_experiment_by_name(name)
+                experiment = found.experiment_id if found else self.client.create_experiment(name)
+                self.experiment = experiment
+                runs = self.client.search_runs(
+                    [experiment], filter_string=f"tags.`obsbench.study` = '{spec.study_name}'", max_results=1
+                )
+                if runs:
+                    self.parent = runs[0].info.run_id
+                else:
+                    run = self.client.create_run(
+                        experiment, run_name=f"tune · {spec.solver}",
+                        tags={"obsbench.study": spec.study_name, "obsbench.kind": "tuning",
+                              "mlflow.note.content": f"Optuna TPE over {spec.solver}'s search space on {spec.problem}"},
+                    )  # fmt: skip
+                    self.parent = run.info.run_id
+                    for key, value in {"budget_cpu_s": spec.budget, "seed": spec.seed, **spec.base}.items():
+                        self.client.log_param(self.parent, key, value)
+        except Exception as error:  # a tracking failure costs no tuning
+            self._fail(error)
+
+    def _fail(self, error: Exception) -> None:
+        self.warn(f"MLflow tracking of the study failed ({type(error).__name__}: {error}); the study is stored")
+        self.client = None
+
+    def log(self, number: int, settings: dict, value: float, cpu: float, failure: str) -> None:
+        if self.client is None:
+            return
+        try:
+            from suite.tracking import _quiet_mlflow_store as quiet_mlflow
+
+            with quiet_mlflow():
+                run = self.client.create_run(
+                    self.experiment, run_name=f"trial {number:03d} · {self.spec.solver}",
+                    tags={"mlflow.parentRunId": self.parent, "obsbench.trial": str(number)},
+                )  # fmt: skip
+                for key, item in settings.items():
+                    self.client.log_param(run.info.run_id, key, item)
+                self.client.log_metric(run.info.run_id, "cpu_seconds", cpu)
+                if math.isfinite(value):
+                    self.client.log_metric(run.info.run_id, "validation_score", value)
+                self.client.set_terminated(
+                    run.info.run_id, "FAILED" if failure or not math.isfinite(value) else "FINISHED"
+                )
+        except Exception as error:
+            self._fail(error)
+
+    def finish(self, best: dict, score: float, used: float) -> None:
+        if self.client is None:
+            return
+        try:
+            from suite.tracking import _quiet_mlflow_store as quiet_mlflow
+
+            with quiet_mlflow():
+                self.client.log_metric(self.parent, "cpu_seconds", used)
+                if math.isfinite(score):
+                    self.client.log_metric(self.parent, "best_validation_score", score)
+                self.client.set_tag(self.parent, "obsbench.best", json.dumps(best))
+        except Exception as error:
+            self._fail(error)
