@@ -36,7 +36,7 @@ from problems import get_problem
 from solvers import build_solver, solver_registry
 from suite.core import config
 from suite.core.errors import ConfigError, ObsbenchError
-from suite.core.grids import TEST_POINTS_PER_AXIS, evaluation_grid, tensor_grid
+from suite.core.grids import tensor_grid
 from suite.core.search import Tunable, check_space
 from suite.core.seeds import repeat_seeds
 from suite.evaluation import equation_residual, residual_system
@@ -47,14 +47,10 @@ EXHAUSTED = 20  # proposals in a row that repeat a finished trial's settings: th
 
 
 def validation_grid(box, size: int = VALIDATION_POINTS) -> np.ndarray:
-    """The centres of a size^n cell partition of ``box``: disjoint from the test grid (refused otherwise)."""
+    """The centres of a size^n cell partition of ``box``: no node of the 20^n Chebyshev test grid is among them
+    (tests/test_tuning.py checks it on every built-in problem; the tuning itself never builds the test grid)."""
     axes = [low + (np.arange(size) + 0.5) / size * (high - low) for low, high in box.as_pairs()]
-    points = tensor_grid(axes)
-    test = evaluation_grid(box, TEST_POINTS_PER_AXIS)
-    shared = np.any(np.all(np.abs(points[:, None, :] - test[None, :, :]) < 1e-12, axis=2))
-    if shared:  # cannot happen for these sizes; a guard for a changed constant
-        raise ConfigError(f"the validation grid of {size}^n points shares a node with the test grid: use another size")
-    return points
+    return tensor_grid(axes)
 
 
 def validation_score(problem, T_hat, points: np.ndarray) -> float:
@@ -179,6 +175,7 @@ def tune(
     for trial in study.get_trials(deepcopy=False, states=(optuna.trial.TrialState.RUNNING,)):
         study._storage.set_trial_state_values(trial._trial_id, optuna.trial.TrialState.FAIL)  # interrupted
     logger = _TrialLogger(spec, tracking_uri, warn) if track else None
+    _warm(spec)
     used, repeated = _spent(study), 0
     while used < spec.budget and repeated < EXHAUSTED:
         number = len(study.get_trials(deepcopy=False))
@@ -217,6 +214,20 @@ def tune(
     if logger is not None:
         logger.finish(best, score, used)
     return TuneResult(spec, best, score, len(study.get_trials(deepcopy=False)), used, storage)
+
+
+def _warm(spec: TuneSpec) -> None:
+    """One smoke solve here, before the trials (not counted): the trials' forked children inherit its imports
+    and loaded compiled kernels, so none pays for them (a family whose first call compiles would otherwise pay
+    seconds of every trial's budget for it). A failure here is left to the trials to report."""
+    from suite.pipeline.profiles import problem_for
+
+    try:
+        problem = get_problem(problem_for(spec.problem, spec.solver))
+        smoke = dict(solver_registry()[spec.solver].smoke_settings)
+        build_solver(spec.solver, {**spec.base, **smoke}).solve(problem, [0])
+    except Exception:  # noqa: BLE001 - the trials report what is wrong with their own settings
+        return
 
 
 def _same_settings(study, settings: dict):

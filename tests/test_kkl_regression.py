@@ -3,6 +3,8 @@
 
 from __future__ import annotations
 
+import dataclasses
+
 import numpy as np
 import pytest
 import torch
@@ -16,9 +18,9 @@ from suite.core.seeds import repeat_seeds
 from suite.decoder import DecoderOptions, fit_decoder
 from suite.observer import convergence_study, exact_map
 
-# bp2 with a burn-in of 8 steps: A's eigenvalues are 0 and 0.1, so ||A^8|| Z ~ 1e-5 (measured), and 20000
-# trajectories leave about 70 pairs in the domain
-BP2_DATA = {"samples": "20000", "burn_in": "8", "cover": "1", "horizon": "5"}
+# bp2, forward data (the recipe before backward sampling), a burn-in of 8 steps: A's eigenvalues are 0 and 0.1,
+# so ||A^8|| Z ~ 1e-5 (measured), and 20000 trajectories leave about 70 pairs in the domain
+BP2_DATA = {"samples": "20000", "burn_in": "8", "cover": "1", "horizon": "5", "data": "forward"}
 
 
 def _pairs_error(problem, data) -> float:
@@ -81,8 +83,12 @@ def test_the_regression_kernel_is_the_residual_of_the_network_at_the_pairs():
 @pytest.mark.parametrize("solver_name", ["kkl-regression", "kkl-regression-adam"])
 def test_training_fits_the_pairs_and_the_seeds_do_not_depend_on_the_batch(solver_name):
     problem = get_problem("bp2")
-    budget = "300" if solver_name == "kkl-regression" else "3000"
-    solver = build_solver(solver_name, {**BP2_DATA, "max_iterations": budget})
+    budget = (
+        {"max_iterations": "300"}
+        if solver_name == "kkl-regression"
+        else {"epochs": "2000", "minibatch": "16", "patience": "400"}
+    )
+    solver = build_solver(solver_name, {**BP2_DATA, **budget})
     seeds = repeat_seeds(0, "bp2", solver_name, 3)
     batch = solver.solve(problem, seeds)
     alone = solver.solve(problem, seeds[1:2])[0]
@@ -92,8 +98,9 @@ def test_training_fits_the_pairs_and_the_seeds_do_not_depend_on_the_batch(solver
     for solution in batch:
         assert solution.stats["pairs"] == len(data.x) and solution.stats["burn_in"] == 8
         fitted = np.abs(solution.T_hat(data.x) - data.z).max()
-        # LM's 300 iterations fit the 67 pairs to 1e-3 (measured 8e-5..3.5e-4); Adam's 3000 steps at learning rates
-        # 1e-2..1e-4 on the unscaled targets stay far from it (measured 1.6..5.8, a tenth to a third of the scale)
+        # LM's 300 iterations fit the 67 pairs to 1e-3 (measured 8e-5..3.5e-4); Adam's mini-batch recipe (scaled
+        # inputs and targets, mini-batches of 16, early stopping after 400 epochs without progress) stays far from
+        # it on the paper's 2x5 network (measured 0.54 and 0.94)
         assert fitted < (1e-3 if solver_name == "kkl-regression" else 0.5 * scale)
 
 
@@ -124,12 +131,13 @@ def test_a_domain_the_trajectories_do_not_reach_is_refused_before_training_with_
     that reach the domain start ~1e116 times farther out and the pairs left lie in one cell; the ladder falls to
     m = 1, where 1000 trajectories of 2 steps still leave pairs in only 18 of the 400 cells (29 needed)."""
     problem = get_problem("bp1")
-    solver = build_solver("kkl-regression", {"samples": "1000", "horizon": "2"})
+    solver = build_solver("kkl-regression", {"samples": "1000", "horizon": "2", "data": "forward"})
     refusal = r"pairs .* lie in 18 of the domain's 400 cells.* times as\s+wide .* lower burn_in"
     with pytest.raises(ConfigError, match=refusal):
         solver.validate(problem)
     assert solver.dataset(problem).burn_in == 1
-    build_solver("kkl-regression", {}).validate(problem)  # the defaults (5000 trajectories of 5 steps) suffice
+    # forward data from 5000 trajectories of 5 steps suffice
+    build_solver("kkl-regression", {"data": "forward"}).validate(problem)
 
 
 def test_the_decoder_inverts_the_exact_T_of_bp1_and_the_observer_settles_with_it():
@@ -234,3 +242,79 @@ def test_a_regression_of_more_rows_than_numpys_buffer_does_not_depend_on_its_bat
     for seed, solution in zip(seeds, together):
         (alone,) = solver.solve(problem, [seed])
         np.testing.assert_array_equal(alone.parameters, solution.parameters)
+
+
+# -- the field's data recipe: backward through Phi^-1, then forward from z = 0 ------------------------------------
+
+
+def test_backward_pairs_from_the_closed_form_inverse_lie_in_the_domain_within_their_stated_error():
+    problem = get_problem("bp2")
+    for burn_in in ("5", "8", "0"):
+        data = build_solver("kkl-regression", {"samples": "2000", "horizon": "3", "burn_in": burn_in}).dataset(problem)
+        assert data.recipe == "backward" and data.dropped == 0
+        assert problem.box.contains(data.x).all() and len(data.x) >= 2000  # every initial state is a pair at t = m
+        # z(0) - T(x0) = -sum_{k > m} A^(k-1) b(h(x(-k))): the stated estimate is that tail's first term,
+        # |A^(m-1) b(h(x(-m)))|, which bounds the tail where it converges geometrically (A = diag(0, 0.1): each
+        # further term is <= 0.1 of the last, so the tail is <= 1.12 times the next term, itself below the
+        # estimate); measured at m = 5: 1.1e-5 against 5.0e-4
+        assert _pairs_error(problem, data) <= data.error_bound
+    chosen = build_solver("kkl-regression", {"samples": "2000", "horizon": "1"}).dataset(problem)
+    # the chosen m: the least at which 90% of the orbits' estimates are <= burn_in_tolerance (1e-8): m = 14 here,
+    # every pair then exact to 1e-8 (measured 4.7e-9)
+    assert chosen.burn_in >= 8 and _pairs_error(problem, chosen) <= 1e-8
+
+
+def test_a_model_problem_without_a_declared_inverse_is_inverted_by_newton_as_the_closed_form():
+    closed = get_problem("bp2")
+    newton = dataclasses.replace(closed, phi_inverse=None)
+    points = np.random.default_rng(5).uniform(closed.box.lower, closed.box.upper, size=(500, 2))
+    exact, found = closed.step_back(points)
+    solved, converged = newton.step_back(points)
+    assert found.all() and converged.all()
+    # Newton stops at |Phi(x) - y| <= 2^-48 (1 + |y|); Phi^-1's Lipschitz constant on the domain's preimages is
+    # below 1e3 (x1 = 2q / (1 - 2q) steepens near q = 1/2), so the preimages agree to 1e-11
+    np.testing.assert_allclose(solved, exact, rtol=0, atol=1e-11)
+    np.testing.assert_allclose(closed.step(solved), points, rtol=0, atol=1e-13)
+
+
+def test_the_regression_on_bp1_is_not_applicable_with_its_figure_and_bp2_is():
+    solver = build_solver("kkl-regression", {"samples": "500"})
+    # bp1: A's slow eigenvalue (0.84) outlasts F's (0.13, 0.77), so r ||A^m S F^-m|| never falls below 1 (it grows
+    # with m after its minimum, measured 1.02 at m = 1); bp2: A = diag(0, 0.1) forgets faster than F^-1 grows
+    assert solver.growth(get_problem("bp1")) > 1.0 and not solver.applicable(get_problem("bp1"))
+    assert solver.growth(get_problem("bp2")) < 1e-12 and solver.applicable(get_problem("bp2"))
+    solutions = build_solver("kkl-regression", {"samples": "500", "max_iterations": "2"}).solve(get_problem("bp1"), [1])
+    assert solutions[0].stats["applicable"] is False and solutions[0].stats["data"] == "backward"
+
+
+def test_a_simulator_without_a_backward_map_gets_forward_data_and_backward_is_refused_by_name():
+    problem = get_problem("duffing-bb")
+    assert not problem.can_step_back
+    assert build_solver("kkl-regression", {"samples": "400"}).dataset(problem).recipe == "forward"
+    with pytest.raises(ConfigError, match=r"declares no inverse of Phi \(phi_inverse .* simulate_backward"):
+        build_solver("kkl-regression", {"samples": "400", "data": "backward"}).dataset(problem)
+
+
+def test_bp2_regression_at_the_fast_profiles_settings_is_within_the_goal():
+    # the fast profile's settings: 2000 backward-then-forward pairs, the fixed linear part, 600 LM iterations;
+    # the goal is a median largest-component Linf error of T <= 5e-4 (8 seeds here measured 1.2e-4 median)
+    settings = {"samples": "2000", "horizon": "1", "fixed_linear": "true", "max_iterations": "600",
+                "gram_product": "tiled"}  # fmt: skip
+    problem = get_problem("bp2")
+    solutions = build_solver("kkl-regression", settings).solve(problem, repeat_seeds(0, "bp2", "kkl-regression", 4))
+    grid = evaluation_grid(problem.box)
+    errors = [float(np.max(np.abs(s.T_hat(grid) - problem.reference_T(grid)))) for s in solutions]
+    assert np.median(errors) <= 5e-4, errors
+
+
+def test_minibatch_adam_gives_a_network_the_same_numbers_in_any_batch_and_keeps_its_best_validation_iterate():
+    problem = get_problem("bp2")
+    solver = build_solver("kkl-regression-adam", {"samples": "300", "horizon": "1", "epochs": "6", "patience": "2"})
+    seeds = repeat_seeds(0, "bp2", "kkl-regression-adam", 3)
+    together = solver.solve(problem, seeds)
+    alone = solver.solve(problem, seeds[1:2])
+    np.testing.assert_array_equal(together[1].parameters, alone[0].parameters)
+    for solution in together:
+        curve = [loss for _, loss in solution.stats["stages"][0]["curve"]]
+        assert solution.stats["stop_reason"] in ("early stopping on the validation split", "iteration budget")
+        assert len(curve) >= 2 and np.isfinite(curve).all()

@@ -1,0 +1,134 @@
+"""``obsbench tune`` (suite/tuning.py): seeded, resumable, CPU-capped Optuna studies on a validation score that
+never reads the test grid; declared search spaces checked by name."""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from dataclasses import dataclass
+from types import MappingProxyType
+from typing import ClassVar
+
+import numpy as np
+import optuna
+import pytest
+
+from problems import problem_registry
+from solvers.linear_collocation import PolynomialCollocation
+from suite.core.errors import ConfigError
+from suite.core.grids import evaluation_grid
+from suite.core.search import Tunable, check_space
+from suite.tuning import TuneSpec, tune, validation_grid
+
+# collocation-poly on bp1: deterministic and cheap (a few ms a trial), so a study's values are exact functions of
+# its settings and the sequence of trials can be compared between runs
+SPEC = TuneSpec("bp1", "collocation-poly", budget=0.4, seed=3, trial_repeats=1)
+
+
+def _trials(store):
+    storage = f"sqlite:///{(store / 'tuning.db').resolve()}"
+    study = optuna.load_study(study_name=SPEC.study_name, storage=storage)
+    return [(t.number, t.user_attrs.get("settings"), t.value, t.state) for t in study.get_trials()]
+
+
+def test_the_same_seed_gives_the_same_trials_and_a_resumed_study_repeats_none(tmp_path):
+    straight = tune(dataclasses.replace(SPEC, budget=1.0), tmp_path / "straight", track=False)
+    first = tune(SPEC, tmp_path / "resumed", track=False)
+    resumed = tune(dataclasses.replace(SPEC, budget=1.0), tmp_path / "resumed", track=False)
+    a, b = _trials(tmp_path / "straight"), _trials(tmp_path / "resumed")
+    # a budget of CPU seconds ends after a number of trials that depends on the machine's speed: compare the trials
+    # both runs made (at least the first run's), which must be the same settings with the same values
+    common = min(len(a), len(b))
+    assert common >= first.trials >= 5
+    assert [t[1:3] for t in a[:common]] == [t[1:3] for t in b[:common]]
+    # resuming added trials after the first run's, numbered on, and none with the settings of an earlier one
+    # unless marked as its duplicate (taken at no cost)
+    assert resumed.trials > first.trials and [t[0] for t in b] == list(range(len(b)))
+    assert resumed.cpu_seconds >= first.cpu_seconds
+    assert straight.best and math.isfinite(straight.score)
+
+
+def test_an_interrupted_trial_is_marked_failed_and_not_run_again(tmp_path):
+    store = tmp_path / "study"
+    store.mkdir()
+    storage = f"sqlite:///{(store / 'tuning.db').resolve()}"
+    study = optuna.create_study(study_name=SPEC.study_name, storage=storage)
+    study.ask()  # a trial left running, as by a run killed mid-trial
+    result = tune(SPEC, store, track=False)
+    trials = _trials(store)
+    assert trials[0][3] == optuna.trial.TrialState.FAIL  # the interrupted one, not retried
+    assert len(trials) == result.trials and all(t[3] != optuna.trial.TrialState.RUNNING for t in trials)
+
+
+def test_tuning_never_reads_the_test_grid(tmp_path, monkeypatch):
+    def forbidden(*args, **kwargs):
+        raise AssertionError("the tuning read the test grid")
+
+    for module in ("suite.core.grids", "suite.evaluation", "suite.tuning"):
+        monkeypatch.setattr(f"{module}.evaluation_grid", forbidden, raising=False)
+    monkeypatch.setattr("suite.evaluation.score", forbidden)
+    store = tmp_path / "study"
+    result = tune(SPEC, store, track=False)
+    storage = f"sqlite:///{(store / 'tuning.db').resolve()}"
+    failures = [t.user_attrs.get("failure") for t in optuna.load_study(study_name=SPEC.study_name,
+                                                                       storage=storage).get_trials()]  # fmt: skip
+    assert math.isfinite(result.score) and not any(failures), failures
+
+
+@pytest.mark.parametrize("name", sorted(problem_registry()))
+def test_the_validation_grid_shares_no_point_with_the_test_grid(name):
+    box = problem_registry()[name].box
+    validation, test = validation_grid(box), evaluation_grid(box)
+    # both are tensor grids, so they share a point only if they share a node on every axis: on each axis here the
+    # nearest nodes differ by more than a thousandth of a test cell, so no point is scored twice
+    for axis in range(box.n):
+        nodes, test_nodes = np.unique(validation[:, axis]), np.unique(test[:, axis])
+        nearest = np.min(np.abs(nodes[:, None] - test_nodes[None, :]))
+        assert nearest > 1e-3 * float(box.widths[axis]) / 20
+
+
+def test_a_trial_is_stopped_at_the_budget_left(tmp_path):
+    # one paper-sized greedy trial takes far more than a second: the child is stopped by its CPU cap
+    spec = TuneSpec("bp2", "pinn-greedy", budget=1.0, trial_repeats=1, base={"max_iterations": "2000"})
+    result = tune(spec, tmp_path / "capped", track=False)
+    assert result.trials == 1 and not result.best
+    assert result.cpu_seconds <= 3.0  # the cap in whole seconds (1) plus the child's exit
+
+
+@dataclass(frozen=True)
+class _BadRange(PolynomialCollocation):
+    name: ClassVar[str] = "bad-range"
+    search_space: ClassVar = MappingProxyType({"degree": Tunable(9, 3, integer=True)})
+
+
+@pytest.mark.parametrize(
+    ("space", "message"),
+    [
+        ({"degree": Tunable(9, 3, integer=True)}, r"search_space\['degree'\]: its range needs low < high"),
+        ({"regularization": Tunable(0.0, 1.0, log=True)}, r"'regularization'\]: a log-scale range needs low > 0"),
+        ({"degre": Tunable(2, 5)}, r"search_space names 'degre', not one of its settings"),
+        ({"train_grid": Tunable(choices=("lobatto", "lobatto"))}, r"'train_grid'\]: its choices repeat"),
+        ({}, r"declares no search space"),
+    ],
+)
+def test_a_bad_search_space_is_refused_by_name(space, message):
+    options = {"degree", "train_points", "train_grid", "regularization"}
+    with pytest.raises(ConfigError, match=message):
+        check_space("collocation-poly", space, options)
+
+
+def test_a_registered_solver_with_a_bad_space_is_refused_before_any_trial(tmp_path, monkeypatch):
+    spec = TuneSpec("bp1", "collocation-poly", budget=1.0)
+    monkeypatch.setattr(PolynomialCollocation, "search_space", _BadRange.search_space)
+    with pytest.raises(ConfigError, match=r"search_space\['degree'\]: its range needs low < high"):
+        tune(spec, tmp_path / "never", track=False)
+    assert not (tmp_path / "never").exists()
+
+
+def test_every_built_in_search_space_is_valid():
+    from solvers import solver_registry
+    from suite.core import config
+
+    for name, cls in solver_registry().items():
+        if cls.search_space:
+            check_space(name, cls.search_space, set(config.field_names(cls)) - set(cls.unused_settings))
