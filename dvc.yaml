@@ -62,11 +62,23 @@ stages:
             cache: false
   tune-verdict:  # every family tuned on every problem of the verdict profile, the same CPU budget each (resumable)
     cmd: bash scripts/pipeline-stage tune --profile verdict
-    deps:
+    deps:  # the code it runs (tests/test_pipeline_dependencies.py), not the whole engine: a report edit keeps it
       - solvers
       - problems
+      - suite/__init__.py
       - suite/core
       - suite/evaluation.py
+      - suite/experiment.py
+      - suite/filter_kinds.py
+      - suite/pipeline/__init__.py
+      - suite/pipeline/__main__.py
+      - suite/pipeline/profiles.py
+      - suite/pipeline/tune_stage.py
+      - suite/provenance.py
+      - suite/reporting.py
+      - suite/run_options.py
+      - suite/store.py
+      - suite/tracking.py
       - suite/tuning.py
       - examples
     params:

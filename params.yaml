@@ -59,10 +59,11 @@ profiles:
       kkl-regression:
         repeats: 100
         settings: {max_iterations: 600, samples: 2000, horizon: 1, fixed_linear: true, gram_product: tiled}
-        per_problem: {bp1: {max_iterations: 100}}
+        per_problem: {bp1: {max_iterations: 100, samples: 500}}
       kkl-regression-adam:
         repeats: 100
         settings: {samples: 2000, horizon: 1, fixed_linear: true}
+        per_problem: {bp1: {samples: 500}}
     observer: {networks: 10, grid: 7, horizon: 60, steps: 50, restarts_per_axis: 3, basin_grid: 15, noise_levels: [0, 0.001, 0.01], noise_seeds: 5}
   paper:
     problems: [bp1, bp2]
@@ -100,12 +101,10 @@ profiles:
         per_problem: {tri3: {train_points: 8}}
       kkl-regression:
         repeats: 16
-        settings: {max_iterations: 300, samples: 4000, cover: 1, horizon: 5}
-        per_problem: {tri3: {samples: 20000, cover: 2, burn_in: 2}}
+        settings: {max_iterations: 300, samples: 2000, horizon: 2, fixed_linear: true}
       kkl-regression-adam:
         repeats: 16
-        settings: {samples: 4000, cover: 1, horizon: 5}
-        per_problem: {tri3: {samples: 20000, cover: 2, burn_in: 2}}
+        settings: {samples: 2000, horizon: 2, fixed_linear: true}
     observer: {networks: 1, grid: 5, horizon: 60, steps: 50, restarts_per_axis: 3}
   # examples: a study of plug-ins from outside the package (examples/): a damped pendulum known only by its
   # simulator on the symmetric box [-0.8, 0.8]^2, and a least-squares polynomial solver, beside the black-box PINN

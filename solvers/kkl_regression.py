@@ -1,32 +1,38 @@
 """KKL maps learned from simulated trajectories: the method of the public KKL-learning code bases, in this harness.
 
-Data. Initial states are drawn (seeded by ``data_seed`` and the problem's name) uniformly from the domain widened
-by ``cover`` of its width on each side, so that states whose trajectories enter the domain are among them; each is
-simulated forward with the observer z(t+1) = A z(t) + b(h(x(t))) from z(0) = 0. After m steps z(t) = T(x(t)) +
-A^t (z(0) - T(x(0))), so the pairs (x(t), z(t)) for t >= m that lie in the domain are kept, ``horizon`` steps of
-each trajectory. The burn-in m (``burn_in``, 0: chosen) is the least m with ||A^m||_2 Z <= ``burn_in_tolerance``
-(or, where that leaves pairs in fewer of the domain's cells than the network has parameters per component, the
-largest shorter m on a geometric ladder that does not: the pairs' error estimate then exceeds the tolerance),
-where Z, the largest |z(t)|_2 met in the cover box by a pilot run of the same trajectories, estimates max |T| there
-(z(t) -> T(x(t))), so that ||A^m|| Z estimates the largest error |z - T(x)| = |A^m T(x(0))| of a pair
-(``stats["pair_error_bound"]``; an estimate, not a bound: T(x(0)) itself is never seen).
-Only Phi (the model's, or the simulator's), h and b are used: model and black-box problems alike.
+Data, two recipes (``data``; ``auto``: backward wherever the problem can be inverted; the recipe used is in every
+repeat's ``stats["data"]``). Either way a pair (x(t), z(t)) is the observer z(t+1) = A z(t) + b(h(x(t))) run from
+z = 0 alongside the system, kept once it has run m steps (the burn-in), so that z(t) - T(x(t)) = -A^m T(x(t - m)).
 
-Coverage. The pairs lie where trajectories pass after m steps. Near 0 the states that reach the domain in m steps
-start from a box about ||F^-m||_2 times as wide (F = dPhi/dx(0); ``stats["reach"]``), so forward simulation from
-the cover box covers the domain only where that factor is moderate (a slow flow, or an A that forgets fast).
-Backward simulation (x(-k) = Phi^-k(x(0)) by Newton on Phi) meets the same factor from the other side: its states
-grow by ||F^-1|| per step and leave Phi's domain within the burn-in where that factor is large, so it is not
-used. Where coverage fails, ``burn_in`` trades it against the pairs' error bound. ``stats["coverage"]`` is the
-fraction of the 20^n cells of the domain that hold a pair (none of the closed form is used).
+* backward (the field's: learn_observe_KKL, metakkl): ``samples`` states in the domain (uniform, or a Latin
+  hypercube, ``sampling``; seeded by ``data_seed`` and the problem's name) are taken back m steps through Phi^-1
+  (the problem's declared inverse, ``phi_inverse`` / ``simulate_backward``, or Newton on a model's Phi), orbits
+  that cannot be inverted dropped and counted (``stats["dropped_orbits"]``), then run forward m + ``horizon``
+  steps; every initial state is a pair at t = m, the later steps' states in the domain too. z(0) is then the
+  series T(x0) = sum_k A^(k-1) b(h(x(-k))) cut after m terms, and each pair's error is estimated by the last
+  term (``simulate_backward``); m (``burn_in``, 0: chosen) is the least at which 90% of the orbits meet
+  ``burn_in_tolerance``.
+* forward (the fallback for a simulator that cannot run backwards): initial states from the domain widened by
+  ``cover`` of its width on each side, simulated forward; the pairs in the domain after m steps are kept. The
+  burn-in (0: chosen) is the least m with ||A^m||_2 Z <= ``burn_in_tolerance`` (or, where that leaves pairs in
+  fewer of the domain's cells than the network has parameters per component, the largest shorter m on a
+  geometric ladder that does not), Z the largest |z|_2 met in the cover box by a pilot run (an estimate of
+  max |T| there). Near 0 the states that reach the domain in m steps start from a box ~||F^-m||_2 times as wide
+  (F = dPhi/dx(0); ``stats["reach"]``), so it covers the domain only where that factor is moderate.
+
+Applicability. Linearised, a pair's error is A^m S F^-m x (S = dT/dx(0)) whichever recipe made it; where
+r min_m ||A^m S F^-m||_2 (r: the domain's radius; ``growth``, ``stats["growth"]``) exceeds
+``applicability_tolerance``, no burn-in makes exact pairs (A forgets slower than Phi^-1 grows: bp1, tri3) and
+the family is reported not applicable, with that figure. ``stats["pair_error_bound"]`` is the data's estimate,
+``stats["coverage"]`` the fraction of the 20^n cells of the domain that hold a pair (no closed form is used).
 
 Training. The network is the PINNs' (2x5 sigmoid by default, any ``widths``; ``fixed_linear`` adds the Sylvester
 solution as its linear part), trained on the regression residual T_hat(x_i) - z_i by the suite's batched
-Levenberg-Marquardt with the compiled kernel's exact Jacobian (``optimizer=lm``) or by Adam (``optimizer=adam``, as
-the public codes do), pinned at T_hat(0) = 0 (``w_origin``). With ``equation_weight`` > 0 the functional equation's
-residual on the PINN grid (``train_points``, ``train_grid``) is added to the loss with that weight: the
-regression and the PINN families, and their mix, on one axis. One dataset serves every repeat; the repeats differ by
-their networks' initialisation.
+Levenberg-Marquardt with the compiled kernel's exact Jacobian (``optimizer=lm``) or by Adam (``optimizer=adam``) in
+the public codes' recipe (``minibatch_minimise``), pinned at T_hat(0) = 0 (``w_origin``). With
+``equation_weight`` > 0 the functional equation's residual on the PINN grid (``train_points``, ``train_grid``) is
+added to the loss with that weight: the regression and the PINN families, and their mix, on one axis. One dataset
+serves every repeat; the repeats differ by their networks' initialisation.
 """
 
 from __future__ import annotations
@@ -489,10 +495,14 @@ class TrajectoryRegression(PinnSolver):
         return super().minimise(theta, problem, stage, architecture, dT0, anchor)
 
     def minibatch_minimise(self, theta, problem, stage, architecture, dT0) -> LMResult:
-        """The public codes' recipe (learn_observe_KKL's and metakkl's: scaled inputs and targets, mini-batches,
-        epochs, a schedule, early stopping on a held-out split; ``EpochOptions``): the network is trained on x / s_x
-        (s_x: each coordinate's RMS over the pairs, about the origin so that T_hat(0) = 0 stays the pin at 0), its
-        targets z / s_z with ``scale_targets``; its first layer is then divided by s_x (the same map of x)."""
+        """The public codes' recipe, after learn_observe_KKL's ``Learner`` (Adam on mini-batches over epochs, x and
+        z standardised, a held-out validation split, ReduceLROnPlateau, the best checkpoint kept): the network is
+        trained on x / s_x (s_x: each coordinate's RMS over the pairs; scaled about the origin, not centred as
+        their StandardScaler does, so that T_hat(0) = 0 stays the pin at 0), its targets z / s_z with
+        ``scale_targets`` (kkl-regression-adam's default); the learning rate on a cosine or halved on a plateau
+        (theirs: times 0.8 after 10 epochs without progress on the training loss), early stopping on the
+        validation loss with the best iterate kept (``EpochOptions``); its first layer is then divided by s_x
+        (the same map of x)."""
         from solvers.pinn_kernel import PinnLossKernel
 
         M = stage.points

@@ -6,10 +6,15 @@ T_hat(Phi(x_i)) - A T_hat(x_i) = b(h(x_i)) at the grid points x_i is linear in C
 
     C p(Phi(x_i)) - A C p(x_i) = b(h(x_i))   <=>   (p(Phi(x_i))^T kron I_n - p(x_i)^T kron A) vec(C) = b(h(x_i)),
 
-solved in one least-squares call (ridge ``regularization`` times the identity, if > 0). It needs only Phi at the
-grid points, so it takes black-box problems as well as model ones. The monomials are deterministic (one map for
-every seed); the random features p_k(x) = tanh(w_k . x + c_k) - tanh(c_k), w_k ~ N(0, (feature_scale / width)^2)
-per axis (width: the domain's along that axis), c_k ~ U(-2, 2), are drawn from each repeat's seed.
+with the PINNs' pin dT_hat/dx(0) = S (the Sylvester solution; weight ``w_jacobian``), C dp/dx(0) = S, as more
+rows, solved in one least-squares call (ridge ``regularization`` times the identity, if > 0). The grid's equations
+do not determine T in a rich basis: maps N with N(Phi(x)) = A N(x) that are smooth but not analytic at 0 (on a
+linear system, homogeneous of degree log(rho_A) / log(rho_F)) fit them too, so random features can meet the
+equation to rounding and miss T by 1e-3 (tests/test_linear_collocation.py). It needs only Phi at the grid points
+(and its linearisation at 0), so it takes black-box problems as well as model ones. The monomials are
+deterministic (one map for every seed); the random features p_k(x) = tanh(w_k . x + c_k) - tanh(c_k), w_k ~
+N(0, (feature_scale / width)^2) per axis (width: the domain's along that axis), c_k ~ U(-2, 2), are drawn from
+each repeat's seed.
 """
 
 from __future__ import annotations
@@ -28,6 +33,7 @@ from problems.base import ProblemBase
 from solvers.base import Solution, Solver, Status
 from suite.core.errors import ConfigError, require_integer
 from suite.core.grids import TRAINING_GRIDS, training_grid
+from suite.core.linearization import linearize, sylvester_solution
 from suite.core.search import Tunable
 
 if TYPE_CHECKING:
@@ -92,6 +98,7 @@ class LinearCollocation(Solver):
     train_points: int = 15
     train_grid: str = "equispaced"
     regularization: float = 0.0
+    w_jacobian: float = 1.0
 
     accepts: ClassVar[tuple[str, ...]] = ("model", "black-box")
     option_help: ClassVar[Mapping[str, str]] = MappingProxyType(
@@ -99,6 +106,7 @@ class LinearCollocation(Solver):
             "train_points": "collocation points per axis of the grid",
             "train_grid": "the grid's nodes per axis: equispaced, chebyshev or lobatto",
             "regularization": "ridge: this times |vec(C)|^2 added to the squared residuals (0: plain least squares)",
+            "w_jacobian": "weight of dT_hat/dx(0) = dT/dx(0) (the Sylvester solution) among the equations (0: off)",
         }
     )
 
@@ -106,8 +114,14 @@ class LinearCollocation(Solver):
         require_integer("train_points", self.train_points, minimum=2, hint=" (grid points per axis)")
         if self.train_grid not in TRAINING_GRIDS:
             raise ConfigError(f"train_grid must be one of {', '.join(TRAINING_GRIDS)}; got {self.train_grid!r}")
-        if not (math.isfinite(self.regularization) and self.regularization >= 0):
-            raise ConfigError(f"regularization must be a finite number >= 0, got {self.regularization!r}")
+        for label in ("regularization", "w_jacobian"):
+            value = getattr(self, label)
+            if not (math.isfinite(value) and value >= 0):
+                raise ConfigError(f"{label} must be a finite number >= 0, got {value!r}")
+
+    @abstractmethod
+    def feature_jacobian(self, basis) -> np.ndarray:
+        """dp/dx(0), (M, n)."""
 
     @abstractmethod
     def feature_count(self, problem: ProblemBase) -> int:
@@ -143,12 +157,18 @@ class LinearCollocation(Solver):
         system = np.einsum("im,jk->ijmk", at_images, identity) - np.einsum("im,jk->ijmk", at_points, problem.A)
         system = system.reshape(len(grid) * problem.n, features * problem.n)
         target = forcing.reshape(-1)
+        if self.w_jacobian > 0:  # rows (j, i) of C D - S = 0, D = dp/dx(0): the (i, j) entry is sum_m C[j, m] D[m, i]
+            D = self.feature_jacobian(basis)
+            S = sylvester_solution(linearize(problem), np.asarray(problem.A, dtype=np.float64))
+            pin = np.einsum("mi,jk->ijmk", D, np.eye(problem.n)).reshape(problem.n**2, features * problem.n)
+            system = np.vstack([system, math.sqrt(self.w_jacobian) * pin])
+            target = np.concatenate([target, math.sqrt(self.w_jacobian) * S.T.reshape(-1)])
         if self.regularization > 0:
             system = np.vstack([system, math.sqrt(self.regularization) * np.eye(system.shape[1])])
             target = np.concatenate([target, np.zeros(system.shape[1])])
         solution, *_ = np.linalg.lstsq(system, target, rcond=None)
         coefficients = solution.reshape(features, problem.n).T
-        residual = system[: len(grid) * problem.n] @ solution - forcing.reshape(-1)
+        residual = system[: len(grid) * problem.n] @ solution - forcing.reshape(-1)  # the equation's rows only
         return coefficients, float(residual @ residual)
 
     def solve_one(self, problem: ProblemBase, seed: int | None) -> Solution:
@@ -194,6 +214,9 @@ class PolynomialCollocation(LinearCollocation):
 
     def feature_count(self, problem: ProblemBase) -> int:
         return len(exponents(problem.n, self.degree))
+
+    def feature_jacobian(self, basis: PolynomialMap) -> np.ndarray:
+        return (basis.powers.sum(axis=1) == 1)[:, None] * basis.powers.astype(np.float64)  # x_i's row: e_i
 
     def basis(self, problem: ProblemBase, seed: int | None) -> PolynomialMap:
         powers = exponents(problem.n, self.degree)
@@ -253,6 +276,9 @@ class RandomFeatureCollocation(LinearCollocation):
 
     def feature_count(self, problem: ProblemBase) -> int:
         return self.features
+
+    def feature_jacobian(self, basis: RandomFeatureMap) -> np.ndarray:
+        return (1 - np.tanh(basis.offsets) ** 2)[:, None] * basis.weights
 
     def basis(self, problem: ProblemBase, seed: int | None) -> RandomFeatureMap:
         rng = np.random.default_rng(seed)

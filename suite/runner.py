@@ -30,6 +30,7 @@ from suite.core.errors import ConfigError
 from suite.core.metrics import metric_names
 from suite.evaluation import score
 from suite.experiment import Experiment
+from suite.map_check import checked
 from suite.provenance import numeric_platform
 from suite.run_options import BACKENDS, DEFAULT_CHUNK, PROGRESS_STEPS, RunOptions
 from suite.store import LOSS_CURVE, PARAMETERS, PLATFORM, ResultStore, encode_loss_curve
@@ -137,7 +138,8 @@ def _identity(experiment: Experiment, index: int) -> dict:
 
 
 def record_of(experiment: Experiment, problem, index: int, solution, seconds: float) -> dict:
-    """Repeat ``index``'s row of the store (and of MLflow's child run) from its solution."""
+    """Repeat ``index``'s row of the store (and of MLflow's child run) from its solution (checked: ``checked``)."""
+    solution = checked(problem, solution)
     record = _identity(experiment, index) | {
         "status": solution.status.value,
         "message": solution.message,

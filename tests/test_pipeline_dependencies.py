@@ -23,8 +23,10 @@ STAGE_MODULES = {
     "beyond": "beyond_stage",
     "report": "report_stage",
     "plots-page": "plots_page",
+    "tune": "tune_stage",
+    "verdict": "verdict_stage",
 }
-DIGEST_HELD = ("experiments", "study-experiments")
+DIGEST_HELD = ("experiments", "study-experiments", "verdict-experiments")
 
 
 def module_file(name: str) -> Path | None:

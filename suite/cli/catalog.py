@@ -25,6 +25,17 @@ def command_problems(args: argparse.Namespace) -> int:
     return 0
 
 
+def _space_text(space) -> str:
+    """``order in [2, 12]; widths in {5,5 | 8,8}`` (log: a log-scale range)."""
+    parts = []
+    for key, tunable in space.items():
+        if tunable.choices:
+            parts.append(f"{key} in {{{' | '.join(map(str, tunable.choices))}}}")
+        else:
+            parts.append(f"{key} in [{tunable.low:g}, {tunable.high:g}]" + (" (log)" if tunable.log else ""))
+    return "; ".join(parts)
+
+
 def command_solvers(_: argparse.Namespace) -> int:
     """One block per solver: what it is, then the --set options it uses, each with its default and meaning."""
     for name, cls in solver_registry().items():
@@ -37,6 +48,8 @@ def command_solvers(_: argparse.Namespace) -> int:
         shown = max(map(len, defaults.values()), default=0)
         for key in settings:
             print(f"  --set {key:<{width}}  {defaults[key]:<{shown}}  {described[key]}".rstrip())
+        if cls.search_space:
+            print(f"  obsbench tune searches: {_space_text(cls.search_space)}")
         print()
     for file, why in solver_registry().broken.items():
         print(f"{file}: REFUSED, the file does not load: {why}")

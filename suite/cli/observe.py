@@ -51,6 +51,9 @@ def _observer_map(args: argparse.Namespace, problem):
     check_assumptions(problem).require()
     (seed,) = repeat_seeds(args.seed, problem.name, solver.name, 1)
     (solution,) = solver.solve(problem, [seed])
+    from suite.map_check import checked
+
+    solution = checked(problem, solution)  # a map of the wrong shape is refused with why, not an IndexError later
     if not solution.status.usable:
         raise ObsbenchError(f"training failed for seed {seed}: {solution.status.value}: {solution.message}")
     if args.save_networks:

@@ -15,6 +15,7 @@ from suite.core.grids import evaluation_grid
 from suite.core.metrics import NORMS, metric_names
 from suite.evaluation import residual_metric_names, residual_norms, residual_system, score, summarize
 from suite.experiment import Experiment
+from suite.map_check import checked
 from suite.provenance import code_digest
 
 
@@ -65,7 +66,7 @@ def command_solve(args: argparse.Namespace) -> int:
         session = TrackingSession(experiment, args.tracking_uri, warn, later)
         session.begin()
     started = time.perf_counter()
-    solutions = solver.solve(problem, seeds)
+    solutions = [checked(problem, solution) for solution in solver.solve(problem, seeds)]
     elapsed = time.perf_counter() - started
     if session is not None:
         _log(session, experiment, problem, solutions, elapsed)

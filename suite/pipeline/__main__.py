@@ -92,7 +92,7 @@ def _run_stage(args: argparse.Namespace, profile) -> int:
 
         stage_beyond(profile, reports)
     elif args.stage == "tune":
-        from suite.pipeline.verdict_stage import stage_tune
+        from suite.pipeline.tune_stage import stage_tune
 
         stage_tune(profile)
     elif args.stage == "verdict":

@@ -43,9 +43,13 @@ def beyond_rows(profile: Profile) -> pd.DataFrame:
             if frame is None:
                 continue
             metrics = frame.set_index("repeat")
+            built_problem, built_solver = results.experiment(problem_name, solver).build()
+            growth = getattr(built_solver, "growth", None)
+            figure = float(growth(built_problem)) if growth is not None else float("nan")
+            applicable = not (figure > getattr(built_solver, "applicability_tolerance", np.inf))
             for index, (repeat, mapping) in enumerate(results.maps(problem_name, solver)):
                 row = {"problem": problem_name, "solver": solver, "repeat": repeat, "repeats": len(frame),
-                       "usable": len(reporting.usable(frame))}  # fmt: skip
+                       "usable": len(reporting.usable(frame)), "growth": figure, "applicable": applicable}  # fmt: skip
                 row.update(residual_norms(system, mapping, points, images))
                 for name in (f"T{j + 1}_Linf" for j in range(model.n)):
                     row[name] = float(metrics.loc[repeat, name])
@@ -93,6 +97,10 @@ def beyond_table(rows: pd.DataFrame, problem_name: str) -> pd.DataFrame:
         if model.has_reference:
             error = group[[f"T{j + 1}_Linf" for j in range(model.n)]].max(axis=1)
             entry["Linf error of T (largest component)"] = reporting.values_cell(error.to_numpy(), stochastic)
+        if "applicable" in group and not bool(group["applicable"].iloc[0]):
+            note = f"not applicable (min r||A^m S F^-m|| = {float(group['growth'].iloc[0]):.3g}); measured "
+            for column in [c for c in entry if c.startswith(("residual", "Linf error"))]:
+                entry[column] = note + entry[column]
         first = group.iloc[0]
         entry["seconds per repeat"] = reporting.values_cell(group["seconds"].to_numpy(float), stochastic)
         for inverse, suffix in (("Newton", ""), ("decoder", "_decoder")):

@@ -28,69 +28,11 @@ from suite.core.grids import evaluation_grid
 from suite.evaluation import equation_residual, residual_system
 from suite.experiment import Experiment
 from suite.observer import NewtonOptions, convergence_study
-from suite.pipeline.profiles import ROOT, Profile, experiment_for, problem_for, store_for
+from suite.pipeline.profiles import Profile, experiment_for, problem_for, store_for
+from suite.pipeline.tune_stage import applicable_pairs, tuning_folder
 from suite.provenance import code_digest
 
 VARIANTS = ("defaults", "tuned")
-
-
-def tuning_folder(profile: str) -> Path:
-    """Where a profile's tuning studies and ``tuned.json`` live (a DVC output of their own, beside the stores)."""
-    return ROOT / "results" / "tuning" / profile
-
-
-def applicable_pairs(profile: Profile) -> tuple[list[tuple[str, str]], list[str]]:
-    """The (problem, solver) pairs of the profile a solver can run (its form, or a registered twin's), and one
-    line per pair left out."""
-    pairs, skipped = [], []
-    for problem in profile.problems:
-        for solver in profile.solvers:
-            try:
-                problem_for(problem, solver, profile.sources)
-            except ConfigError:
-                accepts = ", ".join(solver_registry(profile.sources)[solver].accepts)
-                skipped.append(f"{problem} {solver}: left out ({solver} takes {accepts} problems only)")
-                continue
-            pairs.append((problem, solver))
-    return pairs, skipped
-
-
-def _tune_one(profile: Profile, problem: str, solver: str, folder: Path) -> tuple[str, str, dict]:
-    from suite.tuning import TuneSpec, tune
-
-    spec = TuneSpec(problem, solver, profile.tune_budget, 0, profile.tune_repeats,
-                    profile.solvers[solver].settings_for(problem))  # fmt: skip
-    result = tune(spec, folder / spec.study_name, track=False, warn=print)
-    return problem, solver, result.as_record()
-
-
-def stage_tune(profile: Profile) -> None:
-    """Every applicable pair's study with the profile's budget (in parallel over its n_jobs loky workers), then
-    ``tuned.json``: {problem: {solver: {settings, score, trials, cpu_seconds, budget}}}."""
-    if profile.tune_budget is None:
-        raise ConfigError(f"profile {profile.name!r} declares no tune: {{budget: SECONDS}}; nothing to tune")
-    import joblib
-
-    from solvers.pinn import single_threaded
-
-    folder = tuning_folder(profile.name)
-    folder.mkdir(parents=True, exist_ok=True)
-    pairs, skipped = applicable_pairs(profile)
-    print("\n".join(skipped))
-    for problem, solver in pairs:  # every search space checked before the first trial
-        from suite.tuning import TuneSpec
-
-        TuneSpec(problem, solver, profile.tune_budget, 0, profile.tune_repeats).space()
-    with single_threaded():
-        done = joblib.Parallel(n_jobs=profile.n_jobs)(
-            joblib.delayed(_tune_one)(profile, problem, solver, folder) for problem, solver in pairs
-        )
-    tuned: dict[str, dict] = {}
-    for problem, solver, record in done:
-        tuned.setdefault(problem, {})[solver] = record
-        print(f"{problem} {solver}: {record['trials']} trials, {record['cpu_seconds']:.1f} CPU s, score "
-              f"{record['score']}, {record['settings']}")  # fmt: skip
-    (folder / "tuned.json").write_text(json.dumps(tuned, indent=2, sort_keys=True) + "\n")
 
 
 def tuned_settings(profile: Profile) -> dict[str, dict]:
