@@ -129,7 +129,7 @@ profiles:
     problems: [bp1, bp2, tri3, duffing, pendulum]
     plugins: examples
     n_jobs: 2
-    tune: {budget: 20, trial_repeats: 2}
+    tune: {budget: 30, trial_repeats: 2}
     solvers:
       power-series: {repeats: 1, settings: {order: 6}}
       pinn-single:

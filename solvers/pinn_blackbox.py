@@ -17,6 +17,7 @@ from problems.base import ProblemBase
 from solvers.pinn import PinnSolver
 from suite.core.box import Box
 from suite.core.errors import ConfigError
+from suite.core.search import Tunable
 
 JACOBIANS = ("finite-difference", "exact")
 
@@ -52,6 +53,11 @@ class PinnBlackBox(PinnSolver):
 
     def finite_difference_jacobian(self) -> bool:
         return self.jacobian == "finite-difference"
+
+    # max_iterations is per stage here (the paper's schedules have 18 and 19): a tenth of pinn-single's range
+    search_space: ClassVar[Mapping[str, Tunable]] = MappingProxyType(
+        {**PinnSolver.search_space, "max_iterations": Tunable(10, 300, log=True, integer=True)}
+    )
 
     def default_schedule(self, problem: ProblemBase) -> tuple[Box, ...]:
         return problem.greedy_boxes if self.greedy else (problem.box,)

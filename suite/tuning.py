@@ -10,7 +10,8 @@ cells' centres, so no point of it is a node of the 20^n Chebyshev test grid (che
 The budget is CPU seconds of trials, the same for every family: each trial runs in a forked child whose CPU time is
 capped at what the budget has left (``capped_trial``), so no trial overshoots it; a trial stopped there scores inf.
 A proposal that repeats a finished trial's settings takes its value at no cost (after EXHAUSTED in a row, a small
-discrete space is searched and the study stops). Optuna's own bookkeeping is not counted.
+discrete space is searched and the study stops); a study also stops after MAX_TRIALS trials. Optuna's own
+bookkeeping is not counted.
 
 The study lives in Optuna's RDB storage (SQLite, ``<store>/tuning.db``), one study per problem, solver, base
 settings and seed: a run with the same arguments resumes it, counting the CPU seconds its finished trials spent
@@ -44,6 +45,7 @@ from suite.evaluation import equation_residual, residual_system
 VALIDATION_POINTS = 17  # per axis: odd, against the test grid's 20, so that no node is shared even by chance
 STARTUP_TRIALS = 8  # TPE's random trials before it models the history (Optuna's default is 10)
 EXHAUSTED = 20  # proposals in a row that repeat a finished trial's settings: the space is searched, stop
+MAX_TRIALS = 200  # a study also stops here: a cheap family's 200 trials search its space as well as thousands
 
 
 def validation_grid(box, size: int = VALIDATION_POINTS) -> np.ndarray:
@@ -177,8 +179,8 @@ def tune(
     logger = _TrialLogger(spec, tracking_uri, warn) if track else None
     _warm(spec)
     used, repeated = _spent(study), 0
-    while used < spec.budget and repeated < EXHAUSTED:
-        number = len(study.get_trials(deepcopy=False))
+    number = len(study.get_trials(deepcopy=False))
+    while used < spec.budget and repeated < EXHAUSTED and number < MAX_TRIALS:
         sampler = optuna.samplers.TPESampler(seed=_trial_seed(spec.seed, number), n_startup_trials=STARTUP_TRIALS)
         study = optuna.load_study(study_name=spec.study_name, storage=storage, sampler=sampler)
         trial = study.ask()
@@ -202,6 +204,7 @@ def tune(
         used += cpu
         if logger is not None and earlier is None:
             logger.log(trial.number, settings, value, cpu, failure)
+        number += 1
         if progress is not None:
             shown = f"{value:.3g}" if math.isfinite(value) else f"failed ({failure or 'non-finite'})"
             progress(f"trial {trial.number}: {shown} in {cpu:.1f} s CPU ({used:.0f} of {spec.budget:g} s)")
