@@ -405,7 +405,8 @@ class TrajectoryRegression(PinnSolver):
         burn_in, bound = self.chosen_burn_in(norms, largest)
         xs, zs, _ = _trajectories(problem, x0, burn_in + self.horizon, burn_in, problem.box)
         if not self.burn_in:  # where the chosen burn-in leaves too few cells, the largest shorter one that does not
-            needed = math.ceil(self.architecture(problem).parameter_count / problem.n)
+            # the parameter count only (the fixed linear part with scale_targets needs these very pairs)
+            needed = math.ceil(Architecture(problem.n, self.widths, self.activation).parameter_count / problem.n)
             ladder = sorted({max(1, int(burn_in * 0.8**k)) for k in range(64)}, reverse=True)
             for shorter in ladder[1:]:
                 if _cells(problem.box, xs) >= needed:

@@ -318,3 +318,13 @@ def test_minibatch_adam_gives_a_network_the_same_numbers_in_any_batch_and_keeps_
         curve = [loss for _, loss in solution.stats["stages"][0]["curve"]]
         assert solution.stats["stop_reason"] in ("early stopping on the validation split", "iteration budget")
         assert len(curve) >= 2 and np.isfinite(curve).all()
+
+
+def test_scaled_targets_with_a_fixed_linear_part_on_forward_data_build_their_pairs_once():
+    # the fixed linear part is scaled by the pairs' RMS, and forward data's burn-in ladder counted the network's
+    # parameters through that same architecture: an endless recursion on the verdict's pendulum (a simulator)
+    problem = get_problem("duffing-bb")
+    solver = build_solver("kkl-regression-adam", {"samples": "400", "fixed_linear": "true", "epochs": "2"})
+    assert solver.dataset(problem).recipe == "forward"
+    (solution,) = solver.solve(problem, [3])
+    assert solution.status.usable and solution.stats["data"] == "forward"

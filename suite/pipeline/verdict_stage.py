@@ -90,7 +90,12 @@ def verdict_rows(profile: Profile) -> pd.DataFrame:
         for variant in VARIANTS:
             experiment = (experiment_for(profile, problem_name, solver) if variant == "defaults"
                           else tuned_experiment(profile, problem_name, solver, tuned))  # fmt: skip
-            if experiment is None:
+            if experiment is None:  # the tuning found no setting with a finite score within the budget
+                record = tuned.get(problem_name, {}).get(solver) or {}
+                rows.append({"problem": problem_name, "solver": solver, "variant": variant, "repeats": 0, "usable": 0,
+                             "settings": {}, "tuning_score": None, "errors": [], "seconds": [], "residual": [],
+                             "residual_inside": [], "settled": math.nan, "growth": math.nan, "applicable": True,
+                             "note": f"no trial of {record.get('trials', 0)} finished within the budget"})  # fmt: skip
                 continue
             frame = store_for(profile.name, problem_name, solver).load(experiment)
             frame = frame[frame["repeat"] < experiment.repeats]
@@ -157,6 +162,10 @@ def verdict_table(rows: pd.DataFrame, problem_name: str) -> pd.DataFrame:
         stochastic = solver_registry()[row["solver"]].stochastic
         name = f"{reporting.solver_title(row['solver'])}, {row['variant']}"
         entry = {"usable / repeats": f"{row['usable']} / {row['repeats']}"}
+        if isinstance(row.get("note"), str):
+            entry.update({title: row["note"] for title in criteria} | {"settled (first map)": "-"})
+            table[name] = entry
+            continue
         for title, (column, _) in criteria.items():
             if not row["applicable"] and column != "seconds":
                 entry[title] = f"not applicable: min r||A^m S F^-m|| = {row['growth']:.3g}"
