@@ -13,12 +13,15 @@ A proposal that repeats a finished trial's settings takes its value at no cost (
 discrete space is searched and the study stops); a study also stops after MAX_TRIALS trials. Optuna's own
 bookkeeping is not counted.
 
-The study lives in Optuna's RDB storage (SQLite, ``<store>/tuning.db``), one study per problem, solver, base
-settings and seed: a run with the same arguments resumes it, counting the CPU seconds its finished trials spent
-against the budget, and never repeats one (a trial left running by an interrupted run is marked failed). Each
-trial's proposal depends only on the seed, its number and the trials before it (a TPE sampler seeded by both),
-so an interrupted and resumed study proposes what an uninterrupted one would have. Trials are logged to MLflow as
-nested runs of the study's parent (experiment ``obsbench/<problem> · tuning``); a tracking failure is a warning.
+The study's first trial is the settings it starts from (``starting_point``), so a tuned setting is never worse on
+the validation score than the profile's (unless that trial alone outruns the budget). The study lives in Optuna's
+RDB storage (SQLite, ``<store>/tuning.db``),
+one study per problem, solver, base settings and seed: a run with the same arguments resumes it, counting the CPU
+seconds its finished trials spent against the budget, and never repeats one (a trial left running by an interrupted
+run is marked failed). Each trial's proposal depends only on the seed, its number and the trials before it (a TPE
+sampler seeded by both), so two runs of the same study propose the same trials. Trials
+are logged to MLflow as nested runs of the study's parent (experiment ``obsbench/<problem> · tuning``); a tracking
+failure is a warning.
 """
 
 from __future__ import annotations
@@ -27,8 +30,10 @@ import hashlib
 import json
 import math
 import os
+import time
 from collections.abc import Callable, Mapping
 from dataclasses import dataclass, field
+from functools import cached_property
 from pathlib import Path
 
 import numpy as np
@@ -85,10 +90,18 @@ class TuneSpec:
         if not isinstance(self.trial_repeats, int) or self.trial_repeats < 1:
             raise ConfigError(f"--trial-repeats must be a positive integer, got {self.trial_repeats!r}")
 
-    @property
+    @cached_property
     def study_name(self) -> str:
+        """The problem, solver and seed, and a hash of what else decides its trials: the base settings, the
+        repeats per trial, the search space and the code the trials run (suite/provenance.py's digest), so that
+        a run resumes only a study of the same code and space, and a change of either starts a new one."""
+        from suite.pipeline.profiles import problem_for
+        from suite.provenance import code_digest
+
+        code = code_digest(problem_for(self.problem, self.solver), self.solver)
+        space = repr(sorted(solver_registry()[self.solver].search_space.items()))
         base = json.dumps(dict(sorted(self.base.items())), sort_keys=True)
-        digest = hashlib.sha256(f"{base}|{self.trial_repeats}".encode()).hexdigest()[:10]
+        digest = hashlib.sha256(f"{base}|{self.trial_repeats}|{space}|{code}".encode()).hexdigest()[:10]
         return f"{self.problem}__{self.solver}__seed={self.seed}__{digest}"
 
     def space(self) -> Mapping[str, Tunable]:
@@ -176,6 +189,8 @@ def tune(
                                 load_if_exists=True)  # fmt: skip
     for trial in study.get_trials(deepcopy=False, states=(optuna.trial.TrialState.RUNNING,)):
         study._storage.set_trial_state_values(trial._trial_id, optuna.trial.TrialState.FAIL)  # interrupted
+    if not study.get_trials(deepcopy=False):
+        study.enqueue_trial(starting_point(spec, space))  # the first trial: the settings it starts from
     logger = _TrialLogger(spec, tracking_uri, warn) if track else None
     _warm(spec)
     used, repeated = _spent(study), 0
@@ -223,14 +238,35 @@ def _warm(spec: TuneSpec) -> None:
     """One smoke solve here, before the trials (not counted): the trials' forked children inherit its imports
     and loaded compiled kernels, so none pays for them (a family whose first call compiles would otherwise pay
     seconds of every trial's budget for it). A failure here is left to the trials to report."""
+    from solvers.pinn import single_threaded
     from suite.pipeline.profiles import problem_for
 
+    with single_threaded():  # imports torch and threadpoolctl here, so no trial pays for them
+        pass
     try:
         problem = get_problem(problem_for(spec.problem, spec.solver))
         smoke = dict(solver_registry()[spec.solver].smoke_settings)
         build_solver(spec.solver, {**spec.base, **smoke}).solve(problem, [0])
     except Exception:  # noqa: BLE001 - the trials report what is wrong with their own settings
         return
+
+
+def starting_point(spec: TuneSpec, space: Mapping[str, Tunable]) -> dict:
+    """The base settings (the solver's defaults where the base is silent) as the study's first trial, for the
+    settings of the space they lie in: so a tuned setting is never worse on the validation score than the one
+    it started from (a setting outside its range is left to the sampler)."""
+    values = config.settings(build_solver(spec.solver, dict(spec.base)))
+    point = {}
+    for key, tunable in space.items():
+        value = values.get(key)
+        if tunable.choices:
+            text = config.as_text(value).lower()
+            match = [choice for choice in map(str, tunable.choices) if choice.lower() == text]
+            if match:
+                point[key] = match[0]
+        elif isinstance(value, int | float) and tunable.low <= value <= tunable.high:
+            point[key] = int(value) if tunable.integer else float(value)
+    return point
 
 
 def _same_settings(study, settings: dict):
@@ -246,7 +282,9 @@ def _same_settings(study, settings: dict):
 def capped_trial(spec: TuneSpec, settings: Mapping[str, str], seconds: float) -> tuple[float, str, float]:
     """(score, failure note, CPU seconds) of one trial, run in a forked child whose CPU time is capped at the
     budget left (RLIMIT_CPU, whole seconds, at least 1): no trial spends more than the budget has, so every family
-    gets the same CPU. The child's CPU is read from its resource usage; a child stopped at the cap scores inf."""
+    gets the same CPU. The trial's CPU is the child's own process time around its solve and scoring (the fork's
+    copy-on-write faults and its exit, a fixed cost per trial, are not counted); a child stopped at the cap is
+    charged its whole resource usage and scores inf."""
     import resource
     import signal
 
@@ -257,10 +295,15 @@ def capped_trial(spec: TuneSpec, settings: Mapping[str, str], seconds: float) ->
         try:
             os.close(reader)
             resource.setrlimit(resource.RLIMIT_CPU, (limit, limit + 1))
-            value, failure = trial_value(spec, settings, spec.problem)
-            os.write(writer, json.dumps([value if math.isfinite(value) else None, failure]).encode())
+            from solvers.pinn import single_threaded
+
+            started = time.process_time()
+            with single_threaded():  # one BLAS and torch thread: a trial's CPU is its work, not idle threads' spinning
+                value, failure = trial_value(spec, settings, spec.problem)
+            spent = time.process_time() - started
+            os.write(writer, json.dumps([value if math.isfinite(value) else None, failure, spent]).encode())
         except BaseException as error:  # noqa: BLE001 - reported to the parent as the trial's failure
-            os.write(writer, json.dumps([None, f"{type(error).__name__}: {error}"]).encode())
+            os.write(writer, json.dumps([None, f"{type(error).__name__}: {error}", None]).encode())
         finally:
             os._exit(0)
     os.close(writer)
@@ -273,14 +316,15 @@ def capped_trial(spec: TuneSpec, settings: Mapping[str, str], seconds: float) ->
         why = "the budget's CPU seconds ran out" if stopped in (signal.SIGXCPU, signal.SIGKILL) else "it died"
         return math.inf, f"stopped by signal {signal.Signals(stopped).name} after {cpu:.1f} CPU s ({why})", cpu
     try:
-        value, failure = json.loads(payload.decode())
+        value, failure, spent = json.loads(payload.decode())
     except ValueError:
         return (
             math.inf,
             f"the trial's process ended without a result (exit status {os.waitstatus_to_exitcode(status)})",
             cpu,
         )
-    return (math.inf if value is None else float(value)), failure, cpu
+    # the trial's own CPU (its solve and scoring), not the fork's copy-on-write faults and its exit
+    return (math.inf if value is None else float(value)), failure, cpu if spent is None else float(spent)
 
 
 def _spent(study) -> float:

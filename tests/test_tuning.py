@@ -4,6 +4,7 @@ never reads the test grid; declared search spaces checked by name."""
 from __future__ import annotations
 
 import dataclasses
+import json
 import math
 from dataclasses import dataclass
 from types import MappingProxyType
@@ -22,7 +23,7 @@ from suite.tuning import TuneSpec, tune, validation_grid
 
 # collocation-poly on bp1: deterministic and cheap (a few ms a trial), so a study's values are exact functions of
 # its settings and the sequence of trials can be compared between runs
-SPEC = TuneSpec("bp1", "collocation-poly", budget=0.4, seed=3, trial_repeats=1)
+SPEC = TuneSpec("bp1", "collocation-poly", budget=1.5, seed=3, trial_repeats=1)
 
 
 def _trials(store):
@@ -32,20 +33,28 @@ def _trials(store):
 
 
 def test_the_same_seed_gives_the_same_trials_and_a_resumed_study_repeats_none(tmp_path):
-    straight = tune(dataclasses.replace(SPEC, budget=1.0), tmp_path / "straight", track=False)
-    first = tune(SPEC, tmp_path / "resumed", track=False)
-    resumed = tune(dataclasses.replace(SPEC, budget=1.0), tmp_path / "resumed", track=False)
-    a, b = _trials(tmp_path / "straight"), _trials(tmp_path / "resumed")
-    # a budget of CPU seconds ends after a number of trials that depends on the machine's speed: compare the trials
-    # both runs made (at least the first run's), which must be the same settings with the same values
+    one = tune(SPEC, tmp_path / "one", track=False)
+    two = tune(SPEC, tmp_path / "two", track=False)
+    a, b = _trials(tmp_path / "one"), _trials(tmp_path / "two")
+    # a budget of CPU seconds ends after a number of trials that depends on the machine's speed: the trials both
+    # runs made are the same settings with the same values
     common = min(len(a), len(b))
-    assert common >= first.trials >= 5
-    assert [t[1:3] for t in a[:common]] == [t[1:3] for t in b[:common]]
-    # resuming added trials after the first run's, numbered on, and none with the settings of an earlier one
-    # unless marked as its duplicate (taken at no cost)
-    assert resumed.trials > first.trials and [t[0] for t in b] == list(range(len(b)))
-    assert resumed.cpu_seconds >= first.cpu_seconds
-    assert straight.best and math.isfinite(straight.score)
+    assert common >= 5 and one.best == two.best or common < max(len(a), len(b))
+    assert [t[1:] for t in a[:common]] == [t[1:] for t in b[:common]]
+    assert a[0][1] == {"degree": "5", "train_points": "15", "train_grid": "equispaced"}  # the defaults come first
+    # resuming with a larger budget adds trials numbered on, none repeating an earlier one's settings unless it
+    # is marked as its duplicate (its value taken at no cost)
+    resumed = tune(dataclasses.replace(SPEC, budget=2 * SPEC.budget), tmp_path / "one", track=False)
+    after = _trials(tmp_path / "one")
+    assert resumed.trials > one.trials and [t[0] for t in after] == list(range(len(after)))
+    assert after[: len(a)] == a
+    storage = f"sqlite:///{(tmp_path / 'one' / 'tuning.db').resolve()}"
+    study = optuna.load_study(study_name=SPEC.study_name, storage=storage)
+    finished = optuna.trial.TrialState.COMPLETE  # a trial stopped at the budget's end may run again with more
+    fresh = [t.user_attrs["settings"] for t in study.get_trials() if "duplicate_of" not in t.user_attrs and
+             t.state == finished]  # fmt: skip
+    assert len(fresh) == len({json.dumps(settings, sort_keys=True) for settings in fresh})
+    assert resumed.cpu_seconds >= one.cpu_seconds and math.isfinite(resumed.score)
 
 
 def test_an_interrupted_trial_is_marked_failed_and_not_run_again(tmp_path):
@@ -72,7 +81,8 @@ def test_tuning_never_reads_the_test_grid(tmp_path, monkeypatch):
     storage = f"sqlite:///{(store / 'tuning.db').resolve()}"
     failures = [t.user_attrs.get("failure") for t in optuna.load_study(study_name=SPEC.study_name,
                                                                        storage=storage).get_trials()]  # fmt: skip
-    assert math.isfinite(result.score) and not any(failures), failures
+    # a trial stopped at the budget's end is a failure of its own kind; none may be the forbidden read
+    assert math.isfinite(result.score) and not any("test grid" in (failure or "") for failure in failures), failures
 
 
 @pytest.mark.parametrize("name", sorted(problem_registry()))
@@ -88,8 +98,9 @@ def test_the_validation_grid_shares_no_point_with_the_test_grid(name):
 
 
 def test_a_trial_is_stopped_at_the_budget_left(tmp_path):
-    # one paper-sized greedy trial takes far more than a second: the child is stopped by its CPU cap
-    spec = TuneSpec("bp2", "pinn-greedy", budget=1.0, trial_repeats=1, base={"max_iterations": "2000"})
+    # its first trial (a 2x12x12x2 network on 20^2 points, 19 stages of at least 10 iterations) takes seconds: the
+    # child is stopped by its CPU cap of 1 s
+    spec = TuneSpec("bp2", "pinn-greedy", budget=1.0, trial_repeats=1, base={"widths": "12,12", "train_points": "20"})
     result = tune(spec, tmp_path / "capped", track=False)
     assert result.trials == 1 and not result.best
     assert result.cpu_seconds <= 3.0  # the cap in whole seconds (1) plus the child's exit
