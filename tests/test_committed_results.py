@@ -297,16 +297,22 @@ def test_a_pipeline_timing_keeps_the_earlier_runs_of_the_same_code_and_machine_o
 def test_the_verdict_stores_are_complete_and_current_at_both_settings():
     # the verdict profile's experiments: every applicable pair at its settings and at the tuned ones of
     # results/tuning/verdict/tuned.json (a DVC output), every repeat stored by the current code
+    from suite.core.registry import active_plugins
     from suite.pipeline.verdict_stage import verdict_experiments
 
     profile = load_profile(name="verdict")
-    experiments = verdict_experiments(profile)
+    with active_plugins(profile.plugins):  # the pendulum comes from examples/
+        experiments = verdict_experiments(profile)
+        frames = {}
+        for problem, solver, experiment in experiments:
+            path = store_for("verdict", problem, solver).path(experiment)
+            assert path.exists(), f"{path}: missing; `dvc repro verdict-experiments` makes it"
+            frames[path] = ResultStore.read_file(path)
     tracked = _git_tracked(profile.results)
     assert len({(problem, solver) for problem, solver, _ in experiments}) >= 30
     for problem, solver, experiment in experiments:
         path = store_for("verdict", problem, solver).path(experiment)
-        assert path.exists(), f"{path}: missing; `dvc repro verdict-experiments` makes it"
-        frame = ResultStore.read_file(path)
+        frame = frames[path]
         assert set(frame["fingerprint"]) == {experiment.fingerprint}, f"{path} was made by other code or settings"
         assert sorted(frame["repeat"].astype(int)) == list(range(experiment.repeats)), path
         if tracked is not None:

@@ -112,7 +112,7 @@ def test_unknown_profiles_are_refused_with_the_defined_ones(tmp_path):
     params.write_text((ROOT / "params.yaml").read_text())
     assert load_profile(params).name == "fast"
     assert load_profile(params, "quick").solvers["pinn-greedy"].repeats >= 1
-    with pytest.raises(ConfigError, match="defined: fast, paper, beyond, examples, quick"):
+    with pytest.raises(ConfigError, match="defined: fast, paper, beyond, examples, verdict, quick"):
         load_profile(params, "fastest")
     params.write_text((ROOT / "params.yaml").read_text().replace("best_of: 4", "best_of: 0", 1))
     with pytest.raises(ConfigError, match="best_of must be a positive integer"):

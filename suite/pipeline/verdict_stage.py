@@ -140,42 +140,53 @@ def _median(values) -> float:
     return float(np.median(finite)) if finite else math.inf
 
 
+SHORT = {
+    "Linf error of T": "T",
+    "residual (image in the domain)": "R in",
+    "residual (whole grid)": "R all",
+    "seconds per repeat": "s",
+    "settled (first map)": "settled",
+}  # the "best in" column's names
+
+
 def verdict_table(rows: pd.DataFrame, problem_name: str) -> pd.DataFrame:
-    """Per family and variant: the criteria's cells, the best (lowest error, residuals and seconds; highest
-    settle fraction) marked with a star."""
+    """Per family and variant: the criteria's cells, and a last column naming the criteria whose best median
+    (lowest error, residuals and seconds; highest settle fraction; among applicable rows) it holds."""
     model = get_problem(problem_name)
     part = rows[rows["problem"] == problem_name].reset_index(drop=True)
     criteria = {"residual (image in the domain)": ("residual_inside", min),
                 "residual (whole grid)": ("residual", min), "seconds per repeat": ("seconds", min)}  # fmt: skip
     if model.has_reference:
         criteria = {"Linf error of T": ("errors", min), **criteria}
+    ok = [bool(row["applicable"]) and not isinstance(row.get("note"), str) for _, row in part.iterrows()]
     best = {}
     for title, (column, pick) in criteria.items():
-        medians = [_median(values) if row["applicable"] else math.inf for values, (_, row) in
-                   zip(part[column], part.iterrows())]  # fmt: skip
-        finite = [m for m in medians if np.isfinite(m)]
+        finite = [m for m, usable in zip(map(_median, part[column]), ok) if usable and np.isfinite(m)]
         best[title] = pick(finite) if finite else None
-    settled = [v for v, ok in zip(part["settled"], part["applicable"]) if ok and np.isfinite(v)]
+    settled = [v for v, usable in zip(part["settled"], ok) if usable and np.isfinite(v)]
     best_settled = max(settled) if settled else None
     table = {}
-    for _, row in part.iterrows():
+    for (_, row), usable in zip(part.iterrows(), ok):
         stochastic = solver_registry()[row["solver"]].stochastic
         name = f"{reporting.solver_title(row['solver'])}, {row['variant']}"
         entry = {"usable / repeats": f"{row['usable']} / {row['repeats']}"}
         if isinstance(row.get("note"), str):
-            entry.update({title: row["note"] for title in criteria} | {"settled (first map)": "-"})
+            entry.update({title: row["note"] for title in criteria} | {"settled (first map)": "-", "best in": ""})
             table[name] = entry
             continue
+        won = []
         for title, (column, _) in criteria.items():
             if not row["applicable"] and column != "seconds":
-                entry[title] = f"not applicable: min r||A^m S F^-m|| = {row['growth']:.3g}"
+                entry[title] = f"not applicable ({row['growth']:.3g})"
                 continue
-            cell = reporting.values_cell(row[column], stochastic) if len(row[column]) else "n/a"
-            won = best[title] is not None and _median(row[column]) == best[title]
-            entry[title] = f"* {cell}" if won else cell
+            entry[title] = reporting.values_cell(row[column], stochastic) if len(row[column]) else "n/a"
+            if usable and best[title] is not None and _median(row[column]) == best[title]:
+                won.append(SHORT[title])
         fraction = row["settled"]
-        cell = "-" if not np.isfinite(fraction) else f"{100 * fraction:.1f}%"
-        entry["settled (first map)"] = f"* {cell}" if row["applicable"] and fraction == best_settled else cell
+        entry["settled (first map)"] = "-" if not np.isfinite(fraction) else f"{100 * fraction:.1f}%"
+        if usable and best_settled is not None and fraction == best_settled:
+            won.append(SHORT["settled (first map)"])
+        entry["best in"] = ", ".join(won)
         table[name] = entry
     frame = pd.DataFrame(table).T
     frame.index.name = "family, settings"
@@ -207,11 +218,16 @@ def stage_verdict(profile: Profile, out: Path) -> None:
             + " the residual T_hat(Phi(x)) - A T_hat(x) - b(h(x)) (largest component's Linf) over the test grid's "
             "points whose image Phi(x) stays in the domain, and over the whole grid (Phi from the problem's "
             "simulator where it has one); the observer's settle fraction for the first map (z(0) = 0, Newton with "
-            "restarts); seconds per repeat. A star marks the best median of each column (among applicable rows). "
-            f"Not applicable: the trajectory regression where its pairs cannot be exact (profile {profile.name})."
+            "restarts); seconds per repeat; best in: the columns whose best median the row holds (T, R in, R all, s, "
+            "settled; among applicable rows). "
+            "Not applicable (x): the trajectory regression where its pairs cannot be exact; x is the least over m of "
+            "r times the 2-norm of A^m S F^-m, their linearised error after m steps from z = 0 (S = dT/dx(0), "
+            f"F = dPhi/dx(0), r the domain's radius) (profile {profile.name})."
         )  # fmt: skip
-        (tables / f"{problem_name}_verdict.tex").write_text(
-            reporting.to_latex(table, caption, f"ours:{problem_name}-verdict", fit_width=True)
-        )
+        columns = "p{3.6cm}" + "l" * len(table.columns)
+        latex = reporting.to_latex(table, caption, f"ours:{problem_name}-verdict", column_format=columns)
+        # a float resets the font: its 16 two-line rows fit a landscape page at \footnotesize set inside it
+        latex = latex.replace("\\centering\n", "\\centering\n\\footnotesize\n", 1)
+        (tables / f"{problem_name}_verdict.tex").write_text(latex)
         markdown.append(reporting.to_markdown(table, caption))
     (tables / "tables.md").write_text("\n\n".join(markdown) + "\n")
