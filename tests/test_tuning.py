@@ -98,9 +98,10 @@ def test_the_validation_grid_shares_no_point_with_the_test_grid(name):
 
 
 def test_a_trial_is_stopped_at_the_budget_left(tmp_path):
-    # its first trial (a 2x12x12x2 network on 20^2 points, 19 stages of at least 10 iterations) takes seconds: the
-    # child is stopped by its CPU cap of 1 s
-    spec = TuneSpec("bp2", "pinn-greedy", budget=1.0, trial_repeats=1, base={"widths": "12,12", "train_points": "20"})
+    # its first trial (4 candidate 2x12x12x2 networks on 20^2 points through 19 stages of at least 10 iterations
+    # each) takes several seconds: the child is stopped by its CPU cap of 1 s
+    base = {"widths": "12,12", "train_points": "20", "candidates": "4", "choose_after": "19"}
+    spec = TuneSpec("bp2", "pinn-greedy", budget=1.0, trial_repeats=1, base=base)
     result = tune(spec, tmp_path / "capped", track=False)
     assert result.trials == 1 and not result.best
     assert result.cpu_seconds <= 3.0  # the cap in whole seconds (1) plus the child's exit
