@@ -60,15 +60,16 @@ def validation_grid(box, size: int = VALIDATION_POINTS) -> np.ndarray:
     return tensor_grid(axes)
 
 
-def validation_score(problem, T_hat, points: np.ndarray) -> float:
+def validation_score(problem, T_hat, points: np.ndarray, system=None, images: np.ndarray | None = None) -> float:
     """The largest component's Linf error of T on ``points`` where T is known, else of the equation's residual
-    (inf where not finite)."""
+    (inf where not finite); ``system`` and ``images``: the residual's simulator and its Phi at the points, where
+    the caller has them already (one simulator call serves every repeat)."""
     with np.errstate(all="ignore"):
         if problem.has_reference:
             error = np.asarray(T_hat(points), dtype=np.float64) - problem.reference_T(points)
         else:
-            system = residual_system(problem.model_form or problem.name)
-            error = equation_residual(system, T_hat, points)
+            system = system or residual_system(problem.model_form or problem.name)
+            error = equation_residual(system, T_hat, points, images)
     value = float(np.max(np.abs(error))) if error.size else math.inf
     return value if math.isfinite(value) else math.inf
 
@@ -149,11 +150,11 @@ def _sampled(trial, space: Mapping[str, Tunable]) -> dict[str, str]:
     return values
 
 
-def trial_value(spec: TuneSpec, settings: Mapping[str, str], problem_name: str) -> tuple[float, str]:
+def trial_value(spec: TuneSpec, settings: Mapping[str, str]) -> tuple[float, str]:
     """(the trial's validation score, a note: empty, or why it failed) for ``settings`` on top of the base."""
     from suite.pipeline.profiles import problem_for
 
-    problem = get_problem(problem_for(problem_name, spec.solver))
+    problem = get_problem(problem_for(spec.problem, spec.solver))
     try:
         solver = build_solver(spec.solver, {**spec.base, **settings})
         # seeds of their own (not the experiments' repeats 0, 1, ...), so no reported repeat was seen by the tuning
@@ -162,8 +163,12 @@ def trial_value(spec: TuneSpec, settings: Mapping[str, str], problem_name: str) 
     except ObsbenchError as error:
         return math.inf, str(error)
     points = validation_grid(problem.box)
+    system = None if problem.has_reference else residual_system(problem.model_form or problem.name)
+    images = None if system is None else system.step(points)
     scores = [
-        validation_score(problem, s.T_hat, points) if s.status.usable and s.T_hat is not None else math.inf
+        validation_score(problem, s.T_hat, points, system, images)
+        if s.status.usable and s.T_hat is not None
+        else math.inf
         for s in solutions
     ]
     return float(np.median(scores)), ""
@@ -299,7 +304,7 @@ def capped_trial(spec: TuneSpec, settings: Mapping[str, str], seconds: float) ->
 
             started = time.process_time()
             with single_threaded():  # one BLAS and torch thread: a trial's CPU is its work, not idle threads' spinning
-                value, failure = trial_value(spec, settings, spec.problem)
+                value, failure = trial_value(spec, settings)
             spent = time.process_time() - started
             os.write(writer, json.dumps([value if math.isfinite(value) else None, failure, spent]).encode())
         except BaseException as error:  # noqa: BLE001 - reported to the parent as the trial's failure

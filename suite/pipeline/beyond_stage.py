@@ -20,7 +20,7 @@ from suite.decoder import fit_decoder
 from suite.evaluation import equation_residual, residual_norms, residual_system
 from suite.observer import NewtonOptions, convergence_study
 from suite.pipeline.figures_stage import write_caption
-from suite.pipeline.profiles import Profile, ProfileResults
+from suite.pipeline.profiles import Profile, ProfileResults, applicability
 
 
 def residual_points(n: int) -> int:
@@ -44,9 +44,7 @@ def beyond_rows(profile: Profile) -> pd.DataFrame:
                 continue
             metrics = frame.set_index("repeat")
             built_problem, built_solver = results.experiment(problem_name, solver).build()
-            growth = getattr(built_solver, "growth", None)
-            figure = float(growth(built_problem)) if growth is not None else float("nan")
-            applicable = not (figure > getattr(built_solver, "applicability_tolerance", np.inf))
+            figure, applicable = applicability(built_problem, built_solver)
             for index, (repeat, mapping) in enumerate(results.maps(problem_name, solver)):
                 row = {"problem": problem_name, "solver": solver, "repeat": repeat, "repeats": len(frame),
                        "usable": len(reporting.usable(frame)), "growth": figure, "applicable": applicable}  # fmt: skip

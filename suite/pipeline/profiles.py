@@ -277,6 +277,17 @@ def problem_for(problem: str, solver: str, sources: PluginSources | None = None)
     return twins[0]
 
 
+def applicability(problem, solver) -> tuple[float, bool]:
+    """(the figure, whether the solver applies) of a built solver on a built problem: the trajectory regression's
+    min_m r ||A^m S F^-m|| against its tolerance (``TrajectoryRegression.growth``); (NaN, True) for a solver that
+    declares no such figure."""
+    growth = getattr(solver, "growth", None)
+    if growth is None:
+        return float("nan"), True
+    figure = float(growth(problem))
+    return figure, bool(figure <= solver.applicability_tolerance)
+
+
 def experiment_for(profile: Profile, problem: str, solver: str) -> Experiment:
     spec = profile.solvers[solver]
     sources = profile.sources

@@ -17,7 +17,7 @@ from suite import reporting
 from suite.core.grids import evaluation_grid
 from suite.core.metrics import error_norms
 from suite.observer import DECODER_INVERSE, PAIRS_DECODER_INVERSE, STEADY_TAIL
-from suite.pipeline.profiles import Profile, ProfileResults, profile_statement
+from suite.pipeline.profiles import Profile, ProfileResults, applicability, profile_statement
 from suite.robustness import STARTS, summarize
 
 FINDING_ORDERS = range(2, 21)  # the orders the power-series finding compares with the paper
@@ -420,12 +420,8 @@ def _families_table(profile, rows: pd.DataFrame, problem_name, out, markdown, re
 
 def _applicability(results, problem_name: str, solver: str) -> float | None:
     """The trajectory regression's applicability figure where it says not applicable, else None."""
-    problem, built = results.experiment(problem_name, solver).build()
-    growth = getattr(built, "growth", None)
-    if growth is None:
-        return None
-    figure = growth(problem)
-    return figure if not figure <= built.applicability_tolerance else None
+    figure, applicable = applicability(*results.experiment(problem_name, solver).build())
+    return None if applicable else figure
 
 
 def _seconds_per_repeat(frame: pd.DataFrame) -> str:

@@ -28,7 +28,7 @@ from suite.core.grids import evaluation_grid
 from suite.evaluation import equation_residual, residual_system
 from suite.experiment import Experiment
 from suite.observer import NewtonOptions, convergence_study
-from suite.pipeline.profiles import Profile, experiment_for, problem_for, store_for
+from suite.pipeline.profiles import Profile, applicability, experiment_for, problem_for, store_for
 from suite.pipeline.tune_stage import applicable_pairs, tuning_folder
 from suite.provenance import code_digest
 
@@ -125,12 +125,7 @@ def verdict_rows(profile: Profile) -> pd.DataFrame:
                     exact_reference=False,
                 )  # fmt: skip
                 row["settled"] = float(study.fraction)
-            growth = getattr(built_solver, "growth", None)
-            row["growth"] = float(growth(built_problem)) if growth is not None else math.nan
-            tolerance = getattr(built_solver, "applicability_tolerance", math.inf)
-            row["applicable"] = not (math.isfinite(row["growth"]) and row["growth"] > tolerance) and not (
-                growth is not None and not math.isfinite(row["growth"])
-            )
+            row["growth"], row["applicable"] = applicability(built_problem, built_solver)
             rows.append(row)
     return pd.DataFrame(rows)
 
