@@ -52,7 +52,7 @@ from problems.base import ProblemBase
 from solvers.lm_options import LMOptions, LMResult
 from solvers.network import CHUNK, Architecture, as_numpy_map
 from solvers.pinn import Anchor, PinnSolver, Stage, _memory_bytes
-from solvers.pinn_adam import LR_SCHEDULES, AdamOptions, EpochOptions, PinnAdam, adam, minibatch_adam
+from solvers.pinn_adam import ADAM_HELP, AdamRecipe, LossRows, PinnAdam, adam, output_scaled, standardised_adam
 from suite.core.box import Box
 from suite.core.errors import ConfigError, require_integer
 from suite.core.grids import training_grid
@@ -72,10 +72,6 @@ MAX_BACKWARD = 64  # steps back at most, for the chosen burn-in and the applicab
 BACKWARD_KEPT = 0.9  # the chosen backward burn-in: the least m at which this fraction of the orbits is exact enough
 COVERAGE_CELLS = 20  # cells per axis of the coverage count
 MAX_BURN_IN = 10_000
-ADAM_DEFAULTS = MappingProxyType(
-    {"learning_rate": 1e-2, "learning_rate_final": 1e-4, "beta1": 0.9, "beta2": 0.999, "epochs": 200, "minibatch": 64,
-     "lr_schedule": "cosine", "patience": 20, "validation_fraction": 0.1}
-)  # fmt: skip
 PINN_DEFAULTS = MappingProxyType({"gram_product": "syrk", "gram_row_multiple": 1})
 
 
@@ -95,7 +91,7 @@ class Dataset:
 
 
 @dataclass(frozen=True)
-class TrajectoryRegression(PinnSolver):
+class TrajectoryRegression(PinnSolver, AdamRecipe):
     """The shared body of ``kkl-regression`` (LM, or Adam by ``optimizer``) and ``kkl-regression-adam``."""
 
     samples: int = 5000
@@ -110,15 +106,6 @@ class TrajectoryRegression(PinnSolver):
     equation_weight: float = 0.0
     scale_targets: bool = False
     optimizer: str = "lm"
-    learning_rate: float = 1e-2
-    learning_rate_final: float = 1e-4
-    beta1: float = 0.9
-    beta2: float = 0.999
-    epochs: int = 200
-    minibatch: int = 64
-    lr_schedule: str = "cosine"
-    patience: int = 20
-    validation_fraction: float = 0.1
     w_jacobian: float = 0.0
     lm: LMOptions = LMOptions(max_iterations=300)  # the regression's budget (benchmarks/families.py), not the PINNs'
     # J^T J per network by BLAS's symmetric product: torch's batched product rounds a small regression's J^T J
@@ -159,16 +146,7 @@ class TrajectoryRegression(PinnSolver):
             "scale_targets": "fit the network to z / s (s: each component's RMS over the pairs), then scale its output "
             "layer by s: the public codes' target normalisation (regression only)",
             "optimizer": "lm (the suite's batched Levenberg-Marquardt, exact Jacobian) or adam",
-            "learning_rate": "adam only: the first step's learning rate",
-            "learning_rate_final": "adam only: the last step's (an exponential decay between)",
-            "beta1": "adam only: the first-moment decay",
-            "beta2": "adam only: the second-moment decay",
-            "epochs": "adam only: passes over the training split (mini-batches; early stopping on the validation one)",
-            "minibatch": "adam only: pairs per mini-batch",
-            "lr_schedule": "adam only: cosine (learning_rate to learning_rate_final over the epochs) or plateau "
-            "(halved after patience // 2 epochs without a better validation loss)",
-            "patience": "adam only: epochs without a better validation loss before a network stops (its best kept)",
-            "validation_fraction": "adam only: the pairs held out for early stopping",
+            **ADAM_HELP,
             "max_iterations": "optimizer iterations (LM iterations, or Adam steps)",
             "train_points": "with equation_weight > 0: the equation's grid points per axis",
             "train_grid": "with equation_weight > 0: the equation grid's nodes per axis",
@@ -191,33 +169,23 @@ class TrajectoryRegression(PinnSolver):
         super().__post_init__()
         # the datasets this solver simulated, per problem (not a field: no setting, not compared, not hashed)
         object.__setattr__(self, "_datasets", {})
+        object.__setattr__(self, "_growths", {})  # the applicability figure per problem, likewise
         require_integer("samples", self.samples, maximum=1_000_000, hint=" (initial states)")
         require_integer("horizon", self.horizon, maximum=10_000, hint=" (steps kept after the burn-in)")
         require_integer("burn_in", self.burn_in, minimum=0, maximum=MAX_BURN_IN, hint=" (0: chosen from A)")
         require_integer("data_seed", self.data_seed, minimum=0, hint=" (the initial states' seed)")
-        for label, low in (("burn_in_tolerance", 0.0), ("learning_rate", 0.0), ("learning_rate_final", 0.0)):
-            value = getattr(self, label)
-            if not (math.isfinite(value) and value > low):
-                raise ConfigError(f"{label} must be a finite number > {low:g}, got {value!r}")
+        if not (math.isfinite(self.burn_in_tolerance) and self.burn_in_tolerance > 0):
+            raise ConfigError(f"burn_in_tolerance must be a finite number > 0, got {self.burn_in_tolerance!r}")
+        self.check_adam_recipe()
         for label in ("cover", "equation_weight"):
             value = getattr(self, label)
             if not (math.isfinite(value) and value >= 0):
                 raise ConfigError(f"{label} must be a finite number >= 0, got {value!r}")
-        for label in ("beta1", "beta2"):
-            if not (0 <= getattr(self, label) < 1):
-                raise ConfigError(f"{label} must be in [0, 1), got {getattr(self, label)!r}")
         if self.scale_targets and self.equation_weight > 0:
             raise ConfigError(
                 "scale_targets rescales the regression's targets only (the mix's functional equation would need A "
                 "rescaled too): leave out scale_targets or equation_weight"
             )
-        require_integer("epochs", self.epochs, maximum=100_000, hint=" (passes over the training pairs)")
-        require_integer("minibatch", self.minibatch, maximum=1_000_000, hint=" (pairs per Adam step)")
-        require_integer("patience", self.patience, hint=" (epochs without a better validation loss)")
-        if self.lr_schedule not in LR_SCHEDULES:
-            raise ConfigError(f"lr_schedule must be one of {', '.join(LR_SCHEDULES)}, got {self.lr_schedule!r}")
-        if not (0 < self.validation_fraction < 1):
-            raise ConfigError(f"validation_fraction must be in (0, 1), got {self.validation_fraction!r}")
         if self.data not in DATA_RECIPES:
             raise ConfigError(f"data must be one of {', '.join(DATA_RECIPES)}, got {self.data!r}")
         if self.sampling not in SAMPLINGS:
@@ -229,7 +197,7 @@ class TrajectoryRegression(PinnSolver):
         if self.optimizer not in OPTIMIZERS:
             raise ConfigError(f"optimizer must be one of {', '.join(OPTIMIZERS)}, got {self.optimizer!r}")
         if self.optimizer == "lm":
-            changed = [key for key, default in ADAM_DEFAULTS.items() if getattr(self, key) != default]
+            changed = self.changed_adam_settings()
         else:
             lm_defaults = LMOptions()
             changed = [
@@ -372,14 +340,19 @@ class TrajectoryRegression(PinnSolver):
         """The applicability figure: min over 1 <= m <= MAX_BACKWARD of r ||A^m S F^-m||_2, the linearised error
         |A^m S x(-m)| of a pair whose state x(0) = F^m x(-m) lies at the domain's radius r (the largest |x|_2 of
         its corners), whichever way the data are made: trajectory regression from z = 0 cannot make pairs more
-        accurate than this near the origin (inf where F is singular)."""
+        accurate than this near the origin (inf where F is singular). Computed once per problem object."""
+        if problem not in self._growths:
+            self._growths[problem] = self._growth(problem)
+        return self._growths[problem]
+
+    def _growth(self, problem: ProblemBase) -> float:
         A = np.asarray(problem.A, dtype=np.float64)
-        F = np.asarray(linearize(problem).F, dtype=np.float64)
+        linear = linearize(problem)
         try:
-            inverse = np.linalg.inv(F)
+            inverse = np.linalg.inv(np.asarray(linear.F, dtype=np.float64))
         except np.linalg.LinAlgError:
             return math.inf
-        S = sylvester_solution(linearize(problem), A)
+        S = sylvester_solution(linear, A)
         radius = float(np.max(np.linalg.norm(np.array(np.meshgrid(*problem.box.as_pairs())).reshape(problem.n, -1).T,
                                              axis=1)))  # fmt: skip
         best, left, right = math.inf, np.eye(problem.n), np.eye(problem.n)
@@ -489,43 +462,23 @@ class TrajectoryRegression(PinnSolver):
     def minimise(self, theta, problem, stage, architecture, dT0, anchor) -> LMResult:
         if self.optimizer == "adam" and self.equation_weight > 0:  # the mix: full-batch Adam on the whole loss
             kernel = self.loss_kernel(problem, stage, architecture, dT0, anchor)
-            options = AdamOptions(self.learning_rate, self.learning_rate_final, self.beta1, self.beta2)
-            return adam(kernel, theta, self.lm.max_iterations, options)
+            return adam(kernel, theta, self.lm.max_iterations, self.adam_options())
         if self.optimizer == "adam":
             return self.minibatch_minimise(theta, problem, stage, architecture, dT0)
         return super().minimise(theta, problem, stage, architecture, dT0, anchor)
 
     def minibatch_minimise(self, theta, problem, stage, architecture, dT0) -> LMResult:
-        """The public codes' recipe, after learn_observe_KKL's ``Learner`` (Adam on mini-batches over epochs, x and
-        z standardised, a held-out validation split, ReduceLROnPlateau, the best checkpoint kept): the network is
-        trained on x / s_x (s_x: each coordinate's RMS over the pairs; scaled about the origin, not centred as
-        their StandardScaler does, so that T_hat(0) = 0 stays the pin at 0), its targets z / s_z with
-        ``scale_targets`` (kkl-regression-adam's default); the learning rate on a cosine or halved on a plateau
-        (theirs: times 0.8 after 10 epochs without progress on the training loss), early stopping on the
-        validation loss with the best iterate kept (``EpochOptions``); its first layer is then divided by s_x
-        (the same map of x)."""
-        from solvers.pinn_kernel import PinnLossKernel
-
+        """The public codes' recipe (``solvers.pinn_adam.standardised_adam``, after learn_observe_KKL's
+        ``Learner``: Adam on mini-batches over epochs, x standardised, a held-out validation split, a schedule,
+        the best checkpoint kept) on the regression residual T_hat(x_i) - z_i (the kernel with A = 0 and the
+        pairs as points and images); its targets z / s_z with ``scale_targets`` (kkl-regression-adam's default,
+        applied to the dataset: ``target_scale``)."""
         M = stage.points
-        points, forcing = stage.inputs[:M].numpy(), stage.forcing.numpy()
-        scale = np.sqrt(np.mean(points**2, axis=0)) if M else np.ones(problem.n)
-        scale = np.where(scale > 0, scale, 1.0)
-        scaled_points = points / scale
-        linear = None if architecture.linear is None else tuple(map(tuple, np.array(architecture.linear) * scale))
-        scaled = Architecture(problem.n, architecture.widths, architecture.activation, linear)
-        weights = (1.0, math.sqrt(self.w_origin), math.sqrt(self.w_jacobian))
-        target = dT0.numpy() * scale[None, :]
-        zeros = np.zeros((problem.n, problem.n))
-
-        def kernel_of(rows: np.ndarray) -> PinnLossKernel:
-            at = scaled_points[rows]
-            return PinnLossKernel(scaled, at, at, forcing[rows], zeros, target, weights, gram_product="bmm")
-
-        epochs = EpochOptions(self.epochs, self.minibatch, self.lr_schedule, self.patience, self.validation_fraction)
-        options = AdamOptions(self.learning_rate, self.learning_rate_final, self.beta1, self.beta2)
-        result = minibatch_adam(kernel_of, M, _first_layer_scaled(architecture, theta.numpy(), scale), options,
-                                epochs, self.data_seed)  # fmt: skip
-        return dataclasses.replace(result, theta=_first_layer_scaled(architecture, result.theta, 1 / scale))
+        points = stage.inputs[:M].numpy()
+        loss = LossRows(points, points, stage.forcing.numpy(), np.zeros((problem.n, problem.n)), dT0.numpy(),
+                        (1.0, math.sqrt(self.w_origin), math.sqrt(self.w_jacobian)))  # fmt: skip
+        return standardised_adam(architecture, theta.numpy(), loss, self.adam_options(), self.epoch_options(),
+                                 self.data_seed)  # fmt: skip
 
     def diagnosis(self, problem: ProblemBase, solutions) -> str | None:
         """What limits the maps: the data, where its pairs are inexact or miss much of the domain (shown by
@@ -563,26 +516,6 @@ class TrajectoryRegression(PinnSolver):
 def _with_parameters(solution, architecture: Architecture, theta: np.ndarray):
     """``solution`` holding the network ``theta`` of ``architecture`` (its map and its stored parameters)."""
     return dataclasses.replace(solution, parameters=theta, T_hat=as_numpy_map(architecture, theta))
-
-
-def output_scaled(architecture: Architecture, theta: np.ndarray, scale: np.ndarray) -> np.ndarray:
-    """``theta`` with its last layer's rows (weights and bias) times ``scale``: the network s * N(x) (its fixed
-    linear part, which is not a parameter, apart)."""
-    theta = np.array(theta, dtype=np.float64)
-    weights, bias = architecture.unflatten(theta)[-1]  # views into theta
-    weights *= scale[:, None]
-    bias *= scale
-    return theta
-
-
-def _first_layer_scaled(architecture: Architecture, theta: np.ndarray, scale: np.ndarray) -> np.ndarray:
-    """Networks ``theta`` (S, P) with their first layer's weights times ``scale`` per input: N(x) -> N(x / scale)
-    for scale's inverse, the network of x / s from the network of x and back."""
-    theta = np.array(theta, dtype=np.float64)
-    width, n = architecture.layer_sizes[0]
-    block = theta[:, : width * n].reshape(len(theta), width, n) * scale  # the first layer's W, (S, width, n)
-    theta[:, : width * n] = block.reshape(len(theta), width * n)
-    return theta
 
 
 def _power_norms(A: np.ndarray) -> np.ndarray:

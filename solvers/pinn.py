@@ -92,6 +92,9 @@ class PinnSolver(Solver):
     """Settings shared by every PINN solver (fields are the CLI's --set keys); abstract: the registered
     solvers (pinn_single, pinn_greedy, pinn_blackbox) each say how they schedule the domain."""
 
+    # the LM's normal equations (J^T J per network): their memory and a residual per parameter, checked by validate
+    forms_normal_equations: ClassVar[bool] = True
+
     widths: tuple[int, ...] = (5, 5)
     activation: str = "sigmoid"
     init: str = "glorot"
@@ -235,6 +238,8 @@ class PinnSolver(Solver):
     def validate(self, problem: ProblemBase) -> None:
         """Every refusal that needs the problem, before any training."""
         self.check_problem(problem)
+        if not self.forms_normal_equations:  # Adam: no J^T J to fit in memory, any number of residuals
+            return
         n, parameters = problem.n, self.architecture(problem).parameter_count
         residuals = self.train_points**n * n + n + n * n
         # the Jacobians of one kernel chunk ([J r], CHUNK x (P+1) x R; forward differences: the whole batch at

@@ -2,14 +2,19 @@
 
 The same network, loss (residuals and exact gradient J^T r from the compiled kernel, ``solvers.pinn_kernel``)
 and schedules as the LM solvers: ``schedule_of="greedy"`` trains over the problem's nested domains,
-``"single"`` on the whole domain at once. Each stage runs ``max_iterations`` full-batch Adam steps
-(``torch.optim.Adam``) from fresh moments, the learning rate decaying exponentially from ``learning_rate`` to
-``learning_rate_final`` over the stage; the stage ends at its last iterate. Adam is element-wise, so every
-network's iterates are independent of its batch. A network whose loss turns non-finite stops there.
+``"single"`` on the whole domain at once. Each stage is trained in the public codes' recipe (``standardised_adam``,
+after learn_observe_KKL's ``Learner``, which metakkl and HyperKKL follow): inputs and outputs standardised, Adam on
+mini-batches of the stage's collocation rows (its points and, greedy, its anchor points) over ``epochs``, a cosine
+or reduce-on-plateau schedule, early stopping on a held-out split with the best iterate kept. ``full_batch=true``
+is the earlier baseline instead: ``max_iterations`` full-batch steps (``torch.optim.Adam``) from fresh moments,
+the learning rate decaying exponentially from ``learning_rate`` to ``learning_rate_final``, the stage ending at
+its last iterate. Adam is element-wise, so every network's iterates are independent of its batch. A network whose
+loss turns non-finite stops there.
 """
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from collections.abc import Mapping
 from dataclasses import dataclass
@@ -19,29 +24,114 @@ from typing import ClassVar
 import numpy as np
 
 from problems.base import ProblemBase
-from solvers.lm_options import LMResult, StopReason
+from solvers.lm_options import LMOptions, LMResult, StopReason
 from solvers.network import Architecture
-from solvers.pinn import Anchor, PinnSolver, Stage
+from solvers.pinn import PinnSolver
 from suite.core.box import Box
-from suite.core.errors import ConfigError
+from suite.core.errors import ConfigError, require_integer
 from suite.core.lazy import lazy_module
+from suite.core.search import Tunable
 
 torch = lazy_module("torch")  # imported by the first training
 
 SCHEDULES = ("greedy", "single")
+LR_SCHEDULES = ("cosine", "plateau")
+ADAM_EPSILON = 1e-8  # torch.optim.Adam's
 
 
 @dataclass(frozen=True)
-class PinnAdam(PinnSolver):
+class AdamOptions:
+    """One Adam run's rates and moment decays (``AdamRecipe.adam_options``)."""
+
+    learning_rate: float
+    learning_rate_final: float
+    beta1: float
+    beta2: float
+
+
+@dataclass(frozen=True)
+class EpochOptions:
+    """The mini-batch recipe of the public KKL codes: ``epochs`` passes over the training split in mini-batches
+    of ``minibatch`` rows, the learning rate on a cosine from learning_rate to learning_rate_final over the
+    epochs (or halved after patience // 2 epochs without a better validation loss, ``plateau``), and early
+    stopping after ``patience`` epochs without one, keeping the best validation iterate."""
+
+    epochs: int = 200
+    minibatch: int = 64
+    lr_schedule: str = "cosine"
+    patience: int = 20
+    validation_fraction: float = 0.1
+
+
+ADAM_HELP = MappingProxyType(
+    {
+        "learning_rate": "adam: the first step's learning rate",
+        "learning_rate_final": "adam: the last step's learning rate (cosine, or exponential with full_batch)",
+        "beta1": "adam: the first-moment decay",
+        "beta2": "adam: the second-moment decay",
+        "epochs": "adam: passes over the training split (mini-batches; early stopping on the validation one)",
+        "minibatch": "adam: rows per mini-batch",
+        "lr_schedule": "adam: cosine (learning_rate to learning_rate_final over the epochs) or plateau (halved "
+        "after patience // 2 epochs without a better validation loss)",
+        "patience": "adam: epochs without a better validation loss before a network stops (its best kept)",
+        "validation_fraction": "adam: the rows held out for early stopping",
+    }
+)
+
+
+@dataclass(frozen=True)
+class AdamRecipe:
+    """The Adam settings of pinn-adam and the trajectory regression (fields are --set keys)."""
+
+    learning_rate: float = 1e-2
+    learning_rate_final: float = 1e-4
+    beta1: float = 0.9
+    beta2: float = 0.999
+    epochs: int = 200
+    minibatch: int = 64
+    lr_schedule: str = "cosine"
+    patience: int = 20
+    validation_fraction: float = 0.1
+
+    def check_adam_recipe(self) -> None:
+        for label in ("learning_rate", "learning_rate_final"):
+            value = getattr(self, label)
+            if not (math.isfinite(value) and value > 0):
+                raise ConfigError(f"{label} must be a finite number > 0, got {value!r}")
+        for label in ("beta1", "beta2"):
+            value = getattr(self, label)
+            if not (math.isfinite(value) and 0 <= value < 1):
+                raise ConfigError(f"{label} must be in [0, 1), got {value!r}")
+        require_integer("epochs", self.epochs, maximum=100_000, hint=" (passes over the training rows)")
+        require_integer("minibatch", self.minibatch, maximum=1_000_000, hint=" (rows per Adam step)")
+        require_integer("patience", self.patience, hint=" (epochs without a better validation loss)")
+        if self.lr_schedule not in LR_SCHEDULES:
+            raise ConfigError(f"lr_schedule must be one of {', '.join(LR_SCHEDULES)}, got {self.lr_schedule!r}")
+        if not (0 < self.validation_fraction < 1):
+            raise ConfigError(f"validation_fraction must be in (0, 1), got {self.validation_fraction!r}")
+
+    def adam_options(self) -> AdamOptions:
+        return AdamOptions(self.learning_rate, self.learning_rate_final, self.beta1, self.beta2)
+
+    def epoch_options(self) -> EpochOptions:
+        return EpochOptions(self.epochs, self.minibatch, self.lr_schedule, self.patience, self.validation_fraction)
+
+    def changed_adam_settings(self) -> list[str]:
+        """The Adam settings set away from their defaults (refused where the optimizer is not Adam)."""
+        return [f.name for f in dataclasses.fields(AdamRecipe) if getattr(self, f.name) != f.default]
+
+
+@dataclass(frozen=True)
+class PinnAdam(PinnSolver, AdamRecipe):
     name: ClassVar[str] = "pinn-adam"
     title: ClassVar[str] = "PINN Adam"
     option_help: ClassVar[Mapping[str, str]] = MappingProxyType(
         {
-            "max_iterations": "Adam steps per stage",
-            "learning_rate": "the first step's learning rate",
-            "learning_rate_final": "the last step's learning rate (an exponential decay between)",
-            "beta1": "Adam's first-moment decay",
-            "beta2": "Adam's second-moment decay",
+            **ADAM_HELP,
+            "max_iterations": "full_batch only: Adam steps per stage",
+            "full_batch": "true: the earlier baseline (max_iterations full-batch steps, exponential decay) instead "
+            "of the public codes' mini-batch recipe",
+            "batch_seed": "the seed of the held-out split and the mini-batches' order (the same for every repeat)",
             "schedule_of": "greedy (the problem's nested domains) or single (the whole domain at once)",
         }
     )
@@ -66,71 +156,138 @@ class PinnAdam(PinnSolver):
             **dict.fromkeys(("gram_product", "gram_row_multiple"), "Adam forms no J^T J"),
         }
     )
+    smoke_settings: ClassVar[Mapping[str, str]] = MappingProxyType({"epochs": "2", "train_points": "5"})
+    forms_normal_equations: ClassVar[bool] = False
+    search_space: ClassVar[Mapping[str, Tunable]] = MappingProxyType(
+        {
+            "learning_rate": Tunable(1e-4, 3e-2, log=True),
+            "epochs": Tunable(30, 600, log=True, integer=True),
+            "minibatch": Tunable(choices=("16", "32", "64", "128")),
+            "train_points": Tunable(8, 24, integer=True),
+            "widths": Tunable(choices=("5,5", "8,8", "16,16")),
+            "fixed_linear": Tunable(choices=("true", "false")),
+        }
+    )
 
-    learning_rate: float = 1e-2
-    learning_rate_final: float = 1e-4
-    beta1: float = 0.9
-    beta2: float = 0.999
+    # longer than the regression's (200, 20): the equation's loss on a stage's few hundred rows improves slowly
+    epochs: int = 500
+    patience: int = 50
+    full_batch: bool = False
+    batch_seed: int = 0
     schedule_of: str = "greedy"  # whose schedule of domains: pinn-greedy's (the problem's) or pinn-single's
 
     def __post_init__(self) -> None:
         super().__post_init__()
-        for label in ("learning_rate", "learning_rate_final"):
-            value = getattr(self, label)
-            if not (math.isfinite(value) and value > 0):
-                raise ConfigError(f"{label} must be a finite number > 0, got {value!r}")
-        for label in ("beta1", "beta2"):
-            value = getattr(self, label)
-            if not (math.isfinite(value) and 0 <= value < 1):
-                raise ConfigError(f"{label} must be in [0, 1), got {value!r}")
+        self.check_adam_recipe()
+        require_integer("batch_seed", self.batch_seed, minimum=0, hint=" (the mini-batches' seed)")
         if self.schedule_of not in SCHEDULES:
             raise ConfigError(f"schedule_of must be one of {', '.join(SCHEDULES)}, got {self.schedule_of!r}")
         if self.finite_difference_jacobian():
             raise ConfigError("pinn-adam takes exact gradients only")
+        if not self.full_batch and self.lm.max_iterations != LMOptions().max_iterations:
+            raise ConfigError(
+                "max_iterations has no effect on pinn-adam's mini-batch recipe (it runs epochs, minibatch, "
+                "patience): set epochs, or full_batch=true for max_iterations full-batch steps"
+            )
 
     def default_schedule(self, problem: ProblemBase) -> tuple[Box, ...]:
         return problem.greedy_boxes if self.schedule_of == "greedy" else (problem.box,)
 
-    def minimise(
-        self,
-        theta: torch.Tensor,
-        problem: ProblemBase,
-        stage: Stage,
-        architecture: Architecture,
-        dT0: torch.Tensor,
-        anchor: Anchor | None,
-    ) -> LMResult:
-        kernel = self.loss_kernel(problem, stage, architecture, dT0, anchor)
-        return adam(kernel, theta, self.lm.max_iterations, AdamOptions(*self.adam_settings()))
+    def minimise(self, theta, problem, stage, architecture, dT0, anchor) -> LMResult:
+        if self.full_batch:
+            kernel = self.loss_kernel(problem, stage, architecture, dT0, anchor)
+            return adam(kernel, theta, self.lm.max_iterations, self.adam_options())
+        M, start, count = stage.points, stage.anchor_start, stage.anchor_count
+        anchored = anchor is not None and count > 0
+        points = stage.inputs[:M].numpy()
+        # the outputs' scale: T's linearisation's RMS over the stage's points, per component
+        output = np.sqrt(np.mean((points @ dT0.numpy().T) ** 2, axis=0)) if M else np.ones(problem.n)
+        rows = LossRows(
+            points, stage.inputs[M : 2 * M].numpy(), stage.forcing.numpy(), np.asarray(problem.A, dtype=np.float64),
+            dT0.numpy(), tuple(math.sqrt(w) for w in (self.w_equation, self.w_origin, self.w_jacobian)),
+            stage.inputs[start : start + count].numpy() if anchored else None,
+            anchor.targets.numpy() if anchored else None, math.sqrt(self.anchor_weight),
+        )  # fmt: skip
+        return standardised_adam(architecture, theta.numpy(), rows, self.adam_options(), self.epoch_options(),
+                                 self.batch_seed, output_scale=np.where(output > 0, output, 1.0))  # fmt: skip
 
-    def adam_settings(self) -> tuple[float, float, float, float]:
-        return self.learning_rate, self.learning_rate_final, self.beta1, self.beta2
+
+def first_layer_scaled(architecture: Architecture, theta: np.ndarray, scale: np.ndarray) -> np.ndarray:
+    """Networks ``theta`` (S, P) with their first layer's weights times ``scale`` per input: N(x) -> N(x / scale)
+    for scale's inverse, the network of x / s from the network of x and back."""
+    theta = np.array(theta, dtype=np.float64)
+    width, n = architecture.layer_sizes[0]
+    block = theta[:, : width * n].reshape(len(theta), width, n) * scale  # the first layer's W, (S, width, n)
+    theta[:, : width * n] = block.reshape(len(theta), width * n)
+    return theta
+
+
+def output_scaled(architecture: Architecture, theta: np.ndarray, scale: np.ndarray) -> np.ndarray:
+    """``theta`` (P,) or (S, P) with its last layer's rows (weights and bias) times ``scale``: the network
+    s * N(x) (its fixed linear part, which is not a parameter, apart)."""
+    theta = np.array(theta, dtype=np.float64)
+    for row in theta.reshape(-1, theta.shape[-1]):  # 1-D rows: unflatten's layers are views into them
+        weights, bias = architecture.unflatten(row)[-1]
+        weights *= scale[:, None]
+        bias *= scale
+    return theta
 
 
 @dataclass(frozen=True)
-class AdamOptions:
-    learning_rate: float = 1e-2
-    learning_rate_final: float = 1e-4
-    beta1: float = 0.9
-    beta2: float = 0.999
+class LossRows:
+    """The rows of a stage's loss, T_hat(images) - A T_hat(points) - forcing, with the pins at 0 (dT_hat/dx(0) =
+    dT0) and the anchors' targets (S, n, K), each part weighted as the compiled kernel weighs it."""
+
+    points: np.ndarray
+    images: np.ndarray
+    forcing: np.ndarray
+    A: np.ndarray
+    dT0: np.ndarray
+    weights: tuple[float, float, float]  # the equation's, T_hat(0)'s and dT_hat/dx(0)'s
+    anchor_points: np.ndarray | None = None
+    anchor_targets: np.ndarray | None = None
+    anchor_weight: float = 0.0
 
 
-LR_SCHEDULES = ("cosine", "plateau")
-ADAM_EPSILON = 1e-8  # torch.optim.Adam's
+def standardised_adam(architecture: Architecture, theta: np.ndarray, loss: LossRows, adam_options: AdamOptions,
+                      epochs: EpochOptions, seed: int, output_scale: np.ndarray | None = None) -> LMResult:  # fmt: skip
+    """``minibatch_adam`` on the ``loss`` in standardised variables, the public codes' recipe: the network sees x / s_x
+    (s_x: each coordinate's RMS over ``points``; scaled about the origin, not centred as their StandardScaler
+    does, so that T_hat(0) = 0 stays the pin at 0) and fits T / s_T (``output_scale``; ones if None), which
+    satisfies the equation with A -> D^-1 A D and forcing -> forcing / s_T (D = diag(s_T)). A mini-batch is a
+    sample of the loss's rows: its points and its anchor points. The networks ``theta`` (S, P) of
+    ``architecture`` go in and come out in the original variables (first layer times s_x, last layer times
+    s_T and back)."""
+    from solvers.pinn_kernel import PinnLossKernel
 
+    points, images, forcing, A, dT0 = loss.points, loss.images, loss.forcing, loss.A, loss.dT0
+    n, M = architecture.n, len(points)
+    scale = np.sqrt(np.mean(points**2, axis=0)) if M else np.ones(n)
+    scale = np.where(scale > 0, scale, 1.0)
+    out = np.ones(n) if output_scale is None else np.asarray(output_scale, dtype=np.float64)
+    linear = architecture.linear
+    if linear is not None:
+        linear = tuple(map(tuple, np.array(linear) / out[:, None] * scale[None, :]))
+    scaled = Architecture(n, architecture.widths, architecture.activation, linear)
+    scaled_points, scaled_images = points / scale, images / scale
+    scaled_forcing, scaled_A = forcing / out, A / out[:, None] * out[None, :]
+    target = dT0 / out[:, None] * scale[None, :]
+    anchors = np.zeros((0, n)) if loss.anchor_points is None else loss.anchor_points / scale
+    targets = None if loss.anchor_targets is None else loss.anchor_targets / out[None, :, None]
 
-@dataclass(frozen=True)
-class EpochOptions:
-    """The mini-batch recipe of the public KKL codes: ``epochs`` passes over the training split in mini-batches
-    of ``minibatch`` rows, the learning rate on a cosine from learning_rate to learning_rate_final over the
-    epochs (or halved after patience // 2 epochs without a better validation loss, ``plateau``), and early
-    stopping after ``patience`` epochs without one, keeping the best validation iterate."""
+    def kernel_of(rows: np.ndarray) -> PinnLossKernel:
+        at, held = rows[rows < M], rows[rows >= M] - M
+        return PinnLossKernel(
+            scaled, scaled_points[at], scaled_images[at], scaled_forcing[at], scaled_A, target, loss.weights,
+            anchor_points=anchors[held] if len(held) else None,
+            anchor_targets=torch.as_tensor(np.ascontiguousarray(targets[:, :, held])) if len(held) else None,
+            anchor_weight=loss.anchor_weight, gram_product="bmm",
+        )  # fmt: skip
 
-    epochs: int = 200
-    minibatch: int = 64
-    lr_schedule: str = "cosine"
-    patience: int = 20
-    validation_fraction: float = 0.1
+    start = output_scaled(architecture, first_layer_scaled(architecture, theta, scale), 1 / out)
+    result = minibatch_adam(kernel_of, M + len(anchors), start, adam_options, epochs, seed)
+    trained = output_scaled(architecture, first_layer_scaled(architecture, result.theta, 1 / scale), out)
+    return dataclasses.replace(result, theta=trained)
 
 
 def minibatch_adam(kernel_of, rows: int, theta: np.ndarray, adam_options: AdamOptions, epochs: EpochOptions,

@@ -9,19 +9,25 @@ cells' centres, so no point of it is a node of the 20^n Chebyshev test grid (che
 
 The budget is CPU seconds of trials, the same for every family: each trial runs in a forked child whose CPU time is
 capped at what the budget has left (``capped_trial``), so no trial overshoots it; a trial stopped there scores inf.
-A proposal that repeats a finished trial's settings takes its value at no cost (after EXHAUSTED in a row, a small
+Pruning (Optuna's median rule, ``MedianPruner``'s): a trial's repeats run one at a time, each reported as an
+intermediate value (the running median of its scores); once PRUNE_AFTER trials have completed, a trial whose
+value after repeat k exceeds the median of the earlier trials' values after repeat k stops there (state PRUNED),
+and the CPU it saved goes to further trials. The thresholds are fixed when a trial is proposed and checked inside
+its own process, so a trial is pruned alike here and on a Dask cluster. A proposal that repeats a finished
+trial's settings takes its value at no cost (after EXHAUSTED in a row, a small
 discrete space is searched and the study stops); a study also stops after MAX_TRIALS trials. Optuna's own
 bookkeeping is not counted.
 
 The study's first trial is the settings it starts from (``starting_point``), so a tuned setting is never worse on
 the validation score than the profile's (unless that trial alone outruns the budget). The study lives in Optuna's
-RDB storage (SQLite, ``<store>/tuning.db``),
-one study per problem, solver, base settings and seed: a run with the same arguments resumes it, counting the CPU
-seconds its finished trials spent against the budget, and never repeats one (a trial left running by an interrupted
-run is marked failed). Each trial's proposal depends only on the seed, its number and the trials before it (a TPE
-sampler seeded by both), so two runs of the same study propose the same trials. Trials
-are logged to MLflow as nested runs of the study's parent (experiment ``obsbench/<problem> · tuning``); a tracking
-failure is a warning.
+RDB storage (SQLite, ``<store>/tuning.db``), one study per problem, solver, base settings and seed: a run with the
+same arguments resumes it, counting the CPU seconds its finished trials spent against the budget, and never repeats
+one (a trial left running by an interrupted run is marked failed). Each trial's proposal depends only on the seed,
+its number and the trials before it (a TPE sampler seeded by both), so two runs of the same study propose the same
+trials. With ``parallel`` = k the trials are proposed k at a time (each from the trials finished before its batch),
+each capped at 1/k of the budget left, and run side by side: on a Dask cluster (``scheduler``), or one after another
+here, with the same trials and values either way. Trials are logged to MLflow as nested runs of the study's parent
+(experiment ``obsbench/<problem> · tuning``); a tracking failure is a warning.
 """
 
 from __future__ import annotations
@@ -51,6 +57,7 @@ VALIDATION_POINTS = 17  # per axis: odd, against the test grid's 20, so that no 
 STARTUP_TRIALS = 8  # TPE's random trials before it models the history (Optuna's default is 10)
 EXHAUSTED = 20  # proposals in a row that repeat a finished trial's settings: the space is searched, stop
 MAX_TRIALS = 200  # a study also stops here: a cheap family's 200 trials search its space as well as thousands
+PRUNE_AFTER = 5  # completed trials before any is pruned (MedianPruner's n_startup_trials default)
 
 
 def validation_grid(box, size: int = VALIDATION_POINTS) -> np.ndarray:
@@ -84,8 +91,12 @@ class TuneSpec:
     seed: int = 0
     trial_repeats: int = 2
     base: Mapping[str, str] = field(default_factory=dict)
+    parallel: int = 1  # trials proposed together and run side by side (a Dask cluster's workers)
+    prune: bool = True
 
     def __post_init__(self) -> None:
+        if not isinstance(self.parallel, int) or isinstance(self.parallel, bool) or self.parallel < 1:
+            raise ConfigError(f"--parallel must be a positive integer (trials run side by side), got {self.parallel!r}")
         if not (isinstance(self.budget, int | float) and math.isfinite(self.budget) and self.budget > 0):
             raise ConfigError(f"--budget must be a positive number of CPU seconds, got {self.budget!r}")
         if not isinstance(self.trial_repeats, int) or self.trial_repeats < 1:
@@ -102,7 +113,8 @@ class TuneSpec:
         code = code_digest(problem_for(self.problem, self.solver), self.solver)
         space = repr(sorted(solver_registry()[self.solver].search_space.items()))
         base = json.dumps(dict(sorted(self.base.items())), sort_keys=True)
-        digest = hashlib.sha256(f"{base}|{self.trial_repeats}|{space}|{code}".encode()).hexdigest()[:10]
+        how = f"{self.trial_repeats}|{self.parallel}|{'prune' if self.prune else 'full'}"
+        digest = hashlib.sha256(f"{base}|{how}|{space}|{code}".encode()).hexdigest()[:10]
         return f"{self.problem}__{self.solver}__seed={self.seed}__{digest}"
 
     def space(self) -> Mapping[str, Tunable]:
@@ -150,28 +162,53 @@ def _sampled(trial, space: Mapping[str, Tunable]) -> dict[str, str]:
     return values
 
 
-def trial_value(spec: TuneSpec, settings: Mapping[str, str]) -> tuple[float, str]:
-    """(the trial's validation score, a note: empty, or why it failed) for ``settings`` on top of the base."""
+def trial_value(
+    spec: TuneSpec, settings: Mapping[str, str], thresholds: tuple[float, ...] = ()
+) -> tuple[float, str, list[float]]:
+    """(the trial's validation score, a note: empty, or why it failed, the intermediate values) for ``settings``
+    on top of the base: its repeats one at a time (a repeat's result does not depend on its batch), the running
+    median of their scores after each; it stops early (note "pruned") where a value exceeds ``thresholds[k]``."""
     from suite.pipeline.profiles import problem_for
 
     problem = get_problem(problem_for(spec.problem, spec.solver))
     try:
         solver = build_solver(spec.solver, {**spec.base, **settings})
-        # seeds of their own (not the experiments' repeats 0, 1, ...), so no reported repeat was seen by the tuning
-        seeds = repeat_seeds(spec.seed, problem.name, f"{spec.solver} (tuning)", spec.trial_repeats)
-        solutions = solver.solve(problem, seeds)
     except ObsbenchError as error:
-        return math.inf, str(error)
+        return math.inf, str(error), []
+    # seeds of their own (not the experiments' repeats 0, 1, ...), so no reported repeat was seen by the tuning
+    seeds = repeat_seeds(spec.seed, problem.name, f"{spec.solver} (tuning)", spec.trial_repeats)
     points = validation_grid(problem.box)
     system = None if problem.has_reference else residual_system(problem.model_form or problem.name)
     images = None if system is None else system.step(points)
-    scores = [
-        validation_score(problem, s.T_hat, points, system, images)
-        if s.status.usable and s.T_hat is not None
-        else math.inf
-        for s in solutions
-    ]
-    return float(np.median(scores)), ""
+    scores, values = [], []
+    for step, seed in enumerate(seeds):
+        try:
+            (solution,) = solver.solve(problem, [seed])
+        except ObsbenchError as error:
+            return math.inf, str(error), values
+        usable = solution.status.usable and solution.T_hat is not None
+        scores.append(validation_score(problem, solution.T_hat, points, system, images) if usable else math.inf)
+        values.append(float(np.median(scores)))
+        if step < len(seeds) - 1 and step < len(thresholds) and values[-1] > thresholds[step]:
+            return values[-1], "pruned", values
+    return values[-1], "", values
+
+
+def prune_thresholds(study, spec: TuneSpec) -> tuple[float, ...]:
+    """Per repeat k (the last excepted), the median of the earlier trials' values after repeat k: Optuna's
+    median rule, once PRUNE_AFTER trials have completed (none before, nor without ``spec.prune``)."""
+    import optuna
+
+    states = (optuna.trial.TrialState.COMPLETE, optuna.trial.TrialState.PRUNED)
+    trials = study.get_trials(deepcopy=False, states=states)
+    complete = sum(t.state == optuna.trial.TrialState.COMPLETE for t in trials)
+    if not spec.prune or complete < PRUNE_AFTER:
+        return ()
+    medians = []
+    for step in range(spec.trial_repeats - 1):
+        seen = [t.intermediate_values[step] for t in trials if step in t.intermediate_values]
+        medians.append(float(np.median(seen)) if seen else math.inf)
+    return tuple(medians)
 
 
 def tune(
@@ -182,8 +219,10 @@ def tune(
     track: bool = True,
     warn: Callable[[str], None] = print,
     progress: Callable[[str], None] | None = None,
+    client=None,
 ) -> TuneResult:
-    """Run (or resume) the study of ``spec`` until its trials have spent the budget's CPU seconds."""
+    """Run (or resume) the study of ``spec`` until its trials have spent the budget's CPU seconds; with a Dask
+    ``client`` each batch of ``spec.parallel`` trials runs on its workers."""
     import optuna
 
     optuna.logging.set_verbosity(optuna.logging.WARNING)
@@ -197,37 +236,48 @@ def tune(
     if not study.get_trials(deepcopy=False):
         study.enqueue_trial(starting_point(spec, space))  # the first trial: the settings it starts from
     logger = _TrialLogger(spec, tracking_uri, warn) if track else None
-    _warm(spec)
+    if client is None:
+        _warm(spec)
+    else:
+        client.run(_warm, spec)  # every worker, so that no trial there pays for the imports and compiling
     used, repeated = _spent(study), 0
     number = len(study.get_trials(deepcopy=False))
     while used < spec.budget and repeated < EXHAUSTED and number < MAX_TRIALS:
-        sampler = optuna.samplers.TPESampler(seed=_trial_seed(spec.seed, number), n_startup_trials=STARTUP_TRIALS)
-        study = optuna.load_study(study_name=spec.study_name, storage=storage, sampler=sampler)
-        trial = study.ask()
-        settings = _sampled(trial, space)
-        earlier = _same_settings(study, settings)
-        if earlier is not None:  # proposed again (a small discrete space): its value, at no cost
-            value, failure, cpu = earlier.value, "", 0.0
-            trial.set_user_attr("duplicate_of", earlier.number)
-            repeated += 1
+        thresholds = prune_thresholds(study, spec)
+        batch, runs = [], []
+        for _ in range(min(spec.parallel, MAX_TRIALS - number)):
+            sampler = optuna.samplers.TPESampler(seed=_trial_seed(spec.seed, number), n_startup_trials=STARTUP_TRIALS)
+            study = optuna.load_study(study_name=spec.study_name, storage=storage, sampler=sampler)
+            trial = study.ask()
+            settings = _sampled(trial, space)
+            batch.append((trial, settings, _same_settings(study, settings)))
+            if batch[-1][2] is None:
+                runs.append(settings)
+            number += 1
+        cap = (spec.budget - used) / spec.parallel
+        if client is None:
+            outcomes = [capped_trial(spec, settings, cap, thresholds) for settings in runs]
         else:
-            value, failure, cpu = capped_trial(spec, settings, spec.budget - used)
-            repeated = 0
-        trial.set_user_attr("cpu_seconds", cpu)
-        trial.set_user_attr("settings", settings)
-        if failure:
-            trial.set_user_attr("failure", failure)
-        if math.isfinite(value):
-            study.tell(trial, value)
-        else:
-            study.tell(trial, state=optuna.trial.TrialState.FAIL)
-        used += cpu
-        if logger is not None and earlier is None:
-            logger.log(trial.number, settings, value, cpu, failure)
-        number += 1
-        if progress is not None:
-            shown = f"{value:.3g}" if math.isfinite(value) else f"failed ({failure or 'non-finite'})"
-            progress(f"trial {trial.number}: {shown} in {cpu:.1f} s CPU ({used:.0f} of {spec.budget:g} s)")
+            futures = [client.submit(capped_trial, spec, settings, cap, thresholds, pure=False) for settings in runs]
+            outcomes = client.gather(futures)
+        outcomes = iter(outcomes)
+        for trial, settings, earlier in batch:
+            if earlier is not None:  # proposed again (a small discrete space): its value, at no cost
+                value, failure, cpu, values = earlier.value, "", 0.0, []
+                trial.set_user_attr("duplicate_of", earlier.number)
+                repeated += 1
+            else:
+                value, failure, cpu, values = next(outcomes)
+                repeated = 0
+            used += cpu
+            _tell(study, trial, settings, value, failure, cpu, values)
+            if logger is not None and earlier is None:
+                logger.log(trial.number, settings, value, cpu, failure)
+            if progress is not None:
+                shown = f"{value:.3g}" if math.isfinite(value) else f"failed ({failure or 'non-finite'})"
+                if failure == "pruned":
+                    shown = f"pruned after {len(values)} of {spec.trial_repeats} repeats at {value:.3g}"
+                progress(f"trial {trial.number}: {shown} in {cpu:.1f} s CPU ({used:.0f} of {spec.budget:g} s)")
     complete = study.get_trials(deepcopy=False, states=(optuna.trial.TrialState.COMPLETE,))
     if complete:
         best_trial = min(complete, key=lambda t: (t.value, t.number))
@@ -237,6 +287,51 @@ def tune(
     if logger is not None:
         logger.finish(best, score, used)
     return TuneResult(spec, best, score, len(study.get_trials(deepcopy=False)), used, storage)
+
+
+def _tell(study, trial, settings: dict, value: float, failure: str, cpu: float, values: list[float]) -> None:
+    """The trial's outcome into the study: COMPLETE with its value, PRUNED with its intermediate values, or FAIL."""
+    import optuna
+
+    trial.set_user_attr("cpu_seconds", cpu)
+    trial.set_user_attr("settings", settings)
+    for step, intermediate in enumerate(values):
+        trial.report(intermediate if math.isfinite(intermediate) else float("inf"), step)
+    if failure and failure != "pruned":
+        trial.set_user_attr("failure", failure)
+    if failure == "pruned":
+        study.tell(trial, state=optuna.trial.TrialState.PRUNED)
+    elif math.isfinite(value):
+        study.tell(trial, value)
+    else:
+        study.tell(trial, state=optuna.trial.TrialState.FAIL)
+
+
+def log_study(spec: TuneSpec, store: Path, tracking_uri: str | None = None, warn: Callable[[str], None] = print) -> int:
+    """Log a stored study's finished trials to MLflow (the parent and a nested run per trial), those not logged
+    yet: the pipeline's studies, which run in worker processes, are logged from its parent here. Returns how many
+    trials were logged."""
+    import optuna
+
+    storage = f"sqlite:///{(store / 'tuning.db').resolve()}"
+    study = optuna.load_study(study_name=spec.study_name, storage=storage)
+    logger = _TrialLogger(spec, tracking_uri, warn)
+    done = logger.logged()
+    finished = [
+        t
+        for t in study.get_trials(deepcopy=False)
+        if t.state.is_finished() and t.number not in done and "duplicate_of" not in t.user_attrs
+    ]  # a duplicate proposal cost nothing and is not logged (as in ``tune``)
+    for trial in finished:
+        value = trial.value if trial.value is not None else math.inf
+        failure = trial.user_attrs.get("failure", "pruned" if trial.state == optuna.trial.TrialState.PRUNED else "")
+        logger.log(trial.number, trial.user_attrs.get("settings", {}), value, trial.user_attrs.get("cpu_seconds", 0.0),
+                   failure)  # fmt: skip
+    complete = study.get_trials(deepcopy=False, states=(optuna.trial.TrialState.COMPLETE,))
+    if complete:
+        best = min(complete, key=lambda t: (t.value, t.number))
+        logger.finish(dict(best.user_attrs["settings"]), float(best.value), _spent(study))
+    return len(finished)
 
 
 def _warm(spec: TuneSpec) -> None:
@@ -284,12 +379,14 @@ def _same_settings(study, settings: dict):
     return None
 
 
-def capped_trial(spec: TuneSpec, settings: Mapping[str, str], seconds: float) -> tuple[float, str, float]:
-    """(score, failure note, CPU seconds) of one trial, run in a forked child whose CPU time is capped at the
-    budget left (RLIMIT_CPU, whole seconds, at least 1): no trial spends more than the budget has, so every family
-    gets the same CPU. The trial's CPU is the child's own process time around its solve and scoring (the fork's
-    copy-on-write faults and its exit, a fixed cost per trial, are not counted); a child stopped at the cap is
-    charged its whole resource usage and scores inf."""
+def capped_trial(
+    spec: TuneSpec, settings: Mapping[str, str], seconds: float, thresholds: tuple[float, ...] = ()
+) -> tuple[float, str, float, list[float]]:
+    """(score, failure note, CPU seconds, intermediate values) of one trial, run in a forked child whose CPU time is
+    capped at the budget left (RLIMIT_CPU, whole seconds, at least 1): no trial spends more than the budget has, so
+    every family gets the same CPU. The trial's CPU is the child's own process time around its solve and scoring
+    (the fork's copy-on-write faults and its exit, a fixed cost per trial, are not counted); a child stopped at the
+    cap is charged its whole resource usage and scores inf."""
     import resource
     import signal
 
@@ -304,11 +401,12 @@ def capped_trial(spec: TuneSpec, settings: Mapping[str, str], seconds: float) ->
 
             started = time.process_time()
             with single_threaded():  # one BLAS and torch thread: a trial's CPU is its work, not idle threads' spinning
-                value, failure = trial_value(spec, settings)
+                value, failure, values = trial_value(spec, settings, thresholds)
             spent = time.process_time() - started
-            os.write(writer, json.dumps([value if math.isfinite(value) else None, failure, spent]).encode())
+            values = [v if math.isfinite(v) else None for v in values]
+            os.write(writer, json.dumps([value if math.isfinite(value) else None, failure, spent, values]).encode())
         except BaseException as error:  # noqa: BLE001 - reported to the parent as the trial's failure
-            os.write(writer, json.dumps([None, f"{type(error).__name__}: {error}", None]).encode())
+            os.write(writer, json.dumps([None, f"{type(error).__name__}: {error}", None, []]).encode())
         finally:
             os._exit(0)
     os.close(writer)
@@ -319,17 +417,19 @@ def capped_trial(spec: TuneSpec, settings: Mapping[str, str], seconds: float) ->
     if os.WIFSIGNALED(status):
         stopped = os.WTERMSIG(status)
         why = "the budget's CPU seconds ran out" if stopped in (signal.SIGXCPU, signal.SIGKILL) else "it died"
-        return math.inf, f"stopped by signal {signal.Signals(stopped).name} after {cpu:.1f} CPU s ({why})", cpu
+        return math.inf, f"stopped by signal {signal.Signals(stopped).name} after {cpu:.1f} CPU s ({why})", cpu, []
     try:
-        value, failure, spent = json.loads(payload.decode())
+        value, failure, spent, values = json.loads(payload.decode())
     except ValueError:
         return (
             math.inf,
             f"the trial's process ended without a result (exit status {os.waitstatus_to_exitcode(status)})",
             cpu,
+            [],
         )
+    values = [math.inf if v is None else float(v) for v in values]
     # the trial's own CPU (its solve and scoring), not the fork's copy-on-write faults and its exit
-    return (math.inf if value is None else float(value)), failure, cpu if spent is None else float(spent)
+    return (math.inf if value is None else float(value)), failure, cpu if spent is None else float(spent), values
 
 
 def _spent(study) -> float:
@@ -374,6 +474,15 @@ class _TrialLogger:
         except Exception as error:  # a tracking failure costs no tuning
             self._fail(error)
 
+    def logged(self) -> set[int]:
+        """The trial numbers already logged under the parent."""
+        if self.client is None:
+            return set()
+        runs = self.client.search_runs(
+            [self.experiment], filter_string=f"tags.`mlflow.parentRunId` = '{self.parent}'", max_results=5000
+        )
+        return {int(run.data.tags["obsbench.trial"]) for run in runs if "obsbench.trial" in run.data.tags}
+
     def _fail(self, error: Exception) -> None:
         self.warn(f"MLflow tracking of the study failed ({type(error).__name__}: {error}); the study is stored")
         self.client = None
@@ -392,11 +501,12 @@ class _TrialLogger:
                 for key, item in settings.items():
                     self.client.log_param(run.info.run_id, key, item)
                 self.client.log_metric(run.info.run_id, "cpu_seconds", cpu)
+                if failure == "pruned":
+                    self.client.set_tag(run.info.run_id, "obsbench.pruned", "true")
                 if math.isfinite(value):
                     self.client.log_metric(run.info.run_id, "validation_score", value)
-                self.client.set_terminated(
-                    run.info.run_id, "FAILED" if failure or not math.isfinite(value) else "FINISHED"
-                )
+                failed = (failure and failure != "pruned") or not math.isfinite(value)
+                self.client.set_terminated(run.info.run_id, "FAILED" if failed else "FINISHED")
         except Exception as error:
             self._fail(error)
 

@@ -208,7 +208,7 @@ def test_scaled_targets_train_on_z_over_s_and_store_the_network_that_fits_z(fixe
     (solution,) = solver.solve(problem, [7])
     trained = solver.architecture(problem)
     raw = np.array(solution.parameters)
-    from solvers.kkl_regression import output_scaled
+    from solvers.pinn_adam import output_scaled
 
     inverse = output_scaled(trained, raw, 1 / scale)  # the network as trained, before its output was scaled
     trained_map = NetworkMap(trained, inverse)

@@ -1,5 +1,6 @@
-"""The Adam-trained PINN baseline (solvers/pinn_adam.py): it descends, its seeds are independent of the batch,
-its gradient is the loss's, and bad settings are refused by name."""
+"""The Adam-trained PINN baseline (solvers/pinn_adam.py), in the public codes' mini-batch recipe and in the
+earlier full-batch one: it descends, its seeds are independent of the batch, its standardisation maps a network
+there and back, its gradient is the loss's, and bad settings are refused by name."""
 
 from __future__ import annotations
 
@@ -12,7 +13,8 @@ from solvers import build_solver
 from suite.core.errors import ConfigError
 from suite.core.seeds import repeat_seeds
 
-SETTINGS = {"max_iterations": "40", "schedule_of": "single", "train_points": "6"}
+SETTINGS = {"full_batch": "true", "max_iterations": "40", "schedule_of": "single", "train_points": "6"}
+MINIBATCH = {"epochs": "300", "minibatch": "16", "learning_rate": "3e-2", "schedule_of": "single", "train_points": "8"}
 
 
 def test_adam_decreases_the_loss_of_every_seed():
@@ -67,8 +69,60 @@ def test_the_gradient_is_the_loss_gradient():
         ("learning_rate_final", "inf", "learning_rate_final must be a finite number > 0"),
         ("beta2", "1", r"beta2 must be in \[0, 1\)"),
         ("schedule_of", "spiral", "schedule_of must be one of greedy, single"),
+        ("max_iterations", "50", "max_iterations has no effect on pinn-adam's mini-batch recipe"),
+        ("lr_schedule", "step", "lr_schedule must be one of cosine, plateau"),
+        ("validation_fraction", "1", r"validation_fraction must be in \(0, 1\)"),
+        ("batch_seed", "-1", "batch_seed"),
     ],
 )
 def test_bad_adam_settings_are_refused_by_name(key, value, message):
     with pytest.raises(ConfigError, match=message):
         build_solver("pinn-adam", {key: value})
+
+
+def _original_loss(solver, problem, parameters: np.ndarray) -> np.ndarray:
+    """Each network's loss on the whole stage in the problem's own variables (not the recipe's scaled ones)."""
+    architecture = solver.architecture(problem)
+    stage = solver.build_stage(problem, problem.box)
+    dT0 = torch.as_tensor(solver.target_jacobian(problem))
+    kernel = solver.loss_kernel(problem, stage, architecture, dT0)
+    r = kernel.residual(torch.as_tensor(parameters), torch.arange(len(parameters))).numpy()
+    return np.sum(r * r, axis=1)
+
+
+def test_minibatch_recipe_lowers_the_loss_in_the_original_variables():
+    problem = get_problem("bp2")
+    seeds = repeat_seeds(0, "bp2", "pinn-adam", 3)
+    solver = build_solver("pinn-adam", MINIBATCH)
+    architecture = solver.architecture(problem)
+    initial = np.stack([architecture.initial_parameters(s) for s in seeds])
+    trained = np.stack([s.parameters for s in solver.solve(problem, seeds)])
+    before, after = _original_loss(solver, problem, initial), _original_loss(solver, problem, trained)
+    # up to 300 epochs of 4 mini-batches from Glorot networks: measured 250x to 300x lower; a tenth at least
+    assert np.all(np.isfinite(after)) and np.all(after < 0.1 * before)
+
+
+def test_minibatch_seed_result_does_not_depend_on_its_batch():
+    problem = get_problem("bp1")
+    seeds = repeat_seeds(0, "bp1", "pinn-adam", 4)
+    batch = build_solver("pinn-adam", {**MINIBATCH, "batch_size": "4"}).solve(problem, seeds)
+    alone = build_solver("pinn-adam", {**MINIBATCH, "batch_size": "1"}).solve(problem, [seeds[2]])[0]
+    assert np.array_equal(batch[2].parameters, alone.parameters)
+
+
+def test_the_standardisation_maps_a_network_there_and_back():
+    # learning rate 1e-300: every step moves a parameter by ~1e-300 only, so what comes back is the network mapped
+    # into the scaled variables (first layer times s_x, last layer over s_T) and out again, exact to an ulp or two
+    from solvers.pinn_adam import AdamOptions, EpochOptions, LossRows, standardised_adam
+
+    problem = get_problem("bp2")
+    solver = build_solver("pinn-adam", MINIBATCH)
+    architecture = solver.architecture(problem)
+    stage = solver.build_stage(problem, problem.box)
+    theta = np.stack([architecture.initial_parameters(s) for s in (3, 4)])
+    M = stage.points
+    loss = LossRows(stage.inputs[:M].numpy(), stage.inputs[M : 2 * M].numpy(), stage.forcing.numpy(),
+                    np.asarray(problem.A), solver.target_jacobian(problem), (1.0, 1.0, 0.0))  # fmt: skip
+    result = standardised_adam(architecture, theta, loss, AdamOptions(1e-300, 1e-300, 0.9, 0.999),
+                               EpochOptions(epochs=2, minibatch=16), 0, output_scale=np.array([3.0, 0.25]))  # fmt: skip
+    np.testing.assert_allclose(result.theta, theta, rtol=1e-15, atol=1e-290)  # zero biases moved by the 1e-300 steps

@@ -144,3 +144,69 @@ def test_every_built_in_search_space_is_valid():
     for name, cls in solver_registry().items():
         if cls.search_space:
             check_space(name, cls.search_space, set(config.field_names(cls)) - set(cls.unused_settings))
+
+
+def _study(store, spec):
+    storage = f"sqlite:///{(store / 'tuning.db').resolve()}"
+    return optuna.load_study(study_name=spec.study_name, storage=storage)
+
+
+def test_a_trial_above_the_median_of_the_earlier_ones_is_pruned_after_its_first_repeat(tmp_path):
+    from suite.tuning import PRUNE_AFTER
+
+    # collocation-poly is deterministic, so both repeats of a trial score alike: its value after the first repeat
+    # is its final value, and the median rule prunes exactly the trials worse than the earlier trials' median
+    spec = dataclasses.replace(SPEC, trial_repeats=2, budget=3.0)
+    tune(spec, tmp_path / "pruned", track=False)
+    trials = _study(tmp_path / "pruned", spec).get_trials()
+    pruned = [t for t in trials if t.state == optuna.trial.TrialState.PRUNED]
+    assert pruned, [t.state for t in trials]
+    Complete = optuna.trial.TrialState.COMPLETE
+    for trial in trials:
+        earlier = [t for t in trials[: trial.number] if t.state in (Complete, optuna.trial.TrialState.PRUNED)]
+        started = sum(t.state == Complete for t in earlier) >= PRUNE_AFTER
+        if trial.state == optuna.trial.TrialState.PRUNED:
+            # one repeat run, its value above the median of the earlier trials' first values
+            assert started and list(trial.intermediate_values) == [0]
+            median = float(np.median([t.intermediate_values[0] for t in earlier if 0 in t.intermediate_values]))
+            assert trial.intermediate_values[0] > median
+        elif trial.state == Complete and "duplicate_of" not in trial.user_attrs:
+            assert sorted(trial.intermediate_values) == [0, 1]  # both repeats reported
+
+
+def test_trials_run_in_parallel_batches_on_a_dask_cluster_as_they_do_here(tmp_path):
+    from dask.distributed import Client, LocalCluster
+
+    spec = dataclasses.replace(SPEC, parallel=2)
+    here = tune(spec, tmp_path / "here", track=False)
+    with LocalCluster(
+        n_workers=2, threads_per_worker=1, host="127.0.0.1", dashboard_address=None, processes=True
+    ) as cluster, Client(cluster.scheduler_address) as client:  # fmt: skip
+        there = tune(spec, tmp_path / "there", track=False, client=client)
+        executed = client.run(lambda dask_worker: dask_worker.state.executed_count)
+    a = [(t.user_attrs.get("settings"), t.value, t.state) for t in _study(tmp_path / "here", spec).get_trials()]
+    b = [(t.user_attrs.get("settings"), t.value, t.state) for t in _study(tmp_path / "there", spec).get_trials()]
+    # the budget's end depends on the machine's speed: the trials both made are the same, with the same values
+    common = min(len(a), len(b))
+    assert common >= 4 and a[:common] == b[:common]
+    assert sum(executed.values()) >= 2 and here.trials >= 4 and there.trials >= 4
+
+
+def test_a_stored_study_is_logged_to_mlflow_once(tmp_path):
+    from mlflow.tracking import MlflowClient
+
+    from suite.tuning import log_study
+
+    uri = f"sqlite:///{tmp_path / 'mlflow.db'}"
+    result = tune(SPEC, tmp_path / "study", track=False)
+    logged = log_study(SPEC, tmp_path / "study", uri)
+    again = log_study(SPEC, tmp_path / "study", uri)  # the pipeline's next run: nothing twice
+    client = MlflowClient(tracking_uri=uri)
+    experiment = client.get_experiment_by_name("obsbench/bp1 · tuning")
+    runs = client.search_runs([experiment.experiment_id], max_results=1000)
+    parents = [r for r in runs if "mlflow.parentRunId" not in r.data.tags]
+    children = [r for r in runs if "mlflow.parentRunId" in r.data.tags]
+    duplicates = sum("duplicate_of" in t.user_attrs for t in _study(tmp_path / "study", SPEC).get_trials())
+    assert logged == result.trials - duplicates and again == 0
+    assert len(parents) == 1 and len(children) == logged
+    assert parents[0].data.metrics["best_validation_score"] == pytest.approx(result.score, rel=0, abs=0)

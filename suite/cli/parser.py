@@ -222,6 +222,13 @@ def build_parser() -> argparse.ArgumentParser:
     tune.add_argument("--budget", type=_cpu_seconds, required=True, help="CPU seconds the trials may spend")
     tune.add_argument("--seed", type=_nonnegative_int, default=0, help="root seed of the sampler and the repeats")
     tune.add_argument("--trial-repeats", type=_positive_int, default=2, help="seeded repeats scored per trial")
+    tune.add_argument(
+        "--parallel", type=_positive_int, default=None,
+        help="trials proposed together and run side by side, each capped at that share of the budget left "
+        "(default 1; with --scheduler the cluster's worker threads)",
+    )  # fmt: skip
+    tune.add_argument("--scheduler", metavar="ADDRESS", help="a Dask scheduler: each batch of trials on its workers")
+    tune.add_argument("--no-pruning", action="store_true", help="run every trial's repeats to the end (no median rule)")
     _set_option(tune)
     _store_option(tune, DEFAULT_TUNING_STORE, "the folder of the study's storage (tuning.db)")
     tune.add_argument(

@@ -34,13 +34,34 @@ def applicable_pairs(profile: Profile) -> tuple[list[tuple[str, str]], list[str]
     return pairs, skipped
 
 
-def _tune_one(profile: Profile, problem: str, solver: str, folder: Path) -> tuple[str, str, dict]:
-    from suite.tuning import TuneSpec, tune
+def _spec(profile: Profile, problem: str, solver: str):
+    from suite.tuning import TuneSpec
 
-    spec = TuneSpec(problem, solver, profile.tune_budget, 0, profile.tune_repeats,
+    return TuneSpec(problem, solver, profile.tune_budget, 0, profile.tune_repeats,
                     profile.solvers[solver].settings_for(problem))  # fmt: skip
+
+
+def _tune_one(profile: Profile, problem: str, solver: str, folder: Path) -> tuple[str, str, dict]:
+    from suite.tuning import tune
+
+    spec = _spec(profile, problem, solver)
     result = tune(spec, folder / spec.study_name, track=False, warn=print)
     return problem, solver, result.as_record()
+
+
+def _log_studies(profile: Profile, pairs: list[tuple[str, str]], folder: Path) -> None:
+    """Every study's trials into MLflow from this process (the workers' studies are logged here, one writer to the
+    tracking store); a tracking failure is a warning, the studies are stored."""
+    from suite.tuning import log_study
+
+    warned = []
+    for problem, solver in pairs:
+        spec = _spec(profile, problem, solver)
+        logged = log_study(spec, folder / spec.study_name, warn=warned.append)
+        if warned:
+            print(f"warning: {warned[0]}")
+            return
+        print(f"MLflow: {problem} {solver}: {logged} trials logged")
 
 
 def stage_tune(profile: Profile) -> None:
@@ -64,6 +85,7 @@ def stage_tune(profile: Profile) -> None:
         done = joblib.Parallel(n_jobs=profile.n_jobs)(
             joblib.delayed(_tune_one)(profile, problem, solver, folder) for problem, solver in pairs
         )
+    _log_studies(profile, pairs, folder)
     tuned: dict[str, dict] = {}
     for problem, solver, record in done:
         tuned.setdefault(problem, {})[solver] = record
