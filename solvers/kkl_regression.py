@@ -51,7 +51,7 @@ import numpy as np
 from problems.base import ProblemBase
 from solvers.lm_options import LMOptions, LMResult
 from solvers.network import CHUNK, Architecture, as_numpy_map
-from solvers.pinn import Anchor, PinnSolver, Stage, _memory_bytes
+from solvers.pinn import PinnSolver, Stage, _memory_bytes
 from solvers.pinn_adam import ADAM_HELP, AdamRecipe, LossRows, PinnAdam, adam, output_scaled, standardised_adam
 from suite.core.box import Box
 from suite.core.errors import ConfigError, require_integer
@@ -424,14 +424,7 @@ class TrajectoryRegression(PinnSolver, AdamRecipe):
             points, images, forcing = data.x, data.x, data.z / self.target_scale(problem)
         return Stage.of(box, points, images, forcing, data.x if self.equation_weight > 0 else None)
 
-    def loss_kernel(
-        self,
-        problem: ProblemBase,
-        stage: Stage,
-        architecture: Architecture,
-        dT0: torch.Tensor,
-        anchor: Anchor | None = None,
-    ) -> PinnLossKernel:
+    def loss_kernel(self, problem, stage, architecture, dT0, anchor=None) -> PinnLossKernel:
         from solvers.pinn_kernel import PinnLossKernel
 
         M = stage.points

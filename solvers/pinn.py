@@ -362,14 +362,7 @@ class PinnSolver(Solver):
 
         return residual
 
-    def jacobian_function(
-        self,
-        problem: ProblemBase,
-        stage: Stage,
-        architecture: Architecture,
-        dT0: torch.Tensor,
-        anchor: Anchor | None = None,
-    ):
+    def jacobian_function(self, problem, stage, architecture, dT0, anchor=None):  # residual_function's arguments
         """Residuals and their Jacobian: exact (the compiled kernel, ``solvers.pinn_kernel``) for model problems,
         forward differences of the residual for the black-box solver."""
         kernel = self.loss_kernel(problem, stage, architecture, dT0, anchor)
@@ -377,14 +370,7 @@ class PinnSolver(Solver):
             return _forward_difference_jacobian(kernel.residual)
         return kernel.residual_and_jacobian
 
-    def linearise_function(
-        self,
-        problem: ProblemBase,
-        stage: Stage,
-        architecture: Architecture,
-        dT0: torch.Tensor,
-        anchor: Anchor | None = None,
-    ):
+    def linearise_function(self, problem, stage, architecture, dT0, anchor=None):  # residual_function's arguments
         """(theta, rows) -> (r, J^T r, J^T J) for the LM: the compiled kernel and one batched product, or
         forward differences of the compiled residual (black-box)."""
         if self.finite_difference_jacobian():

@@ -365,6 +365,56 @@ def run_check(subject: str, name: str, check: Check) -> CheckResult:
         return CheckResult(subject, name, False, f"raised {type(error).__name__}: {error}")
 
 
+IMPORT_TIMEOUT_S = 20.0  # obsbench check: a plug-in file still importing in its child process after this is hung
+_PROBE = (
+    "import sys\n"
+    "from pathlib import Path\n"
+    "from suite.core.registry import PluginLoadError, _load_file\n"
+    "try:\n"
+    "    _load_file(Path(sys.argv[1]))\n"
+    "except (PluginLoadError, OSError):\n"
+    "    sys.exit(3)  # the parent's own load reports why, as a failed check\n"
+)
+
+
+def probe_plugin_files(sources: PluginSources, timeout: float | None = None) -> tuple[PluginSources, list[str]]:
+    """Each plug-in file of ``sources`` imported alone in a child process with a time limit: the sources without
+    the files that end the process or hang there, and one sentence per such file (how it died: exit status,
+    signal, or still importing after ``timeout`` s, default IMPORT_TIMEOUT_S). A file that merely raises stays
+    (its own check reports it)."""
+    import signal
+    import subprocess
+    import sys
+
+    from suite.core.registry import plugin_files
+
+    timeout = IMPORT_TIMEOUT_S if timeout is None else timeout
+    kept, failures = [], []
+    for path in sources.paths:
+        if not Path(path).exists():
+            kept.append(path)
+            continue
+        for file in plugin_files(path):
+            try:
+                done = subprocess.run([sys.executable, "-c", _PROBE, str(file)], capture_output=True, timeout=timeout,
+                                      cwd=Path.cwd())  # fmt: skip
+            except subprocess.TimeoutExpired:
+                failures.append(f"{file}: still importing after {timeout:g} s in a process of its own (an endless "
+                                "loop or a blocking call at import?); left out of the checks")  # fmt: skip
+                continue
+            if done.returncode in (0, 3):
+                kept.append(str(file))
+                continue
+            if done.returncode < 0:
+                how = f"was killed by signal {signal.Signals(-done.returncode).name}"
+            else:
+                how = f"ended the process with exit status {done.returncode} (sys.exit or os._exit at import?)"
+            tail = done.stderr.decode(errors="replace").strip().splitlines()[-1:] or [""]
+            said = f"; its last words: {tail[0]}" if tail[0] else ""
+            failures.append(f"{file}: importing it {how}{said}; left out of the checks")
+    return PluginSources(tuple(kept), sources.entry_points), failures
+
+
 def plugin_checks(
     sources: PluginSources, *, builtin: bool = False, only: tuple[str, ...] = ()
 ) -> Iterator[tuple[str, str, Check]]:

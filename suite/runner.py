@@ -59,7 +59,8 @@ PARENT_POLL_S = 0.5
 def _worker_setup() -> None:
     """Every loky worker of the suite runs this first (loky's ``initializer``):
 
-    * it exits within PARENT_POLL_S once the process that started it is gone (a parent killed with SIGKILL by a
+    * it ends with the process that started it: on Linux the kernel kills it at once (``PR_SET_PDEATHSIG``, so a
+      loaded machine cannot delay it), elsewhere it exits within PARENT_POLL_S (a parent killed with SIGKILL by a
       scheduler or a notebook leaves no idle workers of 400 MB behind, whose day-long idle timeout never ends);
     * tqdm's lock is a thread lock: tqdm makes a multiprocessing lock, a named semaphore, on its first bar (the
       PINN's stage bar, even disabled), and a worker killed by Ctrl-C's shutdown never unlinks it, so the
@@ -70,6 +71,9 @@ def _worker_setup() -> None:
 
     standard_tqdm.set_lock(threading.RLock())
     parent = os.getppid()
+    _die_with_parent()
+    if os.getppid() != parent:  # the parent died before the request took effect
+        os._exit(3)
 
     def watch() -> None:
         while os.getppid() == parent:
@@ -77,6 +81,20 @@ def _worker_setup() -> None:
         os._exit(3)  # the parent is gone: nobody will read this worker's results
 
     threading.Thread(target=watch, name="obsbench-parent-watch", daemon=True).start()
+
+
+def _die_with_parent() -> None:
+    """Ask Linux to send this process SIGKILL when its parent ends (prctl PR_SET_PDEATHSIG); elsewhere nothing."""
+    if not sys.platform.startswith("linux"):
+        return
+    import ctypes
+    import signal
+
+    PR_SET_PDEATHSIG = 1
+    try:
+        ctypes.CDLL(None, use_errno=True).prctl(PR_SET_PDEATHSIG, signal.SIGKILL, 0, 0, 0)
+    except (OSError, AttributeError):  # no prctl in this libc: the parent-watch thread remains
+        return
 
 
 def loky_workers(**settings) -> contextlib.AbstractContextManager:

@@ -107,3 +107,15 @@ def test_every_report_making_stage_depends_on_every_module_it_imports(name):
 
     missing = sorted(str(path.relative_to(ROOT)) for path in stage_code(body["cmd"]) if not covered(path))
     assert not missing, f"dvc.yaml stage {name!r} runs code it does not depend on; add to its deps: {missing}"
+
+
+def test_no_stage_depends_on_the_whole_results_folder():
+    # a stage that depends on results/ goes stale when any study is added or rerun (its rerun rewriting nothing):
+    # each depends on the stores it reads, results/<profile>
+
+    stages = yaml.safe_load((ROOT / "dvc.yaml").read_text())["stages"]
+    for name, stage in stages.items():
+        body = stage.get("do", stage)
+        deps = [str(dep).rstrip("/") for dep in body.get("deps", [])]
+        assert "results" not in deps and "results/tuning" not in deps, (name, deps)
+        assert all(dep.count("/") >= 1 for dep in deps if dep.startswith("results")), (name, deps)

@@ -138,6 +138,7 @@ def test_installed_entry_points_register_problems_and_solvers(tmp_path):
     [
         ("syntax.py", "PROBLEMS = (\n", "SyntaxError"),
         ("exits.py", "import sys\nsys.exit(3)\n", "SystemExit: 3"),
+        ("hard_exit.py", "import os\nos._exit(1)\n", "the plug-in called os._exit(1) at import"),
         ("interrupts.py", "raise KeyboardInterrupt('by the plug-in')\n", "KeyboardInterrupt: by the plug-in"),
         ("imports.py", "import no_such_module_anywhere\n", "ModuleNotFoundError: No module named"),
         ("wrong_type.py", "PROBLEMS = ('bp9',)\n", "PROBLEMS holds 'bp9': not a problem"),
@@ -338,3 +339,60 @@ def test_a_plug_in_experiments_digest_does_not_depend_on_where_the_project_lies(
     assert digests(copy) == here
     stored = pd.read_parquet(next((ROOT / "results" / "examples" / "pendulum__pinn-blackbox").rglob("*.parquet")))
     assert set(stored["code_version"]) == {here[0]}  # the committed store carries the digest as it always was
+
+
+def test_check_survives_a_plugin_that_hangs_or_kills_itself_at_import_and_checks_the_rest(mine, tmp_path):
+    write(mine, "hangs.py", "import time\nwhile True:\n    time.sleep(0.05)\n")
+    write(mine, "killed.py", "import os, signal\nos.kill(os.getpid(), signal.SIGKILL)\n")
+    probe = "import suite.contracts, sys; suite.contracts.IMPORT_TIMEOUT_S = 3; from suite.cli import main; "
+    checked = subprocess.run(
+        [sys.executable, "-c", probe + "sys.exit(main(['check', sys.argv[1]]))", str(mine)], cwd=tmp_path,
+        capture_output=True, text=True, timeout=600,
+        env={key: value for key, value in os.environ.items() if key != ENVIRONMENT_VARIABLE},
+    )  # fmt: skip
+    failures = [line for line in checked.stdout.splitlines() if line.startswith("FAIL")]
+    assert checked.returncode == 1 and len(failures) == 2, checked.stdout + checked.stderr
+    (hung,) = [line for line in failures if "hangs.py" in line]
+    (killed,) = [line for line in failures if "killed.py" in line]
+    assert "still importing after 3 s" in hung and "killed by signal SIGKILL" in killed
+    # the example's problem and solver were checked all the same
+    assert any(line.startswith("PASS  problem pendulum") for line in checked.stdout.splitlines())
+    assert any(line.startswith("PASS  solver polyfit") for line in checked.stdout.splitlines())
+
+
+def test_a_plugin_still_importing_is_named_on_stderr(tmp_path, monkeypatch, capsys):
+    from suite.core import registry
+
+    monkeypatch.setattr(registry, "PLUGIN_WAIT_S", 0.2)
+    slow = write(tmp_path, "slow_plugin.py", "import time\ntime.sleep(0.6)\nPROBLEMS = ()\n")
+    registry._load_file(slow)
+    assert f"still importing the plug-in {slow} after 0.2 s" in capsys.readouterr().err
+
+
+def test_check_without_paths_checks_every_registered_plugin(mine, tmp_path):
+    checked = obsbench("check", cwd=tmp_path, env={ENVIRONMENT_VARIABLE: str(mine)})
+    lines = checked.stdout.splitlines()
+    assert checked.returncode == 0, checked.stdout + checked.stderr
+    assert any(line.startswith("PASS  problem pendulum") for line in lines)
+    assert not any("problem bp1 " in line for line in lines)  # the built-ins only with --builtin
+    none = obsbench("check", cwd=tmp_path)
+    assert none.returncode == 1 and "no plug-ins are registered" in none.stdout
+
+
+def test_sync_loads_the_plugins_a_study_names_and_skips_what_it_cannot_find(tmp_path):
+    uri = f"sqlite:///{tmp_path / 'mlflow.db'}"
+    synced = obsbench("sync", "--store", "results/examples", "--tracking-uri", uri, cwd=ROOT)
+    assert synced.returncode == 0, synced.stdout + synced.stderr
+    assert synced.stdout.count("(examples):") == len(list((ROOT / "results" / "examples").glob("*/*/*.parquet")))
+    # a store of the user's own, holding a plug-in's results beside a built-in one's: the one is skipped with what
+    # to load, the other synced
+    own = tmp_path / "own"
+    for source in ("examples/pendulum__polyfit", "fast/bp1__power-series"):
+        shutil.copytree(ROOT / "results" / source, own / Path(source).name)
+    mixed = obsbench("sync", "--store", str(own), "--tracking-uri", uri, cwd=tmp_path)
+    lines = mixed.stdout.splitlines()
+    assert mixed.returncode == 1, mixed.stdout + mixed.stderr
+    (skipped,) = [line for line in lines if line.startswith("skipped")]
+    assert "pendulum" in skipped and "--plugin PATH" in skipped
+    assert any(line.startswith("bp1/power-series") for line in lines)
+    assert "1 store file skipped, 1 synced" in mixed.stdout

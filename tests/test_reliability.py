@@ -952,3 +952,63 @@ def test_the_summary_refuses_a_damaged_file_as_read_file_does(tmp_path, damage):
     with pytest.raises(StoreError) as by_summary:
         ResultStore.read_summary(path)
     assert str(by_summary.value) == str(by_frame.value) and "move it aside" in str(by_summary.value)
+
+
+@pytest.mark.skipif(not Path("/proc/self/stat").exists(), reason="counts processes through Linux's /proc")
+def test_a_killed_run_leaves_no_worker_within_5_s_on_a_busy_machine(tmp_path):
+    # with the load average at 9-12 on 2 cores, the workers' parent-watch threads took 12-15 s to notice a
+    # SIGKILLed parent; the kernel's parent-death signal does not wait for a busy scheduler
+    busy = [subprocess.Popen([sys.executable, "-c", "while True: pass"]) for _ in range(8)]
+    try:
+        store = tmp_path / "r"
+        command = [*RUN, "--repeats", "40", "--n-jobs", "2", "--chunk-size", "2", "--set", "max_iterations=100",
+                   "--store", str(store)]  # fmt: skip
+        process = subprocess.Popen(command, cwd=tmp_path, env=environment(), stdout=subprocess.DEVNULL,
+                                   stderr=subprocess.DEVNULL)  # fmt: skip
+        deadline = time.time() + 300
+        while not list(store.rglob("*.parquet")) and time.time() < deadline and process.poll() is None:
+            time.sleep(0.1)
+        workers = _descendants(process.pid)
+        assert len(workers) >= 2, "the workers had not started"
+        process.send_signal(signal.SIGKILL)
+        process.wait(timeout=60)
+        killed = time.time()
+        while [pid for pid in workers if _alive(pid)] and time.time() < killed + 5:
+            time.sleep(0.1)
+        assert [pid for pid in workers if _alive(pid)] == [], "left behind 5 s after the SIGKILL"
+    finally:
+        for hog in busy:
+            hog.kill()
+            hog.wait()
+
+
+@pytest.mark.skipif(not sys.platform.startswith("linux"), reason="PR_SET_PDEATHSIG is Linux's")
+def test_a_worker_holding_the_gil_still_dies_with_its_parent():
+    # a worker inside a long call that holds the GIL (a compiled kernel; here a backtracking regular expression)
+    # starves its parent-watch thread: only the kernel's parent-death signal ends it once the parent is gone
+    worker = (
+        "from suite.runner import _worker_setup; _worker_setup(); import re, sys; print('ready', flush=True); "
+        "re.match(r'(a*)*b', 'a' * 40)"
+    )
+    parent = (
+        "import subprocess, sys, time\n"
+        f"child = subprocess.Popen([sys.executable, '-c', {worker!r}], stdout=subprocess.PIPE, text=True)\n"
+        "child.stdout.readline()\n"
+        "print(child.pid, flush=True)\n"
+        "time.sleep(600)\n"
+    )
+    process = subprocess.Popen([sys.executable, "-c", parent], cwd=ROOT, stdout=subprocess.PIPE, text=True)
+    child = int(process.stdout.readline())
+    try:
+        time.sleep(0.5)  # inside the regular expression
+        assert _alive(child)
+        process.kill()
+        process.wait(timeout=30)
+        killed = time.time()
+        while _alive(child) and time.time() < killed + 3:
+            time.sleep(0.05)
+        assert not _alive(child), "the worker outlived its parent by 3 s"
+    finally:
+        if _alive(child):
+            os.kill(child, signal.SIGKILL)
+        process.stdout.close()

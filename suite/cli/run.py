@@ -75,18 +75,55 @@ def command_run(args: argparse.Namespace) -> int:
 
 
 def command_sync(args: argparse.Namespace) -> int:
+    """Every store file of ``--store`` into MLflow; a pipeline profile's files with the plug-ins params.yaml gives
+    that profile (its ``plugins:``, or its ``studies:`` entry) loaded too. A file whose problem or solver cannot be
+    found is skipped with one line naming what to load; the rest are synced (exit 1 if any was skipped)."""
+    from suite.core.errors import ObsbenchError
+    from suite.core.registry import active_plugins
+    from suite.tracking import TrackingUnavailable
+
     store = ResultStore(Path(args.store))
     tracker = Tracker.connect(args.tracking_uri)  # unreachable: TrackingUnavailable -> exit 2 below
     files = list(store.files())
     bar = tqdm(files, desc="sync", unit="experiment", disable=None)
+    skipped, plugins_of = [], {}
     for path in bar:
-        frame = store.read_file(path)
-        experiment = experiment_of(frame)
         profile = _profile_of(path)
-        timing = tracker.log(experiment, frame, tracker.begin(experiment, profile), profile=profile)
+        if profile not in plugins_of:
+            plugins_of[profile] = _profile_plugins(profile)
+        try:
+            with active_plugins(plugins_of[profile]):
+                frame = store.read_file(path)
+                experiment = experiment_of(frame)
+                timing = tracker.log(experiment, frame, tracker.begin(experiment, profile), profile=profile)
+        except TrackingUnavailable:
+            raise
+        except ObsbenchError as error:
+            skipped.append(path)
+            bar.write(f"skipped {path}: {error}")
+            continue
         logged = timing["children_logged"]
         bar.write(f"{experiment.label} ({profile}): {count(len(frame), 'repeat')}, {logged} newly logged")
+    if skipped:
+        print(f"{count(len(skipped), 'store file')} skipped, {len(files) - len(skipped)} synced: load the plug-ins "
+              "they name (--plugin PATH) and run sync again")  # fmt: skip
+        return 1
     return 0
+
+
+def _profile_plugins(profile: str) -> tuple[str, ...]:
+    """The plug-in paths params.yaml gives a pipeline profile (none for a command's own store, or a profile that
+    is not in params.yaml)."""
+    from suite.core.errors import ObsbenchError
+    from suite.pipeline.profiles import load_profile
+    from suite.tracking import OWN_PROFILE
+
+    if profile == OWN_PROFILE:
+        return ()
+    try:
+        return load_profile(name=profile).plugins
+    except (OSError, ValueError, ObsbenchError):  # not in params.yaml, or unreadable: the files name what is missing
+        return ()
 
 
 def _profile_of(path: Path) -> str:

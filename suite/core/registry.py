@@ -14,12 +14,17 @@ wins and the later one is refused, naming both origins):
 Nothing is mutated at import time: a registry is computed on first use for its sources and is read-only
 afterwards. A plug-in that fails to load (any exception at import, ``SystemExit`` and a ``KeyboardInterrupt``
 it raises itself included, but not the user's Ctrl-C) is kept aside with the reason (``Registry.broken``),
-naming its file; the other plug-ins keep working.
+naming its file; the other plug-ins keep working. A plug-in file that calls ``os._exit`` at import is stopped
+there and kept aside the same way; one still importing after PLUGIN_WAIT_S seconds is named on stderr (what the
+process waits for), and a crash while importing one (a segfault) leaves Python's fault report naming its frames.
+``obsbench check`` loads each file in a child process first (suite/contracts.py), so a file that dies or hangs
+there is reported and left out of the checks.
 """
 
 from __future__ import annotations
 
 import contextlib
+import faulthandler
 import hashlib
 import importlib
 import importlib.metadata
@@ -41,6 +46,7 @@ Item = TypeVar("Item")
 ENVIRONMENT_VARIABLE = "OBSBENCH_PLUGINS"
 ENTRY_POINT_GROUPS = {"problem": "obsbench.problems", "solver": "obsbench.solvers"}
 PLUGIN_MODULE_PREFIX = "obsbench_plugin_"
+PLUGIN_WAIT_S = 5.0  # a plug-in file still importing after this long is named on stderr
 
 
 @dataclass(frozen=True)
@@ -167,6 +173,44 @@ class PluginLoadError(Exception):
     """A plug-in module that raised at import; its message says what it raised."""
 
 
+class _ExitAtImport(BaseException):
+    """Raised in place of ``os._exit(status)`` while a plug-in file is imported."""
+
+    def __init__(self, status: int) -> None:
+        super().__init__(f"the plug-in called os._exit({status}) at import, which would end the whole process")
+
+
+@contextlib.contextmanager
+def _guarded_import(file: Path) -> Iterator[None]:
+    """While a plug-in file is imported: ``os._exit`` raises instead of ending the process (restored after), a
+    line on stderr names the file if it is still importing after PLUGIN_WAIT_S seconds, and a fatal signal
+    prints Python's fault report (its frames name the file)."""
+
+    def waiting() -> None:
+        print(f"obsbench: still importing the plug-in {file} after {PLUGIN_WAIT_S:g} s (a long computation or a "
+              "blocking call at import?); Ctrl-C stops it", file=sys.stderr, flush=True)  # fmt: skip
+
+    def refuse_exit(status: int = 0) -> None:
+        raise _ExitAtImport(status)
+
+    timer = threading.Timer(PLUGIN_WAIT_S, waiting)
+    timer.daemon = True
+    reporting = faulthandler.is_enabled()
+    exit_now = os._exit
+    try:
+        if not reporting and sys.stderr is not None and hasattr(sys.stderr, "fileno"):
+            with contextlib.suppress(OSError, ValueError, AttributeError):
+                faulthandler.enable()
+        os._exit = refuse_exit
+        timer.start()
+        yield
+    finally:
+        timer.cancel()
+        os._exit = exit_now
+        if not reporting:
+            faulthandler.disable()
+
+
 @contextlib.contextmanager
 def _user_interrupts() -> Iterator[Callable[[], bool]]:
     """Whether the user pressed Ctrl-C while the block ran (in the main thread, where signals arrive): tells a
@@ -200,6 +244,8 @@ def _contained(load: Callable[[], object]) -> object:
             if isinstance(error, KeyboardInterrupt) and interrupted():
                 raise
             text = str(error)
+            if isinstance(error, _ExitAtImport):
+                raise PluginLoadError(text) from None
             raise PluginLoadError(f"{type(error).__name__}{': ' + text if text else ''}") from None
 
 
@@ -231,7 +277,8 @@ def _load_file(file: Path) -> ModuleType:
     module.__obsbench_version__ = (stat.st_mtime_ns, stat.st_size)
     sys.modules[name] = module  # dataclasses and typing.get_type_hints look the module up by name
     try:
-        _contained(lambda: spec.loader.exec_module(module))
+        with _guarded_import(file):
+            _contained(lambda: spec.loader.exec_module(module))
     except PluginLoadError:
         sys.modules.pop(name, None)
         raise
