@@ -153,7 +153,11 @@ def check_inverse_inverts(problem: ProblemBase) -> str:
 def check_twin_agrees_with_its_model(problem: BlackBoxProblem, sources: PluginSources | None = None) -> str:
     registry = problem_registry(sources)
     if problem.model_form not in registry:
-        raise ContractViolation(f"model_form names {problem.model_form!r}, which is not registered")
+        raise ContractViolation(
+            f"model_form names {problem.model_form!r}, which is not registered: model_form pairs a simulator with "
+            "its model twin (a registered ModelProblem of the same n, box, A, h and b, whose Phi the simulator "
+            "matches to model_form_tolerance); register that problem in the same plug-in, or leave model_form out"
+        )
     model = registry[problem.model_form]
     if model.kind != "model" or model.n != problem.n or model.box != problem.box:
         raise ContractViolation(
@@ -296,11 +300,21 @@ def check_smoke_solve(solver: str, problem_name: str, sources: PluginSources | N
     alone = built_solver.solve(built_problem, [experiment.seed(1)])
     grid = evaluation_grid(built_problem.box, 5)
     if solutions[1].T_hat is None or alone[0].T_hat is None:
-        raise ContractViolation("a usable repeat's Solution carries no T_hat")
+        raise ContractViolation(
+            "a usable repeat's Solution carries no T_hat: a Solution whose status is ok or max_iterations must hold "
+            "its map, T_hat(x) (N, n) -> (N, n)"
+        )
     if not np.array_equal(solutions[1].T_hat(grid), alone[0].T_hat(grid)):
-        raise ContractViolation("a seed's map depends on the batch it is solved in (seeds must be independent)")
+        raise ContractViolation(
+            "a seed's map depends on the batch it is solved in: the rule is that each repeat's map is a function of "
+            "its own seed (draw each seed's randomness from np.random.default_rng(seed), never one generator for "
+            "the batch), so that results do not depend on workers or chunks"
+        )
     if type(built_solver).stochastic and np.array_equal(solutions[0].T_hat(grid), solutions[1].T_hat(grid)):
-        raise ContractViolation("two seeds give the same map, yet the solver declares itself stochastic")
+        raise ContractViolation(
+            "two seeds give the same map, yet the solver declares itself stochastic (stochastic = True): a "
+            "stochastic solver's seeds must give different maps; declare stochastic = False for a deterministic one"
+        )
     loaded_note = "it stores no map to load back"
     row = stored.iloc[0]
     if row[PARAMETERS] is not None:
@@ -326,7 +340,12 @@ def _check_loaded_map(solver: Solver, problem: ProblemBase, parameters: np.ndarr
         scale = float(np.max(np.abs(expected))) if expected.size else 0.0
         gap = float(np.max(np.abs(loaded.torch(torch.as_tensor(grid)).detach().numpy() - expected)))
         if not gap <= 16 * np.finfo(float).eps * scale:
-            raise ContractViolation(f"the loaded map's torch evaluation differs from its numpy one by {gap:.3g}")
+            tolerance = 16 * np.finfo(float).eps * scale
+            raise ContractViolation(
+                f"the loaded map's torch evaluation differs from its numpy one by {gap:.3g}, more than 16 ulp of the "
+                f"map's scale ({tolerance:.3g}), the agreement the observer's Newton steps on torch rely on: compute "
+                "torch() with the same operations as the numpy map"
+            )
     try:
         solver.load_map(problem, np.ones(3))
     except ConfigError:
