@@ -1,14 +1,14 @@
 """Benchmark: Levenberg-Marquardt (the paper's optimizer) against Adam (the public learned-observer codes'),
 time to accuracy on bp1 and bp2.
 
-Run by dvc.yaml's ``lm-vs-adam`` stage, or on purpose: ``python benchmarks/lm_vs_adam.py`` (about 70 s; one
-core is used). Both train
-the paper's 2-5-5-2 sigmoid network on the paper's loss over the greedy schedule (``pinn-greedy`` and
-``pinn-adam`` with ``schedule_of=greedy``, every other setting the paper's), on the same seeds, at a ladder
-of iteration budgets per stage. Per budget: the CPU seconds per repeat (``time.process_time`` of the whole
-solve divided by the seeds, one torch thread), the loss evaluations per repeat (trial points of the LM,
-gradient evaluations of Adam), and L_inf(T1 - T1_hat) on the 20x20 Chebyshev test grid (median, 5th and
-95th percentile over seeds).
+Run by dvc.yaml's ``lm-vs-adam`` stage, or on purpose: ``python benchmarks/lm_vs_adam.py`` (about 70 s; one core is
+used). Both train the paper's 2-5-5-2 sigmoid network on the paper's loss over the greedy schedule (``pinn-greedy``,
+and ``pinn-adam`` with ``schedule_of=greedy`` both full batch and in the public codes' mini-batch recipe; every
+other setting the paper's or the recipe's), on the same seeds, at a ladder of budgets per stage (iterations of the
+LM and of full-batch Adam, epochs of the mini-batch recipe, its early stopping on). Per budget: the CPU seconds per
+repeat (``time.process_time`` of the whole solve divided by the seeds, one torch thread), the loss evaluations per
+repeat (trial points of the LM, gradient evaluations of Adam), and L_inf(T1 - T1_hat) on the 20x20 Chebyshev test
+grid (median, 5th and 95th percentile over seeds).
 
 Writes reports/benchmarks/lm_vs_adam.json, .md, .tex (a LaTeX table the report inputs) and .png/.pdf.
 """
@@ -36,16 +36,18 @@ from suite.core.seeds import repeat_seeds  # noqa: E402
 from suite.evaluation import score  # noqa: E402
 
 ROOT = Path(__file__).resolve().parents[1]
-BUDGETS = {"pinn-greedy": (10, 30, 100, 300), "pinn-adam": (30, 100, 300, 1000)}
-TITLES = {"pinn-greedy": "Levenberg-Marquardt", "pinn-adam": "Adam"}
+# variant -> (solver, the setting its budget sets, other settings, budgets per stage)
+VARIANTS = {
+    "Levenberg-Marquardt": ("pinn-greedy", "max_iterations", {}, (10, 30, 100, 300)),
+    "Adam, full batch": ("pinn-adam", "max_iterations", {"full_batch": "true"}, (30, 100, 300, 1000)),
+    "Adam, mini-batch recipe": ("pinn-adam", "epochs", {}, (30, 100, 300, 1000)),
+}
 
 
-def run(problem_name: str, solver_name: str, budget: int, seeds: list[int]) -> dict:
+def run(problem_name: str, variant: str, budget: int, seeds: list[int]) -> dict:
     problem = get_problem(problem_name)
-    settings = {"max_iterations": str(budget)}
-    if solver_name == "pinn-adam":
-        settings["schedule_of"] = "greedy"
-    solver = build_solver(solver_name, settings)
+    solver_name, key, settings, _ = VARIANTS[variant]
+    solver = build_solver(solver_name, {**settings, key: str(budget)})
     started = time.process_time()
     solutions = solver.solve(problem, seeds)
     seconds = (time.process_time() - started) / len(seeds)
@@ -54,8 +56,8 @@ def run(problem_name: str, solver_name: str, budget: int, seeds: list[int]) -> d
     stats = [float(np.percentile(finite, q)) if len(finite) else float("nan") for q in (50, 5, 95)]
     return {
         "problem": problem_name,
-        "optimizer": TITLES[solver_name],
-        "iterations_per_stage": budget,
+        "optimizer": variant,
+        "budget_per_stage": budget,
         "seeds": len(seeds),
         "cpu_s_per_repeat": seconds,
         "loss_evaluations_per_repeat": float(np.mean([s.stats["evaluations"] for s in solutions])),
@@ -79,7 +81,7 @@ def plot(frame: pd.DataFrame, out: Path) -> None:
             (("cpu_s_per_repeat", "CPU s per repeat (one core)"), ("loss_evaluations_per_repeat", "loss evaluations"))
         ):
             ax = axes[row, column]
-            for (optimizer, group), style in zip(frame[frame["problem"] == problem_name].groupby("optimizer"), "os"):
+            for (optimizer, group), style in zip(frame[frame["problem"] == problem_name].groupby("optimizer"), "osD"):
                 ax.plot(group[x], group["T1_Linf_median"], marker=style, label=f"{optimizer}, median")
                 ax.fill_between(group[x], group["T1_Linf_p5"], group["T1_Linf_p95"], alpha=0.2, label="5th-95th")
             ax.set(xscale="log", yscale="log", xlabel=label, ylabel=r"$L_\infty(\hat T_1 - T_1)$", title=problem_name)
@@ -104,13 +106,13 @@ def main() -> None:
         frame = pd.DataFrame(json.loads((args.out / "lm_vs_adam.json").read_text())["rows"])
     else:
         rows = []
-        for solver_name in BUDGETS:  # compile the kernels and warm up before anything is timed
-            run("bp1", solver_name, 2, [0])
+        for variant in VARIANTS:  # compile the kernels and warm up before anything is timed
+            run("bp1", variant, 2, [0])
         for problem_name in args.problems.split(","):
-            for solver_name, budgets in BUDGETS.items():
+            for variant, (*_, budgets) in VARIANTS.items():
                 seeds = repeat_seeds(0, problem_name, "lm-vs-adam", args.seeds)
                 for budget in budgets:
-                    rows.append(run(problem_name, solver_name, budget, seeds))
+                    rows.append(run(problem_name, variant, budget, seeds))
                     print(json.dumps(rows[-1]), flush=True)
         frame = pd.DataFrame(rows)
         machine = f"{platform.machine()} {os.cpu_count()} cores, one torch thread, CPU time"
@@ -124,14 +126,16 @@ def main() -> None:
             "loss evaluations": frame["loss_evaluations_per_repeat"].map(lambda v: f"{v:.0f}"),
             "median loss": frame["median_loss"].map(reporting.format_number),
         }
-    ).set_index(["problem", "optimizer", "iterations_per_stage"])[
+    ).set_index(["problem", "optimizer", "budget_per_stage"])[
         ["CPU s per repeat", "loss evaluations", "median loss", "L_inf(T1) median (p5, p95)"]
     ]
     caption = (
         f"Levenberg-Marquardt against Adam on the paper's network, loss and greedy schedule ({int(frame['seeds'][0])} "
         "seeds per cell, the same seeds for both; benchmarks/lm_vs_adam.py, the lm-vs-adam stage, on a "
-        "2-core x86_64 machine, one core). Adam: full batch, learning rate 1e-2 decaying exponentially to 1e-4 over "
-        "each stage."
+        "2-core x86_64 machine, one core). Budget per stage: LM and full-batch Adam iterations (learning rate 1e-2 "
+        "decaying exponentially to 1e-4 over each stage), or epochs of the mini-batch recipe (inputs and outputs "
+        "standardised, mini-batches of 64 rows, cosine schedule from 1e-2 to 1e-4, early stopping after 50 epochs "
+        "without a better validation loss, the best iterate kept)."
     )
     (args.out / "lm_vs_adam.tex").write_text(reporting.to_latex(shown, caption, "ours:lm-vs-adam", fit_width=True))
     (args.out / "lm_vs_adam.md").write_text(reporting.to_markdown(shown, caption) + "\n")

@@ -11,6 +11,20 @@ SUDO=""
 if [ "$(id -u)" -ne 0 ]; then
     SUDO="sudo"
 fi
-$SUDO apt-get update -qq
-DEBIAN_FRONTEND=noninteractive $SUDO apt-get install -y -qq --no-install-recommends \
-    texlive-latex-base texlive-latex-recommended lmodern >/dev/null
+PACKAGES=(texlive-latex-base texlive-latex-recommended lmodern)
+# another install (unattended-upgrades, a second setup) holds apt's locks: wait for it rather than fail at once
+apt_get() {
+    local try
+    for try in 1 2 3 4 5 6 7 8 9 10; do
+        if DEBIAN_FRONTEND=noninteractive $SUDO apt-get -o DPkg::Lock::Timeout=120 "$@"; then
+            return 0
+        fi
+        echo "install_latex.sh: apt-get $1 failed (another install holding apt's lock?); retry $try of 10 in 20 s" >&2
+        sleep 20
+    done
+    echo "install_latex.sh: apt-get $1 kept failing; install the packages by hand and rerun:" \
+        "sudo apt-get install ${PACKAGES[*]}" >&2
+    return 1
+}
+apt_get update -qq
+apt_get install -y -qq --no-install-recommends "${PACKAGES[@]}" >/dev/null

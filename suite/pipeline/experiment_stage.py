@@ -14,7 +14,7 @@ import os
 from suite.core.errors import ConfigError, StoreError
 from suite.experiment import Experiment
 from suite.pipeline import profiles
-from suite.pipeline.profiles import Profile, experiment_for
+from suite.pipeline.profiles import Profile, experiment_for, store_for
 from suite.reporting import count
 from suite.run_options import RunOptions
 from suite.tracked import run_tracked
@@ -70,6 +70,19 @@ def stage_experiments(
     _compile_ahead(profile, experiments)
     for problem, solver, experiment in experiments:
         _run_one(profile, problem, solver, experiment)
+    if profile.tune_budget is not None and not problems and not solvers and repeats is None:
+        _remove_retuned(profile, experiments)
+
+
+def _remove_retuned(profile: Profile, experiments: list[tuple[str, str, Experiment]]) -> None:
+    """A verdict's stores of settings no longer tuned (a retune chose others): removed, so that the committed
+    stores are exactly what the verdict reads."""
+    kept = {store_for(profile.name, problem, solver).path(experiment).resolve() for problem, solver, experiment
+            in experiments}  # fmt: skip
+    for path in sorted(profile.results.rglob("*.parquet")):
+        if path.resolve() not in kept and not path.parent.name.endswith(".chunks"):
+            path.unlink()
+            print(f"{path.relative_to(profile.results)}: settings no longer tuned, removed")
 
 
 def _compile_ahead(profile: Profile, experiments: list[tuple[str, str, Experiment]]) -> None:

@@ -272,7 +272,9 @@ def problem_for(problem: str, solver: str, sources: PluginSources | None = None)
     if not twins:
         raise ConfigError(
             f"solver {solver!r} accepts {', '.join(accepts)} problems; {problem!r} is {registry[problem].kind} "
-            "and no registered problem is its twin of that form (problems.base.as_black_box makes one)"
+            "and no registered problem is its twin of that form: register one whose model_form names "
+            f"{problem!r} (problems.base.as_black_box(model) makes a simulator twin of a ModelProblem; a simulator "
+            "of your own declares model_form='<its ModelProblem>'), or leave the solver out for this problem"
         )
     return twins[0]
 
