@@ -161,6 +161,12 @@ def failures_note(frames: Mapping[str, pd.DataFrame]) -> str:
     return "; ".join(parts)
 
 
+# a table wider than the text is scaled down to the text's width, a narrower one left as it is (graphicx)
+FIT_TO_TEXT = "\\resizebox{\\ifdim\\width>\\linewidth\\linewidth\\else\\width\\fi}{!}{%"
+TEXT_COLUMN_EM = 14  # the width of a column of wrapping text, in em (about 28 characters)
+LATEX_PACKAGES = ("booktabs", "array", "graphicx", "longtable")  # what every table of to_latex needs
+
+
 def to_latex(
     table: pd.DataFrame,
     caption: str,
@@ -170,28 +176,32 @@ def to_latex(
     longtable: bool = False,
     fit_width: bool = False,
 ) -> str:
-    """booktabs LaTeX an author can ``\\input``: numbers in math (``$6.83\\times10^{-4}$``), a cell's percentiles on
-    a second line under its median, ``T1``/``Linf`` and the like as ``$T_1$``/``$L_\\infty$`` in cells, headers and
-    the caption (``latex_math_text``), everything else escaped. ``column_format`` defaults to one ``l`` per column
-    (give ``p{4cm}`` for a column of long text); ``longtable`` breaks a long table across pages (the document needs
-    the longtable package); ``fit_width`` lets a table of long text wrap: its text columns become ``X`` columns of
-    a ``tabularx`` at the text width (the document needs tabularx), so that nothing is cut or shrunk."""
+    """booktabs LaTeX an author can ``\\input`` unchanged into a one-column article that loads LATEX_PACKAGES:
+    numbers in math (``$6.83\\times10^{-4}$``), a cell's percentiles on a second line under its median,
+    ``T1``/``Linf`` and the like as ``$T_1$``/``$L_\\infty$`` in cells, headers and the caption
+    (``latex_math_text``), everything else escaped. A table wider than the text is scaled to its width (nothing is
+    cut); ``column_format`` defaults to one ``l`` per column (give ``p{4cm}`` for a column of long text);
+    ``fit_width``: columns of long text wrap, ragged right, at TEXT_COLUMN_EM em; ``longtable`` breaks a long
+    table across pages (it cannot be scaled: it is set at \\footnotesize with 3 pt column gaps, and its columns
+    must fit the text at that size)."""
     shown = table.drop(columns=[c for c in table.columns if str(c).startswith("_")]).reset_index()
     shown.columns = [_header(str(c), _text_width(shown[c])) for c in shown.columns]
     shown = shown.map(latex_cell)
     styler = shown.style.hide(axis="index")
     placement = {"environment": "longtable"} if longtable else {"position": "htbp", "position_float": "centering"}
     columns = column_format or "l" * len(shown.columns)
+    if fit_width and column_format is None:
+        wrap = f">{{\\raggedright\\arraybackslash}}p{{{TEXT_COLUMN_EM}em}}"
+        columns = "".join(wrap if _is_text_column(shown[c]) else "l" for c in shown.columns)
     latex = styler.to_latex(hrules=True, caption=latex_math_text(caption), label=label, column_format=columns,
                             **placement)  # fmt: skip
     if longtable:  # the head repeated on every later page says "(continued)", not the whole caption again
         latex = latex.replace(f"\\caption[]{{{latex_math_text(caption)}}}", "\\caption[]{(continued)}", 1)
-    wide = "".join("X" if _is_text_column(shown[c]) else "l" for c in shown.columns)
-    if fit_width and not longtable and "X" in wide:
-        latex = latex.replace(f"\\begin{{tabular}}{{{columns}}}", f"\\begin{{tabularx}}{{\\linewidth}}{{{wide}}}", 1)
-        head, _, tail = latex.rpartition("\\end{tabular}")  # the table's own, after every cell's
-        latex = f"{head}\\end{{tabularx}}{tail}"
-    return latex
+        return f"{{\\footnotesize\\setlength{{\\tabcolsep}}{{3pt}}\n{latex}}}\n"  # its columns, narrower
+    begin = f"\\begin{{tabular}}{{{columns}}}"
+    latex = latex.replace(begin, f"{FIT_TO_TEXT}\n{begin}", 1)
+    head, _, tail = latex.rpartition("\\end{tabular}")  # the table's own, after every cell's
+    return f"{head}\\end{{tabular}}}}{tail}"
 
 
 def _text_width(column: pd.Series) -> int:
