@@ -238,7 +238,8 @@ def test_a_generated_table_compiles_with_pdflatex(tmp_path):
     _pdflatex_or_skip()
     table = reporting.error_table({"PINN greedy": frame_of([1.0, 2.0, 3.0])})
     body = reporting.to_latex(table, "bp1_errors: median (p5, p95)", "tab:1")
-    document = "\\documentclass{article}\\usepackage{booktabs}\\begin{document}\n" + body + "\n\\end{document}\n"
+    packages = "".join(f"\\usepackage{{{package}}}" for package in reporting.LATEX_PACKAGES)
+    document = f"\\documentclass{{article}}{packages}\\begin{{document}}\n" + body + "\n\\end{document}\n"
     (tmp_path / "t.tex").write_text(document)
     _compiles(tmp_path, "t.tex")
 
@@ -424,17 +425,19 @@ def test_dvc_plots_draws_only_the_intended_plots():
 
 def test_wide_tables_wrap_to_the_text_width_and_angle_brackets_print_as_such(tmp_path):
     # the beside and inverse tables ran off the page, then were shrunk below \small; "x2 <= -0.6" printed as
-    # "x2 ¡= -0.6" in the default font. A table of long text now wraps its text columns in a tabularx
+    # "x2 ¡= -0.6" in the default font. A table of long text wraps its text columns (ragged right, 14em), and a
+    # table still wider than the text scales itself to it (one narrower is left at its size)
     assert reporting.latex_text("a < b > c") == r"a \textless{} b \textgreater{} c"
     frame = pd.DataFrame({"inverse": ["Newton + restarts (3 per axis)", "Newton"], "settled": ["100.0%", "57.1%"]})
     wide = reporting.to_latex(frame.set_index("inverse"), "x <= 1", "tab:w", fit_width=True)
-    assert r"\begin{tabularx}{\linewidth}{Xl}" in wide and wide.count(r"\end{tabularx}") == 1
-    assert r"x \textless{}= 1" in wide and r"\resizebox" not in wide
+    assert r"\begin{tabular}{>{\raggedright\arraybackslash}p{14em}l}" in wide
+    assert r"x \textless{}= 1" in wide and wide.count(reporting.FIT_TO_TEXT) == 1
     numbers = reporting.to_latex(reporting.error_table({"PINN greedy": frame_of([1.0, 2.0, 3.0])}), "t", "tab:n",
                                  fit_width=True)  # fmt: skip
-    assert "tabularx" not in numbers  # nothing to wrap: numbers keep their width
+    assert "p{14em}" not in numbers  # nothing to wrap: numbers keep their width
     _pdflatex_or_skip()
-    document = "\\documentclass{article}\\usepackage{booktabs}\\usepackage{tabularx}\\begin{document}\n"
+    packages = "".join(f"\\usepackage{{{package}}}" for package in reporting.LATEX_PACKAGES)
+    document = f"\\documentclass{{article}}{packages}\\begin{{document}}\n"
     (tmp_path / "w.tex").write_text(document + wide + "\n\\end{document}\n")
     _compiles(tmp_path, "w.tex")
 
