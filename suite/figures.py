@@ -17,16 +17,22 @@ import numpy as np  # noqa: E402
 from matplotlib.colors import LogNorm  # noqa: E402
 
 FLOOR = 1e-12  # errors below this are drawn at it on log scales
+# an estimate error above this has diverged (Newton on a map that is not invertible there): drawn at it, marked
+# with a triangle, so that the axis is set by the curves that stay finite
+CEILING = 1e3
 
 
-def _log_axes(ax, xlabel: str, ylabel: str, title: str | None = None, legend_size: int | None = 8) -> None:
-    """Log y axis, axis labels, a light grid on major and minor ticks, the legend (``legend_size`` None: none),
-    and the title if given."""
+def _log_axes(ax, xlabel: str, ylabel: str, title: str | None = None, legend_size: int | None = 8,
+              legend_below: bool = False) -> None:  # fmt: skip
+    """Log y axis, axis labels, a light grid on major and minor ticks, the legend (``legend_size`` None: none;
+    ``legend_below``: under the axes, where it covers no curve), and the title if given."""
     ax.set_yscale("log")
     ax.set_xlabel(xlabel)
     ax.set_ylabel(ylabel)
     ax.grid(True, which="both", alpha=0.3)
-    if legend_size is not None:
+    if legend_size is not None and legend_below:
+        ax.legend(fontsize=legend_size, loc="upper center", bbox_to_anchor=(0.5, -0.17), ncol=2, frameon=False)
+    elif legend_size is not None:
         ax.legend(fontsize=legend_size)
     if title:
         ax.set_title(title)
@@ -196,9 +202,15 @@ def observer_errors(
         for name, values in series.items():
             index = names.index(name)  # one style per map in both panels
             line, marker = STYLES[index % len(STYLES)]
+            values = np.where(np.isnan(values), np.inf, np.asarray(values, dtype=float))
+            steps = np.arange(len(values))
+            diverged = values > CEILING
+            if diverged.any():
+                ax.plot(steps[diverged], np.full(int(diverged.sum()), CEILING), linestyle="none", marker="^",
+                        color=colours[index % len(colours)], markersize=5)  # fmt: skip
             ax.plot(
-                np.arange(len(values)),
-                np.clip(values, FLOOR, None),
+                steps,
+                np.clip(values, FLOOR, CEILING),
                 color=colours[index % len(colours)],
                 linestyle=line,
                 marker=marker,
@@ -208,12 +220,16 @@ def observer_errors(
                 label=name,
             )
 
-    floored = any(np.nanmin(v) < FLOOR for v in [*curves.values(), *(deviations or {}).values()] if len(v))
+    every = [np.asarray(v, dtype=float) for v in [*curves.values(), *(deviations or {}).values()] if len(v)]
+    floored = any(np.nanmin(v) < FLOOR for v in every)
+    above = any(np.any(~(v <= CEILING)) for v in every)
     below = f" (below {FLOOR:g}: drawn at it)" if floored else ""
+    if above:
+        below += f" (diverged, above {CEILING:g}: drawn at it, ▲)"
     ax = axes[0, 0]
     draw(ax, curves)
     ax.axhline(threshold, color="grey", linestyle="--", linewidth=0.8, label=f"settled: below {threshold:g}")
-    _log_axes(ax, "step $t$", r"$\|\hat x(t) - x(t)\|_\infty$" + below, title)
+    _log_axes(ax, "step $t$", r"$\|\hat x(t) - x(t)\|_\infty$" + below, title, legend_below=True)
     if deviations:
         ax = axes[0, 1]
         draw(ax, deviations)
@@ -224,6 +240,7 @@ def observer_errors(
             "step $t$",
             r"$\|\hat x(t) - \hat x_{\mathrm{ref}}(t)\|_\infty$" + below,
             f"what each map adds, against the {reference}",
+            legend_below=True,
         )
     figure.tight_layout()
     return save(figure, stem)
@@ -239,20 +256,25 @@ def noise_robustness(
     colours = plt.rcParams["axes.prop_cycle"].by_key()["color"]
     figure, axes = plt.subplots(1, len(panels), figsize=(6.0 * len(panels), 4.2), squeeze=False, sharey=True)
     offsets = np.linspace(-0.15, 0.15, max(len(names), 1))  # side by side, so that bars do not overlap
-    floored = False
+    floored = ceiled = False
     for ax, (start, curves) in zip(axes[0], panels.items()):
         levels = sorted({float(v) for values in curves.values() for v in values[0]})
         for name, (noise, median, p5, p95) in curves.items():
             index = names.index(name)
             line, marker = STYLES[index % len(STYLES)]
             where = np.array([levels.index(float(v)) for v in noise]) + offsets[index]
-            shown = np.clip(median, FLOOR, None)
+            shown = np.clip(median, FLOOR, CEILING)  # a diverged estimate at the ceiling, marked below
             floored |= bool(np.any(median < FLOOR))
             finite = np.isfinite(median)
+            diverged = ~(np.asarray(median, dtype=float) <= CEILING)
+            if diverged.any():
+                ax.plot(where[diverged], np.full(int(diverged.sum()), CEILING), linestyle="none", marker="^",
+                        color=colours[index % len(colours)], markersize=6)  # fmt: skip
+                ceiled |= True
             ax.errorbar(
                 where[finite],
                 shown[finite],
-                yerr=np.abs(np.clip(np.vstack([p5, p95])[:, finite], FLOOR, None) - shown[finite]),
+                yerr=np.abs(np.clip(np.vstack([p5, p95])[:, finite], FLOOR, CEILING) - shown[finite]),
                 color=colours[index % len(colours)],
                 linestyle=line,
                 marker=marker,
@@ -262,8 +284,10 @@ def noise_robustness(
                 label=name,
             )
         ax.set_xticks(range(len(levels)), [f"{v:g}" for v in levels])
-        _log_axes(ax, r"measurement noise $\sigma$", "", start, legend_size=7)
+        _log_axes(ax, r"measurement noise $\sigma$", "", start, legend_size=7, legend_below=True)
     below = f" (below {FLOOR:g}: drawn at it)" if floored else ""
+    if ceiled:
+        below += f" (diverged, above {CEILING:g}: drawn at it, ▲)"
     axes[0, 0].set_ylabel("steady error\n(median over initial states)" + (f"\n{below.strip()}" if below else ""))
     figure.suptitle(title)
     figure.tight_layout()

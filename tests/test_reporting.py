@@ -493,3 +493,33 @@ def test_a_long_table_repeats_its_head_on_later_pages_with_a_short_caption():
     first, _, later = latex.partition("\\endfirsthead")
     assert "\\caption{the observer's $T_1$ inverse}" in first and "\\caption[]{(continued)}" in later
     assert "inverse" not in later.partition("\\endhead")[0]  # not the whole caption a second time
+
+
+def test_a_diverged_estimate_is_drawn_at_the_ceiling_and_the_axes_stay_within_a_stated_span(monkeypatch, tmp_path):
+    # Newton on the Adam regression's map diverged (1e179): the y axis spanned 1e-21 to 1e179 and every other
+    # curve was squashed into one line; a diverged value is drawn at figures.CEILING, marked, and no axis spans
+    # more than FLOOR / 10 to CEILING * 10; the legends sit below the axes, over no curve
+    from suite import figures
+
+    captured = []
+    monkeypatch.setattr(figures, "save", lambda figure, stem: captured.append(figure) or [])
+    steps = np.arange(60)
+    curves = {"exact T": 0.5 * 0.8**steps, "diverged map": np.where(steps > 20, 1e179, 0.4 * 0.8**steps),
+              "nan map": np.where(steps > 30, np.nan, 0.3 * 0.8**steps)}  # fmt: skip
+    figures.observer_errors(curves, "t", tmp_path / "o", deviations=curves, reference="exact T")
+    levels = np.array([0.0, 0.01, 0.02])
+    figures.noise_robustness(
+        {"grid": {"a": (levels, np.array([1e-3, 2e-3, 8.6e14]), np.array([1e-4, 1e-3, 1e10]),
+                        np.array([1e-2, 1e-2, 1e16]))}}, "t", tmp_path / "n",
+    )  # fmt: skip
+    assert len(captured) == 2
+    for figure in captured:
+        for ax in figure.axes:
+            low, high = ax.get_ylim()
+            assert figures.FLOOR / 10 <= low < high <= figures.CEILING * 10, (low, high)
+            legend = ax.get_legend()
+            if legend is not None:
+                figure.canvas.draw()
+                renderer = figure.canvas.get_renderer()
+                assert legend.get_window_extent(renderer).y1 <= ax.get_window_extent(renderer).y0 + 1
+        assert any("diverged" in ax.get_ylabel() for ax in figure.axes)
