@@ -164,7 +164,7 @@ def error_bands(s: np.ndarray, bands: Mapping[str, np.ndarray], title: str, stem
         ax = axes[0, j]
         for name, band in bands.items():
             low, median, high = (np.clip(band[k, :, j], FLOOR, None) for k in range(3))
-            (line,) = ax.plot(s, median, label=f"{name} (median)")
+            (line,) = ax.plot(s, median, color=colour_of(name), label=f"{name} (median)")
             ax.fill_between(s, low, high, alpha=0.25, color=line.get_color(), label=f"{name} (5-95%)")
         _log_axes(ax, "$s$ on the diagonal $x_1 = x_2 = s$", f"$|\\hat T_{j + 1} - T_{j + 1}|$", legend_size=None)
     figure.suptitle(title)
@@ -178,6 +178,36 @@ def error_bands(s: np.ndarray, bands: Mapping[str, np.ndarray], title: str, stem
 
 
 STYLES = (("-", "o"), ("--", "s"), (":", "^"), ("-.", "D"), ((0, (5, 1, 1, 1)), "v"), ((0, (1, 2)), "x"))
+# one colour per method in every figure, by its name or title (tab20: 20 colours, then the name's hash)
+PALETTE = tuple(plt.get_cmap("tab20").colors[0::2] + plt.get_cmap("tab20").colors[1::2])
+KNOWN_METHODS = (
+    "PINN greedy",
+    "PINN entire domain",
+    "PINN black-box (greedy)",
+    "power series",
+    "KKL regression",
+    "KKL regression (Adam)",
+    "PINN Adam",
+    "polynomial collocation",
+    "random-feature collocation",
+    "exact T",
+    "EKF",
+    "UKF",
+)  # fmt: skip  (the built-in solvers' titles, and the observer's other estimators)
+
+
+def colour_of(label: str) -> tuple[float, float, float]:
+    """A method's colour in every figure: a built-in's by its place in KNOWN_METHODS (the longest one the label
+    holds, so "Newton on PINN greedy" and "PINN greedy (median)" are PINN greedy's), any other's from a hash of
+    its label up to " (", the same in every run and figure."""
+    import zlib
+
+    text = str(label)
+    known = [method for method in KNOWN_METHODS if method in text]
+    if known:
+        return PALETTE[KNOWN_METHODS.index(max(known, key=len))]
+    others = len(PALETTE) - len(KNOWN_METHODS)
+    return PALETTE[len(KNOWN_METHODS) + zlib.crc32(text.split(" (")[0].encode()) % others]
 
 
 def observer_errors(
@@ -196,7 +226,6 @@ def observer_errors(
     panels = 2 if deviations else 1
     figure, axes = plt.subplots(1, panels, figsize=(6.4 * panels, 4.2), squeeze=False)
     names = list(dict.fromkeys([*curves, *(deviations or {})]))
-    colours = plt.rcParams["axes.prop_cycle"].by_key()["color"]
 
     def draw(ax, series: Mapping[str, np.ndarray]) -> None:
         for name, values in series.items():
@@ -207,11 +236,11 @@ def observer_errors(
             diverged = values > CEILING
             if diverged.any():
                 ax.plot(steps[diverged], np.full(int(diverged.sum()), CEILING), linestyle="none", marker="^",
-                        color=colours[index % len(colours)], markersize=5)  # fmt: skip
+                        color=colour_of(name), markersize=5)  # fmt: skip
             ax.plot(
                 steps,
                 np.clip(values, FLOOR, CEILING),
-                color=colours[index % len(colours)],
+                color=colour_of(name),
                 linestyle=line,
                 marker=marker,
                 markersize=4,
@@ -253,7 +282,6 @@ def noise_robustness(
     initial states, the noise levels evenly spaced (0 included), one style per estimator in every panel,
     5th-95th percentile bars over noise seeds."""
     names = list(dict.fromkeys(name for curves in panels.values() for name in curves))
-    colours = plt.rcParams["axes.prop_cycle"].by_key()["color"]
     figure, axes = plt.subplots(1, len(panels), figsize=(6.0 * len(panels), 4.2), squeeze=False, sharey=True)
     offsets = np.linspace(-0.15, 0.15, max(len(names), 1))  # side by side, so that bars do not overlap
     floored = ceiled = False
@@ -269,13 +297,13 @@ def noise_robustness(
             diverged = ~(np.asarray(median, dtype=float) <= CEILING)
             if diverged.any():
                 ax.plot(where[diverged], np.full(int(diverged.sum()), CEILING), linestyle="none", marker="^",
-                        color=colours[index % len(colours)], markersize=6)  # fmt: skip
+                        color=colour_of(name), markersize=6)  # fmt: skip
                 ceiled |= True
             ax.errorbar(
                 where[finite],
                 shown[finite],
                 yerr=np.abs(np.clip(np.vstack([p5, p95])[:, finite], FLOOR, CEILING) - shown[finite]),
-                color=colours[index % len(colours)],
+                color=colour_of(name),
                 linestyle=line,
                 marker=marker,
                 markersize=5,
@@ -314,7 +342,7 @@ def residual_strips(rows, stem: Path) -> list[Path]:
         for position, solver in enumerate(solvers):
             values = np.clip(part.loc[part["solver"] == solver, "residual"].to_numpy(float), FLOOR, None)
             jitter = np.linspace(-0.15, 0.15, len(values)) if len(values) > 1 else np.zeros(1)
-            ax.plot(position + jitter, values, "o", markersize=3, alpha=0.6, color=f"C{position}")
+            ax.plot(position + jitter, values, "o", markersize=3, alpha=0.6, color=colour_of(solver))
             ax.hlines(np.median(values), position - 0.25, position + 0.25, color="black", linewidth=1.5)
         ax.set_xticks(range(len(solvers)), solvers, rotation=20, ha="right", fontsize=8)
         ax.set_yscale("log")
@@ -347,7 +375,7 @@ def time_to_accuracy(rows, stem: Path, ylabel: str, title_of: Mapping[str, str] 
             x_band, y_band = np.percentile(seconds, [5, 95]), np.percentile(error, [5, 95])
             ax.errorbar(
                 x, y, xerr=[[x - x_band[0]], [x_band[1] - x]], yerr=[[y - y_band[0]], [y_band[1] - y]],
-                fmt=markers[index % len(markers)], color=f"C{index}", capsize=3, markersize=6,
+                fmt=markers[index % len(markers)], color=colour_of(solver), capsize=3, markersize=6,
                 label=f"{solver} ({len(error)})",
             )  # fmt: skip
         ax.set_xscale("log")

@@ -523,3 +523,12 @@ def test_a_diverged_estimate_is_drawn_at_the_ceiling_and_the_axes_stay_within_a_
                 renderer = figure.canvas.get_renderer()
                 assert legend.get_window_extent(renderer).y1 <= ax.get_window_extent(renderer).y0 + 1
         assert any("diverged" in ax.get_ylabel() for ax in figure.axes)
+
+
+def test_a_method_has_one_colour_in_every_figure_and_a_plug_in_a_stable_one():
+    from suite.figures import KNOWN_METHODS, colour_of
+
+    assert colour_of("Newton on PINN greedy") == colour_of("PINN greedy (median)") == colour_of("PINN greedy (400)")
+    assert colour_of("Newton on KKL regression (Adam)") != colour_of("Newton on KKL regression")
+    assert len({colour_of(method) for method in KNOWN_METHODS}) == len(KNOWN_METHODS)
+    assert colour_of("my-method (16)") == colour_of("my-method") not in {colour_of(m) for m in KNOWN_METHODS}
