@@ -190,7 +190,8 @@ KNOWN_METHODS = (
     "PINN Adam",
     "polynomial collocation",
     "random-feature collocation",
-    "exact T",
+    "the exact $T$",
+    "analytic $T^{-1}$",
     "EKF",
     "UKF",
 )  # fmt: skip  (the built-in solvers' titles, and the observer's other estimators)
