@@ -194,7 +194,7 @@ KNOWN_METHODS = (
     "analytic $T^{-1}$",
     "EKF",
     "UKF",
-)  # fmt: skip  (the built-in solvers' titles, and the observer's other estimators)
+)  # the built-in solvers' titles, and the observer's other estimators
 
 
 def colour_of(label: str) -> tuple[float, float, float]:
