@@ -391,6 +391,7 @@ def run_experiment(
                         f"the Dask scheduler {options.scheduler} was lost mid-run ({type(error).__name__}: "
                         f"{first_line}); every finished chunk is in {store.path(experiment)}: run again to resume"
                     ) from None
+    store.compact(experiment)  # the chunks appended during the run, folded into its file once
     frame = store.load(experiment)
     frame = frame[frame["repeat"] < experiment.repeats].reset_index(drop=True)
     return RunReport(experiment, frame, len(missing), reused, time.perf_counter() - started)

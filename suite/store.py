@@ -10,11 +10,13 @@ instead of read back as other numbers (files written before checksums get them o
 
 from __future__ import annotations
 
+import contextlib
 import gc
 import io
 import json
 import os
 import tempfile
+import time
 from collections.abc import Iterator
 from dataclasses import dataclass
 from pathlib import Path
@@ -85,7 +87,18 @@ class ResultStore:
 
     @staticmethod
     def read_file(path: Path) -> pd.DataFrame:
-        """A store file, or StoreError naming it and the way out."""
+        """A store file with the chunks appended to it and not yet compacted (``merge``; the first writer of a
+        repeat wins), or StoreError naming the file and the way out."""
+        frame = ResultStore._read_one(Path(path))
+        chunks = _chunk_files(Path(path))
+        if not chunks:
+            return frame
+        whole = pd.concat([frame, *(ResultStore._read_one(chunk, Path(path)) for chunk in chunks)], ignore_index=True)
+        return whole.drop_duplicates("repeat", keep="first").reset_index(drop=True)
+
+    @staticmethod
+    def _read_one(path: Path, named: Path | None = None) -> pd.DataFrame:
+        """One parquet file, checked as the store file ``named`` (itself, or the file a chunk belongs to)."""
         data, unreadable = _file_bytes(Path(path))
         failure = None
         try:
@@ -102,7 +115,7 @@ class ResultStore:
             # a reader that lives into interpreter shutdown aborts the process (apache/arrow#34314)
             gc.collect()
             raise unreadable(failure)
-        _check_schema(_Header.of_frame(frame), Path(path), unreadable)
+        _check_schema(_Header.of_frame(frame), Path(named or path), unreadable)
         frame["status"] = frame["status"].replace(LEGACY_STATUSES)  # e.g. not_converged, now budget
         return frame
 
@@ -112,6 +125,11 @@ class ResultStore:
         :meth:`read_file` checks the whole file; StoreError likewise."""
         import pyarrow.parquet as pq
 
+        if _chunk_files(Path(path)):  # a run in progress, or interrupted: its chunks count too
+            frame = ResultStore.read_file(path)
+            usable = frame[frame["status"].isin(USABLE_STATUSES)]
+            median = float(usable["T1_Linf"].median()) if len(usable) else float("nan")
+            return StoreSummary(str(frame["label"].iloc[0]), len(frame), len(frame) - len(usable), median)
         data, unreadable = _file_bytes(Path(path))
         failure = None
         try:
@@ -179,16 +197,22 @@ class ResultStore:
         done = set(self.load(experiment)["repeat"].astype(int))
         return [i for i in range(experiment.repeats) if i not in done]
 
-    def merge(self, experiment: Experiment, rows: pd.DataFrame) -> pd.DataFrame:
-        """Add ``rows`` (repeats not yet stored win nothing over stored ones: first writer wins). If the write
-        fails (disk full, a file-size limit), the rows are saved to a rescue file first and the error says where."""
+    def merge(self, experiment: Experiment, rows: pd.DataFrame) -> None:
+        """Add ``rows`` at a cost of O(their number), whatever the experiment's size: the first chunk is the
+        experiment's file, each later one a file of its own beside it (``<file>.chunks/``, named by when it was
+        written, so that the first writer of a repeat wins), which every reader reads with it and ``compact``
+        folds in. If the write fails (disk full, a file-size limit), the rows are saved to a rescue file first and
+        the error says where."""
         path = self.path(experiment)
+        rows = rows.drop_duplicates("repeat", keep="first").sort_values("repeat").reset_index(drop=True)
         try:
             with self._lock(path):
-                current = self.load(experiment) if path.exists() else None
-                frame = rows if current is None or current.empty else pd.concat([current, rows], ignore_index=True)
-                frame = frame.drop_duplicates("repeat", keep="first").sort_values("repeat").reset_index(drop=True)
-                _replace_atomically(path, frame)
+                if not path.exists():
+                    _replace_atomically(path, rows)
+                else:
+                    folder = _chunk_folder(path)
+                    folder.mkdir(exist_ok=True)
+                    _replace_atomically(folder / f"{time.time_ns():020d}-{os.getpid()}.parquet", rows)
         except OSError as error:
             rescue = _rescue(experiment, rows)
             raise StoreError(
@@ -196,21 +220,33 @@ class ResultStore:
                 f"saved to {rescue}: free space or raise the limit, then copy that file over {path} if {path} is "
                 "missing, or rerun (the stored repeats are kept)"
             ) from None
-        return frame
+
+    def compact(self, experiment: Experiment) -> None:
+        """Fold the experiment's appended chunks into its file (one rewrite, at the end of a run), sorted by
+        repeat; the chunks are removed once the file holds them."""
+        path = self.path(experiment)
+        with self._lock(path):
+            if not _chunk_files(path):
+                return
+            frame = self.read_file(path).sort_values("repeat").reset_index(drop=True)
+            _replace_atomically(path, frame)
+            _remove_chunks(path)
 
     def restamp(self, path: Path, experiment: Experiment) -> pd.DataFrame:
         """Stamp every row of ``path`` as ``experiment``'s (fingerprint, code version, label); see suite.restamp."""
         with self._lock(path):
-            frame = self.read_file(path).assign(
+            frame = self.read_file(path).sort_values("repeat").reset_index(drop=True)
+            frame = frame.assign(
                 fingerprint=experiment.fingerprint, code_version=experiment.code_version, label=experiment.label
             )
             _replace_atomically(path, frame)
+            _remove_chunks(path)
         return frame
 
     def files(self) -> Iterator[Path]:
         root = Path(self.root)
-        if root.exists():
-            yield from sorted(root.rglob("*.parquet"))  # also the pipeline's per-experiment stores below results/
+        if root.exists():  # also the pipeline's per-experiment stores below results/; not a file's chunks
+            yield from sorted(path for path in root.rglob("*.parquet") if not path.parent.name.endswith(CHUNKS))
 
 
 def _file_bytes(path: Path):
@@ -324,6 +360,26 @@ def _rescue(experiment: Experiment, rows: pd.DataFrame) -> Path:
     os.close(handle)
     rows.to_parquet(name, index=False, write_page_checksum=True)
     return Path(name)
+
+
+CHUNKS = ".chunks"  # <slug>.parquet.chunks/: the chunks appended to <slug>.parquet since it was last compacted
+
+
+def _chunk_folder(path: Path) -> Path:
+    return path.with_name(path.name + CHUNKS)
+
+
+def _chunk_files(path: Path) -> list[Path]:
+    """The chunks appended to a store file, in the order they were written."""
+    folder = _chunk_folder(path)
+    return sorted(folder.glob("*.parquet")) if folder.is_dir() else []
+
+
+def _remove_chunks(path: Path) -> None:
+    for chunk in _chunk_files(path):
+        chunk.unlink()
+    with contextlib.suppress(OSError):
+        _chunk_folder(path).rmdir()
 
 
 def _replace_atomically(path: Path, frame: pd.DataFrame) -> None:

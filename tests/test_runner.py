@@ -802,3 +802,33 @@ def test_the_pipelines_experiment_stage_sends_every_repeat_to_the_dask_scheduler
         }
     for solver in profile.solvers:
         assert_same_results(frames["dask"][solver], frames["loky"][solver])
+
+
+def test_a_chunk_is_appended_without_reading_or_rewriting_the_stored_ones(tmp_path, monkeypatch):
+    # every chunk once rewrote its experiment's whole file (read, concatenate, write): O(chunks x rows). A chunk
+    # is now a file of its own beside it, which every reader reads with it, folded in at the end of the run
+    store = ResultStore(tmp_path / "appended")
+    experiment = fast_experiment(4)
+    monkeypatch.setattr(ResultStore, "compact", lambda self, experiment: None)  # as a run killed before its end
+    run_experiment(experiment, store, RunOptions(n_jobs=1, chunk_size=1))
+    path = store.path(experiment)
+    chunks = sorted(path.with_name(path.name + ".chunks").glob("*.parquet"))
+    assert len(chunks) == 3 and len(pd.read_parquet(path)) == 1  # the first chunk is the file, 3 beside it
+    assert list(store.files()) == [path] and len(store.load(experiment)) == 4
+    assert ResultStore.read_summary(path).repeats == 4
+
+    def no_reading(*args, **kwargs):
+        raise AssertionError("a chunk's write read the stored repeats")
+
+    rows = store.load(experiment).iloc[:1].assign(repeat=4)
+    with monkeypatch.context() as patched:
+        patched.setattr(ResultStore, "read_file", staticmethod(no_reading))
+        patched.setattr(ResultStore, "load", no_reading)
+        store.merge(experiment, rows)
+    monkeypatch.undo()
+    store.compact(experiment)
+    assert not path.with_name(path.name + ".chunks").exists()
+    compacted = pd.read_parquet(path)
+    assert list(compacted["repeat"]) == [0, 1, 2, 3, 4]
+    fresh = run_experiment(experiment, ResultStore(tmp_path / "fresh"), RunOptions(n_jobs=1))
+    assert_same_results(compacted.iloc[:4].reset_index(drop=True), fresh.frame)
