@@ -17,16 +17,22 @@ import numpy as np  # noqa: E402
 from matplotlib.colors import LogNorm  # noqa: E402
 
 FLOOR = 1e-12  # errors below this are drawn at it on log scales
+# an estimate error above this has diverged (Newton on a map that is not invertible there): drawn at it, marked
+# with a triangle, so that the axis is set by the curves that stay finite
+CEILING = 1e3
 
 
-def _log_axes(ax, xlabel: str, ylabel: str, title: str | None = None, legend_size: int | None = 8) -> None:
-    """Log y axis, axis labels, a light grid on major and minor ticks, the legend (``legend_size`` None: none),
-    and the title if given."""
+def _log_axes(ax, xlabel: str, ylabel: str, title: str | None = None, legend_size: int | None = 8,
+              legend_below: bool = False) -> None:  # fmt: skip
+    """Log y axis, axis labels, a light grid on major and minor ticks, the legend (``legend_size`` None: none;
+    ``legend_below``: under the axes, where it covers no curve), and the title if given."""
     ax.set_yscale("log")
     ax.set_xlabel(xlabel)
     ax.set_ylabel(ylabel)
     ax.grid(True, which="both", alpha=0.3)
-    if legend_size is not None:
+    if legend_size is not None and legend_below:
+        ax.legend(fontsize=legend_size, loc="upper center", bbox_to_anchor=(0.5, -0.17), ncol=2, frameon=False)
+    elif legend_size is not None:
         ax.legend(fontsize=legend_size)
     if title:
         ax.set_title(title)
@@ -158,7 +164,7 @@ def error_bands(s: np.ndarray, bands: Mapping[str, np.ndarray], title: str, stem
         ax = axes[0, j]
         for name, band in bands.items():
             low, median, high = (np.clip(band[k, :, j], FLOOR, None) for k in range(3))
-            (line,) = ax.plot(s, median, label=f"{name} (median)")
+            (line,) = ax.plot(s, median, color=colour_of(name), label=f"{name} (median)")
             ax.fill_between(s, low, high, alpha=0.25, color=line.get_color(), label=f"{name} (5-95%)")
         _log_axes(ax, "$s$ on the diagonal $x_1 = x_2 = s$", f"$|\\hat T_{j + 1} - T_{j + 1}|$", legend_size=None)
     figure.suptitle(title)
@@ -172,6 +178,37 @@ def error_bands(s: np.ndarray, bands: Mapping[str, np.ndarray], title: str, stem
 
 
 STYLES = (("-", "o"), ("--", "s"), (":", "^"), ("-.", "D"), ((0, (5, 1, 1, 1)), "v"), ((0, (1, 2)), "x"))
+# one colour per method in every figure, by its name or title (tab20: 20 colours, then the name's hash)
+PALETTE = tuple(plt.get_cmap("tab20").colors[0::2] + plt.get_cmap("tab20").colors[1::2])
+KNOWN_METHODS = (
+    "PINN greedy",
+    "PINN entire domain",
+    "PINN black-box (greedy)",
+    "power series",
+    "KKL regression",
+    "KKL regression (Adam)",
+    "PINN Adam",
+    "polynomial collocation",
+    "random-feature collocation",
+    "the exact $T$",
+    "analytic $T^{-1}$",
+    "EKF",
+    "UKF",
+)  # the built-in solvers' titles, and the observer's other estimators
+
+
+def colour_of(label: str) -> tuple[float, float, float]:
+    """A method's colour in every figure: a built-in's by its place in KNOWN_METHODS (the longest one the label
+    holds, so "Newton on PINN greedy" and "PINN greedy (median)" are PINN greedy's), any other's from a hash of
+    its label up to " (", the same in every run and figure."""
+    import zlib
+
+    text = str(label)
+    known = [method for method in KNOWN_METHODS if method in text]
+    if known:
+        return PALETTE[KNOWN_METHODS.index(max(known, key=len))]
+    others = len(PALETTE) - len(KNOWN_METHODS)
+    return PALETTE[len(KNOWN_METHODS) + zlib.crc32(text.split(" (")[0].encode()) % others]
 
 
 def observer_errors(
@@ -190,16 +227,21 @@ def observer_errors(
     panels = 2 if deviations else 1
     figure, axes = plt.subplots(1, panels, figsize=(6.4 * panels, 4.2), squeeze=False)
     names = list(dict.fromkeys([*curves, *(deviations or {})]))
-    colours = plt.rcParams["axes.prop_cycle"].by_key()["color"]
 
     def draw(ax, series: Mapping[str, np.ndarray]) -> None:
         for name, values in series.items():
             index = names.index(name)  # one style per map in both panels
             line, marker = STYLES[index % len(STYLES)]
+            values = np.where(np.isnan(values), np.inf, np.asarray(values, dtype=float))
+            steps = np.arange(len(values))
+            diverged = values > CEILING
+            if diverged.any():
+                ax.plot(steps[diverged], np.full(int(diverged.sum()), CEILING), linestyle="none", marker="^",
+                        color=colour_of(name), markersize=5)  # fmt: skip
             ax.plot(
-                np.arange(len(values)),
-                np.clip(values, FLOOR, None),
-                color=colours[index % len(colours)],
+                steps,
+                np.clip(values, FLOOR, CEILING),
+                color=colour_of(name),
                 linestyle=line,
                 marker=marker,
                 markersize=4,
@@ -208,12 +250,16 @@ def observer_errors(
                 label=name,
             )
 
-    floored = any(np.nanmin(v) < FLOOR for v in [*curves.values(), *(deviations or {}).values()] if len(v))
+    every = [np.asarray(v, dtype=float) for v in [*curves.values(), *(deviations or {}).values()] if len(v)]
+    floored = any(np.nanmin(v) < FLOOR for v in every)
+    above = any(np.any(~(v <= CEILING)) for v in every)
     below = f" (below {FLOOR:g}: drawn at it)" if floored else ""
+    if above:
+        below += f" (diverged, above {CEILING:g}: drawn at it, ▲)"
     ax = axes[0, 0]
     draw(ax, curves)
     ax.axhline(threshold, color="grey", linestyle="--", linewidth=0.8, label=f"settled: below {threshold:g}")
-    _log_axes(ax, "step $t$", r"$\|\hat x(t) - x(t)\|_\infty$" + below, title)
+    _log_axes(ax, "step $t$", r"$\|\hat x(t) - x(t)\|_\infty$" + below, title, legend_below=True)
     if deviations:
         ax = axes[0, 1]
         draw(ax, deviations)
@@ -224,6 +270,7 @@ def observer_errors(
             "step $t$",
             r"$\|\hat x(t) - \hat x_{\mathrm{ref}}(t)\|_\infty$" + below,
             f"what each map adds, against the {reference}",
+            legend_below=True,
         )
     figure.tight_layout()
     return save(figure, stem)
@@ -236,24 +283,28 @@ def noise_robustness(
     initial states, the noise levels evenly spaced (0 included), one style per estimator in every panel,
     5th-95th percentile bars over noise seeds."""
     names = list(dict.fromkeys(name for curves in panels.values() for name in curves))
-    colours = plt.rcParams["axes.prop_cycle"].by_key()["color"]
     figure, axes = plt.subplots(1, len(panels), figsize=(6.0 * len(panels), 4.2), squeeze=False, sharey=True)
     offsets = np.linspace(-0.15, 0.15, max(len(names), 1))  # side by side, so that bars do not overlap
-    floored = False
+    floored = ceiled = False
     for ax, (start, curves) in zip(axes[0], panels.items()):
         levels = sorted({float(v) for values in curves.values() for v in values[0]})
         for name, (noise, median, p5, p95) in curves.items():
             index = names.index(name)
             line, marker = STYLES[index % len(STYLES)]
             where = np.array([levels.index(float(v)) for v in noise]) + offsets[index]
-            shown = np.clip(median, FLOOR, None)
+            shown = np.clip(median, FLOOR, CEILING)  # a diverged estimate at the ceiling, marked below
             floored |= bool(np.any(median < FLOOR))
             finite = np.isfinite(median)
+            diverged = ~(np.asarray(median, dtype=float) <= CEILING)
+            if diverged.any():
+                ax.plot(where[diverged], np.full(int(diverged.sum()), CEILING), linestyle="none", marker="^",
+                        color=colour_of(name), markersize=6)  # fmt: skip
+                ceiled |= True
             ax.errorbar(
                 where[finite],
                 shown[finite],
-                yerr=np.abs(np.clip(np.vstack([p5, p95])[:, finite], FLOOR, None) - shown[finite]),
-                color=colours[index % len(colours)],
+                yerr=np.abs(np.clip(np.vstack([p5, p95])[:, finite], FLOOR, CEILING) - shown[finite]),
+                color=colour_of(name),
                 linestyle=line,
                 marker=marker,
                 markersize=5,
@@ -262,8 +313,10 @@ def noise_robustness(
                 label=name,
             )
         ax.set_xticks(range(len(levels)), [f"{v:g}" for v in levels])
-        _log_axes(ax, r"measurement noise $\sigma$", "", start, legend_size=7)
+        _log_axes(ax, r"measurement noise $\sigma$", "", start, legend_size=7, legend_below=True)
     below = f" (below {FLOOR:g}: drawn at it)" if floored else ""
+    if ceiled:
+        below += f" (diverged, above {CEILING:g}: drawn at it, ▲)"
     axes[0, 0].set_ylabel("steady error\n(median over initial states)" + (f"\n{below.strip()}" if below else ""))
     figure.suptitle(title)
     figure.tight_layout()
@@ -290,7 +343,7 @@ def residual_strips(rows, stem: Path) -> list[Path]:
         for position, solver in enumerate(solvers):
             values = np.clip(part.loc[part["solver"] == solver, "residual"].to_numpy(float), FLOOR, None)
             jitter = np.linspace(-0.15, 0.15, len(values)) if len(values) > 1 else np.zeros(1)
-            ax.plot(position + jitter, values, "o", markersize=3, alpha=0.6, color=f"C{position}")
+            ax.plot(position + jitter, values, "o", markersize=3, alpha=0.6, color=colour_of(solver))
             ax.hlines(np.median(values), position - 0.25, position + 0.25, color="black", linewidth=1.5)
         ax.set_xticks(range(len(solvers)), solvers, rotation=20, ha="right", fontsize=8)
         ax.set_yscale("log")
@@ -323,7 +376,7 @@ def time_to_accuracy(rows, stem: Path, ylabel: str, title_of: Mapping[str, str] 
             x_band, y_band = np.percentile(seconds, [5, 95]), np.percentile(error, [5, 95])
             ax.errorbar(
                 x, y, xerr=[[x - x_band[0]], [x_band[1] - x]], yerr=[[y - y_band[0]], [y_band[1] - y]],
-                fmt=markers[index % len(markers)], color=f"C{index}", capsize=3, markersize=6,
+                fmt=markers[index % len(markers)], color=colour_of(solver), capsize=3, markersize=6,
                 label=f"{solver} ({len(error)})",
             )  # fmt: skip
         ax.set_xscale("log")

@@ -238,7 +238,8 @@ def test_a_generated_table_compiles_with_pdflatex(tmp_path):
     _pdflatex_or_skip()
     table = reporting.error_table({"PINN greedy": frame_of([1.0, 2.0, 3.0])})
     body = reporting.to_latex(table, "bp1_errors: median (p5, p95)", "tab:1")
-    document = "\\documentclass{article}\\usepackage{booktabs}\\begin{document}\n" + body + "\n\\end{document}\n"
+    packages = "".join(f"\\usepackage{{{package}}}" for package in reporting.LATEX_PACKAGES)
+    document = f"\\documentclass{{article}}{packages}\\begin{{document}}\n" + body + "\n\\end{document}\n"
     (tmp_path / "t.tex").write_text(document)
     _compiles(tmp_path, "t.tex")
 
@@ -424,17 +425,19 @@ def test_dvc_plots_draws_only_the_intended_plots():
 
 def test_wide_tables_wrap_to_the_text_width_and_angle_brackets_print_as_such(tmp_path):
     # the beside and inverse tables ran off the page, then were shrunk below \small; "x2 <= -0.6" printed as
-    # "x2 ¡= -0.6" in the default font. A table of long text now wraps its text columns in a tabularx
+    # "x2 ¡= -0.6" in the default font. A table of long text wraps its text columns (ragged right, 14em), and a
+    # table still wider than the text scales itself to it (one narrower is left at its size)
     assert reporting.latex_text("a < b > c") == r"a \textless{} b \textgreater{} c"
     frame = pd.DataFrame({"inverse": ["Newton + restarts (3 per axis)", "Newton"], "settled": ["100.0%", "57.1%"]})
     wide = reporting.to_latex(frame.set_index("inverse"), "x <= 1", "tab:w", fit_width=True)
-    assert r"\begin{tabularx}{\linewidth}{Xl}" in wide and wide.count(r"\end{tabularx}") == 1
-    assert r"x \textless{}= 1" in wide and r"\resizebox" not in wide
+    assert r"\begin{tabular}{>{\raggedright\arraybackslash}p{14em}l}" in wide
+    assert r"x \textless{}= 1" in wide and wide.count(reporting.FIT_TO_TEXT) == 1
     numbers = reporting.to_latex(reporting.error_table({"PINN greedy": frame_of([1.0, 2.0, 3.0])}), "t", "tab:n",
                                  fit_width=True)  # fmt: skip
-    assert "tabularx" not in numbers  # nothing to wrap: numbers keep their width
+    assert "p{14em}" not in numbers  # nothing to wrap: numbers keep their width
     _pdflatex_or_skip()
-    document = "\\documentclass{article}\\usepackage{booktabs}\\usepackage{tabularx}\\begin{document}\n"
+    packages = "".join(f"\\usepackage{{{package}}}" for package in reporting.LATEX_PACKAGES)
+    document = f"\\documentclass{{article}}{packages}\\begin{{document}}\n"
     (tmp_path / "w.tex").write_text(document + wide + "\n\\end{document}\n")
     _compiles(tmp_path, "w.tex")
 
@@ -490,3 +493,42 @@ def test_a_long_table_repeats_its_head_on_later_pages_with_a_short_caption():
     first, _, later = latex.partition("\\endfirsthead")
     assert "\\caption{the observer's $T_1$ inverse}" in first and "\\caption[]{(continued)}" in later
     assert "inverse" not in later.partition("\\endhead")[0]  # not the whole caption a second time
+
+
+def test_a_diverged_estimate_is_drawn_at_the_ceiling_and_the_axes_stay_within_a_stated_span(monkeypatch, tmp_path):
+    # Newton on the Adam regression's map diverged (1e179): the y axis spanned 1e-21 to 1e179 and every other
+    # curve was squashed into one line; a diverged value is drawn at figures.CEILING, marked, and no axis spans
+    # more than FLOOR / 10 to CEILING * 10; the legends sit below the axes, over no curve
+    from suite import figures
+
+    captured = []
+    monkeypatch.setattr(figures, "save", lambda figure, stem: captured.append(figure) or [])
+    steps = np.arange(60)
+    curves = {"exact T": 0.5 * 0.8**steps, "diverged map": np.where(steps > 20, 1e179, 0.4 * 0.8**steps),
+              "nan map": np.where(steps > 30, np.nan, 0.3 * 0.8**steps)}  # fmt: skip
+    figures.observer_errors(curves, "t", tmp_path / "o", deviations=curves, reference="exact T")
+    levels = np.array([0.0, 0.01, 0.02])
+    figures.noise_robustness(
+        {"grid": {"a": (levels, np.array([1e-3, 2e-3, 8.6e14]), np.array([1e-4, 1e-3, 1e10]),
+                        np.array([1e-2, 1e-2, 1e16]))}}, "t", tmp_path / "n",
+    )  # fmt: skip
+    assert len(captured) == 2
+    for figure in captured:
+        for ax in figure.axes:
+            low, high = ax.get_ylim()
+            assert figures.FLOOR / 10 <= low < high <= figures.CEILING * 10, (low, high)
+            legend = ax.get_legend()
+            if legend is not None:
+                figure.canvas.draw()
+                renderer = figure.canvas.get_renderer()
+                assert legend.get_window_extent(renderer).y1 <= ax.get_window_extent(renderer).y0 + 1
+        assert any("diverged" in ax.get_ylabel() for ax in figure.axes)
+
+
+def test_a_method_has_one_colour_in_every_figure_and_a_plug_in_a_stable_one():
+    from suite.figures import KNOWN_METHODS, colour_of
+
+    assert colour_of("Newton on PINN greedy") == colour_of("PINN greedy (median)") == colour_of("PINN greedy (400)")
+    assert colour_of("Newton on KKL regression (Adam)") != colour_of("Newton on KKL regression")
+    assert len({colour_of(method) for method in KNOWN_METHODS}) == len(KNOWN_METHODS)
+    assert colour_of("my-method (16)") == colour_of("my-method") not in {colour_of(m) for m in KNOWN_METHODS}
