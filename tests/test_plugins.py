@@ -390,9 +390,8 @@ def test_sync_loads_the_plugins_a_study_names_and_skips_what_it_cannot_find(tmp_
     for source in ("examples/pendulum__polyfit", "fast/bp1__power-series"):
         shutil.copytree(ROOT / "results" / source, own / Path(source).name)
     mixed = obsbench("sync", "--store", str(own), "--tracking-uri", uri, cwd=tmp_path)
-    lines = mixed.stdout.splitlines()
     assert mixed.returncode == 1, mixed.stdout + mixed.stderr
-    (skipped,) = [line for line in lines if line.startswith("skipped")]
+    (skipped,) = [line for line in mixed.stderr.splitlines() if line.startswith("obsbench: skipped")]
     assert "pendulum" in skipped and "--plugin PATH" in skipped
-    assert any(line.startswith("bp1/power-series") for line in lines)
-    assert "1 store file skipped, 1 synced" in mixed.stdout
+    assert any(line.startswith("bp1/power-series") for line in mixed.stdout.splitlines())
+    assert "1 store file skipped, 1 synced" in mixed.stderr

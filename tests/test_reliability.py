@@ -68,7 +68,7 @@ def test_a_sigkilled_run_keeps_what_it_finished_and_the_rerun_completes_it_exact
         time.sleep(0.02)
     process.send_signal(signal.SIGKILL)
     process.wait()
-    kept = pd.read_parquet(path)
+    kept = ResultStore.read_file(path)  # the experiment's file and the chunks appended beside it
     assert 2 <= len(kept) < repeats, "the run finished before it could be killed; give it more work"
     assert kept["repeat"].is_unique
     rerun = subprocess.run(command, cwd=tmp_path, env=environment(), capture_output=True, text=True, timeout=600)

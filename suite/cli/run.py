@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import argparse
 import contextlib
+import sys
 from pathlib import Path
 
 from tqdm.auto import tqdm
@@ -98,15 +99,16 @@ def command_sync(args: argparse.Namespace) -> int:
                 timing = tracker.log(experiment, frame, tracker.begin(experiment, profile), profile=profile)
         except TrackingUnavailable:
             raise
-        except ObsbenchError as error:
+        except ObsbenchError as error:  # a plug-in not loaded, a damaged file: the others are synced
             skipped.append(path)
-            bar.write(f"skipped {path}: {error}")
+            bar.write(f"obsbench: skipped {path}: {error}", file=sys.stderr)
             continue
         logged = timing["children_logged"]
         bar.write(f"{experiment.label} ({profile}): {count(len(frame), 'repeat')}, {logged} newly logged")
     if skipped:
-        print(f"{count(len(skipped), 'store file')} skipped, {len(files) - len(skipped)} synced: load the plug-ins "
-              "they name (--plugin PATH) and run sync again")  # fmt: skip
+        print(f"obsbench: {count(len(skipped), 'store file')} skipped, {len(files) - len(skipped)} synced; each skip "
+              "above says why and what to do, then run sync again (what is logged is not logged twice)",
+              file=sys.stderr)  # fmt: skip
         return 1
     return 0
 
