@@ -135,7 +135,8 @@ def main() -> None:
         "2-core x86_64 machine, one core). Budget per stage: LM and full-batch Adam iterations (learning rate 1e-2 "
         "decaying exponentially to 1e-4 over each stage), or epochs of the mini-batch recipe (inputs and outputs "
         "standardised, mini-batches of 64 rows, cosine schedule from 1e-2 to 1e-4, early stopping after 50 epochs "
-        "without a better validation loss, the best iterate kept)."
+        "without a better validation loss, the best iterate kept); its median loss is its own, in the recipe's "
+        "standardised variables on its training split, not comparable with the other rows'."
     )
     (args.out / "lm_vs_adam.tex").write_text(reporting.to_latex(shown, caption, "ours:lm-vs-adam", fit_width=True))
     (args.out / "lm_vs_adam.md").write_text(reporting.to_markdown(shown, caption) + "\n")
