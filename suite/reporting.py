@@ -197,7 +197,9 @@ def to_latex(
                             **placement)  # fmt: skip
     if longtable:  # the head repeated on every later page says "(continued)", not the whole caption again
         latex = latex.replace(f"\\caption[]{{{latex_math_text(caption)}}}", "\\caption[]{(continued)}", 1)
-        return f"{{\\footnotesize\\setlength{{\\tabcolsep}}{{3pt}}\n{latex}}}\n"  # its columns, narrower
+        # its columns narrower, its caption as wide as the text (longtable's own default is 4 in)
+        sizes = "\\footnotesize\\setlength{\\tabcolsep}{3pt}\\setlength{\\LTcapwidth}{\\linewidth}"
+        return f"{{{sizes}\n{latex}}}\n"
     begin = f"\\begin{{tabular}}{{{columns}}}"
     latex = latex.replace(begin, f"{FIT_TO_TEXT}\n{begin}", 1)
     head, _, tail = latex.rpartition("\\end{tabular}")  # the table's own, after every cell's

@@ -571,7 +571,8 @@ def _inverse_table(frame: pd.DataFrame, profile: Profile, out: Path, markdown: l
         + "µs per step: CPU time of the inverse per step and trajectory, on the machine that ran the stage."
     )
     # a longtable (forty rows and a long caption are more than a page); the map's and the inverse's names wrap
-    columns = "lp{2.1cm}p{2.0cm}" + "l" * len(table.columns)
+    wrap = "\\raggedright\\arraybackslash"
+    columns = f"l>{{{wrap}}}p{{2.1cm}}>{{{wrap}}}p{{2.0cm}}" + "l" * len(table.columns)
     (out / "observer_inverses.tex").write_text(
         reporting.to_latex(table, caption, "ours:observer-inverses", columns, longtable=True)
     )
