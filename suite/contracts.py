@@ -396,9 +396,11 @@ _PROBE = (
 )
 
 
-def probe_plugin_files(sources: PluginSources, timeout: float | None = None) -> tuple[PluginSources, list[str]]:
+def probe_plugin_files(
+    sources: PluginSources, timeout: float | None = None
+) -> tuple[PluginSources, list[tuple[str, str]]]:
     """Each plug-in file of ``sources`` imported alone in a child process with a time limit: the sources without
-    the files that end the process or hang there, and one sentence per such file (how it died: exit status,
+    the files that end the process or hang there, and (file, sentence) per such file (how it died: exit status,
     signal, or still importing after ``timeout`` s, default IMPORT_TIMEOUT_S). A file that merely raises stays
     (its own check reports it)."""
     import signal
@@ -418,8 +420,8 @@ def probe_plugin_files(sources: PluginSources, timeout: float | None = None) -> 
                 done = subprocess.run([sys.executable, "-c", _PROBE, str(file)], capture_output=True, timeout=timeout,
                                       cwd=Path.cwd())  # fmt: skip
             except subprocess.TimeoutExpired:
-                failures.append(f"{file}: still importing after {timeout:g} s in a process of its own (an endless "
-                                "loop or a blocking call at import?); left out of the checks")  # fmt: skip
+                failures.append((str(file), f"still importing after {timeout:g} s in a process of its own (an "
+                                 "endless loop or a blocking call at import?); left out of the checks"))  # fmt: skip
                 continue
             if done.returncode in (0, 3):
                 kept.append(str(file))
@@ -430,7 +432,7 @@ def probe_plugin_files(sources: PluginSources, timeout: float | None = None) -> 
                 how = f"ended the process with exit status {done.returncode} (sys.exit or os._exit at import?)"
             tail = done.stderr.decode(errors="replace").strip().splitlines()[-1:] or [""]
             said = f"; its last words: {tail[0]}" if tail[0] else ""
-            failures.append(f"{file}: importing it {how}{said}; left out of the checks")
+            failures.append((str(file), f"importing it {how}{said}; left out of the checks"))
     return PluginSources(tuple(kept), sources.entry_points), failures
 
 

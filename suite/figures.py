@@ -38,6 +38,21 @@ def _log_axes(ax, xlabel: str, ylabel: str, title: str | None = None, legend_siz
         ax.set_title(title)
 
 
+def _mark_diverged(ax, x: np.ndarray, values, colour, markersize: int) -> bool:
+    """Values above CEILING (or NaN) drawn at it with a triangle; whether there were any."""
+    diverged = ~(np.asarray(values, dtype=float) <= CEILING)
+    if diverged.any():
+        ax.plot(x[diverged], np.full(int(diverged.sum()), CEILING), linestyle="none", marker="^", color=colour,
+                markersize=markersize)  # fmt: skip
+    return bool(diverged.any())
+
+
+def _clipped_note(floored: bool, ceiled: bool) -> str:
+    """What an axis label says of the values drawn at FLOOR or CEILING instead of where they are."""
+    note = f" (below {FLOOR:g}: drawn at it)" if floored else ""
+    return note + (f" (diverged, above {CEILING:g}: drawn at it, ▲)" if ceiled else "")
+
+
 def save(figure, stem: Path) -> list[Path]:
     stem.parent.mkdir(parents=True, exist_ok=True)
     paths = [stem.with_suffix(".png"), stem.with_suffix(".pdf")]
@@ -234,10 +249,7 @@ def observer_errors(
             line, marker = STYLES[index % len(STYLES)]
             values = np.where(np.isnan(values), np.inf, np.asarray(values, dtype=float))
             steps = np.arange(len(values))
-            diverged = values > CEILING
-            if diverged.any():
-                ax.plot(steps[diverged], np.full(int(diverged.sum()), CEILING), linestyle="none", marker="^",
-                        color=colour_of(name), markersize=5)  # fmt: skip
+            _mark_diverged(ax, steps, values, colour_of(name), 5)
             ax.plot(
                 steps,
                 np.clip(values, FLOOR, CEILING),
@@ -251,11 +263,7 @@ def observer_errors(
             )
 
     every = [np.asarray(v, dtype=float) for v in [*curves.values(), *(deviations or {}).values()] if len(v)]
-    floored = any(np.nanmin(v) < FLOOR for v in every)
-    above = any(np.any(~(v <= CEILING)) for v in every)
-    below = f" (below {FLOOR:g}: drawn at it)" if floored else ""
-    if above:
-        below += f" (diverged, above {CEILING:g}: drawn at it, ▲)"
+    below = _clipped_note(any(np.nanmin(v) < FLOOR for v in every), any(np.any(~(v <= CEILING)) for v in every))
     ax = axes[0, 0]
     draw(ax, curves)
     ax.axhline(threshold, color="grey", linestyle="--", linewidth=0.8, label=f"settled: below {threshold:g}")
@@ -295,11 +303,7 @@ def noise_robustness(
             shown = np.clip(median, FLOOR, CEILING)  # a diverged estimate at the ceiling, marked below
             floored |= bool(np.any(median < FLOOR))
             finite = np.isfinite(median)
-            diverged = ~(np.asarray(median, dtype=float) <= CEILING)
-            if diverged.any():
-                ax.plot(where[diverged], np.full(int(diverged.sum()), CEILING), linestyle="none", marker="^",
-                        color=colour_of(name), markersize=6)  # fmt: skip
-                ceiled |= True
+            ceiled |= _mark_diverged(ax, where, median, colour_of(name), 6)
             ax.errorbar(
                 where[finite],
                 shown[finite],
@@ -314,9 +318,7 @@ def noise_robustness(
             )
         ax.set_xticks(range(len(levels)), [f"{v:g}" for v in levels])
         _log_axes(ax, r"measurement noise $\sigma$", "", start, legend_size=7, legend_below=True)
-    below = f" (below {FLOOR:g}: drawn at it)" if floored else ""
-    if ceiled:
-        below += f" (diverged, above {CEILING:g}: drawn at it, ▲)"
+    below = _clipped_note(floored, ceiled)
     axes[0, 0].set_ylabel("steady error\n(median over initial states)" + (f"\n{below.strip()}" if below else ""))
     figure.suptitle(title)
     figure.tight_layout()

@@ -228,7 +228,7 @@ def tune(
     optuna.logging.set_verbosity(optuna.logging.WARNING)
     space = spec.space()
     store.mkdir(parents=True, exist_ok=True)
-    storage = f"sqlite:///{(store / 'tuning.db').resolve()}"
+    storage = storage_url(store)
     study = optuna.create_study(study_name=spec.study_name, storage=storage, direction="minimize",
                                 load_if_exists=True)  # fmt: skip
     for trial in study.get_trials(deepcopy=False, states=(optuna.trial.TrialState.RUNNING,)):
@@ -278,15 +278,26 @@ def tune(
                 if failure == "pruned":
                     shown = f"pruned after {len(values)} of {spec.trial_repeats} repeats at {value:.3g}"
                 progress(f"trial {trial.number}: {shown} in {cpu:.1f} s CPU ({used:.0f} of {spec.budget:g} s)")
-    complete = study.get_trials(deepcopy=False, states=(optuna.trial.TrialState.COMPLETE,))
-    if complete:
-        best_trial = min(complete, key=lambda t: (t.value, t.number))
-        best, score = dict(best_trial.user_attrs["settings"]), float(best_trial.value)
-    else:
-        best, score = {}, math.inf
+    best, score = best_settings(study)
     if logger is not None:
         logger.finish(best, score, used)
     return TuneResult(spec, best, score, len(study.get_trials(deepcopy=False)), used, storage)
+
+
+def storage_url(store: Path) -> str:
+    """The Optuna RDB storage of the studies in ``store``."""
+    return f"sqlite:///{(store / 'tuning.db').resolve()}"
+
+
+def best_settings(study) -> tuple[dict[str, str], float]:
+    """The best completed trial's settings and validation score (the earliest of equal ones); ({}, inf) if none."""
+    import optuna
+
+    complete = study.get_trials(deepcopy=False, states=(optuna.trial.TrialState.COMPLETE,))
+    if not complete:
+        return {}, math.inf
+    best = min(complete, key=lambda t: (t.value, t.number))
+    return dict(best.user_attrs["settings"]), float(best.value)
 
 
 def _tell(study, trial, settings: dict, value: float, failure: str, cpu: float, values: list[float]) -> None:
@@ -313,8 +324,7 @@ def log_study(spec: TuneSpec, store: Path, tracking_uri: str | None = None, warn
     trials were logged."""
     import optuna
 
-    storage = f"sqlite:///{(store / 'tuning.db').resolve()}"
-    study = optuna.load_study(study_name=spec.study_name, storage=storage)
+    study = optuna.load_study(study_name=spec.study_name, storage=storage_url(store))
     logger = _TrialLogger(spec, tracking_uri, warn)
     done = logger.logged()
     finished = [
@@ -327,10 +337,9 @@ def log_study(spec: TuneSpec, store: Path, tracking_uri: str | None = None, warn
         failure = trial.user_attrs.get("failure", "pruned" if trial.state == optuna.trial.TrialState.PRUNED else "")
         logger.log(trial.number, trial.user_attrs.get("settings", {}), value, trial.user_attrs.get("cpu_seconds", 0.0),
                    failure)  # fmt: skip
-    complete = study.get_trials(deepcopy=False, states=(optuna.trial.TrialState.COMPLETE,))
-    if complete:
-        best = min(complete, key=lambda t: (t.value, t.number))
-        logger.finish(dict(best.user_attrs["settings"]), float(best.value), _spent(study))
+    best, score = best_settings(study)
+    if best:
+        logger.finish(best, score, _spent(study))
     return len(finished)
 
 

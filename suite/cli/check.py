@@ -20,8 +20,8 @@ def command_check(args: argparse.Namespace) -> int:
     os.environ[ENVIRONMENT_VARIABLE] = os.pathsep.join(sources.paths)
     only = tuple(os.path.abspath(path) for path in args.paths)
     results = []
-    for line in died:
-        result = CheckResult(f"plug-in file {line.split(': ', 1)[0]}", "loads", False, line.split(": ", 1)[1])
+    for file, why in died:
+        result = CheckResult(f"plug-in file {file}", "loads", False, why)
         print(result.line(), flush=True)
         results.append(result)
     for subject, name, check in plugin_checks(sources, builtin=args.builtin, only=only):

@@ -17,6 +17,7 @@ from suite.pipeline import profiles
 from suite.pipeline.profiles import Profile, experiment_for, store_for
 from suite.reporting import count
 from suite.run_options import RunOptions
+from suite.store import ResultStore
 from suite.tracked import run_tracked
 
 # a Dask scheduler's address (tcp://HOST:PORT): every experiment's repeats of the stage go to that cluster instead of
@@ -79,8 +80,8 @@ def _remove_retuned(profile: Profile, experiments: list[tuple[str, str, Experime
     stores are exactly what the verdict reads."""
     kept = {store_for(profile.name, problem, solver).path(experiment).resolve() for problem, solver, experiment
             in experiments}  # fmt: skip
-    for path in sorted(profile.results.rglob("*.parquet")):
-        if path.resolve() not in kept and not path.parent.name.endswith(".chunks"):
+    for path in ResultStore(profile.results).files():
+        if path.resolve() not in kept:
             path.unlink()
             print(f"{path.relative_to(profile.results)}: settings no longer tuned, removed")
 
