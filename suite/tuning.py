@@ -240,7 +240,7 @@ def tune(
         _warm(spec)
     else:
         client.run(_warm, spec)  # every worker, so that no trial there pays for the imports and compiling
-    used, repeated = _spent(study), 0
+    used, repeated = _spent(study), _trailing_duplicates(study)  # a study that ended exhausted stays so
     number = len(study.get_trials(deepcopy=False))
     while used < spec.budget and repeated < EXHAUSTED and number < MAX_TRIALS:
         thresholds = prune_thresholds(study, spec)
@@ -439,6 +439,16 @@ def capped_trial(
     values = [math.inf if v is None else float(v) for v in values]
     # the trial's own CPU (its solve and scoring), not the fork's copy-on-write faults and its exit
     return (math.inf if value is None else float(value)), failure, cpu if spent is None else float(spent), values
+
+
+def _trailing_duplicates(study) -> int:
+    """How many of the study's last trials repeated a finished trial's settings (EXHAUSTED of them end it)."""
+    count = 0
+    for trial in reversed(study.get_trials(deepcopy=False)):
+        if "duplicate_of" not in trial.user_attrs:
+            break
+        count += 1
+    return count
 
 
 def _spent(study) -> float:

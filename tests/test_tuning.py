@@ -210,3 +210,13 @@ def test_a_stored_study_is_logged_to_mlflow_once(tmp_path):
     assert logged == result.trials - duplicates and again == 0
     assert len(parents) == 1 and len(children) == logged
     assert parents[0].data.metrics["best_validation_score"] == pytest.approx(result.score, rel=0, abs=0)
+
+
+def test_a_study_that_ended_exhausted_adds_no_trial_when_resumed(tmp_path):
+    # a one-setting space (the power series' order) is searched long before its budget is spent; every resume
+    # (each rerun of the pipeline's tune stage) once proposed EXHAUSTED more duplicates and ran what was new
+    spec = TuneSpec("bp1", "power-series", budget=30.0, seed=1, trial_repeats=1)
+    first = tune(spec, tmp_path / "exhausted", track=False)
+    again = tune(spec, tmp_path / "exhausted", track=False)
+    assert first.trials < 200 and again.trials == first.trials
+    assert again.best == first.best and again.cpu_seconds == first.cpu_seconds
