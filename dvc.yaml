@@ -237,6 +237,23 @@ stages:
     outs:
       - reports/plots_template.html:
           cache: false
+  cluster-projection:  # the fast profile on P Dask workers, projected from its stores' batch clocks and measured records
+    cmd: bash scripts/pipeline-stage benchmarks/cluster_projection.py --profile fast
+    deps:
+      - benchmarks/cluster_projection.py
+      - benchmarks/harness.py
+      - results/fast
+      - reports/benchmarks/batch_cost.json
+      - reports/benchmarks/compile_cost.json
+      - reports/benchmarks/pipeline_fast.json
+      - suite
+      - solvers
+      - problems
+    outs:
+      - reports/benchmarks/cluster_projection_fast.json:
+          cache: false
+      - reports/benchmarks/cluster_projection_fast.md:
+          cache: false
 plots:  # drawn by `dvc plots show` with .dvc/plots/band.json: the median over repeats, its 5th-95th band, log scale
   - bp1, profile fast, |T1_hat - T1| along the diagonal x1 = x2 = s:
       template: band
@@ -266,3 +283,31 @@ plots:  # drawn by `dvc plots show` with .dvc/plots/band.json: the median over r
         reports/paper/plots/bp2_T1_band.csv: median
       x_label: s
       y_label: "|T1_hat - T1| (median, 5th-95th percentile over repeats)"
+  - bp1, profile fast, |T2_hat - T2| along the diagonal x1 = x2 = s:
+      template: band
+      x: s
+      y:
+        reports/fast/plots/bp1_T2_band.csv: median
+      x_label: s
+      y_label: "|T2_hat - T2| (median, 5th-95th percentile over repeats)"
+  - bp2, profile fast, |T2_hat - T2| along the diagonal x1 = x2 = s:
+      template: band
+      x: s
+      y:
+        reports/fast/plots/bp2_T2_band.csv: median
+      x_label: s
+      y_label: "|T2_hat - T2| (median, 5th-95th percentile over repeats)"
+  - bp1, profile paper, |T2_hat - T2| along the diagonal x1 = x2 = s:
+      template: band
+      x: s
+      y:
+        reports/paper/plots/bp1_T2_band.csv: median
+      x_label: s
+      y_label: "|T2_hat - T2| (median, 5th-95th percentile over repeats)"
+  - bp2, profile paper, |T2_hat - T2| along the diagonal x1 = x2 = s:
+      template: band
+      x: s
+      y:
+        reports/paper/plots/bp2_T2_band.csv: median
+      x_label: s
+      y_label: "|T2_hat - T2| (median, 5th-95th percentile over repeats)"

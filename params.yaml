@@ -7,7 +7,7 @@
 # fast (the default, the README's main job): every table with the paper's repeat counts in about 10 minutes on
 #   2 cores (README, "The fast profile"). Greedy and black-box PINNs with a fixed linear part (the Sylvester
 #   solution) and Chebyshev-Lobatto training nodes, the paper's schedules, budgets read off
-#   benchmarks/time_to_accuracy.py (reports/benchmarks/time_to_accuracy.md): 400 LM iterations per stage on bp1,
+#   reports/benchmarks/time_to_accuracy.md: 400 LM iterations per stage on bp1,
 #   200 on bp2; on bp1 the greedy PINN collocates also at the images within 0.5 of the origin, on 12 nodes per
 #   axis (image_radius, train_points: bp1's Phi maps the box out of itself); on bp2 each repeat trains 2
 #   candidates through the first 5 stages and keeps the one with the lower stage losses
@@ -15,8 +15,8 @@
 #   iterations; on bp1 also a 2x8x8x2 network and the equation collocated at the images within 2 of the origin.
 #   The black-box PINN with exact network Jacobians (jacobian=exact), on bp1 at the images like the greedy one.
 #   Every PINN (and the KKL regression's LM) computes J^T J with the compiled symmetric product inside the
-#   kernel's loop (gram_product: tiled, half the FLOPs of the general product and faster than BLAS's syrk at
-#   these shapes: reports/benchmarks/gram_padding_tiled.md).
+#   kernel's loop (gram_product's default, tiled: half the FLOPs of the general product and faster than BLAS's
+#   syrk at these shapes: reports/benchmarks/gram_padding_tiled.md).
 #   KKL regression (the trajectory-regression family, LM and Adam; README, "Method families"): the field's data
 #   recipe (2000 states in the domain taken back through Phi^-1 until 90% of the pairs are exact to 1e-8, then
 #   simulated forward from z = 0) and the PINNs' fixed linear part; on bp1 the family is not applicable (the pairs'
@@ -24,12 +24,12 @@
 # paper: the paper's repeat counts (400 greedy, 100 for the PINN others; the power series is deterministic).
 #   Iteration budgets per LM run are ours, not the paper's 50000: at 50000 per greedy stage one repeat takes
 #   ~20 min on 2 cores (the paper's MATLAB runs could not reach 50000 either: with forward-difference Jacobians
-#   of 57 parameters an iteration costs ~58 of its 500000 function evaluations; benchmarks/matlab_tolerances.py).
+#   of 57 parameters an iteration costs ~58 of its 500000 function evaluations; reports/benchmarks/matlab_tolerances_*.md).
 #   Greedy gets 2000 per stage on bp1 and 5000 on bp2: of the budgets tried (500, 2000, 5000) the smallest at
 #   which it beats single-domain training by the paper's >= 10x on the median Linf(T1) (reports/pinn_accuracy.md).
 #   gram_product: syrk (the paper's method unchanged, only J^T J's rounding differs:
 #   reports/benchmarks/gram_padding_znver5_paper.md). The black-box PINN takes J by finite differences and forms
-#   J^T J outside the kernel, so it keeps the default.
+#   J^T J outside the kernel.
 #   best_of: each repeat also reported as the lowest training loss of 4 (400 greedy repeats -> 100).
 #   beside: its report also tabulates the fast profile's results beside the paper's method and the paper.
 # quick: the same pipeline on a handful of cheap repeats, a few minutes on 2 cores (CI's test uses it).
@@ -44,21 +44,21 @@ profiles:
       power-series: {repeats: 1, settings: {order: 6}}
       pinn-single:
         repeats: 100
-        settings: {fixed_linear: true, train_grid: lobatto, max_iterations: 1000, gram_product: tiled}
+        settings: {fixed_linear: true, train_grid: lobatto, max_iterations: 1000}
         per_problem: {bp1: {widths: [8, 8], image_radius: 2}}
       pinn-greedy:
         repeats: 400
-        settings: {fixed_linear: true, train_grid: lobatto, max_iterations: 400, gram_product: tiled}
+        settings: {fixed_linear: true, train_grid: lobatto, max_iterations: 400}
         per_problem:
           bp1: {image_radius: 0.5, train_points: 12}
           bp2: {max_iterations: 200, candidates: 2, choose_after: 5}
       pinn-blackbox:
         repeats: 100
-        settings: {jacobian: exact, fixed_linear: true, train_grid: lobatto, max_iterations: 200, gram_product: tiled}
+        settings: {jacobian: exact, fixed_linear: true, train_grid: lobatto, max_iterations: 200}
         per_problem: {bp1: {image_radius: 0.5, train_points: 12}}
       kkl-regression:
         repeats: 100
-        settings: {max_iterations: 600, samples: 2000, horizon: 1, fixed_linear: true, gram_product: tiled}
+        settings: {max_iterations: 600, samples: 2000, horizon: 1, fixed_linear: true}
         per_problem: {bp1: {max_iterations: 100, samples: 500}}
       kkl-regression-adam:
         repeats: 100
@@ -134,19 +134,19 @@ profiles:
       power-series: {repeats: 1, settings: {order: 6}}
       pinn-single:
         repeats: 8
-        settings: {fixed_linear: true, train_grid: lobatto, max_iterations: 300, gram_product: tiled}
+        settings: {fixed_linear: true, train_grid: lobatto, max_iterations: 300}
         per_problem: {tri3: {train_points: 8}}
       pinn-greedy:
         repeats: 8
-        settings: {fixed_linear: true, train_grid: lobatto, max_iterations: 100, gram_product: tiled}
+        settings: {fixed_linear: true, train_grid: lobatto, max_iterations: 100}
         per_problem: {tri3: {train_points: 8}}
       pinn-blackbox:
         repeats: 8
-        settings: {jacobian: exact, fixed_linear: true, train_grid: lobatto, max_iterations: 100, gram_product: tiled}
+        settings: {jacobian: exact, fixed_linear: true, train_grid: lobatto, max_iterations: 100}
         per_problem: {tri3: {train_points: 8}}
       kkl-regression:
         repeats: 8
-        settings: {samples: 2000, horizon: 1, fixed_linear: true, max_iterations: 300, gram_product: tiled}
+        settings: {samples: 2000, horizon: 1, fixed_linear: true, max_iterations: 300}
       kkl-regression-adam:
         repeats: 8
         settings: {samples: 2000, horizon: 1, fixed_linear: true}

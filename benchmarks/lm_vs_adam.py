@@ -57,7 +57,7 @@ def run(problem_name: str, variant: str, budget: int, seeds: list[int]) -> dict:
     return {
         "problem": problem_name,
         "optimizer": variant,
-        "budget_per_stage": budget,
+        "budget per stage": budget,
         "seeds": len(seeds),
         "cpu_s_per_repeat": seconds,
         "loss_evaluations_per_repeat": float(np.mean([s.stats["evaluations"] for s in solutions])),
@@ -119,15 +119,15 @@ def main() -> None:
         (args.out / "lm_vs_adam.json").write_text(json.dumps({"machine": machine, "rows": rows}, indent=2) + "\n")
     shown = frame.assign(
         **{
-            "L_inf(T1) median (p5, p95)": [
+            "Linf(T1) median (p5, p95)": [
                 reporting.format_cell((r.T1_Linf_median, r.T1_Linf_p5, r.T1_Linf_p95)) for r in frame.itertuples()
             ],
             "CPU s per repeat": frame["cpu_s_per_repeat"].map(reporting.format_number),
             "loss evaluations": frame["loss_evaluations_per_repeat"].map(lambda v: f"{v:.0f}"),
             "median loss": frame["median_loss"].map(reporting.format_number),
         }
-    ).set_index(["problem", "optimizer", "budget_per_stage"])[
-        ["CPU s per repeat", "loss evaluations", "median loss", "L_inf(T1) median (p5, p95)"]
+    ).set_index(["problem", "optimizer", "budget per stage"])[
+        ["CPU s per repeat", "loss evaluations", "median loss", "Linf(T1) median (p5, p95)"]
     ]
     caption = (
         f"Levenberg-Marquardt against Adam on the paper's network, loss and greedy schedule ({int(frame['seeds'][0])} "
@@ -138,7 +138,8 @@ def main() -> None:
         "without a better validation loss, the best iterate kept); its median loss is its own, in the recipe's "
         "standardised variables on its training split, not comparable with the other rows'."
     )
-    (args.out / "lm_vs_adam.tex").write_text(reporting.to_latex(shown, caption, "ours:lm-vs-adam", fit_width=True))
+    latex = reporting.to_latex(shown, caption, "ours:lm-vs-adam", fit_width=True, longtable=True)  # 24 rows of 2 lines
+    (args.out / "lm_vs_adam.tex").write_text(latex)
     (args.out / "lm_vs_adam.md").write_text(reporting.to_markdown(shown, caption) + "\n")
     print(shown.to_string())
     plot(frame, args.out)

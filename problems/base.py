@@ -359,8 +359,11 @@ class BlackBoxProblem(ProblemBase):
         return None if self.reference is None else np.asarray(self.reference(np.asarray(x, float)), float)
 
 
-def as_black_box(problem: ModelProblem, *, name: str, description: str) -> BlackBoxProblem:
-    """The same maps behind a numpy simulator interface (no derivatives, no closed forms to solvers)."""
+def as_black_box(problem: ModelProblem, *, name: str = "", description: str = "") -> BlackBoxProblem:
+    """The same maps behind a numpy simulator interface (no derivatives, no closed forms to solvers), named
+    ``<name>-bb`` unless ``name`` is given."""
+    name = name or f"{problem.name}-bb"
+    description = description or f"{problem.name} behind a numpy simulator (black-box form)"
 
     def simulate(x: np.ndarray) -> np.ndarray:
         return problem.evaluate("phi", x)

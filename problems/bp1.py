@@ -56,14 +56,7 @@ BP1 = ModelProblem(
     observer_initial_state=(-0.495, 0.35),  # the paper's Fig. 5d run
     observer_analytic_start=(0.0, 0.0),
     notes="A's eigenvalues are 0.8405 and 0.0595 (the paper prints 0.0515); nearly resonant at degree 4",
-    phi=phi,
-    h=h,
-    b=b,
-    T=T,
-    T_inverse=T_inverse,
-)
+    phi=phi, h=h, b=b, T=T, T_inverse=T_inverse,  # the maps
+)  # fmt: skip
 
-PROBLEMS = (
-    BP1,
-    as_black_box(BP1, name="bp1-bb", description="bp1 behind a numpy simulator (black-box form)"),
-)
+PROBLEMS = (BP1, as_black_box(BP1))

@@ -61,15 +61,7 @@ BP2 = ModelProblem(
     observer_initial_state=(-0.9, -0.1),
     observer_analytic_start=(1.0, -0.4),
     notes="F's eigenvalue 1 lies on the unit circle: admitted by the Siegel-type condition",
-    phi=phi,
-    h=h,
-    b=b,
-    T=T,
-    T_inverse=T_inverse,
-    phi_inverse=phi_inverse,
-)
+    phi=phi, h=h, b=b, T=T, T_inverse=T_inverse, phi_inverse=phi_inverse,  # the maps
+)  # fmt: skip
 
-PROBLEMS = (
-    BP2,
-    as_black_box(BP2, name="bp2-bb", description="bp2 behind a numpy simulator (black-box form)"),
-)
+PROBLEMS = (BP2, as_black_box(BP2))

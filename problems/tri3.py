@@ -50,14 +50,7 @@ TRI3 = ModelProblem(
     A=A,
     domain_lower=-0.45,
     greedy_schedule=(-0.1, -0.2, -0.3, -0.4, -0.45),
-    phi=phi,
-    h=h,
-    b=b,
-    T=T,
-    T_inverse=T_inverse,
-)
+    phi=phi, h=h, b=b, T=T, T_inverse=T_inverse,  # the maps
+)  # fmt: skip
 
-PROBLEMS = (
-    TRI3,
-    as_black_box(TRI3, name="tri3-bb", description="tri3 behind a numpy simulator (black-box form)"),
-)
+PROBLEMS = (TRI3, as_black_box(TRI3))

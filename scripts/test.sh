@@ -6,4 +6,6 @@ cd "$(dirname "$0")/.."
 bash scripts/setup_env.sh test,pipeline
 .venv/bin/ruff check .
 .venv/bin/ruff format --check .
+# no run of 6 or more identical lines (comments, docstrings, imports and signatures aside) in the package
+.venv/bin/pylint --disable=all --enable=duplicate-code --min-similarity-lines=6 --score=n solvers problems suite
 .venv/bin/python -m pytest -q

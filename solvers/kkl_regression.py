@@ -44,24 +44,21 @@ from abc import abstractmethod
 from collections.abc import Mapping
 from dataclasses import dataclass
 from types import MappingProxyType
-from typing import TYPE_CHECKING, ClassVar
+from typing import ClassVar
 
 import numpy as np
 
 from problems.base import ProblemBase
 from solvers.lm_options import LMOptions, LMResult
-from solvers.network import CHUNK, Architecture, as_numpy_map
-from solvers.pinn import PinnSolver, Stage, _memory_bytes
-from solvers.pinn_adam import ADAM_HELP, AdamRecipe, LossRows, PinnAdam, adam, output_scaled, standardised_adam
+from solvers.network import CHUNK, Architecture, as_numpy_map, rms_scale
+from solvers.pinn import LossRows, PinnSolver, Stage, _memory_bytes, changed_settings
+from solvers.pinn_adam import ADAM_HELP, AdamRecipe, PinnAdam, adam, output_scaled, standardised_adam
 from suite.core.box import Box
 from suite.core.errors import ConfigError, require_integer
 from suite.core.grids import training_grid
 from suite.core.lazy import lazy_module
 from suite.core.linearization import linearize, sylvester_solution
 from suite.core.search import Tunable
-
-if TYPE_CHECKING:
-    from solvers.pinn_kernel import PinnLossKernel
 
 torch = lazy_module("torch")  # imported by the first training
 
@@ -72,7 +69,6 @@ MAX_BACKWARD = 64  # steps back at most, for the chosen burn-in and the applicab
 BACKWARD_KEPT = 0.9  # the chosen backward burn-in: the least m at which this fraction of the orbits is exact enough
 COVERAGE_CELLS = 20  # cells per axis of the coverage count
 MAX_BURN_IN = 10_000
-PINN_DEFAULTS = MappingProxyType({"gram_product": "syrk", "gram_row_multiple": 1})
 
 
 @dataclass(frozen=True)
@@ -108,9 +104,6 @@ class TrajectoryRegression(PinnSolver, AdamRecipe):
     optimizer: str = "lm"
     w_jacobian: float = 0.0
     lm: LMOptions = LMOptions(max_iterations=300)  # the regression's budget (benchmarks/families.py), not the PINNs'
-    # J^T J per network by BLAS's symmetric product: torch's batched product rounds a small regression's J^T J
-    # (tens of rows) differently with the chunk's size, which would make a network depend on its batch
-    gram_product: str = "syrk"
 
     accepts: ClassVar[tuple[str, ...]] = ("model", "black-box")
     smoke_settings: ClassVar[Mapping[str, str]] = MappingProxyType(
@@ -204,7 +197,7 @@ class TrajectoryRegression(PinnSolver, AdamRecipe):
                 key
                 for key in PinnAdam.unused_settings
                 if hasattr(lm_defaults, key) and getattr(self.lm, key) != getattr(lm_defaults, key)
-            ] + [key for key in ("gram_product", "gram_row_multiple") if getattr(self, key) != PINN_DEFAULTS[key]]
+            ] + changed_settings(self, ("gram_product", "gram_row_multiple"))
         if changed:
             raise ConfigError(f"{changed[0]} has no effect {self.optimizer_text()}, or leave it out")
 
@@ -395,9 +388,7 @@ class TrajectoryRegression(PinnSolver, AdamRecipe):
     def target_scale(self, problem: ProblemBase) -> np.ndarray:
         """s (n,): each component's RMS of z over the pairs (1 where that is 0), the targets' scale with
         ``scale_targets``; ones without it."""
-        z = self.dataset(problem).z if self.scale_targets else np.zeros((0, problem.n))
-        rms = np.sqrt(np.mean(z**2, axis=0)) if len(z) else np.ones(problem.n)
-        return np.where(rms > 0, rms, 1.0)
+        return rms_scale(self.dataset(problem).z if self.scale_targets else np.zeros((0, problem.n)), problem.n)
 
     def target_jacobian(self, problem: ProblemBase) -> np.ndarray:
         """dT/dx(0) of what the network is trained to: T's, or T / s row by row with ``scale_targets``."""
@@ -424,33 +415,21 @@ class TrajectoryRegression(PinnSolver, AdamRecipe):
             points, images, forcing = data.x, data.x, data.z / self.target_scale(problem)
         return Stage.of(box, points, images, forcing, data.x if self.equation_weight > 0 else None)
 
-    def loss_kernel(self, problem, stage, architecture, dT0, anchor=None) -> PinnLossKernel:
-        from solvers.pinn_kernel import PinnLossKernel
-
-        M = stage.points
+    def loss_rows(self, problem, stage, dT0, anchor=None) -> LossRows:
+        """The regression residual T_hat(x_i) - z_i (A = 0, the pairs as points and images), or with
+        equation_weight > 0 the functional equation on the PINN grid with the pairs as every network's anchors."""
         mixed = self.equation_weight > 0
-        data = self.dataset(problem) if mixed else None
-        targets = None
-        if mixed:  # every network's anchors are the same pairs
-            networks = self.batch_size * self.candidates
-            shared = np.broadcast_to(data.z.T[None], (networks, *data.z.T.shape))
-            targets = torch.as_tensor(np.ascontiguousarray(shared))
-        return PinnLossKernel(
-            architecture,
-            stage.inputs[:M].numpy(),
-            stage.inputs[M : 2 * M].numpy(),
-            stage.forcing.numpy(),
-            np.asarray(problem.A if mixed else np.zeros((problem.n, problem.n)), dtype=np.float64),
-            dT0.numpy(),
-            (math.sqrt(self.equation_weight) if mixed else 1.0, math.sqrt(self.w_origin), math.sqrt(self.w_jacobian)),
-            anchor_points=stage.inputs[stage.anchor_start : stage.anchor_start + stage.anchor_count].numpy()
-            if mixed
-            else None,
-            anchor_targets=targets,
-            anchor_weight=1.0,
-            gram_row_multiple=self.gram_row_multiple,
-            gram_product=self.gram_product,
-        )
+        weights = (math.sqrt(self.equation_weight) if mixed else 1.0, math.sqrt(self.w_origin),
+                   math.sqrt(self.w_jacobian))  # fmt: skip
+        if not mixed:
+            zeros = np.zeros((problem.n, problem.n))
+            return LossRows(*stage.collocation(), stage.forcing.numpy(), zeros, dT0.numpy(), weights)
+        z = self.dataset(problem).z
+        shared = np.broadcast_to(z.T[None], (self.batch_size * self.candidates, *z.T.shape))
+        return LossRows(
+            *stage.collocation(), stage.forcing.numpy(), np.asarray(problem.A, dtype=np.float64), dT0.numpy(),
+            weights, stage.anchor_points(), np.ascontiguousarray(shared), 1.0,
+        )  # fmt: skip
 
     def minimise(self, theta, problem, stage, architecture, dT0, anchor) -> LMResult:
         if self.optimizer == "adam" and self.equation_weight > 0:  # the mix: full-batch Adam on the whole loss
@@ -466,12 +445,8 @@ class TrajectoryRegression(PinnSolver, AdamRecipe):
         the best checkpoint kept) on the regression residual T_hat(x_i) - z_i (the kernel with A = 0 and the
         pairs as points and images); its targets z / s_z with ``scale_targets`` (kkl-regression-adam's default,
         applied to the dataset: ``target_scale``)."""
-        M = stage.points
-        points = stage.inputs[:M].numpy()
-        loss = LossRows(points, points, stage.forcing.numpy(), np.zeros((problem.n, problem.n)), dT0.numpy(),
-                        (1.0, math.sqrt(self.w_origin), math.sqrt(self.w_jacobian)))  # fmt: skip
-        return standardised_adam(architecture, theta.numpy(), loss, self.adam_options(), self.epoch_options(),
-                                 self.data_seed)  # fmt: skip
+        return standardised_adam(architecture, theta.numpy(), self.loss_rows(problem, stage, dT0),
+                                 self.adam_options(), self.epoch_options(), self.data_seed)  # fmt: skip
 
     def diagnosis(self, problem: ProblemBase, solutions) -> str | None:
         """What limits the maps: the data, where its pairs are inexact or miss much of the domain (shown by

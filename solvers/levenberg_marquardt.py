@@ -99,55 +99,19 @@ def levenberg_marquardt(
     sampled = np.zeros(options.max_iterations + 1, dtype=bool)
     sampled[curve_iterations(options.max_iterations)] = True
     curve = [(np.arange(S), np.zeros(S, dtype=np.int64), loss.copy())]
+    # the compiled loops' arguments, grouped: per-problem state, counters, damping rule, stopping rule, buffers
+    state = (theta, loss, gradient, normal, damping, growth, scale)
+    counters = (iterations, evaluations, reason)
+    rule = (scaling, nielsen, options.damping_up, options.damping_down, options.damping_max)
+    stops = (options.gtol, options.xtol, options.ftol, options.max_iterations, options.max_evaluations)
+    buffers = (proposed, trial, step)
     while True:
-        count = _propose(
-            theta,
-            gradient,
-            normal,
-            damping,
-            growth,
-            scale,
-            scaling,
-            nielsen,
-            options.damping_up,
-            options.damping_max,
-            options.gtol,
-            reason,
-            proposed,
-            trial,
-            step,
-        )
+        count = _propose(state, counters, rule, stops, buffers)
         if count == 0:
             break
         rows = proposed[:count]
         r, g, N = linearise(torch.as_tensor(trial[:count]), torch.as_tensor(rows))
-        _update(
-            rows,
-            trial,
-            step,
-            r.numpy(),
-            g.numpy(),
-            N.numpy(),
-            theta,
-            loss,
-            gradient,
-            normal,
-            damping,
-            growth,
-            scale,
-            scaling,
-            nielsen,
-            options.damping_up,
-            options.damping_down,
-            options.damping_max,
-            options.xtol,
-            options.ftol,
-            options.max_iterations,
-            options.max_evaluations,
-            iterations,
-            evaluations,
-            reason,
-        )
+        _update(rows, r.numpy(), g.numpy(), N.numpy(), state, counters, rule, stops, buffers)
         done = iterations[rows]
         kept = sampled[np.minimum(done, options.max_iterations)]
         if kept.any():
@@ -227,25 +191,14 @@ def triangular_solves(L, gradient, y, step) -> None:
 
 
 @njit(cache=True, fastmath=False, error_model="numpy")
-def _propose(
-    theta,
-    gradient,
-    normal,
-    damping,
-    growth,
-    scale,
-    scaling,
-    nielsen,
-    damping_up,
-    damping_max,
-    gtol,
-    reason,
-    proposed,
-    trial,
-    step,
-):
+def _propose(state, counters, rule, stops, buffers):
     """For every running problem: the gradient test, then the damped step (the damping raised until the damped
     matrix is positive definite) and its trial point, compacted into proposed/trial/step. Returns how many."""
+    theta, _, gradient, normal, damping, growth, scale = state
+    reason = counters[2]
+    scaling, nielsen, damping_up, _, damping_max = rule
+    gtol = stops[0]
+    proposed, trial, step = buffers
     S, P = theta.shape
     U = np.empty((P, P))
     y = np.empty(P)
@@ -285,36 +238,15 @@ def _propose(
 
 
 @njit(cache=True, fastmath=False, error_model="numpy")
-def _update(
-    rows,
-    trial,
-    step,
-    r,
-    g,
-    N,
-    theta,
-    loss,
-    gradient,
-    normal,
-    damping,
-    growth,
-    scale,
-    scaling,
-    nielsen,
-    damping_up,
-    damping_down,
-    damping_max,
-    xtol,
-    ftol,
-    max_iterations,
-    max_evaluations,
-    iterations,
-    evaluations,
-    reason,
-):
+def _update(rows, r, g, N, state, counters, rule, stops, buffers):
     """Accept or reject each proposed step, update its damping (multiplicative, or Nielsen's gain-ratio rule)
     and its stopping, in the order: function tolerance (accepted), damping limit (rejected), step tolerance,
     iteration budget, evaluation budget."""
+    theta, loss, gradient, normal, damping, growth, scale = state
+    iterations, evaluations, reason = counters
+    scaling, nielsen, damping_up, damping_down, damping_max = rule
+    _, xtol, ftol, max_iterations, max_evaluations = stops
+    trial, step = buffers[1], buffers[2]
     P = theta.shape[1]
     R = r.shape[1]
     root_eps = np.sqrt(EPS)

@@ -25,6 +25,13 @@ GRAM_PRODUCTS = ("bmm", "syrk", "tiled")
 CHUNK = 16
 
 
+def rms_scale(values: np.ndarray, n: int) -> np.ndarray:
+    """Each column's root mean square over the rows of ``values`` (N, n), 1 where that is 0 or N = 0: the scale
+    that standardises a variable about the origin."""
+    rms = np.sqrt(np.mean(values**2, axis=0)) if len(values) else np.ones(n)
+    return np.where(rms > 0, rms, 1.0)
+
+
 def batch_invariant(function: Callable[[torch.Tensor], torch.Tensor]) -> Callable[[torch.Tensor], torch.Tensor]:
     """Apply a transcendental element-wise function so that each network's values do not depend on its batch.
 

@@ -79,6 +79,40 @@ class Stage:
             blocks += [anchors, np.zeros(((-count) % INVARIANT_BLOCK, n))]
         return cls(box, torch.as_tensor(np.vstack(blocks)), torch.as_tensor(forcing), len(points), start, count)
 
+    def collocation(self) -> tuple[np.ndarray, np.ndarray]:
+        """The points and their images, as arrays into ``inputs``."""
+        M = self.points
+        return self.inputs[:M].numpy(), self.inputs[M : 2 * M].numpy()
+
+    def anchor_points(self) -> np.ndarray:
+        return self.inputs[self.anchor_start : self.anchor_start + self.anchor_count].numpy()
+
+
+@dataclass(frozen=True)
+class LossRows:
+    """The rows of a stage's loss, T_hat(images) - A T_hat(points) - forcing, with the pins at 0 (dT_hat/dx(0) =
+    dT0) and the anchors' targets (S, n, K), each part weighted as the compiled kernel weighs it."""
+
+    points: np.ndarray
+    images: np.ndarray
+    forcing: np.ndarray
+    A: np.ndarray
+    dT0: np.ndarray
+    weights: tuple[float, float, float]  # the square roots of the equation's, T_hat(0)'s and dT_hat/dx(0)'s
+    anchor_points: np.ndarray | None = None
+    anchor_targets: np.ndarray | None = None
+    anchor_weight: float = 0.0
+
+    def kernel(self, architecture: Architecture, **products) -> PinnLossKernel:
+        """The compiled kernel of these rows (``products``: its gram_product and gram_row_multiple)."""
+        from solvers.pinn_kernel import PinnLossKernel
+
+        targets = None if self.anchor_targets is None else torch.as_tensor(self.anchor_targets)
+        return PinnLossKernel(
+            architecture, self.points, self.images, self.forcing, self.A, self.dT0, self.weights,
+            anchor_points=self.anchor_points, anchor_targets=targets, anchor_weight=self.anchor_weight, **products,
+        )  # fmt: skip
+
 
 @dataclass(frozen=True)
 class Anchor:
@@ -134,7 +168,7 @@ class PinnSolver(Solver):
     # how J^T J is computed (solvers/pinn_kernel.py, GRAM_PRODUCTS): "bmm" torch's general batched product, "syrk"
     # BLAS's symmetric product per network (half the FLOPs), "tiled" the compiled symmetric product in the kernel's
     # loop (half the FLOPs, no BLAS call). The value of J^T J is the same, its rounding is not
-    gram_product: str = "bmm"
+    gram_product: str = "tiled"
 
     stochastic: ClassVar[bool] = True
     option_help: ClassVar[Mapping[str, str]] = MappingProxyType(
@@ -379,33 +413,19 @@ class PinnSolver(Solver):
             return from_jacobian(self.jacobian_function(problem, stage, architecture, dT0, anchor))
         return self.loss_kernel(problem, stage, architecture, dT0, anchor).residual_and_normal_equations
 
-    def loss_kernel(
-        self,
-        problem: ProblemBase,
-        stage: Stage,
-        architecture: Architecture,
-        dT0: torch.Tensor,
-        anchor: Anchor | None = None,
-    ) -> PinnLossKernel:
-        from solvers.pinn_kernel import PinnLossKernel
-
-        M = stage.points
+    def loss_rows(self, problem: ProblemBase, stage: Stage, dT0: torch.Tensor, anchor: Anchor | None = None):
+        """The stage's loss: the functional equation at its points, the pins at 0, the anchors (if any)."""
         anchored = anchor is not None and stage.anchor_count > 0
-        start, count = stage.anchor_start, stage.anchor_count
-        return PinnLossKernel(
-            architecture,
-            stage.inputs[:M].numpy(),
-            stage.inputs[M : 2 * M].numpy(),
-            stage.forcing.numpy(),
-            np.asarray(problem.A, dtype=np.float64),
-            dT0.numpy(),
-            tuple(float(np.sqrt(w)) for w in (self.w_equation, self.w_origin, self.w_jacobian)),
-            anchor_points=stage.inputs[start : start + count].numpy() if anchored else None,
-            anchor_targets=anchor.targets if anchored else None,
-            anchor_weight=float(np.sqrt(self.anchor_weight)),
-            gram_row_multiple=self.gram_row_multiple,
-            gram_product=self.gram_product,
-        )
+        return LossRows(
+            *stage.collocation(), stage.forcing.numpy(), np.asarray(problem.A, dtype=np.float64), dT0.numpy(),
+            tuple(math.sqrt(w) for w in (self.w_equation, self.w_origin, self.w_jacobian)),
+            stage.anchor_points() if anchored else None, anchor.targets.numpy() if anchored else None,
+            math.sqrt(self.anchor_weight),
+        )  # fmt: skip
+
+    def loss_kernel(self, problem, stage, architecture, dT0, anchor=None) -> PinnLossKernel:  # residual_function's
+        rows = self.loss_rows(problem, stage, dT0, anchor)
+        return rows.kernel(architecture, gram_row_multiple=self.gram_row_multiple, gram_product=self.gram_product)
 
     # -- training -------------------------------------------------------------------------------
     def minimise(
@@ -453,8 +473,7 @@ class PinnSolver(Solver):
             anchor = None
             if anchored:
                 # continuation with memory: keep T_hat near the previous stage's T_hat on the previous grid
-                points = stage.inputs[stage.anchor_start : stage.anchor_start + stage.anchor_count]
-                anchor = Anchor(network_outputs(architecture, theta, points))
+                anchor = Anchor(network_outputs(architecture, theta, torch.as_tensor(stage.anchor_points())))
             result = self.for_stage(index).minimise(theta, problem, stage, architecture, dT0, anchor)
             theta = torch.as_tensor(result.theta)
             previous = box
@@ -520,6 +539,12 @@ class PinnSolver(Solver):
                     )
                 )
         return solutions
+
+
+def changed_settings(settings, names: Sequence[str]) -> list[str]:
+    """Those of the fields ``names`` of the dataclass ``settings`` whose value differs from its class's default."""
+    defaults = {f.name: f.default for f in dataclasses.fields(settings)}
+    return [name for name in names if getattr(settings, name) != defaults[name]]
 
 
 def _choose_candidates(theta: torch.Tensor, stats: list[dict], k: int) -> tuple[torch.Tensor, list[dict]]:

@@ -3,7 +3,8 @@
 The same network, loss (residuals and exact gradient J^T r from the compiled kernel, ``solvers.pinn_kernel``)
 and schedules as the LM solvers: ``schedule_of="greedy"`` trains over the problem's nested domains,
 ``"single"`` on the whole domain at once. Each stage is trained in the public codes' recipe (``standardised_adam``,
-after learn_observe_KKL's ``Learner``, which metakkl and HyperKKL follow): inputs and outputs standardised, Adam on
+after learn_observe_KKL's ``Learner``; HyperKKL's ``train.py`` does the same, with warmup and gradient clipping
+besides): inputs and outputs standardised, Adam on
 mini-batches of the stage's collocation rows (its points and, greedy, its anchor points) over ``epochs``, a cosine
 or reduce-on-plateau schedule, early stopping on a held-out split with the best iterate kept. ``full_batch=true``
 is the earlier baseline instead: ``max_iterations`` full-batch steps (``torch.optim.Adam``) from fresh moments,
@@ -25,8 +26,8 @@ import numpy as np
 
 from problems.base import ProblemBase
 from solvers.lm_options import LMOptions, LMResult, StopReason
-from solvers.network import Architecture
-from solvers.pinn import PinnSolver
+from solvers.network import Architecture, rms_scale
+from solvers.pinn import LossRows, PinnSolver
 from suite.core.box import Box
 from suite.core.errors import ConfigError, require_integer
 from suite.core.lazy import lazy_module
@@ -56,11 +57,11 @@ class EpochOptions:
     epochs (or halved after patience // 2 epochs without a better validation loss, ``plateau``), and early
     stopping after ``patience`` epochs without one, keeping the best validation iterate."""
 
-    epochs: int = 200
-    minibatch: int = 64
-    lr_schedule: str = "cosine"
-    patience: int = 20
-    validation_fraction: float = 0.1
+    epochs: int
+    minibatch: int
+    lr_schedule: str
+    patience: int
+    validation_fraction: float
 
 
 ADAM_HELP = MappingProxyType(
@@ -197,19 +198,10 @@ class PinnAdam(PinnSolver, AdamRecipe):
         if self.full_batch:
             kernel = self.loss_kernel(problem, stage, architecture, dT0, anchor)
             return adam(kernel, theta, self.lm.max_iterations, self.adam_options())
-        M, start, count = stage.points, stage.anchor_start, stage.anchor_count
-        anchored = anchor is not None and count > 0
-        points = stage.inputs[:M].numpy()
-        # the outputs' scale: T's linearisation's RMS over the stage's points, per component
-        output = np.sqrt(np.mean((points @ dT0.numpy().T) ** 2, axis=0)) if M else np.ones(problem.n)
-        rows = LossRows(
-            points, stage.inputs[M : 2 * M].numpy(), stage.forcing.numpy(), np.asarray(problem.A, dtype=np.float64),
-            dT0.numpy(), tuple(math.sqrt(w) for w in (self.w_equation, self.w_origin, self.w_jacobian)),
-            stage.inputs[start : start + count].numpy() if anchored else None,
-            anchor.targets.numpy() if anchored else None, math.sqrt(self.anchor_weight),
-        )  # fmt: skip
+        rows = self.loss_rows(problem, stage, dT0, anchor)
+        output = rms_scale(rows.points @ rows.dT0.T, problem.n)  # the outputs' scale: T's linearisation's RMS
         return standardised_adam(architecture, theta.numpy(), rows, self.adam_options(), self.epoch_options(),
-                                 self.batch_seed, output_scale=np.where(output > 0, output, 1.0))  # fmt: skip
+                                 self.batch_seed, output_scale=output)  # fmt: skip
 
 
 def first_layer_scaled(architecture: Architecture, theta: np.ndarray, scale: np.ndarray) -> np.ndarray:
@@ -233,22 +225,6 @@ def output_scaled(architecture: Architecture, theta: np.ndarray, scale: np.ndarr
     return theta
 
 
-@dataclass(frozen=True)
-class LossRows:
-    """The rows of a stage's loss, T_hat(images) - A T_hat(points) - forcing, with the pins at 0 (dT_hat/dx(0) =
-    dT0) and the anchors' targets (S, n, K), each part weighted as the compiled kernel weighs it."""
-
-    points: np.ndarray
-    images: np.ndarray
-    forcing: np.ndarray
-    A: np.ndarray
-    dT0: np.ndarray
-    weights: tuple[float, float, float]  # the equation's, T_hat(0)'s and dT_hat/dx(0)'s
-    anchor_points: np.ndarray | None = None
-    anchor_targets: np.ndarray | None = None
-    anchor_weight: float = 0.0
-
-
 def standardised_adam(architecture: Architecture, theta: np.ndarray, loss: LossRows, adam_options: AdamOptions,
                       epochs: EpochOptions, seed: int, output_scale: np.ndarray | None = None) -> LMResult:  # fmt: skip
     """``minibatch_adam`` on the ``loss`` in standardised variables, the public codes' recipe: the network sees x / s_x
@@ -258,12 +234,9 @@ def standardised_adam(architecture: Architecture, theta: np.ndarray, loss: LossR
     sample of the loss's rows: its points and its anchor points. The networks ``theta`` (S, P) of
     ``architecture`` go in and come out in the original variables (first layer times s_x, last layer times
     s_T and back)."""
-    from solvers.pinn_kernel import PinnLossKernel
-
     points, images, forcing, A, dT0 = loss.points, loss.images, loss.forcing, loss.A, loss.dT0
     n, M = architecture.n, len(points)
-    scale = np.sqrt(np.mean(points**2, axis=0)) if M else np.ones(n)
-    scale = np.where(scale > 0, scale, 1.0)
+    scale = rms_scale(points, n)
     out = np.ones(n) if output_scale is None else np.asarray(output_scale, dtype=np.float64)
     linear = architecture.linear
     if linear is not None:
@@ -275,14 +248,13 @@ def standardised_adam(architecture: Architecture, theta: np.ndarray, loss: LossR
     anchors = np.zeros((0, n)) if loss.anchor_points is None else loss.anchor_points / scale
     targets = None if loss.anchor_targets is None else loss.anchor_targets / out[None, :, None]
 
-    def kernel_of(rows: np.ndarray) -> PinnLossKernel:
+    def kernel_of(rows: np.ndarray):
         at, held = rows[rows < M], rows[rows >= M] - M
-        return PinnLossKernel(
-            scaled, scaled_points[at], scaled_images[at], scaled_forcing[at], scaled_A, target, loss.weights,
-            anchor_points=anchors[held] if len(held) else None,
-            anchor_targets=torch.as_tensor(np.ascontiguousarray(targets[:, :, held])) if len(held) else None,
-            anchor_weight=loss.anchor_weight, gram_product="bmm",
-        )  # fmt: skip
+        return LossRows(
+            scaled_points[at], scaled_images[at], scaled_forcing[at], scaled_A, target, loss.weights,
+            anchors[held] if len(held) else None, np.ascontiguousarray(targets[:, :, held]) if len(held) else None,
+            loss.anchor_weight,
+        ).kernel(scaled, gram_product="bmm")  # fmt: skip
 
     start = output_scaled(architecture, first_layer_scaled(architecture, theta, scale), 1 / out)
     result = minibatch_adam(kernel_of, M + len(anchors), start, adam_options, epochs, seed)

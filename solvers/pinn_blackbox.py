@@ -14,7 +14,7 @@ from types import MappingProxyType
 from typing import ClassVar
 
 from problems.base import ProblemBase
-from solvers.pinn import PinnSolver
+from solvers.pinn import PinnSolver, changed_settings
 from suite.core.box import Box
 from suite.core.errors import ConfigError
 from suite.core.search import Tunable
@@ -43,13 +43,13 @@ class PinnBlackBox(PinnSolver):
             raise ConfigError(f"jacobian must be one of {', '.join(JACOBIANS)}; got {self.jacobian!r}")
         # J^T J of a finite-difference Jacobian is formed outside the kernel these two settings choose the
         # product of: they would enter the results' settings and change nothing
-        ignored = {"gram_product": (self.gram_product, "bmm"), "gram_row_multiple": (self.gram_row_multiple, 1)}
-        for key, (value, default) in ignored.items():
-            if self.finite_difference_jacobian() and value != default:
-                raise ConfigError(
-                    f"{key}={value} has no effect with jacobian=finite-difference (its J^T J is formed outside "
-                    f"the PINN kernel): leave {key} at {default!r} or set jacobian=exact"
-                )
+        changed = changed_settings(self, ("gram_product", "gram_row_multiple"))
+        if self.finite_difference_jacobian() and changed:
+            key = changed[0]
+            raise ConfigError(
+                f"{key}={getattr(self, key)} has no effect with jacobian=finite-difference (its J^T J is formed "
+                f"outside the PINN kernel): leave {key} out or set jacobian=exact"
+            )
 
     def finite_difference_jacobian(self) -> bool:
         return self.jacobian == "finite-difference"

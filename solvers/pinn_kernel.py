@@ -575,7 +575,7 @@ class PinnLossKernel:
         anchor_targets: torch.Tensor | None = None,
         anchor_weight: float = 0.0,
         gram_row_multiple: int = 1,
-        gram_product: str = "bmm",
+        gram_product: str = "tiled",
     ) -> None:
         n = architecture.n
         self.sizes, self.offsets, self.code, self.linear = _layout(architecture)

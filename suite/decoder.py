@@ -21,8 +21,7 @@ import torch
 
 from solvers.levenberg_marquardt import LMOptions, levenberg_marquardt
 from solvers.network import Architecture, NetworkMap
-from solvers.pinn import single_threaded
-from solvers.pinn_kernel import PinnLossKernel
+from solvers.pinn import LossRows, single_threaded
 from suite.core.box import Box
 from suite.core.errors import ConfigError
 from suite.core.grids import box_grid, lobatto_nodes
@@ -75,16 +74,7 @@ def fit_decoder(
     architecture = Architecture(n, options.widths, "sigmoid", tuple(map(tuple, linear)))
     if len(z) * n < architecture.parameter_count:
         raise ConfigError(f"{len(z)} pairs are too few for a decoder of {architecture.parameter_count} parameters")
-    kernel = PinnLossKernel(
-        architecture,
-        z,
-        z,
-        x,
-        np.zeros((n, n)),
-        linear,
-        (1.0, 1.0, 0.0),
-        gram_product="syrk",
-    )
+    kernel = LossRows(z, z, x, np.zeros((n, n)), linear, (1.0, 1.0, 0.0)).kernel(architecture)
     theta = torch.as_tensor(architecture.initial_parameters(options.seed, "glorot")[None])
     with single_threaded():
         result = levenberg_marquardt(

@@ -115,18 +115,26 @@ def error_maps(
     finite = stacked[np.isfinite(stacked)]
     top = max(float(finite.max()) if len(finite) else 1.0, FLOOR * 10)
     norm = LogNorm(vmin=max(FLOOR, top * 1e-8), vmax=top)
+    clipped = False
     for r, name in enumerate(rows):
         for j in range(n):
             ax = axes[r, j]
-            x1, x2, shown = grid_image(points, np.clip(np.abs(errors[name][:, j]), norm.vmin, None))
+            values = np.abs(errors[name][:, j])
+            clipped |= bool(np.any(values < norm.vmin))
+            x1, x2, shown = grid_image(points, np.clip(values, norm.vmin, None))
             mesh = ax.pcolormesh(x1, x2, shown, norm=norm, cmap="magma", shading="nearest", rasterized=True)
             ax.set_title(f"{name}: ${quantity.format(j=j + 1)}$", fontsize=9)
+            if np.all(values[np.isfinite(values)] < norm.vmin):  # a solid panel: say what it hides
+                ax.text(0.5, 0.5, f"all below the scale\n(max {np.nanmax(values):.1e})", transform=ax.transAxes,
+                        ha="center", va="center", color="white", fontsize=8)  # fmt: skip
             ax.set_xlabel("$x_1$")
             ax.set_ylabel("$x_2$")
             ax.label_outer()  # the axes are shared: labels on the bottom row and the left column only
     # every panel shares one colour scale (the norm above), so one colour bar reads them all and the panels
     # compare at a glance (a bar per panel drew the same scale 12 times and cost most of the figure's time)
-    figure.colorbar(mesh, ax=axes.ravel().tolist(), label=f"${quantity.format(j='j')}$", shrink=min(1.0, 3 / len(rows)))
+    # values below the scale are drawn in its lowest colour: the bar's triangle says so
+    figure.colorbar(mesh, ax=axes.ravel().tolist(), label=f"${quantity.format(j='j')}$", shrink=min(1.0, 3 / len(rows)),
+                    extend="min" if clipped else "neither")  # fmt: skip
     figure.suptitle(title)
     return save(figure, stem)
 
@@ -174,21 +182,24 @@ def basins(
 def error_bands(s: np.ndarray, bands: Mapping[str, np.ndarray], title: str, stem: Path) -> list[Path]:
     """bands[name]: (3, len(s), n) = p5, median, p95 of |T_hat - T| along the diagonal x1 = x2 = s."""
     n = next(iter(bands.values())).shape[2]
-    figure, axes = plt.subplots(1, n, figsize=(5.2 * n, 3.8), squeeze=False)
+    from matplotlib.legend_handler import HandlerTuple
+
+    figure, axes = plt.subplots(1, n, figsize=(4.6 * n, 3.6), squeeze=False, layout="constrained")
+    entries = {}
     for j in range(n):
         ax = axes[0, j]
         for name, band in bands.items():
             low, median, high = (np.clip(band[k, :, j], FLOOR, None) for k in range(3))
-            (line,) = ax.plot(s, median, color=colour_of(name), label=f"{name} (median)")
-            ax.fill_between(s, low, high, alpha=0.25, color=line.get_color(), label=f"{name} (5-95%)")
+            patch = ax.fill_between(s, low, high, alpha=0.25, color=colour_of(name), linewidth=0)
+            (line,) = ax.plot(s, median, color=colour_of(name))
+            entries[name] = (patch, line)  # the swatch: the band with its median line over it, in the line's colour
         _log_axes(ax, "$s$ on the diagonal $x_1 = x_2 = s$", f"$|\\hat T_{j + 1} - T_{j + 1}|$", legend_size=None)
     figure.suptitle(title)
-    figure.tight_layout()
-    # one legend for both panels, below them: inside an axes it covered the upper band
-    handles, labels = axes[0, 0].get_legend_handles_labels()
+    # one legend for both panels, below them (inside an axes it covered the upper band), as wide as the panels
     figure.legend(
-        handles, labels, loc="upper center", bbox_to_anchor=(0.5, 0.0), ncol=len(bands), fontsize=8, frameon=False
-    )  # a column per solver: its median above its band
+        list(entries.values()), list(entries), handler_map={tuple: HandlerTuple(ndivide=1)}, loc="outside lower center",
+        ncol=min(3, len(entries)), fontsize=8, frameon=False, title="median (line) and 5-95% band", title_fontsize=8,
+    )  # fmt: skip
     return save(figure, stem)
 
 
@@ -326,10 +337,14 @@ def noise_robustness(
 
 
 def orders(table: Mapping[str, tuple[np.ndarray, np.ndarray]], title: str, stem: Path) -> list[Path]:
-    """table[label] = (orders, Linf error of T1 on the test grid)."""
+    """table[label] = (orders, Linf error on the test grid); a label ``<problem> <component>`` gets the problem's
+    colour and the component's line style."""
     figure, ax = plt.subplots(figsize=(6.0, 4.0))
+    components = sorted({label.split(" ", 1)[-1] for label in table})
     for label, (x, y) in table.items():
-        ax.plot(x, np.clip(y, FLOOR, None), marker="o", label=label)
+        system, component = label.split(" ", 1) if " " in label else (label, "")
+        line, marker = STYLES[components.index(component) % len(STYLES)] if component in components else ("-", "o")
+        ax.plot(x, np.clip(y, FLOOR, None), marker=marker, linestyle=line, color=colour_of(system), label=label)
     _log_axes(ax, "power-series order", r"$L_\infty$ error on the test grid", title)
     return save(figure, stem)
 

@@ -166,6 +166,24 @@ def numeric_platform() -> str:
     return f"{platform.machine()} {cpu} {torch.backends.cpu.get_cpu_capability()} torch-{torch.__version__}"
 
 
+@functools.cache
+def source_revision(root: Path = ROOT) -> str:
+    """The git commit of the checkout that runs this code, ``+changes`` where its tracked files differ from that
+    commit ("unknown" outside a git checkout): with the code digest, which code computed a stored repeat."""
+    import subprocess
+
+    def git(*arguments: str) -> str:
+        return subprocess.run(["git", "-C", str(root), *arguments], capture_output=True, text=True, check=True,
+                              timeout=10).stdout.strip()  # fmt: skip
+
+    try:
+        commit = git("rev-parse", "--short=12", "HEAD")
+        changed = bool(git("status", "--porcelain", "--untracked-files=no", "--", "solvers", "problems", "suite"))
+    except (OSError, subprocess.SubprocessError):
+        return "unknown"
+    return f"{commit}+changes" if changed else commit
+
+
 def machine_description() -> str:
     """The machine as the benchmarks' records name it: its cores and its numeric platform."""
     import os

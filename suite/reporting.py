@@ -62,6 +62,12 @@ def best_of(frame: pd.DataFrame, k: int) -> pd.DataFrame:
     return pd.DataFrame(rows, columns=[*ordered.columns, "selected_from", "restarts"])
 
 
+def problem_phrase(problem) -> str:
+    """``n = 2; <description>`` for a caption, without repeating the dimension where the description gives it."""
+    stated = f"n = {problem.n}" in problem.description
+    return problem.description if stated else f"n = {problem.n}; {problem.description}"
+
+
 def count(number: int, noun: str) -> str:
     """``1 repeat``, ``4 repeats``."""
     return f"{number} {noun}" + ("" if number == 1 else "s")
@@ -73,12 +79,22 @@ def statistics(frame: pd.DataFrame, metric: str) -> tuple[float, float, float] |
     return (summary.median, summary.p5, summary.p95) if summary.count else None
 
 
+DIVERGED_ABOVE = 1e8  # a value beyond this (an estimate run off to 1e14) is printed as diverged, not as a number
+
+
 def format_number(value: float) -> str:
+    """Three significant digits in one of two styles by magnitude alone, trailing zeros kept: fixed for
+    0.01 <= |x| < 1000 (``0.0434``, ``2.06``, ``31.2``), ``5.00e-03`` outside; a whole number below 1000 as one
+    (``4``); ``diverged`` beyond DIVERGED_ABOVE."""
     if value is None or not np.isfinite(value):
         return "n/a"
     if value == 0:
         return "0"
-    return f"{value:.3g}" if 1e-3 <= abs(value) < 1e4 else f"{value:.2e}"
+    if abs(value) > DIVERGED_ABOVE:
+        return "diverged"
+    if float(value).is_integer() and abs(value) < 1e3:
+        return str(int(value))  # a count (iterations, repeats), not a measurement to three digits
+    return f"{value:#.3g}".rstrip(".") if 1e-2 <= abs(value) < 1e3 else f"{value:.2e}"
 
 
 def format_cell(stats: tuple[float, float, float] | None, deterministic: bool = False) -> str:
@@ -291,7 +307,10 @@ _MATH = [
     (r"\b(\d(?:\.\d+)?)e([-+]?\d+)\b", None),  # 1e-3: a number
     (r"\b([TR])(\d)_Linf\b", r"L_\infty(\1_\2)"),
     (r"\b([TR])(\d)_L([12])\b", r"L_\3(\1_\2)"),
-    (r"\bLinf\(T(\d)\)", r"L_\infty(T_\1)"),
+    (r"\bL_?inf\(T_?(\d)\)", r"L_\infty(T_\1)"),
+    (r"<=", r"\le"),
+    (r">=", r"\ge"),
+    (r"->", r"\to"),
     (r"\bLinf\b", r"L_\infty"),
     (r"\bL([12])\(T(\d)\)", r"L_\1(T_\2)"),
     (r"\bL([12])\b", r"L_\1"),
@@ -338,7 +357,9 @@ def latex_text(text: str) -> str:
         "{": r"\{", "}": r"\}", "~": r"\textasciitilde{}", "^": r"\textasciicircum{}",
         "<": r"\textless{}", ">": r"\textgreater{}",  # the default OT1 font prints < and > as inverted marks
     }  # fmt: skip
-    return "".join(replacements.get(ch, ch) for ch in text)
+    escaped = "".join(replacements.get(ch, ch) for ch in text)
+    # a name pair takes an en dash and stays on one line (a column once wrapped it into "Levenberg-/Marquardt")
+    return escaped.replace("Levenberg-Marquardt", "\\mbox{Levenberg--Marquardt}")
 
 
 def to_markdown(table: pd.DataFrame, title: str) -> str:
@@ -347,4 +368,24 @@ def to_markdown(table: pd.DataFrame, title: str) -> str:
     header = "| " + " | ".join(str(c) for c in shown.columns) + " |"
     rule = "|" + "---|" * len(shown.columns)
     rows = ["| " + " | ".join(str(v) for v in row) + " |" for row in shown.itertuples(index=False)]
-    return "\n".join([f"### {title}", "", header, rule, *rows, ""])
+    heading, rest = markdown_heading(title)
+    return "\n".join([f"### {heading}", "", *([rest, ""] if rest else []), header, rule, *rows, ""])
+
+
+HEADING_CHARACTERS = 100  # a longer caption becomes a short heading with the whole caption as a paragraph under it
+
+
+def markdown_heading(caption: str) -> tuple[str, str]:
+    """A caption as (heading, paragraph): a short caption is the heading alone; a longer one is headed by its
+    first clause outside parentheses (up to ": ", "; " or ". "), or its first words, and kept whole below."""
+    if len(caption) <= HEADING_CHARACTERS:
+        return caption, ""
+    depth, cut = 0, None
+    for i, character in enumerate(caption[:HEADING_CHARACTERS]):
+        depth += {"(": 1, ")": -1}.get(character, 0)
+        if depth == 0 and caption[i : i + 2] in (": ", "; ", ". ") and i >= 12:
+            cut = i
+            break
+    if cut is None:
+        cut = caption.rfind(" ", 0, HEADING_CHARACTERS)
+    return caption[:cut].rstrip(" ,") + ("" if caption[cut] in ":;." else " ..."), caption

@@ -31,7 +31,7 @@ from suite.core.metrics import metric_names
 from suite.evaluation import score
 from suite.experiment import Experiment
 from suite.map_check import checked
-from suite.provenance import numeric_platform
+from suite.provenance import numeric_platform, source_revision
 from suite.run_options import BACKENDS, DEFAULT_CHUNK, PROGRESS_STEPS, RunOptions
 from suite.store import LOSS_CURVE, PARAMETERS, PLATFORM, ResultStore, encode_loss_curve
 
@@ -155,8 +155,11 @@ def _identity(experiment: Experiment, index: int) -> dict:
     }
 
 
-def record_of(experiment: Experiment, problem, index: int, solution, seconds: float) -> dict:
-    """Repeat ``index``'s row of the store (and of MLflow's child run) from its solution (checked: ``checked``)."""
+def record_of(
+    experiment: Experiment, problem, index: int, solution, seconds: float, timing: dict | None = None
+) -> dict:
+    """Repeat ``index``'s row of the store (and of MLflow's child run) from its solution (checked: ``checked``);
+    ``timing``: the measured columns of its batch (``BatchClock.columns``)."""
     solution = checked(problem, solution)
     record = _identity(experiment, index) | {
         "status": solution.status.value,
@@ -166,6 +169,7 @@ def record_of(experiment: Experiment, problem, index: int, solution, seconds: fl
         "wall_time_s": seconds,
     }
     record.update(score(problem, solution))
+    record.update(timing or {})
     record[PLATFORM] = numeric_platform()
     record[LOSS_CURVE] = encode_loss_curve(solution.stats.get("stages", []))
     parameters = solution.parameters if solution.status.usable else None
@@ -195,15 +199,44 @@ def run_chunk(experiment: Experiment, indices: list[int], threads: int) -> list[
     torch.set_num_threads(max(1, threads))
     problem, solver = experiment.build()
     seeds = [experiment.seed(i) for i in indices]
-    started = time.perf_counter()
+    clock = BatchClock.start()
     try:
         solutions = solver.solve(problem, seeds)
     except Exception as error:
         if len(indices) > 1:  # find the repeat that raises; the others are kept
             return [record for i in indices for record in run_chunk(experiment, [i], threads)]
-        return [_failure(experiment, problem, indices[0], error, time.perf_counter() - started)]
-    seconds = _apportioned(time.perf_counter() - started, solutions)
-    return [record_of(experiment, problem, i, s, t) for i, s, t in zip(indices, solutions, seconds)]
+        return [_failure(experiment, problem, indices[0], error, clock.columns(1)["batch_wall_s"])]
+    timing = clock.columns(len(indices))
+    seconds = _apportioned(timing["batch_wall_s"], solutions)
+    cpu = _apportioned(timing.pop("batch_cpu_s"), solutions)
+    return [
+        record_of(experiment, problem, i, s, t, {"cpu_time_s": c, **timing})
+        for i, s, t, c in zip(indices, solutions, seconds, cpu)
+    ]
+
+
+@dataclass(frozen=True)
+class BatchClock:
+    """When a batch of repeats began (UTC, epoch seconds), and its wall and CPU clocks then."""
+
+    started_at: float
+    wall: float
+    cpu: float
+
+    @classmethod
+    def start(cls) -> BatchClock:
+        return cls(time.time(), time.perf_counter(), time.process_time())
+
+    def columns(self, size: int) -> dict:
+        """The batch's measured columns (``suite.store.TIMING_KEYS``): when it was trained, its wall and CPU
+        seconds (this worker process's), its size, and the revision of the code that trained it."""
+        return {
+            "trained_at": self.started_at,
+            "batch_wall_s": time.perf_counter() - self.wall,
+            "batch_cpu_s": time.process_time() - self.cpu,
+            "batch_size": size,
+            "revision": source_revision(),
+        }
 
 
 def _apportioned(elapsed: float, solutions) -> list[float]:

@@ -60,7 +60,10 @@ LOSS_CURVE = "loss_curve"
 # none ("unknown"). Not a computed value: a row's numbers are reproducible bit for bit on its own platform only
 PLATFORM = "platform"
 UNKNOWN_PLATFORM = "unknown"
-MEASURED_KEYS = ("wall_time_s",)  # the only stored values that are measured, not computed
+# when and how long a repeat's batch trained, in this worker's process, by which checkout (suite.runner.BatchClock);
+# stores written before them have none. wall_time_s and cpu_time_s are the batch's shared by optimizer iterations
+TIMING_KEYS = ("cpu_time_s", "trained_at", "batch_wall_s", "batch_size", "revision")
+MEASURED_KEYS = ("wall_time_s", *TIMING_KEYS)  # the only stored values that are measured, not computed
 OPTIONAL_KEYS = (LOSS_CURVE,)
 # across platforms the same seed starts from the same network, and the LM's first iterations agree to round-off
 # before it grows along the trajectory: the loss curve's points up to this many iterations of the first stage

@@ -1,25 +1,32 @@
 """MLflow logging around a run, one sequence for ``obsbench run``, ``obsbench solve --track`` and the pipeline's
 experiment stage.
 
-Tracking never costs a run: connecting and opening the parent run happen before the work, each chunk's child
-runs are logged as the chunk is stored (beside the chunks still training), the parent's aggregates and
-artifacts after the work, and any tracking failure is one warning (the store keeps every repeat; ``obsbench
-sync`` logs later).
+Tracking never costs a run: every MLflow call happens in a logger process of its own (``TrackingLogger``), in
+order, while the work goes on: importing MLflow and opening its store and the parent run as the work starts, each
+chunk's child runs as the chunk is stored, the parent's aggregates and artifacts after the work (which ``finish``
+waits for). A process, not a thread: MLflow's import and a fresh store's opening are seconds of Python that a
+thread would run under the GIL, interleaved with the training loop's; a process runs them on a core the training
+does not use (one worker trains in-process by default). One logger serves every session of a stage. Any tracking
+failure is one warning (the store keeps every repeat; ``obsbench sync`` logs later).
 """
 
 from __future__ import annotations
 
-import time
+import multiprocessing
+import uuid
 from collections.abc import Callable
 from dataclasses import dataclass
+from typing import TYPE_CHECKING
 
 import pandas as pd
 
 from suite.experiment import Experiment
 from suite.run_options import RunOptions
-from suite.runner import RunReport, run_experiment
 from suite.store import ResultStore
 from suite.tracking import OWN_PROFILE, Tracker, TrackingUnavailable
+
+if TYPE_CHECKING:
+    from suite.runner import RunReport
 
 
 @dataclass(frozen=True)
@@ -30,10 +37,142 @@ class TrackedRun:
     logging_seconds: float = 0.0
 
 
+@dataclass(frozen=True)
+class Logged:
+    """What a session's logging did: where, how many child runs, how long, and its warnings (said by the caller)."""
+
+    uri: str | None
+    children_logged: int
+    seconds: float
+    warnings: tuple[str, ...]
+
+
+class LoggingSession:
+    """One experiment's parent run and its children, logged in this process (the logger's): ``begin``, ``chunk``
+    per stored chunk, ``finish``. Every tracking failure becomes one warning and ends the session's logging."""
+
+    def __init__(self, experiment: Experiment, uri: str | None, later: str, profile: str = OWN_PROFILE) -> None:
+        self.experiment = experiment
+        self.uri = uri
+        self.later = later
+        self.profile = profile  # the pipeline profile the runs belong to (their MLflow tag), or `own`
+        self.tracker: Tracker | None = None
+        self.parent: str | None = None
+        self.children = 0  # logged by ``chunk`` as their chunks finished
+        self.seconds = 0.0
+        self.warnings: list[str] = []
+
+    def _failed(self, error: TrackingUnavailable) -> None:
+        self.warnings.append(f"{error}; {self.later}")
+        self.tracker = None
+
+    def begin(self) -> None:
+        import time
+
+        started = time.perf_counter()
+        try:
+            tracker = Tracker.connect(self.uri)
+            self.parent = tracker.begin(self.experiment, self.profile)
+            self.tracker = tracker
+        except TrackingUnavailable as error:
+            self._failed(error)
+        self.seconds += time.perf_counter() - started
+
+    def chunk(self, rows: pd.DataFrame) -> None:
+        import time
+
+        if self.tracker is None or self.parent is None:
+            return
+        started = time.perf_counter()
+        try:
+            self.children += self.tracker.log_children(self.experiment, rows, self.parent, profile=self.profile)
+        except TrackingUnavailable as error:
+            self._failed(error)
+        self.seconds += time.perf_counter() - started
+
+    def finish(self, frame: pd.DataFrame) -> Logged:
+        if self.tracker is not None and self.parent is not None:
+            try:
+                timing = self.tracker.log(self.experiment, frame, self.parent, profile=self.profile)
+                self.children += timing["children_logged"]
+                self.seconds += timing["seconds"]
+            except TrackingUnavailable as error:
+                self._failed(error)
+        uri = self.tracker.uri if self.tracker is not None else None
+        return Logged(uri, self.children, self.seconds, tuple(self.warnings))
+
+
+def _serve(pipe) -> None:
+    """The logger process: the sessions' commands, in the order sent, until ``close``. A session's unexpected
+    error is sent back when its ``finish`` asks (a tracking failure is a warning, not an error)."""
+    import signal
+
+    signal.signal(signal.SIGINT, signal.SIG_IGN)  # Ctrl-C is the caller's: it closes the pipe, which ends this loop
+    sessions: dict[str, LoggingSession] = {}
+    failed: dict[str, BaseException] = {}
+    while True:
+        try:
+            command, *arguments = pipe.recv()
+        except (EOFError, OSError):  # the caller is gone
+            return
+        if command == "close":
+            return
+        key = arguments[0]
+        try:
+            if command == "begin":
+                sessions[key] = LoggingSession(*arguments[1:])
+                sessions[key].begin()
+            elif command == "chunk" and key in sessions:
+                sessions[key].chunk(arguments[1])
+            elif command == "finish":
+                if key in failed:
+                    raise failed.pop(key)
+                pipe.send(("done", sessions.pop(key).finish(arguments[1])))
+        except BaseException as error:  # noqa: BLE001 - the caller's to raise, with its traceback's text
+            sessions.pop(key, None)
+            if command == "finish":
+                pipe.send(("error", error))
+            else:
+                failed[key] = error
+
+
+class TrackingLogger:
+    """The logger process (spawned: a fresh interpreter, which imports MLflow, not the training stack) and the
+    pipe to it; a context manager, closed (the process joined) on exit."""
+
+    def __init__(self) -> None:
+        context = multiprocessing.get_context("spawn")
+        self._pipe, child = context.Pipe()
+        self._process = context.Process(target=_serve, args=(child,), name="obsbench-tracking", daemon=True)
+        self._process.start()
+        child.close()
+
+    def send(self, *message) -> None:
+        self._pipe.send(message)
+
+    def answer(self) -> Logged:
+        kind, payload = self._pipe.recv()
+        if kind == "error":
+            raise payload
+        return payload
+
+    def close(self) -> None:
+        if self._process.is_alive():
+            self._pipe.send(("close",))
+            self._process.join(timeout=120)
+        self._pipe.close()
+
+    def __enter__(self) -> TrackingLogger:
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.close()
+
+
 class TrackingSession:
-    """One experiment's parent run: ``begin`` before the work (so a refused run leaves no run behind and an
-    unusable tracking backend is known before any training), ``finish`` with the repeats' records after it.
-    Every failure is one call of ``warn`` ending in ``later`` (what to do instead); none raises."""
+    """One experiment's parent run: ``begin`` as the work starts, ``chunk`` per stored chunk, ``finish`` with the
+    repeats' records after it, each sent to ``logger`` (its own one when None, closed by ``finish``). Every failure
+    is one call of ``warn`` ending in ``later`` (what to do instead); none raises."""
 
     def __init__(
         self,
@@ -42,49 +181,44 @@ class TrackingSession:
         warn: Callable[[str], None],
         later: str,
         profile: str = OWN_PROFILE,
+        logger: TrackingLogger | None = None,
     ) -> None:
         self.experiment = experiment
         self.uri = uri
-        self.profile = profile  # the pipeline profile the runs belong to (their MLflow tag), or `own`
         self.warn = warn
         self.later = later
-        self.tracker: Tracker | None = None
-        self.parent: str | None = None
-        self.chunk_children = 0  # children logged by ``chunk`` as their chunks finished
-        self.chunk_seconds = 0.0
+        self.profile = profile
+        self._own = logger is None
+        self._logger = logger
+        self._key = uuid.uuid4().hex
 
     def begin(self) -> None:
-        try:
-            tracker = Tracker.connect(self.uri)
-            self.parent = tracker.begin(self.experiment, self.profile)
-            self.tracker = tracker
-        except TrackingUnavailable as error:
-            self.warn(f"{error}; {self.later}")
+        """Start the logging (the logger connects and opens the parent run while the caller starts the work)."""
+        if self._logger is None:
+            self._logger = TrackingLogger()
+        self._logger.send("begin", self._key, self.experiment, self.uri, self.later, self.profile)
 
     def chunk(self, rows: pd.DataFrame) -> None:
-        """A finished chunk's repeats, logged at once as child runs: the logging overlaps the chunks still
-        training, and an interrupted run has logged what it stored. A failure warns once and leaves the rest
-        to ``obsbench sync``."""
-        if self.tracker is None or self.parent is None:
-            return
-        started = time.perf_counter()
-        try:
-            self.chunk_children += self.tracker.log_children(self.experiment, rows, self.parent, profile=self.profile)
-        except TrackingUnavailable as error:
-            self.warn(f"{error}; {self.later}")
-            self.tracker = None
-        self.chunk_seconds += time.perf_counter() - started
+        """A finished chunk's repeats, logged as child runs: the logging overlaps the chunks still training, and an
+        interrupted run has logged what it stored."""
+        if self._logger is not None:
+            self._logger.send("chunk", self._key, rows)
 
     def finish(self, frame: pd.DataFrame, report: RunReport | None = None) -> TrackedRun:
-        if self.tracker is None or self.parent is None:
-            return TrackedRun(report)
+        """The parent's aggregates and artifacts, after everything sent before; waits for all of it."""
+        if self._logger is None:
+            self.begin()
         try:
-            timing = self.tracker.log(self.experiment, frame, self.parent, profile=self.profile)
-        except TrackingUnavailable as error:
-            self.warn(f"{error}; {self.later}")
+            self._logger.send("finish", self._key, frame)
+            logged = self._logger.answer()
+        finally:
+            if self._own:
+                self._logger.close()
+        for warning in logged.warnings:
+            self.warn(warning)
+        if logged.uri is None:
             return TrackedRun(report)
-        children = timing["children_logged"] + self.chunk_children
-        return TrackedRun(report, self.tracker.uri, children, timing["seconds"] + self.chunk_seconds)
+        return TrackedRun(report, logged.uri, logged.children_logged, logged.seconds)
 
 
 def run_tracked(
@@ -96,10 +230,14 @@ def run_tracked(
     uri: str | None = None,
     warn: Callable[[str], None] = print,
     profile: str = OWN_PROFILE,
+    logger: TrackingLogger | None = None,
 ) -> TrackedRun:
-    """``run_experiment`` into ``store``, logged to MLflow (tagged with ``profile``) unless ``track`` is false."""
+    """``run_experiment`` into ``store``, logged to MLflow (tagged with ``profile``) unless ``track`` is false, by
+    ``logger`` (a logger process of its own when None)."""
+    from suite.runner import run_experiment
+
     later = f"the results are stored anyway, and `obsbench sync --store {store.root}` logs them later"
-    session = TrackingSession(experiment, uri, warn, later, profile)
+    session = TrackingSession(experiment, uri, warn, later, profile, logger)
     report = run_experiment(
         experiment,
         store,

@@ -3,7 +3,7 @@
 Layout, for each problem (a black-box twin's runs go under its model problem's, ``bp1-bb`` under ``bp1``):
 
 * ``obsbench/<problem>``: one **parent run** per (obsbench experiment, profile): named by what differs between
-  the parents of a problem (``fast · pinn-greedy · fixed_linear=True, ...``), tagged ``obsbench.profile`` (the
+  the parents of a problem (``pinn-greedy · fast · fixed_linear=True, ...``), tagged ``obsbench.profile`` (the
   pipeline profile, or ``own`` for a command's run), its settings as parameters, each norm's median under the
   norm's own name (``T1_Linf``: the column the repeats sort in too) with ``_p5`` and ``_p95`` beside it, and as
   artifacts the per-repeat records, the trained networks, the loss curves of every repeat on a log scale and the
@@ -62,7 +62,8 @@ LOSS_CURVE_METRIC = "train_loss_log10"
 STAGE_METRIC = "train_stage"
 SIGNIFICANT_DIGITS = 4
 # the MLflow UI opens an experiment of this kind in its model-training view (not the GenAI one)
-EXPERIMENT_TAGS = {"mlflow.experimentKind": "custom_model_development"}
+EXPERIMENT_TAGS = {"mlflow.experimentKind": "custom_model_development"}  # MLflow 3's UI: the model-training view
+REPEATS_SUFFIX = " · repeats"  # obsbench/<problem> · repeats: the runs of the repeats of obsbench/<problem>'s parents
 MLFLOW_BATCH_ENTITIES = 1000  # the most metrics, params and tags one log_batch request takes
 LOCK_TIMEOUT_S = 600
 HTTP_LIMITS = {"MLFLOW_HTTP_REQUEST_MAX_RETRIES": "1", "MLFLOW_HTTP_REQUEST_TIMEOUT": "10"}
@@ -157,7 +158,7 @@ def _environment_tags() -> dict[str, str]:
     import torch
 
     return {
-        "git_commit": _git_commit(),
+        "logged_by_commit": _git_commit(),  # the checkout that logged the run; the repeats' own: obsbench.revision
         "machine": f"{platform.node()} {platform.machine()} {os.cpu_count()} cores",
         "python": platform.python_version(),
         "torch": torch.__version__,
@@ -203,16 +204,33 @@ def mlflow_experiment_name(problem: str) -> str:
     return f"obsbench/{model_form or problem}"
 
 
+def experiment_description(name: str) -> str:
+    """What an obsbench experiment of MLflow holds (its description on the experiment's page)."""
+    if name.endswith(REPEATS_SUFFIX):
+        return (
+            f"One run per seeded repeat of the parent runs in **{name.removesuffix(REPEATS_SUFFIX)}**: its seed, "
+            "status, error norms (sort by `T1_Linf` for the worst seeds), its share of its batch's wall and CPU "
+            "time, and its loss curve over the whole schedule (`train_loss_log10`). Filter by "
+            "`tags.obsbench.parent` for one experiment's repeats."
+        )
+    return (
+        "One parent run per experiment (problem, solver, settings) and profile: the medians of the error norms "
+        "over its repeats with their 5th and 95th percentiles (`T1_Linf`, `T1_Linf_p5`, `T1_Linf_p95`), its "
+        f"settings, and as artifacts the repeats' records, networks and loss curves. Its repeats: **{name}"
+        f"{REPEATS_SUFFIX}**."
+    )
+
+
 def repeats_experiment_name(problem: str) -> str:
     """Where the runs of the repeats of ``obsbench/<problem>``'s parents go."""
-    return f"{mlflow_experiment_name(problem)} · repeats"
+    return f"{mlflow_experiment_name(problem)}{REPEATS_SUFFIX}"
 
 
 def parent_name(experiment: Experiment, profile: str) -> str:
-    """What tells a problem's parents apart, first: the profile, the solver, the settings that differ."""
+    """What tells a problem's parents apart, first: the solver, the profile, the settings that differ."""
     settings = ", ".join(f"{k}={v}" for k, v in experiment.differing.items())
     seed = f" · root_seed={experiment.root_seed}" if experiment.root_seed else ""
-    return f"{profile} · {experiment.solver}" + (f" · {settings}" if settings else "") + seed
+    return f"{experiment.solver} · {profile}" + (f" · {settings}" if settings else "") + seed
 
 
 def curve_metrics(cell) -> tuple[list[tuple[int, float]], list[tuple[int, float]]]:
@@ -239,21 +257,51 @@ class RepeatRun:
     name: str
     start_ms: int
     end_ms: int
+    timed: bool  # its span is its batch's, from the store (else invented at logging: an older store)
     status: str  # MLflow's: FINISHED, FAILED
     tags: dict[str, str]
     params: dict[str, str]
     metrics: list[tuple[str, float, int]]  # (key, value, step)
 
 
+def trained_ms(values: dict) -> tuple[int, int] | None:
+    """(start, end) in epoch ms of the batch that trained a stored repeat (suite.runner.BatchClock); None for a
+    row of a store written before the batches' clocks were kept."""
+    started, wall = values.get("trained_at"), values.get("batch_wall_s")
+    if started is None or wall is None or not (np.isfinite(float(started)) and np.isfinite(float(wall))):
+        return None
+    start = int(round(1000 * float(started)))
+    return start, start + int(round(1000 * float(wall)))
+
+
+def first_trained_ms(frame: pd.DataFrame) -> int | None:
+    """When the first of ``frame``'s repeats began training (epoch ms), if the store says."""
+    starts = [span[0] for span in map(trained_ms, frame.to_dict("records")) if span is not None]
+    return min(starts) if starts else None
+
+
+def code_tags(frame: pd.DataFrame) -> dict[str, str]:
+    """The parent's tags naming the code that computed its repeats: their git revisions (``+changes``: with
+    uncommitted edits; "not stored" for an older store) and code digests."""
+    revisions = frame["revision"].dropna().astype(str).unique() if "revision" in frame else []
+    return {
+        "obsbench.revision": ", ".join(sorted(revisions)) or "not stored",
+        "obsbench.code_version": ", ".join(sorted(frame["code_version"].dropna().astype(str).unique())),
+    }
+
+
 def repeat_runs(experiment: Experiment, frame: pd.DataFrame, parent: str, profile: str, base_ms: int):
-    """The runs of ``frame``'s repeats: ordered by repeat (each starts ``repeat`` ms after ``base_ms``, so the UI's
-    order by start time is the repeats' order), each lasting its own training time."""
+    """The runs of ``frame``'s repeats. Each spans the batch it trained in (the repeats of a batch train together,
+    one vectorised optimisation; its own share of the batch's wall and CPU time, by optimizer iterations, are its
+    ``wall_time_s`` and ``cpu_time_s``). A row of an older store, which kept no clocks, starts ``repeat`` ms after
+    ``base_ms`` (the UI's order by start time is the repeats' order) and lasts its share."""
     names = metric_names(components(frame))
     runs = []
     for values in frame.to_dict("records"):
         repeat = int(values["repeat"])
         seconds = float(values["wall_time_s"]) if np.isfinite(float(values["wall_time_s"])) else 0.0
-        start = base_ms + repeat
+        span = trained_ms(values)
+        start, end = span if span is not None else (base_ms + repeat, base_ms + repeat + int(round(1000 * seconds)))
         tags = {
             PARENT_TAG: parent,
             PROFILE_TAG: profile,
@@ -265,10 +313,13 @@ def repeat_runs(experiment: Experiment, frame: pd.DataFrame, parent: str, profil
         }
         if isinstance(values.get(PLATFORM), str):  # where its numbers were computed (older stores: not known)
             tags["obsbench.platform"] = values[PLATFORM]
+        if isinstance(values.get("revision"), str):
+            tags["obsbench.revision"] = values["revision"]
+        tags["obsbench.code_version"] = str(values["code_version"])
         metrics = [
             (key, rounded(float(values[key])), 0)
-            for key in (*names, "loss", "iterations", "wall_time_s")
-            if np.isfinite(float(values[key]))
+            for key in (*names, "loss", "iterations", "wall_time_s", "cpu_time_s", "batch_size")
+            if values.get(key) is not None and np.isfinite(float(values[key]))
         ]
         series, starts = curve_metrics(values.get(LOSS_CURVE))
         metrics += [(LOSS_CURVE_METRIC, rounded(float(np.log10(loss))), step) for step, loss in series if loss > 0]
@@ -280,7 +331,8 @@ def repeat_runs(experiment: Experiment, frame: pd.DataFrame, parent: str, profil
                 run_id=uuid.uuid4().hex,
                 name=f"#{repeat:03d} {profile} {experiment.solver}",
                 start_ms=start,
-                end_ms=start + int(round(1000 * seconds)),
+                end_ms=end,
+                timed=span is not None,
                 status="FINISHED" if usable else "FAILED",
                 tags=tags,
                 params={"seed": str(values["seed"]), "repeat": str(repeat)},
@@ -452,22 +504,24 @@ class Tracker:
     def _experiment_id(self, name: str) -> str:
         if name not in self._experiment_ids:
             found = self._call("look up an experiment", self.client.get_experiment_by_name, name)
+            tags = {**EXPERIMENT_TAGS, "mlflow.note.content": experiment_description(name)}
             if found is None:
-                found_id = self._call("create an experiment", self.client.create_experiment, name, tags=EXPERIMENT_TAGS)
+                found_id = self._call("create an experiment", self.client.create_experiment, name, tags=tags)
             else:
                 found_id = found.experiment_id
-                for key, value in EXPERIMENT_TAGS.items():  # made by an earlier version: open it in the ML view
+                for key, value in tags.items():  # made by an earlier version: open it in the ML view, described
                     if found.tags.get(key) != value:
                         self._call("tag an experiment", self.client.set_experiment_tag, found_id, key, value)
             self._experiment_ids[name] = found_id
         return self._experiment_ids[name]
 
-    def begin(self, experiment: Experiment, profile: str = OWN_PROFILE) -> str:
-        """The parent run of ``experiment`` in ``profile`` (found by fingerprint and profile, or created)."""
+    def begin(self, experiment: Experiment, profile: str = OWN_PROFILE, started_ms: int | None = None) -> str:
+        """The parent run of ``experiment`` in ``profile`` (found by fingerprint and profile, or created, starting
+        at ``started_ms``: when its first repeat trained, for a store logged afterwards; now if None)."""
         with self.serialised():
-            return self._begin(experiment, profile)
+            return self._begin(experiment, profile, started_ms)
 
-    def _begin(self, experiment: Experiment, profile: str) -> str:
+    def _begin(self, experiment: Experiment, profile: str, started_ms: int | None = None) -> str:
         experiment_id = self._experiment_id(mlflow_experiment_name(experiment.problem))
         query = f"tags.`{FINGERPRINT_TAG}` = '{experiment.fingerprint}' and tags.`{PROFILE_TAG}` = '{profile}'"
         runs = self._call("search runs", self.client.search_runs, [experiment_id], filter_string=query, max_results=1)
@@ -481,6 +535,7 @@ class Tracker:
             self.client.create_run,
             experiment_id,
             run_name=parent_name(experiment, profile),
+            start_time=started_ms,
             tags={
                 FINGERPRINT_TAG: experiment.fingerprint,
                 PROFILE_TAG: profile,
@@ -498,11 +553,11 @@ class Tracker:
             f"Its repeats are runs of the experiment **{repeats}**: search there for "
             f"`tags.obsbench.parent = '{parent}'`."
         )
-        # what differs first: MLflow's compare view draws the first parameters (and the first metric: T1_Linf)
+        # what differs first (MLflow's compare view draws the first parameters, and the first metric: T1_Linf), and
+        # only that: every setting, defaults included, is the artifact settings.json (a short table in the UI)
         params = {f"solver.{k}": v for k, v in experiment.differing.items()}
-        params.update({"problem": experiment.problem, "solver": experiment.solver, "root_seed": experiment.root_seed})
-        rest = {k: v for k, v in experiment.resolved_settings.items() if k not in experiment.differing}
-        params.update({f"solver.{k}": v for k, v in rest.items()})
+        params.update({"problem": experiment.problem, "solver": experiment.solver, "root_seed": experiment.root_seed,
+                       "repeats": experiment.repeats, "profile": profile})  # fmt: skip
         tags = {**_environment_tags(), "mlflow.note.content": note}
         self._call(
             "log the config",
@@ -599,6 +654,9 @@ class Tracker:
             networks = export_networks(experiment, frame, folder / f"{experiment.slug}.networks.npz")
             if networks is not None:
                 uploads.append((networks, None))
+            settings = folder / "settings.json"
+            settings.write_text(json.dumps(experiment.resolved_settings, indent=2) + "\n")
+            uploads.append((settings, None))
             percentiles = folder / "percentiles.json"
             percentiles.write_text(json.dumps(aggregates, indent=2, sort_keys=True) + "\n")
             uploads.append((percentiles, None))
@@ -609,9 +667,17 @@ class Tracker:
             for path, where in uploads:
                 self._call("upload an artifact", self.client.log_artifact, parent, str(path), where)
         start = self._call("read the parent run", self.client.get_run, parent).info.start_time
+        from mlflow.entities import RunTag
+
+        self._call(
+            "tag the code", self.client.log_batch, parent, tags=[RunTag(k, v) for k, v in code_tags(frame).items()]
+        )
+        # the parent spans its repeats: to the end of the last batch where the store says when they trained (what
+        # sync logs later says the same), else as long as their training times together (older stores)
+        ends = [run.end_ms for run in repeat_runs(experiment, frame, parent, profile, start) if run.timed]
         seconds = pd.to_numeric(frame["wall_time_s"], errors="coerce").fillna(0).sum()
-        # the parent lasts its repeats' training time (what sync logs later says the same)
-        self._call("close the parent run", self.client.set_terminated, parent, end_time=int(start + 1000 * seconds))
+        end = max(max(ends), start) if ends else int(start + 1000 * seconds)
+        self._call("close the parent run", self.client.set_terminated, parent, end_time=end)
         return {"children_logged": logged, "seconds": time.perf_counter() - started, "children_s": children}
 
     def log_children(self, experiment: Experiment, frame: pd.DataFrame, parent: str, *, profile: str = "") -> int:

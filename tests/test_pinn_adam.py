@@ -113,16 +113,17 @@ def test_minibatch_seed_result_does_not_depend_on_its_batch():
 def test_the_standardisation_maps_a_network_there_and_back():
     # learning rate 1e-300: every step moves a parameter by ~1e-300 only, so what comes back is the network mapped
     # into the scaled variables (first layer times s_x, last layer over s_T) and out again, exact to an ulp or two
-    from solvers.pinn_adam import AdamOptions, EpochOptions, LossRows, standardised_adam
+    from solvers.pinn import LossRows
+    from solvers.pinn_adam import AdamOptions, EpochOptions, standardised_adam
 
     problem = get_problem("bp2")
     solver = build_solver("pinn-adam", MINIBATCH)
     architecture = solver.architecture(problem)
     stage = solver.build_stage(problem, problem.box)
     theta = np.stack([architecture.initial_parameters(s) for s in (3, 4)])
-    M = stage.points
-    loss = LossRows(stage.inputs[:M].numpy(), stage.inputs[M : 2 * M].numpy(), stage.forcing.numpy(),
-                    np.asarray(problem.A), solver.target_jacobian(problem), (1.0, 1.0, 0.0))  # fmt: skip
-    result = standardised_adam(architecture, theta, loss, AdamOptions(1e-300, 1e-300, 0.9, 0.999),
-                               EpochOptions(epochs=2, minibatch=16), 0, output_scale=np.array([3.0, 0.25]))  # fmt: skip
+    loss = LossRows(*stage.collocation(), stage.forcing.numpy(), np.asarray(problem.A),
+                    solver.target_jacobian(problem), (1.0, 1.0, 0.0))  # fmt: skip
+    epochs = EpochOptions(epochs=2, minibatch=16, lr_schedule="cosine", patience=20, validation_fraction=0.1)
+    result = standardised_adam(architecture, theta, loss, AdamOptions(1e-300, 1e-300, 0.9, 0.999), epochs, 0,
+                               output_scale=np.array([3.0, 0.25]))  # fmt: skip
     np.testing.assert_allclose(result.theta, theta, rtol=1e-15, atol=1e-290)  # zero biases moved by the 1e-300 steps

@@ -78,3 +78,16 @@ def _dvc_yaml_plots() -> list[str]:
     import yaml
 
     return [next(iter(entry)) for entry in yaml.safe_load((ROOT / "dvc.yaml").read_text())["plots"]]
+
+
+def test_the_dvc_plots_give_each_method_the_colour_of_every_other_figure():
+    # PINN greedy was green in the fast panel and red in the paper one: vega-lite coloured by order of appearance
+    import matplotlib.colors
+
+    from suite.figures import KNOWN_METHODS, colour_of
+
+    scale = json.loads((ROOT / ".dvc" / "plots" / "band.json").read_text())
+    scale = scale["encoding"]["color"]["scale"]
+    methods = [m for m in KNOWN_METHODS if "$" not in m]
+    assert scale["domain"] == methods
+    assert scale["range"] == [matplotlib.colors.to_hex(colour_of(m)) for m in methods]

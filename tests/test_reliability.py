@@ -28,7 +28,7 @@ from suite.experiment import Experiment
 from suite.provenance import code_digest, numeric_platform
 from suite.restamp import OLD_CODE_PATHS, old_code, restamp_file
 from suite.runner import RunOptions, run_experiment
-from suite.store import PARAMETERS, PLATFORM, ResultStore, computed_differences
+from suite.store import MEASURED_KEYS, PARAMETERS, PLATFORM, ResultStore, computed_differences
 
 RUN = [sys.executable, "-m", "suite.cli", "run", "--problem", "bp1", "--solver", "pinn-greedy", "--no-tracking"]
 SLOW_ENOUGH = ["--set", "max_iterations=30", "--chunk-size", "1"]  # ~0.5 s per repeat: time to kill in between
@@ -47,7 +47,7 @@ def experiment(repeats: int) -> Experiment:
 
 
 def same_numbers(a: pd.DataFrame, b: pd.DataFrame) -> bool:
-    a, b = a.drop(columns=["wall_time_s"]), b.drop(columns=["wall_time_s"])
+    a, b = a.drop(columns=list(MEASURED_KEYS), errors="ignore"), b.drop(columns=list(MEASURED_KEYS), errors="ignore")
     return a.drop(columns=[PARAMETERS]).equals(b.drop(columns=[PARAMETERS])) and all(
         np.array_equal(x, y) for x, y in zip(a[PARAMETERS], b[PARAMETERS])
     )

@@ -46,8 +46,8 @@ def test_the_error_table_has_the_papers_layout():
     table = reporting.error_table({"power series": frame_of([0.5]), "PINN greedy": frame_of([1.0, 2.0, 3.0])},
                                   deterministic=("power series",))  # fmt: skip
     assert list(table.index) == [(c, n) for c in ("T1", "T2") for n in ("L1", "L2", "Linf")]
-    assert table.loc[("T1", "L1"), "power series"] == "0.5"
-    assert table.loc[("T1", "L1"), "PINN greedy"] == "2 (1.1, 2.9)"
+    assert table.loc[("T1", "L1"), "power series"] == "0.500"  # three significant digits, trailing zeros kept
+    assert table.loc[("T1", "L1"), "PINN greedy"] == "2 (1.10, 2.90)"
 
 
 def test_the_uncertainty_table_takes_the_first_n_repeats():
@@ -94,7 +94,7 @@ def test_latex_is_escaped_and_uses_booktabs():
     # paper-ready: numbers, norms and components in math, percentiles under the median, ASCII math in the caption
     assert r"$20\times 20$" in latex and r"$L_\infty(T_1)$ below $10^{-3}$" in latex
     assert r"$T_1$ & $L_\infty$" in latex
-    assert r"\begin{tabular}[t]{@{}l@{}}$1.5$\\ ($1.05$, $1.95$)\end{tabular}" in latex
+    assert r"\begin{tabular}[t]{@{}l@{}}$1.50$\\ ($1.05$, $1.95$)\end{tabular}" in latex
 
 
 def test_the_report_says_which_profile_made_it():
@@ -431,7 +431,7 @@ def test_wide_tables_wrap_to_the_text_width_and_angle_brackets_print_as_such(tmp
     frame = pd.DataFrame({"inverse": ["Newton + restarts (3 per axis)", "Newton"], "settled": ["100.0%", "57.1%"]})
     wide = reporting.to_latex(frame.set_index("inverse"), "x <= 1", "tab:w", fit_width=True)
     assert r"\begin{tabular}{>{\raggedright\arraybackslash}p{14em}l}" in wide
-    assert r"x \textless{}= 1" in wide and wide.count(reporting.FIT_TO_TEXT) == 1
+    assert r"x $\le$ 1" in wide and wide.count(reporting.FIT_TO_TEXT) == 1
     numbers = reporting.to_latex(reporting.error_table({"PINN greedy": frame_of([1.0, 2.0, 3.0])}), "t", "tab:n",
                                  fit_width=True)  # fmt: skip
     assert "p{14em}" not in numbers  # nothing to wrap: numbers keep their width
@@ -458,7 +458,9 @@ def test_the_error_band_legend_sits_below_the_panels_not_over_the_bands(monkeypa
     renderer = figure.canvas.get_renderer()
     legend_top = legend.get_window_extent(renderer).y1
     assert all(legend_top <= ax.get_window_extent(renderer).y0 for ax in figure.axes)
-    assert len(legend.get_texts()) == 4
+    assert [text.get_text() for text in legend.get_texts()] == ["PINN greedy", "PINN entire domain"]  # one each
+    # its swatch is the band with the median line over it, in the solver's colour
+    assert all(isinstance(handle, tuple) for handle in legend.legend_handles) or len(legend.legend_handles) == 2
 
 
 def test_layout_overflows_reads_what_does_not_fit_from_a_pdflatex_log():
@@ -532,3 +534,27 @@ def test_a_method_has_one_colour_in_every_figure_and_a_plug_in_a_stable_one():
     assert colour_of("Newton on KKL regression (Adam)") != colour_of("Newton on KKL regression")
     assert len({colour_of(method) for method in KNOWN_METHODS}) == len(KNOWN_METHODS)
     assert colour_of("my-method (16)") == colour_of("my-method") not in {colour_of(m) for m in KNOWN_METHODS}
+
+
+def test_numbers_have_one_style_per_magnitude_and_a_diverged_estimate_is_no_number():
+    from suite.reporting import DIVERGED_ABOVE, format_number
+
+    assert [format_number(v) for v in (0.005, 7.07e-4, 0.0434, 2.06, 31.2, 100.0)] == [
+        "5.00e-03", "7.07e-04", "0.0434", "2.06", "31.2", "100",
+    ]  # fmt: skip
+    assert format_number(1.03e14) == "diverged" and format_number(DIVERGED_ABOVE) != "diverged"
+    assert format_number(float("nan")) == "n/a" and format_number(0.0) == "0"
+
+
+def test_a_long_caption_is_a_short_heading_over_the_whole_caption():
+    from suite.reporting import HEADING_CHARACTERS, markdown_heading, to_markdown
+
+    caption = "Verdict on bp1 (n = 2; benchmark 1: a map): every family at its settings and tuned, " + "words " * 20
+    heading, paragraph = markdown_heading(caption)
+    assert heading == "Verdict on bp1 (n = 2; benchmark 1: a map)" and paragraph == caption  # no cut in parentheses
+    assert markdown_heading("bp1: short") == ("bp1: short", "")
+    unbroken = "x" * 5 + " y" * 120
+    cut = markdown_heading(unbroken)[0]
+    assert len(cut) <= HEADING_CHARACTERS + 4 and cut.endswith("...")
+    text = to_markdown(pd.DataFrame({"a": [1]}), caption)
+    assert text.startswith(f"### {heading}\n\n{caption}\n\n| index | a |")

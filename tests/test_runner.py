@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import ast
+import contextlib
 import dataclasses
 import os
 import socket
@@ -24,11 +25,20 @@ from suite.cli import main
 from suite.core.errors import ConfigError, UnknownNameError
 from suite.core.seeds import repeat_seed
 from suite.experiment import Experiment
-from suite.provenance import code_digest, numeric_platform
+from suite.provenance import code_digest, numeric_platform, source_revision
 from suite.run_options import DEFAULT_CHUNK
 from suite.runner import LOKY_IDLE_WORKER_TIMEOUT_S, RunOptions, _chunks, loky_workers, run_chunk, run_experiment
-from suite.store import LOSS_CURVE, PARAMETERS, PLATFORM, ResultStore, decode_loss_curve, record_keys
-from suite.tracking import Tracker, TrackingUnavailable
+from suite.store import (
+    LOSS_CURVE,
+    MEASURED_KEYS,
+    PARAMETERS,
+    PLATFORM,
+    TIMING_KEYS,
+    ResultStore,
+    decode_loss_curve,
+    record_keys,
+)
+from suite.tracking import Tracker, TrackingUnavailable, rounded
 
 FAST = {"max_iterations": "5"}  # a few LM iterations per greedy stage: enough to exercise everything, ~0.1 s per seed
 
@@ -38,7 +48,7 @@ def fast_experiment(repeats: int = 3, **settings) -> Experiment:
 
 
 def comparable(frame: pd.DataFrame) -> pd.DataFrame:
-    return frame.drop(columns=["wall_time_s"])
+    return frame.drop(columns=list(MEASURED_KEYS), errors="ignore")  # when and how long: measured, not computed
 
 
 def assert_same_results(a: pd.DataFrame, b: pd.DataFrame) -> None:
@@ -48,9 +58,15 @@ def assert_same_results(a: pd.DataFrame, b: pd.DataFrame) -> None:
 
 
 def test_a_worker_record_has_exactly_the_pinned_keys():
+    before = time.time()
     (record,) = run_chunk(fast_experiment(1), [0], threads=1)
-    assert tuple(k for k in record if k not in (PARAMETERS, LOSS_CURVE, PLATFORM)) == record_keys(2)
-    assert list(record)[-3:] == [PLATFORM, LOSS_CURVE, PARAMETERS]  # optional: where, the curve; the parameters
+    measured = (*TIMING_KEYS, PARAMETERS, LOSS_CURVE, PLATFORM)
+    assert tuple(k for k in record if k not in measured) == record_keys(2)
+    assert list(record)[-8:] == [*TIMING_KEYS, PLATFORM, LOSS_CURVE, PARAMETERS]  # the batch's clocks, where, ...
+    # one repeat alone: its batch is itself, so its shares are the batch's whole times; trained after `before`
+    assert record["batch_size"] == 1 and record["wall_time_s"] == record["batch_wall_s"] > 0
+    assert record["cpu_time_s"] > 0 and before <= record["trained_at"] <= time.time()
+    assert record["revision"] == source_revision() and record["revision"] != ""
     assert record[PLATFORM] == numeric_platform() and record[PLATFORM].split()[-1] == f"torch-{torch.__version__}"
     assert decode_loss_curve(record[LOSS_CURVE])[0][:2] == (1, 0)  # stage 1 at 0 iterations first
     assert record_keys(2) == (
@@ -537,17 +553,23 @@ def test_mlflow_child_runs_last_as_long_as_their_training_and_say_which_repeat(t
     note = parent_run.data.tags["mlflow.note.content"]
     assert note.startswith("**pinn-greedy** on **bp1** (profile own): 2 seeded repeats") and "max_iterations=" in note
     assert f"tags.obsbench.parent = '{parent}'" in note  # where its repeats are
-    assert parent_run.info.run_name == "own · pinn-greedy · max_iterations=5"  # what differs, first
-    # the parent lasts its repeats' training time, not the logging's
-    parent_seconds = (parent_run.info.end_time - parent_run.info.start_time) / 1000
-    assert abs(parent_seconds - report.frame["wall_time_s"].sum()) < 0.002
-    runs = sorted(repeats_of(client, parent), key=lambda run: run.info.start_time)
-    assert [int(run.data.tags["obsbench.repeat"]) for run in runs] == [0, 1]  # in the repeats' order
+    assert parent_run.info.run_name == "pinn-greedy · own · max_iterations=5"  # what differs, first
+    runs = sorted(repeats_of(client, parent), key=lambda run: int(run.data.tags["obsbench.repeat"]))
+    assert [int(run.data.tags["obsbench.repeat"]) for run in runs] == [0, 1]
+    # the parent spans its repeats' batches (the store's clocks), not the logging
+    assert parent_run.info.start_time <= min(run.info.start_time for run in runs)
+    assert parent_run.info.end_time == max(run.info.end_time for run in runs)
+    assert parent_run.data.tags["obsbench.revision"] == source_revision()  # the code that trained, not the logger
     for run in runs:
         row = report.frame.set_index("repeat").loc[int(run.data.tags["obsbench.repeat"])]
         assert run.info.run_name == f"#{int(run.data.tags['obsbench.repeat']):03d} own pinn-greedy"
-        duration = (run.info.end_time - run.info.start_time) / 1000
-        assert abs(duration - row["wall_time_s"]) < 0.002  # milliseconds, as MLflow stores them
+        # a run spans the batch it trained in, when it trained (milliseconds, as MLflow stores them)
+        assert abs(run.info.start_time / 1000 - row["trained_at"]) < 0.001
+        assert abs((run.info.end_time - run.info.start_time) / 1000 - row["batch_wall_s"]) < 0.002
+        # its own shares of the batch's CPU and wall time, to the UI's significant digits
+        assert run.data.metrics["cpu_time_s"] == rounded(row["cpu_time_s"]) > 0
+        assert run.data.metrics["wall_time_s"] == rounded(row["wall_time_s"]) > 0
+        assert run.data.tags["obsbench.revision"] == row["revision"]
         # one loss series over the whole schedule (step: LM iterations so far), a marker where each stage starts
         stored = decode_loss_curve(row[LOSS_CURVE])
         stages = sorted({stage for stage, _, _ in stored})
@@ -562,21 +584,38 @@ def test_mlflow_child_runs_last_as_long_as_their_training_and_say_which_repeat(t
 
 def test_child_runs_are_logged_as_their_chunks_are_stored_not_all_after_the_run(tmp_path, monkeypatch):
     # logging 400 children after training kept one core idle for 15 s per experiment; each chunk's children
-    # are now logged when it is stored, while the other chunks train
-    from suite.tracked import run_tracked
+    # are logged (by the logger process) when it is stored, before the run's finish asks for the parent's log
+    from suite.runner import run_experiment
+    from suite.tracked import TrackingSession
 
     monkeypatch.chdir(tmp_path)
     uri = _sqlite_uri(tmp_path)
-    seen_at_finish = []
-    original = Tracker.log
+    experiment = fast_experiment(3)
+    session = TrackingSession(experiment, uri, print, "later")
+    report = run_experiment(experiment, ResultStore(tmp_path / "results"), RunOptions(chunk_size=1),
+                            on_start=session.begin, on_chunk=session.chunk)  # fmt: skip
+    database = tmp_path / uri.removeprefix("sqlite:///")
 
-    def counting_log(self, experiment, frame, parent, figures=(), **options):
-        seen_at_finish.append(len(repeats_of(mlflow.MlflowClient(uri), parent)))
-        return original(self, experiment, frame, parent, figures, **options)
+    def children_in_database() -> int:  # read-only, by SQL: MLflow here would race the logger creating the store
+        import sqlite3
 
-    monkeypatch.setattr(Tracker, "log", counting_log)
-    run = run_tracked(fast_experiment(3), ResultStore(tmp_path / "results"), RunOptions(chunk_size=1), uri=uri)
-    assert seen_at_finish == [3] and run.children_logged == 3  # every child was there before the final log
+        if not database.exists():
+            return 0
+        with contextlib.closing(sqlite3.connect(f"file:{database}?mode=ro", uri=True)) as connection:
+            try:
+                return connection.execute(
+                    "select count(*) from runs join experiments using (experiment_id) where experiments.name = ?",
+                    ("obsbench/bp1 · repeats",),
+                ).fetchone()[0]
+            except sqlite3.OperationalError:  # its tables not made yet
+                return 0
+
+    deadline = time.monotonic() + 180  # the logger imports MLflow and opens the store on its own meanwhile
+    while time.monotonic() < deadline and children_in_database() < 3:
+        time.sleep(0.5)
+    assert children_in_database() == 3  # every child logged with finish not yet called
+    run = session.finish(report.frame, report)
+    assert run.children_logged == 3
     parents, children = parents_and_repeats(uri)
     assert len(parents) == 1 and len(children) == 3  # none twice
 

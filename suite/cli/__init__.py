@@ -15,7 +15,6 @@ from pathlib import Path
 
 from suite.cli.parser import _join_negative_values, build_parser
 from suite.core.errors import ObsbenchError
-from suite.core.registry import active_plugins, require_plugin_paths
 
 # command -> (module under suite.cli, function)
 COMMANDS = {
@@ -45,6 +44,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     if shadowed:
         print(f"obsbench: error: {shadowed}", file=sys.stderr)
         return 2
+    from suite.core.registry import active_plugins, require_plugin_paths  # after parsing: --help needs neither
+
     module, function = COMMANDS[args.command]
     command = getattr(importlib.import_module(f"suite.cli.{module}"), function)
     plugins = [*(args.plugin or []), *getattr(args, "paths", [])]

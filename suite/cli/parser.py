@@ -73,6 +73,16 @@ def _store_option(parser: argparse.ArgumentParser, default, what: str) -> None:
     parser.add_argument("--store", default=str(default), type=_folder, help=what)
 
 
+TRACKING_DEFAULT = "(default $MLFLOW_TRACKING_URI or sqlite:///mlflow.db)"
+
+
+def _tracking_options(parser: argparse.ArgumentParser, untracked: str | None = None) -> None:
+    """--tracking-uri, and --no-tracking saying what the command does without MLflow (``untracked``)."""
+    parser.add_argument("--tracking-uri", help=f"MLflow tracking URI {TRACKING_DEFAULT}")
+    if untracked is not None:
+        parser.add_argument("--no-tracking", action="store_true", help=untracked)
+
+
 class _DefaultsShown(argparse.HelpFormatter):
     """Every option's default in its help line, unless the line states it already or there is none."""
 
@@ -133,9 +143,7 @@ def build_parser() -> argparse.ArgumentParser:
         action="store_true",
         help="log the repeats to MLflow as `obsbench run` does (default: off; nothing is stored either way)",
     )
-    solve.add_argument(
-        "--tracking-uri", help="MLflow tracking URI (default $MLFLOW_TRACKING_URI or sqlite:///mlflow.db)"
-    )
+    _tracking_options(solve)
     solve.add_argument("--json", action="store_true", help="print the numbers as JSON instead of a table")
 
     run = commands.add_parser(
@@ -172,8 +180,7 @@ def build_parser() -> argparse.ArgumentParser:
         help="repeats per task (default: at most 16, split into a multiple of --n-jobs chunks of sizes within one)",
     )
     _store_option(run, DEFAULT_STORE, "the results folder")
-    run.add_argument("--tracking-uri", help="MLflow tracking URI (default $MLFLOW_TRACKING_URI or sqlite:///mlflow.db)")
-    run.add_argument("--no-tracking", action="store_true", help="store the results without logging to MLflow")
+    _tracking_options(run, "store the results without logging to MLflow")
     run.add_argument(
         "--progress",
         action=argparse.BooleanOptionalAction,
@@ -187,9 +194,7 @@ def build_parser() -> argparse.ArgumentParser:
 
     sync = commands.add_parser("sync", help="log every stored experiment to MLflow (what a failed tracking missed)")
     _store_option(sync, DEFAULT_STORE, "the results folder")
-    sync.add_argument(
-        "--tracking-uri", help="MLflow tracking URI (default $MLFLOW_TRACKING_URI or sqlite:///mlflow.db)"
-    )
+    _tracking_options(sync)
 
     restamp = commands.add_parser(
         "restamp",
@@ -231,10 +236,7 @@ def build_parser() -> argparse.ArgumentParser:
     tune.add_argument("--no-pruning", action="store_true", help="run every trial's repeats to the end (no median rule)")
     _set_option(tune)
     _store_option(tune, DEFAULT_TUNING_STORE, "the folder of the study's storage (tuning.db)")
-    tune.add_argument(
-        "--tracking-uri", help="MLflow tracking URI (default $MLFLOW_TRACKING_URI or sqlite:///mlflow.db)"
-    )
-    tune.add_argument("--no-tracking", action="store_true", help="store the study without logging to MLflow")
+    _tracking_options(tune, "store the study without logging to MLflow")
 
     observe = commands.add_parser(
         "observe", help="simulate the observer z+ = A z + b(y), x_hat = T_hat^-1(z) with a trained or loaded T_hat"

@@ -21,7 +21,7 @@ from suite.reporting import count
 from suite.runner import RunOptions, RunReport
 from suite.store import ResultStore, experiment_of
 from suite.tracked import run_tracked
-from suite.tracking import Tracker, TrackingUnavailable, check_tracking_uri, store_exists
+from suite.tracking import Tracker, TrackingUnavailable, check_tracking_uri, first_trained_ms, store_exists
 
 
 def _print_summary(report: RunReport, problem_n: int) -> None:
@@ -96,7 +96,8 @@ def command_sync(args: argparse.Namespace) -> int:
             with active_plugins(plugins_of[profile]):
                 frame = store.read_file(path)
                 experiment = experiment_of(frame)
-                timing = tracker.log(experiment, frame, tracker.begin(experiment, profile), profile=profile)
+                parent = tracker.begin(experiment, profile, started_ms=first_trained_ms(frame))
+                timing = tracker.log(experiment, frame, parent, profile=profile)
         except TrackingUnavailable:
             raise
         except ObsbenchError as error:  # a plug-in not loaded, a damaged file: the others are synced

@@ -27,7 +27,6 @@ import contextlib
 import faulthandler
 import hashlib
 import importlib
-import importlib.metadata
 import importlib.util
 import os
 import pkgutil
@@ -370,7 +369,9 @@ def build_registry(kind: Kind, sources: PluginSources) -> Registry:
                 continue
             gather(module, Origin(label, module.__name__, str(file)))
     if sources.entry_points:
-        for point in importlib.metadata.entry_points(group=ENTRY_POINT_GROUPS[kind.name]):
+        from importlib import metadata  # here: 40 ms of every command's start-up, and --help lists no plug-in
+
+        for point in metadata.entry_points(group=ENTRY_POINT_GROUPS[kind.name]):
             distribution = f" ({point.dist.name} {point.dist.version})" if point.dist is not None else ""
             label = f"entry point {point.name} = {point.value}{distribution}"
             try:

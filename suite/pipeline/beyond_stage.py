@@ -158,7 +158,7 @@ def stage_beyond(profile: Profile, out: Path) -> None:
         table = beyond_table(rows, problem_name)
         against = f"the simulator {system.name!r} ({system.description})" if system is not model else "its own Phi"
         caption = (
-            f"Beyond the paper: {problem_name} (n = {model.n}; {model.description}). The residual "
+            f"Beyond the paper: {problem_name} ({reporting.problem_phrase(model)}). The residual "
             f"T_hat(Phi(x)) - A T_hat(x) - b(h(x)) on the {residual_points(model.n)}^{model.n} Chebyshev test grid, "
             f"Phi from {against}; median (5th, 95th percentile) over the usable repeats"
             + ("; the error against the closed-form T" if model.has_reference else "; there is no closed-form T")

@@ -18,7 +18,7 @@ from suite.pipeline.profiles import Profile, experiment_for, store_for
 from suite.reporting import count
 from suite.run_options import RunOptions
 from suite.store import ResultStore
-from suite.tracked import run_tracked
+from suite.tracked import TrackingLogger, run_tracked
 
 # a Dask scheduler's address (tcp://HOST:PORT): every experiment's repeats of the stage go to that cluster instead of
 # the stage's own loky workers (the stores are the same bits on the same numeric platform)
@@ -69,8 +69,9 @@ def stage_experiments(
             experiment = experiment.with_repeats(min(repeats, experiment.repeats))
         experiments.append((problem, solver, experiment))
     _compile_ahead(profile, experiments)
-    for problem, solver, experiment in experiments:
-        _run_one(profile, problem, solver, experiment)
+    with TrackingLogger() as logger:  # one logger process for the stage's MLflow calls
+        for problem, solver, experiment in experiments:
+            _run_one(profile, problem, solver, experiment, logger)
     if profile.tune_budget is not None and not problems and not solvers and repeats is None:
         _remove_retuned(profile, experiments)
 
@@ -148,7 +149,7 @@ def stage_experiment(profile: Profile, problem: str, solver: str, repeats: int |
     stage_experiments(profile, (problem,), (solver,), repeats)
 
 
-def _run_one(profile: Profile, problem: str, solver: str, experiment: Experiment) -> None:
+def _run_one(profile: Profile, problem: str, solver: str, experiment: Experiment, logger: TrackingLogger) -> None:
     store = profiles.store_for(profile.name, problem, solver)  # looked up here so that a test can point it elsewhere
     path = store.path(experiment)
     if path.exists():
@@ -167,6 +168,7 @@ def _run_one(profile: Profile, problem: str, solver: str, experiment: Experiment
         run_options(profile),
         warn=lambda text: print(f"warning: {text}"),
         profile=profile.name,
+        logger=logger,
     )
     report = run.report
     print(

@@ -39,13 +39,18 @@ def stage_figures(profile: Profile, out: Path, plots: Path, observer_dir: Path) 
     tasks.append(joblib.delayed(_one_thread)(_study_figures, profile, observer_dir, out))
     with loky_workers():
         done = joblib.Parallel(n_jobs=max(1, min(profile.n_jobs, len(tasks))))(tasks)
-    order_curves = dict(entry for entry in done if entry is not None)
-    figures.orders(order_curves, "Power series: Linf error of T1 vs order (float64)", out / "power_series_orders")
+    order_curves = {
+        f"{problem} {component}": curve
+        for problem, curves in (entry for entry in done if entry is not None)
+        for component, curve in curves.items()
+    }
+    figures.orders(order_curves, "Power series: $L_\\infty$ error of $T_j$ against the order (float64)",
+                   out / "power_series_orders")  # fmt: skip
     write_caption(
         out,
         "power_series_orders",
-        "The power series (the Taylor polynomial of $T$, float64): $L_\\infty$ error of $T_1$ on the test grid "
-        "against the order.",
+        "The power series (the Taylor polynomial of $T$, float64): $L_\\infty$ error of each component $T_j$ on "
+        "the test grid against the order.",
     )
     results = ProfileResults(profile)
     rows = accuracy_rows(profile, results)
@@ -195,7 +200,10 @@ def _problem_figures(
         )
     orders_range = np.arange(1, 13)
     norms = power_series_norms(problem, orders_range)
-    return f"{problem_name} T1", (orders_range, np.array([norms[order]["T1_Linf"] for order in orders_range]))
+    return problem_name, {
+        f"$T_{j}$": (orders_range, np.array([norms[order][f"T{j}_Linf"] for order in orders_range]))
+        for j in range(1, problem.n + 1)
+    }
 
 
 def _basin_figure(profile: Profile, observer_dir: Path, out: Path) -> None:

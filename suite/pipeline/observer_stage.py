@@ -258,19 +258,15 @@ def decoder_rows(profile: Profile, problem, maps: dict) -> list[dict]:
     spec, rows = profile.observer, []
     if spec.inverse == "newton":
         return rows
-    for name, mapping in with_exact_map(exact_map(problem), maps).items():
-        try:
-            rows.append(decoder_row(problem, name, mapping, spec))
-        except ConfigError as error:  # a map with a singular Jacobian at 0 has no decoder
-            print(f"{problem.name}, {name}: no {DECODER_INVERSE} row: {error}")
-    for name, mapping in maps.items():
-        pairs = _regression_pairs(profile, problem, name)
-        if pairs is None:
-            continue
+    fits = [(name, mapping, None) for name, mapping in with_exact_map(exact_map(problem), maps).items()]
+    fits += [(name, maps[name], pairs) for name in maps if (pairs := _regression_pairs(profile, problem, name))]
+    for name, mapping, pairs in fits:
         try:
             rows.append(decoder_row(problem, name, mapping, spec, pairs))
-        except ConfigError as error:  # too few pairs for the decoder: the table has no row, the log a line
-            print(f"{problem.name}, {name}: no {PAIRS_DECODER_INVERSE} row: {error}")
+        except ConfigError as error:  # a singular Jacobian at 0, or too few pairs: no row, a line in the log
+            print(
+                f"{problem.name}, {name}: no {DECODER_INVERSE if pairs is None else PAIRS_DECODER_INVERSE} row: {error}"
+            )
     return rows
 
 

@@ -404,14 +404,17 @@ def _families_table(profile, rows: pd.DataFrame, problem_name, out, markdown, re
         }
     frame = pd.DataFrame(table).T
     frame.index.name = "solver"
+    regression = any(hasattr(solver_registry()[key], "dataset") for key in part["key"].unique())
     caption = (
-        f"{problem_name}: every solver of profile {profile.name}, the paper's functional-equation methods and the "
-        "KKL regression on simulated trajectories: the largest component's Linf error of the learned T on the "
-        "20x20 Chebyshev test grid, median (5th, 95th percentile) over the usable repeats, and the seconds per "
-        "repeat (its batch's time per repeat, one thread per worker). Not applicable: the regression's pairs cannot "
-        "be exact there (their linearised error after m steps from z = 0, r ||A^m S F^-m||, exceeds 1e-3 for "
-        "every m)."
-    )
+        f"{problem_name}: every solver of profile {profile.name}"
+        + (", the paper's functional-equation methods and the KKL regression on simulated trajectories" if regression
+           else ", the paper's functional-equation methods")
+        + ": the largest component's Linf error of the learned T on the 20x20 Chebyshev test grid, median (5th, 95th "
+        "percentile) over the usable repeats, and the seconds per repeat (its batch's time per repeat, one thread per "
+        "worker)."
+        + (" Not applicable: the regression's pairs cannot be exact there (their linearised error after m steps from "
+           "z = 0, r ||A^m S F^-m||, exceeds 1e-3 for every m)." if regression else "")
+    )  # fmt: skip
     (out / f"{problem_name}_families.tex").write_text(
         reporting.to_latex(frame, caption, f"ours:{problem_name}-families", fit_width=True)
     )

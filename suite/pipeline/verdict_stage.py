@@ -204,7 +204,7 @@ def stage_verdict(profile: Profile, out: Path) -> None:
         model = get_problem(problem_name)
         table = verdict_table(rows, problem_name)
         caption = (
-            f"Verdict on {problem_name} (n = {model.n}; {model.description}): every method family at the profile's "
+            f"Verdict on {problem_name} ({reporting.problem_phrase(model)}): every method family at the profile's "
             f"settings and tuned by Optuna (seeded TPE over the solver's declared search space, the same {budget:g} "
             f"CPU seconds of trials for every family, {profile.tune_repeats} repeats per trial, scored on a "
             "validation grid disjoint from the test grid). Median (5th, 95th percentile) over the usable repeats"
