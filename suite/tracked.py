@@ -13,6 +13,7 @@ failure is one warning (the store keeps every repeat; ``obsbench sync`` logs lat
 from __future__ import annotations
 
 import multiprocessing
+import time
 import uuid
 from collections.abc import Callable
 from dataclasses import dataclass
@@ -67,8 +68,6 @@ class LoggingSession:
         self.tracker = None
 
     def begin(self) -> None:
-        import time
-
         started = time.perf_counter()
         try:
             tracker = Tracker.connect(self.uri)
@@ -79,8 +78,6 @@ class LoggingSession:
         self.seconds += time.perf_counter() - started
 
     def chunk(self, rows: pd.DataFrame) -> None:
-        import time
-
         if self.tracker is None or self.parent is None:
             return
         started = time.perf_counter()

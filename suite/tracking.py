@@ -257,7 +257,6 @@ class RepeatRun:
     name: str
     start_ms: int
     end_ms: int
-    timed: bool  # its span is its batch's, from the store (else invented at logging: an older store)
     status: str  # MLflow's: FINISHED, FAILED
     tags: dict[str, str]
     params: dict[str, str]
@@ -274,9 +273,14 @@ def trained_ms(values: dict) -> tuple[int, int] | None:
     return start, start + int(round(1000 * float(wall)))
 
 
+def trained_spans(frame: pd.DataFrame) -> list[tuple[int, int]]:
+    """(start, end) in epoch ms of the batches that trained ``frame``'s repeats, for the rows whose store says."""
+    return [span for span in map(trained_ms, frame.to_dict("records")) if span is not None]
+
+
 def first_trained_ms(frame: pd.DataFrame) -> int | None:
     """When the first of ``frame``'s repeats began training (epoch ms), if the store says."""
-    starts = [span[0] for span in map(trained_ms, frame.to_dict("records")) if span is not None]
+    starts = [start for start, _ in trained_spans(frame)]
     return min(starts) if starts else None
 
 
@@ -332,7 +336,6 @@ def repeat_runs(experiment: Experiment, frame: pd.DataFrame, parent: str, profil
                 name=f"#{repeat:03d} {profile} {experiment.solver}",
                 start_ms=start,
                 end_ms=end,
-                timed=span is not None,
                 status="FINISHED" if usable else "FAILED",
                 tags=tags,
                 params={"seed": str(values["seed"]), "repeat": str(repeat)},
@@ -674,7 +677,7 @@ class Tracker:
         )
         # the parent spans its repeats: to the end of the last batch where the store says when they trained (what
         # sync logs later says the same), else as long as their training times together (older stores)
-        ends = [run.end_ms for run in repeat_runs(experiment, frame, parent, profile, start) if run.timed]
+        ends = [end for _, end in trained_spans(frame)]
         seconds = pd.to_numeric(frame["wall_time_s"], errors="coerce").fillna(0).sum()
         end = max(max(ends), start) if ends else int(start + 1000 * seconds)
         self._call("close the parent run", self.client.set_terminated, parent, end_time=end)
