@@ -27,9 +27,9 @@
 #   of 57 parameters an iteration costs ~58 of its 500000 function evaluations; reports/benchmarks/matlab_tolerances_*.md).
 #   Greedy gets 2000 per stage on bp1 and 5000 on bp2: of the budgets tried (500, 2000, 5000) the smallest at
 #   which it beats single-domain training by the paper's >= 10x on the median Linf(T1) (reports/pinn_accuracy.md).
-#   gram_product: syrk (the paper's method unchanged, only J^T J's rounding differs:
-#   reports/benchmarks/gram_padding_znver5_paper.md). The black-box PINN takes J by finite differences and forms
-#   J^T J outside the kernel.
+#   J^T J by the compiled symmetric product like every profile (the paper's method unchanged, only J^T J's rounding
+#   differs from BLAS's: reports/benchmarks/gram_padding_znver5_paper.md). The black-box PINN takes J by finite
+#   differences and forms J^T J outside the kernel.
 #   best_of: each repeat also reported as the lowest training loss of 4 (400 greedy repeats -> 100).
 #   beside: its report also tabulates the fast profile's results beside the paper's method and the paper.
 # quick: the same pipeline on a handful of cheap repeats, a few minutes on 2 cores (CI's test uses it).
@@ -73,10 +73,10 @@ profiles:
     beside: fast
     solvers:
       power-series: {repeats: 1, settings: {order: 6}}
-      pinn-single: {repeats: 100, settings: {max_iterations: 5000, gram_product: syrk}}
+      pinn-single: {repeats: 100, settings: {max_iterations: 5000}}
       pinn-greedy:
         repeats: 400
-        settings: {max_iterations: 2000, gram_product: syrk}
+        settings: {max_iterations: 2000}
         per_problem: {bp2: {max_iterations: 5000}}
       pinn-blackbox: {repeats: 100, settings: {max_iterations: 100}}
     observer: {networks: 10, grid: 7, horizon: 60, steps: 50, restarts_per_axis: 3, basin_grid: 15, noise_levels: [0, 0.001, 0.01], noise_seeds: 5}

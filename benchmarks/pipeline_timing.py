@@ -1,13 +1,13 @@
-"""Where the time of `dvc repro` goes: ``python benchmarks/pipeline_timing.py [--profile quick] [--in-place]``.
+"""Where the time of `dvc repro` goes: ``python -m benchmarks pipeline_timing [--profile quick] [--in-place]``.
 
 Runs the whole pipeline from scratch in a temporary copy of the working tree (results, tables and
 figures removed; no compiled-kernel cache) and reads each stage's own timing lines: training and MLflow
 logging per experiment, then observer, tables, figures and the LaTeX report. ``--in-place`` runs
 `dvc repro` in this working tree instead, on params.yaml's pipeline_profiles (so that its outputs are kept:
 remove results/<profile>/, mlflow.db and the __pycache__ folders first for a from-scratch time). Writes
-reports/benchmarks/pipeline_<profile>.json: the latest run in full, and under "runs" the headline numbers of
-every run of the same profile on the same machine and code revision (a run appends to them), so that a
-verdict can cite all of them and not the luckiest.
+reports/benchmarks/pipeline_<profile>.json and .md (the harness's record): the latest run in full, and under
+"runs" the headline numbers of every run of the same profile on the same machine and code revision (a run
+appends to them), so that a verdict can cite all of them and not the luckiest.
 
 Two reference workloads are timed just before and just after the run, in the same conditions (CPU seconds, the mean
 of the two): REFERENCE, a fixed LM training on one core, and BLAS_REFERENCE, a fixed amount of numpy matmul (the
@@ -37,6 +37,7 @@ import tempfile
 import time
 from pathlib import Path
 
+from benchmarks.harness import RECORDS, Record, command_line
 from suite.pipeline import ROOT, copy_working_tree, pipeline_profiles
 from suite.provenance import machine_description
 
@@ -210,11 +211,40 @@ def _report(
         "stages": stages,
     }
     summary["code_revision"] = code_revision()
-    out = ROOT / "reports" / "benchmarks" / f"pipeline_{profile}.json"
-    previous = json.loads(out.read_text()) if out.exists() else None
-    summary = with_earlier_runs(summary, previous)
-    out.write_text(json.dumps(summary, indent=2) + "\n")
-    print(json.dumps(summary, indent=2))
+    name = f"pipeline_{profile}"
+    previous = RECORDS / f"{name}.json"
+    summary = with_earlier_runs(summary, json.loads(previous.read_text()) if previous.exists() else None)
+    Record(
+        name,
+        f"The {profile} profile's dvc repro from scratch",
+        command_line("pipeline_timing"),
+        "Wall seconds of one `dvc repro`; the reference workloads (CPU seconds) timed just before and after it, "
+        "the probe sampled through it.",
+        summary,
+    ).write(summary_lines(summary))
+
+
+def summary_lines(summary: dict) -> list[str]:
+    """The record's markdown: the headline ratios, each stage's seconds, and every run of the same code."""
+    lines = [
+        f"`dvc repro` {summary['dvc_repro_s']:.0f} s: {summary['dvc_repro_over_reference']:.0f}x the LM reference "
+        f"({summary['reference_cpu_s']:.2f} CPU s), {summary['dvc_repro_over_blas_reference']:.0f}x the BLAS "
+        f"reference ({summary['blas_reference_cpu_s']:.2f} CPU s), {summary['dvc_repro_over_probe']:.0f}x the "
+        f"probe's median sample; training {summary['training_s']:.0f} s, MLflow {summary['mlflow_s']:.0f} s.",
+        "",
+        "| stage | seconds |",
+        "|---|---|",
+        *(f"| {stage} | {timing.get('stage_s', float('nan')):.1f} |" for stage, timing in summary["stages"].items()),
+        "",
+        "| run | dvc repro s | over the LM reference | over the BLAS reference |",
+        "|---|---|---|---|",
+        *(
+            f"| {i} | {run['dvc_repro_s']} | {run['dvc_repro_over_reference']} | "
+            f"{run['dvc_repro_over_blas_reference']} |"
+            for i, run in enumerate(summary["runs"], 1)
+        ),
+    ]
+    return lines
 
 
 RUN_FIELDS = ("dvc_repro_s", "reference_cpu_s", "dvc_repro_over_reference", "blas_reference_cpu_s",
