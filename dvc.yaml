@@ -127,6 +127,7 @@ stages:
     cmd: bash scripts/pipeline-stage benchmarks/lm_vs_adam.py
     deps:  # the solvers it trains and what they import (a new solver file does not rerun it)
       - benchmarks/lm_vs_adam.py
+      - benchmarks/harness.py
       - solvers/__init__.py
       - solvers/base.py
       - solvers/levenberg_marquardt.py

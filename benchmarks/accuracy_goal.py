@@ -5,11 +5,11 @@ The goal: every median >= 10x below the paper's and every 95th percentile below 
 tables. The power series is left out: its cells are the exact Taylor polynomial's truncation error, not a
 training outcome (``reports/<profile>/tables/*power-series_comparison.tex`` say how they relate to the paper's).
 
-    python benchmarks/accuracy_goal.py --profile fast
-    python benchmarks/accuracy_goal.py --profile fast --trial bp1/pinn-greedy max_iterations=300
+    python -m benchmarks accuracy_goal --profile fast
+    python -m benchmarks accuracy_goal --profile fast --trial bp1/pinn-greedy max_iterations=300
 
-Reads the committed stores (no training), prints one row per cell and the worst cell per criterion, writes
-reports/benchmarks/accuracy_goal_<profile>.md; exits 1 when some cell misses. ``--trial PROBLEM/SOLVER
+Reads the committed stores (no training), prints one row per cell and the worst cell per criterion, writes the
+record accuracy_goal_<profile> (.json, .md); exits 1 when some cell misses. ``--trial PROBLEM/SOLVER
 KEY=VALUE ...`` asks whether a cheaper setting would still meet the goal: that experiment's repeats are trained
 with the settings changed (into --scratch, so the profile's stores stay as they are), its cells are judged on
 them and the other experiments' on the stores, and the record (accuracy_goal_<profile>_trial.md) adds the trial's
@@ -26,6 +26,7 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 
+from benchmarks.harness import RECORDS, Record, command_line
 from suite.core.errors import ConfigError
 from suite.core.metrics import NORMS
 from suite.experiment import Experiment
@@ -36,7 +37,6 @@ from suite.run_options import RunOptions
 from suite.runner import run_experiment
 from suite.store import ResultStore
 
-ROOT = Path(__file__).resolve().parents[1]
 SPEEDUP = 10.0  # the median must be this many times below the paper's
 
 
@@ -139,7 +139,7 @@ def run_trial(profile_name: str, problem: str, experiment: Experiment, scratch: 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--profile", default="fast")
-    parser.add_argument("--out", type=Path, default=ROOT / "reports" / "benchmarks")
+    parser.add_argument("--out", type=Path, default=RECORDS)
     parser.add_argument(
         "--trial", nargs="+", metavar=("PROBLEM/SOLVER", "KEY=VALUE"),
         help="train this experiment with these settings changed and judge its cells on the trial's repeats",
@@ -162,9 +162,6 @@ def main() -> None:
     worst_median = min(rows, key=lambda r: r["median_below_by"])
     worst_tail = max(rows, key=lambda r: r["p95_over_paper_median"])
     lines = [
-        f"# Accuracy goal, profile {args.profile}: every median >= {SPEEDUP:g}x below the paper's, every p95 below "
-        "the paper's median",
-        "",
         *trial_lines,
         f"{len(rows)} cells, {len(misses)} missed. Worst median: {worst_median['problem']} {worst_median['solver']} "
         f"({worst_median['table']}) {worst_median['cell']}, {worst_median['median']:.3g} against "
@@ -184,10 +181,14 @@ def main() -> None:
             f"{r['p95']:.3g} | {r['paper_median']:.3g} | {r['median_below_by']:.1f}x | "
             f"{r['p95_over_paper_median']:.3f}{flag} |"
         )
-    text = "\n".join(lines) + "\n"
-    args.out.mkdir(parents=True, exist_ok=True)
-    (args.out / f"{name}.md").write_text(text)
-    print(text)
+    Record(
+        name,
+        f"Accuracy goal, profile {args.profile}: every median >= {SPEEDUP:g}x below the paper's, every p95 below the "
+        "paper's median",
+        command_line("accuracy_goal"),
+        "Read from the stores (no timing); the paper's numbers from reference/paper_tables.json.",
+        {"profile": args.profile, "cells": rows, "missed": len(misses)},
+    ).write(lines, args.out)
     raise SystemExit(1 if misses else 0)
 
 

@@ -1,6 +1,6 @@
 """Benchmark: the LM's damped Cholesky solve against the row-by-row one it replaced and against LAPACK's factor.
 
-Run on purpose: ``python benchmarks/cholesky.py`` (under a minute). One core, CPU time (``time.process_time``),
+Run on purpose: ``python -m benchmarks cholesky`` (under a minute). One core, CPU time (``time.process_time``),
 ``--rounds`` interleaved rounds (medians over rounds; in each round the best of 5 timings of ``--calls`` calls).
 Each variant solves (J^T J + 1e-3 I) d = -g for J (8P x P) standard normal, at the PINNs' sizes: P = 57 (the paper's
 2-5-5-2 network) and P = 114 (bp1's single-domain 2-8-8-2 network of the fast profile):
@@ -16,7 +16,6 @@ Each variant solves (J^T J + 1e-3 I) d = -g for J (8P x P) standard normal, at t
 
 The suite's and the row-by-row solve's bits are compared on ``--systems`` random systems (1 to 139 parameters,
 columns scaled over e^-8 .. e^8, damping 1e-16 .. 1e2): the stored results stay valid only where they agree.
-Writes reports/benchmarks/cholesky.json and .md.
 """
 
 from __future__ import annotations
@@ -27,20 +26,16 @@ for _variable in ("OMP_NUM_THREADS", "MKL_NUM_THREADS", "OPENBLAS_NUM_THREADS"):
     os.environ[_variable] = "1"  # one core, before numpy loads its BLAS
 
 import argparse  # noqa: E402
-import json  # noqa: E402
-import sys  # noqa: E402
+import time  # noqa: E402
 from pathlib import Path  # noqa: E402
 
 import numpy as np  # noqa: E402
 from numba import njit  # noqa: E402
 
 import solvers.levenberg_marquardt as lm  # noqa: E402
-from suite.provenance import machine_description  # noqa: E402
+from benchmarks.harness import RECORDS, Record, command_line, interleaved, least  # noqa: E402
+from benchmarks.lm_throughput import product_rates  # noqa: E402
 
-sys.path.insert(0, str(Path(__file__).resolve().parent))
-from lm_throughput import best_cpu_seconds, product_rates  # noqa: E402
-
-ROOT = Path(__file__).resolve().parents[1]
 SIZES = (57, 114)
 
 
@@ -97,7 +92,7 @@ def microseconds(solve, arrays, calls: int) -> float:
     P = len(arrays[1])
     buffers = (np.zeros((P, P)), np.empty(P), np.empty(P), np.empty(4))
     _loop(solve, 1, *arrays, *buffers)
-    return best_cpu_seconds(lambda: _loop(solve, calls, *arrays, *buffers), 5) / calls * 1e6
+    return least(lambda: _loop(solve, calls, *arrays, *buffers), 5) / calls * 1e6
 
 
 def same_bits(systems: int, seed: int = 1) -> tuple[int, int]:
@@ -124,39 +119,32 @@ def main() -> None:
     parser.add_argument("--rounds", type=int, default=3, help="interleaved rounds (medians are reported)")
     parser.add_argument("--calls", type=int, default=5000, help="solves per timing")
     parser.add_argument("--systems", type=int, default=1000, help="random systems whose bits are compared")
-    parser.add_argument("--out", type=Path, default=ROOT / "reports" / "benchmarks")
+    parser.add_argument("--out", type=Path, default=RECORDS)
     args = parser.parse_args()
     for name in ("rounds", "calls", "systems"):
         if getattr(args, name) < 1:
             parser.error(f"--{name} must be at least 1, got {getattr(args, name)}")
     rng = np.random.default_rng(0)
     systems = {P: system(P, rng) for P in SIZES}
-    rounds = []
-    for _ in range(args.rounds):
-        row = {"gflops": max(product_rates().values())}
-        for P, arrays in systems.items():
-            for name, solve in VARIANTS.items():
-                row[f"{name}, P = {P}"] = microseconds(solve, arrays, args.calls)
-        rounds.append(row)
-    medians = {key: float(np.median([row[key] for row in rounds])) for key in rounds[0]}
+    rates: list[float] = []
+    timings: dict[str, list[float]] = {}
+
+    def variant(name: str, solve, arrays):
+        def run() -> None:
+            timings.setdefault(name, []).append(microseconds(solve, arrays, args.calls))
+
+        return run
+
+    variants = {"gflops": lambda: rates.append(max(product_rates().values()))}
+    variants |= {f"{name}, P = {P}": variant(f"{name}, P = {P}", solve, arrays)
+                 for P, arrays in systems.items() for name, solve in VARIANTS.items()}  # fmt: skip
+    interleaved(variants, args.rounds, clock=time.process_time)  # each variant times its own best of 5 calls
+    medians = {"gflops": float(np.median(rates))} | {key: float(np.median(values)) for key, values in timings.items()}
     agree, compared = same_bits(args.systems)
     floors = {P: (P**3 / 3 + 2 * P**2) / (medians["gflops"] * 1e9) * 1e6 for P in SIZES}
-    report = {
-        "machine": f"{machine_description()}; one core, CPU time",
-        "protocol": f"(J^T J + 1e-3 I) d = -g, J (8P x P) standard normal; {args.rounds} interleaved rounds (medians), "
-        f"best of 5 timings of {args.calls} solves each",
-        "medians_us": medians,
-        "floor_us": {str(P): floor for P, floor in floors.items()},
-        "same_bits": {"agree": agree, "systems": compared},
-        "rounds": rounds,
-    }
-    args.out.mkdir(parents=True, exist_ok=True)
-    (args.out / "cholesky.json").write_text(json.dumps(report, indent=2) + "\n")
     lines = [
-        "# The LM's damped Cholesky solve",
-        "",
-        f"`python benchmarks/cholesky.py`; {report['machine']}. {report['protocol']}. Floor: P^3/3 + 2 P^2 FLOPs at "
-        f"{medians['gflops']:.1f} GFLOP/s (the best one-thread product measured in the same rounds).",
+        f"Floor: P^3/3 + 2 P^2 FLOPs at {medians['gflops']:.1f} GFLOP/s (the best one-thread product measured in "
+        "the same rounds).",
         "",
         "| variant | " + " | ".join(f"P = {P}: us per solve (x suite, x floor)" for P in SIZES) + " |",
         "|---|" + "---|" * len(SIZES),
@@ -175,8 +163,15 @@ def main() -> None:
         f"{compared} random systems (1 to 139 parameters), so the results stored before the change stay valid on "
         "this machine.",
     ]
-    (args.out / "cholesky.md").write_text("\n".join(lines) + "\n")
-    print("\n".join(lines))
+    Record(
+        "cholesky",
+        "The LM's damped Cholesky solve",
+        command_line("cholesky"),
+        f"One core, CPU time. (J^T J + 1e-3 I) d = -g, J (8P x P) standard normal; {args.rounds} interleaved rounds "
+        f"(medians), best of 5 timings of {args.calls} solves each.",
+        {"medians_us": medians, "floor_us": {str(P): floor for P, floor in floors.items()},
+         "same_bits": {"agree": agree, "systems": compared}, "rounds_us": timings, "gflops_rounds": rates},
+    ).write(lines, args.out)  # fmt: skip
 
 
 if __name__ == "__main__":

@@ -1,4 +1,4 @@
-"""First-call cost of the compiled (numba) loops: ``python benchmarks/compile_cost.py [--rounds 3] [--against TREE]``.
+"""First-call cost of the compiled (numba) loops: ``python -m benchmarks compile_cost [--rounds 3] [--against TREE]``.
 
 A fresh clone has no numba cache, so each process of a first run compiles the loops it calls: in ``dvc repro``
 both workers of the experiment stage compile the training kernel and the LM at once, and both workers of the
@@ -14,26 +14,23 @@ CPU time (user + system, ``getrusage`` of the finished child) is read:
 ``--against TREE`` times a checkout of another revision (a ``git worktree``) in the same rounds, each of its
 processes with TREE first on the import path, so that a change's effect is a ratio measured in one run. One extra
 cold run per workload (outside the rounds) lists the functions that took the longest to compile, from numba's
-compile events (time inside a function's own compilation, its callees' compilations subtracted). Writes
-reports/benchmarks/compile_cost.{json,md}.
+compile events (time inside a function's own compilation, its callees' compilations subtracted).
 """
 
 from __future__ import annotations
 
 import argparse
+import itertools
 import json
 import os
-import subprocess
 import tempfile
 from pathlib import Path
 
 import numpy as np
-import startup
-from pipeline_timing import code_revision
 
-from suite.provenance import machine_description
+from benchmarks.harness import RECORDS, ROOT, Record, children_cpu, command_line, interleaved, python_process
+from benchmarks.pipeline_timing import code_revision
 
-ROOT = Path(__file__).resolve().parents[1]
 TRAINING = (
     "from suite.cli import main\n"
     "import contextlib, io\n"
@@ -71,14 +68,9 @@ atexit.register(lambda: print("COMPILE " + json.dumps(own)))
 """
 
 
-def cpu_seconds(statement: str, tree: Path, cache: Path) -> tuple[float, str]:
-    """``startup.cpu_seconds`` of ``statement`` run in ``tree`` (first on the import path) on the numba cache
-    ``cache``; a failing workload stops the benchmark with its error."""
-    environment = {**os.environ, "NUMBA_CACHE_DIR": str(cache), "PYTHONPATH": str(tree)}
-    try:
-        return startup.cpu_seconds(statement, cwd=tree, env=environment)
-    except subprocess.CalledProcessError as error:
-        raise SystemExit(f"a workload failed in {tree}:\n{error.stderr[-2000:]}") from None
+def in_tree(statement: str, tree: Path, cache: Path) -> str:
+    """``python_process(statement)`` run in ``tree`` (first on the import path) on the numba cache ``cache``."""
+    return python_process(statement, tree, {**os.environ, "NUMBA_CACHE_DIR": str(cache), "PYTHONPATH": str(tree)})
 
 
 def main() -> None:
@@ -86,7 +78,7 @@ def main() -> None:
     parser.add_argument("--rounds", type=int, default=3)
     parser.add_argument("--against", type=Path, help="a checkout of another revision, timed in the same rounds")
     parser.add_argument("--top", type=int, default=12, help="functions listed per workload (default 12)")
-    parser.add_argument("--out", type=Path, default=ROOT / "reports" / "benchmarks")
+    parser.add_argument("--out", type=Path, default=RECORDS)
     args = parser.parse_args()
     if args.rounds < 1:
         parser.error("--rounds must be at least 1")
@@ -96,48 +88,40 @@ def main() -> None:
         if not (against / "suite" / "newton_kernel.py").is_file():
             parser.error(f"--against {args.against}: not a checkout of obsbench (no suite/newton_kernel.py)")
         trees["against"] = against
-    times = {(tree, workload, state): [] for tree in trees for workload in WORKLOADS for state in ("cold", "warm")}
     with tempfile.TemporaryDirectory() as scratch:
-        for round_ in range(args.rounds):  # interleaved: every tree and workload once per round
-            for tree, path in trees.items():
-                for workload, statement in WORKLOADS.items():
-                    cache = Path(scratch) / f"{round_}-{tree}-{workload}".replace(" ", "_")
-                    for state in ("cold", "warm"):
-                        times[tree, workload, state].append(cpu_seconds(statement, path, cache)[0])
+        latest_cache: dict[tuple[Path, str], Path] = {}
+        fresh_names = itertools.count()
+
+        def variant(tree: Path, statement: str, fresh: bool):
+            # cold: a new empty cache each call; warm: the cache that the same workload's last cold call left
+            def run() -> None:
+                if fresh:
+                    latest_cache[tree, statement] = Path(scratch) / str(next(fresh_names))
+                in_tree(statement, tree, latest_cache[tree, statement])
+
+            return run
+
+        variants = {
+            f"{tree} / {workload} / {state}": variant(path, statement, state == "cold")
+            for tree, path in trees.items() for workload, statement in WORKLOADS.items() for state in ("cold", "warm")
+        }  # fmt: skip
+        times = interleaved(variants, args.rounds, clock=children_cpu)
         breakdown = {}
         for workload, statement in WORKLOADS.items():
-            printed = cpu_seconds(LISTENER + statement, ROOT, Path(scratch) / f"events-{workload}".replace(" ", "_"))[1]
+            printed = in_tree(LISTENER + statement, ROOT, Path(scratch) / f"events-{workload}".replace(" ", "_"))
             own = json.loads(printed.split("COMPILE ", 1)[1])
             breakdown[workload] = dict(sorted(own.items(), key=lambda item: -item[1])[: args.top])
     medians = {key: float(np.median(values)) for key, values in times.items()}
-    report = {
-        "machine": machine_description(),
-        "code_revision": code_revision(ROOT),
-        "against": str(trees.get("against", "")),
-        "against_revision": code_revision(trees["against"]) if "against" in trees else None,
-        "rounds": args.rounds,
-        "cpu_s": {f"{tree} / {workload} / {state}": value for (tree, workload, state), value in medians.items()},
-        "cpu_s_all": {f"{tree} / {workload} / {state}": values for (tree, workload, state), values in times.items()},
-        "compile_s_by_function": breakdown,
-    }
-    args.out.mkdir(parents=True, exist_ok=True)
-    (args.out / "compile_cost.json").write_text(json.dumps(report, indent=2) + "\n")
+    revisions = {tree: code_revision(path) for tree, path in trees.items()}
     lines = [
-        "# First-call cost of the compiled loops",
-        "",
-        f"`python benchmarks/compile_cost.py --rounds {args.rounds}"
-        + (" --against <checkout>`" if "against" in trees else "`")
-        + f"; {report['machine']}; this tree at {report['code_revision']}"
-        + (f", against {report['against_revision']}" if "against" in trees else "")
-        + ". Each line a whole process, CPU seconds (user + system), median of the interleaved rounds (min-max in "
-        "brackets): cold on an empty numba cache, warm on the cache the cold run left.",
+        "Revisions: " + ", ".join(f"{tree} {revision}" for tree, revision in revisions.items()) + ".",
         "",
         "| tree | workload | cold | warm | compiling (cold - warm) |",
         "|---|---|---|---|---|",
     ]
     for tree in trees:
         for workload in WORKLOADS:
-            cold, warm = times[tree, workload, "cold"], times[tree, workload, "warm"]
+            cold, warm = times[f"{tree} / {workload} / cold"], times[f"{tree} / {workload} / warm"]
             lines.append(
                 f"| {tree} | {workload} | {np.median(cold):.2f} ({min(cold):.2f}-{max(cold):.2f}) | "
                 f"{np.median(warm):.2f} ({min(warm):.2f}-{max(warm):.2f}) | {np.median(cold) - np.median(warm):.2f} |"
@@ -145,8 +129,8 @@ def main() -> None:
     if "against" in trees:
         lines.append("")
         for workload in WORKLOADS:
-            ours = medians["this tree", workload, "cold"] - medians["this tree", workload, "warm"]
-            theirs = medians["against", workload, "cold"] - medians["against", workload, "warm"]
+            ours = medians[f"this tree / {workload} / cold"] - medians[f"this tree / {workload} / warm"]
+            theirs = medians[f"against / {workload} / cold"] - medians[f"against / {workload} / warm"]
             lines.append(f"- {workload}: compiling takes {ours / theirs:.2f}x the other revision's time.")
     for workload, own in breakdown.items():
         lines += [
@@ -155,8 +139,15 @@ def main() -> None:
             "",
         ]
         lines += [f"- `{name}`: {seconds:.2f}" for name, seconds in own.items()]
-    (args.out / "compile_cost.md").write_text("\n".join(lines) + "\n")
-    print("\n".join(lines))
+    Record(
+        "compile_cost",
+        "First-call cost of the compiled loops",
+        command_line("compile_cost"),
+        "Each line a whole process, CPU seconds (user + system), median of the interleaved rounds (min-max in "
+        "brackets): cold on an empty numba cache, warm on the cache the cold run just before it left.",
+        {"code_revision": revisions["this tree"], "against_revision": revisions.get("against"),
+         "rounds": args.rounds, "cpu_s": medians, "cpu_s_all": times, "compile_s_by_function": breakdown},
+    ).write(lines, args.out)  # fmt: skip
 
 
 if __name__ == "__main__":

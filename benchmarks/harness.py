@@ -2,7 +2,9 @@
 
 * ``interleaved(variants, rounds)``: each round runs every variant once, in turn (so a load that comes and goes
   falls on all of them alike), each timing the best of ``best_of`` calls, in CPU seconds of this process and of
-  every process it started (``tree_cpu``: the workers of a pool or a cluster count, not the wall clock).
+  every process it started (``tree_cpu``: the workers of a pool or a cluster count, not the wall clock);
+  ``children_cpu`` for a case whose variants are whole processes, ``time.process_time`` for a kernel on one core.
+* ``python_process(statement)``: a fresh interpreter running a statement, what it printed (whole-process cases).
 * ``Record``: ``reports/benchmarks/<name>.json`` (the command, the machine, the protocol, the results) and
   ``<name>.md`` (the same for a reader), written together.
 
@@ -12,7 +14,9 @@ A case is a module of this folder with a ``main(argv)``; ``python -m benchmarks`
 from __future__ import annotations
 
 import json
+import os
 import resource
+import subprocess
 import sys
 import time
 from collections.abc import Callable, Mapping, Sequence
@@ -40,6 +44,28 @@ def tree_cpu() -> float:
             continue
         total += times.user + times.system
     return total
+
+
+def children_cpu() -> float:
+    """CPU seconds (user + system) of this process's finished children only: a whole-process variant's own cost,
+    without the parent's fork and wait."""
+    finished = resource.getrusage(resource.RUSAGE_CHILDREN)
+    return finished.ru_utime + finished.ru_stime
+
+
+def python_process(statement: str, cwd: Path = ROOT, env: Mapping[str, str] | None = None) -> str:
+    """What a fresh interpreter running ``statement`` in ``cwd`` (with ``env``, default this process's
+    environment) printed; a failing statement stops the case with its error."""
+    done = subprocess.run([sys.executable, "-c", statement], capture_output=True, text=True, cwd=cwd,
+                          env=dict(os.environ if env is None else env))  # fmt: skip
+    if done.returncode != 0:
+        raise SystemExit(f"a measured process failed (exit {done.returncode}) in {cwd}:\n{done.stderr[-2000:]}")
+    return done.stdout.strip()
+
+
+def least(call: Callable[[], object], calls: int, clock: Callable[[], float] = time.process_time) -> float:
+    """The least ``clock`` seconds of ``calls`` calls of ``call()`` (a kernel's timing on one core)."""
+    return interleaved({"call": call}, 1, calls, clock)["call"][0]
 
 
 def interleaved(

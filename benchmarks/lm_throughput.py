@@ -1,6 +1,6 @@
 """Benchmark: the batched Levenberg-Marquardt against its FLOP floor and against scipy's LM and TRF.
 
-Run on purpose: ``python benchmarks/lm_throughput.py`` (about a minute on 2 cores). Everything runs on one
+Run on purpose: ``python -m benchmarks lm_throughput`` (a few minutes). Everything runs on one
 core (one torch thread, one BLAS thread) and is timed in CPU time (``time.process_time``), in interleaved
 rounds (every configuration once per round; the tables give the median over rounds).
 
@@ -23,7 +23,7 @@ every trainer, ``--iterations`` LM iterations (trial points) per seed and no oth
     flatters a suite that pads its rows), and the compiled ``gram_tiled`` at its symmetric FLOPs); beside it the
     same floor with J^T J at the symmetric product's P (P + 1) R FLOPs.
 
-Writes reports/benchmarks/lm_throughput[_<suffix>].json, .md and .png. ``--variants tiled:1,syrk:1,bmm:1`` times the
+Writes the record lm_throughput[_<suffix>] and its figure (.png). ``--variants tiled:1,syrk:1,bmm:1`` times the
 suite with each J^T J product in the same rounds (``gram_product:gram_row_multiple``; the first is compared with the
 peers): the fast profile's product, the paper profile's, the default.
 """
@@ -46,19 +46,18 @@ import scipy  # noqa: E402
 import scipy.optimize  # noqa: E402
 import torch  # noqa: E402
 
+from benchmarks.harness import RECORDS, Record, command_line, interleaved, least  # noqa: E402
 from problems import get_problem  # noqa: E402
 from solvers import build_solver  # noqa: E402
 from solvers.levenberg_marquardt import levenberg_marquardt  # noqa: E402
 from solvers.pinn_kernel import gram_tiled  # noqa: E402
 from suite.core.seeds import repeat_seeds  # noqa: E402
-from suite.provenance import machine_description  # noqa: E402
 
-ROOT = Path(__file__).resolve().parents[1]
 SUITE_BATCHES = (1, 16, 64, 256)
 PEERS = ("scipy-lm-exact", "scipy-trf-exact", "scipy-lm-fd")
 
 
-def stage_kernel(gram_row_multiple: int = 1, gram_product: str = "bmm"):
+def stage_kernel(gram_row_multiple: int = 1, gram_product: str = "tiled"):
     problem = get_problem("bp1")
     solver = build_solver("pinn-greedy", {"gram_row_multiple": str(gram_row_multiple), "gram_product": gram_product})
     architecture = solver.architecture(problem)
@@ -79,21 +78,11 @@ def iteration_flops(P: int, R: int, symmetric: bool = False) -> float:
     return product + 2 * P * R + P**3 / 3 + 2 * P * P
 
 
-def best_cpu_seconds(call, reps: int) -> float:
-    """The least CPU time (``time.process_time``) of ``reps`` calls of ``call()``."""
-    best = np.inf
-    for _ in range(reps):
-        started = time.process_time()
-        call()
-        best = min(best, time.process_time() - started)
-    return best
-
-
 def matmul_rate(rows: int = 57, reps: int = 30) -> float:
     """Best float64 GFLOP/s of torch.bmm on (64, rows, 456) x (64, 456, rows), counted at its own FLOPs."""
     Jt = torch.randn(64, rows, 456, dtype=torch.float64, generator=torch.Generator().manual_seed(0))
     out = torch.empty(64, rows, rows, dtype=torch.float64)
-    best = best_cpu_seconds(lambda: torch.bmm(Jt, Jt.transpose(1, 2), out=out), reps)
+    best = least(lambda: torch.bmm(Jt, Jt.transpose(1, 2), out=out), reps)
     return 2 * 64 * rows * rows * 456 / best / 1e9
 
 
@@ -101,7 +90,7 @@ def numpy_matmul_rate(rows: int = 64, reps: int = 30) -> float:
     """Best float64 GFLOP/s of numpy's matmul (its BLAS) on (64, rows, 456) x (64, 456, rows), at its own FLOPs."""
     Jt = np.random.default_rng(0).standard_normal((64, rows, 456))
     out = np.empty((64, rows, rows))
-    best = best_cpu_seconds(lambda: np.matmul(Jt, Jt.transpose(0, 2, 1), out=out), reps)
+    best = least(lambda: np.matmul(Jt, Jt.transpose(0, 2, 1), out=out), reps)
     return 2 * 64 * rows * rows * 456 / best / 1e9
 
 
@@ -115,21 +104,19 @@ def product_rates(reps: int = 30) -> dict[str, float]:
     Jt = np.random.default_rng(0).standard_normal((64, 58, 456))
     out = np.empty((58, 58))
     gram_tiled(Jt[0], out)  # compiled before timing
-    best = best_cpu_seconds(lambda: [gram_tiled(network, out) for network in Jt], reps)
+    best = least(lambda: [gram_tiled(network, out) for network in Jt], reps)
     rates["gram_tiled (symmetric), 58 rows"] = 64 * 58 * 59 * 456 / best / 1e9
     return rates
 
 
-def run_suite(kernel, options, theta0: np.ndarray, iterations: int) -> tuple[float, np.ndarray]:
+def run_suite(kernel, options, theta0: np.ndarray, iterations: int) -> np.ndarray:
+    """The final losses of ``iterations`` LM iterations (trial points) from each of ``theta0``, all at once."""
     opts = dataclasses.replace(options, max_iterations=iterations, xtol=1e-300)
-    theta = torch.as_tensor(theta0)
-    started = time.process_time()
-    result = levenberg_marquardt(theta, kernel.residual_and_normal_equations, opts)
-    seconds = time.process_time() - started
-    return seconds / (len(theta0) * iterations), result.loss
+    return levenberg_marquardt(torch.as_tensor(theta0), kernel.residual_and_normal_equations, opts).loss
 
 
-def run_peer(kernel, peer: str, theta0: np.ndarray, iterations: int) -> tuple[float, np.ndarray, float]:
+def run_peer(kernel, peer: str, theta0: np.ndarray, iterations: int) -> tuple[np.ndarray, int]:
+    """The final losses of scipy's ``peer`` from each of ``theta0``, one after the other, and its trial points."""
     row = torch.zeros(1, dtype=torch.int64)
 
     def fun(t):
@@ -140,7 +127,6 @@ def run_peer(kernel, peer: str, theta0: np.ndarray, iterations: int) -> tuple[fl
 
     method = "trf" if "trf" in peer else "lm"
     losses, trials = [], 0
-    started = time.process_time()
     for theta in theta0:
         result = scipy.optimize.least_squares(
             fun,
@@ -156,8 +142,7 @@ def run_peer(kernel, peer: str, theta0: np.ndarray, iterations: int) -> tuple[fl
         )
         losses.append(2 * result.cost)
         trials += max(result.nfev - 1, 1)
-    seconds = time.process_time() - started
-    return seconds / trials, np.array(losses), trials / len(theta0)
+    return np.array(losses), trials
 
 
 def plot(report: dict, out: Path, name: str = "lm_throughput") -> None:
@@ -203,13 +188,13 @@ def main() -> None:
     parser.add_argument("--iterations", type=int, default=150, help="LM iterations (trial points) per seed")
     parser.add_argument("--peer-seeds", type=int, default=6, help="seeds for each scipy peer")
     parser.add_argument("--rounds", type=int, default=3, help="interleaved rounds (medians are reported)")
-    parser.add_argument("--out", type=Path, default=ROOT / "reports" / "benchmarks")
+    parser.add_argument("--out", type=Path, default=RECORDS)
     parser.add_argument("--suffix", default="", help="written as lm_throughput_<suffix>.* (another machine's)")
     parser.add_argument(
         "--variants",
-        default="bmm:1",
+        default="tiled:1",
         help="the suite's J^T J products, timed in the same rounds: comma-separated gram_product:gram_row_multiple "
-        "(default bmm:1; the fast profile's is tiled:1, the paper profile's syrk:1)",
+        "(default tiled:1, every profile's; syrk:1 and bmm:1 the others)",
     )
     args = parser.parse_args()
     name = f"lm_throughput_{args.suffix}" if args.suffix else "lm_throughput"
@@ -230,22 +215,33 @@ def main() -> None:
         run_suite(variant_kernel, options, theta_all[:2], 2)  # compile and warm up
     run_peer(kernel, "scipy-lm-exact", theta_all[:1], 2)
     suite_keys = [(variant, S) for variant in variants for S in SUITE_BATCHES]
-    times = {key: [] for key in suite_keys} | {peer: [] for peer in PEERS}
     product_rounds: dict[str, list[float]] = {}
     losses: dict = {}
-    peer_trials: dict[str, float] = {}
-    for round_index in range(args.rounds):
+    peer_trials: dict[str, int] = {}
+
+    def measure_rates() -> None:
         for source, value in product_rates().items():
             product_rounds.setdefault(source, []).append(value)
-        for variant, S in suite_keys:
-            cost, loss = run_suite(kernels[variant][1], options, theta_all[:S], args.iterations)
-            times[(variant, S)].append(cost)
-            losses[(variant, S)] = loss
-        for peer in PEERS:
-            cost, loss, trials = run_peer(kernel, peer, theta_all[: args.peer_seeds], args.iterations)
-            times[peer].append(cost)
-            losses[peer], peer_trials[peer] = loss, trials
-        print(f"round {round_index + 1}/{args.rounds} done", flush=True)
+
+    def suite_variant(variant, S: int):
+        def run() -> None:
+            losses[(variant, S)] = run_suite(kernels[variant][1], options, theta_all[:S], args.iterations)
+
+        return run
+
+    def peer_variant(peer: str):
+        def run() -> None:
+            losses[peer], peer_trials[peer] = run_peer(kernel, peer, theta_all[: args.peer_seeds], args.iterations)
+
+        return run
+
+    seconds = interleaved(
+        {"rates": measure_rates, **{key: suite_variant(*key) for key in suite_keys},
+         **{peer: peer_variant(peer) for peer in PEERS}},
+        args.rounds, clock=time.process_time,
+    )  # fmt: skip
+    times = {key: [t / (key[1] * args.iterations) for t in seconds[key]] for key in suite_keys}
+    times |= {peer: [t / peer_trials[peer] for t in seconds[peer]] for peer in PEERS}
     P, R = kernel.P, kernel.R
     flops, symmetric_flops = iteration_flops(P, R), iteration_flops(P, R, symmetric=True)
     rates = {source: float(np.median(values)) for source, values in product_rounds.items()}
@@ -281,19 +277,21 @@ def main() -> None:
             "seeds": args.peer_seeds,
             "ms_per_seed_iteration": ms,
             "rounds_ms": [1e3 * t for t in times[peer]],
-            "trial_points_per_seed": peer_trials[peer],
+            "trial_points_per_seed": peer_trials[peer] / args.peer_seeds,
             "final_losses": losses[peer].tolist(),
             "suite_losses_same_seeds": reference.tolist(),
             "suite_over_peer_loss_geomean": float(np.exp(np.mean(np.log(ratio)))),
             "suite_loss_lower_or_equal": int(np.sum(ratio <= 1 + 1e-9)),
             "speedup_by_batch": {str(row["seeds"]): ms / row["ms_per_seed_iteration"] for row in headline},
         }
-    report = {
-        "machine": f"{machine_description()}, scipy {scipy.__version__}, numpy {np.__version__}; one core, CPU time",
-        "protocol": f"bp1 last greedy stage [-0.495, 0]^2, 15x15 grid, P = {P}, R = {R}, {args.iterations} LM "
-        f"iterations per seed, {args.rounds} interleaved rounds (medians); the suite's J^T J product: "
+    protocol = (
+        f"bp1 last greedy stage [-0.495, 0]^2, 15x15 grid, P = {P}, R = {R}, {args.iterations} LM iterations per "
+        f"seed, {args.rounds} interleaved rounds (medians), one core, CPU time, scipy {scipy.__version__}, numpy "
+        f"{np.__version__}; the suite's J^T J product: "
         + "; ".join(f"{labels[v]} ({kernels[v][1].gram_rows} rows)" for v in variants)
-        + f" (the peer comparison against {labels[variants[0]]})",
+        + f" (the peer comparison against {labels[variants[0]]})"
+    )
+    report = {
         "floor": {
             "flops_per_iteration": flops,
             "symmetric_flops_per_iteration": symmetric_flops,
@@ -307,13 +305,7 @@ def main() -> None:
         "suite": suite,
         "peers": peers,
     }
-    args.out.mkdir(parents=True, exist_ok=True)
-    (args.out / f"{name}.json").write_text(json.dumps(report, indent=2))
     lines = [
-        "# Levenberg-Marquardt throughput: the suite against its FLOP floor and scipy",
-        "",
-        f"Machine: {report['machine']}. Protocol: {report['protocol']}.",
-        "",
         f"FLOP floor: {flops / 1e6:.2f} MFLOP per iteration at {rate:.1f} GFLOP/s ({rate_source}, the best "
         f"one-thread product of [J r]^T with itself measured in each round: "
         f"{', '.join(f'{source} {value:.1f}' for source, value in rates.items())}) = **{floor_ms:.4f} ms per "
@@ -349,8 +341,10 @@ def main() -> None:
             f"| {peer} | {cells} | geometric mean {row['suite_over_peer_loss_geomean']:.3g}, suite lower or equal on "
             f"{row['suite_loss_lower_or_equal']} of {row['seeds']} seeds |"
         )
-    (args.out / f"{name}.md").write_text("\n".join(lines) + "\n")
-    print("\n".join(lines))
+    Record(
+        name, "Levenberg-Marquardt throughput: the suite against its FLOP floor and scipy",
+        command_line("lm_throughput"), protocol + ".", report,
+    ).write(lines, args.out)  # fmt: skip
     plot(report, args.out, name)
 
 

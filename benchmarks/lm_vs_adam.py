@@ -1,16 +1,17 @@
 """Benchmark: Levenberg-Marquardt (the paper's optimizer) against Adam (the public learned-observer codes'),
 time to accuracy on bp1 and bp2.
 
-Run by dvc.yaml's ``lm-vs-adam`` stage, or on purpose: ``python benchmarks/lm_vs_adam.py`` (about 70 s; one core is
-used). Both train the paper's 2-5-5-2 sigmoid network on the paper's loss over the greedy schedule (``pinn-greedy``,
+Run by dvc.yaml's ``lm-vs-adam`` stage, or on purpose: ``python -m benchmarks lm_vs_adam`` (a few minutes; one core
+is used). Both train the paper's 2-5-5-2 sigmoid network on the paper's loss over the greedy schedule (``pinn-greedy``,
 and ``pinn-adam`` with ``schedule_of=greedy`` both full batch and in the public codes' mini-batch recipe; every
 other setting the paper's or the recipe's), on the same seeds, at a ladder of budgets per stage (iterations of the
-LM and of full-batch Adam, epochs of the mini-batch recipe, its early stopping on). Per budget: the CPU seconds per
-repeat (``time.process_time`` of the whole solve divided by the seeds, one torch thread), the loss evaluations per
+LM and of full-batch Adam, epochs of the mini-batch recipe, its early stopping on), every cell once per round
+(``--rounds``, interleaved). Per budget: the CPU seconds per repeat (``time.process_time`` of the whole solve
+divided by the seeds, one torch thread; the median over rounds), the loss evaluations per
 repeat (trial points of the LM, gradient evaluations of Adam), and L_inf(T1 - T1_hat) on the 20x20 Chebyshev test
 grid (median, 5th and 95th percentile over seeds).
 
-Writes reports/benchmarks/lm_vs_adam.json, .md, .tex (a LaTeX table the report inputs) and .png/.pdf.
+Writes the record lm_vs_adam (.json, .md), lm_vs_adam.tex (a LaTeX table the report inputs) and .png/.pdf.
 """
 
 from __future__ import annotations
@@ -22,20 +23,19 @@ for _variable in ("OMP_NUM_THREADS", "MKL_NUM_THREADS", "OPENBLAS_NUM_THREADS"):
 
 import argparse  # noqa: E402
 import json  # noqa: E402
-import platform  # noqa: E402
 import time  # noqa: E402
 from pathlib import Path  # noqa: E402
 
 import numpy as np  # noqa: E402
 import pandas as pd  # noqa: E402
 
+from benchmarks.harness import RECORDS, Record, command_line, interleaved, median  # noqa: E402
 from problems import get_problem  # noqa: E402
 from solvers import build_solver  # noqa: E402
 from suite import reporting  # noqa: E402
 from suite.core.seeds import repeat_seeds  # noqa: E402
 from suite.evaluation import score  # noqa: E402
 
-ROOT = Path(__file__).resolve().parents[1]
 # variant -> (solver, the setting its budget sets, other settings, budgets per stage)
 VARIANTS = {
     "Levenberg-Marquardt": ("pinn-greedy", "max_iterations", {}, (10, 30, 100, 300)),
@@ -44,13 +44,15 @@ VARIANTS = {
 }
 
 
-def run(problem_name: str, variant: str, budget: int, seeds: list[int]) -> dict:
-    problem = get_problem(problem_name)
+def run(problem_name: str, variant: str, budget: int, seeds: list[int]) -> list:
+    """The cell's solutions (one per seed)."""
     solver_name, key, settings, _ = VARIANTS[variant]
-    solver = build_solver(solver_name, {**settings, key: str(budget)})
-    started = time.process_time()
-    solutions = solver.solve(problem, seeds)
-    seconds = (time.process_time() - started) / len(seeds)
+    return build_solver(solver_name, {**settings, key: str(budget)}).solve(get_problem(problem_name), seeds)
+
+
+def cell(problem_name: str, variant: str, budget: int, solutions: list, seconds: float) -> dict:
+    """The table's row of a cell: its CPU seconds per repeat, evaluations, loss and T1's L_inf error."""
+    problem = get_problem(problem_name)
     errors = np.array([score(problem, s)["T1_Linf"] for s in solutions])
     finite = errors[np.isfinite(errors)]
     stats = [float(np.percentile(finite, q)) if len(finite) else float("nan") for q in (50, 5, 95)]
@@ -58,8 +60,8 @@ def run(problem_name: str, variant: str, budget: int, seeds: list[int]) -> dict:
         "problem": problem_name,
         "optimizer": variant,
         "budget per stage": budget,
-        "seeds": len(seeds),
-        "cpu_s_per_repeat": seconds,
+        "seeds": len(solutions),
+        "cpu_s_per_repeat": seconds / len(solutions),
         "loss_evaluations_per_repeat": float(np.mean([s.stats["evaluations"] for s in solutions])),
         "median_loss": float(np.median([s.stats["loss"] for s in solutions])),
         "T1_Linf_median": stats[0],
@@ -98,25 +100,29 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--seeds", type=int, default=8)
     parser.add_argument("--problems", default="bp1,bp2")
-    parser.add_argument("--out", type=Path, default=ROOT / "reports" / "benchmarks")
+    parser.add_argument("--rounds", type=int, default=1, help="interleaved rounds (the median CPU time is kept)")
+    parser.add_argument("--out", type=Path, default=RECORDS)
     parser.add_argument("--plot-only", action="store_true", help="redraw from the saved JSON")
     args = parser.parse_args()
     args.out.mkdir(parents=True, exist_ok=True)
     if args.plot_only:
         frame = pd.DataFrame(json.loads((args.out / "lm_vs_adam.json").read_text())["rows"])
     else:
-        rows = []
         for variant in VARIANTS:  # compile the kernels and warm up before anything is timed
             run("bp1", variant, 2, [0])
-        for problem_name in args.problems.split(","):
-            for variant, (*_, budgets) in VARIANTS.items():
-                seeds = repeat_seeds(0, problem_name, "lm-vs-adam", args.seeds)
-                for budget in budgets:
-                    rows.append(run(problem_name, variant, budget, seeds))
-                    print(json.dumps(rows[-1]), flush=True)
+        solutions: dict[tuple, list] = {}
+
+        def variant_cell(key: tuple):
+            def solve() -> None:
+                solutions[key] = run(*key, repeat_seeds(0, key[0], "lm-vs-adam", args.seeds))
+
+            return solve
+
+        keys = [(problem_name, variant, budget) for problem_name in args.problems.split(",")
+                for variant, (*_, budgets) in VARIANTS.items() for budget in budgets]  # fmt: skip
+        seconds = interleaved({key: variant_cell(key) for key in keys}, args.rounds, clock=time.process_time)
+        rows = [cell(*key, solutions[key], median(seconds[key])) for key in keys]
         frame = pd.DataFrame(rows)
-        machine = f"{platform.machine()} {os.cpu_count()} cores, one torch thread, CPU time"
-        (args.out / "lm_vs_adam.json").write_text(json.dumps({"machine": machine, "rows": rows}, indent=2) + "\n")
     shown = frame.assign(
         **{
             "Linf(T1) median (p5, p95)": [
@@ -140,8 +146,12 @@ def main() -> None:
     )
     latex = reporting.to_latex(shown, caption, "ours:lm-vs-adam", fit_width=True, longtable=True)  # 24 rows of 2 lines
     (args.out / "lm_vs_adam.tex").write_text(latex)
-    (args.out / "lm_vs_adam.md").write_text(reporting.to_markdown(shown, caption) + "\n")
-    print(shown.to_string())
+    if not args.plot_only:
+        Record(
+            "lm_vs_adam", "Levenberg-Marquardt against Adam, time to accuracy", command_line("lm_vs_adam"),
+            f"One torch thread, CPU time of each cell's whole solve over its seeds, {args.rounds} interleaved "
+            "round(s), the median kept.", {"rows": rows},
+        ).write([reporting.to_markdown(shown, caption)], args.out)  # fmt: skip
     plot(frame, args.out)
 
 

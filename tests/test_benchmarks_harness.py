@@ -82,3 +82,12 @@ def test_a_pause_costs_the_clock_nothing():
     before = harness.tree_cpu()
     time.sleep(0.2)
     assert harness.tree_cpu() - before < 0.1  # CPU, not wall: a load elsewhere or a sleep is not the variant's
+
+
+def test_every_case_writes_its_record_through_the_harness():
+    # one record format: a case builds a harness.Record and writes it; none writes its own .json or .md
+    # (lm_vs_adam's LaTeX table and the figures are outputs beside the record, not records)
+    for name in cases():
+        source = (ROOT / "benchmarks" / f"{name}.py").read_text()
+        assert "from benchmarks.harness import" in source and "Record(" in source, name
+        assert '.md").write_text' not in source and '.json").write_text' not in source, name

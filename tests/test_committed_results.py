@@ -211,13 +211,13 @@ def test_a_store_of_another_platform_is_compared_on_what_holds_across_platforms(
 
 
 def _benchmark(name: str):
-    """A script of benchmarks/ as a module."""
-    import importlib.util
+    """A case of benchmarks/ as a module (the folder beside the package, imported from the checkout's root)."""
+    import importlib
+    import sys
 
-    spec = importlib.util.spec_from_file_location(name, ROOT / "benchmarks" / f"{name}.py")
-    module = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(module)
-    return module
+    if str(ROOT) not in sys.path:
+        sys.path.insert(0, str(ROOT))
+    return importlib.import_module(f"benchmarks.{name}")
 
 
 def test_the_fast_profile_meets_the_accuracy_goal_in_every_cell_of_the_papers_tables():
