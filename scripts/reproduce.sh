@@ -5,7 +5,8 @@
 #   bash scripts/reproduce.sh fast      # retrain one profile from scratch (the README's main job: fast, 10-17
 #                                       # min on 2 cores, by CPU) in a copy of this tree under runs/<profile>/,
 #                                       # then compare its stores with the committed ones (bit for bit on their
-#                                       # own CPU, elsewhere what holds across CPUs); quick and any other
+#                                       # own CPU; on another, the same seeds, statuses and
+#                                       # first LM iterations); quick and any other
 #                                       # defined profile work too. No tracked file here changes.
 set -euo pipefail
 cd "$(dirname "$0")/.."

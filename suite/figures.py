@@ -15,6 +15,7 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 from matplotlib.colors import LogNorm  # noqa: E402
+from matplotlib.ticker import LogFormatterSciNotation, LogLocator, NullFormatter  # noqa: E402
 
 FLOOR = 1e-12  # errors below this are drawn at it on log scales
 # an estimate error above this has diverged (Newton on a map that is not invertible there): drawn at it, marked
@@ -96,6 +97,9 @@ def grid_image(points: np.ndarray, values: np.ndarray) -> tuple[np.ndarray, np.n
     return x1, x2, image
 
 
+MAPS_PER_ROW = 4  # panels in a row of error_maps: a solver's components side by side, then the next solver
+
+
 def error_maps(
     points: np.ndarray,
     errors: Mapping[str, np.ndarray],
@@ -104,36 +108,46 @@ def error_maps(
     quantity: str = r"|\hat T_{j} - T_{j}|",
 ) -> list[Path]:
     """|T_hat - T| (or another ``quantity`` of component j, a LaTeX template) on a 2-d tensor grid (points in any
-    order), one row per solver, one column per component."""
-    rows = list(errors)
+    order): a panel per solver and component, a solver's components side by side, MAPS_PER_ROW panels a row (a
+    column of six solvers shrank every panel to a thumbnail on a page)."""
+    names = list(errors)
     n = next(iter(errors.values())).shape[1]
+    solvers_per_row = max(1, MAPS_PER_ROW // n)
+    rows = -(-len(names) // solvers_per_row)
+    columns = n * min(solvers_per_row, len(names))
     figure, axes = plt.subplots(
-        len(rows), n, figsize=(4.0 * n + 0.8, 3.0 * len(rows)), squeeze=False, layout="constrained", sharex=True,
-        sharey=True,
+        rows, columns, figsize=(2.3 * columns + 0.9, 2.3 * rows + 0.4), squeeze=False, layout="constrained",
+        sharex=True, sharey=True,
     )  # fmt: skip
     stacked = np.concatenate([np.abs(e).ravel() for e in errors.values()])
     finite = stacked[np.isfinite(stacked)]
     top = max(float(finite.max()) if len(finite) else 1.0, FLOOR * 10)
     norm = LogNorm(vmin=max(FLOOR, top * 1e-8), vmax=top)
     clipped = False
-    for r, name in enumerate(rows):
+    for index, name in enumerate(names):
         for j in range(n):
-            ax = axes[r, j]
+            ax = axes[index // solvers_per_row, n * (index % solvers_per_row) + j]
             values = np.abs(errors[name][:, j])
             clipped |= bool(np.any(values < norm.vmin))
             x1, x2, shown = grid_image(points, np.clip(values, norm.vmin, None))
             mesh = ax.pcolormesh(x1, x2, shown, norm=norm, cmap="magma", shading="nearest", rasterized=True)
-            ax.set_title(f"{name}: ${quantity.format(j=j + 1)}$", fontsize=9)
+            ax.set_title(f"{name}\n${quantity.format(j=j + 1)}$", fontsize=8)
             if np.all(values[np.isfinite(values)] < norm.vmin):  # a solid panel: say what it hides
                 ax.text(0.5, 0.5, f"all below the scale\n(max {np.nanmax(values):.1e})", transform=ax.transAxes,
-                        ha="center", va="center", color="white", fontsize=8)  # fmt: skip
+                        ha="center", va="center", color="white", fontsize=7)  # fmt: skip
             ax.set_xlabel("$x_1$")
             ax.set_ylabel("$x_2$")
+            ax.tick_params(labelsize=7)
             ax.label_outer()  # the axes are shared: labels on the bottom row and the left column only
+    for place in range(len(names) * n, rows * columns):  # the last row's empty places
+        axes.flat[place].set_visible(False)
+        above = axes.flat[place - columns]  # then the panel above is the bottom of its column: it shows x again
+        above.xaxis.set_tick_params(labelbottom=True)
+        above.set_xlabel("$x_1$")
     # every panel shares one colour scale (the norm above), so one colour bar reads them all and the panels
     # compare at a glance (a bar per panel drew the same scale 12 times and cost most of the figure's time)
     # values below the scale are drawn in its lowest colour: the bar's triangle says so
-    figure.colorbar(mesh, ax=axes.ravel().tolist(), label=f"${quantity.format(j='j')}$", shrink=min(1.0, 3 / len(rows)),
+    figure.colorbar(mesh, ax=axes.ravel().tolist(), label=f"${quantity.format(j='j')}$",
                     extend="min" if clipped else "neither")  # fmt: skip
     figure.suptitle(title)
     return save(figure, stem)
@@ -223,18 +237,32 @@ KNOWN_METHODS = (
 )  # the built-in solvers' titles, and the observer's other estimators
 
 
-def colour_of(label: str) -> tuple[float, float, float]:
-    """A method's colour in every figure: a built-in's by its place in KNOWN_METHODS (the longest one the label
-    holds, so "Newton on PINN greedy" and "PINN greedy (median)" are PINN greedy's), any other's from a hash of
-    its label up to " (", the same in every run and figure."""
+def _method_place(label: str, places: int) -> int:
+    """A method's place among ``places`` styles: a built-in's by its place in KNOWN_METHODS (the longest one the
+    label holds, so "Newton on PINN greedy" and "PINN greedy (median)" are PINN greedy's), any other's from a hash
+    of its label up to " (" among the places after the built-ins' (where there are any), the same in every run."""
     import zlib
 
     text = str(label)
     known = [method for method in KNOWN_METHODS if method in text]
     if known:
-        return PALETTE[KNOWN_METHODS.index(max(known, key=len))]
-    others = len(PALETTE) - len(KNOWN_METHODS)
-    return PALETTE[len(KNOWN_METHODS) + zlib.crc32(text.split(" (")[0].encode()) % others]
+        return KNOWN_METHODS.index(max(known, key=len)) % places
+    hashed = zlib.crc32(text.split(" (")[0].encode())
+    others = places - len(KNOWN_METHODS)
+    return len(KNOWN_METHODS) + hashed % others if others > 0 else hashed % places
+
+
+def colour_of(label: str) -> tuple[float, float, float]:
+    """A method's colour in every figure (``_method_place`` in PALETTE)."""
+    return PALETTE[_method_place(label, len(PALETTE))]
+
+
+MARKERS = "osD^vP*Xh<>p"
+
+
+def marker_of(label: str) -> str:
+    """A method's marker in every figure that marks points (``_method_place`` in MARKERS)."""
+    return MARKERS[_method_place(label, len(MARKERS))]
 
 
 def observer_errors(
@@ -377,11 +405,10 @@ def time_to_accuracy(rows, stem: Path, ylabel: str, title_of: Mapping[str, str] 
     to the 95th percentile on both axes (a deterministic solver's one repeat: a point)."""
     problems = list(dict.fromkeys(rows["problem"]))
     figure, axes = plt.subplots(1, len(problems), figsize=(4.6 * len(problems), 4.0), squeeze=False)
-    solvers = list(dict.fromkeys(rows["solver"]))  # one colour and marker per solver across the panels
-    markers = "osD^vP*Xh<>"
+    solvers = list(dict.fromkeys(rows["solver"]))  # one colour and marker per solver, in every figure
     for ax, problem in zip(axes[0], problems):
         part = rows[rows["problem"] == problem]
-        for index, solver in enumerate(solvers):
+        for solver in solvers:
             group = part[part["solver"] == solver]
             seconds = group["seconds"].to_numpy(float)
             error = group["error"].to_numpy(float)
@@ -393,10 +420,15 @@ def time_to_accuracy(rows, stem: Path, ylabel: str, title_of: Mapping[str, str] 
             x_band, y_band = np.percentile(seconds, [5, 95]), np.percentile(error, [5, 95])
             ax.errorbar(
                 x, y, xerr=[[x - x_band[0]], [x_band[1] - x]], yerr=[[y - y_band[0]], [y_band[1] - y]],
-                fmt=markers[index % len(markers)], color=colour_of(solver), capsize=3, markersize=6,
+                fmt=marker_of(solver), color=colour_of(solver), capsize=3, markersize=6,
                 label=f"{solver} ({len(error)})",
             )  # fmt: skip
         ax.set_xscale("log")
+        # labels at 1, 2 and 5 of each decade only: on an axis under a decade wide matplotlib labels every minor
+        # tick, and those ran into each other
+        ax.xaxis.set_major_locator(LogLocator(subs=(1.0, 2.0, 5.0)))
+        ax.xaxis.set_major_formatter(LogFormatterSciNotation(labelOnlyBase=False))
+        ax.xaxis.set_minor_formatter(NullFormatter())
         title = (title_of or {}).get(problem, problem)
         _log_axes(ax, "seconds per repeat (one thread)", ylabel, title, legend_size=7)
     figure.tight_layout()

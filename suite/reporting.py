@@ -178,6 +178,7 @@ def failures_note(frames: Mapping[str, pd.DataFrame]) -> str:
 
 
 # a table wider than the text is scaled down to the text's width, a narrower one left as it is (graphicx)
+CAPTION_TO_RULE = "\\par\\medskip"  # between a table's caption and its top rule
 FIT_TO_TEXT = "\\resizebox{\\ifdim\\width>\\linewidth\\linewidth\\else\\width\\fi}{!}{%"
 TEXT_COLUMN_EM = 14  # the width of a column of wrapping text, in em (about 28 characters)
 LATEX_PACKAGES = ("booktabs", "array", "graphicx", "longtable")  # what every table of to_latex needs
@@ -217,7 +218,8 @@ def to_latex(
         sizes = "\\footnotesize\\setlength{\\tabcolsep}{3pt}\\setlength{\\LTcapwidth}{\\linewidth}"
         return f"{{{sizes}\n{latex}}}\n"
     begin = f"\\begin{{tabular}}{{{columns}}}"
-    latex = latex.replace(begin, f"{FIT_TO_TEXT}\n{begin}", 1)
+    # a caption above its table gets no space below it from the article class (only \abovecaptionskip above)
+    latex = latex.replace(begin, f"{CAPTION_TO_RULE}\n{FIT_TO_TEXT}\n{begin}", 1)
     head, _, tail = latex.rpartition("\\end{tabular}")  # the table's own, after every cell's
     return f"{head}\\end{{tabular}}}}{tail}"
 

@@ -52,11 +52,17 @@ class LoggingSession:
     """One experiment's parent run and its children, logged in this process (the logger's): ``begin``, ``chunk``
     per stored chunk, ``finish``. Every tracking failure becomes one warning and ends the session's logging."""
 
-    def __init__(self, experiment: Experiment, uri: str | None, later: str, profile: str = OWN_PROFILE) -> None:
+    def __init__(
+        self, experiment: Experiment, uri: str | None, later: str, profile: str = OWN_PROFILE,
+        started_ms: int | None = None,
+    ) -> None:  # fmt: skip
         self.experiment = experiment
         self.uri = uri
         self.later = later
         self.profile = profile  # the pipeline profile the runs belong to (their MLflow tag), or `own`
+        # when the caller started the work: a new parent starts then, not when this process got MLflow imported
+        # (seconds later, after a short run's repeats had trained)
+        self.started_ms = started_ms
         self.tracker: Tracker | None = None
         self.parent: str | None = None
         self.children = 0  # logged by ``chunk`` as their chunks finished
@@ -71,7 +77,7 @@ class LoggingSession:
         started = time.perf_counter()
         try:
             tracker = Tracker.connect(self.uri)
-            self.parent = tracker.begin(self.experiment, self.profile)
+            self.parent = tracker.begin(self.experiment, self.profile, self.started_ms)
             self.tracker = tracker
         except TrackingUnavailable as error:
             self._failed(error)
@@ -193,7 +199,8 @@ class TrackingSession:
         """Start the logging (the logger connects and opens the parent run while the caller starts the work)."""
         if self._logger is None:
             self._logger = TrackingLogger()
-        self._logger.send("begin", self._key, self.experiment, self.uri, self.later, self.profile)
+        started_ms = int(time.time() * 1000)
+        self._logger.send("begin", self._key, self.experiment, self.uri, self.later, self.profile, started_ms)
 
     def chunk(self, rows: pd.DataFrame) -> None:
         """A finished chunk's repeats, logged as child runs: the logging overlaps the chunks still training, and an

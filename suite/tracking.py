@@ -11,7 +11,8 @@ Layout, for each problem (a black-box twin's runs go under its model problem's, 
 * ``obsbench/<problem> · repeats``: one **run per repeat**, ``#007 fast pinn-greedy``, tagged ``obsbench.parent``
   with its parent's id (the parent's description gives the filter), with the seed, status, norms, loss,
   iterations, its own training time as its duration, and one loss curve over the whole schedule
-  (``train_loss_log10``, step = cumulative LM iteration; ``train_stage`` marks where each stage starts).
+  (``loss/log10``, step = cumulative LM iteration; ``loss/stage_start`` marks where each stage starts; the
+  ``loss/`` prefix makes them the run page's first section of charts).
 
 Values are logged to 4 significant digits (the store keeps every bit). Only the parent process talks to MLflow,
 before the parallel work (to find or create the parent) and as each chunk is stored. On a database store
@@ -58,8 +59,8 @@ RESTAMPED_TAG = "obsbench.restamped_from"  # a parent carried to new code by `ob
 OWN_PROFILE = "own"  # the profile tag of a run made by a command rather than the pipeline
 # the training loss's decimal logarithm: MLflow draws a run's metric on a linear axis, where a loss falling from 1e2
 # to 1e-9 is a line along the floor
-LOSS_CURVE_METRIC = "train_loss_log10"
-STAGE_METRIC = "train_stage"
+LOSS_CURVE_METRIC = "loss/log10"
+STAGE_METRIC = "loss/stage_start"
 SIGNIFICANT_DIGITS = 4
 # the MLflow UI opens an experiment of this kind in its model-training view (not the GenAI one)
 EXPERIMENT_TAGS = {"mlflow.experimentKind": "custom_model_development"}  # MLflow 3's UI: the model-training view
@@ -210,7 +211,7 @@ def experiment_description(name: str) -> str:
         return (
             f"One run per seeded repeat of the parent runs in **{name.removesuffix(REPEATS_SUFFIX)}**: its seed, "
             "status, error norms (sort by `T1_Linf` for the worst seeds), its share of its batch's wall and CPU "
-            "time, and its loss curve over the whole schedule (`train_loss_log10`). Filter by "
+            "time, and its loss curve over the whole schedule (`loss/log10`). Filter by "
             "`tags.obsbench.parent` for one experiment's repeats."
         )
     return (

@@ -121,3 +121,24 @@ def test_obsbench_solvers_lists_each_option_with_its_default_on_its_own_line(cap
         assert listed == [key for key in config.field_names(cls) if key not in cls.unused_settings]  # each once
     (line,) = [line for line in blocks["pinn-greedy"].splitlines() if line.split()[:2] == ["--set", "max_iterations"]]
     assert line.split()[2] == "50000" and "LM iterations per stage at most" in line
+
+
+def test_run_prints_a_heading_and_one_value_for_a_deterministic_solver(tmp_path, capsys):
+    store = str(tmp_path / "r")
+    assert main(["run", "--problem", "bp1", "--solver", "power-series", "--store", store, "--no-tracking"]) == 0
+    lines = capsys.readouterr().out.splitlines()
+    assert lines[1].split() == ["norm", "value"]  # one repeat: its value, not "v (v, v)"
+    assert lines[2].split()[0] == "T1_L1" and len(lines[2].split()) == 2
+    arguments = ["run", "--problem", "bp1", "--solver", "pinn-greedy", "--repeats", "2", "--set", "max_iterations=2"]
+    assert main([*arguments, "--store", store, "--no-tracking"]) == 0
+    lines = capsys.readouterr().out.splitlines()
+    assert lines[1].split() == ["norm", "median", "(p5,", "p95)", "over", "2", "usable", "repeats"]
+    assert lines[2].split()[0] == "T1_L1" and len(lines[2].split()) == 4
+
+
+def test_the_metrics_print_a_diverged_estimate_as_diverged_not_as_a_number(tmp_path):
+    from suite.pipeline.tables_stage import write_metrics
+
+    write_metrics({"bp2": {"pinn-single": {"noisy_error": 8.6e14, "settled": 0.5, "repeats": 100}}}, tmp_path)
+    written = json.loads((tmp_path / "bp2" / "pinn-single.json").read_text())
+    assert written == {"noisy_error": "diverged", "settled": 0.5, "repeats": 100}

@@ -337,7 +337,7 @@ def test_logging_to_a_real_tracking_server_reads_back_the_stored_numbers(tmp_pat
     stored = store.load(experiment)
     np.testing.assert_allclose(by_repeat["metrics.T1_Linf"].to_numpy(), stored["T1_Linf"].to_numpy(), rtol=5e-4)
     assert runs.set_index("run_id").loc[parent, "params.solver.max_iterations"] == "5"
-    history = mlflow.MlflowClient(mlflow_server).get_metric_history(children["run_id"].iloc[0], "train_loss_log10")
+    history = mlflow.MlflowClient(mlflow_server).get_metric_history(children["run_id"].iloc[0], "loss/log10")
     assert len(history) > 1
 
 
@@ -574,12 +574,31 @@ def test_mlflow_child_runs_last_as_long_as_their_training_and_say_which_repeat(t
         stored = decode_loss_curve(row[LOSS_CURVE])
         stages = sorted({stage for stage, _, _ in stored})
         assert len(stages) == len(fast_experiment(1).build()[1].stages_for(get_problem("bp1"))) > 1
-        drawn = sorted((m.step, m.value) for m in client.get_metric_history(run.info.run_id, "train_loss_log10"))
-        starts = sorted((m.step, m.value) for m in client.get_metric_history(run.info.run_id, "train_stage"))
+        drawn = sorted((m.step, m.value) for m in client.get_metric_history(run.info.run_id, "loss/log10"))
+        starts = sorted((m.step, m.value) for m in client.get_metric_history(run.info.run_id, "loss/stage_start"))
         assert [stage for _, stage in starts] == stages and starts[0][0] == 0
         offsets = dict((int(stage), step) for step, stage in starts)
         expected = sorted((offsets[s] + done, float(f"{np.log10(loss):.4g}")) for s, done, loss in stored)
         assert drawn == expected
+
+
+def test_a_short_tracked_runs_parent_starts_with_the_work_not_when_the_logger_got_mlflow_imported(
+    tmp_path, monkeypatch
+):
+    # measured before: `obsbench run` of 2 repeats trained in 1.6 s while the logger process spent ~5 s importing
+    # MLflow and opening the store; the parent was created after its children had ended and read "0ms"
+    from suite.tracked import run_tracked
+
+    monkeypatch.chdir(tmp_path)
+    uri = _sqlite_uri(tmp_path)
+    before_ms = int(time.time() * 1000)
+    run = run_tracked(fast_experiment(2), ResultStore(tmp_path / "results"), track=True, uri=uri)
+    assert run.children_logged == 2
+    client = mlflow.MlflowClient(uri)
+    (parent,) = client.search_runs([client.get_experiment_by_name("obsbench/bp1").experiment_id])
+    children = repeats_of(client, parent.info.run_id)
+    assert before_ms <= parent.info.start_time <= min(child.info.start_time for child in children)
+    assert parent.info.end_time == max(child.info.end_time for child in children) > parent.info.start_time
 
 
 def test_child_runs_are_logged_as_their_chunks_are_stored_not_all_after_the_run(tmp_path, monkeypatch):
@@ -630,7 +649,7 @@ def test_a_loss_curve_longer_than_one_mlflow_request_is_logged_whole(tmp_path, m
     tracker.log(experiment, frame, parent)
     client = mlflow.MlflowClient(uri)
     (child,) = repeats_of(client, parent)
-    history = client.get_metric_history(child.info.run_id, "train_loss_log10")
+    history = client.get_metric_history(child.info.run_id, "loss/log10")
     # every point, at its step over the whole schedule (two points that round alike at one step are one)
     expected = {(offset + k, float(f"{np.log10(1.0 / (1 + offset // 499 * 500 + k)):.4g}"))
                 for offset in (0, 499, 998) for k in range(500)}  # fmt: skip
@@ -734,7 +753,7 @@ def test_the_database_writer_and_the_client_calls_log_the_same_runs(tmp_path, mo
                 {k: v for k, v in run.data.tags.items() if k not in ("obsbench.parent", "mlflow.user")},
                 run.data.params, run.data.metrics,
                 {key: sorted((m.step, m.value) for m in client.get_metric_history(run.info.run_id, key))
-                 for key in ("train_loss_log10", "train_stage")},
+                 for key in ("loss/log10", "loss/stage_start")},
             )
             for run in runs
         ]  # fmt: skip

@@ -1,14 +1,43 @@
-"""Helpers shared by the commands: warnings on stderr, JSON for numpy values."""
+"""Helpers shared by the commands: warnings on stderr, a ticker on long work, JSON for numpy values."""
 
 from __future__ import annotations
 
+import contextlib
 import sys
+import threading
 
 import numpy as np
 
 
 def warn(message: str) -> None:
     print(f"obsbench: warning: {message}", file=sys.stderr)
+
+
+@contextlib.contextmanager
+def working(description: str, interval_s: float = 0.5):
+    """A line on a terminal's stderr that says what runs and for how long (``solving bp1 / pinn-greedy: 00:12``),
+    redrawn every ``interval_s`` while the block runs and removed after it; nothing where stderr is not a
+    terminal (a log, a pipe), so that output stays clean."""
+    if not sys.stderr.isatty():
+        yield
+        return
+    from tqdm.auto import tqdm
+
+    bar = tqdm(desc=description, bar_format="{desc}: {elapsed}", file=sys.stderr, leave=False)
+    stop = threading.Event()
+
+    def tick() -> None:
+        while not stop.wait(interval_s):
+            bar.refresh()
+
+    thread = threading.Thread(target=tick, daemon=True)
+    thread.start()
+    try:
+        yield
+    finally:
+        stop.set()
+        thread.join()
+        bar.close()
 
 
 def finite_or_null(value):

@@ -10,6 +10,7 @@ import numpy as np
 from problems import get_problem
 from solvers import build_solver
 from solvers.network import NetworkMap, as_numpy_map, load_networks, save_networks
+from suite.cli.common import working
 from suite.core import config
 from suite.core.errors import ConfigError, ObsbenchError
 from suite.core.linearization import check_assumptions
@@ -89,11 +90,15 @@ def command_observe(args: argparse.Namespace) -> int:
     else:
         raise ConfigError(f"problem {problem.name!r} has no default observer experiment; give --initial-state")
     options = NewtonOptions(max_iterations=args.newton_max_iterations, restarts_per_axis=args.restarts)
-    T_hat, label = _observer_map(args, problem)
+    with working(f"building {args.solver}'s map of {problem.name}"):
+        T_hat, label = _observer_map(args, problem)
     analytic_start = np.array(problem.observer_analytic_start) if problem.observer_analytic_start else None
     noise = {"noise": args.noise, "noise_seed": args.noise_seed}
-    decoder = fit_decoder(T_hat, problem.box) if args.inverse != "newton" else None
-    run = run_observer(problem, T_hat, start[None], args.steps, analytic_start=analytic_start, options=options, **noise)
+    with working("fitting the decoder and running the observer"):
+        decoder = fit_decoder(T_hat, problem.box) if args.inverse != "newton" else None
+        run = run_observer(
+            problem, T_hat, start[None], args.steps, analytic_start=analytic_start, options=options, **noise
+        )
     records = run.records()
     decoded = None
     if decoder is not None:
@@ -121,8 +126,10 @@ def command_observe(args: argparse.Namespace) -> int:
 
     steps_inverted = max(args.steps, 1)
 
+    inverted_by = {"newton": options.name, "decoder": f"{options.name} beside a learned decoder",
+                   "both": f"{options.name} and a learned decoder"}[args.inverse]  # fmt: skip
     print(
-        f"{problem.name} observer with {label} ({options.name}): x(0) = {_format_state(start)}, z(0) = 0, "
+        f"{problem.name} observer with {label} ({inverted_by}): x(0) = {_format_state(start)}, z(0) = 0, "
         f"{args.steps} steps"
         + (f", noise {args.noise:g} on y (seed {args.noise_seed})" if args.noise else "")
         + f" -> {out}"
@@ -157,13 +164,15 @@ def command_observe(args: argparse.Namespace) -> int:
         )
     if args.grid:
         for kind in filters:
-            fraction = filter_study(problem, kind, points_per_axis=args.grid, horizon=args.horizon).fraction
+            with working(f"{FILTER_TITLES[kind]} from a {args.grid}^{problem.n} grid"):
+                fraction = filter_study(problem, kind, points_per_axis=args.grid, horizon=args.horizon).fraction
             print(f"  {FILTER_TITLES[kind]} from the same grid: {fraction:.1%} settle below 1e-3")
         inverses = {"newton": None, "decoder": decoder} if args.inverse == "both" else {args.inverse: decoder}
         for inverse_name, inverse in inverses.items():
-            study = convergence_study(
-                problem, T_hat, points_per_axis=args.grid, horizon=args.horizon, options=options, decoder=inverse
-            ).as_dict()
+            with working(f"the observer from a {args.grid}^{problem.n} grid, {inverse_name} inverse"):
+                study = convergence_study(
+                    problem, T_hat, points_per_axis=args.grid, horizon=args.horizon, options=options, decoder=inverse
+                ).as_dict()
             exact = study["exact_T_converged_fraction"]
             print(
                 f"  from a {args.grid}^{problem.n} grid of initial states over the domain "

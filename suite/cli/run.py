@@ -33,10 +33,15 @@ def _print_summary(report: RunReport, problem_n: int) -> None:
         f"{report.experiment.label}: {count(len(frame), 'repeat')} ({report.computed} computed, {report.reused} "
         f"reused from the store), {report.failures} failed, {report.seconds:.1f} s"
     )
+    single = len(usable) == 1  # a deterministic solver's one repeat: its value, not three equal numbers
+    if len(usable):
+        heading = "value" if single else f"median (p5, p95) over {count(len(usable), 'usable repeat')}"
+        print(f"  {'norm':8} {heading}")
     for name in metric_names(problem_n):
         summary = Summary.of(usable[name].to_numpy(dtype=float))
         if summary.count:
-            print(f"  {name:8} {summary.median:.3e} ({summary.p5:.3e}, {summary.p95:.3e})")
+            percentiles = "" if single else f" ({summary.p5:.3e}, {summary.p95:.3e})"
+            print(f"  {name:8} {summary.median:.3e}{percentiles}")
     for row in frame[~frame["status"].isin(USABLE_STATUSES)].itertuples():
         print(f"  repeat {row.repeat} (seed {row.seed}) {row.status}: {row.message}")
     problem = get_problem(report.experiment.problem)
@@ -71,7 +76,8 @@ def command_run(args: argparse.Namespace) -> int:
     _print_summary(run.report, get_problem(experiment.problem).n)
     print(f"  stored in {store.path(experiment)}")
     if run.uri is not None:
-        print(f"  logged to MLflow ({run.uri}): {run.children_logged} new repeat runs, {run.logging_seconds:.1f} s")
+        runs = count(run.children_logged, "new repeat run")
+        print(f"  logged to MLflow ({run.uri}): {runs}, {run.logging_seconds:.1f} s")
     return 0
 
 

@@ -9,7 +9,7 @@ import time
 
 import numpy as np
 
-from suite.cli.common import budget_hint, finite_or_null, json_default, relative_error, warn
+from suite.cli.common import budget_hint, finite_or_null, json_default, relative_error, warn, working
 from suite.core import config
 from suite.core.grids import evaluation_grid
 from suite.core.metrics import NORMS, metric_names
@@ -31,6 +31,7 @@ def _log(session, experiment: Experiment, problem, solutions, elapsed: float) ->
     """The solve's repeats as MLflow child runs of the experiment's parent (what `obsbench run` logs)."""
     import pandas as pd
 
+    from suite.reporting import count
     from suite.runner import record_of
 
     per_repeat = elapsed / max(1, len(solutions))
@@ -38,10 +39,21 @@ def _log(session, experiment: Experiment, problem, solutions, elapsed: float) ->
     tracked = session.finish(frame)
     if tracked.uri is not None:
         print(
-            f"logged to MLflow ({tracked.uri}): {tracked.children_logged} new repeat runs, "
+            f"logged to MLflow ({tracked.uri}): {count(tracked.children_logged, 'new repeat run')}, "
             f"{tracked.logging_seconds:.1f} s",
             file=sys.stderr,
         )
+
+
+def _record(problem, solution, system, points, images, grid_size: int) -> dict:
+    """A repeat's row: its seed and status, its errors against T, its residual from calls of Phi, its stats."""
+    record = {"seed": solution.seed, "status": solution.status.value, "message": solution.message}
+    record.update(score(problem, solution, grid_size=grid_size))
+    usable = solution.status.usable and solution.T_hat is not None
+    residual = residual_norms(system, solution.T_hat, points, images) if usable else {}
+    record.update({name: residual.get(name, float("nan")) for name in residual_metric_names(problem.n)})
+    record.update({k: v for k, v in solution.stats.items() if isinstance(v, int | float | str | list)})
+    return record
 
 
 def command_solve(args: argparse.Namespace) -> int:
@@ -66,7 +78,8 @@ def command_solve(args: argparse.Namespace) -> int:
         session = TrackingSession(experiment, args.tracking_uri, warn, later)
         session.begin()
     started = time.perf_counter()
-    solutions = [checked(problem, solution) for solution in solver.solve(problem, seeds)]
+    with working(f"solving {problem.name} / {solver.name}, {experiment.repeats} repeat(s)"):
+        solutions = [checked(problem, solution) for solution in solver.solve(problem, seeds)]
     elapsed = time.perf_counter() - started
     if session is not None:
         _log(session, experiment, problem, solutions, elapsed)
@@ -75,15 +88,8 @@ def command_solve(args: argparse.Namespace) -> int:
     system = residual_system(problem.model_form or problem.name)
     points = evaluation_grid(problem.box, args.grid_size)
     images = system.step(points)
-    records = []
-    for solution in solutions:
-        record = {"seed": solution.seed, "status": solution.status.value, "message": solution.message}
-        record.update(score(problem, solution, grid_size=args.grid_size))
-        usable = solution.status.usable and solution.T_hat is not None
-        residual = residual_norms(system, solution.T_hat, points, images) if usable else {}
-        record.update({name: residual.get(name, float("nan")) for name in residual_metric_names(problem.n)})
-        record.update({k: v for k, v in solution.stats.items() if isinstance(v, int | float | str | list)})
-        records.append(record)
+    with working(f"scoring {len(solutions)} map(s) on the {args.grid_size}^{problem.n} test grid"):
+        records = [_record(problem, solution, system, points, images, args.grid_size) for solution in solutions]
     names = metric_names(problem.n) + residual_metric_names(problem.n)
     summary = summarize(records, names)
     deterministic = not type(solver).stochastic

@@ -229,7 +229,7 @@ def write_metrics(metrics: dict[str, dict[str, dict[str, float]]], folder: Path)
     (medians over repeats: T<i>_Linf_median; the ratio of that median to the paper's, T<i>_vs_paper; repeats,
     failures; the observer's settled fraction with Newton, settled, and with the restart set, settled_restarts;
     the median converged fraction over networks, converged; the steady error at the largest noise level,
-    noisy_error) rather than one row of every number."""
+    noisy_error; "diverged" where that ran off) rather than one row of every number."""
     if folder.exists():
         shutil.rmtree(folder)  # an estimator the profile no longer has must not linger as a stale row
     for problem_name, entries in metrics.items():
@@ -238,7 +238,16 @@ def write_metrics(metrics: dict[str, dict[str, dict[str, float]]], folder: Path)
             path = folder / problem_name / f"{re.sub(r'[^A-Za-z0-9.]+', '-', name).strip('-')}.json"
             if path.exists():
                 raise ValueError(f"two metrics entries of {problem_name} share the file name {path.name}")
-            path.write_text(json.dumps(values, indent=2, sort_keys=True) + "\n")
+            shown = {key: _metric_value(value) for key, value in values.items()}
+            path.write_text(json.dumps(shown, indent=2, sort_keys=True) + "\n")
+
+
+def _metric_value(value):
+    """A metric as ``dvc metrics show`` prints it: a number, or ``"diverged"`` for an estimate run off past
+    reporting.DIVERGED_ABOVE (or to inf), which printed as a number reads as a result."""
+    if isinstance(value, float) and abs(value) > reporting.DIVERGED_ABOVE:
+        return "diverged"
+    return value
 
 
 def _estimated_by(estimator: str) -> str:
@@ -432,6 +441,17 @@ def _seconds_per_repeat(frame: pd.DataFrame) -> str:
     return reporting.format_number(float(seconds.median())) if len(seconds) else "n/a"
 
 
+def _short_inverse(name: str) -> str:
+    """An inverse's name in a table's column, its parenthesis left to the caption: ``Newton + restarts``."""
+    return re.sub(r"\s*\([^)]*\)$", "", str(name))
+
+
+def _inverse_detail(name: str) -> str:
+    """The parenthesis ``_short_inverse`` leaves out, as the caption's opening words (``3 per axis: ``)."""
+    match = re.search(r"\(([^)]*)\)$", str(name))
+    return f"{match.group(1)}: " if match else ""
+
+
 def _robustness_tables(frame: pd.DataFrame, profile: Profile, out: Path, markdown: list, metrics: dict) -> None:
     """Per problem: each estimator's steady error per set of initial states and noise level, median (5th,
     95th percentile) over noise seeds."""
@@ -538,7 +558,7 @@ def _inverse_table(frame: pd.DataFrame, profile: Profile, out: Path, markdown: l
                 {
                     "problem": problem_name,
                     "map": name,
-                    "inverse": inverse,
+                    "inverse": _short_inverse(inverse),
                     "settled": f"{100 * entry['settled_fraction']:.1f}%",
                     "median settle step": "n/a" if not np.isfinite(steps) else f"{steps:.0f}",
                     "iterations per step": "n/a" if is_decoder else f"{entry['inverse_iterations']:.2g}",
@@ -555,16 +575,18 @@ def _inverse_table(frame: pd.DataFrame, profile: Profile, out: Path, markdown: l
         f"Beyond the paper: the observer's inverse. From a {profile.observer.grid}x{profile.observer.grid} grid "
         f"of initial states (z(0) = 0, {profile.observer.horizon} steps), the fraction whose estimate settles below "
         "1e-3, the median step it settles at, and the Newton iterations per step (restarts included), with the "
-        f"paper's Newton (warm-started at the previous estimate) and with {newtons[-1]} (a grid over the domain "
-        "widened by its width on each side, tried where the warm start fails; the converged solution nearest "
-        "the warm start is kept). On bp2 the true state crosses T's pole x1 = -1 from x2 <= -0.6 and settles at "
-        "x1 = -2.6 to -11.9: Newton from the previous estimate cannot cross the pole, the restart set can. "
+        f"paper's Newton (warm-started at the previous estimate) and with {_short_inverse(newtons[-1])} "
+        f"({_inverse_detail(newtons[-1])}a grid over the domain widened by its width on each side, tried where the "
+        "warm start fails; the converged solution nearest the warm start is kept). On bp2 the true state crosses "
+        "T's pole x1 = -1 from x2 <= -0.6 and settles at x1 = -2.6 to -11.9: Newton from the previous estimate "
+        "cannot cross the pole, the restart set can. "
         "'leave the domain': trajectories whose true state leaves the domain box, where learned maps extrapolate."
         + (
-            f" {DECODER_INVERSE}: a 10x10 sigmoid network z -> x fitted to each map's values on a 25^n "
-            "Chebyshev-Lobatto grid of the domain (suite/decoder.py), evaluated once per step"
+            f" {_short_inverse(DECODER_INVERSE)}: a learned inverse, a 10x10 sigmoid network z -> x fitted to each "
+            "map's values on a 25^n Chebyshev-Lobatto grid of the domain (suite/decoder.py), evaluated once per step"
             + (
-                f"; {PAIRS_DECODER_INVERSE}: the same network fitted on a trajectory regression's own pairs. "
+                f"; {_short_inverse(PAIRS_DECODER_INVERSE)}: the same network fitted on a trajectory regression's "
+                "own pairs (z, x). "
                 if PAIRS_DECODER_INVERSE in order
                 else ". "
             )
@@ -575,7 +597,7 @@ def _inverse_table(frame: pd.DataFrame, profile: Profile, out: Path, markdown: l
     )
     # a longtable (forty rows and a long caption are more than a page); the map's and the inverse's names wrap
     wrap = "\\raggedright\\arraybackslash"
-    columns = f"l>{{{wrap}}}p{{2.1cm}}>{{{wrap}}}p{{2.0cm}}" + "l" * len(table.columns)
+    columns = f"l>{{{wrap}}}p{{2.1cm}}>{{{wrap}}}p{{2.5cm}}" + "l" * len(table.columns)
     (out / "observer_inverses.tex").write_text(
         reporting.to_latex(table, caption, "ours:observer-inverses", columns, longtable=True)
     )
