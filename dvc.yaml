@@ -74,9 +74,11 @@ stages:
       - suite/pipeline/__main__.py
       - suite/pipeline/profiles.py
       - suite/pipeline/tune_stage.py
+      - suite/map_check.py
       - suite/provenance.py
       - suite/reporting.py
       - suite/run_options.py
+      - suite/runner.py
       - suite/store.py
       - suite/tracking.py
       - suite/tuning.py
@@ -238,23 +240,25 @@ stages:
     outs:
       - reports/plots_template.html:
           cache: false
-  cluster-projection:  # the fast profile on P Dask workers, projected from its stores' batch clocks and measured records
-    cmd: bash scripts/pipeline-stage benchmarks/cluster_projection.py --profile fast
-    deps:
-      - benchmarks/cluster_projection.py
-      - benchmarks/harness.py
-      - results/fast
-      - reports/benchmarks/batch_cost.json
-      - reports/benchmarks/compile_cost.json
-      - reports/benchmarks/pipeline_fast.json
-      - suite
-      - solvers
-      - problems
-    outs:
-      - reports/benchmarks/cluster_projection_fast.json:
-          cache: false
-      - reports/benchmarks/cluster_projection_fast.md:
-          cache: false
+  cluster-projection:  # a profile on P Dask workers, projected from its stores' batch clocks and measured records
+    foreach: [fast, paper]
+    do:
+      cmd: bash scripts/pipeline-stage benchmarks/cluster_projection.py --profile ${item}
+      deps:
+        - benchmarks/cluster_projection.py
+        - benchmarks/harness.py
+        - results/${item}
+        - reports/benchmarks/batch_cost.json
+        - reports/benchmarks/compile_cost.json
+        - reports/benchmarks/pipeline_${item}.json
+        - suite
+        - solvers
+        - problems
+      outs:
+        - reports/benchmarks/cluster_projection_${item}.json:
+            cache: false
+        - reports/benchmarks/cluster_projection_${item}.md:
+            cache: false
 plots:  # drawn by `dvc plots show` with .dvc/plots/band.json: the median over repeats, its 5th-95th band, log scale
   - bp1, profile fast, |T1_hat - T1| along the diagonal x1 = x2 = s:
       template: band

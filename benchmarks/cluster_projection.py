@@ -8,8 +8,10 @@
   batch_cost``): the chunks get small on many workers (400 repeats on 256 workers: chunks of 1 or 2);
 * compiling the kernels on a fresh worker, from ``compile_cost.json`` (cold less warm, once per worker);
 * a chunk's round trip through a Dask scheduler, measured here on a LocalCluster of 2 workers;
-* the stages that stay on the machine that runs ``dvc repro`` (observer, tables, figures, report) and the
-  parent's MLflow logging, from the profile's last timed run (``pipeline_<profile>.json``).
+* the stages after the experiments (observer, tables, figures, report) and the parent's MLflow logging, from the
+  profile's last timed run (``pipeline_<profile>.json``), counted whole: the observer's and figures' few tasks
+  per problem can go to the cluster too, but their times per task are not measured, so the projection keeps
+  their 2-worker time as an upper bound.
 
 The experiments run one after another; each splits its repeats as the runner does for P workers
 (``suite.runner._chunks``) and hands its chunks, in order, to the earliest free worker. The check: projected

@@ -111,6 +111,22 @@ def loky_workers(**settings) -> contextlib.AbstractContextManager:
     )
 
 
+@contextlib.contextmanager
+def stage_tasks(scheduler: str | None = None, **settings):
+    """Where a pipeline stage's ``joblib.Parallel`` tasks run: loky's pool here (``loky_workers(**settings)``), or,
+    given a Dask scheduler's address, that cluster's workers (joblib's dask backend: the same tasks, so the same
+    results; the workers must see this working tree at the same path, as they must for the plug-ins, since the
+    tasks read and write the stage's files there). An unreachable scheduler is refused by name before any task.
+    Yields the ``n_jobs`` to give ``joblib.Parallel`` for a stage that would use ``local`` workers here: ``local``
+    on loky, every worker of the cluster (-1) on Dask."""
+    if not scheduler:
+        with loky_workers(**settings):
+            yield lambda local: local
+        return
+    with _dask_client(RunOptions(backend="dask", scheduler=scheduler)), joblib.parallel_config(backend="dask"):
+        yield lambda local: -1
+
+
 def stop_workers(*, kill: bool = False) -> None:
     """Shut the reused loky pool down, if this process started one: its workers exit and its semaphores and
     temporary folders are released now, not reported as leaked at interpreter exit (``kill``: without waiting for

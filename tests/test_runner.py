@@ -798,7 +798,7 @@ def test_the_experiment_stage_compiles_ahead_only_for_pinn_repeats_on_two_loky_w
     profile = _tiny_profile(tmp_path, "pinn-single: {repeats: 2, settings: {max_iterations: 5}}")
     monkeypatch.setattr(Tracker, "connect", classmethod(lambda cls, uri=None: (_ for _ in ()).throw(
         TrackingUnavailable("tracking off in this test"))))  # fmt: skip
-    monkeypatch.delenv(experiment_stage.SCHEDULER_VARIABLE, raising=False)
+    monkeypatch.delenv(profiles.SCHEDULER_VARIABLE, raising=False)
     experiments = [(problem, solver, profiles.experiment_for(profile, problem, solver)) for problem, solver in
                    [("bp1", "power-series"), ("bp1", "pinn-single")]]  # fmt: skip
     frames = {}
@@ -813,9 +813,9 @@ def test_the_experiment_stage_compiles_ahead_only_for_pinn_repeats_on_two_loky_w
             assert short.solver == "pinn-single" and short.repeats == pinn.repeats and short.seed(0) == pinn.seed(0)
             assert dict(short.settings) == {**dict(pinn.settings), "max_iterations": "2"}
             assert experiment_stage.compile_ahead_experiment(workers, experiments[:1]) is None  # no PINN
-            monkeypatch.setenv(experiment_stage.SCHEDULER_VARIABLE, "tcp://127.0.0.1:1")
+            monkeypatch.setenv(profiles.SCHEDULER_VARIABLE, "tcp://127.0.0.1:1")
             assert experiment_stage.compile_ahead_experiment(workers, experiments) is None  # a cluster's own caches
-            monkeypatch.delenv(experiment_stage.SCHEDULER_VARIABLE)
+            monkeypatch.delenv(profiles.SCHEDULER_VARIABLE)
         if where == "failing":  # the short repeat's build fails in the worker
             monkeypatch.setattr(experiment_stage, "COMPILE_ITERATIONS", -1)
         capsys.readouterr()
@@ -836,7 +836,8 @@ def test_the_pipelines_experiment_stage_sends_every_repeat_to_the_dask_scheduler
     from dask.distributed import Client, LocalCluster
 
     from suite.pipeline import profiles
-    from suite.pipeline.experiment_stage import SCHEDULER_VARIABLE, stage_experiments
+    from suite.pipeline.experiment_stage import stage_experiments
+    from suite.pipeline.profiles import SCHEDULER_VARIABLE
 
     profile = _tiny_profile(tmp_path, "pinn-greedy: {repeats: 4, settings: {max_iterations: 5}}")
     monkeypatch.setenv("MLFLOW_TRACKING_URI", _sqlite_uri(tmp_path))
@@ -860,6 +861,34 @@ def test_the_pipelines_experiment_stage_sends_every_repeat_to_the_dask_scheduler
         }
     for solver in profile.solvers:
         assert_same_results(frames["dask"][solver], frames["loky"][solver])
+
+
+def _seeded_draw(seed: int) -> float:
+    return float(np.random.default_rng(seed).standard_normal())
+
+
+def test_the_other_parallel_stages_send_their_tasks_to_the_scheduler_they_are_given():
+    # the observer, figures and tune stages ran on local loky whatever the profile's scheduler; their
+    # joblib.Parallel tasks now run on the cluster when one is named, with the same results as on loky
+    import joblib
+    from dask.distributed import Client, LocalCluster
+
+    from suite.runner import stage_tasks
+
+    tasks = [joblib.delayed(_seeded_draw)(seed) for seed in range(6)]
+    with stage_tasks(None) as n_jobs:
+        assert n_jobs(2) == 2
+        here = joblib.Parallel(n_jobs=n_jobs(2))(tasks)
+    with LocalCluster(n_workers=2, threads_per_worker=1, host="127.0.0.1", dashboard_address=None) as cluster:
+        with stage_tasks(cluster.scheduler_address) as n_jobs:
+            assert n_jobs(2) == -1  # every worker of the cluster
+            there = joblib.Parallel(n_jobs=n_jobs(2))(tasks)
+        with Client(cluster.scheduler_address) as client:
+            executed = sum(client.run(lambda dask_worker: dask_worker.state.executed_count).values())
+    assert there == here and executed >= len(tasks)
+    with pytest.raises(ConfigError, match="no Dask scheduler answered"):
+        with stage_tasks("tcp://127.0.0.1:1"):
+            pytest.fail("no task may start without the scheduler")
 
 
 def test_a_chunk_is_appended_without_reading_or_rewriting_the_stored_ones(tmp_path, monkeypatch):

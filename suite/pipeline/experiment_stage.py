@@ -9,28 +9,24 @@ its store: a complete, current store costs a read, so a changed setting recomput
 from __future__ import annotations
 
 import dataclasses
-import os
 
 from suite.core.errors import ConfigError, StoreError
 from suite.experiment import Experiment
 from suite.pipeline import profiles
-from suite.pipeline.profiles import Profile, experiment_for, store_for
+from suite.pipeline.profiles import Profile, experiment_for, stage_scheduler, store_for
 from suite.reporting import count
 from suite.run_options import RunOptions
 from suite.store import ResultStore
 from suite.tracked import TrackingLogger, run_tracked
 
-# a Dask scheduler's address (tcp://HOST:PORT): every experiment's repeats of the stage go to that cluster instead of
-# the stage's own loky workers (the stores are the same bits on the same numeric platform)
-SCHEDULER_VARIABLE = "OBSBENCH_SCHEDULER"
 # LM iterations of the repeat that compiles the PINN loops ahead of the experiments (_compile_ahead)
 COMPILE_ITERATIONS = 2
 
 
 def run_options(profile: Profile) -> RunOptions:
-    """Where the stage's repeats run: on the cluster of $OBSBENCH_SCHEDULER, or of the profile's ``scheduler``, or
-    on the profile's ``n_jobs`` loky workers here."""
-    scheduler = os.environ.get(SCHEDULER_VARIABLE) or profile.scheduler
+    """Where the stage's repeats run: on the cluster of ``stage_scheduler``, or on the profile's ``n_jobs`` loky
+    workers here."""
+    scheduler = stage_scheduler(profile)
     if scheduler:
         return RunOptions(backend="dask", scheduler=scheduler)  # one chunk per worker thread of the cluster at once
     return RunOptions(n_jobs=profile.n_jobs)

@@ -15,10 +15,10 @@ from suite import figures, reporting
 from suite.core.grids import evaluation_grid, tensor_grid, training_grid
 from suite.observer import STEADY_TAIL, NewtonOptions
 from suite.pipeline.observer_stage import ANALYTIC_CURVE, EXACT_NEWTON_CURVE, evaluate_networks
-from suite.pipeline.profiles import Profile, ProfileResults
+from suite.pipeline.profiles import Profile, ProfileResults, stage_scheduler
 from suite.pipeline.tables_stage import accuracy_rows, power_series_norms
 from suite.robustness import summarize
-from suite.runner import loky_workers
+from suite.runner import stage_tasks
 from suite.tracking import Tracker, TrackingUnavailable
 
 
@@ -29,7 +29,8 @@ def write_caption(out: Path, stem: str, text: str) -> None:
 
 def stage_figures(profile: Profile, out: Path, plots: Path, observer_dir: Path) -> None:
     """Per problem one task (its surfaces, error maps, bands, observer figure and power-series orders), and one
-    for the observer studies' figures, in parallel over the profile's n_jobs (joblib, loky)."""
+    for the observer studies' figures, in parallel over the profile's n_jobs (joblib: loky, or the profile's Dask
+    cluster, ``stage_scheduler``)."""
     out.mkdir(parents=True, exist_ok=True)
     plots.mkdir(parents=True, exist_ok=True)
     tasks = [
@@ -37,8 +38,8 @@ def stage_figures(profile: Profile, out: Path, plots: Path, observer_dir: Path) 
         for name in profile.problems
     ]
     tasks.append(joblib.delayed(_one_thread)(_study_figures, profile, observer_dir, out))
-    with loky_workers():
-        done = joblib.Parallel(n_jobs=max(1, min(profile.n_jobs, len(tasks))))(tasks)
+    with stage_tasks(stage_scheduler(profile)) as n_jobs:
+        done = joblib.Parallel(n_jobs=n_jobs(max(1, min(profile.n_jobs, len(tasks)))))(tasks)
     order_curves = {
         f"{problem} {component}": curve
         for problem, curves in (entry for entry in done if entry is not None)

@@ -27,9 +27,9 @@ from suite.observer import (
     exact_map,
     run_observer,
 )
-from suite.pipeline.profiles import Profile, ProfileResults, experiment_for
+from suite.pipeline.profiles import Profile, ProfileResults, experiment_for, stage_scheduler
 from suite.robustness import robustness_study, summarize
-from suite.runner import loky_workers
+from suite.runner import stage_tasks
 
 ROBUSTNESS_NEWTON = {"max_iterations": 20, "max_halvings": 10}
 ANALYTIC_CURVE = r"analytic $T^{-1}$ (closed form)"
@@ -44,7 +44,8 @@ def evaluate_networks(architecture, theta: np.ndarray, points: np.ndarray) -> np
 
 
 def stage_observer(profile: Profile, out: Path) -> None:
-    """Per problem, three independent tasks run in parallel over the profile's n_jobs (joblib, loky): the paper's
+    """Per problem, three independent tasks run in parallel over the profile's n_jobs (joblib: loky, or the
+    profile's Dask cluster, ``stage_scheduler``): the paper's
     runs, the convergence studies and the Newton inverses' comparison; the learned inverses (decoders); and the
     filters and the noise study. Each file's rows are gathered per problem in that order of tasks, so the files
     do not depend on the worker count or on the order the tasks ran in."""
@@ -52,8 +53,10 @@ def stage_observer(profile: Profile, out: Path) -> None:
     kinds = {"maps": _observe_with_maps, "decoders": _observe_decoders, "baselines": _observe_baselines}
     workers = max(1, min(profile.n_jobs, len(kinds) * len(profile.problems)))
     order = [(kind, name) for kind in kinds for name in profile.problems]  # the longer tasks first
-    with loky_workers():
-        parts = joblib.Parallel(n_jobs=workers)(joblib.delayed(kinds[kind])(profile, name, out) for kind, name in order)
+    with stage_tasks(stage_scheduler(profile)) as n_jobs:
+        parts = joblib.Parallel(n_jobs=n_jobs(workers))(
+            joblib.delayed(kinds[kind])(profile, name, out) for kind, name in order
+        )
     done = dict(zip(order, parts))
     frames = {
         key: pd.DataFrame([row for name in profile.problems for kind in kinds for row in done[kind, name].get(key, [])])

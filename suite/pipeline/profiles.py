@@ -463,3 +463,15 @@ def profile_statement(profile: Profile) -> str:
         f"Made by the profile {profile.name} of params.yaml (problems {', '.join(profile.problems)}{extra}):"
     )
     return f"\\noindent {head}\n{{\\raggedright\n\\begin{{itemize}}\\itemsep0pt\n{items}\\end{{itemize}}}}\n"
+
+
+# a Dask scheduler's address (tcp://HOST:PORT): every parallel stage of a profile (its experiments' repeats, the
+# observer, figures and tuning tasks) goes to that cluster instead of the stage's own loky workers (the same bits
+# on the same numeric platform)
+SCHEDULER_VARIABLE = "OBSBENCH_SCHEDULER"
+
+
+def stage_scheduler(profile: Profile) -> str | None:
+    """The Dask scheduler every parallel stage of ``profile`` sends its work to: $OBSBENCH_SCHEDULER, else the
+    profile's ``scheduler``, else None (the stage's loky workers here)."""
+    return os.environ.get(SCHEDULER_VARIABLE) or profile.scheduler

@@ -10,7 +10,7 @@ from pathlib import Path
 
 from solvers import solver_registry
 from suite.core.errors import ConfigError
-from suite.pipeline.profiles import ROOT, Profile, problem_for
+from suite.pipeline.profiles import ROOT, Profile, problem_for, stage_scheduler
 
 
 def tuning_folder(profile: str) -> Path:
@@ -81,8 +81,10 @@ def stage_tune(profile: Profile) -> None:
         from suite.tuning import TuneSpec
 
         TuneSpec(problem, solver, profile.tune_budget, 0, profile.tune_repeats).space()
-    with single_threaded():
-        done = joblib.Parallel(n_jobs=profile.n_jobs)(
+    from suite.runner import stage_tasks
+
+    with single_threaded(), stage_tasks(stage_scheduler(profile)) as n_jobs:
+        done = joblib.Parallel(n_jobs=n_jobs(profile.n_jobs))(
             joblib.delayed(_tune_one)(profile, problem, solver, folder) for problem, solver in pairs
         )
     _log_studies(profile, pairs, folder)
