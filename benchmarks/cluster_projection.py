@@ -14,7 +14,7 @@
   their 2-worker time as an upper bound.
 
 The experiments run one after another; each splits its repeats as the runner does for P workers
-(``suite.runner._chunks``) and hands its chunks, in order, to the earliest free worker. The check: projected
+(``suite.runner.repeat_chunks``) and hands its chunks, in order, to the earliest free worker. The check: projected
 against measured for the profile's own workers, experiment by experiment, the measured time being the span of its
 stored batches (first start to last end).
 """
@@ -33,7 +33,7 @@ import pandas as pd
 from benchmarks.harness import RECORDS, Record, command_line
 from suite.pipeline import experiment_for, load_profile, store_for
 from suite.run_options import RunOptions
-from suite.runner import _chunks
+from suite.runner import repeat_chunks
 from suite.store import ResultStore, platforms
 
 WORKERS = (1, 2, 16, 64, 256)
@@ -107,10 +107,11 @@ def main() -> None:
             machines.update(platforms(frame.reset_index()))
             repeats = list(frame.index)
             args_of = (frame["wall_time_s"], frame["batch_size"], factor)
-            own = makespan(_chunks(experiment, repeats, RunOptions(), profile.n_jobs), *args_of, profile.n_jobs, 0.0)
+            chunks = repeat_chunks(experiment, repeats, RunOptions(), profile.n_jobs)
+            own = makespan(chunks, *args_of, profile.n_jobs, 0.0)
             rows.append({"experiment": experiment.label, "repeats": len(frame), "measured_s": measured_span(frame),
                          "own_s": own,  # the stage's own loky workers: no scheduler between
-                         **{f"P={p}": makespan(_chunks(experiment, repeats, RunOptions(), p), *args_of, p, trip)
+                         **{f"P={p}": makespan(repeat_chunks(experiment, repeats, RunOptions(), p), *args_of, p, trip)
                             for p in WORKERS}})  # fmt: skip
     measured = sum(row["measured_s"] for row in rows)
     check = sum(row["own_s"] for row in rows) / measured - 1

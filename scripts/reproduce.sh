@@ -2,8 +2,8 @@
 # Set up a fresh machine and run the pipeline (MLflow in ./mlflow.db).
 #   bash scripts/reproduce.sh           # `dvc repro` here: every profile of params.yaml's pipeline_profiles
 #                                       # from the committed stores (on a fresh clone nothing is stale: seconds)
-#   bash scripts/reproduce.sh fast      # retrain one profile from scratch (the README's main job: fast, 10-17
-#                                       # min on 2 cores, by CPU) in a copy of this tree under runs/<profile>/,
+#   bash scripts/reproduce.sh fast      # retrain one profile from scratch (the README's main job; its time:
+#                                       # README, Performance) in a copy of this tree under runs/<profile>/,
 #                                       # then compare its stores with the committed ones (bit for bit on their
 #                                       # own CPU; on another, the same seeds, statuses and
 #                                       # first LM iterations); quick and any other

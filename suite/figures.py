@@ -364,14 +364,14 @@ def noise_robustness(
     return save(figure, stem)
 
 
-def orders(table: Mapping[str, tuple[np.ndarray, np.ndarray]], title: str, stem: Path) -> list[Path]:
-    """table[label] = (orders, Linf error on the test grid); a label ``<problem> <component>`` gets the problem's
-    colour and the component's line style."""
+def orders(table: Mapping[tuple[str, str], tuple[np.ndarray, np.ndarray]], title: str, stem: Path) -> list[Path]:
+    """table[(problem, component)] = (orders, Linf error on the test grid): the problem's colour, the component's
+    line style (a component "" for a problem's one curve)."""
     figure, ax = plt.subplots(figsize=(6.0, 4.0))
-    components = sorted({label.split(" ", 1)[-1] for label in table})
-    for label, (x, y) in table.items():
-        system, component = label.split(" ", 1) if " " in label else (label, "")
-        line, marker = STYLES[components.index(component) % len(STYLES)] if component in components else ("-", "o")
+    components = sorted({component for _, component in table})
+    for (system, component), (x, y) in table.items():
+        line, marker = STYLES[components.index(component) % len(STYLES)]
+        label = f"{system} {component}".strip()
         ax.plot(x, np.clip(y, FLOOR, None), marker=marker, linestyle=line, color=colour_of(system), label=label)
     _log_axes(ax, "power-series order", r"$L_\infty$ error on the test grid", title)
     return save(figure, stem)

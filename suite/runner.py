@@ -266,7 +266,9 @@ def _apportioned(elapsed: float, solutions) -> list[float]:
     return [elapsed * share / total for share in work]
 
 
-def _chunks(experiment: Experiment, missing: list[int], options: RunOptions, n_jobs: int) -> list[list[int]]:
+def repeat_chunks(experiment: Experiment, missing: list[int], options: RunOptions, n_jobs: int) -> list[list[int]]:
+    """How the runner splits an experiment's ``missing`` repeats into chunks for ``n_jobs`` workers (each chunk
+    one task and one batch of the solver); public for the cluster projection, which splits them the same way."""
     if not missing:
         return []
     _, solver = experiment.build()
@@ -401,7 +403,7 @@ def run_experiment(
         task = joblib.delayed(run_chunk)
         with bar, _backend(options) as client:  # an unreachable Dask scheduler is refused here
             n_jobs = _parallel_tasks(options, client)
-            chunks = _chunks(experiment, missing, options, n_jobs)
+            chunks = repeat_chunks(experiment, missing, options, n_jobs)
             if on_start is not None:
                 on_start()
             if n_jobs == 1 and options.backend == "loky":

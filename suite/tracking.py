@@ -31,7 +31,6 @@ import json
 import logging
 import os
 import platform
-import subprocess
 import tempfile
 import time
 import urllib.error
@@ -48,6 +47,7 @@ from solvers.base import USABLE_STATUSES
 from suite.core.errors import ConfigError, ObsbenchError
 from suite.core.metrics import Summary, metric_names
 from suite.experiment import Experiment
+from suite.provenance import source_revision
 from suite.store import LOSS_CURVE, PARAMETERS, PLATFORM, components, decode_loss_curve, export_networks
 
 DEFAULT_URI = "sqlite:///mlflow.db"
@@ -144,22 +144,13 @@ def _probe(uri: str, timeout: float) -> None:
         raise TrackingUnavailable(f"MLflow server {uri} is unreachable: {error}") from None
 
 
-def _git_commit() -> str:
-    try:
-        return subprocess.run(
-            ["git", "rev-parse", "HEAD"], capture_output=True, text=True, check=True, timeout=10
-        ).stdout.strip()
-    except (OSError, subprocess.SubprocessError):
-        return "unknown"
-
-
 def _environment_tags() -> dict[str, str]:
     import joblib
     import mlflow
     import torch
 
     return {
-        "logged_by_commit": _git_commit(),  # the checkout that logged the run; the repeats' own: obsbench.revision
+        "logged_by_commit": source_revision(),  # the checkout that logged the run; the repeats': obsbench.revision
         "machine": f"{platform.node()} {platform.machine()} {os.cpu_count()} cores",
         "python": platform.python_version(),
         "torch": torch.__version__,

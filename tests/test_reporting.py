@@ -212,7 +212,7 @@ def test_every_figure_writes_a_png_and_a_pdf(tmp_path):
         *figures.observer_errors(
             {"x": np.geomspace(1, 1e-6, 10), "to zero": np.array([1.0, 1e-3, 0.0])}, "observer", tmp_path / "d"
         ),
-        *figures.orders({"x": (np.arange(1, 4), np.array([1.0, 0.1, 0.01]))}, "orders", tmp_path / "e"),
+        *figures.orders({("x", ""): (np.arange(1, 4), np.array([1.0, 0.1, 0.01]))}, "orders", tmp_path / "e"),
     ]
     assert len(written) == 10
     for path in written:

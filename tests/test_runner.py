@@ -27,7 +27,7 @@ from suite.core.seeds import repeat_seed
 from suite.experiment import Experiment
 from suite.provenance import code_digest, numeric_platform, source_revision
 from suite.run_options import DEFAULT_CHUNK
-from suite.runner import LOKY_IDLE_WORKER_TIMEOUT_S, RunOptions, _chunks, loky_workers, run_chunk, run_experiment
+from suite.runner import LOKY_IDLE_WORKER_TIMEOUT_S, RunOptions, loky_workers, repeat_chunks, run_chunk, run_experiment
 from suite.store import (
     LOSS_CURVE,
     MEASURED_KEYS,
@@ -165,7 +165,7 @@ def test_every_parallel_pool_of_the_suite_is_configured_by_loky_workers():
 )
 def test_default_chunks_are_balanced_over_the_workers(missing, n_jobs, expected):
     repeats = list(range(5, 5 + missing))  # a resumed run's missing repeats need not start at 0
-    chunks = _chunks(fast_experiment(1), repeats, RunOptions(n_jobs=n_jobs), n_jobs)
+    chunks = repeat_chunks(fast_experiment(1), repeats, RunOptions(n_jobs=n_jobs), n_jobs)
     sizes = [len(chunk) for chunk in chunks]
     assert [i for chunk in chunks for i in chunk] == repeats
     assert max(sizes) <= DEFAULT_CHUNK and max(sizes) - min(sizes) <= 1
@@ -177,17 +177,17 @@ def test_default_chunks_are_balanced_over_the_workers(missing, n_jobs, expected)
 def test_an_explicit_progress_bar_gets_chunks_small_enough_to_move(missing, n_jobs, expected):
     """16 repeats on one worker were one chunk, a bar from 0/16 to 16/16: with --progress at least 4 a worker."""
     repeats = list(range(missing))
-    chunks = _chunks(fast_experiment(1), repeats, RunOptions(n_jobs=n_jobs, progress=True), n_jobs)
+    chunks = repeat_chunks(fast_experiment(1), repeats, RunOptions(n_jobs=n_jobs, progress=True), n_jobs)
     assert [i for chunk in chunks for i in chunk] == repeats and len(chunks) == expected
-    assert len(_chunks(fast_experiment(1), repeats, RunOptions(n_jobs=n_jobs, progress=None), n_jobs)) <= expected
+    assert len(repeat_chunks(fast_experiment(1), repeats, RunOptions(n_jobs=n_jobs, progress=None), n_jobs)) <= expected
 
 
 def test_no_missing_repeats_make_no_chunks():
-    assert _chunks(fast_experiment(1), [], RunOptions(n_jobs=2), 2) == []
+    assert repeat_chunks(fast_experiment(1), [], RunOptions(n_jobs=2), 2) == []
 
 
 def test_an_explicit_chunk_size_is_kept():
-    chunks = _chunks(fast_experiment(1), list(range(10)), RunOptions(n_jobs=2, chunk_size=4), 2)
+    chunks = repeat_chunks(fast_experiment(1), list(range(10)), RunOptions(n_jobs=2, chunk_size=4), 2)
     assert [len(chunk) for chunk in chunks] == [4, 4, 2]
 
 
@@ -208,7 +208,7 @@ def test_a_repeat_that_raises_is_recorded_and_the_others_go_on(tmp_path, monkeyp
 
     original = Experiment.build
     monkeypatch.setattr(Experiment, "build", lambda self: (original(self)[0], Fragile(original(self)[1])))
-    monkeypatch.setattr("suite.runner._chunks", lambda experiment, missing, options, n_jobs: [missing])
+    monkeypatch.setattr("suite.runner.repeat_chunks", lambda experiment, missing, options, n_jobs: [missing])
     report = run_experiment(experiment, ResultStore(tmp_path))
     statuses = report.frame.set_index("repeat")["status"]
     assert statuses[2] == "failed" and report.failures == 1

@@ -41,7 +41,7 @@ def stage_figures(profile: Profile, out: Path, plots: Path, observer_dir: Path) 
     with stage_tasks(stage_scheduler(profile)) as n_jobs:
         done = joblib.Parallel(n_jobs=n_jobs(max(1, min(profile.n_jobs, len(tasks)))))(tasks)
     order_curves = {
-        f"{problem} {component}": curve
+        (problem, component): curve
         for problem, curves in (entry for entry in done if entry is not None)
         for component, curve in curves.items()
     }
