@@ -142,3 +142,22 @@ def test_the_metrics_print_a_diverged_estimate_as_diverged_not_as_a_number(tmp_p
     write_metrics({"bp2": {"pinn-single": {"noisy_error": 8.6e14, "settled": 0.5, "repeats": 100}}}, tmp_path)
     written = json.loads((tmp_path / "bp2" / "pinn-single.json").read_text())
     assert written == {"noisy_error": "diverged", "settled": 0.5, "repeats": 100}
+
+
+def test_long_work_shows_a_ticker_on_a_terminal_and_nothing_in_a_log(monkeypatch):
+    import io
+    import time
+
+    from suite.cli.common import working
+
+    class Terminal(io.StringIO):
+        def isatty(self) -> bool:
+            return True
+
+    for stream, shown in ((Terminal(), True), (io.StringIO(), False)):
+        monkeypatch.setattr(sys, "stderr", stream)
+        with working("solving bp1 / pinn-greedy", interval_s=0.05):
+            time.sleep(0.3)
+        written = stream.getvalue()
+        assert ("solving bp1 / pinn-greedy: 00:00" in written) is shown, written
+        assert shown or written == ""  # a log or a pipe stays clean

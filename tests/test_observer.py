@@ -281,6 +281,7 @@ def test_cli_observe_runs_the_decoder_inverse_beside_newton(tmp_path, capsys):
     argv = ["observe", "--problem", "bp1", "--solver", "power-series", "--steps", "30", "--grid", "3"]
     assert main([*argv, "--inverse", "both", "--out", str(out)]) == 0
     text = capsys.readouterr().out
+    assert text.startswith("bp1 observer with power-series (Newton and a learned decoder)")  # not "(Newton)"
     assert "decoder-T_hat (a learned inverse of T_hat)" in text and "us per step" in text
     assert "newton inverse" in text and "decoder inverse" in text
     records = pd.read_csv(out)
