@@ -64,6 +64,22 @@ STAGE_METRIC = "loss/stage_start"
 SIGNIFICANT_DIGITS = 4
 # the MLflow UI opens an experiment of this kind in its model-training view (not the GenAI one)
 EXPERIMENT_TAGS = {"mlflow.experimentKind": "custom_model_development"}  # MLflow 3's UI: the model-training view
+# a view of a parents' experiment that MLflow's UI opens from `?viewStateShareKey=headline` (the experiment tag
+# mlflow.sharedViewState.<key>, as the UI's own "share view" writes it): the headline columns, not Source, Models
+# and Dataset with the medians behind "Show more columns"
+HEADLINE_VIEW = "headline"
+SHARED_VIEW_TAG = "mlflow.sharedViewState."
+
+
+def headline_view(n: int) -> str:
+    """The shared view's JSON for a problem with ``n`` components: every component's L_inf median and percentiles,
+    the solver, profile and repeat count, newest first."""
+    metrics = [f"metrics.`T{j}_Linf{suffix}`" for j in range(1, n + 1) for suffix in ("", "_p5", "_p95")]
+    others = ["params.`solver`", "tags.`obsbench.profile`", "params.`repeats`"]
+    return json.dumps({"selectedColumns": [*metrics, *others], "orderByKey": "attributes.start_time",
+                       "orderByAsc": False})  # fmt: skip
+
+
 REPEATS_SUFFIX = " · repeats"  # obsbench/<problem> · repeats: the runs of the repeats of obsbench/<problem>'s parents
 MLFLOW_BATCH_ENTITIES = 1000  # the most metrics, params and tags one log_batch request takes
 LOCK_TIMEOUT_S = 600
@@ -209,7 +225,8 @@ def experiment_description(name: str) -> str:
         "One parent run per experiment (problem, solver, settings) and profile: the medians of the error norms "
         "over its repeats with their 5th and 95th percentiles (`T1_Linf`, `T1_Linf_p5`, `T1_Linf_p95`), its "
         f"settings, and as artifacts the repeats' records, networks and loss curves. Its repeats: **{name}"
-        f"{REPEATS_SUFFIX}**."
+        f"{REPEATS_SUFFIX}**. With those medians as the table's columns: this page's address with "
+        f"`?viewStateShareKey={HEADLINE_VIEW}`."
     )
 
 
@@ -423,6 +440,7 @@ class Tracker:
         self._client = None
         self._lock = None
         self._experiment_ids: dict[str, str] = {}
+        self._views_shown: set[str] = set()  # parents' experiments whose headline view this tracker has set
 
     @classmethod
     def connect(cls, uri: str | None = None) -> Tracker:
@@ -509,6 +527,17 @@ class Tracker:
                         self._call("tag an experiment", self.client.set_experiment_tag, found_id, key, value)
             self._experiment_ids[name] = found_id
         return self._experiment_ids[name]
+
+    def _show_headline(self, problem: str, n: int) -> None:
+        """The parents' experiment of ``problem`` keeps HEADLINE_VIEW for ``n`` components (set once per tracker)."""
+        experiment_id = self._experiment_id(mlflow_experiment_name(problem))
+        if experiment_id in self._views_shown:
+            return
+        key, value = f"{SHARED_VIEW_TAG}{HEADLINE_VIEW}", headline_view(n)
+        found = self._call("read an experiment", self.client.get_experiment, experiment_id)
+        if found.tags.get(key) != value:
+            self._call("share the headline view", self.client.set_experiment_tag, experiment_id, key, value)
+        self._views_shown.add(experiment_id)
 
     def begin(self, experiment: Experiment, profile: str = OWN_PROFILE, started_ms: int | None = None) -> str:
         """The parent run of ``experiment`` in ``profile`` (found by fingerprint and profile, or created, starting
@@ -633,6 +662,7 @@ class Tracker:
         started = time.perf_counter()
         now = int(time.time() * 1000)
         aggregates = aggregate_metrics(frame, components(frame))
+        self._show_headline(experiment.problem, components(frame))
         self._call(
             "log aggregate metrics",
             self.client.log_batch,

@@ -560,6 +560,12 @@ def test_mlflow_child_runs_last_as_long_as_their_training_and_say_which_repeat(t
     assert parent_run.info.start_time <= min(run.info.start_time for run in runs)
     assert parent_run.info.end_time == max(run.info.end_time for run in runs)
     assert parent_run.data.tags["obsbench.revision"] == source_revision()  # the code that trained, not the logger
+    # the experiment's shared view (MLflow's ?viewStateShareKey=headline) shows the parent's medians as columns
+    import json
+
+    view = json.loads(client.get_experiment(parent_run.info.experiment_id).tags["mlflow.sharedViewState.headline"])
+    shown = [column.split("`")[1] for column in view["selectedColumns"] if column.startswith("metrics.")]
+    assert shown and set(shown) <= set(parent_run.data.metrics) and "T2_Linf_p95" in shown
     for run in runs:
         row = report.frame.set_index("repeat").loc[int(run.data.tags["obsbench.repeat"])]
         assert run.info.run_name == f"#{int(run.data.tags['obsbench.repeat']):03d} own pinn-greedy"
