@@ -3,15 +3,16 @@
 Runs the fast profile's greedy experiments (bp1 and bp2, their first R repeats; the chunking is the stage's, so
 the share does not depend on R beyond a few chunks per worker) as the experiment stage runs them, on 2 workers,
 from an empty store, once untracked and once tracked into an empty ``mlflow.db``, alternating for K rounds after
-a warm-up (so that a slow phase of the machine falls on both). Reports per round the wall time of each, the
-difference (tracked - untracked) / tracked, and the parent process's wall time in MLflow calls over the tracked
-stage's wall time: the direct measure (the parent logs while the workers train, on the same cores), which a
-difference of two runs bounds only within the machine's run-to-run spread.
+a warm-up (so that a slow phase of the machine falls on both). Reports per round the wall time of each and the
+difference (tracked - untracked) / tracked: what tracking costs the stage; beside it the logger process's busy
+wall time over the tracked stage's (it logs while the workers train, on the same cores: an upper bound of the
+cost, which the difference of two runs measures only within the machine's run-to-run spread).
 """
 
 from __future__ import annotations
 
 import argparse
+import contextlib
 import os
 import tempfile
 import time
@@ -21,29 +22,29 @@ from benchmarks.harness import RECORDS, Record, command_line, interleaved
 from suite.pipeline import experiment_for, load_profile
 from suite.runner import RunOptions, stop_workers
 from suite.store import ResultStore
-from suite.tracked import run_tracked
-from suite.tracking import Tracker
+from suite.tracked import TrackingLogger, run_tracked
 
 PROBLEMS = ("bp1", "bp2")
 GOAL = 0.05  # issue 38's goal 1: tracking at most 5% of an experiment stage's time
 
 
 def one_stage(experiments, folder: Path, tracked: bool) -> dict:
-    """The experiments one after the other as the stage runs them; wall seconds, and the parent's time in MLflow:
-    opening the store (importing MLflow, creating the database: once per stage process) and logging."""
+    """The experiments one after the other as the experiment stage runs them (tracked: through one logger process
+    for the whole stage, ``TrackingLogger``); wall seconds, and the logger's busy seconds (its MLflow import and
+    store opening, each experiment's child runs as chunks arrive, the parents' artifacts), which overlap the
+    training but share its cores."""
     os.chdir(folder)  # the embedded store's artifacts land in ./mlruns
-    started, logging, opening = time.perf_counter(), 0.0, 0.0
-    if tracked:
-        Tracker.connect(f"sqlite:///{folder / 'mlflow.db'}").client.search_experiments()  # the stage pays it once
-        opening = time.perf_counter() - started
-    for experiment in experiments:
-        store = ResultStore(folder / "results" / experiment.problem)
-        run = run_tracked(
-            experiment, store, RunOptions(n_jobs=2, progress=False), track=tracked,
-            uri=f"sqlite:///{folder / 'mlflow.db'}", warn=print, profile="fast",
-        )  # fmt: skip
-        logging += run.logging_seconds
-    return {"wall_s": time.perf_counter() - started, "parent_mlflow_s": opening + logging, "opening_s": opening}
+    started, logging = time.perf_counter(), 0.0
+    with contextlib.ExitStack() as stack:
+        logger = stack.enter_context(TrackingLogger()) if tracked else None
+        for experiment in experiments:
+            store = ResultStore(folder / "results" / experiment.problem)
+            run = run_tracked(
+                experiment, store, RunOptions(n_jobs=2, progress=False), track=tracked,
+                uri=f"sqlite:///{folder / 'mlflow.db'}", warn=print, profile="fast", logger=logger,
+            )  # fmt: skip
+            logging += run.logging_seconds
+    return {"wall_s": time.perf_counter() - started, "logger_busy_s": logging}
 
 
 def main() -> None:
@@ -76,27 +77,25 @@ def main() -> None:
     runs = args.repeats * len(experiments)
     rounds = [
         {"untracked": untracked, "tracked": tracked, "difference": 1 - untracked["wall_s"] / tracked["wall_s"],
-         "share": tracked["parent_mlflow_s"] / tracked["wall_s"],
-         "parent_mlflow_ms_per_run": 1000 * tracked["parent_mlflow_s"] / runs}
+         "logger_busy": tracked["logger_busy_s"] / tracked["wall_s"],
+         "logger_ms_per_run": 1000 * tracked["logger_busy_s"] / runs}
         for untracked, tracked in zip(stages["untracked"], stages["tracked"], strict=True)
     ]  # fmt: skip
-    worst = max(r["share"] for r in rounds)
+    worst = max(r["difference"] for r in rounds)
     lines = [
-        "| round | untracked s | tracked s | difference | parent's MLflow wall / tracked wall | per repeat's run |",
+        "| round | untracked s | tracked s | difference | logger's busy wall / tracked wall | logger per repeat |",
         "|---|---|---|---|---|---|",
     ]
     for index, r in enumerate(rounds, start=1):
         lines.append(
             f"| {index} | {r['untracked']['wall_s']:.1f} | {r['tracked']['wall_s']:.1f} | {100 * r['difference']:.1f}% "
-            f"| {100 * r['share']:.1f}% | {r['parent_mlflow_ms_per_run']:.1f} ms |"
+            f"| {100 * r['logger_busy']:.1f}% | {r['logger_ms_per_run']:.1f} ms |"
         )
-    spread = max(abs(r["difference"]) for r in rounds)
     lines += [
         "",
-        f"Worst share {100 * worst:.1f}% against the goal of {100 * GOAL:.0f}%: "
-        f"{'met' if worst <= GOAL else 'missed'}. "
-        f"The two runs of a round differ by up to {100 * spread:.1f}% either way: the machine's run-to-run spread, "
-        "which hides a cost this small.",
+        f"Worst difference {100 * worst:.1f}% against the goal of {100 * GOAL:.0f}%: "
+        f"{'met' if worst <= GOAL else 'missed'} (a difference of two runs: the machine's run-to-run spread is in "
+        "it too).",
     ]
     Record(
         "tracking_share",
@@ -106,7 +105,7 @@ def main() -> None:
         f"untracked and tracked into an empty mlflow.db, {args.rounds} interleaved rounds after a warm-up; wall "
         "seconds.",
         {"experiments": [e.label for e in experiments], "repeats_each": args.repeats, "rounds": rounds,
-         "worst_share": worst, "goal": GOAL},
+         "worst_difference": worst, "goal": GOAL},
     ).write(lines, args.out)  # fmt: skip
 
 
