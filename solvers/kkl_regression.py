@@ -103,7 +103,7 @@ class TrajectoryRegression(PinnSolver, AdamRecipe):
     scale_targets: bool = False
     optimizer: str = "lm"
     w_jacobian: float = 0.0
-    lm: LMOptions = LMOptions(max_iterations=300)  # the regression's budget (benchmarks/families.py), not the PINNs'
+    lm: LMOptions = LMOptions(max_iterations=300)  # its budget (reports/benchmarks/families.md), not the PINNs'
 
     accepts: ClassVar[tuple[str, ...]] = ("model", "black-box")
     smoke_settings: ClassVar[Mapping[str, str]] = MappingProxyType(

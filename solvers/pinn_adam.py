@@ -130,6 +130,7 @@ class PinnAdam(PinnSolver, AdamRecipe):
         {
             **ADAM_HELP,
             "max_iterations": "full_batch only: Adam steps per stage",
+            "stage_iterations": "full_batch only: Adam steps of each of the first stages (the rest: max_iterations)",
             "full_batch": "true: the earlier baseline (max_iterations full-batch steps, exponential decay) instead "
             "of the public codes' mini-batch recipe",
             "batch_seed": "the seed of the held-out split and the mini-batches' order (the same for every repeat)",
