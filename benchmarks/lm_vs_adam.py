@@ -76,21 +76,29 @@ def plot(frame: pd.DataFrame, out: Path) -> None:
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
+    from suite.figures import colour_of, marker_of
+
     problems = list(dict.fromkeys(frame["problem"]))
-    figure, axes = plt.subplots(2, len(problems), figsize=(5.4 * len(problems), 7.6), squeeze=False)
+    figure, axes = plt.subplots(2, len(problems), figsize=(5.4 * len(problems), 8.0), squeeze=False,
+                                layout="constrained")  # fmt: skip
     for column, problem_name in enumerate(problems):
         for row, (x, label) in enumerate(
             (("cpu_s_per_repeat", "CPU s per repeat (one core)"), ("loss_evaluations_per_repeat", "loss evaluations"))
         ):
             ax = axes[row, column]
-            for (optimizer, group), style in zip(frame[frame["problem"] == problem_name].groupby("optimizer"), "osD"):
-                ax.plot(group[x], group["T1_Linf_median"], marker=style, label=f"{optimizer}, median")
-                ax.fill_between(group[x], group["T1_Linf_p5"], group["T1_Linf_p95"], alpha=0.2, label="5th-95th")
+            for optimizer, group in frame[frame["problem"] == problem_name].groupby("optimizer", sort=False):
+                # the solver's colour and marker in every figure (pinn-greedy, pinn-adam); Adam's two recipes
+                # told apart by the line
+                title = "PINN greedy" if optimizer.startswith("Levenberg") else "PINN Adam"
+                colour, line = colour_of(title), "--" if "full batch" in optimizer else "-"
+                ax.plot(group[x], group["T1_Linf_median"], marker=marker_of(title), color=colour, linestyle=line,
+                        label=f"{optimizer}: median, 5th-95th percentile")  # fmt: skip
+                ax.fill_between(group[x], group["T1_Linf_p5"], group["T1_Linf_p95"], color=colour, alpha=0.2)
             ax.set(xscale="log", yscale="log", xlabel=label, ylabel=r"$L_\infty(\hat T_1 - T_1)$", title=problem_name)
             ax.grid(True, which="both", alpha=0.3)
-            ax.legend(fontsize=8)
+    handles, labels = axes[0, 0].get_legend_handles_labels()
+    figure.legend(handles, labels, loc="outside lower center", ncol=len(labels), fontsize=8, frameon=False)
     figure.suptitle("Time to accuracy, greedy schedule: Levenberg-Marquardt against Adam")
-    figure.tight_layout()
     figure.savefig(out / "lm_vs_adam.png", dpi=120)
     figure.savefig(out / "lm_vs_adam.pdf", metadata={"CreationDate": None})  # the same bytes every run
     plt.close(figure)
