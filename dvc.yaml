@@ -146,6 +146,7 @@ stages:
       - suite/__init__.py
       - suite/core
       - suite/evaluation.py
+      - suite/figures.py
       - suite/reporting.py
     outs:
       - reports/benchmarks/lm_vs_adam.json:
