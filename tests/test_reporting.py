@@ -120,16 +120,12 @@ def test_unknown_profiles_are_refused_with_the_defined_ones(tmp_path):
     params.write_text((ROOT / "params.yaml").read_text())
     profile = load_profile(params, "paper")
     # per_problem overrides the profile's settings for that problem only, and keeps the others
-    assert dict(experiment_for(profile, "bp1", "pinn-greedy").settings) == {
-        "gram_product": "syrk",
-        "max_iterations": "2000",
-    }
-    assert dict(experiment_for(profile, "bp2", "pinn-greedy").settings) == {
-        "gram_product": "syrk",
-        "max_iterations": "5000",
-    }
+    assert dict(experiment_for(profile, "bp1", "pinn-greedy").settings) == {"max_iterations": "2000"}
+    assert dict(experiment_for(profile, "bp2", "pinn-greedy").settings) == {"max_iterations": "5000"}
     fast = load_profile(params)
-    assert dict(experiment_for(fast, "bp2", "pinn-greedy").settings)["max_iterations"] == "200"
+    bp2 = dict(experiment_for(fast, "bp2", "pinn-greedy").settings)
+    assert bp2["max_iterations"] == "200" and bp2["candidates"] == "2"  # bp2's own
+    assert bp2["train_grid"] == "lobatto" and "image_radius" not in bp2  # the profile's kept, bp1's not taken
     text = (ROOT / "params.yaml").read_text()
     stray = yaml.safe_load(text)
     stray["profiles"]["fast"]["solvers"]["pinn-greedy"]["per_problem"] = {"bp3": {"max_iterations": 10}}

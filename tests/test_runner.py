@@ -138,7 +138,8 @@ def test_loky_pools_keep_their_workers_through_any_pause_of_a_process():
 
 def test_every_parallel_pool_of_the_suite_is_configured_by_loky_workers():
     """No joblib.Parallel or parallel_config in suite/ picks its backend itself: one definition of the pools'
-    settings (runner.loky_workers), so none of them falls back to the racing idle timeout."""
+    settings (runner.loky_workers, and runner.stage_tasks, which picks it or a named Dask cluster), so none of them
+    falls back to the racing idle timeout."""
     root = Path(__file__).resolve().parents[1] / "suite"
     offenders = []
     for path in sorted(root.rglob("*.py")):
@@ -146,7 +147,8 @@ def test_every_parallel_pool_of_the_suite_is_configured_by_loky_workers():
         exempt = {
             id(child)
             for node in ast.walk(tree)
-            if isinstance(node, ast.FunctionDef) and (path.name, node.name) == ("runner.py", "loky_workers")
+            if isinstance(node, ast.FunctionDef)
+            and (path.name, node.name) in {("runner.py", "loky_workers"), ("runner.py", "stage_tasks")}
             for child in ast.walk(node)
         }
         for node in ast.walk(tree):

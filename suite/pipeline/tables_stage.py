@@ -597,7 +597,7 @@ def _inverse_table(frame: pd.DataFrame, profile: Profile, out: Path, markdown: l
     )
     # a longtable (forty rows and a long caption are more than a page); the map's and the inverse's names wrap
     wrap = "\\raggedright\\arraybackslash"
-    columns = f"l>{{{wrap}}}p{{2.1cm}}>{{{wrap}}}p{{2.5cm}}" + "l" * len(table.columns)
+    columns = f"l>{{{wrap}}}p{{1.8cm}}>{{{wrap}}}p{{2.4cm}}" + "l" * len(table.columns)
     (out / "observer_inverses.tex").write_text(
         reporting.to_latex(table, caption, "ours:observer-inverses", columns, longtable=True)
     )
