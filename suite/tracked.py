@@ -105,6 +105,15 @@ class LoggingSession:
         return Logged(uri, self.children, self.seconds, tuple(self.warnings))
 
 
+def _import_plotting() -> None:
+    """matplotlib with its file backend (what a parent's loss-curve figure needs), imported once: in the logger
+    while the caller's repeats train, not after them (0.6 s of a short run's critical path)."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot  # noqa: F401
+
+
 def _serve(pipe) -> None:
     """The logger process: the sessions' commands, in the order sent, until ``close``. A session's unexpected
     error is sent back when its ``finish`` asks (a tracking failure is a warning, not an error)."""
@@ -125,6 +134,8 @@ def _serve(pipe) -> None:
             if command == "begin":
                 sessions[key] = LoggingSession(*arguments[1:])
                 sessions[key].begin()
+                if not pipe.poll():  # idle while the repeats train: import the parent's figure's library now
+                    _import_plotting()
             elif command == "chunk" and key in sessions:
                 sessions[key].chunk(arguments[1])
             elif command == "finish":

@@ -32,6 +32,7 @@ import logging
 import os
 import platform
 import tempfile
+import textwrap
 import time
 import urllib.error
 import urllib.request
@@ -759,14 +760,17 @@ def _loss_curves_figure(experiment: Experiment, frame: pd.DataFrame, path: Path)
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    figure, ax = plt.subplots(figsize=(6.4, 4.0), layout="constrained")
+    title = textwrap.wrap(f"{experiment.label}: {len(curves)} repeats", 80)  # a long label on lines of its own
+    figure, ax = plt.subplots(figsize=(6.4, 4.0))
+    # fixed margins (a layout engine cost 0.4 s of a short run), the top one as tall as the title
+    figure.subplots_adjust(left=0.12, right=0.97, bottom=0.12, top=0.93 - 0.045 * (len(title) - 1))
     for curve in curves:
         steps, losses = zip(*curve)
         ax.plot(steps, losses, color="C0", alpha=max(0.05, min(0.6, 8 / len(curves))), linewidth=0.8)
     ax.set_yscale("log")
     ax.set_xlabel("LM iterations, all stages")
     ax.set_ylabel("training loss")
-    ax.set_title(f"{experiment.label}: {len(curves)} repeats", fontsize=9)
+    ax.set_title("\n".join(title), fontsize=9)
     ax.grid(True, which="both", alpha=0.3)
     figure.savefig(path, dpi=120)
     plt.close(figure)

@@ -20,7 +20,7 @@ from suite.provenance import code_digest
 from suite.reporting import count
 from suite.runner import RunOptions, RunReport
 from suite.store import ResultStore, experiment_of
-from suite.tracked import run_tracked
+from suite.tracked import TrackingLogger, run_tracked
 from suite.tracking import Tracker, TrackingUnavailable, check_tracking_uri, first_trained_ms, store_exists
 
 
@@ -55,6 +55,13 @@ def _print_summary(report: RunReport, problem_n: int) -> None:
 def command_run(args: argparse.Namespace) -> int:
     if not args.no_tracking:
         check_tracking_uri(args.tracking_uri)  # a typo in a local store's path is refused before any work
+    # the logger process starts now, so that its interpreter and imports overlap this one's (torch, the solver)
+    with contextlib.ExitStack() as stack:
+        logger = None if args.no_tracking else stack.enter_context(TrackingLogger())
+        return _run(args, logger)
+
+
+def _run(args: argparse.Namespace, logger: TrackingLogger | None) -> int:
     experiment = Experiment.create(
         args.problem,
         args.solver,
@@ -72,7 +79,8 @@ def command_run(args: argparse.Namespace) -> int:
     )
     store = ResultStore(Path(args.store))
     store.load(experiment)  # a corrupt or foreign results file is refused before any work
-    run = run_tracked(experiment, store, options, track=not args.no_tracking, uri=args.tracking_uri, warn=warn)
+    run = run_tracked(experiment, store, options, track=not args.no_tracking, uri=args.tracking_uri, warn=warn,
+                      logger=logger)  # fmt: skip
     _print_summary(run.report, get_problem(experiment.problem).n)
     print(f"  stored in {store.path(experiment)}")
     if run.uri is not None:
