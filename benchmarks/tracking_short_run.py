@@ -10,14 +10,13 @@ children). Run it on an otherwise idle machine.
 from __future__ import annotations
 
 import argparse
-import resource
 import subprocess
 import sys
 import tempfile
 import time
 from pathlib import Path
 
-from benchmarks.harness import RECORDS, Record, command_line, interleaved, median
+from benchmarks.harness import RECORDS, Record, children_cpu, command_line, interleaved, median
 
 GOAL = 0.05
 
@@ -37,11 +36,10 @@ def main() -> None:
     def variant(name: str, extra: list[str]):
         def run() -> None:
             with tempfile.TemporaryDirectory() as folder:
-                before = resource.getrusage(resource.RUSAGE_CHILDREN)
+                started = children_cpu()
                 command = [*base, "--store", str(Path(folder) / "results"), *extra]
                 subprocess.run(command, cwd=folder, check=True, capture_output=True)
-                after = resource.getrusage(resource.RUSAGE_CHILDREN)
-                cpu[name].append(after.ru_utime - before.ru_utime + after.ru_stime - before.ru_stime)
+                cpu[name].append(children_cpu() - started)
 
         return run
 
